@@ -1,0 +1,1 @@
+"""selfplay's environments: PettingZoo ``ParallelEnv`` games and their wrappers."""

@@ -1,0 +1,67 @@
+"""Controllers: anything that picks an action from an observation, SB3 style.
+
+A controller has ``predict(observation, state=None, episode_start=None,
+deterministic=True) -> (action, state)``, the signature of SB3's
+``BaseAlgorithm.predict``, so a loaded SB3 model, a live one, or a scripted
+player below can drive any seat.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+from gymnasium import spaces
+
+
+class Controller(Protocol):
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+class ScriptedController:
+    """Base for hand-written controllers: ``act(obs) -> action`` for one observation.
+
+    ``predict`` accepts one observation or a batch (leading axis) like SB3.
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
+        self.observation_space = observation_space
+        self.action_space = action_space
+
+    def act(self, observation: np.ndarray) -> Any:
+        raise NotImplementedError
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation)
+        if obs.shape == self.observation_space.shape:
+            return np.asarray(self.act(obs)), state
+        return np.stack([np.asarray(self.act(o)) for o in obs]), state
+
+
+class NoopController(ScriptedController):
+    """Always the "do nothing" action: 0 for ``Discrete``, zeros (clipped into the box) for ``Box``."""
+
+    def act(self, observation):
+        if isinstance(self.action_space, spaces.Discrete):
+            return self.action_space.start
+        return np.clip(np.zeros(self.action_space.shape, self.action_space.dtype), self.action_space.low, self.action_space.high)
+
+
+class RandomController(ScriptedController):
+    """Uniform random actions drawn from an explicit, seeded generator."""
+
+    def __init__(self, observation_space, action_space, rng: np.random.Generator):
+        super().__init__(observation_space, action_space)
+        self.rng = rng
+
+    def act(self, observation):
+        if isinstance(self.action_space, spaces.Discrete):
+            return self.action_space.start + int(self.rng.integers(self.action_space.n))
+        low, high = self.action_space.low, self.action_space.high
+        return self.rng.uniform(low, high).astype(self.action_space.dtype)

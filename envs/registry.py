@@ -1,0 +1,72 @@
+"""The games selfplay knows, by the short names the CLI uses (``lander``, ``racing``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from envs.controllers import Controller, NoopController, RandomController
+
+ControllerFactory = Callable[[str, spaces.Space, spaces.Space, np.random.Generator], Controller]
+"""Builds a scripted controller for one agent: ``(agent, obs_space, action_space, rng)``."""
+
+
+@dataclass(frozen=True)
+class EnvEntry:
+    name: str
+    """Short name used on the command line."""
+    env_id: str
+    """Versioned module name, e.g. ``multilander_v0``: a checkpoint records it."""
+    make: Callable[..., ParallelEnv]
+    """``make(render_mode=None, **options)`` -> the ParallelEnv."""
+    teams: Callable[[ParallelEnv], dict[str, tuple[str, ...]]]
+    """Seats grouped by side: a player drives one side (a lander team, a racing car)."""
+    scripted: dict[str, ControllerFactory]
+    """Scripted players by name."""
+
+
+def _noop(agent, obs_space, act_space, rng):
+    return NoopController(obs_space, act_space)
+
+
+def _random(agent, obs_space, act_space, rng):
+    return RandomController(obs_space, act_space, rng)
+
+
+def _lander_heuristic(agent, obs_space, act_space, rng):
+    from envs.multilander.heuristic import HeuristicAttacker, HeuristicDescender
+
+    cls = HeuristicAttacker if agent.endswith("attacker") else HeuristicDescender
+    return cls(obs_space, act_space)
+
+
+def _lander() -> EnvEntry:
+    from envs import multilander_v0
+
+    return EnvEntry(
+        name="lander",
+        env_id="multilander_v0",
+        make=multilander_v0.parallel_env,
+        teams=lambda env: {
+            team: tuple(a for a in env.possible_agents if a.startswith(team)) for team in ("red", "blue")
+        },
+        scripted={"heuristic": _lander_heuristic, "random": _random, "noop": _noop},
+    )
+
+
+_ENTRIES: dict[str, Callable[[], EnvEntry]] = {"lander": _lander}
+
+
+def env_names() -> list[str]:
+    return sorted(_ENTRIES)
+
+
+def get_env(name: str) -> EnvEntry:
+    """The registry entry for ``name``; ``ValueError`` listing the valid names otherwise."""
+    if name not in _ENTRIES:
+        raise ValueError(f"unknown env {name!r}; valid: {', '.join(env_names())}")
+    return _ENTRIES[name]()

@@ -1,0 +1,68 @@
+"""Play whole episodes between players and optionally record them to a GIF."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from envs.controllers import Controller
+from selfplay.atomic import write_atomic
+
+GIF_FPS = 25  # frames per second of recorded replays
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    steps: int
+    returns: dict[str, float]
+    """Episode return of every agent."""
+    frames: list[np.ndarray] = field(default_factory=list, repr=False)
+
+
+def play_episode(
+    env: ParallelEnv,
+    controllers: dict[str, Controller],
+    seed: int,
+    deterministic: bool = True,
+    frame_every: int = 0,
+) -> EpisodeResult:
+    """Run one episode from ``reset(seed=seed)``; every live agent acts through its controller.
+
+    ``frame_every > 0`` keeps every n-th rendered frame (the env needs ``render_mode="rgb_array"``).
+    """
+    obs, _ = env.reset(seed=seed)
+    returns = dict.fromkeys(env.possible_agents, 0.0)
+    frames = [env.render()] if frame_every else []
+    steps = 0
+    while env.agents:
+        actions = {a: controllers[a].predict(obs[a], deterministic=deterministic)[0] for a in env.agents}
+        obs, rewards, _, _, _ = env.step(actions)
+        for agent, r in rewards.items():
+            returns[agent] += r
+        steps += 1
+        if frame_every and steps % frame_every == 0:
+            frames.append(env.render())
+    return EpisodeResult(seed=seed, steps=steps, returns=returns, frames=frames)
+
+
+def frame_skip_for(env_fps: int) -> int:
+    """Keep every n-th physics frame so a replay plays at about real time at ``GIF_FPS``."""
+    return max(1, round(env_fps / GIF_FPS))
+
+
+def save_gif(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> Path:
+    """Write ``frames`` (H, W, 3 uint8 each) as a looping GIF, atomically."""
+    from PIL import Image
+
+    if not frames:
+        raise ValueError("no frames to save")
+    images = [Image.fromarray(f).quantize(colors=64, method=Image.Quantize.MEDIANCUT) for f in frames]
+
+    def write(tmp: str) -> None:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
+
+    return write_atomic(path, write)

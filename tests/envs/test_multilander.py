@@ -1,0 +1,280 @@
+import math
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+from envs import multilander_v0
+from envs.multilander import multilander as ml
+
+AGENTS = ml.AGENTS
+
+
+def random_actions(rng, fire=True):
+    return {a: int(rng.integers(5 if (fire and a.endswith("attacker")) else 4)) for a in AGENTS}
+
+
+def rollout(env, seed, steps, rng_seed=0):
+    rng = np.random.default_rng(rng_seed)
+    obs, _ = env.reset(seed=seed)
+    trace = [obs]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        obs, rewards, *_ = env.step(random_actions(rng))
+        trace.append(obs | {"rewards": rewards})
+    return trace
+
+
+@pytest.mark.parametrize("reward", ["net", "team", "own"])
+def test_pettingzoo_api(reward):
+    parallel_api_test(multilander_v0.parallel_env(reward=reward), num_cycles=600)
+
+
+def test_pettingzoo_seed():
+    parallel_seed_test(lambda: multilander_v0.parallel_env(), num_cycles=300)
+
+
+def test_spaces_are_cached_objects():
+    env = multilander_v0.parallel_env()
+    for a in AGENTS:
+        assert env.observation_space(a) is env.observation_space(a)
+        assert env.action_space(a) is env.action_space(a)
+        assert env.observation_space(a).shape == (32,)
+    assert env.action_space("red_descender").n == 4
+    assert env.action_space("blue_attacker").n == 5
+
+
+def test_episode_truncates_after_500_steps():
+    env = multilander_v0.parallel_env()
+    env.reset(seed=1)
+    steps = 0
+    while env.agents:
+        _, _, term, trunc, _ = env.step(dict.fromkeys(AGENTS, 0))
+        steps += 1
+        assert not any(term.values())
+    assert steps == ml.MAX_CYCLES == 500
+    assert all(trunc.values())
+
+
+def test_same_seed_same_actions_bit_identical():
+    a = rollout(multilander_v0.parallel_env(), seed=7, steps=500)
+    b = rollout(multilander_v0.parallel_env(), seed=7, steps=500)
+    assert len(a) == len(b) == 501
+    for x, y in zip(a, b):
+        for agent in AGENTS:
+            assert x[agent].tobytes() == y[agent].tobytes()
+        assert x.get("rewards") == y.get("rewards")
+
+
+def test_different_seeds_give_different_terrain():
+    env = multilander_v0.parallel_env()
+    env.reset(seed=0)
+    t0 = list(env.terrain)
+    env.reset(seed=1)
+    assert env.terrain != t0
+
+
+def test_terrain_is_mirror_symmetric_with_flat_pad():
+    env = multilander_v0.parallel_env()
+    env.reset(seed=3)
+    pts = env.terrain
+    for (xa, ya), (xb, yb) in zip(pts, reversed(pts)):
+        assert xa == -xb and ya == yb
+    pad = [y for x, y in pts if abs(x) <= ml.HELIPAD_HALF_W]
+    assert pad and all(y == ml.HELIPAD_Y for y in pad)
+
+
+def test_red_spawns_top_left_blue_top_right():
+    env = multilander_v0.parallel_env()
+    env.reset(seed=0)
+    for i, hull in enumerate(env.hulls):
+        x, y = hull.position
+        assert (x < -10) if i < 2 else (x > 10)
+        assert y > ml.ARENA_H - 4
+
+
+def test_observations_stay_in_box_under_random_play_and_fights():
+    """Random play with shots, then heuristic attackers ramming descenders: never NaN, always inside."""
+    from envs.registry import get_env
+
+    env = multilander_v0.parallel_env()
+    space = env.observation_space("red_descender")
+    for seed in range(6):
+        for obs in rollout(env, seed=seed, steps=500, rng_seed=seed):
+            for a in AGENTS:
+                assert obs[a].dtype == np.float32 and np.all(np.isfinite(obs[a]))
+                assert space.contains(obs[a]), (seed, a, obs[a])
+    entry = get_env("lander")
+    rng = np.random.default_rng(0)
+    ctrl = {a: entry.scripted["heuristic" if a.startswith("red") else "random"](a, space, env.action_space(a), rng) for a in AGENTS}
+    hits = 0
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        while env.agents:
+            obs, *_ = env.step({a: ctrl[a].predict(obs[a])[0] for a in AGENTS})
+            hits += len(env.projectiles)
+            for a in AGENTS:
+                assert space.contains(obs[a])
+    assert hits > 0  # projectiles were in flight
+
+
+def test_zero_sum_every_step():
+    env = multilander_v0.parallel_env(reward="net")
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    while env.agents:
+        _, r, _, _, info = env.step(random_actions(rng))
+        assert r["red_descender"] + r["blue_descender"] == 0.0
+        assert r["red_attacker"] == r["red_descender"] and r["blue_attacker"] == r["blue_descender"]
+        red_team = info["red_descender"]["reward_own"] + info["red_attacker"]["reward_own"]
+        blue_team = info["blue_descender"]["reward_own"] + info["blue_attacker"]["reward_own"]
+        assert r["red_descender"] == pytest.approx(red_team - blue_team)
+
+
+def test_reward_modes_and_components():
+    rng = np.random.default_rng(1)
+    envs = {m: multilander_v0.parallel_env(reward=m) for m in ("net", "team", "own")}
+    for e in envs.values():
+        e.reset(seed=4)
+    for _ in range(200):
+        actions = random_actions(rng)
+        out = {m: e.step(actions) for m, e in envs.items()}
+        info = out["net"][4]
+        own = {a: info[a]["reward_own"] for a in AGENTS}
+        team = {t: own[f"{t}_descender"] + own[f"{t}_attacker"] for t in ("red", "blue")}
+        for a in AGENTS:
+            i = info[a]
+            parts = i["reward_distance"] + i["reward_speed"] + i["reward_legs"] + i["reward_bounds"]
+            assert i["reward_own"] == pytest.approx(parts)
+            mine, theirs = ("red", "blue") if a.startswith("red") else ("blue", "red")
+            assert out["own"][1][a] == pytest.approx(own[a])
+            assert out["team"][1][a] == pytest.approx(team[mine])
+            assert out["net"][1][a] == pytest.approx(team[mine] - team[theirs])
+            if a.endswith("attacker"):
+                assert i["reward_distance"] == i["reward_speed"] == i["reward_legs"] == 0.0
+
+
+def test_descender_reward_formula_on_state():
+    env = multilander_v0.parallel_env(reward="own")
+    env.reset(seed=0)
+    _, r, _, _, info = env.step(dict.fromkeys(AGENTS, 0))
+    x, y, vx, vy, _, _, cl, cr = env.lander_states[0]
+    expected = -10 * math.hypot(x, y) - 15 * math.hypot(vx, vy) + 0.5 * cl + 0.5 * cr
+    assert r["red_descender"] == pytest.approx(expected)
+
+
+def test_out_of_bounds_penalty_exactly_when_outside():
+    env = multilander_v0.parallel_env(reward="own")
+    rng = np.random.default_rng(2)
+    seen_out = 0
+    for seed in range(4):
+        env.reset(seed=seed)
+        env.hulls[1].position = (-ml.ARENA_W / 2 - 3.0, 15.0)  # push the red attacker out
+        env.hulls[1].velocity = (-5.0, 0.0)
+        env._rows_stale = True
+        while env.agents:
+            _, r, _, _, info = env.step(random_actions(rng))
+            outside = env.out_of_bounds()
+            for i, a in enumerate(AGENTS):
+                x, y = env.lander_states[i, :2]
+                assert outside[i] == (abs(x) > ml.X_BOUND or y > ml.Y_BOUND)
+                assert info[a]["reward_bounds"] == (-20.0 if outside[i] else 0.0)
+                seen_out += outside[i]
+    assert seen_out > 100
+
+
+def test_side_canonical_observation_layout():
+    env = multilander_v0.parallel_env()
+    obs, _ = env.reset(seed=5)
+    red, blue = obs["red_descender"], obs["blue_descender"]
+    np.testing.assert_array_equal(red, obs["red_attacker"])
+    np.testing.assert_array_equal(blue, obs["blue_attacker"])
+    # Blue's own descender block is the blue lander mirrored into red's frame.
+    s = env.lander_states[2]
+    assert blue[0] == pytest.approx(-s[0]) and blue[1] == pytest.approx(s[1])
+    assert red[16] == pytest.approx(s[0])  # red sees blue's descender third, unmirrored
+
+
+def test_mirror_symmetry_when_blue_mirrors_red():
+    """Blue plays red's canonical actions: the game is the mirror image (exact until contacts)."""
+    env = multilander_v0.parallel_env()
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        obs, _ = env.reset(seed=seed)
+        for _ in range(140):  # flight and shots, before the landers reach the ground
+            d, a = int(rng.integers(4)), int(rng.integers(5))
+            obs, r, *_ = env.step({"red_descender": d, "red_attacker": a, "blue_descender": d, "blue_attacker": a})
+            np.testing.assert_allclose(obs["red_descender"], obs["blue_descender"], atol=1e-5)
+            assert abs(r["red_descender"]) < 1e-6
+
+
+def test_mirror_symmetry_heuristic_match_is_even():
+    from envs.registry import get_env
+
+    entry = get_env("lander")
+    env = entry.make()
+    rng = np.random.default_rng(0)
+    ctrl = {a: entry.scripted["heuristic"](a, env.observation_space(a), env.action_space(a), rng) for a in AGENTS}
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        net = red_team = 0.0
+        while env.agents:
+            obs, r, _, _, info = env.step({a: ctrl[a].predict(obs[a])[0] for a in AGENTS})
+            net += r["red_descender"]
+            red_team += info["red_descender"]["reward_own"] + info["red_attacker"]["reward_own"]
+        assert abs(net) < 0.02 * abs(red_team)
+
+
+@pytest.mark.parametrize(
+    "actions, match",
+    [
+        ({"red_descender": 4, "red_attacker": 0, "blue_descender": 0, "blue_attacker": 0}, "red_descender"),
+        ({"red_descender": 0, "red_attacker": -1, "blue_descender": 0, "blue_attacker": 0}, "red_attacker"),
+        ({"red_descender": 0, "red_attacker": 0, "blue_descender": float("nan"), "blue_attacker": 0}, "blue_descender"),
+        ({"red_descender": 0, "red_attacker": 0, "blue_descender": 1.5, "blue_attacker": 0}, "blue_descender"),
+        ({"red_descender": 0, "red_attacker": 0, "blue_descender": 0}, "blue_attacker"),
+        ({"red_descender": 0, "red_attacker": 0, "blue_descender": 0, "blue_attacker": 0, "ghost": 0}, "ghost"),
+    ],
+)
+def test_bad_actions_raise_clear_value_error(actions, match):
+    env = multilander_v0.parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        env.step(actions)
+
+
+def test_numpy_actions_accepted():
+    env = multilander_v0.parallel_env()
+    env.reset(seed=0)
+    env.step({a: np.int64(1) for a in AGENTS})
+    env.step({a: np.array(2) for a in AGENTS})
+
+
+@pytest.mark.parametrize("options, match", [({"rewards": "net"}, "rewards"), ({"reward": "sum"}, "sum"), ({"max_cycles": -1}, "max_cycles")])
+def test_bad_options_raise(options, match):
+    with pytest.raises(ValueError, match=match):
+        multilander_v0.parallel_env(**options)
+
+
+def test_rgb_array_render():
+    env = multilander_v0.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step({a: 4 if a.endswith("attacker") else 2 for a in AGENTS})
+    frame = env.render()
+    assert frame.shape == (400, 600, 3) and frame.dtype == np.uint8
+    assert frame.std() > 0
+    env.close()
+
+
+def test_attacker_fires_with_cooldown_and_projectiles_expire():
+    env = multilander_v0.parallel_env()
+    env.reset(seed=0)
+    fire = {"red_descender": 0, "red_attacker": 4, "blue_descender": 0, "blue_attacker": 0}
+    counts = []
+    for _ in range(ml.PROJECTILE_LIFETIME + ml.PROJECTILE_COOLDOWN):
+        env.step(fire)
+        counts.append(len(env.projectiles))
+    assert counts[0] == 1
+    assert counts[ml.PROJECTILE_COOLDOWN - 1] == 1 and counts[ml.PROJECTILE_COOLDOWN] == 2
+    assert max(counts) == ml.PROJECTILE_LIFETIME // ml.PROJECTILE_COOLDOWN  # old shots vanish

@@ -1,0 +1,1 @@
+"""Matches between saved checkpoints and the ratings computed from them."""
