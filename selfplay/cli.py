@@ -55,6 +55,37 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from selfplay.config import TrainConfig, apply_sets, load_toml
+    from selfplay.summary import print_run_summary
+    from selfplay.train import train
+
+    if args.resume is not None:
+        run_dir = train(resume=args.resume, progress=not args.no_progress)
+        print_run_summary(run_dir)
+        return 0
+    data = load_toml(args.config) if args.config else {}
+    flags = {
+        "env": args.env,
+        "paradigm": args.paradigm,
+        "timesteps": args.timesteps,
+        "seed": args.seed,
+        "n_envs": args.n_envs,
+        "vec": args.vec,
+        "rotation": args.rotation,
+        "rotation_steps": args.rotation_steps,
+        "checkpoint_every": args.checkpoint_every,
+        "init": args.init,
+        "checkpoints": args.checkpoints,
+    }
+    data |= {k: v for k, v in flags.items() if v is not None}
+    data = apply_sets(data, args.set)
+    cfg = TrainConfig.from_dict(data)
+    run_dir = train(cfg, out=args.out, force=args.force, progress=not args.no_progress)
+    print_run_summary(run_dir)
+    return 0
+
+
 def _env_entry(name: str):
     from envs.registry import get_env
 
@@ -85,6 +116,27 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--out", type=Path, default=None, help="replay GIF path (default runs/play/ENV.gif)")
     play.add_argument("--no-gif", action="store_true", help="play without rendering a replay")
     play.set_defaults(func=_play)
+
+    tr = sub.add_parser("train", help="train policies under a paradigm (single, sct, fot, selfplay, alternating)")
+    tr.add_argument("--env", help="game: lander (default) or racing")
+    tr.add_argument("--paradigm", help="single, sct (default), fot, selfplay, alternating (racing)")
+    tr.add_argument("--timesteps", type=int, help="budget in env steps of the game, over all copies (default 50000)")
+    tr.add_argument("--seed", type=int, help="run seed (default 0)")
+    tr.add_argument("--n-envs", type=int, help="copies of the game stepped together (default 1)")
+    tr.add_argument("--vec", help="dummy (default) or subproc: copies in worker processes")
+    tr.add_argument("--rotation", help="sct: simultaneous (default) or round_robin")
+    tr.add_argument("--rotation-steps", type=int, help="round_robin: env steps per learner turn (default 250000)")
+    tr.add_argument("--checkpoints", help="comma-separated env steps to checkpoint (default 0/20/45/70/100%%)")
+    tr.add_argument("--checkpoint-every", type=int, help="also checkpoint every N env steps")
+    tr.add_argument("--init", help="RUN or RUN@STEP to start from (e.g. a foundation run)")
+    tr.add_argument("--config", type=Path, help="TOML file: config keys, [ppo] and [policies.NAME] tables")
+    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key: timesteps=1000, ppo.n_steps=32, red_attacker.learning_rate=1e-4")
+    tr.add_argument("--out", type=Path, help="run folder (default runs/ENV_PARADIGM_sSEED)")
+    tr.add_argument("--resume", type=Path, metavar="RUN", help="continue RUN from its last checkpoint")
+    tr.add_argument("--force", action="store_true", help="replace a run already in --out")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_train)
     return parser
 
 

@@ -1,0 +1,92 @@
+"""One seat of a PettingZoo ``ParallelEnv`` as a single-agent Gymnasium env.
+
+The seat's spaces are its own (heterogeneous seats need no padding); every
+other live seat is driven by a controller: anything with SB3's
+``predict(obs, deterministic=...)``, e.g. a loaded ``PPO`` or a scripted
+player from ``envs.controllers``. So plain ``PPO("MlpPolicy", SeatEnv(...))``
+trains one seat against fixed opponents.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from gymnasium.envs.registration import EnvSpec
+
+from envs.controllers import Controller
+
+
+class SeatEnv(gym.Env):
+    """``seat`` of ``make_env(render_mode=...)``; ``controllers`` maps each other seat to its driver.
+
+    Episodes end for the seat when it terminates or truncates. ``deterministic``
+    is passed to the controllers' ``predict``.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}  # the instance's come from its game
+
+    def __init__(
+        self,
+        make_env: Callable[..., ParallelEnv],
+        seat: str,
+        controllers: dict[str, Controller],
+        deterministic: bool = True,
+        render_mode: str | None = None,
+    ):
+        self.game = make_env(render_mode=render_mode)
+        if seat not in self.game.possible_agents:
+            raise ValueError(f"unknown seat {seat!r}; valid: {self.game.possible_agents}")
+        missing = set(self.game.possible_agents) - {seat} - set(controllers)
+        if missing:
+            raise ValueError(f"no controller for seat(s) {sorted(missing)}")
+        self.seat = seat
+        self.controllers = controllers
+        self.deterministic = deterministic
+        self.observation_space = self.game.observation_space(seat)
+        self.action_space = self.game.action_space(seat)
+        self.render_mode = render_mode
+        self.metadata = {
+            "render_modes": list(self.game.metadata.get("render_modes", [])),
+            "render_fps": self.game.metadata.get("render_fps", 30),
+        }
+        # A spec lets Gymnasium's checker rebuild the env in each render mode.
+        self.spec = EnvSpec(
+            id="selfplay/Seat-v0",
+            entry_point=SeatEnv,
+            kwargs={"make_env": make_env, "seat": seat, "controllers": controllers, "deterministic": deterministic},
+        )
+        self._obs: dict[str, Any] = {}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is None:  # draw the game's seed from our own generator so episodes differ but replay
+            seed = int(self.np_random.integers(2**31))
+        self._obs, infos = self.game.reset(seed=seed, options=options)
+        return self._obs[self.seat], infos.get(self.seat, {})
+
+    def step(self, action):
+        actions = {
+            agent: self.controllers[agent].predict(self._obs[agent], deterministic=self.deterministic)[0]
+            for agent in self.game.agents
+            if agent != self.seat
+        }
+        actions[self.seat] = action
+        self._obs, rewards, terminations, truncations, infos = self.game.step(actions)
+        return (
+            self._obs[self.seat],
+            float(rewards[self.seat]),
+            bool(terminations[self.seat]),
+            bool(truncations[self.seat]),
+            infos.get(self.seat, {}),
+        )
+
+    def render(self):
+        return self.game.render()
+
+    def close(self):
+        self.game.close()

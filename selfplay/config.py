@@ -1,0 +1,226 @@
+"""Training configuration as frozen dataclasses; ``run.json`` stores them resolved.
+
+Each field's docstring is its documentation (and the CLI's ``--help`` text).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from selfplay.errors import UsageError
+
+# Seed 004's 0/4/9/15/21 M checkpoints of a 21 M budget, as fractions.
+DEFAULT_CHECKPOINT_FRACTIONS = (0.0, 0.2, 0.45, 0.7, 1.0)
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters; defaults are seed 004's Table 1 (= SB3's defaults)."""
+
+    learning_rate: float = 3e-4
+    """Adam step size."""
+    n_steps: int = 2048
+    """Env steps per game copy in one rollout (a learner's buffer holds n_steps * n_envs samples)."""
+    batch_size: int = 64
+    """Minibatch size of each gradient step."""
+    n_epochs: int = 10
+    """Passes over a rollout per update."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_range: float = 0.2
+    """PPO clipping parameter."""
+    ent_coef: float = 0.0
+    """Entropy bonus coefficient."""
+    vf_coef: float = 0.5
+    """Value loss coefficient."""
+    max_grad_norm: float = 0.5
+    """Gradient clipping norm."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the policy and value networks."""
+    activation: str = "tanh"
+    """Hidden activation: tanh or relu."""
+
+    def validate(self, who: str = "ppo") -> None:
+        positive = ("learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range", "max_grad_norm")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise UsageError(f"{who}.{name} must be positive, got {getattr(self, name)!r}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise UsageError(f"{who}: gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        if self.activation not in ("tanh", "relu"):
+            raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
+        if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
+            raise UsageError(f"{who}.net_arch must be a list of positive layer sizes, got {list(self.net_arch)}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run."""
+
+    env: str = "lander"
+    """Game: lander or racing."""
+    paradigm: str = "sct"
+    """Training schedule: single, sct, fot, selfplay, alternating (racing)."""
+    timesteps: int = 50_000
+    """Budget in env steps of the game, summed over the n_envs copies (not agent samples)."""
+    seed: int = 0
+    """Seeds the games, the policies' initial weights and their action sampling."""
+    n_envs: int = 1
+    """Copies of the game stepped together."""
+    vec: str = "dummy"
+    """How copies run: dummy (this process) or subproc (one worker process per copy)."""
+    rotation: str = "simultaneous"
+    """sct only: simultaneous (all learn from every step) or round_robin (one learner at a time)."""
+    rotation_steps: int = 250_000
+    """round_robin: env steps each learner trains before the next one takes over (seed 004)."""
+    checkpoints: tuple[int, ...] = ()
+    """Env steps at which to save every policy; empty = 0/20/45/70/100% of the budget."""
+    checkpoint_every: int = 0
+    """If > 0, also save every this many env steps."""
+    init: str = ""
+    """RUN or RUN@STEP whose checkpoint gives the starting weights (e.g. a foundation run)."""
+    env_options: dict[str, Any] = field(default_factory=dict)
+    """Options passed to the game, e.g. {"num_cars": 2} for racing."""
+    ppo: PPOConfig = PPOConfig()
+    """PPO hyperparameters of every policy."""
+    policy_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per-policy PPO overrides, e.g. {"red_attacker": {"learning_rate": 1e-4}}."""
+    torch_threads: int = 1
+    """torch threads (one is fastest for small MLPs on 2 cores)."""
+
+    def ppo_for(self, policy: str) -> PPOConfig:
+        overrides = self.policy_overrides.get(policy, {})
+        return _replace_checked(self.ppo, overrides, f"policies.{policy}")
+
+    def checkpoint_steps(self) -> list[int]:
+        steps = set(self.checkpoints) if self.checkpoints else {
+            int(round(f * self.timesteps)) for f in DEFAULT_CHECKPOINT_FRACTIONS
+        }
+        if self.checkpoint_every > 0:
+            steps |= set(range(0, self.timesteps + 1, self.checkpoint_every))
+        steps.add(self.timesteps)
+        return sorted(s for s in steps if 0 <= s <= self.timesteps)
+
+    def validate(self) -> None:
+        if self.timesteps <= 0:
+            raise UsageError(f"--timesteps must be positive, got {self.timesteps}")
+        if self.n_envs <= 0:
+            raise UsageError(f"--n-envs must be positive, got {self.n_envs}")
+        if self.vec not in ("dummy", "subproc"):
+            raise UsageError(f"--vec must be dummy or subproc, got {self.vec!r}")
+        if self.rotation not in ("simultaneous", "round_robin"):
+            raise UsageError(f"--rotation must be simultaneous or round_robin, got {self.rotation!r}")
+        if self.rotation_steps <= 0:
+            raise UsageError(f"--rotation-steps must be positive, got {self.rotation_steps}")
+        if any(s < 0 for s in self.checkpoints) or self.checkpoint_every < 0:
+            raise UsageError("checkpoint steps must be non-negative")
+        if self.torch_threads <= 0:
+            raise UsageError(f"torch_threads must be positive, got {self.torch_threads}")
+        self.ppo.validate()
+        for policy in self.policy_overrides:
+            self.ppo_for(policy).validate(f"policies.{policy}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        data = dict(data)
+        ppo = _replace_checked(PPOConfig(), data.pop("ppo", {}), "ppo")
+        if "checkpoints" in data:
+            data["checkpoints"] = tuple(data["checkpoints"])
+        return _replace_checked(cls(), data | {"ppo": ppo}, "config")
+
+
+def _replace_checked(obj, changes: dict[str, Any], where: str):
+    """``dataclasses.replace`` that names unknown keys and coerces values to the field's type."""
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    unknown = sorted(set(changes) - set(fields))
+    if unknown:
+        raise UsageError(f"unknown {where} key(s) {unknown}; valid: {sorted(fields)}")
+    coerced = {}
+    for name, value in changes.items():
+        default = getattr(obj, name)
+        coerced[name] = _coerce(value, default, f"{where}.{name}")
+    return dataclasses.replace(obj, **coerced)
+
+
+def _coerce(value: Any, default: Any, where: str) -> Any:
+    if isinstance(default, PPOConfig) or isinstance(default, dict):
+        return value
+    try:
+        if isinstance(default, bool):
+            if isinstance(value, str):
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(value)
+                return value.lower() in ("true", "1")
+            return bool(value)
+        if isinstance(default, tuple):
+            if isinstance(value, str):
+                value = [v for v in value.strip("[]() ").split(",") if v.strip()]
+            kind = type(default[0]) if default else int
+            return tuple(kind(v) for v in value)
+        if isinstance(default, int):
+            number = float(value)
+            if number != int(number):
+                raise ValueError(value)
+            return int(number)
+        if isinstance(default, float):
+            return float(value)
+        return type(default)(value)
+    except (TypeError, ValueError):
+        raise UsageError(f"{where}: cannot read {value!r} as {type(default).__name__}") from None
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    """A TOML config: top-level TrainConfig keys, a [ppo] table and [policies.NAME] tables."""
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"config file not found: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"config file {path} is not valid TOML: {e}") from None
+    if "policies" in data:
+        data["policy_overrides"] = data.pop("policies")
+    return data
+
+
+def apply_sets(data: dict[str, Any], sets: list[str]) -> dict[str, Any]:
+    """Apply ``--set key=value`` strings: ``ppo.n_steps=32``, ``timesteps=1000``, ``POLICY.learning_rate=1e-4``."""
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    ppo_keys = {f.name for f in dataclasses.fields(PPOConfig)}
+    top_keys = {f.name for f in dataclasses.fields(TrainConfig)}
+    for item in sets:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--set expects key=value, got {item!r}")
+        head, dot, rest = key.partition(".")
+        if not dot:
+            if head not in top_keys:
+                raise UsageError(f"--set: unknown key {head!r}; valid: {sorted(top_keys)} or ppo.KEY or POLICY.KEY")
+            data[head] = value
+        elif head == "ppo":
+            data.setdefault("ppo", {})[rest] = value
+        elif head == "env_options":
+            data.setdefault("env_options", {})[rest] = _literal(value)
+        else:
+            if rest not in ppo_keys:
+                raise UsageError(f"--set: unknown PPO key {rest!r}; valid: {sorted(ppo_keys)}")
+            data.setdefault("policy_overrides", {}).setdefault(head, {})[rest] = value
+    return data
+
+
+def _literal(value: str) -> Any:
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(value.lower(), value)

@@ -1,0 +1,145 @@
+"""K copies of a PettingZoo game stepped together, in this process or in worker processes.
+
+Episodes restart on their own (like SB3's VecEnv): when a copy's episode ends
+its final observations go into ``infos[k]["terminal_observation"]`` and the
+next episode starts at once. Copy ``k``'s ``e``-th episode is seeded with
+``episode_seed(base_seed, k, e)``, so the games replay exactly for a given
+base seed, whatever runs them.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from pettingzoo import ParallelEnv
+
+StepResult = tuple[list[dict], list[dict], list[bool], list[bool], list[dict]]
+"""Per copy: observations, rewards, episode ended, ended by truncation, infos (per seat)."""
+
+
+def episode_seed(base_seed: int, copy: int, episode: int) -> int:
+    return int(np.random.SeedSequence([base_seed, copy, episode]).generate_state(1)[0])
+
+
+class _Copy:
+    """One game copy with its own episode counter."""
+
+    def __init__(self, make: Callable[[], ParallelEnv], base_seed: int, index: int):
+        self.env, self.base_seed, self.index, self.episode = make(), base_seed, index, 0
+
+    def reset(self) -> dict:
+        obs, _ = self.env.reset(seed=episode_seed(self.base_seed, self.index, self.episode))
+        return obs
+
+    def step(self, actions: dict) -> tuple:
+        obs, rewards, terms, truncs, infos = self.env.step(actions)
+        ended = not self.env.agents
+        info = {"seat_infos": infos}
+        if ended:
+            info["terminal_observation"] = obs
+            self.episode += 1
+            obs = self.reset()
+        return obs, rewards, ended, ended and not any(terms.values()), info
+
+
+class Games:
+    """``n`` copies of ``make()`` in this process."""
+
+    def __init__(self, make: Callable[[], ParallelEnv], n: int, base_seed: int):
+        self.copies = [_Copy(make, base_seed, k) for k in range(n)]
+        self.n = n
+        self._describe(self.copies[0].env)
+
+    def _describe(self, env: ParallelEnv) -> None:
+        self.seats = list(env.possible_agents)
+        self.observation_spaces = {s: env.observation_space(s) for s in self.seats}
+        self.action_spaces = {s: env.action_space(s) for s in self.seats}
+
+    def reset(self) -> list[dict]:
+        return [c.reset() for c in self.copies]
+
+    def step(self, actions: list[dict]) -> StepResult:
+        out = [c.step(a) for c, a in zip(self.copies, actions)]
+        return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]
+
+    def close(self) -> None:
+        for c in self.copies:
+            c.env.close()
+
+
+def _worker(remote, make: Callable[[], ParallelEnv], base_seed: int, index: int) -> None:
+    copy = _Copy(make, base_seed, index)
+    try:
+        while True:
+            cmd, payload = remote.recv()
+            if cmd == "step":
+                remote.send(copy.step(payload))
+            elif cmd == "reset":
+                remote.send(copy.reset())
+            else:
+                break
+    except (EOFError, KeyboardInterrupt):
+        pass
+    finally:
+        copy.env.close()
+        remote.close()
+
+
+class SubprocGames(Games):
+    """The same interface with one worker process per copy."""
+
+    def __init__(self, make: Callable[[], ParallelEnv], n: int, base_seed: int):
+        env = make()
+        self._describe(env)
+        env.close()
+        self.n = n
+        ctx = mp.get_context("forkserver")
+        self.remotes, self.processes = [], []
+        for k in range(n):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker, args=(child, make, base_seed, k), daemon=True)
+            proc.start()
+            child.close()
+            self.remotes.append(parent)
+            self.processes.append(proc)
+
+    def reset(self) -> list[dict]:
+        for r in self.remotes:
+            r.send(("reset", None))
+        return [r.recv() for r in self.remotes]
+
+    def step(self, actions: list[dict]) -> StepResult:
+        for r, a in zip(self.remotes, actions):
+            r.send(("step", a))
+        out = [r.recv() for r in self.remotes]
+        return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]
+
+    def close(self) -> None:
+        for r in self.remotes:
+            try:
+                r.send(("close", None))
+            except (BrokenPipeError, OSError):
+                pass
+        for p in self.processes:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+
+
+def make_games(make: Callable[[], ParallelEnv], n: int, base_seed: int, vec: str = "dummy") -> Games:
+    return (SubprocGames if vec == "subproc" else Games)(make, n, base_seed)
+
+
+class GameFactory:
+    """Picklable ``make()`` for worker processes: a registry env name plus options."""
+
+    def __init__(self, env_name: str, options: dict[str, Any]):
+        self.env_name, self.options = env_name, dict(options)
+
+    def __call__(self) -> ParallelEnv:
+        from envs.registry import get_env
+
+        return get_env(self.env_name).make(**self.options)

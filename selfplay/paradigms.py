@@ -1,0 +1,160 @@
+"""Training paradigms as data: which policies exist, who drives each seat, who learns.
+
+One engine (``selfplay.engine``) runs every paradigm. A paradigm is a list of
+phases; a phase cycles through *slots*; a slot says who drives each seat and
+which policies learn while it is active:
+
+- a driver is ``"policy:NAME"`` (the live policy), ``"snapshot:NAME"`` (a frozen
+  deep copy of NAME, refreshed each time the slot becomes active), or a
+  scripted player (``"noop"``, ``"random"``, ``"heuristic"``);
+- each learner drives exactly one seat in each slot and learns from it;
+- a phase with several slots moves to the next one after its learners have
+  each finished ``rotation_rollouts`` rollouts (round robin, seed 004; one
+  rollout for seed 002's alternating ego car).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from selfplay.config import TrainConfig
+from selfplay.errors import UsageError
+
+SCRIPTED = ("noop", "random", "heuristic")
+
+
+@dataclass(frozen=True)
+class Slot:
+    drivers: dict[str, str]
+    """seat -> driver (policy:NAME, snapshot:NAME, or a scripted player)."""
+    learners: tuple[str, ...]
+    """Policies that collect and update while this slot is active."""
+
+
+@dataclass(frozen=True)
+class Phase:
+    name: str
+    steps: int
+    """Env steps of the game in this phase."""
+    slots: tuple[Slot, ...]
+    rotation_rollouts: int = 1
+    """Rollouts each learner of a slot completes before the next slot (ignored with one slot)."""
+    env_options: dict[str, Any] = field(default_factory=dict)
+    deterministic_opponents: bool = False
+    """Acting (non-learning) policies and snapshots pick their greedy action."""
+
+
+@dataclass(frozen=True)
+class Paradigm:
+    name: str
+    rotation: str
+    """simultaneous or round_robin, as the user would describe it."""
+    policies: dict[str, str]
+    """policy -> the seat whose spaces it uses."""
+    frozen: tuple[str, ...]
+    """Policies that never update."""
+    phases: tuple[Phase, ...]
+    players: dict[str, dict[str, str]]
+    """What the run produces for tournaments: player -> {role: policy}."""
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def _role(seat: str) -> str:
+    """``red_descender`` -> ``descender``; ``car_1`` -> ``car``."""
+    return seat.split("_", 1)[1] if seat.startswith(("red_", "blue_")) else seat.split("_")[0]
+
+
+def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
+    red = [s for s in seats if s.startswith("red")]
+    blue = [s for s in seats if s.startswith("blue")]
+    team = lambda side: {_role(s): s for s in side}  # noqa: E731
+    every = {s: f"policy:{s}" for s in seats}
+    steps = cfg.timesteps
+    if cfg.paradigm == "single":
+        policies = {_role(s): s for s in red}
+        slots = tuple(
+            Slot({s: (f"policy:{_role(s)}" if s == seat else "noop") for s in seats}, (_role(seat),)) for seat in red
+        )
+        phase = Phase("single", steps, slots, env_options={"reward": "own"})
+        return Paradigm("single", "round_robin", policies, (), (phase,), {"team": {r: r for r in policies}})
+    if cfg.paradigm == "sct":
+        policies = {s: s for s in seats}
+        if cfg.rotation == "round_robin":
+            rollouts = _rollouts(cfg.rotation_steps, cfg)
+            slots = tuple(Slot(every, (s,)) for s in seats)
+            phase = Phase("sct", steps, slots, rotation_rollouts=rollouts)
+        else:
+            phase = Phase("sct", steps, (Slot(every, tuple(seats)),))
+        return Paradigm("sct", cfg.rotation, policies, (), (phase,), {"red": team(red), "blue": team(blue)})
+    if cfg.paradigm == "fot":
+        policies = {s: s for s in seats}
+        phase = Phase("fot", steps, (Slot(every, tuple(red)),))
+        return Paradigm("fot", "simultaneous", policies, tuple(blue), (phase,), {"red": team(red), "blue": team(blue)})
+    if cfg.paradigm == "selfplay":
+        policies = {_role(s): s for s in red}
+        slots = []
+        for ego, other in ((red, blue), (blue, red)):  # the learning side alternates every rollout
+            drivers = {s: f"policy:{_role(s)}" for s in ego} | {s: f"snapshot:{_role(s)}" for s in other}
+            slots.append(Slot(drivers, tuple(_role(s) for s in ego)))
+        phase = Phase("selfplay", steps, tuple(slots), deterministic_opponents=True)
+        return Paradigm("selfplay", "simultaneous", policies, (), (phase,), {"team": {r: r for r in policies}})
+    raise _not_for_env(cfg.paradigm, "lander", ("single", "sct", "fot", "selfplay"))
+
+
+def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
+    steps = cfg.timesteps
+    every = {s: f"policy:{s}" for s in seats}
+    if cfg.paradigm == "single":
+        phase = Phase("single", steps, (Slot({seats[0]: "policy:car"}, ("car",)),), env_options={"num_cars": 1})
+        return Paradigm("single", "simultaneous", {"car": seats[0]}, (), (phase,), {"car": {"car": "car"}})
+    if len(seats) < 2:
+        raise UsageError(f"paradigm {cfg.paradigm} needs at least 2 cars (env_options.num_cars)")
+    if cfg.paradigm == "sct":
+        policies = {s: s for s in seats}
+        if cfg.rotation == "round_robin":
+            slots = tuple(Slot(every, (s,)) for s in seats)
+            phase = Phase("sct", steps, slots, rotation_rollouts=_rollouts(cfg.rotation_steps, cfg))
+        else:
+            phase = Phase("sct", steps, (Slot(every, tuple(seats)),))
+        return Paradigm("sct", cfg.rotation, policies, (), (phase,), {s: {"car": s} for s in seats})
+    if cfg.paradigm == "fot":
+        policies = {s: s for s in seats}
+        phase = Phase("fot", steps, (Slot(every, (seats[0],)),))
+        return Paradigm("fot", "simultaneous", policies, tuple(seats[1:]), (phase,), {s: {"car": s} for s in seats})
+    if cfg.paradigm == "selfplay":
+        slots = tuple(
+            Slot({s: ("policy:car" if s == ego else "snapshot:car") for s in seats}, ("car",)) for ego in seats
+        )
+        phase = Phase("selfplay", steps, slots, deterministic_opponents=True)
+        return Paradigm("selfplay", "round_robin", {"car": seats[0]}, (), (phase,), {"car": {"car": "car"}})
+    if cfg.paradigm == "alternating":
+        policies = {s: s for s in seats}
+        slots = tuple(Slot(every, (ego,)) for ego in seats)  # the ego agent alternates after each rollout
+        phase = Phase("alternating", steps, slots, deterministic_opponents=True)
+        return Paradigm("alternating", "round_robin", policies, (), (phase,), {s: {"car": s} for s in seats})
+    raise _not_for_env(cfg.paradigm, "racing", ("single", "sct", "fot", "selfplay", "alternating"))
+
+
+PARADIGMS = {"lander": lander_paradigm, "racing": racing_paradigm}
+ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating")
+
+
+def build_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
+    if cfg.paradigm not in ALL_PARADIGMS:
+        raise UsageError(f"unknown paradigm {cfg.paradigm!r}; valid: {', '.join(ALL_PARADIGMS)}")
+    return PARADIGMS[cfg.env](cfg, seats)
+
+
+def _rollouts(rotation_steps: int, cfg: TrainConfig) -> int:
+    per_rollout = cfg.ppo.n_steps * cfg.n_envs
+    return max(1, math.ceil(rotation_steps / per_rollout))
+
+
+def _not_for_env(paradigm: str, env: str, valid: tuple[str, ...]) -> UsageError:
+    return UsageError(f"paradigm {paradigm!r} does not fit env {env}; valid for {env}: {', '.join(valid)}")

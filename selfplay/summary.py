@@ -1,0 +1,44 @@
+"""The table printed at the end of ``selfplay train``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+from rich.console import Console
+from rich.table import Table
+
+from selfplay.run import read_run
+
+
+def training_summary(run_dir: Path) -> pd.DataFrame:
+    """One row per learning policy: samples, updates, last mean episode reward and approx KL."""
+    info = read_run(run_dir)
+    rows = []
+    for name, record in info["policies"].items():
+        path = Path(run_dir) / "logs" / name / "progress.csv"
+        row = {"policy": name, "frozen": record["frozen"], "samples": 0, "updates": 0,
+               "ep_rew_mean": float("nan"), "approx_kl": float("nan")}
+        if path.exists() and path.stat().st_size:
+            df = pd.read_csv(path)
+            if len(df):
+                last = df.iloc[-1]
+                row |= {
+                    "samples": int(last.get("time/total_timesteps", 0)),
+                    "updates": len(df),
+                    "ep_rew_mean": float(df["rollout/ep_rew_mean"].dropna().iloc[-1]) if "rollout/ep_rew_mean" in df and df["rollout/ep_rew_mean"].notna().any() else float("nan"),
+                    "approx_kl": float(last.get("train/approx_kl", float("nan"))),
+                }
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def print_run_summary(run_dir: Path) -> None:
+    info = read_run(run_dir)
+    df = training_summary(run_dir)
+    table = Table(title=f"{run_dir}: {info['env']} / {info['paradigm']} ({info['status']}, checkpoints {info['checkpoints']})")
+    for col in df.columns:
+        table.add_column(col, justify="right" if df[col].dtype.kind in "if" else "left")
+    for _, row in df.iterrows():
+        table.add_row(*(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row))
+    Console().print(table)

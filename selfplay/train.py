@@ -1,0 +1,201 @@
+"""``selfplay train``: turn a config into a run folder, train it, resume it."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from envs.registry import get_env
+from selfplay.config import TrainConfig
+from selfplay.engine import Engine, EngineState
+from selfplay.errors import UsageError
+from selfplay.logs import policy_logger, truncate_progress
+from selfplay.paradigms import Paradigm, build_paradigm
+from selfplay.policies import load_model, make_model, save_model, space_signature
+from selfplay.run import (
+    RUN_FILE,
+    RunRef,
+    checkpoint_dir,
+    checkpoint_steps,
+    new_run_record,
+    read_run,
+    write_checkpoint,
+    write_json,
+)
+
+
+def default_out(cfg: TrainConfig) -> Path:
+    return Path("runs") / f"{cfg.env}_{cfg.paradigm}_s{cfg.seed}"
+
+
+def _role(policy: str) -> str:
+    return policy.split("_", 1)[1] if policy.startswith(("red_", "blue_")) else policy.split("_")[0]
+
+
+class Plan:
+    """Everything a run needs, checked before anything is written."""
+
+    def __init__(self, cfg: TrainConfig):
+        cfg.validate()
+        try:
+            self.entry = get_env(cfg.env)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        self.cfg = cfg
+        try:
+            probe = self.entry.make(**cfg.env_options)
+        except (TypeError, ValueError) as e:
+            raise UsageError(f"env_options {cfg.env_options}: {e}") from None
+        self.paradigm: Paradigm = build_paradigm(cfg, list(probe.possible_agents))
+        first = self.entry.make(**(cfg.env_options | self.paradigm.phases[0].env_options))
+        self.spaces = {
+            name: (first.observation_space(seat), first.action_space(seat)) for name, seat in self.paradigm.policies.items()
+        }
+        self.policy_records = {
+            name: {
+                "seat": seat,
+                "role": _role(seat),
+                "frozen": name in self.paradigm.frozen,
+                "algo": "PPO",
+                "policy_class": "MlpPolicy",
+                "net_arch": list(cfg.ppo_for(name).net_arch),
+                "activation": cfg.ppo_for(name).activation,
+                "observation_space": space_signature(self.spaces[name][0]),
+                "action_space": space_signature(self.spaces[name][1]),
+            }
+            for name, seat in self.paradigm.policies.items()
+        }
+        self.init = self._check_init(cfg.init) if cfg.init else None
+
+    def _check_init(self, text: str) -> dict[str, Any]:
+        ref = RunRef.parse(text)
+        info, step = ref.resolve()
+        if info["env_id"] != self.entry.env_id:
+            raise UsageError(f"--init {ref.run_dir} is from env {info['env_id']}, this run is {self.entry.env_id}")
+        sources: dict[str, str] = {}
+        for name, record in self.policy_records.items():
+            source = name if name in info["policies"] else None
+            if source is None:  # same role under another name, e.g. sct's red_descender -> selfplay's descender
+                source = next((p for p, r in info["policies"].items() if r.get("role") == record["role"]), None)
+            if source is None:
+                raise UsageError(f"--init {ref.run_dir} has no policy for {name} (role {record['role']})")
+            theirs = info["policies"][source]
+            for key in ("observation_space", "action_space"):
+                if theirs[key] != record[key]:
+                    raise UsageError(f"--init {ref.run_dir}: policy {source} has another {key.replace('_', ' ')} than {name}")
+            if theirs.get("net_arch") != record["net_arch"] or theirs.get("activation") != record["activation"]:
+                raise UsageError(f"--init {ref.run_dir}: policy {source} has another network than {name}")
+            sources[name] = source
+        return {"run": str(ref.run_dir), "step": step, "policies": sources}
+
+
+def train(
+    cfg: TrainConfig | None = None,
+    out: Path | None = None,
+    resume: Path | None = None,
+    force: bool = False,
+    progress: bool = True,
+    hooks: dict[str, list] | None = None,
+) -> Path:
+    """Train a new run into ``out``, or continue the run folder ``resume``. Returns the run folder."""
+    if resume is not None:
+        info = read_run(resume)
+        cfg = TrainConfig.from_dict(info["config"])
+        run_dir = Path(resume)
+        if info["status"] == "finished":
+            print(f"{run_dir} already finished at {cfg.timesteps} env steps; nothing to do")
+            return run_dir
+        plan = Plan(cfg)
+    else:
+        assert cfg is not None
+        plan = Plan(cfg)
+        run_dir = Path(out) if out is not None else default_out(cfg)
+        if (run_dir / RUN_FILE).exists() and not force:
+            raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it or --force to replace it")
+        if run_dir.exists() and any(run_dir.iterdir()) and not (run_dir / RUN_FILE).exists() and not force:
+            raise UsageError(f"{run_dir} exists and is not empty; choose another --out or use --force")
+    torch.set_num_threads(cfg.torch_threads)
+    models, state = _models_and_state(plan, run_dir, resume is not None)  # may still refuse: nothing written yet
+    if resume is None:
+        if force and run_dir.exists():
+            shutil.rmtree(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        info = new_run_record(
+            cfg.to_dict(), plan.entry.env_id, plan.paradigm.to_dict(), plan.policy_records, plan.paradigm.players, plan.init
+        )
+        write_json(run_dir / RUN_FILE, info)
+    for name, model in models.items():
+        if name not in plan.paradigm.frozen:
+            model.set_logger(policy_logger(run_dir / "logs" / name))
+
+    def save(engine: Engine) -> None:
+        files = {f"{name}.zip": (lambda path, m=m: save_model(m, path)) for name, m in engine.models.items()}
+        write_checkpoint(run_dir, engine.state.env_steps, files, engine.state.to_dict())
+        info["checkpoints"] = checkpoint_steps(run_dir)
+        if engine.state.env_steps >= cfg.timesteps:
+            info["status"] = "finished"
+        write_json(run_dir / RUN_FILE, info)
+
+    engine = Engine(
+        env_name=cfg.env,
+        paradigm=plan.paradigm,
+        models=models,
+        n_envs=cfg.n_envs,
+        seed=cfg.seed,
+        env_options=dict(cfg.env_options),
+        vec=cfg.vec,
+        state=state,
+        checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
+        save_checkpoint=save,
+    )
+    for key, fns in (hooks or {}).items():
+        getattr(engine, key).extend(fns)
+    from selfplay.progress import TrainingProgress
+
+    with TrainingProgress(engine, cfg.timesteps, enabled=progress) as bar:
+        engine.on_step.append(bar.update)
+        engine.run()
+    for name, model in models.items():
+        if name not in plan.paradigm.frozen:
+            model.logger.close()
+    return run_dir
+
+
+def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
+    cfg = plan.cfg
+    if resuming:
+        steps = checkpoint_steps(run_dir)
+        if not steps:  # killed before the step-0 checkpoint: start over
+            return _fresh_models(plan), EngineState()
+        step = steps[-1]
+        folder = checkpoint_dir(run_dir, step)
+        import json
+
+        state = EngineState(**json.loads((folder / "state.json").read_text()))
+        models = {
+            name: load_model(folder / f"{name}.zip", *plan.spaces[name], cfg.n_envs) for name in plan.paradigm.policies
+        }
+        for name in models:
+            truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
+        return models, state
+    return _fresh_models(plan), EngineState()
+
+
+def _fresh_models(plan: Plan) -> dict:
+    cfg = plan.cfg
+    models = {}
+    for i, (name, (obs_space, act_space)) in enumerate(plan.spaces.items()):
+        models[name] = make_model(cfg.ppo_for(name), obs_space, act_space, cfg.n_envs, seed=cfg.seed * 1000 + i)
+    if plan.init:
+        src = Path(plan.init["run"])
+        folder = checkpoint_dir(src, plan.init["step"])
+        for name, source in plan.init["policies"].items():
+            path = folder / f"{source}.zip"
+            try:
+                models[name].set_parameters(str(path), exact_match=True, device="cpu")
+            except Exception as e:  # noqa: BLE001 - any load failure is the checkpoint's fault
+                raise UsageError(f"--init: cannot load {path}: {type(e).__name__}: {e}") from None
+    return models
