@@ -53,16 +53,12 @@ class Learner:
         model._setup_learn(total_timesteps, callback=None, reset_num_timesteps=model.num_timesteps == 0)
         self.rollouts = 0
         self.iteration = 0
-        self.ep_return = np.zeros(n_envs)
-        self.ep_length = np.zeros(n_envs, dtype=np.int64)
 
     def begin(self, obs: np.ndarray) -> None:
         """Start a fresh rollout from ``obs`` (K, ...); a partial one is dropped."""
         self.buffer.reset()
         self.obs = obs
         self.episode_starts = np.ones(self.n_envs, dtype=bool)
-        self.ep_return[:] = 0
-        self.ep_length[:] = 0
         self.model.policy.set_training_mode(False)
 
     def act(self) -> np.ndarray:
@@ -76,15 +72,10 @@ class Learner:
     def record(self, obs, rewards, ended, truncated, terminal_obs) -> bool:
         """Store one step; train when the buffer is full. Returns True after an update."""
         rewards = np.asarray(rewards, dtype=np.float32)
-        self.ep_return += rewards
-        self.ep_length += 1
-        for k in np.flatnonzero(ended):
-            if truncated[k]:  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
-                t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
-                with torch.no_grad():
-                    rewards[k] += self.model.gamma * float(self.model.policy.predict_values(t_obs)[0, 0])
-            self.model.ep_info_buffer.append({"r": float(self.ep_return[k]), "l": int(self.ep_length[k])})
-            self.ep_return[k], self.ep_length[k] = 0.0, 0
+        for k in np.flatnonzero(truncated):  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
+            t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
+            with torch.no_grad():
+                rewards[k] += self.model.gamma * float(self.model.policy.predict_values(t_obs)[0, 0])
         actions = self.actions.reshape(-1, 1) if self.discrete else self.actions
         self.buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs)
         self.model.num_timesteps += self.n_envs
@@ -155,6 +146,8 @@ class Engine:
         self.games = make_games(GameFactory(self.env_name, options), self.n_envs, base_seed, self.vec)
         try:
             self.obs = self.games.reset()
+            self.episode_returns: list[dict[str, float]] = [{} for _ in range(self.n_envs)]
+            self.episode_lengths = [0] * self.n_envs
             self._activate(phase, self.state.slot)
             while self.state.phase_steps < phase.steps:
                 self._step(phase)
@@ -214,6 +207,16 @@ class Engine:
         self.state.env_steps += self.n_envs
         self.state.phase_steps += self.n_envs
         self.state.episodes += sum(ended)
+        for k, rw in enumerate(rewards):
+            returns = self.episode_returns[k]
+            for seat, r in rw.items():
+                returns[seat] = returns.get(seat, 0.0) + r
+            self.episode_lengths[k] += 1
+            if ended[k]:  # credit the episode to whoever learns from each seat now
+                for lrn in self.active:
+                    ep = {"r": returns.get(self.learner_seat[lrn.name], 0.0), "l": self.episode_lengths[k]}
+                    lrn.model.ep_info_buffer.append(ep)
+                self.episode_returns[k], self.episode_lengths[k] = {}, 0
         for lrn in self.active:
             seat = self.learner_seat[lrn.name]
             terminal = [info.get("terminal_observation", {}).get(seat) for info in infos]

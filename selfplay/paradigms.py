@@ -76,13 +76,19 @@ def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
     team = lambda side: {_role(s): s for s in side}  # noqa: E731
     every = {s: f"policy:{s}" for s in seats}
     steps = cfg.timesteps
-    if cfg.paradigm == "single":
+    if cfg.paradigm == "single":  # each policy alone in turn, the other landers noop, on its own reward
         policies = {_role(s): s for s in red}
-        slots = tuple(
-            Slot({s: (f"policy:{_role(s)}" if s == seat else "noop") for s in seats}, (_role(seat),)) for seat in red
+        shares = _split(steps, len(red), cfg)
+        phases = tuple(
+            Phase(
+                f"single_{_role(seat)}",
+                share,
+                (Slot({s: (f"policy:{_role(s)}" if s == seat else "noop") for s in seats}, (_role(seat),)),),
+                env_options={"reward": "own"},
+            )
+            for seat, share in zip(red, shares)
         )
-        phase = Phase("single", steps, slots, env_options={"reward": "own"})
-        return Paradigm("single", "round_robin", policies, (), (phase,), {"team": {r: r for r in policies}})
+        return Paradigm("single", "round_robin", policies, (), phases, {"team": {r: r for r in policies}})
     if cfg.paradigm == "sct":
         policies = {s: s for s in seats}
         if cfg.rotation == "round_robin":
@@ -149,6 +155,13 @@ def build_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
     if cfg.paradigm not in ALL_PARADIGMS:
         raise UsageError(f"unknown paradigm {cfg.paradigm!r}; valid: {', '.join(ALL_PARADIGMS)}")
     return PARADIGMS[cfg.env](cfg, seats)
+
+
+def _split(steps: int, parts: int, cfg: TrainConfig) -> list[int]:
+    """``steps`` in ``parts`` phases of whole engine steps (multiples of n_envs) that add up."""
+    unit = cfg.n_envs
+    base = (steps // parts) // unit * unit
+    return [base] * (parts - 1) + [steps - base * (parts - 1)]
 
 
 def _rollouts(rotation_steps: int, cfg: TrainConfig) -> int:

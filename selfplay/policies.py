@@ -75,8 +75,14 @@ def load_model(path: Path, obs_space, act_space, n_envs: int) -> PPO:
 
 
 def snapshot(policy: BasePolicy) -> BasePolicy:
-    """A frozen deep copy: later updates of ``policy`` never reach it."""
-    frozen = copy.deepcopy(policy)
+    """A frozen deep copy: later updates of ``policy`` never reach it.
+
+    Rebuilt from the constructor arguments and a copied state dict (``deepcopy``
+    of a policy that has trained trips over non-leaf tensors it caches).
+    """
+    frozen = type(policy)(**policy._get_constructor_parameters())
+    frozen.load_state_dict(copy.deepcopy(policy.state_dict()))
+    frozen.to(policy.device)
     frozen.set_training_mode(False)
     for p in frozen.parameters():
         p.requires_grad_(False)

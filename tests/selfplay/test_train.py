@@ -1,0 +1,189 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from stable_baselines3 import PPO
+
+from selfplay.cli import main
+from selfplay.engine import Engine
+from selfplay.run import checkpoint_steps, read_run
+
+LANDER_PARADIGMS = ["single", "sct", "fot", "selfplay"]
+
+
+def params(path: Path) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in PPO.load(path, device="cpu").policy.state_dict().items()}
+
+
+def same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("paradigm", LANDER_PARADIGMS)
+def test_every_lander_paradigm_runs_end_to_end(paradigm, tmp_path, tiny):
+    out = tmp_path / paradigm
+    assert main(["train", "--env", "lander", "--paradigm", paradigm, "--timesteps", "128", "--out", str(out), *tiny]) == 0
+    info = read_run(out)
+    assert info["status"] == "finished" and info["paradigm"] == paradigm
+    assert checkpoint_steps(out) == info["checkpoints"] and info["checkpoints"][-1] == 128
+    assert 0 in info["checkpoints"]
+    for name in info["policies"]:
+        model = PPO.load(out / "checkpoints" / "128" / f"{name}.zip", device="cpu")
+        assert model.observation_space.shape == (32,)
+    for player in info["players"].values():
+        assert set(player.values()) <= set(info["policies"])
+    learning = [n for n, r in info["policies"].items() if not r["frozen"]]
+    for name in learning:
+        df = pd.read_csv(out / "logs" / name / "progress.csv")
+        assert {"time/env_steps", "train/approx_kl", "train/entropy_loss"} <= set(df.columns)
+    assert json.loads((out / "checkpoints" / "128" / "state.json").read_text())["env_steps"] == 128
+
+
+def _sample_counts(engine: Engine, log: list) -> None:
+    log.append({name: lrn.model.num_timesteps for name, lrn in engine.learners.items()})
+
+
+def test_simultaneous_every_learner_gets_every_step(tmp_path, tiny):
+    from selfplay.config import TrainConfig, apply_sets
+    from selfplay.train import train
+
+    log: list = []
+    cfg = TrainConfig.from_dict(apply_sets({"timesteps": 96, "n_envs": 2}, [s for s in tiny if "=" in s]))
+    train(cfg, out=tmp_path / "r", progress=False, hooks={"on_step": [lambda e: _sample_counts(e, log)]})
+    deltas = [{k: b[k] - a[k] for k in a} for a, b in zip(log, log[1:])]
+    assert deltas and all(set(d.values()) == {2} for d in deltas)  # 2 copies: 2 samples per step each
+
+
+def test_round_robin_exactly_one_learner_per_step(tmp_path, tiny):
+    from selfplay.config import TrainConfig, apply_sets
+    from selfplay.train import train
+
+    log: list = []
+    sets = [s for s in tiny if "=" in s] + ["rotation=round_robin", "rotation_steps=32"]
+    cfg = TrainConfig.from_dict(apply_sets({"timesteps": 256}, sets))
+    train(cfg, out=tmp_path / "r", progress=False, hooks={"on_step": [lambda e: _sample_counts(e, log)]})
+    deltas = [{k: b[k] - a[k] for k in a} for a, b in zip(log, log[1:])]
+    assert all(sorted(d.values()) == [0, 0, 0, 1] for d in deltas)
+    final = log[-1]
+    assert all(v == 64 for v in final.values())  # 256 steps, turns of one 32-step rollout each
+
+
+def test_fot_frozen_team_never_changes(tmp_path, tiny):
+    out = tmp_path / "fot"
+    assert main(["train", "--paradigm", "fot", "--timesteps", "128", "--out", str(out), *tiny]) == 0
+    first, last = out / "checkpoints" / "0", out / "checkpoints" / "128"
+    for name in ("blue_descender", "blue_attacker"):
+        assert same(params(first / f"{name}.zip"), params(last / f"{name}.zip"))
+    for name in ("red_descender", "red_attacker"):
+        assert not same(params(first / f"{name}.zip"), params(last / f"{name}.zip"))
+
+
+def test_fot_from_init_freezes_the_init_runs_other_team(tmp_path, tiny):
+    base = tmp_path / "base"
+    assert main(["train", "--paradigm", "sct", "--timesteps", "64", "--out", str(base), *tiny]) == 0
+    out = tmp_path / "fot"
+    assert main(["train", "--paradigm", "fot", "--init", str(base), "--timesteps", "64", "--out", str(out), *tiny]) == 0
+    for name in ("blue_descender", "red_descender"):
+        assert same(params(base / "checkpoints" / "64" / f"{name}.zip"), params(out / "checkpoints" / "0" / f"{name}.zip"))
+    assert same(params(base / "checkpoints" / "64" / "blue_attacker.zip"), params(out / "checkpoints" / "64" / "blue_attacker.zip"))
+    assert read_run(out)["init"]["step"] == 64
+
+
+def test_same_seed_twice_identical_parameters(tmp_path, tiny):
+    for name in ("a", "b"):
+        assert main(["train", "--paradigm", "sct", "--timesteps", "96", "--seed", "3", "--out", str(tmp_path / name), *tiny]) == 0
+    for policy in ("red_descender", "blue_attacker"):
+        pa = params(tmp_path / "a" / "checkpoints" / "96" / f"{policy}.zip")
+        pb = params(tmp_path / "b" / "checkpoints" / "96" / f"{policy}.zip")
+        assert same(pa, pb)
+    assert main(["train", "--paradigm", "sct", "--timesteps", "96", "--seed", "4", "--out", str(tmp_path / "c"), *tiny]) == 0
+    assert not same(params(tmp_path / "a" / "checkpoints" / "96" / "red_descender.zip"),
+                    params(tmp_path / "c" / "checkpoints" / "96" / "red_descender.zip"))
+
+
+def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "selfplay.cli", "train", "--paradigm", "sct", "--timesteps", "4000",
+           "--checkpoint-every", "200", "--out", str(out), *tiny]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any(s >= 400 for s in checkpoint_steps(out)):
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    killed_at = checkpoint_steps(out)[-1]
+    assert 400 <= killed_at < 4000, "the run finished before it could be killed"
+    assert read_run(out)["status"] == "running"
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    info = read_run(out)
+    assert info["status"] == "finished" and info["checkpoints"][-1] == 4000
+    state = json.loads((out / "checkpoints" / "4000" / "state.json").read_text())
+    assert state["env_steps"] == 4000
+    df = pd.read_csv(out / "logs" / "red_descender" / "progress.csv")
+    assert df["time/env_steps"].is_monotonic_increasing  # nothing logged twice across the kill
+    assert not list((out / "checkpoints").glob(".tmp-*"))
+    # resuming a finished run says so and succeeds
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env", "pong"], "unknown env 'pong'"),
+        (["--paradigm", "league"], "unknown paradigm 'league'"),
+        (["--paradigm", "alternating"], "does not fit env lander"),
+        (["--timesteps", "0"], "--timesteps must be positive"),
+        (["--timesteps", "-10"], "--timesteps must be positive"),
+        (["--n-envs", "0"], "--n-envs must be positive"),
+        (["--set", "ppo.n_steps=-1"], "n_steps must be positive"),
+        (["--set", "ppo.bogus=1"], "unknown ppo key"),
+        (["--init", "does/not/exist"], "not a selfplay run"),
+    ],
+)
+def test_bad_input_one_line_exit_2_nothing_written(argv, message, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *argv, "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_out_holding_a_run_is_refused_unless_force(tmp_path, tiny, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--timesteps", "32", "--out", str(out), *tiny]) == 0
+    before = (out / "run.json").read_text()
+    assert main(["train", "--timesteps", "64", "--out", str(out), *tiny]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (out / "run.json").read_text() == before
+    assert main(["train", "--timesteps", "64", "--out", str(out), "--force", *tiny]) == 0
+    assert read_run(out)["config"]["timesteps"] == 64
+
+
+def test_init_with_other_spaces_is_refused(tmp_path, tiny, capsys):
+    base = tmp_path / "base"
+    assert main(["train", "--timesteps", "32", "--out", str(base), *tiny]) == 0
+    info = read_run(base)
+    info["policies"]["red_descender"]["observation_space"]["shape"] = [30]
+    (base / "run.json").write_text(json.dumps(info))
+    out = tmp_path / "fot"
+    assert main(["train", "--paradigm", "fot", "--init", str(base), "--out", str(out), *tiny]) == 2
+    assert "another observation space" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_init_from_another_env_is_refused(tmp_path, tiny, capsys):
+    base = tmp_path / "base"
+    assert main(["train", "--timesteps", "32", "--out", str(base), *tiny]) == 0
+    info = read_run(base)
+    info["env_id"] = "multiracing_v0"
+    (base / "run.json").write_text(json.dumps(info))
+    assert main(["train", "--init", str(base), "--out", str(tmp_path / "x"), *tiny]) == 2
+    assert "is from env multiracing_v0" in capsys.readouterr().err
