@@ -27,6 +27,8 @@ class EnvEntry:
     """Seats grouped by side: a player drives one side (a lander team, a racing car)."""
     scripted: dict[str, ControllerFactory]
     """Scripted players by name."""
+    players_option: str | None = None
+    """Constructor option set to the number of players (racing: num_cars), if the game has one."""
 
 
 def _noop(agent, obs_space, act_space, rng):
@@ -58,7 +60,26 @@ def _lander() -> EnvEntry:
     )
 
 
-_ENTRIES: dict[str, Callable[[], EnvEntry]] = {"lander": _lander}
+def _racing_heuristic(agent, obs_space, act_space, rng):
+    from envs.multiracing.heuristic import HeuristicDriver
+
+    return HeuristicDriver(obs_space, act_space)
+
+
+def _racing() -> EnvEntry:
+    from envs import multiracing_v0
+
+    return EnvEntry(
+        name="racing",
+        env_id="multiracing_v0",
+        make=multiracing_v0.parallel_env,
+        teams=lambda env: {a: (a,) for a in env.possible_agents},
+        scripted={"heuristic": _racing_heuristic, "random": _random, "noop": _noop},
+        players_option="num_cars",
+    )
+
+
+_ENTRIES: dict[str, Callable[[], EnvEntry]] = {"lander": _lander, "racing": _racing}
 
 
 def env_names() -> list[str]:

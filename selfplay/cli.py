@@ -25,14 +25,21 @@ def _play(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes must be positive, got {args.episodes}")
     out = args.out if args.out is not None else Path("runs") / "play" / f"{entry.name}.gif"
     render = not args.no_gif
-    env = entry.make(render_mode="rgb_array" if render else None)
+    options = {entry.players_option: len(args.players)} if entry.players_option else {}
+    try:
+        env = entry.make(render_mode="rgb_array" if render else None, **options)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     sides = list(entry.teams(env))
     if len(args.players) != len(sides):
         raise UsageError(f"env {entry.name} needs {len(sides)} players ({', '.join(sides)}), got {len(args.players)}")
     rng = np.random.default_rng(args.seed)
     controllers: dict = {}
     for name, side in zip(args.players, sides):
-        controllers |= scripted_player(entry, env, name, side, rng)
+        try:
+            controllers |= scripted_player(entry, env, name, side, rng)
+        except ValueError as e:
+            raise UsageError(f"player {name!r}: {e}") from None
 
     console = Console()
     table = Table(title=f"{entry.name}: " + " vs ".join(f"{n} ({s})" for n, s in zip(args.players, sides)))
@@ -104,12 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     play = sub.add_parser("play", help="play scripted players against each other and record a GIF")
-    play.add_argument("--env", default="lander", help="game: lander (default)")
+    play.add_argument("--env", default="lander", help="game: lander (default) or racing")
     play.add_argument(
         "--players",
         nargs="+",
         default=["heuristic", "heuristic"],
-        help="one player per side (lander: red then blue): heuristic, random, noop",
+        help="one player per side (lander: red then blue; racing: one per car): heuristic, random, noop",
     )
     play.add_argument("--episodes", type=int, default=1, help="episodes to play (default 1)")
     play.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed + i")

@@ -45,6 +45,11 @@ class PPOConfig:
     """Hidden layer sizes of the policy and value networks."""
     activation: str = "tanh"
     """Hidden activation: tanh or relu."""
+    normalize_reward: bool = True
+    """Scale rewards by a running std of the discounted return (SB3 VecNormalize's norm_reward).
+
+    The lander's per-step rewards are tens and its returns tens of thousands;
+    unscaled, the value loss swamps the clipped gradient and PPO learns nothing."""
 
     def validate(self, who: str = "ppo") -> None:
         positive = ("learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range", "max_grad_norm")

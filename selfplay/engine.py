@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.utils import obs_as_tensor
 
 from selfplay.games import GameFactory, Games, make_games
@@ -41,11 +42,35 @@ class EngineState:
         return asdict(self)
 
 
+REWARD_CLIP = 10.0  # scaled rewards are clipped to +-this (VecNormalize's clip_reward)
+
+
+class RewardScaler:
+    """Divides rewards by the running std of the discounted return, as SB3's VecNormalize does."""
+
+    def __init__(self, n_envs: int, gamma: float, state: dict | None = None):
+        self.gamma = gamma
+        self.returns = np.zeros(n_envs)
+        self.rms = RunningMeanStd(shape=())
+        if state:
+            self.rms.mean, self.rms.var, self.rms.count = state["mean"], state["var"], state["count"]
+
+    def __call__(self, rewards: np.ndarray, ended) -> np.ndarray:
+        self.returns = self.returns * self.gamma + rewards
+        self.rms.update(self.returns)
+        self.returns[np.asarray(ended, dtype=bool)] = 0.0
+        return np.clip(rewards / np.sqrt(self.rms.var + 1e-8), -REWARD_CLIP, REWARD_CLIP).astype(np.float32)
+
+    def state(self) -> dict:
+        return {"mean": float(self.rms.mean), "var": float(self.rms.var), "count": float(self.rms.count)}
+
+
 class Learner:
     """A policy learning from one seat in each of K game copies through its SB3 model."""
 
-    def __init__(self, name: str, model: PPO, n_envs: int, total_timesteps: int):
+    def __init__(self, name: str, model: PPO, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
         self.name, self.model, self.n_envs = name, model, n_envs
+        self.scaler = scaler
         self.buffer = model.rollout_buffer
         self.discrete = isinstance(model.action_space, spaces.Discrete)
         self.low = getattr(model.action_space, "low", None)
@@ -72,6 +97,8 @@ class Learner:
     def record(self, obs, rewards, ended, truncated, terminal_obs) -> bool:
         """Store one step; train when the buffer is full. Returns True after an update."""
         rewards = np.asarray(rewards, dtype=np.float32)
+        if self.scaler is not None:
+            rewards = self.scaler(rewards, ended)
         for k in np.flatnonzero(truncated):  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
             t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
             with torch.no_grad():
@@ -113,6 +140,10 @@ class Engine:
     env_options: dict[str, Any] = field(default_factory=dict)
     vec: str = "dummy"
     state: EngineState = field(default_factory=EngineState)
+    normalize_reward: dict[str, bool] = field(default_factory=dict)
+    """Per policy: scale its rewards (see :class:`RewardScaler`); missing = no scaling."""
+    scaler_states: dict[str, dict] = field(default_factory=dict)
+    """Reward scalers' statistics to resume from."""
     checkpoint_steps: list[int] = field(default_factory=list)
     save_checkpoint: Callable[["Engine"], None] | None = None
     on_step: list[StepHook] = field(default_factory=list)
@@ -124,10 +155,23 @@ class Engine:
         self._last_saved = -1 if self.state.env_steps == 0 else self.state.env_steps  # resumed: saved already
         total = sum(p.steps for p in self.paradigm.phases)
         self.learners = {
-            name: Learner(name, model, self.n_envs, total)
+            name: Learner(
+                name,
+                model,
+                self.n_envs,
+                total,
+                RewardScaler(self.n_envs, model.gamma, self.scaler_states.get(name))
+                if self.normalize_reward.get(name)
+                else None,
+            )
             for name, model in self.models.items()
             if name not in self.paradigm.frozen
         }
+
+    def snapshot_state(self) -> dict[str, Any]:
+        """What a checkpoint stores besides the models (``state.json``)."""
+        scalers = {n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None}
+        return self.state.to_dict() | {"reward_scalers": scalers}
 
     # --- the loop ---------------------------------------------------------------
     def run(self) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -118,7 +119,7 @@ def train(
         if run_dir.exists() and any(run_dir.iterdir()) and not (run_dir / RUN_FILE).exists() and not force:
             raise UsageError(f"{run_dir} exists and is not empty; choose another --out or use --force")
     torch.set_num_threads(cfg.torch_threads)
-    models, state = _models_and_state(plan, run_dir, resume is not None)  # may still refuse: nothing written yet
+    models, state, scalers = _models_and_state(plan, run_dir, resume is not None)  # may refuse: nothing written yet
     if resume is None:
         if force and run_dir.exists():
             shutil.rmtree(run_dir)
@@ -133,7 +134,7 @@ def train(
 
     def save(engine: Engine) -> None:
         files = {f"{name}.zip": (lambda path, m=m: save_model(m, path)) for name, m in engine.models.items()}
-        write_checkpoint(run_dir, engine.state.env_steps, files, engine.state.to_dict())
+        write_checkpoint(run_dir, engine.state.env_steps, files, engine.snapshot_state())
         info["checkpoints"] = checkpoint_steps(run_dir)
         if engine.state.env_steps >= cfg.timesteps:
             info["status"] = "finished"
@@ -148,6 +149,8 @@ def train(
         env_options=dict(cfg.env_options),
         vec=cfg.vec,
         state=state,
+        normalize_reward={name: cfg.ppo_for(name).normalize_reward for name in models},
+        scaler_states=scalers,
         checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
         save_checkpoint=save,
     )
@@ -169,19 +172,19 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
     if resuming:
         steps = checkpoint_steps(run_dir)
         if not steps:  # killed before the step-0 checkpoint: start over
-            return _fresh_models(plan), EngineState()
+            return _fresh_models(plan), EngineState(), {}
         step = steps[-1]
         folder = checkpoint_dir(run_dir, step)
-        import json
-
-        state = EngineState(**json.loads((folder / "state.json").read_text()))
+        saved = json.loads((folder / "state.json").read_text())
+        scalers = saved.pop("reward_scalers", {})
+        state = EngineState(**saved)
         models = {
             name: load_model(folder / f"{name}.zip", *plan.spaces[name], cfg.n_envs) for name in plan.paradigm.policies
         }
         for name in models:
             truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
-        return models, state
-    return _fresh_models(plan), EngineState()
+        return models, state, scalers
+    return _fresh_models(plan), EngineState(), {}
 
 
 def _fresh_models(plan: Plan) -> dict:

@@ -25,7 +25,7 @@ def test_play_writes_gif_and_prints_returns(tmp_path, capsys):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["play", "--env", "pong"], "unknown env 'pong'; valid: lander"),
+        (["play", "--env", "pong"], "unknown env 'pong'; valid: lander, racing"),
         (["play", "--players", "heuristic", "bot"], "unknown player 'bot'"),
         (["play", "--players", "heuristic"], "needs 2 players"),
         (["play", "--episodes", "-1"], "--episodes must be positive"),

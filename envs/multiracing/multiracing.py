@@ -1,0 +1,484 @@
+"""Competitive N-car racing on a random closed track (seed 002's multi-car CarRacing), in Pymunk.
+
+All physical quantities are SI: metres, kilograms, seconds, newtons, radians.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import numpy as np
+import pymunk
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
+# --- simulation ----------------------------------------------------------------
+FPS = 50  # physics steps per simulated second; one env step is one physics step (CarRacing's 50)
+MAX_CYCLES = 1000  # env steps before every car truncates (20 s)
+MAX_CARS = 4
+
+# --- track -------------------------------------------------------------------
+TRACK_CHECKPOINTS = 12  # random control points around the circle (CarRacing's 12)
+TRACK_HARMONICS = 4  # the radius profile keeps this many harmonics: fewer = smoother tracks
+TRACK_SAMPLES = 720  # points of the smoothed loop before it is cut into tiles
+TRACK_RAD = 40.0  # m, control points lie at radius U(TRACK_RAD / 3, TRACK_RAD)
+TRACK_WIDTH = 12.0  # m, road width (cars are 2 m wide: four fit side by side)
+TILE_LENGTH = 4.0  # m, centre-line length of one tile; K = round(track length / TILE_LENGTH)
+PLAYFIELD = 1.5 * TRACK_RAD + 10.0  # m, a car with |x| or |y| beyond this has left the playfield
+MAX_TURN_PER_TILE = 0.35  # rad, tracks that turn sharper than this between tiles are redrawn
+
+# --- cars ----------------------------------------------------------------------
+CAR_LENGTH, CAR_WIDTH = 4.4, 2.0  # m
+CAR_MASS = 1000.0  # kg
+WHEELBASE = 2.8  # m, axles at +-1.4 m from the centre of mass
+MAX_STEER = 0.5  # rad, front wheel angle at steering = +-1 (positive turns left)
+ENGINE_FORCE = 8000.0  # N at gas = 1 (0.8 g)
+BRAKE_FORCE = 12000.0  # N at brake = 1 (1.2 g), never reverses the car
+DRAG = 8.0  # N / (m/s)^2, air drag: top speed sqrt(ENGINE_FORCE / DRAG) = 31.6 m/s
+ROLLING = 0.015  # of the car's weight, rolling resistance on the road
+GRASS_ROLLING = 0.25  # ... and on grass
+GRIP = 1.3  # tyre friction coefficient on the road: up to 1.3 g of sideways force
+GRASS_GRIP = 0.45  # ... on grass
+GRAVITY = 9.81  # m/s^2, for the tyres' load
+GRID_GAP = 7.0  # m between grid rows, behind the start line
+GRID_OFFSET = 2.5  # m, grid columns sit this far left / right of the centre line
+
+# --- rewards (seed 002) --------------------------------------------------------
+STEP_PENALTY = 0.1  # every step
+TILE_REWARD = 1000.0  # shared over the K tiles, weighted by 1 - previous_cars / total_cars
+OUT_PENALTY = 100.0  # leaving the playfield (ends the episode)
+BACKWARDS_PENALTY = 0.5  # per radian beyond-pi/2 heading error per step, on the road
+
+# --- observations --------------------------------------------------------------
+RAY_ANGLES = (-1.5708, -0.7854, -0.3927, 0.0, 0.3927, 0.7854, 1.5708)  # rad from the heading
+RAY_RANGE = 40.0  # m, rays longer than this read 1
+LOOKAHEAD = (8.0, 16.0, 32.0)  # m along the centre line, for the curvature-ahead features
+SPEED_SCALE = 30.0  # m/s
+OMEGA_SCALE = 3.0  # rad/s
+REL_POS_SCALE = 50.0  # m
+PIXELS = 64  # side of the pixel observation
+VIEW_M = 36.0  # m of track across the pixel observation
+OBS_TYPES = ("vector", "pixels")
+VECTOR_BASE = len(RAY_ANGLES) + 5 + len(LOOKAHEAD)  # features before the other cars' blocks
+
+AGENT_NAMES = tuple(f"car_{i}" for i in range(MAX_CARS))
+
+
+class MultiRacingEnv(ParallelEnv):
+    """N cars race for the tiles of one random track.
+
+    ## Action Space
+    ``Box([-1, 0, 0], [1, 1, 1])`` per car: steering (positive = left),
+    gas, brake. NaN or out-of-range actions raise ``ValueError``.
+
+    ## Observation Space
+    ``obs_type="vector"`` (default): float32, ``15 + 4 * (N - 1)`` values:
+
+    - 7 range finders (at -90, -45, -22.5, 0, 22.5, 45, 90 degrees from the
+      heading) to the road edge, ``/ 40 m``, in [0, 1];
+    - forward speed ``/ 30 m/s`` and sideways speed ``/ 30 m/s``, in [-2, 2];
+    - yaw rate ``/ 3 rad/s``, in [-2, 2];
+    - heading error to the road direction ``/ pi``, in [-1, 1];
+    - offset from the centre line ``/ (TRACK_WIDTH / 2)`` (positive = left),
+      in [-10, 10];
+    - track curvature ahead: bearing of the centre line 8, 16 and 32 m ahead
+      of the car's nearest point, in the car's frame, ``/ pi``, in [-1, 1];
+    - per other car (in car index order, skipping self): its position in the
+      ego frame ``/ 50 m`` and its velocity relative to the ego car in the ego
+      frame ``/ 30 m/s``, in [-5, 5].
+
+    ``obs_type="pixels"``: ``Box(0, 255, (64, 64, 3), uint8)``, seed 002's
+    visual setting: a view centred on and rotated with the ego car (heading
+    up), ego red, others blue, bars at the bottom for true speed, the two
+    axles' sideways slip (ABS readings), steering and gyroscope, and a blue
+    triangle at the bottom right while driving backwards.
+
+    ## Rewards (seed 002)
+    -0.1 per step; each tile a car reaches for the first time gives
+    ``1000 / K * (1 - previous_cars / N)``; leaving the playfield gives -100
+    and ends the episode; on the road, a heading more than pi/2 from the road
+    direction costs ``0.5 * (error - pi/2)`` per step.
+
+    ## Episode Termination
+    Every car terminates when one car has reached every tile or one car left
+    the playfield; all truncate after ``max_cycles`` (1000) steps.
+
+    ## Arguments
+    ``num_cars`` (1-4), ``obs_type`` (``"vector"``, ``"pixels"``),
+    ``render_mode`` (``None``, ``"rgb_array"``, ``"human"``), options
+    ``max_cycles``. ``reset(options={"grid": [slot per car]})`` fixes the
+    start grid (slot 0 is the front row); by default slots are a random
+    permutation from the env's RNG.
+
+    ## Version History
+    v0: initial release.
+    """
+
+    metadata = {
+        "name": "multiracing_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": FPS,
+        "is_parallelizable": True,
+    }
+
+    def __init__(self, num_cars: int = 2, obs_type: str = "vector", render_mode: str | None = None, **options: Any):
+        if not isinstance(num_cars, int) or not 1 <= num_cars <= MAX_CARS:
+            raise ValueError(f"multiracing: num_cars must be an int in 1..{MAX_CARS}, got {num_cars!r}")
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"multiracing: unknown obs_type {obs_type!r}; valid: {list(OBS_TYPES)}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"multiracing: unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
+        unknown = set(options) - {"max_cycles"}
+        if unknown:
+            raise ValueError(f"multiracing: unknown option(s) {sorted(unknown)}; valid: ['max_cycles']")
+        self.max_cycles = options.get("max_cycles", MAX_CYCLES)
+        if not isinstance(self.max_cycles, int) or self.max_cycles <= 0:
+            raise ValueError(f"multiracing: max_cycles must be a positive int, got {self.max_cycles!r}")
+        self.num_cars, self.obs_type, self.render_mode = num_cars, obs_type, render_mode
+        self.possible_agents = list(AGENT_NAMES[:num_cars])
+        self.agents: list[str] = []
+        self.np_random, _ = seeding.np_random(None)
+        self._action_space = spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32), dtype=np.float32)
+        if obs_type == "pixels":
+            self._obs_space = spaces.Box(0, 255, (PIXELS, PIXELS, 3), dtype=np.uint8)
+        else:
+            others = 4 * (num_cars - 1)
+            low = np.r_[np.zeros(len(RAY_ANGLES)), [-2, -2, -2, -1, -10], -np.ones(len(LOOKAHEAD)), -5 * np.ones(others)]
+            high = np.r_[np.ones(len(RAY_ANGLES)), [2, 2, 2, 1, 10], np.ones(len(LOOKAHEAD)), 5 * np.ones(others)]
+            self._obs_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self._screen = None
+        self._clock = None
+
+    @functools.cache
+    def observation_space(self, agent: str) -> spaces.Box:
+        self._check_agent(agent)
+        return self._obs_space
+
+    @functools.cache
+    def action_space(self, agent: str) -> spaces.Box:
+        self._check_agent(agent)
+        return self._action_space
+
+    def _check_agent(self, agent: str) -> None:
+        if agent not in self.possible_agents:
+            raise ValueError(f"multiracing: unknown agent {agent!r}; valid: {self.possible_agents}")
+
+    # --- track -------------------------------------------------------------------
+    def _make_track(self) -> None:
+        """Centre line (K, 2), unit directions (K, 2), road edges; redrawn until no turn is too sharp."""
+        rng = self.np_random
+        theta = np.linspace(0.0, 2 * math.pi, TRACK_SAMPLES, endpoint=False)
+        for _ in range(100):
+            # Random radii at control angles, interpolated around the circle, then low-passed:
+            # a star-shaped loop (it never crosses itself) with smooth bends.
+            n = TRACK_CHECKPOINTS
+            alpha = 2 * math.pi * (np.arange(n) + rng.uniform(-0.3, 0.3, n)) / n
+            rad = rng.uniform(TRACK_RAD / 3, TRACK_RAD, n)
+            order = np.argsort(alpha % (2 * math.pi))
+            r = np.interp(theta, alpha[order] % (2 * math.pi), rad[order], period=2 * math.pi)
+            spectrum = np.fft.rfft(r)
+            spectrum[TRACK_HARMONICS + 1 :] = 0
+            r = np.fft.irfft(spectrum, n=TRACK_SAMPLES)
+            dense = np.stack([r * np.cos(theta), r * np.sin(theta)], axis=1)
+            closed = np.vstack([dense, dense[:1]])
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
+            length = arc[-1]
+            k = max(int(round(length / TILE_LENGTH)), 8)
+            s = np.linspace(0.0, length, k, endpoint=False)
+            centre = np.stack([np.interp(s, arc, closed[:, 0]), np.interp(s, arc, closed[:, 1])], axis=1)
+            d = np.roll(centre, -1, axis=0) - centre
+            heading = np.arctan2(d[:, 1], d[:, 0])
+            turn = np.abs(_wrap(np.diff(np.r_[heading, heading[0]])))
+            if r.min() > TRACK_WIDTH and turn.max() <= MAX_TURN_PER_TILE:
+                break
+        self.track = centre
+        self.track_heading = heading
+        self.track_dir = d / np.linalg.norm(d, axis=1, keepdims=True)
+        normal = np.stack([-self.track_dir[:, 1], self.track_dir[:, 0]], axis=1)  # left of the direction
+        # Road edges at the tile boundaries (averaged normals keep the quads closed).
+        bisect = normal + np.roll(normal, 1, axis=0)
+        bisect /= np.linalg.norm(bisect, axis=1, keepdims=True)
+        self.left_edge = centre + bisect * (TRACK_WIDTH / 2)
+        self.right_edge = centre - bisect * (TRACK_WIDTH / 2)
+        self.tile_length = length / k
+        self.num_tiles = k
+        self.track_length = length
+        # Road edges as segments, for the range finders.
+        edges = [self.left_edge, self.right_edge]
+        self._edge_a = np.vstack(edges)
+        self._edge_e = np.vstack([np.roll(e, -1, axis=0) for e in edges]) - self._edge_a
+
+    # --- episode -------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.np_random, _ = seeding.np_random(seed)
+        options = options or {}
+        self._make_track()
+        grid = options.get("grid")
+        if grid is None:
+            grid = self.np_random.permutation(self.num_cars).tolist()
+        if sorted(grid) != list(range(self.num_cars)):
+            raise ValueError(f"multiracing: grid must be a permutation of 0..{self.num_cars - 1}, got {grid!r}")
+        self.grid = [int(g) for g in grid]
+        self.space = pymunk.Space()
+        self.space.iterations = 10
+        self.space.damping = 1.0
+        self.cars: list[pymunk.Body] = []
+        for i in range(self.num_cars):
+            self.cars.append(self._add_car(self.grid[i]))
+        self.agents = list(self.possible_agents)
+        self.num_steps = 0
+        self.visited = np.zeros((self.num_cars, self.num_tiles), dtype=bool)
+        self.tile_counts = np.zeros(self.num_tiles, dtype=np.int64)  # how many cars reached each tile
+        self.finish_step = [-1] * self.num_cars
+        self.last_action = np.zeros((self.num_cars, 3), dtype=np.float32)
+        self._read_state()
+        self._nearest_tiles()
+        infos = {a: self._info(i, dict(time=0.0, tiles=0.0, backwards=0.0, out=0.0)) for i, a in enumerate(self.agents)}
+        obs = self._observations()
+        if self.render_mode == "human":
+            self.render()
+        return obs, infos
+
+    def _add_car(self, slot: int) -> pymunk.Body:
+        """A car on grid ``slot``: rows of two behind the start line, alternating sides."""
+        row, col = divmod(slot, 2)
+        back = GRID_GAP * (row + 0.5) + (GRID_GAP / 2) * col
+        s = (-back) % self.track_length
+        k = int(s // self.tile_length) % self.num_tiles
+        frac = (s - k * self.tile_length) / self.tile_length
+        point = self.track[k] + frac * (self.track[(k + 1) % self.num_tiles] - self.track[k])
+        normal = np.array([-self.track_dir[k, 1], self.track_dir[k, 0]])
+        pos = point + normal * (GRID_OFFSET if col == 0 else -GRID_OFFSET)
+        body = pymunk.Body(CAR_MASS, pymunk.moment_for_box(CAR_MASS, (CAR_LENGTH, CAR_WIDTH)))
+        body.position = float(pos[0]), float(pos[1])
+        body.angle = float(self.track_heading[k])
+        shape = pymunk.Poly.create_box(body, (CAR_LENGTH, CAR_WIDTH), radius=0.05)
+        shape.friction, shape.elasticity = 0.5, 0.2
+        self.space.add(body, shape)
+        return body
+
+    def step(self, actions: dict[str, Any]):
+        act = self._validate(actions)
+        self.last_action = act
+        self._apply_forces(act)
+        self.space.step(1.0 / FPS)
+        self.num_steps += 1
+        self._read_state()
+        self._nearest_tiles()
+        n = self.num_cars
+        comps = {"time": np.full(n, -STEP_PENALTY), "tiles": np.zeros(n), "backwards": np.zeros(n), "out": np.zeros(n)}
+        # Tiles: each car's nearest tile counts as reached while the car is on the road.
+        for i in range(n):
+            k = self.nearest[i]
+            if self.on_road[i] and not self.visited[i, k]:
+                self.visited[i, k] = True
+                comps["tiles"][i] = TILE_REWARD / self.num_tiles * (1.0 - self.tile_counts[k] / n)
+                self.tile_counts[k] += 1
+        err = np.abs(self.heading_error)
+        backwards = self.on_road & (err > math.pi / 2)
+        comps["backwards"] = -BACKWARDS_PENALTY * np.where(backwards, err - math.pi / 2, 0.0)
+        out = (np.abs(self.pos) > PLAYFIELD).any(axis=1)
+        comps["out"] = -OUT_PENALTY * out
+        done_laps = self.visited.all(axis=1)
+        for i in np.flatnonzero(done_laps):
+            if self.finish_step[i] < 0:
+                self.finish_step[i] = self.num_steps
+        terminated = bool(out.any() or done_laps.any())
+        truncated = not terminated and self.num_steps >= self.max_cycles
+        total = sum(comps.values())
+        rewards = {a: float(total[i]) for i, a in enumerate(self.agents)}
+        infos = {a: self._info(i, {k: float(v[i]) for k, v in comps.items()}) for i, a in enumerate(self.agents)}
+        obs = self._observations()
+        terminations = dict.fromkeys(self.agents, terminated)
+        truncations = dict.fromkeys(self.agents, truncated)
+        if terminated or truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _validate(self, actions: dict[str, Any]) -> np.ndarray:
+        if not self.agents:
+            raise ValueError("multiracing: step() called after the episode ended; call reset()")
+        if not isinstance(actions, dict):
+            raise ValueError(f"multiracing: actions must be a dict agent -> action, got {type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        extra = [a for a in actions if a not in self.agents]
+        if missing or extra:
+            problem = f"missing action for {missing}" if missing else f"unknown agent(s) {extra}"
+            raise ValueError(f"multiracing: {problem}; expected keys {self.agents}")
+        out = np.empty((self.num_cars, 3), dtype=np.float32)
+        for i, agent in enumerate(self.agents):
+            try:
+                a = np.asarray(actions[agent], dtype=np.float32)
+            except (TypeError, ValueError):
+                raise ValueError(f"multiracing: action for {agent} is not numeric: {actions[agent]!r}") from None
+            if a.shape != (3,):
+                raise ValueError(f"multiracing: action for {agent} must have shape (3,), got {a.shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"multiracing: action for {agent} contains NaN or inf: {a.tolist()}")
+            if np.any(a < self._action_space.low) or np.any(a > self._action_space.high):
+                raise ValueError(f"multiracing: action for {agent} {a.tolist()} is outside [-1,1]x[0,1]x[0,1]")
+            out[i] = a
+        return out
+
+    # --- physics -------------------------------------------------------------------
+    def _apply_forces(self, act: np.ndarray) -> None:
+        """Engine, brakes, drag and a grip-limited tyre force at each axle."""
+        dt = 1.0 / FPS
+        for i, car in enumerate(self.cars):
+            steer, gas, brake = (float(v) for v in act[i])
+            c, s = math.cos(car.angle), math.sin(car.angle)
+            vx, vy = car.velocity
+            v_fwd = vx * c + vy * s
+            grass = not self.on_road[i]
+            grip = GRASS_GRIP if grass else GRIP
+            roll = GRASS_ROLLING if grass else ROLLING
+            drive = ENGINE_FORCE * gas - DRAG * v_fwd * abs(v_fwd)
+            stop = BRAKE_FORCE * brake + roll * CAR_MASS * GRAVITY
+            # Brakes and rolling resistance oppose motion but never reverse it within a step.
+            stop = min(stop, abs(v_fwd) * CAR_MASS / dt + max(drive * math.copysign(1.0, v_fwd), 0.0))
+            longitudinal = drive - math.copysign(stop, v_fwd) if abs(v_fwd) > 1e-6 else max(drive - stop, 0.0)
+            car.apply_force_at_local_point((longitudinal, 0.0), (0.0, 0.0))
+            # Tyres: each axle cancels its sideways slip for half the car's mass, up to grip * load.
+            limit = grip * CAR_MASS * GRAVITY / 2
+            for x_axle, wheel in ((WHEELBASE / 2, steer * MAX_STEER), (-WHEELBASE / 2, 0.0)):
+                lateral = (-math.sin(wheel), math.cos(wheel))  # axle's sideways direction, car frame
+                v = car.velocity_at_local_point((x_axle, 0.0))
+                v_local = (v.x * c + v.y * s, -v.x * s + v.y * c)
+                slip = v_local[0] * lateral[0] + v_local[1] * lateral[1]
+                f = max(-limit, min(limit, -slip * CAR_MASS / 2 / dt))
+                car.apply_force_at_local_point((f * lateral[0], f * lateral[1]), (x_axle, 0.0))
+                self._slip[i, 0 if x_axle > 0 else 1] = slip
+
+    def _read_state(self) -> None:
+        n = self.num_cars
+        self.pos = np.array([tuple(c.position) for c in self.cars])
+        self.vel = np.array([tuple(c.velocity) for c in self.cars])
+        self.angle = np.array([c.angle for c in self.cars])
+        self.omega = np.array([c.angular_velocity for c in self.cars])
+        if not hasattr(self, "_slip") or self._slip.shape[0] != n:
+            self._slip = np.zeros((n, 2))
+
+    def _nearest_tiles(self) -> None:
+        """Nearest centre-line tile, signed lateral offset, heading error and on-road flag per car."""
+        diff = self.pos[:, None, :] - self.track[None, :, :]  # (N, K, 2)
+        # Distance to each tile's centre segment: project onto the direction, clamp to the tile.
+        along = np.einsum("nkd,kd->nk", diff, self.track_dir)
+        along_c = np.clip(along, 0.0, self.tile_length)
+        closest = self.track[None] + along_c[..., None] * self.track_dir[None]
+        dist = np.linalg.norm(self.pos[:, None, :] - closest, axis=2)
+        k = dist.argmin(axis=1)
+        self.nearest = k
+        d = self.track_dir[k]
+        rel = self.pos - self.track[k]
+        self.lateral = d[:, 0] * rel[:, 1] - d[:, 1] * rel[:, 0]  # positive = left of the centre line
+        self.on_road = np.abs(self.lateral) <= TRACK_WIDTH / 2
+        self.heading_error = _wrap(self.angle - self.track_heading[k])
+        self.progress_s = (k + along_c[np.arange(self.num_cars), k] / self.tile_length) * self.tile_length
+
+    # --- observations ----------------------------------------------------------------
+    def _observations(self) -> dict[str, np.ndarray]:
+        if self.obs_type == "pixels":
+            from envs.multiracing import drawing
+
+            return {a: drawing.ego_view(self, i) for i, a in enumerate(self.agents)}
+        vectors = self._vectors()
+        return {a: vectors[i] for i, a in enumerate(self.agents)}
+
+    def _vectors(self) -> np.ndarray:
+        """(N, 15 + 4 (N - 1)) float32: every car's vector observation, computed for all cars at once."""
+        n = self.num_cars
+        c, s = np.cos(self.angle), np.sin(self.angle)
+        rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)  # (N, 2, 2): world -> ego frame
+        v_local = np.einsum("nij,nj->ni", rot, self.vel)
+        # Centre-line points ahead of each car's nearest point, in its frame.
+        ahead_s = (self.progress_s[:, None] + np.asarray(LOOKAHEAD)[None]) % self.track_length  # (N, 3)
+        k = (ahead_s // self.tile_length).astype(np.int64) % self.num_tiles
+        frac = (ahead_s - k * self.tile_length)[..., None] / self.tile_length
+        points = self.track[k] + frac * (self.track[(k + 1) % self.num_tiles] - self.track[k])
+        local = np.einsum("nij,naj->nai", rot, points - self.pos[:, None])
+        ahead = np.arctan2(local[..., 1], local[..., 0]) / math.pi
+        parts = [
+            self._rays(),
+            v_local / SPEED_SCALE,
+            (self.omega / OMEGA_SCALE)[:, None],
+            (self.heading_error / math.pi)[:, None],
+            (self.lateral / (TRACK_WIDTH / 2))[:, None],
+            ahead,
+        ]
+        if n > 1:
+            others = ~np.eye(n, dtype=bool)
+            rel_pos = (self.pos[None, :] - self.pos[:, None])[others].reshape(n, n - 1, 2)
+            rel_vel = (self.vel[None, :] - self.vel[:, None])[others].reshape(n, n - 1, 2)
+            rel = np.concatenate(
+                [np.einsum("nij,nmj->nmi", rot, rel_pos) / REL_POS_SCALE, np.einsum("nij,nmj->nmi", rot, rel_vel) / SPEED_SCALE],
+                axis=2,
+            )
+            parts.append(rel.reshape(n, -1))
+        vec = np.concatenate(parts, axis=1).astype(np.float32)
+        return np.clip(vec, self._obs_space.low, self._obs_space.high)
+
+    def _rays(self) -> np.ndarray:
+        """(N, 7): distance along each car's range finders to the first road edge, / RAY_RANGE, in [0, 1]."""
+        angles = (self.angle[:, None] + np.asarray(RAY_ANGLES)[None]).ravel()  # (N R,)
+        dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
+        p = np.repeat(self.pos, len(RAY_ANGLES), axis=0)  # (N R, 2)
+        ex, ey = self._edge_e[None, :, 0], self._edge_e[None, :, 1]  # (1, S)
+        apx = self._edge_a[None, :, 0] - p[:, 0:1]  # (N R, S)
+        apy = self._edge_a[None, :, 1] - p[:, 1:2]
+        denom = dx * ey - dy * ex
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (apx * ey - apy * ex) / denom
+            u = (apx * dy - apy * dx) / denom
+        t = np.where((t > 0) & (u >= 0) & (u <= 1), t, RAY_RANGE)
+        return (np.minimum(np.nanmin(t, axis=1), RAY_RANGE) / RAY_RANGE).reshape(self.num_cars, len(RAY_ANGLES))
+
+    def _info(self, i: int, components: dict[str, float]) -> dict:
+        tiles = int(self.visited[i].sum())
+        return {
+            "tiles": tiles,
+            "progress": tiles / self.num_tiles,
+            "finished": self.finish_step[i] >= 0,
+            "finish_step": self.finish_step[i],
+            "grid_slot": self.grid[i],
+            **{f"reward_{k}": v for k, v in components.items()},
+        }
+
+    # --- rendering -------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            return None
+        import pygame
+
+        from envs.multiracing import drawing
+
+        frame = drawing.overview(self)
+        if self.render_mode == "rgb_array":
+            return np.transpose(pygame.surfarray.array3d(frame), (1, 0, 2))
+        if self._screen is None:
+            pygame.init()
+            pygame.display.init()
+            self._screen = pygame.display.set_mode(frame.get_size())
+            self._clock = pygame.time.Clock()
+        pygame.event.pump()
+        self._screen.blit(frame, (0, 0))
+        pygame.display.flip()
+        self._clock.tick(self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        if self._screen is not None:
+            import pygame
+
+            pygame.display.quit()
+            pygame.quit()
+            self._screen = None
+
+
+def _wrap(a):
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
