@@ -1,5 +1,9 @@
 """Env stepping speed against Gymnasium's Box2D baselines, measured in one run.
 
+multilander (4 landers) against LunarLander-v3 (one lander); multiracing with
+2 cars (pixel observations for both, then vector) against CarRacing-v3 (one
+car, 96x96 pixels).
+
     python benchmarks/env_speed.py [--seconds 3] [--rounds 5]
 
 Each env steps with uniformly random actions drawn beforehand from a seeded
@@ -58,7 +62,45 @@ def lunarlander_case(rng):
     return (lambda: env.reset(seed=next(seeds))), step, actions
 
 
-CASES = {"multilander": multilander_case, "lunarlander": lunarlander_case}
+def multiracing_case(obs_type: str):
+    def make(rng):
+        from envs import multiracing_v0
+
+        env = multiracing_v0.parallel_env(num_cars=2, obs_type=obs_type)
+        seeds = iter(range(10**9))
+        draws = rng.uniform([-1, 0, 0], [1, 1, 1], size=(4096, 2, 3)).astype(np.float32)
+        actions = [{"car_0": d[0], "car_1": d[1]} for d in draws]
+
+        def step(a):
+            env.step(a)
+            return not env.agents
+
+        return (lambda: env.reset(seed=next(seeds))), step, actions
+
+    return make
+
+
+def carracing_case(rng):
+    import gymnasium as gym
+
+    env = gym.make("CarRacing-v3")
+    seeds = iter(range(10**9))
+    actions = list(rng.uniform([-1, 0, 0], [1, 1, 1], size=(4096, 3)).astype(np.float32))
+
+    def step(a):
+        _, _, term, trunc, _ = env.step(a)
+        return term or trunc
+
+    return (lambda: env.reset(seed=next(seeds))), step, actions
+
+
+CASES = {
+    "multilander": multilander_case,
+    "lunarlander": lunarlander_case,
+    "multiracing_pixels": multiracing_case("pixels"),
+    "multiracing_vector": multiracing_case("vector"),
+    "carracing": carracing_case,
+}
 
 
 def main() -> None:
@@ -76,6 +118,8 @@ def main() -> None:
     for name, v in medians.items():
         print(f"{name}: {v:,.0f} steps/s (median of {args.rounds})")
     print(f"RATIO multilander_vs_lunarlander={medians['multilander'] / medians['lunarlander']:.2f}")
+    for obs in ("pixels", "vector"):
+        print(f"RATIO multiracing_{obs}_vs_carracing={medians[f'multiracing_{obs}'] / medians['carracing']:.2f}")
 
 
 if __name__ == "__main__":

@@ -117,7 +117,9 @@ def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
     steps = cfg.timesteps
     every = {s: f"policy:{s}" for s in seats}
     if cfg.paradigm == "single":
-        phase = Phase("single", steps, (Slot({seats[0]: "policy:car"}, ("car",)),), env_options={"num_cars": 1})
+        # One car on the track, observing the layout of the full field so it can race it later.
+        solo = {"num_cars": 1, "obs_cars": max(len(seats), 1)}
+        phase = Phase("single", steps, (Slot({seats[0]: "policy:car"}, ("car",)),), env_options=solo)
         return Paradigm("single", "simultaneous", {"car": seats[0]}, (), (phase,), {"car": {"car": "car"}})
     if len(seats) < 2:
         raise UsageError(f"paradigm {cfg.paradigm} needs at least 2 cars (env_options.num_cars)")

@@ -63,6 +63,8 @@ PIXELS = 64  # side of the pixel observation
 VIEW_M = 36.0  # m of track across the pixel observation
 OBS_TYPES = ("vector", "pixels")
 VECTOR_BASE = len(RAY_ANGLES) + 5 + len(LOOKAHEAD)  # features before the other cars' blocks
+_LOOKAHEAD = np.asarray(LOOKAHEAD)[None]
+ABSENT_CAR = np.array([-5.0, 0.0, 0.0, 0.0])  # the block of a car slot nobody fills (obs_cars > num_cars)
 
 AGENT_NAMES = tuple(f"car_{i}" for i in range(MAX_CARS))
 
@@ -86,7 +88,8 @@ class MultiRacingEnv(ParallelEnv):
       in [-10, 10];
     - track curvature ahead: bearing of the centre line 8, 16 and 32 m ahead
       of the car's nearest point, in the car's frame, ``/ pi``, in [-1, 1];
-    - per other car (in car index order, skipping self): its position in the
+    - per other car (in car index order, skipping self; ``obs_cars - 1``
+      blocks): its position in the
       ego frame ``/ 50 m`` and its velocity relative to the ego car in the ego
       frame ``/ 30 m/s``, in [-5, 5].
 
@@ -109,7 +112,9 @@ class MultiRacingEnv(ParallelEnv):
     ## Arguments
     ``num_cars`` (1-4), ``obs_type`` (``"vector"``, ``"pixels"``),
     ``render_mode`` (``None``, ``"rgb_array"``, ``"human"``), options
-    ``max_cycles``. ``reset(options={"grid": [slot per car]})`` fixes the
+    ``max_cycles`` and ``obs_cars`` (vector blocks for this many cars, default
+    N: a car trained alone with ``obs_cars=2`` sees the 2-car layout, its
+    missing rival parked 250 m behind). ``reset(options={"grid": [slot per car]})`` fixes the
     start grid (slot 0 is the front row); by default slots are a random
     permutation from the env's RNG.
 
@@ -131,21 +136,25 @@ class MultiRacingEnv(ParallelEnv):
             raise ValueError(f"multiracing: unknown obs_type {obs_type!r}; valid: {list(OBS_TYPES)}")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"multiracing: unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
-        unknown = set(options) - {"max_cycles"}
+        unknown = set(options) - {"max_cycles", "obs_cars"}
         if unknown:
-            raise ValueError(f"multiracing: unknown option(s) {sorted(unknown)}; valid: ['max_cycles']")
+            raise ValueError(f"multiracing: unknown option(s) {sorted(unknown)}; valid: ['max_cycles', 'obs_cars']")
+        self.obs_cars = options.get("obs_cars", num_cars)
+        if not isinstance(self.obs_cars, int) or not num_cars <= self.obs_cars <= MAX_CARS:
+            raise ValueError(f"multiracing: obs_cars must be an int in {num_cars}..{MAX_CARS}, got {self.obs_cars!r}")
         self.max_cycles = options.get("max_cycles", MAX_CYCLES)
         if not isinstance(self.max_cycles, int) or self.max_cycles <= 0:
             raise ValueError(f"multiracing: max_cycles must be a positive int, got {self.max_cycles!r}")
         self.num_cars, self.obs_type, self.render_mode = num_cars, obs_type, render_mode
         self.possible_agents = list(AGENT_NAMES[:num_cars])
+        self._others = np.array([[j for j in range(num_cars) if j != i] for i in range(num_cars)], dtype=np.int64)
         self.agents: list[str] = []
         self.np_random, _ = seeding.np_random(None)
         self._action_space = spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32), dtype=np.float32)
         if obs_type == "pixels":
             self._obs_space = spaces.Box(0, 255, (PIXELS, PIXELS, 3), dtype=np.uint8)
         else:
-            others = 4 * (num_cars - 1)
+            others = 4 * (self.obs_cars - 1)
             low = np.r_[np.zeros(len(RAY_ANGLES)), [-2, -2, -2, -1, -10], -np.ones(len(LOOKAHEAD)), -5 * np.ones(others)]
             high = np.r_[np.ones(len(RAY_ANGLES)), [2, 2, 2, 1, 10], np.ones(len(LOOKAHEAD)), 5 * np.ones(others)]
             self._obs_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
@@ -311,8 +320,14 @@ class MultiRacingEnv(ParallelEnv):
         if missing or extra:
             problem = f"missing action for {missing}" if missing else f"unknown agent(s) {extra}"
             raise ValueError(f"multiracing: {problem}; expected keys {self.agents}")
-        out = np.empty((self.num_cars, 3), dtype=np.float32)
-        for i, agent in enumerate(self.agents):
+        try:
+            out = np.array([actions[a] for a in self.agents], dtype=np.float32)
+        except (TypeError, ValueError):
+            out = None
+        low, high = self._action_space.low, self._action_space.high
+        if out is not None and out.shape == (self.num_cars, 3) and np.isfinite(out).all() and (out >= low).all() and (out <= high).all():
+            return out
+        for agent in self.agents:  # find the culprit for the error message
             try:
                 a = np.asarray(actions[agent], dtype=np.float32)
             except (TypeError, ValueError):
@@ -321,10 +336,9 @@ class MultiRacingEnv(ParallelEnv):
                 raise ValueError(f"multiracing: action for {agent} must have shape (3,), got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"multiracing: action for {agent} contains NaN or inf: {a.tolist()}")
-            if np.any(a < self._action_space.low) or np.any(a > self._action_space.high):
+            if np.any(a < low) or np.any(a > high):
                 raise ValueError(f"multiracing: action for {agent} {a.tolist()} is outside [-1,1]x[0,1]x[0,1]")
-            out[i] = a
-        return out
+        raise ValueError(f"multiracing: bad actions {actions!r}")  # pragma: no cover - caught above
 
     # --- physics -------------------------------------------------------------------
     def _apply_forces(self, act: np.ndarray) -> None:
@@ -391,37 +405,41 @@ class MultiRacingEnv(ParallelEnv):
         return {a: vectors[i] for i, a in enumerate(self.agents)}
 
     def _vectors(self) -> np.ndarray:
-        """(N, 15 + 4 (N - 1)) float32: every car's vector observation, computed for all cars at once."""
+        """(N, 15 + 4 (obs_cars - 1)) float32: every car's vector observation, all cars at once."""
         n = self.num_cars
-        c, s = np.cos(self.angle), np.sin(self.angle)
-        rot = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], 1)  # (N, 2, 2): world -> ego frame
-        v_local = np.einsum("nij,nj->ni", rot, self.vel)
+        c, s = np.cos(self.angle)[:, None], np.sin(self.angle)[:, None]
+
+        def ego(dx, dy):  # world vectors (N, M) -> the ego car's frame
+            return dx * c + dy * s, dy * c - dx * s
+
+        fwd, side = ego(self.vel[:, 0:1], self.vel[:, 1:2])
         # Centre-line points ahead of each car's nearest point, in its frame.
-        ahead_s = (self.progress_s[:, None] + np.asarray(LOOKAHEAD)[None]) % self.track_length  # (N, 3)
+        ahead_s = (self.progress_s[:, None] + _LOOKAHEAD) % self.track_length  # (N, 3)
         k = (ahead_s // self.tile_length).astype(np.int64) % self.num_tiles
-        frac = (ahead_s - k * self.tile_length)[..., None] / self.tile_length
-        points = self.track[k] + frac * (self.track[(k + 1) % self.num_tiles] - self.track[k])
-        local = np.einsum("nij,naj->nai", rot, points - self.pos[:, None])
-        ahead = np.arctan2(local[..., 1], local[..., 0]) / math.pi
+        frac = (ahead_s - k * self.tile_length) / self.tile_length
+        a, b = self.track[k], self.track[(k + 1) % self.num_tiles]  # (N, 3, 2)
+        px = a[..., 0] + frac * (b[..., 0] - a[..., 0]) - self.pos[:, 0:1]
+        py = a[..., 1] + frac * (b[..., 1] - a[..., 1]) - self.pos[:, 1:2]
+        lx, ly = ego(px, py)
         parts = [
             self._rays(),
-            v_local / SPEED_SCALE,
-            (self.omega / OMEGA_SCALE)[:, None],
-            (self.heading_error / math.pi)[:, None],
-            (self.lateral / (TRACK_WIDTH / 2))[:, None],
-            ahead,
+            fwd / SPEED_SCALE,
+            side / SPEED_SCALE,
+            self.omega[:, None] / OMEGA_SCALE,
+            self.heading_error[:, None] / math.pi,
+            self.lateral[:, None] / (TRACK_WIDTH / 2),
+            np.arctan2(ly, lx) / math.pi,
         ]
         if n > 1:
-            others = ~np.eye(n, dtype=bool)
-            rel_pos = (self.pos[None, :] - self.pos[:, None])[others].reshape(n, n - 1, 2)
-            rel_vel = (self.vel[None, :] - self.vel[:, None])[others].reshape(n, n - 1, 2)
-            rel = np.concatenate(
-                [np.einsum("nij,nmj->nmi", rot, rel_pos) / REL_POS_SCALE, np.einsum("nij,nmj->nmi", rot, rel_vel) / SPEED_SCALE],
-                axis=2,
-            )
-            parts.append(rel.reshape(n, -1))
+            others = self._others  # (N, N-1) indices of each car's rivals
+            rx, ry = ego(self.pos[others, 0] - self.pos[:, 0:1], self.pos[others, 1] - self.pos[:, 1:2])
+            vx, vy = ego(self.vel[others, 0] - self.vel[:, 0:1], self.vel[others, 1] - self.vel[:, 1:2])
+            block = np.stack([rx / REL_POS_SCALE, ry / REL_POS_SCALE, vx / SPEED_SCALE, vy / SPEED_SCALE], axis=2)
+            parts.append(block.reshape(n, -1))
+        if self.obs_cars > n:  # empty grid places: a car parked far behind, standing still
+            parts.append(np.tile(ABSENT_CAR, (n, self.obs_cars - n)))
         vec = np.concatenate(parts, axis=1).astype(np.float32)
-        return np.clip(vec, self._obs_space.low, self._obs_space.high)
+        return np.minimum(np.maximum(vec, self._obs_space.low), self._obs_space.high)
 
     def _rays(self) -> np.ndarray:
         """(N, 7): distance along each car's range finders to the first road edge, / RAY_RANGE, in [0, 1]."""

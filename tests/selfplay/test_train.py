@@ -187,3 +187,31 @@ def test_init_from_another_env_is_refused(tmp_path, tiny, capsys):
     (base / "run.json").write_text(json.dumps(info))
     assert main(["train", "--init", str(base), "--out", str(tmp_path / "x"), *tiny]) == 2
     assert "is from env multiracing_v0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("paradigm", ["single", "sct", "fot", "selfplay", "alternating"])
+def test_every_racing_paradigm_runs_end_to_end(paradigm, tmp_path, tiny):
+    out = tmp_path / paradigm
+    assert main(["train", "--env", "racing", "--paradigm", paradigm, "--timesteps", "96", "--out", str(out), *tiny]) == 0
+    info = read_run(out)
+    assert info["status"] == "finished" and info["env_id"] == "multiracing_v0"
+    shapes = {r["observation_space"]["shape"][0] for r in info["policies"].values()}
+    assert shapes == {19}  # 2-car layout everywhere, the single car included: they can race each other
+    for name in info["policies"]:
+        model = PPO.load(out / "checkpoints" / "96" / f"{name}.zip", device="cpu")
+        assert model.action_space.shape == (3,)
+
+
+def test_alternating_ego_switches_every_rollout(tmp_path, tiny):
+    from selfplay.config import TrainConfig, apply_sets
+    from selfplay.train import train
+
+    log: list = []
+    cfg = TrainConfig.from_dict(apply_sets({"env": "racing", "paradigm": "alternating", "timesteps": 128},
+                                           [s for s in tiny if "=" in s]))
+    train(cfg, out=tmp_path / "r", progress=False, hooks={"on_step": [lambda e: _sample_counts(e, log)]})
+    log.insert(0, dict.fromkeys(log[0], 0))
+    growing = [tuple(k for k in a if b[k] > a[k]) for a, b in zip(log, log[1:])]
+    assert all(len(g) == 1 for g in growing)
+    turns = [g[0] for g in growing]
+    assert turns[:32] == ["car_0"] * 32 and turns[32:64] == ["car_1"] * 32  # one 32-step rollout each

@@ -1,0 +1,80 @@
+"""The engine's Learner must do exactly what SB3's own PPO.learn does on the same data."""
+
+import numpy as np
+import torch
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from envs import multilander_v0
+from envs.controllers import NoopController
+from envs.seat_env import SeatEnv
+from selfplay.config import PPOConfig
+from selfplay.engine import Learner, RewardScaler
+from selfplay.policies import make_model, snapshot
+
+SEAT = "red_descender"
+PPO_TINY = PPOConfig(n_steps=64, batch_size=32, n_epochs=2, net_arch=(16,))
+
+
+def seat_env():
+    env = multilander_v0.parallel_env(reward="own", max_cycles=100)  # short episodes: truncations inside the test
+    ctrl = {a: NoopController(env.observation_space(a), env.action_space(a)) for a in env.possible_agents if a != SEAT}
+    return SeatEnv(lambda render_mode=None: multilander_v0.parallel_env(reward="own", max_cycles=100), SEAT, ctrl)
+
+
+def train_params(use_learner: bool, steps: int = 256) -> dict[str, torch.Tensor]:
+    vec = DummyVecEnv([seat_env])
+    vec.seed(1)
+    probe = multilander_v0.parallel_env()
+    model = make_model(PPO_TINY, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
+    model.set_logger(configure(None, []))
+    set_random_seed(5)
+    if use_learner:
+        learner = Learner("d", model, 1, steps)
+        obs = vec.reset()
+        learner.begin(obs)
+        for _ in range(steps):
+            obs, r, dones, infos = vec.step(learner.act())
+            truncated = [bool(i.get("TimeLimit.truncated")) for i in infos]
+            learner.record(obs, r, dones, truncated, [i.get("terminal_observation") for i in infos])
+    else:
+        model.set_env(vec)
+        model.learn(steps)
+    return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+
+def test_learner_reproduces_sb3_learn():
+    ours, sb3 = train_params(True), train_params(False)
+    initial = train_params(True, steps=0)
+    for key in sb3:
+        torch.testing.assert_close(ours[key], sb3[key], atol=1e-6, rtol=1e-5)
+    assert any(not torch.equal(initial[k], sb3[k]) for k in sb3)  # and training did change them
+
+
+def test_reward_scaler_matches_running_return_std():
+    scaler = RewardScaler(n_envs=1, gamma=0.9)
+    rewards = np.random.default_rng(0).normal(size=200)
+    returns, seen = 0.0, []
+    for r in rewards:
+        out = scaler(np.array([r]), [False])
+        returns = returns * 0.9 + r
+        seen.append(returns)
+        np.testing.assert_allclose(out[0], np.clip(r / np.sqrt(np.var(seen) + 1e-8), -10, 10), rtol=0.2)
+    assert scaler.state()["count"] > 199
+
+
+def test_snapshot_is_a_frozen_deep_copy():
+    probe = multilander_v0.parallel_env()
+    model = make_model(PPO_TINY, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=0)
+    frozen = snapshot(model.policy)
+    before = {k: v.clone() for k, v in frozen.state_dict().items()}
+    with torch.no_grad():
+        for p in model.policy.parameters():
+            p.add_(1.0)
+    after = frozen.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert all(not p.requires_grad for p in frozen.parameters())
+    obs = np.zeros((3, 32), np.float32)
+    actions, _ = frozen.predict(obs, deterministic=True)
+    assert actions.shape == (3,)
