@@ -93,6 +93,47 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tournament(args: argparse.Namespace) -> int:
+    import glob
+
+    from tournaments.tournament import TournamentConfig, print_ratings, run_tournament
+
+    runs: list[Path] = []
+    for pattern in args.runs:
+        matches = sorted(glob.glob(pattern)) if any(c in pattern for c in "*?[") else [pattern]
+        if not matches:
+            raise UsageError(f"no runs match {pattern!r}")
+        runs += [Path(m) for m in matches if not Path(m).name.startswith("tournament")]
+    anchor = None
+    if args.anchor:
+        name, sep, value = args.anchor.partition("=")
+        try:
+            anchor = (name, float(value)) if sep else None
+        except ValueError:
+            anchor = None
+        if anchor is None:
+            raise UsageError(f"--anchor expects PLAYER=RATING, got {args.anchor!r}")
+    cfg = TournamentConfig(
+        runs=tuple(runs),
+        checkpoints=args.checkpoints,
+        anchors=tuple(a for a in args.anchors.split(",") if a) if args.anchors else (),
+        seeds=args.seeds,
+        base_seed=args.seed,
+        stochastic=args.stochastic,
+        workers=args.workers,
+        rounds=args.rounds,
+        k=args.k,
+        initial=args.initial,
+        anchor=anchor,
+        bootstrap=args.bootstrap,
+        out=args.out,
+    )
+    result = run_tournament(cfg, progress=not args.no_progress)
+    print_ratings(result)
+    print(f"wrote {result.out}/ratings.csv, crossplay.csv, crossplay.png, matches.csv")
+    return 0
+
+
 def _env_entry(name: str):
     from envs.registry import get_env
 
@@ -144,6 +185,23 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--force", action="store_true", help="replace a run already in --out")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.set_defaults(func=_train)
+
+    to = sub.add_parser("tournament", help="play saved checkpoints against each other and rate them")
+    to.add_argument("runs", nargs="+", metavar="RUN", help="run folders (globs such as runs/* are expanded)")
+    to.add_argument("--checkpoints", default="last", help="last (default), all, or STEP,STEP,...")
+    to.add_argument("--anchors", default="", help="scripted players to add, e.g. heuristic,random")
+    to.add_argument("--seeds", type=int, default=4, help="seeds per pairing, each played with sides swapped (default 4)")
+    to.add_argument("--seed", type=int, default=0, help="base seed of the games and the ratings")
+    to.add_argument("--stochastic", action="store_true", help="sample actions instead of the greedy ones")
+    to.add_argument("--workers", type=int, default=0, help="worker processes (default 0: this process)")
+    to.add_argument("--rounds", type=int, default=200, help="Elo rounds (seed 002: 200)")
+    to.add_argument("--k", type=float, default=32.0, help="Elo update rate (seed 002: 32)")
+    to.add_argument("--initial", type=float, default=0.0, help="initial Elo rating (seed 002: 0)")
+    to.add_argument("--anchor", help="pin a Bradley-Terry rating, e.g. random=0")
+    to.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples for the 95%% intervals")
+    to.add_argument("--out", type=Path, help="tournament folder (default runs/tournament_ENV)")
+    to.add_argument("--no-progress", action="store_true")
+    to.set_defaults(func=_tournament)
     return parser
 
 

@@ -1,0 +1,144 @@
+import io
+import json
+import os
+import pickle
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+
+import pandas as pd
+import pytest
+
+from selfplay.cli import main
+
+QUICK = ["--seeds", "1", "--bootstrap", "20", "--no-progress"]
+
+
+def test_tournament_end_to_end(runs, tmp_path, capsys):
+    out = tmp_path / "t"
+    assert main(["tournament", str(runs / "*"), "--anchors", "heuristic,random", "--out", str(out), *QUICK]) == 0
+    ratings = pd.read_csv(out / "ratings.csv")
+    expected = {"player", "run", "paradigm", "checkpoint_step", "elo", "bt", "ci_low", "ci_high", "nash_skill", "games", "win_rate"}
+    assert expected <= set(ratings.columns)
+    assert len(ratings) == 6  # sct red + blue, fot red + blue, two anchors
+    assert (out / "crossplay.png").stat().st_size > 1000
+    cross = pd.read_csv(out / "crossplay.csv", index_col=0)
+    assert cross.loc["heuristic", "random"] > 0.5  # the scripted team beats random play
+    matches = pd.read_csv(out / "matches.csv")
+    assert len(matches) == 15 * 2  # 15 pairings, 1 seed, both legs
+    assert set(matches["leg"]) == {0, 1}
+    assert {"player_a", "player_b", "run_a", "step_a", "paradigm_a", "side_a", "seed", "return_a", "score_a", "steps"} <= set(matches.columns)
+    assert "ratings.csv" in capsys.readouterr().out
+
+
+def test_rerun_plays_nothing_and_new_run_plays_only_new_pairings(runs, tmp_path):
+    out = tmp_path / "t"
+    assert main(["tournament", str(runs / "sct"), "--anchors", "random", "--out", str(out), *QUICK]) == 0
+    lines = (next(out.glob("matches_*.jsonl"))).read_text().splitlines()
+    assert len(lines) == 3 * 2
+    assert main(["tournament", str(runs / "sct"), "--anchors", "random", "--out", str(out), *QUICK]) == 0
+    assert len(next(out.glob("matches_*.jsonl")).read_text().splitlines()) == 6
+    assert main(["tournament", str(runs / "sct"), str(runs / "fot"), "--anchors", "random", "--out", str(out), *QUICK]) == 0
+    rows = [json.loads(x) for x in next(out.glob("matches_*.jsonl")).read_text().splitlines()]
+    assert len(rows) == 10 * 2  # 5 players: 10 pairings; the first 3 were reused
+    assert len({r["game"] for r in rows}) == len(rows)
+
+
+def test_killed_tournament_resumes_without_losing_or_duplicating(runs, tmp_path):
+    out = tmp_path / "t"
+    cmd = [sys.executable, "-m", "selfplay.cli", "tournament", str(runs / "sct"), str(runs / "fot"),
+           "--anchors", "heuristic,random,noop", "--seeds", "3", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    table = None
+    while time.time() < deadline:
+        found = list(out.glob("matches_*.jsonl"))
+        if found and len(found[0].read_text().splitlines()) >= 20:
+            table = found[0]
+            break
+        time.sleep(0.1)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert table is not None
+    before = len(table.read_text().splitlines())
+    total = 21 * 3 * 2  # 7 players
+    assert before < total
+    with open(table, "a") as f:  # a write torn by the kill
+        f.write('{"game": "torn')
+    assert main(["tournament", str(runs / "sct"), str(runs / "fot"), "--anchors", "heuristic,random,noop",
+                 "--seeds", "3", "--out", str(out), "--bootstrap", "20", "--no-progress"]) == 0
+    rows = [json.loads(x) for x in table.read_text().splitlines()]
+    assert len(rows) == total and len({r["game"] for r in rows}) == total
+
+
+def test_identical_checkpoints_score_about_half(runs, tmp_path):
+    shutil.copytree(runs / "sct", runs / "sct_copy")
+    out = tmp_path / "t"
+    assert main(["tournament", str(runs / "sct"), str(runs / "sct_copy"), "--seeds", "3", "--out", str(out),
+                 "--bootstrap", "20", "--no-progress"]) == 0
+    cross = pd.read_csv(out / "crossplay.csv", index_col=0)
+    a = [c for c in cross.columns if c.startswith("sct@") and c.endswith(":red")][0]
+    b = a.replace("sct@", "sct_copy@")
+    assert cross.loc[a, b] == pytest.approx(0.5, abs=0.2)
+
+
+class WritesAFile:
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (open(self.path, "w").write if False else exec, (f"open({self.path!r}, 'w').write('pwned')",))
+
+
+def test_crafted_checkpoint_runs_nothing_and_is_rejected(runs, tmp_path, capsys):
+    marker = tmp_path / "pwned.txt"
+    target = next((runs / "sct" / "checkpoints").glob("64")) / "red_descender.zip"
+    payload = pickle.dumps(WritesAFile(str(marker)))
+    with zipfile.ZipFile(target, "w") as z:
+        z.writestr("data", json.dumps({"policy_class": {":serialized:": payload.hex()}}))
+        z.writestr("policy.pth", payload)
+    assert main(["tournament", str(runs / "sct"), "--anchors", "random", "--out", str(tmp_path / "t"), *QUICK]) == 2
+    err = capsys.readouterr().err
+    assert "refusing policy.pth" in err and len(err.strip().splitlines()) == 1
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "garbage"])
+def test_corrupt_zip_is_rejected(runs, tmp_path, capsys, damage):
+    target = runs / "sct" / "checkpoints" / "64" / "red_attacker.zip"
+    data = target.read_bytes()
+    target.write_bytes(data[: len(data) // 2] if damage == "truncate" else b"not a zip at all")
+    assert main(["tournament", str(runs / "sct"), "--anchors", "random", "--out", str(tmp_path / "t"), *QUICK]) == 2
+    err = capsys.readouterr().err
+    assert "corrupt or truncated" in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_input(runs, tmp_path, capsys):
+    cases = [
+        ([str(tmp_path / "nothing" / "*")], "no runs match"),
+        ([str(tmp_path / "missing")], "is not a selfplay run"),
+        ([str(runs / "sct"), "--checkpoints", "999"], "no checkpoint at [999]"),
+        ([str(runs / "sct"), "--anchors", "genius"], "unknown scripted player"),
+        ([str(runs / "sct"), "--seeds", "0"], "--seeds must be positive"),
+    ]
+    for argv, message in cases:
+        assert main(["tournament", *argv, "--out", str(tmp_path / "t"), "--no-progress"]) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, (argv, err)
+    empty = runs / "empty"
+    shutil.copytree(runs / "sct", empty)
+    shutil.rmtree(empty / "checkpoints")
+    assert main(["tournament", str(empty), "--out", str(tmp_path / "t")]) == 2
+    assert "has no checkpoints" in capsys.readouterr().err
+
+
+def test_incompatible_runs_are_refused(runs, tmp_path, capsys):
+    racing = tmp_path / "racing"
+    assert main(["train", "--env", "racing", "--timesteps", "32", "--out", str(racing), "--set", "ppo.n_steps=32",
+                 "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16", "--no-progress"]) == 0
+    assert main(["tournament", str(runs / "sct"), str(racing), "--out", str(tmp_path / "t"), *QUICK]) == 2
+    err = capsys.readouterr().err
+    assert "cannot play them together" in err and str(racing) in err

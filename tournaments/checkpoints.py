@@ -1,0 +1,71 @@
+"""Load a policy from an SB3 checkpoint zip without unpickling anything from it.
+
+SB3's ``PPO.load`` unpickles (cloudpickle) the ``:serialized:`` entries of the
+zip's ``data`` file, so a downloaded checkpoint could run code. Here the
+weights come from ``policy.pth`` through ``torch.load(weights_only=True)``
+and the architecture from the run's ``run.json`` (plain JSON) and our own
+code; ``data`` is never read.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from selfplay.errors import UsageError
+from selfplay.policies import ACTIVATIONS
+
+
+def space_from_signature(sig: dict[str, Any]) -> spaces.Space:
+    """Rebuild a space from :func:`selfplay.policies.space_signature`."""
+    if sig["type"] == "Discrete":
+        return spaces.Discrete(sig["n"], start=sig.get("start", 0))
+    if sig["type"] == "Box":
+        shape = tuple(sig["shape"])
+        low = np.asarray(sig["low"], dtype=sig["dtype"]).reshape(shape)
+        high = np.asarray(sig["high"], dtype=sig["dtype"]).reshape(shape)
+        return spaces.Box(low, high, dtype=np.dtype(sig["dtype"]))
+    raise UsageError(f"unsupported space type {sig['type']!r} in run.json")
+
+
+def load_policy(path: Path, record: dict[str, Any]) -> ActorCriticPolicy:
+    """The policy stored at ``path``, built from its ``run.json`` ``record``; UsageError if anything is off."""
+    path = Path(path)
+    if not path.exists():
+        raise UsageError(f"checkpoint missing: {path}")
+    if record.get("policy_class") != "MlpPolicy" or record.get("algo") != "PPO":
+        raise UsageError(f"{path}: unsupported policy {record.get('algo')}/{record.get('policy_class')}")
+    try:
+        with zipfile.ZipFile(path) as z:
+            if "policy.pth" not in z.namelist():
+                raise UsageError(f"{path} is corrupt or truncated, or not an SB3 checkpoint: no policy.pth")
+            raw = z.read("policy.pth")
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise UsageError(f"{path} is corrupt or truncated: {e}") from None
+    try:
+        state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - the unpickler refuses anything but tensors; any failure means reject
+        raise UsageError(f"{path}: refusing policy.pth that is not plain weights ({type(e).__name__})") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise UsageError(f"{path}: policy.pth does not hold a state dict of tensors")
+    policy = ActorCriticPolicy(
+        space_from_signature(record["observation_space"]),
+        space_from_signature(record["action_space"]),
+        lr_schedule=lambda _: 0.0,
+        net_arch=list(record["net_arch"]),
+        activation_fn=ACTIVATIONS[record["activation"]],
+    )
+    try:
+        policy.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[0]
+        raise UsageError(f"{path}: weights do not fit the network in run.json ({first})") from None
+    policy.set_training_mode(False)
+    return policy

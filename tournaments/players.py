@@ -1,0 +1,106 @@
+"""Players: one checkpoint of one run (a lander team, a racing car) or a scripted anchor."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from selfplay.errors import UsageError
+from selfplay.run import checkpoint_dir, checkpoint_steps, read_run
+
+SCRIPTED = ("heuristic", "random", "noop")
+
+
+@dataclass(frozen=True)
+class Player:
+    id: str
+    """Unique name: ``RUN@STEP:SIDE`` for checkpoints, the player name for scripted anchors."""
+    run: str = ""
+    paradigm: str = "scripted"
+    step: int = -1
+    side: str = ""
+    """Which of the run's players (lander: red/blue/team; racing: the car policy)."""
+    policies: dict[str, str] = field(default_factory=dict)
+    """role -> policy name in the run (lander: descender, attacker; racing: car)."""
+    scripted: str = ""
+
+    @property
+    def is_scripted(self) -> bool:
+        return bool(self.scripted)
+
+    def zip_for(self, role: str) -> Path:
+        return checkpoint_dir(Path(self.run), self.step) / f"{self.policies[role]}.zip"
+
+
+def scripted_player(name: str) -> Player:
+    if name not in SCRIPTED:
+        raise UsageError(f"unknown scripted player {name!r}; valid: {', '.join(SCRIPTED)}")
+    return Player(id=name, scripted=name)
+
+
+def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[Player], dict[str, Any]]:
+    """Players of every run (``checkpoints``: last, all or STEP,STEP,...) and the runs' shared env facts.
+
+    Runs must share env id and, role by role, observation and action spaces.
+    """
+    if not run_dirs:
+        raise UsageError("no runs given (an empty glob?)")
+    players: list[Player] = []
+    reference: dict[str, Any] | None = None
+    for run_dir in run_dirs:
+        info = read_run(run_dir)
+        steps = checkpoint_steps(run_dir)
+        if not steps:
+            raise UsageError(f"{run_dir} has no checkpoints")
+        if checkpoints == "last":
+            chosen = [steps[-1]]
+        elif checkpoints == "all":
+            chosen = steps
+        else:
+            try:
+                chosen = sorted({int(s) for s in checkpoints.split(",") if s.strip()})
+            except ValueError:
+                raise UsageError(f"--checkpoints must be last, all or STEP,STEP,...; got {checkpoints!r}") from None
+            missing = [s for s in chosen if s not in steps]
+            if missing:
+                raise UsageError(f"{run_dir} has no checkpoint at {missing}; it has {steps}")
+        facts = _env_facts(info)
+        if reference is None:
+            reference = facts | {"first_run": str(run_dir)}
+        else:
+            _check_compatible(reference, facts, run_dir)
+        for step in chosen:
+            for side, roles in info["players"].items():
+                players.append(
+                    Player(
+                        id=f"{Path(run_dir).name}@{step}:{side}",
+                        run=str(run_dir),
+                        paradigm=info["paradigm"],
+                        step=step,
+                        side=side,
+                        policies=dict(roles),
+                    )
+                )
+    assert reference is not None
+    reference["records"] = {}
+    for run_dir in run_dirs:
+        info = read_run(run_dir)
+        reference["records"][str(run_dir)] = info["policies"]
+    return players, reference
+
+
+def _env_facts(info: dict[str, Any]) -> dict[str, Any]:
+    roles: dict[str, Any] = {}
+    for record in info["policies"].values():
+        roles.setdefault(record["role"], (record["observation_space"], record["action_space"]))
+    options = info["config"].get("env_options", {})
+    return {"env": info["env"], "env_id": info["env_id"], "roles": roles, "env_options": options}
+
+
+def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path) -> None:
+    if facts["env_id"] != ref["env_id"]:
+        raise UsageError(f"{run_dir} is a {facts['env_id']} run, {ref['first_run']} is {ref['env_id']}: cannot play them together")
+    for role, sig in facts["roles"].items():
+        if role in ref["roles"] and ref["roles"][role] != sig:
+            raise UsageError(f"{run_dir}: its {role} spaces differ from {ref['first_run']}'s")

@@ -1,0 +1,189 @@
+"""``selfplay tournament``: expand runs into players, play what is missing, rate everyone."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from envs.registry import get_env
+from selfplay.atomic import write_atomic
+from selfplay.errors import UsageError
+from tournaments import ratings as R
+from tournaments.matches import PolicyCache, plan_matches, play_batched, play_in_workers, tournament_id
+from tournaments.players import Player, expand_runs, scripted_player
+from tournaments.store import MatchTable
+
+DEFAULT_SEEDS = 4  # seeds per pairing; each is played twice (sides swapped)
+
+
+@dataclass(frozen=True)
+class TournamentConfig:
+    runs: tuple[Path, ...]
+    checkpoints: str = "last"
+    """last, all, or STEP,STEP,..."""
+    anchors: tuple[str, ...] = ()
+    """Scripted players that join as fixed anchors: heuristic, random, noop."""
+    seeds: int = DEFAULT_SEEDS
+    base_seed: int = 0
+    stochastic: bool = False
+    workers: int = 0
+    rounds: int = R.ELO_ROUNDS
+    k: float = R.ELO_K
+    initial: float = R.ELO_INITIAL
+    anchor: tuple[str, float] | None = None
+    """Pin one player's Bradley-Terry rating, e.g. ("random", 0)."""
+    bootstrap: int = R.BOOTSTRAP
+    out: Path | None = None
+
+    def validate(self) -> None:
+        for name, value in (("--seeds", self.seeds), ("--rounds", self.rounds), ("--bootstrap", self.bootstrap)):
+            if value <= 0:
+                raise UsageError(f"{name} must be positive, got {value}")
+        if self.workers < 0:
+            raise UsageError(f"--workers must be >= 0, got {self.workers}")
+        if self.k <= 0:
+            raise UsageError(f"--k must be positive, got {self.k}")
+
+
+@dataclass
+class TournamentResult:
+    out: Path
+    played: int
+    reused: int
+    matches: pd.DataFrame
+    ratings: pd.DataFrame
+    crossplay: pd.DataFrame
+    warnings: list[str] = field(default_factory=list)
+
+
+def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentResult:
+    cfg.validate()
+    players, facts = expand_runs(list(cfg.runs), cfg.checkpoints)
+    players += [scripted_player(name) for name in cfg.anchors]
+    if len(players) < 2:
+        raise UsageError("a tournament needs at least two players (add runs, --checkpoints all, or --anchors)")
+    entry = get_env(facts["env"])
+    env_options = dict(facts["env_options"])
+    if entry.players_option:
+        env_options[entry.players_option] = 2
+    env_options.pop("obs_cars", None)
+    out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{facts['env']}"
+    tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed)
+    table = MatchTable(out / f"matches_{tid}.jsonl")
+    done = table.keys()
+    specs = [s for s in plan_matches(players, cfg.seeds, cfg.base_seed) if s.key not in done]
+    reused = len(plan_matches(players, cfg.seeds, cfg.base_seed)) - len(specs)
+    cache = PolicyCache(facts["records"])
+    for p in players:  # load (and so validate) every checkpoint before any game
+        for role in p.policies:
+            cache.get(p, role)
+
+    from rich.progress import Progress
+
+    with Progress(disable=not progress) as bar:
+        task = bar.add_task("games", total=len(specs))
+
+        def on_result(row: dict[str, Any]) -> None:
+            table.append(row | {"tournament": tid})
+            bar.advance(task)
+
+        if cfg.workers > 0 and specs:
+            play_in_workers(specs, entry, env_options, facts["records"], on_result, cfg.stochastic, cfg.workers)
+        elif specs:
+            play_batched(specs, entry, env_options, cache, on_result, cfg.stochastic)
+    ids = {p.id for p in players}
+    games = table.frame()
+    games = games[games["player_a"].isin(ids) & games["player_b"].isin(ids)]
+    result = rate(games, players, cfg)
+    result.out, result.played, result.reused = out, len(specs), reused
+    write_outputs(result, entry.name)
+    return result
+
+
+def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> TournamentResult:
+    """Every rating and table from the games: a pure function of the match table."""
+    warnings: list[str] = []
+    index = [p.id for p in players]
+    frame = pd.DataFrame(
+        {
+            "player": index,
+            "run": [p.run for p in players],
+            "paradigm": [p.paradigm for p in players],
+            "checkpoint_step": [p.step for p in players],
+        }
+    ).set_index("player")
+    frame["elo"] = R.elo(games, cfg.rounds, cfg.k, cfg.initial, np.random.default_rng(cfg.base_seed)).reindex(index)
+    try:
+        frame["bt"] = R.bradley_terry(games, anchor=cfg.anchor).reindex(index)
+        ci = R.bootstrap_bradley_terry(games, anchor=cfg.anchor, n=cfg.bootstrap, rng=np.random.default_rng(cfg.base_seed))
+        frame = frame.join(ci)
+    except R.DisconnectedError as e:
+        warnings.append(str(e))
+        frame["bt"], frame["ci_low"], frame["ci_high"] = np.nan, np.nan, np.nan
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    cross = R.crossplay(games).reindex(index=index, columns=index)
+    frame = frame.join(R.nash_averaging(cross))
+    long = pd.concat([games[["player_a", "score_a"]].rename(columns={"player_a": "p", "score_a": "s"}),
+                      games[["player_b", "score_a"]].assign(score_a=lambda d: 1 - d["score_a"]).rename(columns={"player_b": "p", "score_a": "s"})])
+    frame["games"] = long.groupby("p")["s"].size().reindex(index).fillna(0).astype(int)
+    frame["win_rate"] = long.groupby("p")["s"].mean().reindex(index)
+    frame = frame.sort_values("bt" if frame["bt"].notna().any() else "elo", ascending=False)
+    return TournamentResult(Path("."), 0, 0, games, frame.reset_index(), cross, warnings)
+
+
+def write_outputs(result: TournamentResult, env_name: str) -> None:
+    out = result.out
+    write_atomic(out / "ratings.csv", lambda tmp: result.ratings.to_csv(tmp, index=False))
+    write_atomic(out / "crossplay.csv", lambda tmp: result.crossplay.to_csv(tmp))
+    write_atomic(out / "matches.csv", lambda tmp: result.matches.to_csv(tmp, index=False))
+    write_atomic(out / "crossplay.png", lambda tmp: _heatmap(result.crossplay, tmp, env_name))
+
+
+def _heatmap(cross: pd.DataFrame, path: str, env_name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(cross)
+    fig, ax = plt.subplots(figsize=(2.5 + 0.6 * n, 2 + 0.5 * n))
+    im = ax.imshow(cross.to_numpy(dtype=float), vmin=0, vmax=1, cmap="RdBu_r")
+    ax.set_xticks(range(n), cross.columns, rotation=60, ha="right", fontsize=7)
+    ax.set_yticks(range(n), cross.index, fontsize=7)
+    for i in range(n):
+        for j in range(n):
+            v = cross.iat[i, j]
+            if np.isfinite(v):
+                ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=6)
+    ax.set_title(f"{env_name} cross-play: mean score of row vs column")
+    fig.colorbar(im, ax=ax, fraction=0.046)
+    fig.tight_layout()
+    fig.savefig(path, format="png", dpi=120)
+    plt.close(fig)
+
+
+def _fmt(column: str, value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.3f}" if column in ("nash_skill", "win_rate") else f"{value:.0f}"
+    return str(value)
+
+
+def print_ratings(result: TournamentResult) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    cols = ["player", "paradigm", "checkpoint_step", "elo", "bt", "ci_low", "ci_high", "nash_skill", "games", "win_rate"]
+    table = Table(title=f"tournament {result.out}: {result.played} games played, {result.reused} reused")
+    for c in cols:
+        table.add_column(c, justify="left" if c in ("player", "paradigm") else "right")
+    for _, row in result.ratings.iterrows():
+        table.add_row(*(_fmt(c, row[c]) for c in cols))
+    console = Console()
+    console.print(table)
+    for w in result.warnings:
+        console.print(f"[yellow]warning:[/yellow] {w}")
