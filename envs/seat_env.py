@@ -13,7 +13,6 @@ from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 from pettingzoo import ParallelEnv
 
 from gymnasium.envs.registration import EnvSpec

@@ -16,7 +16,6 @@ def _play(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from envs.registry import get_env
     from selfplay.play import frame_skip_for, play_episode, save_gif
     from selfplay.players import scripted_player
 

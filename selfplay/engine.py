@@ -22,7 +22,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.utils import obs_as_tensor
 
-from selfplay.games import GameFactory, Games, make_games
+from selfplay.games import GameFactory, make_games
 from selfplay.paradigms import Paradigm, Phase, Slot
 from selfplay.policies import snapshot
 

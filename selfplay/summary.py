@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from pathlib import Path
 
 import pandas as pd
@@ -41,4 +43,4 @@ def print_run_summary(run_dir: Path) -> None:
         table.add_column(col, justify="right" if df[col].dtype.kind in "if" else "left")
     for _, row in df.iterrows():
         table.add_row(*(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row))
-    Console().print(table)
+    Console(width=None if sys.stdout.isatty() else 160).print(table)  # pipes and CI logs: do not truncate

@@ -20,7 +20,7 @@ from tournaments.checkpoints import load_policy
 from tournaments.players import Player
 
 DRAW_TOLERANCE = 1.0  # lander: |net episode reward| below this is a draw
-BATCH = 16  # games stepped together by one process
+BATCH = 32  # games stepped together by one process
 
 
 @dataclass(frozen=True)

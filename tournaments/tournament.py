@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -160,7 +162,7 @@ def _heatmap(cross: pd.DataFrame, path: str, env_name: str) -> None:
             v = cross.iat[i, j]
             if np.isfinite(v):
                 ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=6)
-    ax.set_title(f"{env_name} cross-play: mean score of row vs column")
+    ax.set_title(f"{env_name}: mean score, row vs column", fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.046)
     fig.tight_layout()
     fig.savefig(path, format="png", dpi=120)
@@ -183,7 +185,7 @@ def print_ratings(result: TournamentResult) -> None:
         table.add_column(c, justify="left" if c in ("player", "paradigm") else "right")
     for _, row in result.ratings.iterrows():
         table.add_row(*(_fmt(c, row[c]) for c in cols))
-    console = Console()
+    console = Console(width=None if sys.stdout.isatty() else 160)  # pipes and CI logs: do not truncate
     console.print(table)
     for w in result.warnings:
         console.print(f"[yellow]warning:[/yellow] {w}")

@@ -36,9 +36,8 @@ def test_elo_first_round_matches_algorithm_2():
 
 
 def test_elo_prefers_close_opponents():
-    rng = np.random.default_rng(0)
     games = games_from([("a", "b", 1.0), ("a", "c", 1.0), ("b", "c", 1.0)] * 3)
-    counts = {"close": 0, "far": 0}
+    counts = {"close": 0}
     for seed in range(200):
         r = R.elo(games, rounds=60, rng=np.random.default_rng(seed))
         counts["close"] += abs(r["a"] - r["b"]) < abs(r["a"] - r["c"])

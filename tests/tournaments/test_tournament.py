@@ -1,4 +1,3 @@
-import io
 import json
 import os
 import pickle
@@ -86,11 +85,13 @@ def test_identical_checkpoints_score_about_half(runs, tmp_path):
 
 
 class WritesAFile:
+    """Unpickling this runs ``exec``, which writes a marker file."""
+
     def __init__(self, path):
         self.path = path
 
     def __reduce__(self):
-        return (open(self.path, "w").write if False else exec, (f"open({self.path!r}, 'w').write('pwned')",))
+        return (exec, (f"open({self.path!r}, 'w').write('pwned')",))
 
 
 def test_crafted_checkpoint_runs_nothing_and_is_rejected(runs, tmp_path, capsys):

@@ -1,0 +1,60 @@
+"""Batched match engine against a naive loop, on the same games between 6 lander players.
+
+    python benchmarks/tournament_speed.py [--seeds 2]
+
+Trains four tiny lander runs (sct, fot, selfplay, single: six players, their
+teams), then plays the same set of matches twice: with the batched engine
+(many games stepped together, one forward pass per policy per step) and with a
+naive loop (one game at a time, ``predict`` per seat per step). Prints
+``RATIO tournament_batched_vs_naive=<naive time / batched time>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from envs.registry import get_env
+from selfplay.cli import main as cli
+from tournaments.matches import PolicyCache, plan_matches, play_batched, play_naive
+from tournaments.players import expand_runs
+
+TINY = ["--timesteps", "64", "--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1",
+        "--no-progress"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=2, help="seeds per pairing (each played twice)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = []
+        for paradigm in ("sct", "fot", "selfplay", "single"):
+            out = Path(tmp) / paradigm
+            cli(["train", "--paradigm", paradigm, "--out", str(out), *TINY])
+            runs.append(out)
+        players, facts = expand_runs(runs)
+        players = players[:6]
+        specs = plan_matches(players, args.seeds)
+        entry = get_env("lander")
+        times = {}
+        for name, play in (("batched", play_batched), ("naive", play_naive)):
+            rows: list = []
+            cache = PolicyCache(facts["records"])
+            for p in players:
+                for role in p.policies:
+                    cache.get(p, role)
+            start = time.perf_counter()
+            play(specs, entry, {}, cache, rows.append)
+            times[name] = time.perf_counter() - start
+            print(f"{name}: {len(rows)} games in {times[name]:.1f} s")
+    print(f"RATIO tournament_batched_vs_naive={times['naive'] / times['batched']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
