@@ -214,3 +214,13 @@ def test_alternating_ego_switches_every_rollout(tmp_path, tiny):
     assert all(len(g) == 1 for g in growing)
     turns = [g[0] for g in growing]
     assert turns[:32] == ["car_0"] * 32 and turns[32:64] == ["car_1"] * 32  # one 32-step rollout each
+
+
+def test_subproc_copies_train_like_in_process_copies(tmp_path, tiny):
+    for vec in ("dummy", "subproc"):
+        out = tmp_path / vec
+        assert main(["train", "--paradigm", "sct", "--timesteps", "128", "--n-envs", "2", "--vec", vec, "--seed", "1",
+                     "--out", str(out), *tiny]) == 0
+    a = params(tmp_path / "dummy" / "checkpoints" / "128" / "red_attacker.zip")
+    b = params(tmp_path / "subproc" / "checkpoints" / "128" / "red_attacker.zip")
+    assert same(a, b)  # the same games, only run elsewhere

@@ -143,3 +143,14 @@ def test_incompatible_runs_are_refused(runs, tmp_path, capsys):
     assert main(["tournament", str(runs / "sct"), str(racing), "--out", str(tmp_path / "t"), *QUICK]) == 2
     err = capsys.readouterr().err
     assert "cannot play them together" in err and str(racing) in err
+
+
+def test_workers_play_the_same_games(runs, tmp_path):
+    results = {}
+    for workers in ("0", "2"):
+        out = tmp_path / f"w{workers}"
+        assert main(["tournament", str(runs / "sct"), "--anchors", "heuristic,random", "--workers", workers,
+                     "--out", str(out), *QUICK]) == 0
+        rows = [json.loads(x) for x in next(out.glob("matches_*.jsonl")).read_text().splitlines()]
+        results[workers] = {r["game"]: (r["score_a"], round(r["return_a"], 6)) for r in rows}
+    assert results["0"] == results["2"]
