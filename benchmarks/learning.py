@@ -51,23 +51,28 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=200_000)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--n-envs", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--set", action="append", default=[], metavar="ppo.KEY=VALUE", help="PPO overrides")
     args = parser.parse_args()
     import torch
 
     torch.set_num_threads(1)
-    cfg = TrainConfig(paradigm="single", timesteps=args.timesteps, n_envs=args.n_envs)
+    from selfplay.config import apply_sets
+
+    data = apply_sets({"paradigm": "single", "timesteps": args.timesteps, "n_envs": args.n_envs, "seed": args.seed}, args.set)
+    cfg = TrainConfig.from_dict(data)
     plan = Plan(cfg)
     paradigm = build_paradigm(cfg, list(multilander_v0.parallel_env().possible_agents))
     descender_phase = dataclasses.replace(paradigm.phases[0], steps=args.timesteps)
     paradigm = dataclasses.replace(paradigm, phases=(descender_phase,), policies={"descender": SEAT})
-    model = make_model(cfg.ppo, *plan.spaces["descender"], cfg.n_envs, seed=0)
+    model = make_model(cfg.ppo, *plan.spaces["descender"], cfg.n_envs, seed=cfg.seed)
     with tempfile.TemporaryDirectory() as tmp:
         from selfplay.logs import policy_logger
 
         model.set_logger(policy_logger(Path(tmp), tensorboard=False))
         start = time.perf_counter()
         Engine(
-            "lander", paradigm, {"descender": model}, cfg.n_envs, seed=0,
+            "lander", paradigm, {"descender": model}, cfg.n_envs, seed=cfg.seed,
             normalize_reward={"descender": cfg.ppo.normalize_reward},
         ).run()
         print(f"trained {args.timesteps} env steps in {time.perf_counter() - start:.0f} s")

@@ -116,6 +116,7 @@ def _tournament(args: argparse.Namespace) -> int:
         runs=tuple(runs),
         checkpoints=args.checkpoints,
         anchors=tuple(a for a in args.anchors.split(",") if a) if args.anchors else (),
+        cars=args.cars,
         seeds=args.seeds,
         base_seed=args.seed,
         stochastic=args.stochastic,
@@ -189,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     to.add_argument("runs", nargs="+", metavar="RUN", help="run folders (globs such as runs/* are expanded)")
     to.add_argument("--checkpoints", default="last", help="last (default), all, or STEP,STEP,...")
     to.add_argument("--anchors", default="", help="scripted players to add, e.g. heuristic,random")
+    to.add_argument("--cars", type=int, default=2, help="racing: cars per race (2-4; above 2 the full order is rated)")
     to.add_argument("--seeds", type=int, default=4, help="seeds per pairing, each played with sides swapped (default 4)")
     to.add_argument("--seed", type=int, default=0, help="base seed of the games and the ratings")
     to.add_argument("--stochastic", action="store_true", help="sample actions instead of the greedy ones")

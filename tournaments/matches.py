@@ -25,28 +25,36 @@ BATCH = 32  # games stepped together by one process
 
 @dataclass(frozen=True)
 class MatchSpec:
-    a: Player
-    b: Player
+    players: tuple[Player, ...]
+    """Two players (lander teams, racing cars) or, for N-car races, N cars in car order."""
     seed: int
     leg: int
-    """0: ``a`` plays side 0 (red / front grid slot); 1: the sides are swapped."""
+    """Which rotation of the sides: leg l puts player i on side (i + l) mod n (lander colour, grid slot)."""
 
     @property
     def key(self) -> str:
-        return f"{self.a.id}|{self.b.id}|{self.seed}|{self.leg}"
+        return "|".join(p.id for p in self.players) + f"|{self.seed}|{self.leg}"
+
+    @property
+    def a(self) -> Player:
+        return self.players[0]
+
+    @property
+    def b(self) -> Player:
+        return self.players[1]
 
 
 def game_seed(base_seed: int, index: int) -> int:
     return int(np.random.SeedSequence([base_seed, index]).generate_state(1)[0] % (2**31 - 1))
 
 
-def plan_matches(players: list[Player], seeds: int, base_seed: int = 0) -> list[MatchSpec]:
-    """Every pair of players on the same ``seeds`` seeds, each seed in both legs."""
+def plan_matches(players: list[Player], seeds: int, base_seed: int = 0, size: int = 2) -> list[MatchSpec]:
+    """Every group of ``size`` players on the same ``seeds`` seeds, each seed once per rotation of the sides."""
     specs = []
-    for a, b in itertools.combinations(sorted(players, key=lambda p: p.id), 2):
+    for group in itertools.combinations(sorted(players, key=lambda p: p.id), size):
         for s in range(seeds):
-            for leg in (0, 1):
-                specs.append(MatchSpec(a, b, game_seed(base_seed, s), leg))
+            for leg in range(size):
+                specs.append(MatchSpec(group, game_seed(base_seed, s), leg))
     return specs
 
 
@@ -64,13 +72,6 @@ class PolicyCache:
         return self._cache[key]
 
 
-def seats_of(entry: EnvEntry, env, leg: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """Seats of side 0 and side 1 for this leg."""
-    sides = list(entry.teams(env).values())
-    first, second = sides[0], sides[1]
-    return (first, second) if leg == 0 else (second, first)
-
-
 def _role(seat: str) -> str:
     return seat.split("_", 1)[1] if seat.startswith(("red_", "blue_")) else "car"
 
@@ -79,14 +80,19 @@ class _Game:
     """One game in progress in one slot of the batch."""
 
     def __init__(self, spec: MatchSpec, env, entry: EnvEntry, cache: PolicyCache, stochastic: bool):
-        self.spec, self.env, self.start = spec, env, time.perf_counter()
-        options = {"grid": [0, 1] if spec.leg == 0 else [1, 0]} if entry.name == "racing" else None
+        self.spec, self.env, self.entry, self.start = spec, env, entry, time.perf_counter()
+        n = len(spec.players)
+        if entry.name == "racing":  # player i drives car i from grid slot (i + leg) mod n
+            self.seats = [(car,) for car in env.possible_agents]
+            options = {"grid": [(i + spec.leg) % n for i in range(n)]}
+        else:  # lander: leg 0 puts players[0] on red
+            sides = list(entry.teams(env).values())
+            self.seats = [sides[(i + spec.leg) % n] for i in range(n)]
+            options = None
         self.obs, _ = env.reset(seed=spec.seed, options=options)
-        self.seats_a = tuple(env.possible_agents[:1]) if entry.name == "racing" else seats_of(entry, env, spec.leg)[0]
-        self.seats_b = tuple(env.possible_agents[1:2]) if entry.name == "racing" else seats_of(entry, env, spec.leg)[1]
         rng = np.random.default_rng(spec.seed)
         self.drivers: dict[str, Any] = {}
-        for player, seats in ((spec.a, self.seats_a), (spec.b, self.seats_b)):
+        for player, seats in zip(spec.players, self.seats):
             for seat in seats:
                 if player.is_scripted:
                     factory = entry.scripted[player.scripted]
@@ -97,32 +103,34 @@ class _Game:
         self.steps = 0
         self.infos: dict = {}
 
-    def record(self, entry: EnvEntry) -> dict[str, Any]:
-        a, b = self.spec.a, self.spec.b
-        seat_a, seat_b = self.seats_a[0], self.seats_b[0]
-        ret_a, ret_b = self.returns[seat_a], self.returns[seat_b]
-        row: dict[str, Any] = {"game": self.spec.key, "seed": self.spec.seed, "leg": self.spec.leg}
-        for tag, p, seat in (("a", a, seat_a), ("b", b, seat_b)):
-            row |= {f"player_{tag}": p.id, f"run_{tag}": p.run, f"paradigm_{tag}": p.paradigm,
-                    f"step_{tag}": p.step, f"side_{tag}": seat.split("_")[0] if entry.name == "lander" else seat}
-        if entry.name == "racing":
-            ia, ib = self.infos.get(seat_a, {}), self.infos.get(seat_b, {})
-            fa, fb = ia.get("finish_step", -1), ib.get("finish_step", -1)
-            pa, pb = ia.get("progress", 0.0), ib.get("progress", 0.0)
-            if fa >= 0 and (fb < 0 or fa < fb):
-                score = 1.0
-            elif fb >= 0 and (fa < 0 or fb < fa):
-                score = 0.0
-            elif fa >= 0:  # both finished on the same step
-                score = 0.5
-            else:
-                score = 1.0 if pa > pb else 0.0 if pb > pa else 0.5
-            row |= {"finish_a": fa, "finish_b": fb, "progress_a": pa, "progress_b": pb}
+    def record(self) -> dict[str, Any]:
+        """The game's row: who played where, returns, and the result (score_a for two players, order for more)."""
+        spec, players = self.spec, self.spec.players
+        first_seats = [seats[0] for seats in self.seats]
+        returns = [self.returns[s] for s in first_seats]
+        row: dict[str, Any] = {"game": spec.key, "seed": spec.seed, "leg": spec.leg, "steps": self.steps,
+                               "seconds": round(time.perf_counter() - self.start, 3)}
+        if self.entry.name == "racing":
+            infos = [self.infos.get(s, {}) for s in first_seats]
+            finish = [i.get("finish_step", -1) for i in infos]
+            progress = [i.get("progress", 0.0) for i in infos]
+            # Finishers by finish step, then the rest by progress; equal keys share a place.
+            keys = [(0, f, 0.0) if f >= 0 else (1, 0, -p) for f, p in zip(finish, progress)]
+            places = [1 + sum(k2 < k for k2 in keys) for k in keys]
+            row |= {"players": [p.id for p in players], "places": places, "finish": finish, "progress": progress,
+                    "grid": [(i + spec.leg) % len(players) for i in range(len(players))]}
+            score = 1.0 if places[0] < places[1] else 0.0 if places[0] > places[1] else 0.5
         else:
-            net = ret_a  # every agent's net reward is its team's: team a's episode net
+            net = returns[0]  # every agent's net reward is its team's: players[0]'s episode net
             score = 1.0 if net > DRAW_TOLERANCE else 0.0 if net < -DRAW_TOLERANCE else 0.5
-        row |= {"return_a": ret_a, "return_b": ret_b, "score_a": score, "steps": self.steps,
-                "seconds": round(time.perf_counter() - self.start, 3)}
+        if len(players) == 2:
+            for tag, p, seat in (("a", players[0], first_seats[0]), ("b", players[1], first_seats[1])):
+                side = seat.split("_")[0] if self.entry.name == "lander" else seat
+                row |= {f"player_{tag}": p.id, f"run_{tag}": p.run, f"paradigm_{tag}": p.paradigm,
+                        f"step_{tag}": p.step, f"side_{tag}": side}
+            row |= {"return_a": returns[0], "return_b": returns[1], "score_a": score}
+        else:
+            row |= {"returns": returns, "paradigms": [p.paradigm for p in players]}
         return row
 
 
@@ -168,7 +176,7 @@ def play_batched(
                 g.returns[seat] += r
             g.infos = infos
             if not g.env.agents:
-                on_result(g.record(entry))
+                on_result(g.record())
                 refill(i)
 
 
@@ -183,7 +191,7 @@ def play_naive(specs, entry, env_options, cache, on_result, stochastic: bool = F
             g.steps += 1
             for seat, r in rewards.items():
                 g.returns[seat] += r
-        on_result(g.record(entry))
+        on_result(g.record())
 
 
 def _worker(args) -> list[dict[str, Any]]:
@@ -209,6 +217,6 @@ def play_in_workers(specs, entry, env_options, records, on_result, stochastic: b
                 on_result(row)
 
 
-def tournament_id(env_id: str, stochastic: bool, seeds: int, base_seed: int) -> str:
-    text = f"{env_id}|{'stochastic' if stochastic else 'deterministic'}|{seeds}|{base_seed}"
+def tournament_id(env_id: str, stochastic: bool, seeds: int, base_seed: int, size: int = 2) -> str:
+    text = f"{env_id}|{'stochastic' if stochastic else 'deterministic'}|{seeds}|{base_seed}|{size}"
     return hashlib.sha1(text.encode()).hexdigest()[:10]

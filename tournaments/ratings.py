@@ -4,10 +4,12 @@
 - :func:`bradley_terry`: order-independent maximum likelihood on the Elo scale,
   with :func:`bootstrap_bradley_terry` for 95% intervals.
 - :func:`crossplay` and :func:`nash_averaging` (Balduzzi et al. 2018).
+- :func:`plackett_luce` for N-car races (openskill); :func:`pairwise` turns races into pairs.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -20,6 +22,46 @@ CLOSENESS = 200.0  # Elo points: opponents are drawn with weight exp(-|rating ga
 ELO_SCALE = 400.0 / math.log(10.0)  # natural-log strengths -> Elo points
 PRIOR_GAMES = 1.0  # BT: each player also draws this many virtual games against a 0-rated reference
 BOOTSTRAP = 200
+
+
+def pairwise(games: pd.DataFrame) -> pd.DataFrame:
+    """Two-player rows (player_a, player_b, score_a) for every game; an N-car race gives one row per pair of cars."""
+    if "places" not in games or games["places"].isna().all():
+        return games
+    rows = []
+    for race in games.itertuples(index=False):
+        if isinstance(race.places, list) and len(race.places) > 2:
+            for i, j in itertools.combinations(range(len(race.players)), 2):
+                pi, pj = race.places[i], race.places[j]
+                rows.append({"player_a": race.players[i], "player_b": race.players[j],
+                             "score_a": 1.0 if pi < pj else 0.0 if pi > pj else 0.5})
+        else:
+            rows.append({"player_a": race.player_a, "player_b": race.player_b, "score_a": race.score_a})
+    return pd.DataFrame(rows)
+
+
+def plackett_luce(games: pd.DataFrame) -> pd.DataFrame:
+    """Plackett-Luce ratings of race results through openskill (online, in table order): mu, sigma, ordinal.
+
+    Uses each game's finishing places (``places``) when present, else the two-player score.
+    """
+    from openskill.models import PlackettLuce
+
+    model = PlackettLuce()
+    ratings: dict[str, object] = {}
+    for race in games.itertuples(index=False):
+        if "places" in games and isinstance(getattr(race, "places", None), list):
+            players, places = race.players, race.places
+        else:
+            players = [race.player_a, race.player_b]
+            places = [1, 1] if race.score_a == 0.5 else [1, 2] if race.score_a == 1.0 else [2, 1]
+        teams = [[ratings.setdefault(p, model.rating(name=p))] for p in players]
+        for p, (new,) in zip(players, model.rate(teams, ranks=list(places))):
+            ratings[p] = new
+    return pd.DataFrame(
+        {"pl_mu": {p: r.mu for p, r in ratings.items()}, "pl_sigma": {p: r.sigma for p, r in ratings.items()},
+         "pl_ordinal": {p: r.ordinal() for p, r in ratings.items()}}
+    )
 
 
 class DisconnectedError(ValueError):

@@ -29,6 +29,8 @@ class TournamentConfig:
     """last, all, or STEP,STEP,..."""
     anchors: tuple[str, ...] = ()
     """Scripted players that join as fixed anchors: heuristic, random, noop."""
+    cars: int = 2
+    """Racing: cars per race; above 2 every group of that many players races and the full order is kept."""
     seeds: int = DEFAULT_SEEDS
     base_seed: int = 0
     stochastic: bool = False
@@ -45,6 +47,8 @@ class TournamentConfig:
         for name, value in (("--seeds", self.seeds), ("--rounds", self.rounds), ("--bootstrap", self.bootstrap)):
             if value <= 0:
                 raise UsageError(f"{name} must be positive, got {value}")
+        if not 2 <= self.cars <= 4:
+            raise UsageError(f"--cars must be 2..4, got {self.cars}")
         if self.workers < 0:
             raise UsageError(f"--workers must be >= 0, got {self.workers}")
         if self.k <= 0:
@@ -69,16 +73,28 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     if len(players) < 2:
         raise UsageError("a tournament needs at least two players (add runs, --checkpoints all, or --anchors)")
     entry = get_env(facts["env"])
+    if cfg.cars != 2 and not entry.players_option:
+        raise UsageError(f"--cars is for racing; {facts['env']} games have two sides")
+    if cfg.cars > len(players):
+        raise UsageError(f"--cars {cfg.cars} needs at least {cfg.cars} players, got {len(players)}")
     env_options = dict(facts["env_options"])
     if entry.players_option:
-        env_options[entry.players_option] = 2
+        env_options[entry.players_option] = cfg.cars
     env_options.pop("obs_cars", None)
+    game_space = entry.make(**env_options).observation_space(entry.make(**env_options).possible_agents[0])
+    for record in (r for recs in facts["records"].values() for r in recs.values()):
+        if record["observation_space"]["shape"] != list(game_space.shape):
+            raise UsageError(
+                f"policies observe shape {record['observation_space']['shape']}, these games give {list(game_space.shape)}"
+                + (f"; for {cfg.cars}-car races train with --set env_options.obs_cars={cfg.cars}" if entry.players_option else "")
+            )
     out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{facts['env']}"
-    tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed)
+    tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed, cfg.cars)
     table = MatchTable(out / f"matches_{tid}.jsonl")
     done = table.keys()
-    specs = [s for s in plan_matches(players, cfg.seeds, cfg.base_seed) if s.key not in done]
-    reused = len(plan_matches(players, cfg.seeds, cfg.base_seed)) - len(specs)
+    planned = plan_matches(players, cfg.seeds, cfg.base_seed, cfg.cars)
+    specs = [s for s in planned if s.key not in done]
+    reused = len(planned) - len(specs)
     cache = PolicyCache(facts["records"])
     for p in players:  # load (and so validate) every checkpoint before any game
         for role in p.policies:
@@ -97,9 +113,9 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
             play_in_workers(specs, entry, env_options, facts["records"], on_result, cfg.stochastic, cfg.workers)
         elif specs:
             play_batched(specs, entry, env_options, cache, on_result, cfg.stochastic)
-    ids = {p.id for p in players}
+    planned_keys = {s.key for s in planned}
     games = table.frame()
-    games = games[games["player_a"].isin(ids) & games["player_b"].isin(ids)]
+    games = games[games["game"].isin(planned_keys)]
     result = rate(games, players, cfg)
     result.out, result.played, result.reused = out, len(specs), reused
     write_outputs(result, entry.name)
@@ -109,6 +125,8 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
 def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> TournamentResult:
     """Every rating and table from the games: a pure function of the match table."""
     warnings: list[str] = []
+    races = games
+    games = R.pairwise(games)
     index = [p.id for p in players]
     frame = pd.DataFrame(
         {
@@ -130,12 +148,14 @@ def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> T
         raise UsageError(str(e)) from None
     cross = R.crossplay(games).reindex(index=index, columns=index)
     frame = frame.join(R.nash_averaging(cross))
+    if "progress" in races:  # racing: Plackett-Luce over the finishing orders (openskill)
+        frame = frame.join(R.plackett_luce(races))
     long = pd.concat([games[["player_a", "score_a"]].rename(columns={"player_a": "p", "score_a": "s"}),
                       games[["player_b", "score_a"]].assign(score_a=lambda d: 1 - d["score_a"]).rename(columns={"player_b": "p", "score_a": "s"})])
     frame["games"] = long.groupby("p")["s"].size().reindex(index).fillna(0).astype(int)
     frame["win_rate"] = long.groupby("p")["s"].mean().reindex(index)
     frame = frame.sort_values("bt" if frame["bt"].notna().any() else "elo", ascending=False)
-    return TournamentResult(Path("."), 0, 0, games, frame.reset_index(), cross, warnings)
+    return TournamentResult(Path("."), 0, 0, races, frame.reset_index(), cross, warnings)
 
 
 def write_outputs(result: TournamentResult, env_name: str) -> None:

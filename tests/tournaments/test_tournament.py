@@ -154,3 +154,21 @@ def test_workers_play_the_same_games(runs, tmp_path):
         rows = [json.loads(x) for x in next(out.glob("matches_*.jsonl")).read_text().splitlines()]
         results[workers] = {r["game"]: (r["score_a"], round(r["return_a"], 6)) for r in rows}
     assert results["0"] == results["2"]
+
+
+def test_three_car_races_record_the_order_and_rate_with_plackett_luce(tmp_path, capsys):
+    run = tmp_path / "racing3"
+    assert main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "32", "--out", str(run),
+                 "--set", "env_options.num_cars=3", "--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32",
+                 "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16", "--no-progress"]) == 0
+    out = tmp_path / "t"
+    assert main(["tournament", str(run), "--anchors", "heuristic,noop", "--cars", "3", "--out", str(out), *QUICK]) == 0
+    rows = [json.loads(x) for x in next(out.glob("matches_*.jsonl")).read_text().splitlines()]
+    assert len(rows) == 10 * 3  # C(5, 3) groups, one seed, three grid rotations
+    for r in rows:
+        assert len(r["players"]) == 3 and sorted(r["grid"]) == [0, 1, 2] and min(r["places"]) == 1
+    ratings = pd.read_csv(out / "ratings.csv").set_index("player")
+    assert {"pl_mu", "pl_sigma", "pl_ordinal"} <= set(ratings.columns)
+    assert ratings.loc["heuristic", "pl_mu"] > ratings.loc["noop", "pl_mu"]
+    assert main(["tournament", str(run), "--cars", "2", "--out", str(tmp_path / "t2"), *QUICK]) == 2
+    assert "obs_cars=2" in capsys.readouterr().err
