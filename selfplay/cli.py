@@ -167,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train policies under a paradigm (single, sct, fot, selfplay, alternating)")
     tr.add_argument("--env", help="game: lander (default) or racing")
-    tr.add_argument("--paradigm", help="single, sct (default), fot, selfplay, alternating (racing)")
+    tr.add_argument("--paradigm", help="single, sct (default), fot, selfplay, alternating (racing), foundation (lander)")
     tr.add_argument("--timesteps", type=int, help="budget in env steps of the game, over all copies (default 50000)")
     tr.add_argument("--seed", type=int, help="run seed (default 0)")
     tr.add_argument("--n-envs", type=int, help="copies of the game stepped together (default 1)")

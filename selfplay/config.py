@@ -84,6 +84,8 @@ class TrainConfig:
     """sct only: simultaneous (all learn from every step) or round_robin (one learner at a time)."""
     rotation_steps: int = 250_000
     """round_robin: env steps each learner trains before the next one takes over (seed 004)."""
+    foundation_steps: tuple[int, ...] = ()
+    """foundation only: env steps of its 4 phases (isolation, opponents, red team, blue team); empty = quarters."""
     checkpoints: tuple[int, ...] = ()
     """Env steps at which to save every policy; empty = 0/20/45/70/100% of the budget."""
     checkpoint_every: int = 0
@@ -123,6 +125,16 @@ class TrainConfig:
             raise UsageError(f"--rotation must be simultaneous or round_robin, got {self.rotation!r}")
         if self.rotation_steps <= 0:
             raise UsageError(f"--rotation-steps must be positive, got {self.rotation_steps}")
+        if self.foundation_steps:
+            if len(self.foundation_steps) != 4 or any(s <= 0 for s in self.foundation_steps):
+                raise UsageError(f"foundation_steps needs 4 positive phase lengths, got {list(self.foundation_steps)}")
+            if any(s % self.n_envs for s in self.foundation_steps):
+                raise UsageError(f"foundation_steps must be multiples of --n-envs {self.n_envs}")
+            if sum(self.foundation_steps) != self.timesteps:
+                raise UsageError(
+                    f"foundation_steps {list(self.foundation_steps)} add up to {sum(self.foundation_steps)}, "
+                    f"not the budget --timesteps {self.timesteps}"
+                )
         if any(s < 0 for s in self.checkpoints) or self.checkpoint_every < 0:
             raise UsageError("checkpoint steps must be non-negative")
         if self.torch_threads <= 0:
@@ -138,8 +150,9 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
         ppo = _replace_checked(PPOConfig(), data.pop("ppo", {}), "ppo")
-        if "checkpoints" in data:
-            data["checkpoints"] = tuple(data["checkpoints"])
+        for key in ("checkpoints", "foundation_steps"):
+            if key in data and not isinstance(data[key], str):
+                data[key] = tuple(data[key])
         return _replace_checked(cls(), data | {"ppo": ppo}, "config")
 
 

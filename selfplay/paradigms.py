@@ -110,7 +110,35 @@ def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
             slots.append(Slot(drivers, tuple(_role(s) for s in ego)))
         phase = Phase("selfplay", steps, tuple(slots), deterministic_opponents=True)
         return Paradigm("selfplay", "simultaneous", policies, (), (phase,), {"team": {r: r for r in policies}})
-    raise _not_for_env(cfg.paradigm, "lander", ("single", "sct", "fot", "selfplay"))
+    if cfg.paradigm == "foundation":
+        return _foundation(cfg, seats, red, blue)
+    raise _not_for_env(cfg.paradigm, "lander", ("single", "sct", "fot", "selfplay", "foundation"))
+
+
+def _foundation(cfg: TrainConfig, seats: list[str], red: list[str], blue: list[str]) -> Paradigm:
+    """Seed 004's foundational curriculum, before SCT and FOT diverge (its final checkpoint is their --init).
+
+    1. isolation: each policy in turn, every other lander noop, on its own reward;
+    2. opponents: each policy in turn with the opposing team acting (no update) and
+       the net reward; the teammate stays noop;
+    3. the red team learns together against the acting blue team;
+    4. the same for blue.
+    """
+    steps = list(cfg.foundation_steps) or _split(cfg.timesteps, 4, cfg)
+    team_of = {s: (red if s in red else blue) for s in seats}
+    isolation = tuple(Slot({s: (f"policy:{s}" if s == p else "noop") for s in seats}, (p,)) for p in seats)
+    opponents = tuple(
+        Slot({s: ("noop" if s in team_of[p] and s != p else f"policy:{s}") for s in seats}, (p,)) for p in seats
+    )
+    every = {s: f"policy:{s}" for s in seats}
+    phases = (
+        Phase("foundation_isolation", steps[0], isolation, env_options={"reward": "own"}),
+        Phase("foundation_opponents", steps[1], opponents),
+        Phase("foundation_red_team", steps[2], (Slot(every, tuple(red)),)),
+        Phase("foundation_blue_team", steps[3], (Slot(every, tuple(blue)),)),
+    )
+    team = lambda side: {_role(s): s for s in side}  # noqa: E731
+    return Paradigm("foundation", "round_robin", {s: s for s in seats}, (), phases, {"red": team(red), "blue": team(blue)})
 
 
 def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
@@ -150,7 +178,7 @@ def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
 
 
 PARADIGMS = {"lander": lander_paradigm, "racing": racing_paradigm}
-ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating")
+ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation")
 
 
 def build_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:

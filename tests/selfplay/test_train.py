@@ -224,3 +224,37 @@ def test_subproc_copies_train_like_in_process_copies(tmp_path, tiny):
     a = params(tmp_path / "dummy" / "checkpoints" / "128" / "red_attacker.zip")
     b = params(tmp_path / "subproc" / "checkpoints" / "128" / "red_attacker.zip")
     assert same(a, b)  # the same games, only run elsewhere
+
+
+def test_foundation_phases_then_sct_and_fot_start_from_identical_weights(tmp_path, tiny):
+    base = tmp_path / "foundation"
+    # isolation and opponents: 4 turns of one 32-step rollout each; then each team 64 steps
+    assert main(["train", "--paradigm", "foundation", "--timesteps", "384", "--set", "foundation_steps=128,128,64,64",
+                 "--out", str(base), *tiny]) == 0
+    info = read_run(base)
+    assert [p["name"] for p in info["schedule"]["phases"]] == [
+        "foundation_isolation", "foundation_opponents", "foundation_red_team", "foundation_blue_team"]
+    df = pd.read_csv(base / "logs" / "red_descender" / "progress.csv")
+    assert sorted(df["run/phase"].unique()) == [0, 1, 2]  # red learns in phases 0-2; blue in 0, 1 and 3
+    blue = pd.read_csv(base / "logs" / "blue_attacker" / "progress.csv")
+    assert sorted(blue["run/phase"].unique()) == [0, 1, 3]
+    for paradigm in ("sct", "fot"):
+        out = tmp_path / paradigm
+        assert main(["train", "--paradigm", paradigm, "--init", str(base), "--timesteps", "32", "--out", str(out), *tiny]) == 0
+    for name in ("red_descender", "red_attacker", "blue_descender", "blue_attacker"):
+        found = params(base / "checkpoints" / "384" / f"{name}.zip")
+        assert same(found, params(tmp_path / "sct" / "checkpoints" / "0" / f"{name}.zip"))
+        assert same(found, params(tmp_path / "fot" / "checkpoints" / "0" / f"{name}.zip"))
+
+
+def test_foundation_phase_lengths_must_add_up(tmp_path, capsys):
+    out = tmp_path / "f"
+    assert main(["train", "--paradigm", "foundation", "--timesteps", "256", "--set", "foundation_steps=64,64,64",
+                 "--out", str(out), "--no-progress"]) == 2
+    assert "4 positive phase lengths" in capsys.readouterr().err
+    assert main(["train", "--paradigm", "foundation", "--timesteps", "300", "--set", "foundation_steps=64,64,64,64",
+                 "--out", str(out), "--no-progress"]) == 2
+    assert "add up to 256, not the budget" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["train", "--env", "racing", "--paradigm", "foundation", "--out", str(out), "--no-progress"]) == 2
+    assert "does not fit env racing" in capsys.readouterr().err
