@@ -85,6 +85,8 @@ def _train(args: argparse.Namespace) -> int:
         "checkpoints": args.checkpoints,
     }
     data |= {k: v for k, v in flags.items() if v is not None}
+    if args.algo:
+        data.setdefault("ppo", {})["algo"] = args.algo
     data = apply_sets(data, args.set)
     cfg = TrainConfig.from_dict(data)
     run_dir = train(cfg, out=args.out, force=args.force, progress=not args.no_progress)
@@ -177,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--checkpoints", help="comma-separated env steps to checkpoint (default 0/20/45/70/100%%)")
     tr.add_argument("--checkpoint-every", type=int, help="also checkpoint every N env steps")
     tr.add_argument("--init", help="RUN or RUN@STEP to start from (e.g. a foundation run)")
+    tr.add_argument("--algo", help="ppo (default) or ppo_klpen: PPO with an adaptive KL penalty (seed 002)")
     tr.add_argument("--config", type=Path, help="TOML file: config keys, [ppo] and [policies.NAME] tables")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config key: timesteps=1000, ppo.n_steps=32, red_attacker.learning_rate=1e-4")

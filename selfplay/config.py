@@ -21,6 +21,14 @@ DEFAULT_CHECKPOINT_FRACTIONS = (0.0, 0.2, 0.45, 0.7, 1.0)
 class PPOConfig:
     """PPO hyperparameters; defaults are seed 004's Table 1 (= SB3's defaults)."""
 
+    algo: str = "ppo"
+    """ppo (SB3's clipped PPO) or ppo_klpen (adaptive KL penalty, seed 002's Algorithm 1)."""
+    kl_target: float = 0.01
+    """ppo_klpen: the KL per update the penalty steers towards."""
+    kl_beta: float = 1.0
+    """ppo_klpen: initial penalty weight (halved or doubled after each update)."""
+    kl_clip: bool = False
+    """ppo_klpen: clip the ratio as well ("besides clipping")."""
     learning_rate: float = 3e-4
     """Adam step size."""
     n_steps: int = 2048
@@ -58,6 +66,10 @@ class PPOConfig:
                 raise UsageError(f"{who}.{name} must be positive, got {getattr(self, name)!r}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise UsageError(f"{who}: gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        if self.algo not in ("ppo", "ppo_klpen"):
+            raise UsageError(f"{who}.algo must be ppo or ppo_klpen, got {self.algo!r}")
+        if not self.kl_target > 0 or not self.kl_beta > 0:
+            raise UsageError(f"{who}: kl_target and kl_beta must be positive")
         if self.activation not in ("tanh", "relu"):
             raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):

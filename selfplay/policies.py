@@ -16,8 +16,11 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from selfplay.atomic import write_atomic
 from selfplay.config import PPOConfig
+from selfplay.ppo_klpen import PPOKLPenalty
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
+ALGOS = {"ppo": PPO, "ppo_klpen": PPOKLPenalty}
+"""``PPOConfig.algo`` -> the SB3 class; run.json records the key."""
 
 
 class SpacesEnv(gym.Env):
@@ -43,8 +46,9 @@ def placeholder_vec_env(obs_space: spaces.Space, act_space: spaces.Space, n_envs
 
 
 def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> PPO:
-    """A fresh SB3 PPO for one policy, sized for ``n_envs`` learning seats per step."""
-    return PPO(
+    """A fresh SB3 PPO (or PPOKLPenalty) for one policy, sized for ``n_envs`` learning seats per step."""
+    extra = {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip} if ppo.algo == "ppo_klpen" else {}
+    return ALGOS[ppo.algo](
         "MlpPolicy",
         placeholder_vec_env(obs_space, act_space, n_envs),
         learning_rate=ppo.learning_rate,
@@ -61,6 +65,7 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> 
         seed=seed,
         device="cpu",
         verbose=0,
+        **extra,
     )
 
 
@@ -69,9 +74,9 @@ def save_model(model: PPO, path: Path) -> None:
     write_atomic(path, lambda tmp: model.save(tmp))
 
 
-def load_model(path: Path, obs_space, act_space, n_envs: int) -> PPO:
+def load_model(path: Path, obs_space, act_space, n_envs: int, algo: str = "ppo") -> PPO:
     """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``)."""
-    return PPO.load(path, env=placeholder_vec_env(obs_space, act_space, n_envs), device="cpu")
+    return ALGOS[algo].load(path, env=placeholder_vec_env(obs_space, act_space, n_envs), device="cpu")
 
 
 def snapshot(policy: BasePolicy) -> BasePolicy:

@@ -60,7 +60,7 @@ class Plan:
                 "seat": seat,
                 "role": _role(seat),
                 "frozen": name in self.paradigm.frozen,
-                "algo": "PPO",
+                "algo": cfg.ppo_for(name).algo,
                 "policy_class": "MlpPolicy",
                 "net_arch": list(cfg.ppo_for(name).net_arch),
                 "activation": cfg.ppo_for(name).activation,
@@ -179,7 +179,8 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         scalers = saved.pop("reward_scalers", {})
         state = EngineState(**saved)
         models = {
-            name: load_model(folder / f"{name}.zip", *plan.spaces[name], cfg.n_envs) for name in plan.paradigm.policies
+            name: load_model(folder / f"{name}.zip", *plan.spaces[name], cfg.n_envs, cfg.ppo_for(name).algo)
+            for name in plan.paradigm.policies
         }
         for name in models:
             truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)

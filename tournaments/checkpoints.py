@@ -40,7 +40,7 @@ def load_policy(path: Path, record: dict[str, Any]) -> ActorCriticPolicy:
     path = Path(path)
     if not path.exists():
         raise UsageError(f"checkpoint missing: {path}")
-    if record.get("policy_class") != "MlpPolicy" or record.get("algo") != "PPO":
+    if record.get("policy_class") != "MlpPolicy" or record.get("algo") not in ("ppo", "ppo_klpen"):
         raise UsageError(f"{path}: unsupported policy {record.get('algo')}/{record.get('policy_class')}")
     try:
         with zipfile.ZipFile(path) as z:

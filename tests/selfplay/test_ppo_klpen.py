@@ -1,0 +1,53 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from selfplay.cli import main
+from selfplay.ppo_klpen import PPOKLPenalty, update_beta
+from selfplay.run import read_run
+
+
+@pytest.mark.parametrize(
+    "kl, expected",
+    [(0.001, 0.5), (0.0066, 0.5), (0.0067, 1.0), (0.01, 1.0), (0.0149, 1.0), (0.0151, 2.0), (0.2, 2.0)],
+)
+def test_beta_rule_on_synthetic_kl(kl, expected):
+    assert update_beta(1.0, kl, kl_target=0.01) == pytest.approx(expected)
+
+
+def test_beta_stays_within_bounds():
+    beta = 1.0
+    for _ in range(100):
+        beta = update_beta(beta, 0.0, 0.01)
+    assert beta > 0
+
+
+def test_learns_cartpole_and_saves_beta(tmp_path):
+    torch.manual_seed(0)
+    env = gym.make("CartPole-v1")
+    model = PPOKLPenalty("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=5, seed=0, device="cpu")
+    before, _ = evaluate_policy(model, env, n_eval_episodes=10, deterministic=False)  # sampling: ~20 steps
+    model.learn(12_000)
+    after, _ = evaluate_policy(model, env, n_eval_episodes=10, deterministic=False)
+    assert after > max(3 * before, 100)
+    assert model.kl_beta != 1.0  # the rule moved it
+    model.save(tmp_path / "m.zip")
+    loaded = PPOKLPenalty.load(tmp_path / "m.zip", device="cpu")
+    assert loaded.kl_beta == model.kl_beta and loaded.kl_target == model.kl_target
+
+
+def test_engine_trains_ppo_klpen_and_tournament_loads_it(tmp_path):
+    out = tmp_path / "kl"
+    tiny = ["--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16"]
+    assert main(["train", "--paradigm", "fot", "--algo", "ppo_klpen", "--timesteps", "64", "--out", str(out), *tiny,
+                 "--no-progress"]) == 0
+    info = read_run(out)
+    assert {r["algo"] for r in info["policies"].values()} == {"ppo_klpen"}
+    import pandas as pd
+
+    df = pd.read_csv(out / "logs" / "red_descender" / "progress.csv")
+    assert "train/kl_beta" in df and np.isfinite(df["train/approx_kl"]).all()
+    assert main(["tournament", str(out), "--anchors", "random", "--seeds", "1", "--bootstrap", "10",
+                 "--out", str(tmp_path / "t"), "--no-progress"]) == 0
