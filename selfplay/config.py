@@ -98,6 +98,18 @@ class TrainConfig:
     """round_robin: env steps each learner trains before the next one takes over (seed 004)."""
     foundation_steps: tuple[int, ...] = ()
     """foundation only: env steps of its 4 phases (isolation, opponents, red team, blue team); empty = quarters."""
+    pool: str = "latest"
+    """selfplay opponents: latest, history, recent_fraction or pfsp (see selfplay.pool)."""
+    pool_save_steps: int = 10_000
+    """Env steps between two snapshots of the learning side."""
+    pool_swap_steps: int = 5_000
+    """Env steps between two opponent draws."""
+    pool_window: int = 10
+    """Most recent snapshots kept as candidates (0 = all)."""
+    pool_latest_ratio: float = 0.5
+    """history: probability of playing the latest weights instead of a past snapshot."""
+    pool_recent_fraction: float = 0.5
+    """recent_fraction: share of the history (newest first) to draw from."""
     checkpoints: tuple[int, ...] = ()
     """Env steps at which to save every policy; empty = 0/20/45/70/100% of the budget."""
     checkpoint_every: int = 0
@@ -147,6 +159,16 @@ class TrainConfig:
                     f"foundation_steps {list(self.foundation_steps)} add up to {sum(self.foundation_steps)}, "
                     f"not the budget --timesteps {self.timesteps}"
                 )
+        from selfplay.pool import POOL_KINDS
+
+        if self.pool not in POOL_KINDS:
+            raise UsageError(f"pool must be one of {', '.join(POOL_KINDS)}, got {self.pool!r}")
+        if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
+            raise UsageError("pool_save_steps and pool_swap_steps must be positive and pool_window >= 0")
+        if not 0.0 <= self.pool_latest_ratio <= 1.0:
+            raise UsageError(f"pool_latest_ratio must be in [0, 1], got {self.pool_latest_ratio}")
+        if not 0.0 < self.pool_recent_fraction <= 1.0:
+            raise UsageError(f"pool_recent_fraction must be in (0, 1], got {self.pool_recent_fraction}")
         if any(s < 0 for s in self.checkpoints) or self.checkpoint_every < 0:
             raise UsageError("checkpoint steps must be non-negative")
         if self.torch_threads <= 0:

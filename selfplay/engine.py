@@ -144,6 +144,8 @@ class Engine:
     """Per policy: scale its rewards (see :class:`RewardScaler`); missing = no scaling."""
     scaler_states: dict[str, dict] = field(default_factory=dict)
     """Reward scalers' statistics to resume from."""
+    pool: Any = None
+    """An :class:`~selfplay.pool.OpponentPool` drawing the ``snapshot:`` drivers (None: latest weights)."""
     checkpoint_steps: list[int] = field(default_factory=list)
     save_checkpoint: Callable[["Engine"], None] | None = None
     on_step: list[StepHook] = field(default_factory=list)
@@ -171,7 +173,8 @@ class Engine:
     def snapshot_state(self) -> dict[str, Any]:
         """What a checkpoint stores besides the models (``state.json``)."""
         scalers = {n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None}
-        return self.state.to_dict() | {"reward_scalers": scalers}
+        pool = {"pool": self.pool.state()} if self.pool is not None else {}
+        return self.state.to_dict() | {"reward_scalers": scalers} | pool
 
     # --- the loop ---------------------------------------------------------------
     def run(self) -> None:
@@ -208,6 +211,9 @@ class Engine:
         self.actors: list[tuple[str, Any]] = []  # (seat, predictor) for every non-learning seat
         snapshots: dict[str, Any] = {}
         rng = np.random.default_rng([self.seed, self.state.env_steps])
+        opponent = self.pool.maybe_swap(self.state.env_steps, rng) if self.pool is not None else None
+        weights = self.pool.weights(opponent) if opponent is not None else {}
+        self.snapshot_seats = [s for s, d in slot.drivers.items() if d.startswith("snapshot:")]
         from envs.registry import get_env
 
         entry = get_env(self.env_name)
@@ -219,7 +225,9 @@ class Engine:
                 self.actors.append((seat, self.models[name].policy))
             elif kind == "snapshot":
                 if name not in snapshots:
-                    snapshots[name] = snapshot(self.models[name].policy)
+                    snapshots[name] = snapshot(self.models[name].policy)  # the latest weights...
+                    if name in weights:  # ...or the pool's pick
+                        snapshots[name].load_state_dict(weights[name])
                 self.actors.append((seat, snapshots[name]))
             else:
                 space = self.games.observation_spaces[seat], self.games.action_spaces[seat]
@@ -260,6 +268,10 @@ class Engine:
                 for lrn in self.active:
                     ep = {"r": returns.get(self.learner_seat[lrn.name], 0.0), "l": self.episode_lengths[k]}
                     lrn.model.ep_info_buffer.append(ep)
+                if self.pool is not None and self.snapshot_seats and self.active:
+                    mine = returns.get(self.learner_seat[self.active[0].name], 0.0)
+                    theirs = returns.get(self.snapshot_seats[0], 0.0)
+                    self.pool.record(1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5)
                 self.episode_returns[k], self.episode_lengths[k] = {}, 0
         for lrn in self.active:
             seat = self.learner_seat[lrn.name]
@@ -269,6 +281,8 @@ class Engine:
                 for hook in self.on_update:
                     hook(self, lrn)
                 self._dump_logs(lrn)
+        if self.pool is not None and self.snapshot_seats:
+            self.pool.maybe_save(self.state.env_steps, {n: m.policy for n, m in self.models.items()})
         for hook in self.on_step:
             hook(self)
         self._checkpoint_if_due()
@@ -282,6 +296,13 @@ class Engine:
         logger.record("time/env_steps", self.state.env_steps)
         logger.record("run/phase", self.state.phase)
         logger.record("run/phase_name", self.paradigm.phases[self.state.phase].name, exclude="tensorboard")
+        if self.pool is not None:
+            rate = self.pool.win_rate()
+            if rate is not None:
+                logger.record("selfplay/win_rate", rate)
+            logger.record("selfplay/elo", self.pool.learner_elo)
+            logger.record("selfplay/pool_size", len(self.pool.snapshots))
+            logger.record("selfplay/opponent", -1 if self.pool.current is None else self.pool.current)
         lrn.model.dump_logs(lrn.iteration)
 
     def _checkpoint_if_due(self, final: bool = False) -> None:

@@ -119,7 +119,7 @@ def train(
         if run_dir.exists() and any(run_dir.iterdir()) and not (run_dir / RUN_FILE).exists() and not force:
             raise UsageError(f"{run_dir} exists and is not empty; choose another --out or use --force")
     torch.set_num_threads(cfg.torch_threads)
-    models, state, scalers = _models_and_state(plan, run_dir, resume is not None)  # may refuse: nothing written yet
+    models, state, scalers, pool_state = _models_and_state(plan, run_dir, resume is not None)  # may refuse: nothing written
     if resume is None:
         if force and run_dir.exists():
             shutil.rmtree(run_dir)
@@ -140,6 +140,15 @@ def train(
             info["status"] = "finished"
         write_json(run_dir / RUN_FILE, info)
 
+    pool = None
+    uses_snapshots = any(d.startswith("snapshot:") for ph in plan.paradigm.phases for sl in ph.slots for d in sl.drivers.values())
+    if uses_snapshots and cfg.pool != "latest":
+        from selfplay.pool import OpponentPool
+
+        pool = OpponentPool(cfg.pool, run_dir / "pool", cfg.pool_save_steps, cfg.pool_swap_steps, cfg.pool_window,
+                            cfg.pool_latest_ratio, cfg.pool_recent_fraction)
+        if pool_state:
+            pool.restore(pool_state)
     engine = Engine(
         env_name=cfg.env,
         paradigm=plan.paradigm,
@@ -151,6 +160,7 @@ def train(
         state=state,
         normalize_reward={name: cfg.ppo_for(name).normalize_reward for name in models},
         scaler_states=scalers,
+        pool=pool,
         checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
         save_checkpoint=save,
     )
@@ -172,11 +182,12 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
     if resuming:
         steps = checkpoint_steps(run_dir)
         if not steps:  # killed before the step-0 checkpoint: start over
-            return _fresh_models(plan), EngineState(), {}
+            return _fresh_models(plan), EngineState(), {}, None
         step = steps[-1]
         folder = checkpoint_dir(run_dir, step)
         saved = json.loads((folder / "state.json").read_text())
         scalers = saved.pop("reward_scalers", {})
+        pool_state = saved.pop("pool", None)
         state = EngineState(**saved)
         models = {
             name: load_model(folder / f"{name}.zip", *plan.spaces[name], cfg.n_envs, cfg.ppo_for(name).algo)
@@ -184,8 +195,8 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         }
         for name in models:
             truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
-        return models, state, scalers
-    return _fresh_models(plan), EngineState(), {}
+        return models, state, scalers, pool_state
+    return _fresh_models(plan), EngineState(), {}, None
 
 
 def _fresh_models(plan: Plan) -> dict:

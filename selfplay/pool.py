@@ -1,0 +1,143 @@
+"""Self-play opponent pools: the learning side's past snapshots, who to play next, and an online Elo.
+
+Kinds (``TrainConfig.pool``):
+
+- ``latest``: the learner's current weights, copied at each rollout (seed 002);
+- ``history``: Unity ML-Agents' ghost trainer: a snapshot every ``save_steps``,
+  the last ``window`` kept, a new opponent every ``swap_steps``, the latest one
+  with probability ``play_against_latest_ratio`` and otherwise uniform;
+- ``recent_fraction``: uniform over the most recent fraction of the history
+  (Bansal et al. 2017);
+- ``pfsp``: prioritised fictitious self-play (AlphaStar, Vinyals et al. 2019):
+  opponents weighted by ``(1 - learner's win rate against them)^2``.
+
+Snapshots are weight files under ``RUN/pool/`` written once and never touched
+again; the pool's bookkeeping travels in every checkpoint's ``state.json`` so
+``--resume`` restores it with the learner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from selfplay.atomic import write_atomic
+
+POOL_KINDS = ("latest", "history", "recent_fraction", "pfsp")
+ELO_K = 16.0  # online Elo step for learner-vs-snapshot results
+PFSP_POWER = 2.0  # AlphaStar's f_hard(x) = (1 - x)^p
+
+
+@dataclass
+class Snapshot:
+    id: int
+    env_step: int
+    wins: float = 0.0
+    """The learner's score against this snapshot, summed over games."""
+    games: int = 0
+    elo: float = 0.0
+
+    def learner_win_rate(self) -> float:
+        return self.wins / self.games if self.games else 0.5
+
+
+@dataclass
+class OpponentPool:
+    kind: str
+    folder: Path
+    save_steps: int
+    swap_steps: int
+    window: int
+    latest_ratio: float
+    recent_fraction: float
+    snapshots: list[Snapshot] = field(default_factory=list)
+    learner_elo: float = 0.0
+    last_save: int = -(10**12)
+    last_swap: int = -(10**12)
+    current: int | None = None
+    """Snapshot id the learner plays now (None: the latest weights)."""
+
+    # --- snapshots ------------------------------------------------------------
+    def maybe_save(self, env_step: int, policies: dict[str, torch.nn.Module]) -> bool:
+        if self.kind == "latest" or env_step - self.last_save < self.save_steps:
+            return False
+        sid = self.snapshots[-1].id + 1 if self.snapshots else 0
+        state = {name: {k: v.detach().clone() for k, v in p.state_dict().items()} for name, p in policies.items()}
+        write_atomic(self.folder / f"{sid}.pt", lambda tmp: torch.save(state, tmp))
+        self.snapshots.append(Snapshot(sid, env_step, elo=self.learner_elo))
+        self.last_save = env_step
+        return True
+
+    def weights(self, sid: int) -> dict[str, dict[str, torch.Tensor]]:
+        return torch.load(self.folder / f"{sid}.pt", map_location="cpu", weights_only=True)
+
+    def candidates(self) -> list[Snapshot]:
+        return self.snapshots[-self.window :] if self.window > 0 else list(self.snapshots)
+
+    # --- choosing opponents ---------------------------------------------------
+    def probabilities(self) -> tuple[list[int | None], np.ndarray]:
+        """The opponents the next draw picks from (None = the latest weights) and their probabilities."""
+        pool = self.candidates()
+        if self.kind == "latest" or not pool:
+            return [None], np.ones(1)
+        ids = [s.id for s in pool]
+        if self.kind == "history":
+            p = np.full(len(ids), (1 - self.latest_ratio) / len(ids))
+            return [None, *ids], np.concatenate([[self.latest_ratio], p])
+        if self.kind == "recent_fraction":
+            keep = max(1, int(np.ceil(self.recent_fraction * len(ids))))
+            return ids[-keep:], np.full(keep, 1.0 / keep)
+        weights = np.array([(1.0 - s.learner_win_rate()) ** PFSP_POWER for s in pool]) + 1e-6
+        return ids, weights / weights.sum()
+
+    def maybe_swap(self, env_step: int, rng: np.random.Generator) -> int | None:
+        """Draw a new opponent if ``swap_steps`` have passed; returns the one to play."""
+        if self.kind != "latest" and env_step - self.last_swap >= self.swap_steps:
+            ids, p = self.probabilities()
+            self.current = ids[int(rng.choice(len(ids), p=p))]
+            self.last_swap = env_step
+        return self.current
+
+    # --- results -------------------------------------------------------------------
+    def record(self, score: float) -> None:
+        """The learner scored ``score`` (1 / 0.5 / 0) in a game against the current opponent."""
+        opponent = next((s for s in self.snapshots if s.id == self.current), None)
+        their = opponent.elo if opponent else self.learner_elo
+        expected = 1.0 / (1.0 + 10.0 ** ((their - self.learner_elo) / 400.0))
+        delta = ELO_K * (score - expected)
+        self.learner_elo += delta
+        if opponent is not None:
+            opponent.elo -= delta
+            opponent.wins += score
+            opponent.games += 1
+        self._recent.append(score)
+
+    def win_rate(self) -> float | None:
+        """Mean score over the games recorded since the last call (then cleared)."""
+        if not self._recent:
+            return None
+        rate = float(np.mean(self._recent))
+        self._recent.clear()
+        return rate
+
+    def __post_init__(self) -> None:
+        self._recent: list[float] = []
+
+    # --- persistence ---------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        return {
+            "snapshots": [asdict(s) for s in self.snapshots],
+            "learner_elo": self.learner_elo,
+            "last_save": self.last_save,
+            "last_swap": self.last_swap,
+            "current": self.current,
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.snapshots = [Snapshot(**s) for s in state["snapshots"]]
+        self.learner_elo = state["learner_elo"]
+        self.last_save, self.last_swap, self.current = state["last_save"], state["last_swap"], state["current"]

@@ -1,0 +1,124 @@
+import json
+import shutil
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+
+from selfplay.pool import OpponentPool, Snapshot
+from selfplay.run import checkpoint_steps, read_run, write_json
+
+
+def make_pool(kind, tmp_path, n=6, **kw):
+    pool = OpponentPool(kind, tmp_path, save_steps=1, swap_steps=1, window=kw.get("window", 0),
+                        latest_ratio=kw.get("latest_ratio", 0.5), recent_fraction=kw.get("recent_fraction", 0.5))
+    pool.snapshots = [Snapshot(i, i * 10) for i in range(n)]
+    return pool
+
+
+def draws(pool, n=6000, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for step in range(n):
+        out.append(pool.maybe_swap(step, rng))
+    return out
+
+
+def assert_matches(observed, ids, probs):
+    counts = np.array([sum(o == i for o in observed) for i in ids])
+    expected = np.asarray(probs) * len(observed)
+    assert scipy.stats.chisquare(counts, expected).pvalue > 0.001, (counts, expected)
+
+
+def test_history_plays_latest_with_its_ratio_and_past_uniformly(tmp_path):
+    pool = make_pool("history", tmp_path, latest_ratio=0.4, window=4)
+    got = draws(pool)
+    assert_matches(got, [None, 2, 3, 4, 5], [0.4, 0.15, 0.15, 0.15, 0.15])
+    assert not any(g in (0, 1) for g in got)  # outside the window
+
+
+def test_recent_fraction_is_uniform_over_the_newest_share(tmp_path):
+    pool = make_pool("recent_fraction", tmp_path, n=8, recent_fraction=0.5)
+    got = draws(pool)
+    assert_matches(got, [4, 5, 6, 7], [0.25] * 4)
+
+
+def test_pfsp_prefers_opponents_that_beat_the_learner(tmp_path):
+    pool = make_pool("pfsp", tmp_path, n=3)
+    for snap, (wins, games) in zip(pool.snapshots, [(9, 10), (5, 10), (1, 10)]):
+        snap.wins, snap.games = wins, games
+    weights = np.array([(1 - 0.9) ** 2, 0.5**2, 0.9**2])
+    got = draws(pool)
+    assert_matches(got, [0, 1, 2], weights / weights.sum())
+
+
+def test_swap_only_after_swap_steps(tmp_path):
+    pool = make_pool("history", tmp_path)
+    pool.swap_steps = 100
+    rng = np.random.default_rng(0)
+    first = pool.maybe_swap(0, rng)
+    assert all(pool.maybe_swap(s, rng) == first for s in range(1, 100))
+
+
+def test_snapshots_are_immutable_copies(tmp_path):
+    pool = OpponentPool("history", tmp_path, 10, 10, 0, 0.5, 0.5)
+    net = torch.nn.Linear(3, 2)
+    assert pool.maybe_save(0, {"p": net})
+    saved = {k: v.clone() for k, v in net.state_dict().items()}
+    with torch.no_grad():
+        net.weight.add_(5.0)
+    assert not pool.maybe_save(5, {"p": net})  # save_steps not reached
+    loaded = pool.weights(0)["p"]
+    assert all(torch.equal(loaded[k], saved[k]) for k in saved)
+
+
+def test_elo_and_results_move_with_recorded_games(tmp_path):
+    pool = make_pool("pfsp", tmp_path, n=2)
+    pool.current = 1
+    for _ in range(5):
+        pool.record(1.0)
+    assert pool.learner_elo > 0 > pool.snapshots[1].elo
+    assert pool.snapshots[1].games == 5 and pool.snapshots[1].wins == 5.0
+    assert pool.win_rate() == 1.0 and pool.win_rate() is None
+
+
+def test_pool_and_elo_survive_resume(tmp_path):
+    from selfplay.cli import main
+    from selfplay.train import train
+
+    out = tmp_path / "sp"
+    argv = ["train", "--paradigm", "selfplay", "--timesteps", "640", "--checkpoint-every", "320", "--out", str(out),
+            "--set", "pool=pfsp", "--set", "pool_save_steps=64", "--set", "pool_swap_steps=64", "--set", "env_options.max_cycles=50",
+            "--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16",
+            "--no-progress"]
+    assert main(argv) == 0
+    mid = json.loads((out / "checkpoints" / "320" / "state.json").read_text())["pool"]
+    assert mid["snapshots"] and mid["learner_elo"] != 0.0
+    # pretend the run was killed right after its 320-step checkpoint
+    for step in checkpoint_steps(out):
+        if step > 320:
+            shutil.rmtree(out / "checkpoints" / str(step))
+    info = read_run(out)
+    info["status"] = "running"
+    write_json(out / "run.json", info)
+    seen = []
+    train(resume=out, progress=False, hooks={"on_step": [lambda e: seen.append(e.pool.state()) if not seen else None]})
+    first = seen[0]
+    assert [s["id"] for s in first["snapshots"]][: len(mid["snapshots"])] == [s["id"] for s in mid["snapshots"]]
+    assert read_run(out)["status"] == "finished"
+    final = json.loads((out / "checkpoints" / "640" / "state.json").read_text())["pool"]
+    assert len(final["snapshots"]) >= len(mid["snapshots"])
+
+
+def test_bad_pool_settings(tmp_path, capsys):
+    from selfplay.cli import main
+
+    for sets, message in ((["pool=league"], "pool must be one of"), (["pool_latest_ratio=1.5"], "pool_latest_ratio"),
+                          (["pool_recent_fraction=0"], "pool_recent_fraction")):
+        args = ["train", "--paradigm", "selfplay", "--out", str(tmp_path / "x"), "--no-progress"]
+        for s in sets:
+            args += ["--set", s]
+        assert main(args) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
