@@ -61,7 +61,7 @@ PROJECTILE_POLY = ((0.0, 0.25), (-0.12, -0.15), (0.12, -0.15))  # triangle, nose
 PROJECTILE_MASS = 0.4  # kg
 PROJECTILE_SPEED = 30.0  # m/s relative to the attacker, along its nose
 PROJECTILE_COOLDOWN = 20  # env steps (0.2 s) between two shots of one attacker
-PROJECTILE_LIFETIME = 100  # env steps (1 s) before a projectile disappears
+PROJECTILE_LIFETIME = 60  # env steps (0.6 s, about 18 m of flight) before a projectile disappears
 NOSE_OFFSET = 0.9  # m from the hull centre along its up axis, where projectiles spawn
 
 # --- observation and reward (seed 004) ---------------------------------------
