@@ -232,11 +232,9 @@ class Engine:
             else:
                 space = self.games.observation_spaces[seat], self.games.action_spaces[seat]
                 self.actors.append((seat, entry.scripted[driver](seat, *space, rng)))
-        undriven = set(self.games.seats) - set(slot.drivers)
-        if undriven:  # seats the paradigm leaves out (e.g. extra cars) idle
-            for seat in sorted(undriven):
-                space = self.games.observation_spaces[seat], self.games.action_spaces[seat]
-                self.actors.append((seat, entry.scripted["noop"](seat, *space, rng)))
+        for seat in sorted(set(self.games.seats) - set(slot.drivers)):  # seats the paradigm leaves out idle
+            space = self.games.observation_spaces[seat], self.games.action_spaces[seat]
+            self.actors.append((seat, entry.scripted["noop"](seat, *space, rng)))
         self.deterministic = phase.deterministic_opponents
         self.slot_start_rollouts = {lrn.name: lrn.rollouts for lrn in self.active}
         for lrn in self.active:

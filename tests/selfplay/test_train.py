@@ -258,3 +258,22 @@ def test_foundation_phase_lengths_must_add_up(tmp_path, capsys):
     assert not out.exists()
     assert main(["train", "--env", "racing", "--paradigm", "foundation", "--out", str(out), "--no-progress"]) == 2
     assert "does not fit env racing" in capsys.readouterr().err
+
+
+def test_toml_config_overrides_and_init_at_step(tmp_path, tiny):
+    base = tmp_path / "base"
+    assert main(["train", "--timesteps", "64", "--checkpoints", "0,32,64", "--out", str(base), *tiny]) == 0
+    assert list((base / "logs" / "red_descender").glob("events.out.tfevents.*"))  # TensorBoard beside progress.csv
+    config = tmp_path / "cfg.toml"
+    config.write_text(
+        'paradigm = "fot"\ntimesteps = 32\n[ppo]\nn_steps = 32\nbatch_size = 32\nn_epochs = 1\nnet_arch = [16]\n'
+        '[policies.red_attacker]\nlearning_rate = 0.001\n'
+    )
+    out = tmp_path / "fot"
+    assert main(["train", "--config", str(config), "--init", f"{base}@32", "--out", str(out), "--no-progress"]) == 0
+    info = read_run(out)
+    assert info["config"]["policy_overrides"] == {"red_attacker": {"learning_rate": 0.001}}
+    assert PPO.load(out / "checkpoints" / "32" / "red_attacker.zip", device="cpu").learning_rate == 0.001
+    assert info["init"]["step"] == 32
+    assert same(params(base / "checkpoints" / "32" / "blue_descender.zip"), params(out / "checkpoints" / "0" / "blue_descender.zip"))
+    assert main(["train", "--init", f"{base}@31", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
