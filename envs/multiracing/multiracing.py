@@ -63,8 +63,9 @@ PIXELS = 64  # side of the pixel observation
 VIEW_M = 36.0  # m of track across the pixel observation
 OBS_TYPES = ("vector", "pixels")
 VECTOR_BASE = len(RAY_ANGLES) + 5 + len(LOOKAHEAD)  # features before the other cars' blocks
-_LOOKAHEAD = np.asarray(LOOKAHEAD)[None]
-ABSENT_CAR = np.array([-5.0, 0.0, 0.0, 0.0])  # the block of a car slot nobody fills (obs_cars > num_cars)
+_RAY_ANGLES = np.asarray(RAY_ANGLES)[None]
+ABSENT_CAR = (-5.0, 0.0, 0.0, 0.0)  # the block of a car slot nobody fills (obs_cars > num_cars)
+_ABSENT_BLOCK = list(ABSENT_CAR)
 
 AGENT_NAMES = tuple(f"car_{i}" for i in range(MAX_CARS))
 
@@ -147,7 +148,6 @@ class MultiRacingEnv(ParallelEnv):
             raise ValueError(f"multiracing: max_cycles must be a positive int, got {self.max_cycles!r}")
         self.num_cars, self.obs_type, self.render_mode = num_cars, obs_type, render_mode
         self.possible_agents = list(AGENT_NAMES[:num_cars])
-        self._others = np.array([[j for j in range(num_cars) if j != i] for i in range(num_cars)], dtype=np.int64)
         self.agents: list[str] = []
         self.np_random, _ = seeding.np_random(None)
         self._action_space = spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32), dtype=np.float32)
@@ -214,11 +214,14 @@ class MultiRacingEnv(ParallelEnv):
         self.right_edge = centre - bisect * (TRACK_WIDTH / 2)
         self.tile_length = length / k
         self.num_tiles = k
+        self._track_list, self._dir_list = centre.tolist(), self.track_dir.tolist()
+        self._heading_list = heading.tolist()
         self.track_length = length
         # Road edges as segments, for the range finders.
         edges = [self.left_edge, self.right_edge]
-        self._edge_a = np.vstack(edges)
-        self._edge_e = np.vstack([np.roll(e, -1, axis=0) for e in edges]) - self._edge_a
+        a = np.vstack(edges)
+        e = np.vstack([np.roll(edge, -1, axis=0) for edge in edges]) - a
+        self._edges = (a[:, 0], a[:, 1], e[:, 0], e[:, 1], a[:, 0] * e[:, 1] - a[:, 1] * e[:, 0])
 
     # --- episode -------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
@@ -241,12 +244,14 @@ class MultiRacingEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self.num_steps = 0
         self.visited = np.zeros((self.num_cars, self.num_tiles), dtype=bool)
-        self.tile_counts = np.zeros(self.num_tiles, dtype=np.int64)  # how many cars reached each tile
+        self._visited = self.visited.tolist()  # the same flags as plain lists, for the step loop
+        self.tiles_reached = [0] * self.num_cars
+        self.tile_counts = [0] * self.num_tiles  # how many cars reached each tile
         self.finish_step = [-1] * self.num_cars
         self.last_action = np.zeros((self.num_cars, 3), dtype=np.float32)
         self._read_state()
         self._nearest_tiles()
-        infos = {a: self._info(i, dict(time=0.0, tiles=0.0, backwards=0.0, out=0.0)) for i, a in enumerate(self.agents)}
+        infos = {a: self._info(i, 0.0, 0.0, 0.0, 0.0) for i, a in enumerate(self.agents)}
         obs = self._observations()
         if self.render_mode == "human":
             self.render()
@@ -278,29 +283,30 @@ class MultiRacingEnv(ParallelEnv):
         self.num_steps += 1
         self._read_state()
         self._nearest_tiles()
-        n = self.num_cars
-        comps = {"time": np.full(n, -STEP_PENALTY), "tiles": np.zeros(n), "backwards": np.zeros(n), "out": np.zeros(n)}
-        # Tiles: each car's nearest tile counts as reached while the car is on the road.
-        for i in range(n):
-            k = self.nearest[i]
-            if self.on_road[i] and not self.visited[i, k]:
+        n, half_pi = self.num_cars, math.pi / 2
+        rewards, infos, out_any, lap_any = {}, {}, False, False
+        for i, (agent, k, road, err, (x, y)) in enumerate(
+            zip(self.agents, self.nearest.tolist(), self.on_road.tolist(), self.heading_error.tolist(), self.pos.tolist())
+        ):
+            tiles = 0.0
+            if road and not self._visited[i][k]:  # the nearest tile counts as reached while on the road
+                self._visited[i][k] = True
                 self.visited[i, k] = True
-                comps["tiles"][i] = TILE_REWARD / self.num_tiles * (1.0 - self.tile_counts[k] / n)
+                self.tiles_reached[i] += 1
+                tiles = TILE_REWARD / self.num_tiles * (1.0 - self.tile_counts[k] / n)
                 self.tile_counts[k] += 1
-        err = np.abs(self.heading_error)
-        backwards = self.on_road & (err > math.pi / 2)
-        comps["backwards"] = -BACKWARDS_PENALTY * np.where(backwards, err - math.pi / 2, 0.0)
-        out = (np.abs(self.pos) > PLAYFIELD).any(axis=1)
-        comps["out"] = -OUT_PENALTY * out
-        done_laps = self.visited.all(axis=1)
-        for i in np.flatnonzero(done_laps):
-            if self.finish_step[i] < 0:
-                self.finish_step[i] = self.num_steps
-        terminated = bool(out.any() or done_laps.any())
+            backwards = -BACKWARDS_PENALTY * (abs(err) - half_pi) if road and abs(err) > half_pi else 0.0
+            out = abs(x) > PLAYFIELD or abs(y) > PLAYFIELD
+            if self.tiles_reached[i] == self.num_tiles:
+                lap_any = True
+                if self.finish_step[i] < 0:
+                    self.finish_step[i] = self.num_steps
+            out_any = out_any or out
+            out_penalty = -OUT_PENALTY if out else 0.0
+            rewards[agent] = -STEP_PENALTY + tiles + backwards + out_penalty
+            infos[agent] = self._info(i, -STEP_PENALTY, tiles, backwards, out_penalty)
+        terminated = out_any or lap_any
         truncated = not terminated and self.num_steps >= self.max_cycles
-        total = sum(comps.values())
-        rewards = {a: float(total[i]) for i, a in enumerate(self.agents)}
-        infos = {a: self._info(i, {k: float(v[i]) for k, v in comps.items()}) for i, a in enumerate(self.agents)}
         obs = self._observations()
         terminations = dict.fromkeys(self.agents, terminated)
         truncations = dict.fromkeys(self.agents, truncated)
@@ -325,8 +331,10 @@ class MultiRacingEnv(ParallelEnv):
         except (TypeError, ValueError):
             out = None
         low, high = self._action_space.low, self._action_space.high
-        if out is not None and out.shape == (self.num_cars, 3) and np.isfinite(out).all() and (out >= low).all() and (out <= high).all():
-            return out
+        if out is not None and out.shape == (self.num_cars, 3):
+            steer, gas, brake = out.T.tolist()  # plain comparisons: NaN fails every one of them
+            if all(-1.0 <= v <= 1.0 for v in steer) and all(0.0 <= v <= 1.0 for v in gas + brake):
+                return out
         for agent in self.agents:  # find the culprit for the error message
             try:
                 a = np.asarray(actions[agent], dtype=np.float32)
@@ -342,32 +350,33 @@ class MultiRacingEnv(ParallelEnv):
 
     # --- physics -------------------------------------------------------------------
     def _apply_forces(self, act: np.ndarray) -> None:
-        """Engine, brakes, drag and a grip-limited tyre force at each axle."""
+        """Engine, brakes, drag and a grip-limited tyre force at each axle, as one force and torque per car."""
         dt = 1.0 / FPS
-        for i, car in enumerate(self.cars):
-            steer, gas, brake = (float(v) for v in act[i])
-            c, s = math.cos(car.angle), math.sin(car.angle)
-            vx, vy = car.velocity
-            v_fwd = vx * c + vy * s
+        half_mass = CAR_MASS / 2
+        arm = WHEELBASE / 2
+        for i, (car, (steer, gas, brake)) in enumerate(zip(self.cars, act.tolist())):
+            c, s = math.cos(self.angle[i]), math.sin(self.angle[i])
+            vx, vy = self.vel[i]
+            omega = float(self.omega[i])
+            v_fwd, v_side = vx * c + vy * s, vy * c - vx * s
             grass = not self.on_road[i]
-            grip = GRASS_GRIP if grass else GRIP
             roll = GRASS_ROLLING if grass else ROLLING
             drive = ENGINE_FORCE * gas - DRAG * v_fwd * abs(v_fwd)
             stop = BRAKE_FORCE * brake + roll * CAR_MASS * GRAVITY
             # Brakes and rolling resistance oppose motion but never reverse it within a step.
             stop = min(stop, abs(v_fwd) * CAR_MASS / dt + max(drive * math.copysign(1.0, v_fwd), 0.0))
-            longitudinal = drive - math.copysign(stop, v_fwd) if abs(v_fwd) > 1e-6 else max(drive - stop, 0.0)
-            car.apply_force_at_local_point((longitudinal, 0.0), (0.0, 0.0))
+            fx = drive - math.copysign(stop, v_fwd) if abs(v_fwd) > 1e-6 else max(drive - stop, 0.0)
+            fy = torque = 0.0
             # Tyres: each axle cancels its sideways slip for half the car's mass, up to grip * load.
-            limit = grip * CAR_MASS * GRAVITY / 2
-            for x_axle, wheel in ((WHEELBASE / 2, steer * MAX_STEER), (-WHEELBASE / 2, 0.0)):
-                lateral = (-math.sin(wheel), math.cos(wheel))  # axle's sideways direction, car frame
-                v = car.velocity_at_local_point((x_axle, 0.0))
-                v_local = (v.x * c + v.y * s, -v.x * s + v.y * c)
-                slip = v_local[0] * lateral[0] + v_local[1] * lateral[1]
-                f = max(-limit, min(limit, -slip * CAR_MASS / 2 / dt))
-                car.apply_force_at_local_point((f * lateral[0], f * lateral[1]), (x_axle, 0.0))
-                self._slip[i, 0 if x_axle > 0 else 1] = slip
+            limit = (GRASS_GRIP if grass else GRIP) * half_mass * GRAVITY
+            for axle, x, wheel in ((0, arm, steer * MAX_STEER), (1, -arm, 0.0)):
+                lx, ly = -math.sin(wheel), math.cos(wheel)  # the axle's sideways direction, car frame
+                slip = v_fwd * lx + (v_side + omega * x) * ly  # velocity there = v + omega x r
+                f = max(-limit, min(limit, -slip * half_mass / dt))
+                fx, fy, torque = fx + f * lx, fy + f * ly, torque + x * f * ly
+                self._slip[i, axle] = slip
+            car.force = (fx * c - fy * s, fx * s + fy * c)
+            car.torque = torque
 
     def _read_state(self) -> None:
         n = self.num_cars
@@ -379,21 +388,33 @@ class MultiRacingEnv(ParallelEnv):
             self._slip = np.zeros((n, 2))
 
     def _nearest_tiles(self) -> None:
-        """Nearest centre-line tile, signed lateral offset, heading error and on-road flag per car."""
-        diff = self.pos[:, None, :] - self.track[None, :, :]  # (N, K, 2)
-        # Distance to each tile's centre segment: project onto the direction, clamp to the tile.
-        along = np.einsum("nkd,kd->nk", diff, self.track_dir)
-        along_c = np.clip(along, 0.0, self.tile_length)
-        closest = self.track[None] + along_c[..., None] * self.track_dir[None]
-        dist = np.linalg.norm(self.pos[:, None, :] - closest, axis=2)
-        k = dist.argmin(axis=1)
-        self.nearest = k
-        d = self.track_dir[k]
-        rel = self.pos - self.track[k]
-        self.lateral = d[:, 0] * rel[:, 1] - d[:, 1] * rel[:, 0]  # positive = left of the centre line
+        """Nearest centre-line tile, signed lateral offset, heading error and on-road flag per car.
+
+        The nearest tile is the closer of the two tiles that meet at the nearest
+        centre-line point (one numpy pass, then plain floats: far cheaper for a
+        handful of cars than projecting onto every tile).
+        """
+        vertex = ((self.track[None, :, :] - self.pos[:, None, :]) ** 2).sum(axis=2).argmin(axis=1).tolist()
+        track, dirs, n_tiles, tile = self._track_list, self._dir_list, self.num_tiles, self.tile_length
+        nearest, lateral, progress, heading_error = [], [], [], []
+        for (px, py), angle, k0 in zip(self.pos.tolist(), self.angle.tolist(), vertex):
+            best = None
+            for k in ((k0 - 1) % n_tiles, k0):
+                (tx, ty), (dx, dy) = track[k], dirs[k]
+                along = min(max((px - tx) * dx + (py - ty) * dy, 0.0), tile)
+                dist = (px - tx - along * dx) ** 2 + (py - ty - along * dy) ** 2
+                if best is None or dist < best[0]:
+                    best = (dist, k, along, dx * (py - ty) - dy * (px - tx))
+            _, k, along, lat = best
+            nearest.append(k)
+            lateral.append(lat)  # positive = left of the centre line
+            progress.append(k * tile + along)
+            heading_error.append((angle - self._heading_list[k] + math.pi) % (2 * math.pi) - math.pi)
+        self.nearest = np.array(nearest)
+        self.lateral = np.array(lateral)
         self.on_road = np.abs(self.lateral) <= TRACK_WIDTH / 2
-        self.heading_error = _wrap(self.angle - self.track_heading[k])
-        self.progress_s = (k + along_c[np.arange(self.num_cars), k] / self.tile_length) * self.tile_length
+        self.heading_error = np.array(heading_error)
+        self.progress_s = np.array(progress)
 
     # --- observations ----------------------------------------------------------------
     def _observations(self) -> dict[str, np.ndarray]:
@@ -405,66 +426,75 @@ class MultiRacingEnv(ParallelEnv):
         return {a: vectors[i] for i, a in enumerate(self.agents)}
 
     def _vectors(self) -> np.ndarray:
-        """(N, 15 + 4 (obs_cars - 1)) float32: every car's vector observation, all cars at once."""
-        n = self.num_cars
-        c, s = np.cos(self.angle)[:, None], np.sin(self.angle)[:, None]
+        """(N, 15 + 4 (obs_cars - 1)) float32: every car's vector observation.
 
-        def ego(dx, dy):  # world vectors (N, M) -> the ego car's frame
-            return dx * c + dy * s, dy * c - dx * s
-
-        fwd, side = ego(self.vel[:, 0:1], self.vel[:, 1:2])
-        # Centre-line points ahead of each car's nearest point, in its frame.
-        ahead_s = (self.progress_s[:, None] + _LOOKAHEAD) % self.track_length  # (N, 3)
-        k = (ahead_s // self.tile_length).astype(np.int64) % self.num_tiles
-        frac = (ahead_s - k * self.tile_length) / self.tile_length
-        a, b = self.track[k], self.track[(k + 1) % self.num_tiles]  # (N, 3, 2)
-        px = a[..., 0] + frac * (b[..., 0] - a[..., 0]) - self.pos[:, 0:1]
-        py = a[..., 1] + frac * (b[..., 1] - a[..., 1]) - self.pos[:, 1:2]
-        lx, ly = ego(px, py)
-        parts = [
-            self._rays(),
-            fwd / SPEED_SCALE,
-            side / SPEED_SCALE,
-            self.omega[:, None] / OMEGA_SCALE,
-            self.heading_error[:, None] / math.pi,
-            self.lateral[:, None] / (TRACK_WIDTH / 2),
-            np.arctan2(ly, lx) / math.pi,
-        ]
-        if n > 1:
-            others = self._others  # (N, N-1) indices of each car's rivals
-            rx, ry = ego(self.pos[others, 0] - self.pos[:, 0:1], self.pos[others, 1] - self.pos[:, 1:2])
-            vx, vy = ego(self.vel[others, 0] - self.vel[:, 0:1], self.vel[others, 1] - self.vel[:, 1:2])
-            block = np.stack([rx / REL_POS_SCALE, ry / REL_POS_SCALE, vx / SPEED_SCALE, vy / SPEED_SCALE], axis=2)
-            parts.append(block.reshape(n, -1))
-        if self.obs_cars > n:  # empty grid places: a car parked far behind, standing still
-            parts.append(np.tile(ABSENT_CAR, (n, self.obs_cars - n)))
-        vec = np.concatenate(parts, axis=1).astype(np.float32)
+        Plain floats per car (numpy's per-call overhead dominates at this size),
+        range finders vectorized over all cars.
+        """
+        n, rays = self.num_cars, self._rays().tolist()
+        pos, vel, angles, omega = self.pos.tolist(), self.vel.tolist(), self.angle.tolist(), self.omega.tolist()
+        heading, lateral, progress = self.heading_error.tolist(), self.lateral.tolist(), self.progress_s.tolist()
+        track, n_tiles, tile, length = self._track_list, self.num_tiles, self.tile_length, self.track_length
+        half_width = TRACK_WIDTH / 2
+        rows = []
+        for i in range(n):
+            c, s = math.cos(angles[i]), math.sin(angles[i])
+            (px, py), (vx, vy) = pos[i], vel[i]
+            row = rays[i] + [
+                (vx * c + vy * s) / SPEED_SCALE,
+                (vy * c - vx * s) / SPEED_SCALE,
+                omega[i] / OMEGA_SCALE,
+                heading[i] / math.pi,
+                lateral[i] / half_width,
+            ]
+            for ahead in LOOKAHEAD:  # the centre line ahead: its bearing in the car's frame
+                dist = (progress[i] + ahead) % length
+                k = int(dist // tile) % n_tiles
+                frac = (dist - k * tile) / tile
+                (ax, ay), (bx, by) = track[k], track[(k + 1) % n_tiles]
+                dx, dy = ax + frac * (bx - ax) - px, ay + frac * (by - ay) - py
+                row.append(math.atan2(dy * c - dx * s, dx * c + dy * s) / math.pi)
+            for j in range(n):
+                if j != i:
+                    rx, ry = pos[j][0] - px, pos[j][1] - py
+                    wx, wy = vel[j][0] - vx, vel[j][1] - vy
+                    row += [(rx * c + ry * s) / REL_POS_SCALE, (ry * c - rx * s) / REL_POS_SCALE,
+                            (wx * c + wy * s) / SPEED_SCALE, (wy * c - wx * s) / SPEED_SCALE]
+            row += _ABSENT_BLOCK * (self.obs_cars - n)  # empty grid places: a car parked far behind
+            rows.append(row)
+        vec = np.array(rows, dtype=np.float32)
         return np.minimum(np.maximum(vec, self._obs_space.low), self._obs_space.high)
 
     def _rays(self) -> np.ndarray:
-        """(N, 7): distance along each car's range finders to the first road edge, / RAY_RANGE, in [0, 1]."""
-        angles = (self.angle[:, None] + np.asarray(RAY_ANGLES)[None]).ravel()  # (N R,)
-        dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
-        p = np.repeat(self.pos, len(RAY_ANGLES), axis=0)  # (N R, 2)
-        ex, ey = self._edge_e[None, :, 0], self._edge_e[None, :, 1]  # (1, S)
-        apx = self._edge_a[None, :, 0] - p[:, 0:1]  # (N R, S)
-        apy = self._edge_a[None, :, 1] - p[:, 1:2]
-        denom = dx * ey - dy * ex
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (apx * ey - apy * ex) / denom
-            u = (apx * dy - apy * dx) / denom
-        t = np.where((t > 0) & (u >= 0) & (u <= 1), t, RAY_RANGE)
-        return (np.minimum(np.nanmin(t, axis=1), RAY_RANGE) / RAY_RANGE).reshape(self.num_cars, len(RAY_ANGLES))
+        """(N, 7): distance along each car's range finders to the first road edge, / RAY_RANGE, in [0, 1].
 
-    def _info(self, i: int, components: dict[str, float]) -> dict:
-        tiles = int(self.visited[i].sum())
+        Ray p + t d meets edge a + u e where t = (a - p) x e / (d x e) and
+        u = (a - p) x d / (d x e); ``a x e`` is precomputed per episode.
+        """
+        angles = (self.angle[:, None] + _RAY_ANGLES).ravel()
+        dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]  # (N R, 1)
+        px = np.repeat(self.pos[:, 0], len(RAY_ANGLES))[:, None]
+        py = np.repeat(self.pos[:, 1], len(RAY_ANGLES))[:, None]
+        ax, ay, ex, ey, axe = self._edges  # (S,) each
+        denom = dx * ey - dy * ex  # (N R, S)
+        with np.errstate(divide="ignore", invalid="ignore"):  # parallel edges: inf or nan, masked below
+            t = (axe - px * ey + py * ex) / denom
+            u = ((ax - px) * dy - (ay - py) * dx) / denom
+            t[~((t > 0) & (u >= 0) & (u <= 1))] = RAY_RANGE
+        return np.minimum(t.min(axis=1), RAY_RANGE).reshape(self.num_cars, len(RAY_ANGLES)) / RAY_RANGE
+
+    def _info(self, i: int, time: float, tiles_reward: float, backwards: float, out: float) -> dict:
+        tiles = self.tiles_reached[i]
         return {
             "tiles": tiles,
             "progress": tiles / self.num_tiles,
             "finished": self.finish_step[i] >= 0,
             "finish_step": self.finish_step[i],
             "grid_slot": self.grid[i],
-            **{f"reward_{k}": v for k, v in components.items()},
+            "reward_time": time,
+            "reward_tiles": tiles_reward,
+            "reward_backwards": backwards,
+            "reward_out": out,
         }
 
     # --- rendering -------------------------------------------------------------------
