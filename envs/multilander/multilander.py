@@ -12,10 +12,11 @@ from typing import Any
 
 import numpy as np
 import pymunk
-from pymunk import batch
 from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
+
+from envs.physics import BodyReader
 
 # --- arena -------------------------------------------------------------------
 FPS = 100  # physics steps per simulated second; one env step is one physics step
@@ -253,8 +254,7 @@ class MultiLanderEnv(ParallelEnv):
         self._projectile_pool = {i: [self._make_projectile(i) for _ in range(shots)] for i in (1, 3)}
         self.cooldown = [0, 0, 0, 0]  # env steps until each lander may fire again
         self._main_force = (DESCENDER_MAIN_FORCE, ATTACKER_MAIN_FORCE) * 2
-        self._batch = batch.Buffer()
-        self._rows_stale = True
+        self._hull_reader = BodyReader(space, self.hulls)
 
     def _add_lander(self, i: int, pos: tuple[float, float], vel: tuple[float, float]) -> None:
         group = i + 1  # shapes of one lander (and its projectiles) never collide with each other
@@ -310,7 +310,7 @@ class MultiLanderEnv(ParallelEnv):
             body, _, shooter = self.projectiles.pop(0)
             self.space.remove(body, *body.shapes)
             self._projectile_pool[shooter].append(body)
-            self._rows_stale = True
+            self._hull_reader.moved()
 
         self._read_state()
         own, components = self._rewards()
@@ -381,35 +381,27 @@ class MultiLanderEnv(ParallelEnv):
         hull.apply_impulse_at_local_point((0.0, -PROJECTILE_MASS * PROJECTILE_SPEED))  # recoil
         self.projectiles.append((body, self.num_steps + PROJECTILE_LIFETIME, i))
         self.cooldown[i] = PROJECTILE_COOLDOWN
-        self._rows_stale = True
+        self._hull_reader.moved()
 
     # --- state, observations, rewards ----------------------------------------
-    # The hot path: one batched read of every body (pymunk.batch), then a few
-    # whole-array numpy operations and plain floats; see benchmarks/env_speed.py.
+    # The hot path: one batched read of every body (envs.physics), then plain
+    # floats and a few whole-array numpy operations; see benchmarks/env_speed.py.
     def _read_state(self) -> None:
         """Fill ``self._state``: each lander's normalized block (8 floats) in red's frame, unclipped."""
-        buf = self._batch
-        buf.clear()
-        batch.get_space_bodies(self.space, _BATCH_FIELDS, buf)
-        if self._rows_stale:  # bodies were added or removed: rows moved
-            ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).tolist()
-            self._hull_offsets = [ids.index(h.id) * _BATCH_STRIDE for h in self.hulls]
-            self._rows_stale = False
-        f = memoryview(buf.float_buf()).cast("d")
         c = self.leg_contacts
-        px, py, pvx, pvy, pa, pw = _BATCH_COLUMNS
+        tau = 2 * math.pi
         self._state = [
             [
-                f[o + px] / X_SCALE,
-                (f[o + py] - PAD_REF_Y) / Y_SCALE,
-                f[o + pvx] * VX_SCALE,
-                f[o + pvy] * VY_SCALE,
-                (f[o + pa] + math.pi) % (2 * math.pi) - math.pi,
-                f[o + pw] * OMEGA_SCALE,
+                x / X_SCALE,
+                (y - PAD_REF_Y) / Y_SCALE,
+                vx * VX_SCALE,
+                vy * VY_SCALE,
+                (angle + math.pi) % tau - math.pi,
+                omega * OMEGA_SCALE,
                 1.0 if c[2 * i] else 0.0,
                 1.0 if c[2 * i + 1] else 0.0,
             ]
-            for i, o in enumerate(self._hull_offsets)
+            for i, (x, y, vx, vy, angle, omega) in enumerate(self._hull_reader.read())
         ]
 
     @property
@@ -489,24 +481,6 @@ class MultiLanderEnv(ParallelEnv):
             self._screen = None
 
 
-_BATCH_FIELDS = (
-    batch.BodyFields.BODY_ID
-    | batch.BodyFields.POSITION
-    | batch.BodyFields.VELOCITY
-    | batch.BodyFields.ANGLE
-    | batch.BodyFields.ANGULAR_VELOCITY
-)
-_LAYOUT = batch.get_body_layout(_BATCH_FIELDS)
-_BATCH_STRIDE = _LAYOUT.float_stride
-_BATCH_COLUMNS = (  # x, y, vx, vy, angle, omega columns of a batch row
-
-        _LAYOUT[batch.BodyFields.POSITION][0],
-        _LAYOUT[batch.BodyFields.POSITION][0] + 1,
-        _LAYOUT[batch.BodyFields.VELOCITY][0],
-        _LAYOUT[batch.BodyFields.VELOCITY][0] + 1,
-        _LAYOUT[batch.BodyFields.ANGLE][0],
-        _LAYOUT[batch.BodyFields.ANGULAR_VELOCITY][0],
-)
 _OBS_LOW32, _OBS_HIGH32 = np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4)
 # Blue's view of the flat red-frame observation: blocks reordered (own team first),
 # legs swapped, then x, vx, angle and omega negated.

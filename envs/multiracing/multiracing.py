@@ -15,6 +15,8 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from envs.physics import BodyReader
+
 # --- simulation ----------------------------------------------------------------
 FPS = 50  # physics steps per simulated second; one env step is one physics step (CarRacing's 50)
 MAX_CYCLES = 1000  # env steps before every car truncates (20 s)
@@ -241,6 +243,8 @@ class MultiRacingEnv(ParallelEnv):
         self.cars: list[pymunk.Body] = []
         for i in range(self.num_cars):
             self.cars.append(self._add_car(self.grid[i]))
+        self._reader = BodyReader(self.space, self.cars)
+        self._slip = np.zeros((self.num_cars, 2))  # sideways slip at the front and rear axle, m/s
         self.agents = list(self.possible_agents)
         self.num_steps = 0
         self.visited = np.zeros((self.num_cars, self.num_tiles), dtype=bool)
@@ -379,13 +383,9 @@ class MultiRacingEnv(ParallelEnv):
             car.torque = torque
 
     def _read_state(self) -> None:
-        n = self.num_cars
-        self.pos = np.array([tuple(c.position) for c in self.cars])
-        self.vel = np.array([tuple(c.velocity) for c in self.cars])
-        self.angle = np.array([c.angle for c in self.cars])
-        self.omega = np.array([c.angular_velocity for c in self.cars])
-        if not hasattr(self, "_slip") or self._slip.shape[0] != n:
-            self._slip = np.zeros((n, 2))
+        state = np.array(self._reader.read())  # (N, 6): x, y, vx, vy, angle, omega
+        self.pos, self.vel = state[:, 0:2], state[:, 2:4]
+        self.angle, self.omega = state[:, 4], state[:, 5]
 
     def _nearest_tiles(self) -> None:
         """Nearest centre-line tile, signed lateral offset, heading error and on-road flag per car.

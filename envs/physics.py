@@ -1,0 +1,55 @@
+"""Reading the state of many Pymunk bodies in one call (shared by the games).
+
+Attribute access costs about a microsecond per property per body; pymunk's
+batch API reads every body of a space in one C call. Its rows follow the
+space's internal order, which changes when bodies are added or removed, so
+the reader maps rows by body id and is told (``moved()``) when to redo that.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pymunk
+from pymunk import batch
+
+_FIELDS = (
+    batch.BodyFields.BODY_ID
+    | batch.BodyFields.POSITION
+    | batch.BodyFields.VELOCITY
+    | batch.BodyFields.ANGLE
+    | batch.BodyFields.ANGULAR_VELOCITY
+)
+_LAYOUT = batch.get_body_layout(_FIELDS)
+_STRIDE = _LAYOUT.float_stride
+_COLUMNS = (  # x, y, vx, vy, angle, omega within a row
+    _LAYOUT[batch.BodyFields.POSITION][0],
+    _LAYOUT[batch.BodyFields.POSITION][0] + 1,
+    _LAYOUT[batch.BodyFields.VELOCITY][0],
+    _LAYOUT[batch.BodyFields.VELOCITY][0] + 1,
+    _LAYOUT[batch.BodyFields.ANGLE][0],
+    _LAYOUT[batch.BodyFields.ANGULAR_VELOCITY][0],
+)
+
+
+class BodyReader:
+    """``read()`` -> ``[x, y, vx, vy, angle, omega]`` of each of ``bodies`` (SI units, world frame)."""
+
+    def __init__(self, space: pymunk.Space, bodies: list[pymunk.Body]):
+        self.space, self.bodies = space, bodies
+        self.buffer = batch.Buffer()
+        self._offsets: list[int] | None = None
+
+    def moved(self) -> None:
+        """Bodies were added to or removed from the space: find the rows again on the next read."""
+        self._offsets = None
+
+    def read(self) -> list[list[float]]:
+        buf = self.buffer
+        buf.clear()
+        batch.get_space_bodies(self.space, _FIELDS, buf)
+        if self._offsets is None:
+            ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).tolist()
+            self._offsets = [ids.index(b.id) * _STRIDE for b in self.bodies]
+        f = memoryview(buf.float_buf()).cast("d")
+        px, py, vx, vy, a, w = _COLUMNS
+        return [[f[o + px], f[o + py], f[o + vx], f[o + vy], f[o + a], f[o + w]] for o in self._offsets]
