@@ -290,7 +290,7 @@ class MultiRacingEnv(ParallelEnv):
         n, half_pi = self.num_cars, math.pi / 2
         rewards, infos, out_any, lap_any = {}, {}, False, False
         for i, (agent, k, road, err, (x, y)) in enumerate(
-            zip(self.agents, self.nearest.tolist(), self.on_road.tolist(), self.heading_error.tolist(), self.pos.tolist())
+            zip(self.agents, self.nearest, self.on_road, self.heading_error, self.pos.tolist())
         ):
             tiles = 0.0
             if road and not self._visited[i][k]:  # the nearest tile counts as reached while on the road
@@ -410,11 +410,9 @@ class MultiRacingEnv(ParallelEnv):
             lateral.append(lat)  # positive = left of the centre line
             progress.append(k * tile + along)
             heading_error.append((angle - self._heading_list[k] + math.pi) % (2 * math.pi) - math.pi)
-        self.nearest = np.array(nearest)
-        self.lateral = np.array(lateral)
-        self.on_road = np.abs(self.lateral) <= TRACK_WIDTH / 2
-        self.heading_error = np.array(heading_error)
-        self.progress_s = np.array(progress)
+        # Plain lists per car (index i): the step loop and the observations read them as floats.
+        self.nearest, self.lateral, self.heading_error, self.progress_s = nearest, lateral, heading_error, progress
+        self.on_road = [abs(lat) <= TRACK_WIDTH / 2 for lat in lateral]
 
     # --- observations ----------------------------------------------------------------
     def _observations(self) -> dict[str, np.ndarray]:
@@ -433,7 +431,7 @@ class MultiRacingEnv(ParallelEnv):
         """
         n, rays = self.num_cars, self._rays().tolist()
         pos, vel, angles, omega = self.pos.tolist(), self.vel.tolist(), self.angle.tolist(), self.omega.tolist()
-        heading, lateral, progress = self.heading_error.tolist(), self.lateral.tolist(), self.progress_s.tolist()
+        heading, lateral, progress = self.heading_error, self.lateral, self.progress_s
         track, n_tiles, tile, length = self._track_list, self.num_tiles, self.tile_length, self.track_length
         half_width = TRACK_WIDTH / 2
         rows = []
