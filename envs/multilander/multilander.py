@@ -17,6 +17,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from envs.physics import BodyReader
+from envs.rendering import FrameOutput
 
 # --- arena -------------------------------------------------------------------
 FPS = 100  # physics steps per simulated second; one env step is one physics step
@@ -177,8 +178,7 @@ class MultiLanderEnv(ParallelEnv):
         self._n_actions = {a: 5 if a.endswith("attacker") else 4 for a in AGENTS}
         self._obs_space = spaces.Box(np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4), dtype=np.float32)
         self.np_random, _ = seeding.np_random(None)
-        self._screen = None
-        self._clock = None
+        self._output = FrameOutput(render_mode, self.metadata["render_fps"]) if render_mode else None
         self.space: pymunk.Space | None = None
 
     # PettingZoo asks for the same space object on every call (seeding relies on it).
@@ -452,33 +452,13 @@ class MultiLanderEnv(ParallelEnv):
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             return None
-        try:
-            import pygame
-        except ImportError as e:  # pragma: no cover - pygame-ce is a core dependency
-            raise ImportError("multilander rendering needs pygame-ce: pip install pygame-ce") from e
         from envs.multilander import drawing
 
-        frame = drawing.draw_world(self)
-        if self.render_mode == "rgb_array":
-            return np.transpose(pygame.surfarray.pixels3d(frame), (1, 0, 2)).copy()
-        if self._screen is None:
-            pygame.init()
-            pygame.display.init()
-            self._screen = pygame.display.set_mode(frame.get_size())
-            self._clock = pygame.time.Clock()
-        pygame.event.pump()
-        self._screen.blit(frame, (0, 0))
-        pygame.display.flip()
-        self._clock.tick(self.metadata["render_fps"])
-        return None
+        return self._output.show(drawing.draw_world(self))
 
     def close(self) -> None:
-        if self._screen is not None:
-            import pygame
-
-            pygame.display.quit()
-            pygame.quit()
-            self._screen = None
+        if self._output is not None:
+            self._output.close()
 
 
 _OBS_LOW32, _OBS_HIGH32 = np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4)

@@ -16,6 +16,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from envs.physics import BodyReader
+from envs.rendering import FrameOutput
 
 # --- simulation ----------------------------------------------------------------
 FPS = 50  # physics steps per simulated second; one env step is one physics step (CarRacing's 50)
@@ -160,8 +161,7 @@ class MultiRacingEnv(ParallelEnv):
             low = np.r_[np.zeros(len(RAY_ANGLES)), [-2, -2, -2, -1, -10], -np.ones(len(LOOKAHEAD)), -5 * np.ones(others)]
             high = np.r_[np.ones(len(RAY_ANGLES)), [2, 2, 2, 1, 10], np.ones(len(LOOKAHEAD)), 5 * np.ones(others)]
             self._obs_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-        self._screen = None
-        self._clock = None
+        self._output = FrameOutput(render_mode, self.metadata["render_fps"]) if render_mode else None
 
     @functools.cache
     def observation_space(self, agent: str) -> spaces.Box:
@@ -499,31 +499,13 @@ class MultiRacingEnv(ParallelEnv):
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
             return None
-        import pygame
-
         from envs.multiracing import drawing
 
-        frame = drawing.overview(self)
-        if self.render_mode == "rgb_array":
-            return np.transpose(pygame.surfarray.array3d(frame), (1, 0, 2))
-        if self._screen is None:
-            pygame.init()
-            pygame.display.init()
-            self._screen = pygame.display.set_mode(frame.get_size())
-            self._clock = pygame.time.Clock()
-        pygame.event.pump()
-        self._screen.blit(frame, (0, 0))
-        pygame.display.flip()
-        self._clock.tick(self.metadata["render_fps"])
-        return None
+        return self._output.show(drawing.overview(self))
 
     def close(self) -> None:
-        if self._screen is not None:
-            import pygame
-
-            pygame.display.quit()
-            pygame.quit()
-            self._screen = None
+        if self._output is not None:
+            self._output.close()
 
 
 def _wrap(a):

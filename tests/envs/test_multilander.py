@@ -278,3 +278,12 @@ def test_attacker_fires_with_cooldown_and_projectiles_expire():
     assert counts[0] == 1
     assert counts[ml.PROJECTILE_COOLDOWN - 1] == 1 and counts[ml.PROJECTILE_COOLDOWN] == 2
     assert max(counts) == ml.PROJECTILE_LIFETIME // ml.PROJECTILE_COOLDOWN  # old shots vanish
+
+
+def test_human_render_opens_and_closes_a_window():
+    env = multilander_v0.parallel_env(render_mode="human")  # SDL's dummy driver in tests (conftest)
+    env.reset(seed=0)
+    env.step(dict.fromkeys(AGENTS, 0))
+    assert env.render() is None
+    env.close()
+    env.close()  # closing twice is fine

@@ -233,3 +233,11 @@ def test_supersuit_wrappers_on_pixels():
     assert obs["car_0"].shape == (32, 32, 3)
     obs, *_ = env.step({a: np.zeros(3, np.float32) for a in env.agents})
     assert env.observation_space("car_0").contains(obs["car_0"])
+
+
+def test_human_render_opens_and_closes_a_window():
+    env = multiracing_v0.parallel_env(num_cars=2, render_mode="human")  # SDL's dummy driver in tests (conftest)
+    env.reset(seed=0)
+    env.step({a: np.zeros(3, np.float32) for a in env.agents})
+    env.close()
+    env.close()
