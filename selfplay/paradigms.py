@@ -65,7 +65,7 @@ class Paradigm:
         return asdict(self)
 
 
-def _role(seat: str) -> str:
+def role(seat: str) -> str:
     """``red_descender`` -> ``descender``; ``car_1`` -> ``car``."""
     return seat.split("_", 1)[1] if seat.startswith(("red_", "blue_")) else seat.split("_")[0]
 
@@ -73,17 +73,17 @@ def _role(seat: str) -> str:
 def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
     red = [s for s in seats if s.startswith("red")]
     blue = [s for s in seats if s.startswith("blue")]
-    team = lambda side: {_role(s): s for s in side}  # noqa: E731
+    team = lambda side: {role(s): s for s in side}  # noqa: E731
     every = {s: f"policy:{s}" for s in seats}
     steps = cfg.timesteps
     if cfg.paradigm == "single":  # each policy alone in turn, the other landers noop, on its own reward
-        policies = {_role(s): s for s in red}
+        policies = {role(s): s for s in red}
         shares = _split(steps, len(red), cfg)
         phases = tuple(
             Phase(
-                f"single_{_role(seat)}",
+                f"single_{role(seat)}",
                 share,
-                (Slot({s: (f"policy:{_role(s)}" if s == seat else "noop") for s in seats}, (_role(seat),)),),
+                (Slot({s: (f"policy:{role(s)}" if s == seat else "noop") for s in seats}, (role(seat),)),),
                 env_options={"reward": "own"},
             )
             for seat, share in zip(red, shares)
@@ -103,11 +103,11 @@ def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
         phase = Phase("fot", steps, (Slot(every, tuple(red)),))
         return Paradigm("fot", "simultaneous", policies, tuple(blue), (phase,), {"red": team(red), "blue": team(blue)})
     if cfg.paradigm == "selfplay":
-        policies = {_role(s): s for s in red}
+        policies = {role(s): s for s in red}
         slots = []
         for ego, other in ((red, blue), (blue, red)):  # the learning side alternates every rollout
-            drivers = {s: f"policy:{_role(s)}" for s in ego} | {s: f"snapshot:{_role(s)}" for s in other}
-            slots.append(Slot(drivers, tuple(_role(s) for s in ego)))
+            drivers = {s: f"policy:{role(s)}" for s in ego} | {s: f"snapshot:{role(s)}" for s in other}
+            slots.append(Slot(drivers, tuple(role(s) for s in ego)))
         phase = Phase("selfplay", steps, tuple(slots), deterministic_opponents=True)
         return Paradigm("selfplay", "simultaneous", policies, (), (phase,), {"team": {r: r for r in policies}})
     if cfg.paradigm == "foundation":
@@ -137,7 +137,7 @@ def _foundation(cfg: TrainConfig, seats: list[str], red: list[str], blue: list[s
         Phase("foundation_red_team", steps[2], (Slot(every, tuple(red)),)),
         Phase("foundation_blue_team", steps[3], (Slot(every, tuple(blue)),)),
     )
-    team = lambda side: {_role(s): s for s in side}  # noqa: E731
+    team = lambda side: {role(s): s for s in side}  # noqa: E731
     return Paradigm("foundation", "round_robin", {s: s for s in seats}, (), phases, {"red": team(red), "blue": team(blue)})
 
 

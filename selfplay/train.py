@@ -14,7 +14,7 @@ from selfplay.config import TrainConfig
 from selfplay.engine import Engine, EngineState
 from selfplay.errors import UsageError
 from selfplay.logs import policy_logger, truncate_progress
-from selfplay.paradigms import Paradigm, build_paradigm
+from selfplay.paradigms import Paradigm, build_paradigm, role
 from selfplay.policies import load_model, make_model, save_model, space_signature
 from selfplay.run import (
     RUN_FILE,
@@ -30,10 +30,6 @@ from selfplay.run import (
 
 def default_out(cfg: TrainConfig) -> Path:
     return Path("runs") / f"{cfg.env}_{cfg.paradigm}_s{cfg.seed}"
-
-
-def _role(policy: str) -> str:
-    return policy.split("_", 1)[1] if policy.startswith(("red_", "blue_")) else policy.split("_")[0]
 
 
 class Plan:
@@ -58,7 +54,7 @@ class Plan:
         self.policy_records = {
             name: {
                 "seat": seat,
-                "role": _role(seat),
+                "role": role(seat),
                 "frozen": name in self.paradigm.frozen,
                 "algo": cfg.ppo_for(name).algo,
                 "policy_class": "MlpPolicy",

@@ -17,6 +17,7 @@ import numpy as np
 
 from envs.registry import EnvEntry
 from tournaments.checkpoints import load_policy
+from selfplay.paradigms import role
 from tournaments.players import Player
 
 DRAW_TOLERANCE = 1.0  # lander: |net episode reward| below this is a draw
@@ -72,10 +73,6 @@ class PolicyCache:
         return self._cache[key]
 
 
-def _role(seat: str) -> str:
-    return seat.split("_", 1)[1] if seat.startswith(("red_", "blue_")) else "car"
-
-
 class _Game:
     """One game in progress in one slot of the batch."""
 
@@ -98,7 +95,7 @@ class _Game:
                     factory = entry.scripted[player.scripted]
                     self.drivers[seat] = factory(seat, env.observation_space(seat), env.action_space(seat), rng)
                 else:
-                    self.drivers[seat] = cache.get(player, _role(seat))
+                    self.drivers[seat] = cache.get(player, role(seat))
         self.returns = dict.fromkeys(env.possible_agents, 0.0)
         self.steps = 0
         self.infos: dict = {}

@@ -81,7 +81,8 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     if entry.players_option:
         env_options[entry.players_option] = cfg.cars
     env_options.pop("obs_cars", None)
-    game_space = entry.make(**env_options).observation_space(entry.make(**env_options).possible_agents[0])
+    probe = entry.make(**env_options)
+    game_space = probe.observation_space(probe.possible_agents[0])
     for record in (r for recs in facts["records"].values() for r in recs.values()):
         if record["observation_space"]["shape"] != list(game_space.shape):
             raise UsageError(
