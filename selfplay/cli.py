@@ -16,13 +16,15 @@ def _play(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from selfplay.play import frame_skip_for, play_episode, save_gif
-    from selfplay.players import scripted_player
+    from selfplay.play import REPLAY_FORMATS, frame_skip_for, play_episode, save_replay
+    from selfplay.players import side_player
 
     entry = _env_entry(args.env)
     if args.episodes <= 0:
         raise UsageError(f"--episodes must be positive, got {args.episodes}")
     out = args.out if args.out is not None else Path("runs") / "play" / f"{entry.name}.gif"
+    if out.suffix.lower() not in REPLAY_FORMATS:
+        raise UsageError(f"--out must end in {' or '.join(REPLAY_FORMATS)}, got {out.name!r}")
     render = not args.no_gif
     options = {entry.players_option: len(args.players)} if entry.players_option else {}
     try:
@@ -36,7 +38,7 @@ def _play(args: argparse.Namespace) -> int:
     controllers: dict = {}
     for name, side in zip(args.players, sides):
         try:
-            controllers |= scripted_player(entry, env, name, side, rng)
+            controllers |= side_player(entry, env, name, side, rng)
         except ValueError as e:
             raise UsageError(f"player {name!r}: {e}") from None
 
@@ -56,7 +58,7 @@ def _play(args: argparse.Namespace) -> int:
     env.close()
     console.print(table)
     if render:
-        path = save_gif(frames, out)
+        path = save_replay(frames, out)
         console.print(f"wrote {path} ({len(frames)} frames)")
     return 0
 
@@ -136,6 +138,28 @@ def _tournament(args: argparse.Namespace) -> int:
     return 0
 
 
+def _report(args: argparse.Namespace) -> int:
+    import glob
+
+    from selfplay.reports.report import ReportConfig, build_report
+
+    refs: list[str] = []
+    for pattern in args.runs:
+        path, sep, side = pattern.rpartition(":") if ":" in pattern else (pattern, "", "")
+        if any(c in path for c in "*?["):
+            matches = sorted(glob.glob(path))
+            if not matches:
+                raise UsageError(f"no runs match {path!r}")
+            refs += [m + sep + side for m in matches if not Path(m).name.startswith(("tournament", "report"))]
+        else:
+            refs.append(pattern)
+    cfg = ReportConfig(runs=tuple(refs), out=args.out, tournament=args.tournament, episodes=args.episodes,
+                       seed=args.seed, opponent=args.opponent)
+    out = build_report(cfg, progress=not args.no_progress)
+    print(f"wrote {out}/report.md, {out}/report.html, records.parquet, tables/*.csv, figures/*.png")
+    return 0
+
+
 def _env_entry(name: str):
     from envs.registry import get_env
 
@@ -153,17 +177,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"selfplay {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    play = sub.add_parser("play", help="play scripted players against each other and record a GIF")
+    play = sub.add_parser("play", help="play scripted players or checkpoints against each other and record a replay")
     play.add_argument("--env", default="lander", help="game: lander (default) or racing")
     play.add_argument(
         "--players",
         nargs="+",
         default=["heuristic", "heuristic"],
-        help="one player per side (lander: red then blue; racing: one per car): heuristic, random, noop",
+        help="one player per side (lander: red then blue; racing: one per car): heuristic, random, noop, "
+        "or a checkpoint RUN[@STEP][:SIDE]",
     )
     play.add_argument("--episodes", type=int, default=1, help="episodes to play (default 1)")
     play.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed + i")
-    play.add_argument("--out", type=Path, default=None, help="replay GIF path (default runs/play/ENV.gif)")
+    play.add_argument("--out", type=Path, default=None, help="replay .gif or .mp4 (default runs/play/ENV.gif)")
     play.add_argument("--no-gif", action="store_true", help="play without rendering a replay")
     play.set_defaults(func=_play)
 
@@ -206,6 +231,20 @@ def build_parser() -> argparse.ArgumentParser:
     to.add_argument("--out", type=Path, help="tournament folder (default runs/tournament_ENV)")
     to.add_argument("--no-progress", action="store_true")
     to.set_defaults(func=_tournament)
+
+    from selfplay.reports.evaluation import DEFAULT_EPISODES
+
+    rp = sub.add_parser("report", help="evaluate runs head to head and write tables, figures, report.md/html")
+    rp.add_argument("runs", nargs="+", metavar="RUN[:SIDE]",
+                    help="runs to compare (globs expanded); SIDE picks the judged player (default: the learning side)")
+    rp.add_argument("--tournament", type=Path, help="a tournament folder over these runs: adds its ratings")
+    rp.add_argument("--episodes", type=int, default=DEFAULT_EPISODES,
+                    help=f"evaluation games per pairing and checkpoint (default {DEFAULT_EPISODES}; seed 004: 2000)")
+    rp.add_argument("--opponent", default="heuristic", help="scripted opponent when one run is given (default heuristic)")
+    rp.add_argument("--seed", type=int, default=0, help="seed of the evaluation games and the analyses")
+    rp.add_argument("--out", type=Path, default=Path("runs") / "report", help="report folder (default runs/report)")
+    rp.add_argument("--no-progress", action="store_true")
+    rp.set_defaults(func=_report)
     return parser
 
 

@@ -54,6 +54,31 @@ def frame_skip_for(env_fps: int) -> int:
     return max(1, round(env_fps / GIF_FPS))
 
 
+REPLAY_FORMATS = (".gif", ".mp4")
+
+
+def save_replay(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> Path:
+    """Write ``frames`` as a GIF or an H.264 MP4 (by ``path``'s suffix), atomically."""
+    if Path(path).suffix.lower() == ".mp4":
+        return save_mp4(frames, path, fps)
+    return save_gif(frames, path, fps)
+
+
+def save_mp4(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> Path:
+    """Write ``frames`` (H, W, 3 uint8 each) as an MP4 through imageio's ffmpeg plugin, atomically."""
+    import imageio.v2 as imageio
+
+    if not frames:
+        raise ValueError("no frames to save")
+
+    def write(tmp: str) -> None:
+        with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=8) as w:
+            for f in frames:
+                w.append_data(f)
+
+    return write_atomic(path, write)
+
+
 def save_gif(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> Path:
     """Write ``frames`` (H, W, 3 uint8 each) as a looping GIF, atomically."""
     from PIL import Image

@@ -1,5 +1,33 @@
 import os
+from pathlib import Path
+
+import pytest
 
 # Rendering in tests must never open a window.
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+
+TINY = [
+    "--set", "ppo.n_steps=32",
+    "--set", "ppo.batch_size=32",
+    "--set", "ppo.n_epochs=1",
+    "--set", "ppo.net_arch=16",
+    "--no-progress",
+]
+"""Tiny PPO settings so a whole run takes a second or two."""
+
+
+@pytest.fixture
+def tiny():
+    return list(TINY)
+
+
+@pytest.fixture(scope="session")
+def lander_runs(tmp_path_factory) -> Path:
+    """Two tiny lander runs (sct, fot), trained once for the whole session; do not modify them."""
+    from selfplay.cli import main
+
+    root = tmp_path_factory.mktemp("runs")
+    assert main(["train", "--paradigm", "sct", "--timesteps", "64", "--out", str(root / "sct"), *TINY]) == 0
+    assert main(["train", "--paradigm", "fot", "--timesteps", "64", "--out", str(root / "fot"), *TINY]) == 0
+    return root

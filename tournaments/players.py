@@ -104,3 +104,36 @@ def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path)
     for role, sig in facts["roles"].items():
         if role in ref["roles"] and ref["roles"][role] != sig:
             raise UsageError(f"{run_dir}: its {role} spaces differ from {ref['first_run']}'s")
+
+
+def learning_side(info: dict[str, Any]) -> str:
+    """The side a run is "about": its first player with a policy that learned (sct: red; fot: the learners)."""
+    frozen = set(info["schedule"].get("frozen", ()))
+    for side, roles in info["players"].items():
+        if any(policy not in frozen for policy in roles.values()):
+            return side
+    return next(iter(info["players"]))
+
+
+def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
+    """Players named ``RUN[@STEP][:SIDE]`` (``steps`` = last or all when no @STEP is given).
+
+    SIDE is one of the run's players (lander: red or blue; racing: a car policy);
+    without it the run's :func:`learning_side` plays.
+    """
+    from selfplay.run import RunRef
+
+    head, sep, side = text.rpartition(":")
+    if not sep or "/" in side:  # no SIDE (a ':' inside the path is not one)
+        head, side = text, ""
+    ref = RunRef.parse(head)
+    info, last = ref.resolve()
+    side = side or learning_side(info)
+    if side not in info["players"]:
+        raise UsageError(f"{ref.run_dir} has no player {side!r}; it has {', '.join(info['players'])}")
+    chosen = [ref.step] if ref.step is not None else checkpoint_steps(ref.run_dir) if steps == "all" else [last]
+    return [
+        Player(id=f"{Path(ref.run_dir).name}@{step}:{side}", run=str(ref.run_dir), paradigm=info["paradigm"],
+               step=step, side=side, policies=dict(info["players"][side]))
+        for step in chosen
+    ]

@@ -14,6 +14,7 @@ import pandas as pd
 from envs.registry import get_env
 from selfplay.atomic import write_atomic
 from selfplay.errors import UsageError
+from selfplay.run import write_json
 from tournaments import ratings as R
 from tournaments.matches import PolicyCache, plan_matches, play_batched, play_in_workers, tournament_id
 from tournaments.players import Player, expand_runs, scripted_player
@@ -77,18 +78,7 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
         raise UsageError(f"--cars is for racing; {facts['env']} games have two sides")
     if cfg.cars > len(players):
         raise UsageError(f"--cars {cfg.cars} needs at least {cfg.cars} players, got {len(players)}")
-    env_options = dict(facts["env_options"])
-    if entry.players_option:
-        env_options[entry.players_option] = cfg.cars
-    env_options.pop("obs_cars", None)
-    probe = entry.make(**env_options)
-    game_space = probe.observation_space(probe.possible_agents[0])
-    for record in (r for recs in facts["records"].values() for r in recs.values()):
-        if record["observation_space"]["shape"] != list(game_space.shape):
-            raise UsageError(
-                f"policies observe shape {record['observation_space']['shape']}, these games give {list(game_space.shape)}"
-                + (f"; for {cfg.cars}-car races train with --set env_options.obs_cars={cfg.cars}" if entry.players_option else "")
-            )
+    env_options = game_options(entry, facts, cfg.cars)
     out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{facts['env']}"
     tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed, cfg.cars)
     table = MatchTable(out / f"matches_{tid}.jsonl")
@@ -120,7 +110,33 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     result = rate(games, players, cfg)
     result.out, result.played, result.reused = out, len(specs), reused
     write_outputs(result, entry.name)
+    write_json(out / "tournament.json", {
+        "id": tid, "env": facts["env"], "env_id": facts["env_id"], "runs": [str(r) for r in cfg.runs],
+        "checkpoints": cfg.checkpoints, "anchors": list(cfg.anchors), "cars": cfg.cars, "seeds": cfg.seeds,
+        "base_seed": cfg.base_seed, "stochastic": cfg.stochastic, "rounds": cfg.rounds, "k": cfg.k,
+        "initial": cfg.initial, "anchor": cfg.anchor, "bootstrap": cfg.bootstrap, "games": len(games),
+    })
     return result
+
+
+def game_options(entry, facts: dict[str, Any], cars: int = 2) -> dict[str, Any]:
+    """Options of the games the runs' policies meet in: ``cars`` players, no solo-car layout.
+
+    UsageError if the policies observe a different shape than these games give.
+    """
+    env_options = dict(facts["env_options"])
+    if entry.players_option:
+        env_options[entry.players_option] = cars
+    env_options.pop("obs_cars", None)
+    probe = entry.make(**env_options)
+    game_space = probe.observation_space(probe.possible_agents[0])
+    for record in (r for recs in facts["records"].values() for r in recs.values()):
+        if record["observation_space"]["shape"] != list(game_space.shape):
+            raise UsageError(
+                f"policies observe shape {record['observation_space']['shape']}, these games give {list(game_space.shape)}"
+                + (f"; for {cars}-car races train with --set env_options.obs_cars={cars}" if entry.players_option else "")
+            )
+    return env_options
 
 
 def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> TournamentResult:
@@ -164,10 +180,10 @@ def write_outputs(result: TournamentResult, env_name: str) -> None:
     write_atomic(out / "ratings.csv", lambda tmp: result.ratings.to_csv(tmp, index=False))
     write_atomic(out / "crossplay.csv", lambda tmp: result.crossplay.to_csv(tmp))
     write_atomic(out / "matches.csv", lambda tmp: result.matches.to_csv(tmp, index=False))
-    write_atomic(out / "crossplay.png", lambda tmp: _heatmap(result.crossplay, tmp, env_name))
+    write_atomic(out / "crossplay.png", lambda tmp: plot_crossplay(result.crossplay, tmp, env_name))
 
 
-def _heatmap(cross: pd.DataFrame, path: str, env_name: str) -> None:
+def plot_crossplay(cross: pd.DataFrame, path: str, env_name: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

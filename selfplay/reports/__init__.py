@@ -1,0 +1,20 @@
+"""Reports: which paradigm wins, by how much, and how its agents behave.
+
+Every table is a pure function returning a pandas DataFrame, for use in a notebook::
+
+    from selfplay.reports import evaluation, behaviour, stats, representations, training
+
+    records = evaluation.load_records("runs/report/records.parquet")   # one row per step per agent
+    episodes = evaluation.episodes_table(records)                       # net return per game
+    stats.clipped_summary(episodes.query("session == 4 and group == 'sct'")["net_return"])
+    behaviour.behaviour_table(records)                                  # seed 004 Fig. 6 metrics
+    representations.probe_accuracies(records)                           # seed 004 Fig. 9 probes
+    training.training_curves(["runs/lander_sct_s0"])                    # smoothed reward and KL
+
+Modules: ``evaluation`` (play and record), ``stats`` (clipped CIs, Cohen's d,
+Welch, trend fits), ``behaviour`` (lander metrics), ``representations``
+(t-SNE, selective neurons, probes), ``divergence`` (counterfactual policy
+divergence), ``racing`` (race statistics), ``training`` (curves),
+``tournament`` (ratings tables), ``figures``, ``document`` and ``report``
+(the ``selfplay report`` command).
+"""

@@ -1,0 +1,125 @@
+"""Behavioural metrics of lander agents (seed 004, Fig. 6), as pure functions of the records table.
+
+Positions and velocities are in the observation's normalised units (x / 20 m,
+height above the pad / 13.33 m); headings are computed in metres so that
+"pointing at" means the same in x and y. Every observation is side-canonical,
+so red and blue agents are measured the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from envs.multilander.multilander import BLOCK, X_SCALE, Y_SCALE
+
+TILT_ANGLE = 0.6  # rad: a descender is destabilised above this |angle| (seed 004)
+TILT_MIN_Y = 0.1  # ... while higher than this (normalised) above the pad
+AGGRESSION_EPS = 0.01  # normalised distance added before inverting, so contact is finite
+OWN_DESCENDER, OWN_ATTACKER, OPP_DESCENDER, OPP_ATTACKER = range(4)  # block order of every observation
+METRICS = ("accuracy", "aggression", "recovery_steps", "pad_distance", "speed")
+"""Columns of :func:`behaviour_table`; lower is better for the last three."""
+
+
+def block(records: pd.DataFrame, index: int) -> np.ndarray:
+    """Block ``index`` (0..3) of each row's observation: (N, 8) = x, y, vx, vy, angle, omega, legs."""
+    cols = [f"obs_{BLOCK * index + k}" for k in range(BLOCK)]
+    return records[cols].to_numpy(dtype=np.float64)
+
+
+def heading(angle: np.ndarray) -> np.ndarray:
+    """Unit vector of a lander's nose (hull up axis) for ``angle`` in rad, counter-clockwise: (N, 2)."""
+    return np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
+
+
+def attacker_accuracy(attacker: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Cosine between the attacker's nose and the direction to ``target`` (1 = pointing straight at it).
+
+    ``attacker`` and ``target`` are (N, >=5) blocks in normalised units; 0 where they coincide.
+    """
+    delta = np.stack([(target[:, 0] - attacker[:, 0]) * X_SCALE, (target[:, 1] - attacker[:, 1]) * Y_SCALE], axis=-1)
+    norm = np.linalg.norm(delta, axis=-1)
+    cos = np.einsum("ij,ij->i", heading(attacker[:, 4]), delta) / np.where(norm > 0, norm, 1.0)
+    return np.where(norm > 0, cos, 0.0)
+
+
+def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance of the (x, y) of two (N, >=2) blocks, normalised units."""
+    return np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
+
+
+def recovery_times(angle: np.ndarray, y: np.ndarray) -> list[int]:
+    """Steps each destabilisation of one episode took to recover.
+
+    A destabilisation starts at the first step with ``|angle| > TILT_ANGLE`` and
+    ``y > TILT_MIN_Y``; it ends at the first later step with ``|angle| <
+    TILT_ANGLE`` (still above ``TILT_MIN_Y``), and its recovery time is the
+    difference. One that never recovers (the episode ends, or the lander
+    comes down below ``TILT_MIN_Y``) is left out: its duration is unknown.
+    """
+    times: list[int] = []
+    start = None
+    for t, (a, h) in enumerate(zip(np.abs(angle), y)):
+        if h <= TILT_MIN_Y:
+            start = None
+        elif start is None and a > TILT_ANGLE:
+            start = t
+        elif start is not None and a < TILT_ANGLE:
+            times.append(t - start)
+            start = None
+    return times
+
+
+def behaviour_table(records: pd.DataFrame) -> pd.DataFrame:
+    """One row per (episode, contender) with the episode means of every metric in :data:`METRICS`.
+
+    accuracy and aggression are the attacker's (towards the opponent
+    descender); recovery_steps (NaN if it never tilted), pad_distance and
+    speed are the descender's.
+    """
+    keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group"]
+    att = records[records["role"] == "attacker"]
+    des = records[records["role"] == "descender"]
+    att_rows = att[keys].assign(
+        accuracy=attacker_accuracy(block(att, OWN_ATTACKER), block(att, OPP_DESCENDER)),
+        aggression=1.0 / (distance(block(att, OWN_ATTACKER), block(att, OPP_DESCENDER)) + AGGRESSION_EPS),
+    )
+    des_rows = des[keys].assign(
+        pad_distance=np.hypot(des["x"], des["y"]),
+        speed=np.hypot(des["vx"], des["vy"]),
+    )
+    table = att_rows.groupby(keys)[["accuracy", "aggression"]].mean().join(
+        des_rows.groupby(keys)[["pad_distance", "speed"]].mean(), how="outer"
+    )
+    recovery = pd.Series(
+        {k: np.mean(r) if (r := recovery_times(d["angle"].to_numpy(), d["y"].to_numpy())) else np.nan
+         for k, d in des.groupby(keys)},
+        dtype=float,
+    )
+    recovery.index = recovery.index.set_names(keys) if len(recovery) else pd.MultiIndex.from_tuples([], names=keys)
+    table["recovery_steps"] = recovery
+    return table.reset_index()[keys + list(METRICS)]
+
+
+def action_distribution(records: pd.DataFrame) -> pd.DataFrame:
+    """Share of each discrete action per (session, group, role): rows sum to 1 (seed 004, Fig. 5 C-D)."""
+    counts = records.groupby(["session", "group", "role", "action"]).size().rename("count").reset_index()
+    counts["share"] = counts["count"] / counts.groupby(["session", "group", "role"])["count"].transform("sum")
+    return counts
+
+
+def positions(records: pd.DataFrame, bins: int = 40) -> pd.DataFrame:
+    """Normalised 2-D histograms of agent positions per (session, group, role) (seed 004, Fig. 8).
+
+    Long format: x and y bin centres (normalised units, x in [-1, 1], y in
+    [-0.5, 1.7]) and ``density`` (each histogram sums to 1).
+    """
+    x_edges, y_edges = np.linspace(-1.0, 1.0, bins + 1), np.linspace(-0.5, 1.7, bins + 1)
+    out = []
+    for (session, group, rl), d in records.groupby(["session", "group", "role"]):
+        h, _, _ = np.histogram2d(d["x"], d["y"], bins=(x_edges, y_edges))
+        h = h / max(h.sum(), 1.0)
+        xs, ys = np.meshgrid((x_edges[:-1] + x_edges[1:]) / 2, (y_edges[:-1] + y_edges[1:]) / 2, indexing="ij")
+        out.append(pd.DataFrame({"session": session, "group": group, "role": rl,
+                                 "x": xs.ravel(), "y": ys.ravel(), "density": h.ravel()}))
+    return pd.concat(out, ignore_index=True) if out else pd.DataFrame(columns=["session", "group", "role", "x", "y", "density"])

@@ -1,0 +1,105 @@
+"""The report document: sections of text, tables and figures written as Markdown and self-contained HTML."""
+
+from __future__ import annotations
+
+import base64
+import html
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from selfplay.atomic import write_atomic
+
+FLOAT_FORMAT = ".4g"
+MAX_SHOWN_ROWS = 40  # longer tables are only linked as CSV
+
+
+@dataclass
+class Table:
+    name: str
+    """File stem: tables/NAME.csv."""
+    frame: pd.DataFrame
+    caption: str = ""
+    show: bool = True
+    """Print it in the document (otherwise only the CSV)."""
+
+
+@dataclass
+class Section:
+    title: str
+    text: list[str] = field(default_factory=list)
+    tables: list[Table] = field(default_factory=list)
+    figures: list[tuple[str, Path]] = field(default_factory=list)
+    """(caption, PNG path inside the report folder)."""
+
+
+@dataclass
+class Document:
+    title: str
+    summary: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    sections: list[Section] = field(default_factory=list)
+
+    def write(self, folder: Path) -> None:
+        """Write tables/*.csv, report.md and report.html (images embedded) into ``folder``."""
+        for section in self.sections:
+            for t in section.tables:
+                write_atomic(folder / "tables" / f"{t.name}.csv", lambda tmp, f=t.frame: f.to_csv(tmp, index=False))
+        md = self._markdown(folder)
+        write_atomic(folder / "report.md", lambda tmp: Path(tmp).write_text(md))
+        page = self._html(folder)
+        write_atomic(folder / "report.html", lambda tmp: Path(tmp).write_text(page))
+
+    def _shown(self, t: Table) -> pd.DataFrame | None:
+        return t.frame if t.show and len(t.frame) <= MAX_SHOWN_ROWS else None
+
+    def _markdown(self, folder: Path) -> str:
+        out = [f"# {self.title}", "", "## Summary", ""] + [f"- {s}" for s in self.summary]
+        if self.warnings:
+            out += ["", "**Warnings**", ""] + [f"- {w}" for w in self.warnings]
+        for s in self.sections:
+            out += ["", f"## {s.title}", ""] + [p + "\n" for p in s.text]
+            for t in s.tables:
+                shown = self._shown(t)
+                out += [f"**{t.caption or t.name}** ([CSV](tables/{t.name}.csv))", ""]
+                if shown is not None:
+                    out += [shown.to_markdown(index=False, floatfmt=FLOAT_FORMAT), ""]
+            for caption, path in s.figures:
+                out += [f"![{caption}]({Path(path).relative_to(folder).as_posix()})", "", f"*{caption}*", ""]
+        return "\n".join(out) + "\n"
+
+    def _html(self, folder: Path) -> str:
+        esc = html.escape
+        body = [f"<h1>{esc(self.title)}</h1>", "<h2>Summary</h2><ul>"]
+        body += [f"<li>{esc(s)}</li>" for s in self.summary] + ["</ul>"]
+        if self.warnings:
+            body += ["<div class='warn'><b>Warnings</b><ul>"] + [f"<li>{esc(w)}</li>" for w in self.warnings] + ["</ul></div>"]
+        for s in self.sections:
+            body += [f"<h2>{esc(s.title)}</h2>"] + [f"<p>{esc(p)}</p>" for p in s.text]
+            for t in s.tables:
+                body.append(f"<p><b>{esc(t.caption or t.name)}</b> (tables/{esc(t.name)}.csv)</p>")
+                shown = self._shown(t)
+                if shown is not None:
+                    body.append(shown.to_html(index=False, float_format=lambda v: format(v, FLOAT_FORMAT), border=0))
+            for caption, path in s.figures:
+                data = base64.b64encode(Path(path).read_bytes()).decode()
+                body.append(f"<figure><img src='data:image/png;base64,{data}' alt='{esc(caption)}'>"
+                            f"<figcaption>{esc(caption)}</figcaption></figure>")
+        style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+                 "table{border-collapse:collapse;font-size:12px}td,th{padding:2px 8px;border-bottom:1px solid #ddd}"
+                 "img{max-width:100%}.warn{background:#fff4d6;padding:4px 12px}figcaption{font-size:12px;color:#555}")
+        return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{esc(self.title)}</title>"
+                f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
+
+
+def publish(staging: Path, out: Path) -> None:
+    """Move a finished report folder into place: the old one (if any) goes only once the new one is complete."""
+    out = Path(out)
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    if out.exists():
+        os.replace(out, old)
+    os.replace(staging, out)
+    shutil.rmtree(old, ignore_errors=True)

@@ -1,0 +1,259 @@
+"""Inference evaluations (seed 004): deterministic head-to-head episodes at every checkpoint.
+
+Each compared run contributes one *contender* (a lander team or a racing
+car policy). At every checkpoint index ("inference session" i: the i-th
+checkpoint of each run), every pair of contenders plays ``episodes`` games,
+seeds shared and sides swapped on every other game. The result is the
+*records* table, one row per step per agent:
+
+========================  ===================================================
+column                    meaning
+========================  ===================================================
+episode                   evaluation game id (unique over the whole table)
+session, checkpoint_step  checkpoint index, and that contender's env steps
+contender, paradigm       run label (folder name) and its training paradigm
+group                     what comparisons group by: the paradigm, or the run
+                          label when two runs share a paradigm
+opponent, seed, t         who it played, the game's seed, step in the episode
+seat, role, side          e.g. ``blue_attacker``, ``attacker``, ``blue``
+action / action_0..       the action taken (racing: steer, gas, brake)
+reward                    the agent's reward for this step (lander: net)
+obs_0..obs_{D-1}          the agent's observation (vector observations only)
+z_0..z_{H-1}              the actor's last hidden layer (``latents=True``)
+lander: x, y, vx, vy,     the agent's own block of its side-canonical
+angle, omega, left, right observation (normalised like LunarLander)
+racing: x_m, y_m, speed,  world position (m), speed (m/s), tiles reached,
+tiles, finished           whether the lap is complete
+========================  ===================================================
+
+Save and reload it with :func:`save_records` / :func:`load_records` (parquet).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from envs.registry import EnvEntry
+from selfplay.atomic import write_atomic
+from selfplay.paradigms import role
+from selfplay.reports.network import PolicyNetwork
+from tournaments.matches import MatchSpec, PolicyCache, _Game, game_seed
+from tournaments.players import Player
+
+DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
+BATCH = 16  # games stepped together
+MAX_OBS_COLUMNS = 128  # vector observations up to this size are recorded; pixels never are
+LANDER_BLOCK = ("x", "y", "vx", "vy", "angle", "omega", "left", "right")
+
+
+@dataclass(frozen=True)
+class Contender:
+    """One compared run: the side it is judged by, at each of its checkpoints."""
+
+    label: str
+    paradigm: str
+    group: str
+    players: tuple[Player, ...]
+    """The side's player at every checkpoint, oldest first."""
+
+
+@dataclass(frozen=True)
+class EvalGame:
+    spec: MatchSpec
+    session: int
+    episode: int
+    labels: tuple[str, str]
+    groups: tuple[str, str]
+
+
+def plan_games(contenders: list[Contender], sessions: int, episodes: int, base_seed: int = 0,
+               opponent: Player | None = None) -> list[EvalGame]:
+    """Every pair of contenders (or each against ``opponent`` if there is one contender) per session."""
+    games: list[EvalGame] = []
+    if len(contenders) == 1:
+        if opponent is None:
+            raise ValueError("one contender needs an opponent")
+        pairs = [(contenders[0], None)]
+    else:
+        pairs = list(itertools.combinations(contenders, 2))
+    for session in range(sessions):
+        for a, b in pairs:
+            pa = a.players[session]
+            pb = b.players[session] if b is not None else opponent
+            labels = (a.label, b.label if b is not None else opponent.id)
+            groups = (a.group, b.group if b is not None else opponent.id)
+            for e in range(episodes):
+                spec = MatchSpec((pa, pb), game_seed(base_seed, e // 2), e % 2)
+                games.append(EvalGame(spec, session, len(games), labels, groups))
+    return games
+
+
+class _Recorder:
+    """Everything one game produces, step by step, as arrays (turned into rows when it ends)."""
+
+    def __init__(self, game: EvalGame, play: _Game, seats: list[str]):
+        self.game, self.play, self.seats = game, play, seats
+        self.obs: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[np.ndarray] = []
+        self.latents: dict[str, list[np.ndarray]] = {s: [] for s in seats}
+        self.extras: list[dict[str, np.ndarray]] = []
+
+
+def evaluate(
+    games: list[EvalGame],
+    entry: EnvEntry,
+    env_options: dict[str, Any],
+    cache: PolicyCache,
+    latents: Callable[[EvalGame], bool] = lambda g: False,
+    on_game: Callable[[], None] = lambda: None,
+) -> pd.DataFrame:
+    """Play ``games`` greedily, ``BATCH`` at a time, and return the records table (see the module doc)."""
+    networks: dict[int, PolicyNetwork] = {}
+    chunks: list[pd.DataFrame] = []
+    queue = list(reversed(games))
+    envs = [entry.make(**env_options) for _ in range(min(BATCH, len(games)))]
+    slots: list[_Recorder | None] = [None] * len(envs)
+
+    def refill(i: int) -> None:
+        if not queue:
+            slots[i] = None
+            return
+        game = queue.pop()
+        play = _Game(game.spec, envs[i], entry, cache, stochastic=False)
+        slots[i] = _Recorder(game, play, list(envs[i].possible_agents))
+
+    for i in range(len(envs)):
+        refill(i)
+    while any(slots):
+        groups: dict[int, tuple[Any, list[tuple[int, str]]]] = {}
+        for i, rec in enumerate(slots):
+            if rec is not None:
+                for seat in rec.play.env.agents:
+                    driver = rec.play.drivers[seat]
+                    groups.setdefault(id(driver), (driver, []))[1].append((i, seat))
+        actions: list[dict] = [{} for _ in slots]
+        for driver, members in groups.values():
+            obs = np.stack([slots[i].play.obs[seat] for i, seat in members])
+            if hasattr(driver, "mlp_extractor"):
+                net = networks.setdefault(id(driver), PolicyNetwork(driver))
+                batch_actions, z = net.act(obs)
+                for (i, seat), latent in zip(members, z):
+                    if latents(slots[i].game):
+                        slots[i].latents[seat].append(latent)
+            else:
+                batch_actions, _ = driver.predict(obs, deterministic=True)
+            for (i, seat), action in zip(members, batch_actions):
+                actions[i][seat] = action
+        for i, rec in enumerate(slots):
+            if rec is None:
+                continue
+            g = rec.play
+            rec.obs.append(np.stack([g.obs[s] for s in rec.seats]))
+            rec.actions.append(np.stack([np.atleast_1d(np.asarray(actions[i][s], dtype=np.float32)) for s in rec.seats]))
+            g.obs, rewards, _, _, infos = g.env.step(actions[i])
+            g.steps += 1
+            rec.rewards.append(np.array([rewards.get(s, 0.0) for s in rec.seats], dtype=np.float32))
+            if entry.name == "racing":
+                rec.extras.append(_racing_state(g.env, infos, rec.seats))
+            if not g.env.agents:
+                chunks.append(_rows(rec, entry))
+                on_game()
+                refill(i)
+    for env in envs:
+        env.close()
+    return pd.concat(chunks, ignore_index=True) if chunks else pd.DataFrame()
+
+
+def _racing_state(env, infos: dict, seats: list[str]) -> dict[str, np.ndarray]:
+    env = env.unwrapped
+    pos = np.array([tuple(car.position) for car in env.cars], dtype=np.float32)
+    speed = np.array([car.velocity.length for car in env.cars], dtype=np.float32)
+    tiles = np.array([infos.get(s, {}).get("tiles", 0) for s in seats], dtype=np.int32)
+    finished = np.array([infos.get(s, {}).get("finished", False) for s in seats], dtype=bool)
+    return {"x_m": pos[:, 0], "y_m": pos[:, 1], "speed": speed, "tiles": tiles, "finished": finished}
+
+
+def _rows(rec: _Recorder, entry: EnvEntry) -> pd.DataFrame:
+    game, play = rec.game, rec.play
+    obs = np.stack(rec.obs)  # (T, S, *obs_shape)
+    acts = np.stack(rec.actions)  # (T, S, A)
+    rewards = np.stack(rec.rewards)  # (T, S)
+    steps, n_seats = rewards.shape
+    owner = {}  # seat -> index of the player driving it
+    for p, seats in enumerate(play.seats):
+        for seat in seats:
+            owner[seat] = p
+    frames = []
+    for s, seat in enumerate(rec.seats):
+        p = owner[seat]
+        cols: dict[str, Any] = {
+            "episode": game.episode,
+            "session": game.session,
+            "checkpoint_step": game.spec.players[p].step,
+            "contender": game.labels[p],
+            "paradigm": game.spec.players[p].paradigm,
+            "group": game.groups[p],
+            "opponent": game.labels[1 - p],
+            "seed": game.spec.seed,
+            "t": np.arange(steps),
+            "seat": seat,
+            "role": role(seat),
+            "side": seat.split("_")[0] if entry.name == "lander" else seat,
+            "reward": rewards[:, s],
+        }
+        a = acts[:, s]
+        if a.shape[1] == 1:
+            cols["action"] = a[:, 0].astype(np.int64) if entry.name == "lander" else a[:, 0]
+        else:
+            cols |= {f"action_{k}": a[:, k] for k in range(a.shape[1])}
+        o = obs[:, s].reshape(steps, -1)
+        if obs.dtype != np.uint8 and o.shape[1] <= MAX_OBS_COLUMNS:
+            cols |= {f"obs_{k}": o[:, k].astype(np.float32) for k in range(o.shape[1])}
+        if entry.name == "lander":  # the agent's own block of its canonical view
+            block = 0 if role(seat) == "descender" else 1
+            cols |= {name: o[:, 8 * block + k].astype(np.float32) for k, name in enumerate(LANDER_BLOCK)}
+        else:
+            cols |= {k: np.array([e[k][s] for e in rec.extras]) for k in rec.extras[0]}
+        z = rec.latents[seat]
+        if z:
+            z = np.stack(z)
+            cols |= {f"z_{k}": z[:, k] for k in range(z.shape[1])}
+        frames.append(pd.DataFrame(cols))
+    return pd.concat(frames, ignore_index=True)
+
+
+def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
+    """One row per (episode, contender): session, group, steps and the contender's episode return.
+
+    Lander returns are net (zero-sum): one agent's return is its team's net
+    reward. Racing rows add ``finished``, ``finish_t`` (steps to complete
+    the lap, NaN if it did not) and ``place`` (1 = first).
+    """
+    first_seat = records.groupby(["episode", "contender"])["seat"].transform("min")
+    own = records[records["seat"] == first_seat]
+    keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group", "opponent", "seed", "side"]
+    table = own.groupby(keys, sort=True).agg(steps=("t", "size"), net_return=("reward", "sum")).reset_index()
+    if "finished" in records:
+        done = own[own["finished"]].groupby(["episode", "contender"])["t"].min().rename("finish_t")
+        progress = own.groupby(["episode", "contender"])["tiles"].max().rename("tiles")
+        table = table.join(done, on=["episode", "contender"]).join(progress, on=["episode", "contender"])
+        table["finished"] = table["finish_t"].notna()
+        key = np.where(table["finished"], table["finish_t"].fillna(0), 1e9 - table["tiles"])
+        table["place"] = pd.Series(key).groupby(table["episode"]).rank(method="min").astype(int).to_numpy()
+    return table
+
+
+def save_records(records: pd.DataFrame, path: str | Path) -> Path:
+    return write_atomic(path, lambda tmp: records.to_parquet(tmp, index=False))
+
+
+def load_records(path: str | Path) -> pd.DataFrame:
+    return pd.read_parquet(path)

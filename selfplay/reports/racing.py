@@ -1,0 +1,47 @@
+"""Race statistics per paradigm: lap completion, lap time, finishing places, overtakes."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pandas as pd
+
+from envs.multiracing.multiracing import FPS
+
+
+def overtakes(records: pd.DataFrame) -> pd.DataFrame:
+    """Overtakes each car made in each episode: (episode, contender, overtakes).
+
+    Car i is ahead of car j while it has reached more tiles; ties keep the
+    previous order. An overtake is i going from behind j to ahead of it.
+    """
+    rows = []
+    for episode, d in records.groupby("episode"):
+        tiles = d.pivot_table(index="t", columns="contender", values="tiles", aggfunc="max").ffill().fillna(0)
+        counts = dict.fromkeys(tiles.columns, 0)
+        for a, b in itertools.combinations(tiles.columns, 2):
+            sign = np.sign(tiles[a].to_numpy() - tiles[b].to_numpy())
+            order = pd.Series(np.where(sign == 0, np.nan, sign)).ffill().dropna().to_numpy()
+            changes = np.diff(order)
+            counts[a] += int((changes > 0).sum())
+            counts[b] += int((changes < 0).sum())
+        rows += [{"episode": episode, "contender": c, "overtakes": n} for c, n in counts.items()]
+    return pd.DataFrame(rows, columns=["episode", "contender", "overtakes"])
+
+
+def race_table(episodes: pd.DataFrame, records: pd.DataFrame) -> pd.DataFrame:
+    """Per (session, group): races, lap completion rate, lap time (s, finishers), place shares, overtakes/race.
+
+    ``episodes`` is :func:`selfplay.reports.evaluation.episodes_table` of racing records.
+    """
+    table = episodes.merge(overtakes(records), on=["episode", "contender"], how="left")
+    places = sorted(table["place"].unique())
+    rows = []
+    for (session, group), d in table.groupby(["session", "group"]):
+        row = {"session": session, "group": group, "races": len(d), "lap_completion": d["finished"].mean(),
+               "lap_time_s": (d["finish_t"] + 1).mean() / FPS if d["finished"].any() else np.nan,
+               "mean_place": d["place"].mean(), "overtakes_per_race": d["overtakes"].mean()}
+        row |= {f"place_{p}_share": (d["place"] == p).mean() for p in places}
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -1,0 +1,68 @@
+"""Training curves from the runs' logs (seed 004, Fig. 7; seed 002, Fig. 4)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from selfplay.logs import ENV_STEPS_KEY
+from selfplay.run import read_run
+
+CURVE_METRICS = {"rollout/ep_rew_mean": "episode_reward", "train/approx_kl": "approx_kl"}
+SMOOTHING = 0.6  # TensorBoard's exponential smoothing weight
+
+
+def smooth(values: np.ndarray, weight: float = SMOOTHING) -> np.ndarray:
+    """TensorBoard's debiased exponential moving average; NaNs are skipped (and stay NaN)."""
+    out = np.full(len(values), np.nan)
+    last, norm = 0.0, 0.0
+    for i, v in enumerate(np.asarray(values, dtype=float)):
+        if np.isfinite(v):
+            last, norm = last * weight + (1 - weight) * v, norm * weight + (1 - weight)
+            out[i] = last / norm
+    return out
+
+
+def training_curves(run_dirs: list[Path], weight: float = SMOOTHING) -> pd.DataFrame:
+    """Tidy curves of every policy of every run: one row per (run, policy, logged update, metric).
+
+    Columns: run, paradigm, policy, env_steps, phase, phase_name, metric
+    (episode_reward, approx_kl), value and smoothed. Policies that never
+    updated (frozen) have no rows.
+    """
+    frames = []
+    for run_dir in run_dirs:
+        info = read_run(run_dir)
+        for policy in info["policies"]:
+            path = Path(run_dir) / "logs" / policy / "progress.csv"
+            if not path.exists() or path.stat().st_size == 0:
+                continue
+            log = pd.read_csv(path)
+            if ENV_STEPS_KEY not in log:
+                continue
+            for column, metric in CURVE_METRICS.items():
+                if column not in log:
+                    continue
+                values = pd.to_numeric(log[column], errors="coerce").to_numpy()
+                frames.append(pd.DataFrame({
+                    "run": Path(run_dir).name, "paradigm": info["paradigm"], "policy": policy,
+                    "env_steps": log[ENV_STEPS_KEY].to_numpy(), "phase": log.get("run/phase", 0),
+                    "phase_name": log.get("run/phase_name", info["paradigm"]), "metric": metric,
+                    "value": values, "smoothed": smooth(values, weight),
+                }))
+    columns = ["run", "paradigm", "policy", "env_steps", "phase", "phase_name", "metric", "value", "smoothed"]
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
+
+
+def phase_boundaries(run_dirs: list[Path]) -> pd.DataFrame:
+    """Where each run's phases start, from its schedule: run, phase, phase_name, env_steps (> 0 only)."""
+    rows = []
+    for run_dir in run_dirs:
+        start = 0
+        for k, phase in enumerate(read_run(run_dir)["schedule"]["phases"]):
+            if start > 0:
+                rows.append({"run": Path(run_dir).name, "phase": k, "phase_name": phase["name"], "env_steps": start})
+            start += int(phase["steps"])
+    return pd.DataFrame(rows, columns=["run", "phase", "phase_name", "env_steps"])

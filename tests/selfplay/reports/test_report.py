@@ -1,0 +1,120 @@
+import re
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from selfplay.cli import main
+from selfplay.reports import representations
+from selfplay.reports.evaluation import load_records
+from tests.conftest import TINY
+
+TRAIN = ["--timesteps", "128", "--checkpoints", "0,128", *TINY]
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory) -> Path:
+    """Two tiny lander runs (sct, fot) and a tiny tournament over them."""
+    root = tmp_path_factory.mktemp("compared")
+    for paradigm in ("sct", "fot"):
+        assert main(["train", "--paradigm", paradigm, "--out", str(root / paradigm), *TRAIN]) == 0
+    assert main(["tournament", str(root / "sct"), str(root / "fot"), "--seeds", "1", "--bootstrap", "20",
+                 "--out", str(root / "tournament"), "--no-progress"]) == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(compared) -> Path:
+    out = compared / "report"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(representations, "TSNE_POINTS", 80)  # keep t-SNE quick
+        code = main(["report", str(compared / "sct"), str(compared / "fot"), "--tournament",
+                     str(compared / "tournament"), "--episodes", "2", "--out", str(out), "--no-progress"])
+    assert code == 0
+    return out
+
+
+def test_report_end_to_end_with_every_image_embedded(report):
+    pngs = sorted((report / "figures").glob("*.png"))
+    names = {p.stem for p in pngs}
+    assert {"inference_rewards", "behaviour", "actions", "positions", "tsne", "neurons", "cpd", "training",
+            "ratings", "crossplay"} <= names
+    page = (report / "report.html").read_text()
+    embedded = re.findall(r"<img src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
+    assert len(embedded) == len(pngs)
+    assert "src='figures/" not in page and 'src="http' not in page  # self-contained
+    md = (report / "report.md").read_text()
+    for p in pngs:
+        assert f"figures/{p.name}" in md
+    assert md.startswith("# selfplay report") and "## Summary" in md
+    assert "tournament ranks" in md
+
+
+def test_report_tables_are_csv_and_records_reload(report):
+    tables = {p.stem for p in (report / "tables").glob("*.csv")}
+    assert {"inference_rewards", "reward_trend_fits", "behaviour", "behaviour_comparison", "cpd", "probes",
+            "selective_neurons", "ratings", "paradigm_ratings", "elo_table", "training_curves"} <= tables
+    rewards = pd.read_csv(report / "tables" / "inference_rewards.csv")
+    assert set(rewards["group"]) == {"sct", "fot"} and set(rewards["session"]) == {0, 1}
+    assert (rewards["n"] == 2).all()
+    records = load_records(report / "records.parquet")
+    assert len(records) == 2 * 2 * 500 * 4  # sessions x games x steps x agents
+    assert records.filter(like="z_").notna().any(axis=1).sum() == 2 * 500 * 4  # latents: last session only
+    # zero-sum: per game, the two contenders' net returns cancel
+    nets = records[records["role"] == "descender"].groupby(["episode", "contender"])["reward"].sum()
+    assert nets.groupby("episode").sum().abs().max() < 1e-2 * nets.abs().max() + 1e-6
+    elo = pd.read_csv(report / "tables" / "elo_table.csv")
+    assert elo["Metric"].tolist()[:3] == ["Evaluation Rounds", "Update Rate (k)", "Episode Length (steps)"]
+
+
+def test_report_is_reproducible(compared, report, tmp_path, monkeypatch):
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+    again = tmp_path / "again"
+    assert main(["report", str(compared / "sct"), str(compared / "fot"), "--episodes", "2", "--out", str(again),
+                 "--no-progress"]) == 0
+    a = load_records(report / "records.parquet")
+    b = load_records(again / "records.parquet")
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_one_run_is_evaluated_against_a_scripted_opponent(compared, tmp_path, monkeypatch):
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+    out = tmp_path / "solo"
+    assert main(["report", f"{compared / 'fot'}:red", "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    assert "against heuristic" in (out / "report.md").read_text()
+
+
+def _error(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("selfplay: error:") and "\n" not in err
+    return err
+
+
+def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, capsys):
+    out = tmp_path / "bad"
+    racing = tmp_path / "racing"
+    assert main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "64", "--out", str(racing), *TINY]) == 0
+    capsys.readouterr()
+    assert "cannot play them together" in _error(capsys, ["report", str(compared / "sct"), str(racing), "--out", str(out)])
+    other = tmp_path / "other_tournament"
+    shutil.copytree(compared / "tournament", other)
+    ratings = pd.read_csv(other / "ratings.csv")
+    ratings = ratings[~ratings["run"].astype(str).str.endswith("fot")]
+    ratings.to_csv(other / "ratings.csv", index=False)
+    assert "does not match the runs" in _error(
+        capsys, ["report", str(compared / "sct"), str(compared / "fot"), "--tournament", str(other), "--out", str(out)])
+    assert "not a tournament folder" in _error(
+        capsys, ["report", str(compared / "sct"), "--tournament", str(compared / "sct"), "--out", str(out)])
+    empty = tmp_path / "empty"
+    shutil.copytree(compared / "sct", empty)
+    shutil.rmtree(empty / "checkpoints")
+    assert "has no checkpoints" in _error(capsys, ["report", str(empty), "--out", str(out)])
+    assert "is not a selfplay run" in _error(capsys, ["report", str(tmp_path), "--out", str(out)])
+    assert "no runs match" in _error(capsys, ["report", str(tmp_path / "nothing*"), "--out", str(out)])
+    assert "--episodes must be positive" in _error(capsys, ["report", str(compared / "sct"), "--episodes", "0",
+                                                            "--out", str(out)])
+    assert "given twice" in _error(capsys, ["report", str(compared / "sct"), str(compared / "sct"), "--out", str(out)])
+    assert not out.exists()
+    assert not list(tmp_path.glob(".bad*"))
