@@ -44,7 +44,7 @@ from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.paradigms import role
 from selfplay.reports.network import PolicyNetwork
-from tournaments.matches import MatchSpec, PolicyCache, _Game, game_seed
+from tournaments.matches import DRAW_TOLERANCE, MatchSpec, PolicyCache, _Game, game_seed
 from tournaments.players import Player
 
 DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
@@ -231,11 +231,13 @@ def _rows(rec: _Recorder, entry: EnvEntry) -> pd.DataFrame:
 
 
 def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
-    """One row per (episode, contender): session, group, steps and the contender's episode return.
+    """One row per (episode, contender): session, group, steps, the episode return and the game score.
 
     Lander returns are net (zero-sum): one agent's return is its team's net
-    reward. Racing rows add ``finished``, ``finish_t`` (steps to complete
-    the lap, NaN if it did not) and ``place`` (1 = first).
+    reward, and ``score`` is 1 / 0.5 / 0 for a net above / within / below
+    +-DRAW_TOLERANCE (the tournament's rule). Racing rows add ``finished``,
+    ``finish_t`` (steps to complete the lap, NaN if it did not), ``place``
+    (1 = first) and score 1 for the best place (0.5 if shared).
     """
     first_seat = records.groupby(["episode", "contender"])["seat"].transform("min")
     own = records[records["seat"] == first_seat]
@@ -248,6 +250,12 @@ def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
         table["finished"] = table["finish_t"].notna()
         key = np.where(table["finished"], table["finish_t"].fillna(0), 1e9 - table["tiles"])
         table["place"] = pd.Series(key).groupby(table["episode"]).rank(method="min").astype(int).to_numpy()
+        best = table.groupby("episode")["place"].transform("min")
+        shared = table.groupby(["episode", "place"])["place"].transform("size")
+        table["score"] = np.where(table["place"] == best, 1.0 / shared, 0.0)
+    else:
+        net = table["net_return"]
+        table["score"] = np.where(net > DRAW_TOLERANCE, 1.0, np.where(net < -DRAW_TOLERANCE, 0.0, 0.5))
     return table
 
 

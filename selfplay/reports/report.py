@@ -123,7 +123,7 @@ def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: Tourna
     inf = Section("Inference evaluations", [
         f"Deterministic head-to-head games at each of {sessions} checkpoints (session i = the i-th checkpoint of "
         f"every run), {cfg.episodes} games per pairing and session, sides swapped every other game. Net episode "
-        "reward of each contender; statistics after clipping to the 5th-95th percentile (seed 004, Table 2).",
+        "reward (lander) or return (racing) of each contender; statistics after clipping to the 5th-95th percentile (seed 004, Table 2).",
     ])
     inf.tables += [Table("inference_rewards", summary, "Net episode reward per session (clipped 5-95%)"),
                    Table("reward_trend_fits", fits.drop(columns=["params"]), "Trend fits of mean reward over checkpoints")]
@@ -170,7 +170,7 @@ def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: Tourna
         rt.figures.append(("Cross-play: mean score of row vs column", path))
         doc.sections.append(rt)
 
-    doc.summary, doc.warnings = _summary(mine, sessions, cands, cfg, ranking)
+    doc.summary, doc.warnings = _summary(mine, sessions, cands, cfg, ranking, env_name)
     return doc
 
 
@@ -240,8 +240,11 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
     return [sec, rep, cp]
 
 
-def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ranking) -> tuple[list[str], list[str]]:
+def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ranking,
+             env_name: str) -> tuple[list[str], list[str]]:
+    """Plain-language findings and warnings about thin data, from the episodes and the ratings."""
     lines, warns = [], []
+    reward = "net reward" if env_name == "lander" else "return"
     groups = sorted({c.group for c in cands})
     final = episodes[episodes["session"] == sessions - 1]
     if ranking is not None and len(ranking):
@@ -259,11 +262,11 @@ def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ra
         a, b = (means.reindex(groups)["mean"].sort_values(ascending=False).index[:2])
         va, vb = final.loc[final["group"] == a, "net_return"], final.loc[final["group"] == b, "net_return"]
         sa = stats.clipped_summary(va)
-        pair = final[final["group"].isin([a, b])]
-        wins = (pair[pair["group"] == a]["net_return"] > 0).mean()
-        lines.append(f"At the last checkpoint {a} scores a mean net reward of {sa['mean']:.1f} per episode "
-                     f"(95% CI [{sa['ci_low']:.1f}, {sa['ci_high']:.1f}]) against {b}'s {vb.mean():.1f}, "
-                     f"winning {wins:.0%} of {len(va)} games.")
+        score = final.loc[(final["group"] == a) & (final["opponent"].isin([c.label for c in cands if c.group == b])),
+                          "score"]
+        lines.append(f"At the last checkpoint {a} scores a mean {reward} of {sa['mean']:.1f} per episode "
+                     f"(95% CI [{sa['ci_low']:.1f}, {sa['ci_high']:.1f}]) against {b}'s {vb.mean():.1f}; "
+                     f"its mean game score against {b} is {score.mean():.2f} (1 = won every game) over {len(score)} games.")
         if len(va) >= 2 and len(vb) >= 2 and (va.std() > 0 or vb.std() > 0):
             from scipy import stats as st
 
@@ -278,7 +281,7 @@ def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ra
     else:
         g = groups[0]
         s = stats.clipped_summary(final["net_return"])
-        lines.append(f"At the last checkpoint {g} scores a mean net reward of {s['mean']:.1f} per episode against "
+        lines.append(f"At the last checkpoint {g} scores a mean {reward} of {s['mean']:.1f} per episode against "
                      f"{cfg.opponent} (95% CI [{s['ci_low']:.1f}, {s['ci_high']:.1f}]).")
     counts = final.groupby("group").size()
     if counts.min() < MIN_EPISODES:

@@ -89,8 +89,9 @@ def fit_curves(x: np.ndarray, y: np.ndarray) -> pd.DataFrame:
 
     ``x`` is rescaled to [0, 1] (x / max x) before fitting, so parameters refer
     to that scale. Columns: model, params (list), r2, aic (Gaussian:
-    ``n ln(RSS/n) + 2k``), rss, n, k. A model with as many parameters as
-    points interpolates (r2 = 1); one that does not converge gets NaN.
+    ``n ln(RSS/n) + 2k``, NaN unless n > k), rss, n, k. A model with as
+    many parameters as points interpolates (r2 = 1); one that does not
+    converge, or data without variance, gets NaN r2.
     """
     x, y = np.asarray(x, float), np.asarray(y, float)
     ok = np.isfinite(x) & np.isfinite(y)
@@ -112,7 +113,7 @@ def fit_curves(x: np.ndarray, y: np.ndarray) -> pd.DataFrame:
                     n = len(x)
                     row |= {"params": [float(p) for p in params], "rss": rss,
                             "r2": 1 - rss / tss if tss > 0 else np.nan,
-                            "aic": n * np.log(max(rss, 1e-300) / n) + 2 * k}
+                            "aic": n * np.log(max(rss, 1e-300) / n) + 2 * k if n > k else np.nan}
             except (RuntimeError, ValueError, optimize.OptimizeWarning):
                 pass
         rows.append(row)

@@ -118,3 +118,16 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, ca
     assert "given twice" in _error(capsys, ["report", str(compared / "sct"), str(compared / "sct"), "--out", str(out)])
     assert not out.exists()
     assert not list(tmp_path.glob(".bad*"))
+
+
+def test_racing_report_has_race_statistics(tmp_path):
+    for paradigm in ("sct", "single"):
+        assert main(["train", "--env", "racing", "--paradigm", paradigm, "--out", str(tmp_path / paradigm),
+                     "--timesteps", "64", "--checkpoints", "64", *TINY]) == 0
+    out = tmp_path / "report"
+    assert main(["report", str(tmp_path / "sct"), str(tmp_path / "single"), "--episodes", "2", "--out", str(out),
+                 "--no-progress"]) == 0
+    races = pd.read_csv(out / "tables" / "races.csv")
+    assert set(races["group"]) == {"sct", "single"} and (races["races"] == 2).all()
+    assert {"lap_completion", "lap_time_s", "mean_place", "overtakes_per_race", "place_1_share"} <= set(races.columns)
+    assert (out / "figures" / "races.png").exists()
