@@ -15,6 +15,10 @@ from selfplay.errors import UsageError
 
 # Seed 004's 0/4/9/15/21 M checkpoints of a 21 M budget, as fractions.
 DEFAULT_CHECKPOINT_FRACTIONS = (0.0, 0.2, 0.45, 0.7, 1.0)
+POLICY_TYPES = ("MlpPolicy", "CnnPolicy", "MlpLstmPolicy", "CnnLstmPolicy")
+"""``PPOConfig.policy`` values; the *Lstm* ones train with sb3-contrib's RecurrentPPO."""
+IMAGE_POLICIES = ("CnnPolicy", "CnnLstmPolicy")
+RECURRENT_POLICIES = ("MlpLstmPolicy", "CnnLstmPolicy")
 
 
 @dataclass(frozen=True)
@@ -23,6 +27,15 @@ class PPOConfig:
 
     algo: str = "ppo"
     """ppo (SB3's clipped PPO) or ppo_klpen (adaptive KL penalty, seed 002's Algorithm 1)."""
+    policy: str = "MlpPolicy"
+    """Network: MlpPolicy (any observation), CnnPolicy (NatureCNN + MLP, pixel observations),
+    CnnLstmPolicy (NatureCNN + LSTM + MLP, seed 002's pixel network, trained by sb3-contrib's
+    RecurrentPPO) or MlpLstmPolicy (LSTM + MLP)."""
+    frame_stack: int = 1
+    """Pixel observations: the policy sees its seat's last this many frames, stacked on the channel
+    axis (the cheap alternative to an LSTM; seed 002 section 4.2). Must be 1 for vector observations."""
+    lstm_hidden_size: int = 256
+    """*LstmPolicy: units of the actor's and the critic's LSTM (sb3-contrib's default)."""
     kl_target: float = 0.01
     """ppo_klpen: the KL per update the penalty steers towards."""
     kl_beta: float = 1.0
@@ -68,12 +81,41 @@ class PPOConfig:
             raise UsageError(f"{who}: gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.algo not in ("ppo", "ppo_klpen"):
             raise UsageError(f"{who}.algo must be ppo or ppo_klpen, got {self.algo!r}")
+        if self.policy not in POLICY_TYPES:
+            raise UsageError(f"{who}.policy must be one of {', '.join(POLICY_TYPES)}, got {self.policy!r}")
+        if self.recurrent and self.algo != "ppo":
+            raise UsageError(f"{who}: {self.policy} trains with RecurrentPPO (clipped PPO); algo {self.algo} is not available for it")
+        if self.frame_stack < 1:
+            raise UsageError(f"{who}.frame_stack must be at least 1, got {self.frame_stack}")
+        if self.lstm_hidden_size < 1:
+            raise UsageError(f"{who}.lstm_hidden_size must be positive, got {self.lstm_hidden_size}")
         if not self.kl_target > 0 or not self.kl_beta > 0:
             raise UsageError(f"{who}: kl_target and kl_beta must be positive")
         if self.activation not in ("tanh", "relu"):
             raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
             raise UsageError(f"{who}.net_arch must be a list of positive layer sizes, got {list(self.net_arch)}")
+
+    @property
+    def recurrent(self) -> bool:
+        return self.policy in RECURRENT_POLICIES
+
+    def check_fits(self, space: Any, who: str) -> None:
+        """UsageError unless this network can read observations of ``space`` (a seat's own space)."""
+        from selfplay.observations import NATURE_CNN_MIN_SIDE, is_pixels
+
+        pixels = is_pixels(space)
+        seen = f"{type(space).__name__}{tuple(space.shape or ())} {getattr(space, 'dtype', '')}".strip()
+        if self.policy in IMAGE_POLICIES and not pixels:
+            raise UsageError(
+                f"{who}: {self.policy} needs pixel observations (HxWxC uint8), the seat observes {seen}; "
+                f"use MlpPolicy or a pixel obs_type (racing: --set env_options.obs_type=pixels)"
+            )
+        if self.policy in IMAGE_POLICIES and min(space.shape[:2]) < NATURE_CNN_MIN_SIDE:
+            raise UsageError(f"{who}: {self.policy}'s NatureCNN needs frames of at least {NATURE_CNN_MIN_SIDE}x"
+                             f"{NATURE_CNN_MIN_SIDE} pixels, the seat observes {seen}")
+        if self.frame_stack > 1 and not pixels:
+            raise UsageError(f"{who}.frame_stack {self.frame_stack} needs pixel observations, the seat observes {seen}")
 
 
 @dataclass(frozen=True)
@@ -99,7 +141,16 @@ class TrainConfig:
     foundation_steps: tuple[int, ...] = ()
     """foundation only: env steps of its 4 phases (isolation, opponents, red team, blue team); empty = quarters."""
     pool: str = "latest"
-    """selfplay opponents: latest, history, recent_fraction or pfsp (see selfplay.pool)."""
+    """Opponents of the learning side: latest, history, recent_fraction or pfsp (see selfplay.pool).
+
+    selfplay: drawn from the learner's own snapshots (latest: its current weights).
+    fot: latest is plain FOT (always the frozen team); any other kind also snapshots the
+    learning team every pool_save_steps and, every pool_swap_steps, draws who drives the
+    frozen team's seats: the frozen team itself (a permanent candidate, in the place
+    selfplay gives the latest weights) or a past snapshot of the learning team, by the
+    same rules (history: the frozen team with probability pool_latest_ratio; recent_fraction:
+    uniform over the frozen team and the newest share; pfsp: by the learner's loss rate).
+    The frozen team's own weights never change. Other paradigms refuse a pool."""
     pool_save_steps: int = 10_000
     """Env steps between two snapshots of the learning side."""
     pool_swap_steps: int = 5_000
@@ -159,10 +210,12 @@ class TrainConfig:
                     f"foundation_steps {list(self.foundation_steps)} add up to {sum(self.foundation_steps)}, "
                     f"not the budget --timesteps {self.timesteps}"
                 )
-        from selfplay.pool import POOL_KINDS
+        from selfplay.pool import POOL_KINDS, POOL_PARADIGMS
 
         if self.pool not in POOL_KINDS:
             raise UsageError(f"pool must be one of {', '.join(POOL_KINDS)}, got {self.pool!r}")
+        if self.pool != "latest" and self.paradigm not in POOL_PARADIGMS:
+            raise UsageError(f"pool {self.pool} is for paradigms {' and '.join(POOL_PARADIGMS)}, not {self.paradigm}")
         if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
             raise UsageError("pool_save_steps and pool_swap_steps must be positive and pool_window >= 0")
         if not 0.0 <= self.pool_latest_ratio <= 1.0:

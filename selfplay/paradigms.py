@@ -8,6 +8,8 @@ which policies learn while it is active:
   deep copy of NAME, refreshed each time the slot becomes active), or a
   scripted player (``"noop"``, ``"random"``, ``"heuristic"``);
 - each learner drives exactly one seat in each slot and learns from it;
+- ``pool_drivers`` (fot with a pool) name seats whose driver the opponent pool
+  replaces, whenever it draws a past snapshot, by that snapshot of a learner;
 - a phase with several slots moves to the next one after its learners have
   each finished ``rotation_rollouts`` rollouts (round robin, seed 004; one
   rollout for seed 002's alternating ego car).
@@ -31,6 +33,8 @@ class Slot:
     """seat -> driver (policy:NAME, snapshot:NAME, or a scripted player)."""
     learners: tuple[str, ...]
     """Policies that collect and update while this slot is active."""
+    pool_drivers: dict[str, str] = field(default_factory=dict)
+    """seat -> learning policy whose pool snapshots drive the seat when the pool draws one (fot)."""
 
 
 @dataclass(frozen=True)
@@ -100,7 +104,9 @@ def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
         return Paradigm("sct", cfg.rotation, policies, (), (phase,), {"red": team(red), "blue": team(blue)})
     if cfg.paradigm == "fot":
         policies = {s: s for s in seats}
-        phase = Phase("fot", steps, (Slot(every, tuple(red)),))
+        by_role = {role(s): s for s in red}
+        pooled = {s: by_role[role(s)] for s in blue} if cfg.pool != "latest" else {}
+        phase = Phase("fot", steps, (Slot(every, tuple(red), pooled),))
         return Paradigm("fot", "simultaneous", policies, tuple(blue), (phase,), {"red": team(red), "blue": team(blue)})
     if cfg.paradigm == "selfplay":
         policies = {role(s): s for s in red}
@@ -161,7 +167,8 @@ def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
         return Paradigm("sct", cfg.rotation, policies, (), (phase,), {s: {"car": s} for s in seats})
     if cfg.paradigm == "fot":
         policies = {s: s for s in seats}
-        phase = Phase("fot", steps, (Slot(every, (seats[0],)),))
+        pooled = {s: seats[0] for s in seats[1:]} if cfg.pool != "latest" else {}
+        phase = Phase("fot", steps, (Slot(every, (seats[0],), pooled),))
         return Paradigm("fot", "simultaneous", policies, tuple(seats[1:]), (phase,), {s: {"car": s} for s in seats})
     if cfg.paradigm == "selfplay":
         slots = tuple(

@@ -1,4 +1,10 @@
-"""Creating, saving and loading the SB3 models behind each policy of a run."""
+"""Creating, saving and loading the SB3 models behind each policy of a run.
+
+A policy is SB3's ``MlpPolicy`` or ``CnnPolicy`` trained by PPO (or
+PPOKLPenalty), or sb3-contrib's ``MlpLstmPolicy`` / ``CnnLstmPolicy`` trained
+by RecurrentPPO. Pixel policies are built on the channel-first, frame-stacked
+space of :func:`selfplay.observations.policy_observation_space`.
+"""
 
 from __future__ import annotations
 
@@ -10,17 +16,41 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticCnnPolicy, RecurrentActorCriticPolicy
 from stable_baselines3 import PPO
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from selfplay.atomic import write_atomic
 from selfplay.config import PPOConfig
+from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
-ALGOS = {"ppo": PPO, "ppo_klpen": PPOKLPenalty}
-"""``PPOConfig.algo`` -> the SB3 class; run.json records the key."""
+ALGOS = {"ppo": PPO, "ppo_klpen": PPOKLPenalty, "recurrent_ppo": RecurrentPPO}
+"""Algorithm key -> the class; run.json records the key (:func:`algo_key`)."""
+POLICY_CLASSES = {
+    "MlpPolicy": ActorCriticPolicy,
+    "CnnPolicy": ActorCriticCnnPolicy,
+    "MlpLstmPolicy": RecurrentActorCriticPolicy,
+    "CnnLstmPolicy": RecurrentActorCriticCnnPolicy,
+}
+"""``PPOConfig.policy`` -> the policy class (what ``PPO("MlpPolicy", ...)`` and friends resolve to)."""
+
+
+def algo_key(ppo: PPOConfig) -> str:
+    """The algorithm a policy trains with: recurrent_ppo for *LstmPolicy, else ``ppo.algo``."""
+    return "recurrent_ppo" if ppo.recurrent else ppo.algo
+
+
+def network_kwargs(policy: str, net_arch: list[int], activation: str, lstm_hidden_size: int = 256) -> dict[str, Any]:
+    """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it."""
+    kwargs: dict[str, Any] = {"net_arch": list(net_arch), "activation_fn": ACTIVATIONS[activation]}
+    if policy.endswith("LstmPolicy"):
+        kwargs["lstm_hidden_size"] = int(lstm_hidden_size)
+    return kwargs
 
 
 class SpacesEnv(gym.Env):
@@ -45,12 +75,16 @@ def placeholder_vec_env(obs_space: spaces.Space, act_space: spaces.Space, n_envs
     return DummyVecEnv([lambda: SpacesEnv(obs_space, act_space)] * n_envs)
 
 
-def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> PPO:
-    """A fresh SB3 PPO (or PPOKLPenalty) for one policy, sized for ``n_envs`` learning seats per step."""
+def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> BaseAlgorithm:
+    """A fresh PPO, PPOKLPenalty or RecurrentPPO for one policy, sized for ``n_envs`` learning seats per step.
+
+    ``obs_space`` is the seat's own space; pixel seats get the channel-first,
+    ``ppo.frame_stack``-deep space the engine feeds.
+    """
     extra = {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip} if ppo.algo == "ppo_klpen" else {}
-    return ALGOS[ppo.algo](
-        "MlpPolicy",
-        placeholder_vec_env(obs_space, act_space, n_envs),
+    return ALGOS[algo_key(ppo)](
+        ppo.policy,
+        placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs),
         learning_rate=ppo.learning_rate,
         n_steps=ppo.n_steps,
         batch_size=ppo.batch_size,
@@ -61,7 +95,7 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> 
         ent_coef=ppo.ent_coef,
         vf_coef=ppo.vf_coef,
         max_grad_norm=ppo.max_grad_norm,
-        policy_kwargs={"net_arch": list(ppo.net_arch), "activation_fn": ACTIVATIONS[ppo.activation]},
+        policy_kwargs=network_kwargs(ppo.policy, list(ppo.net_arch), ppo.activation, ppo.lstm_hidden_size),
         seed=seed,
         device="cpu",
         verbose=0,
@@ -74,9 +108,10 @@ def save_model(model: PPO, path: Path) -> None:
     write_atomic(path, lambda tmp: model.save(tmp))
 
 
-def load_model(path: Path, obs_space, act_space, n_envs: int, algo: str = "ppo") -> PPO:
-    """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``)."""
-    return ALGOS[algo].load(path, env=placeholder_vec_env(obs_space, act_space, n_envs), device="cpu")
+def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int) -> BaseAlgorithm:
+    """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``); ``obs_space`` is the seat's."""
+    env = placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs)
+    return ALGOS[algo_key(ppo)].load(path, env=env, device="cpu")
 
 
 def snapshot(policy: BasePolicy) -> BasePolicy:
@@ -85,7 +120,12 @@ def snapshot(policy: BasePolicy) -> BasePolicy:
     Rebuilt from the constructor arguments and a copied state dict (``deepcopy``
     of a policy that has trained trips over non-leaf tensors it caches).
     """
-    frozen = type(policy)(**policy._get_constructor_parameters())
+    params = policy._get_constructor_parameters()
+    if isinstance(policy, RecurrentActorCriticPolicy):  # sb3-contrib leaves its LSTM arguments out of these
+        lstm = policy.lstm_actor
+        params |= {"lstm_hidden_size": lstm.hidden_size, "n_lstm_layers": lstm.num_layers, "shared_lstm": policy.shared_lstm,
+                   "enable_critic_lstm": policy.enable_critic_lstm, "lstm_kwargs": policy.lstm_kwargs}
+    frozen = type(policy)(**params)
     frozen.load_state_dict(copy.deepcopy(policy.state_dict()))
     frozen.to(policy.device)
     frozen.set_training_mode(False)
@@ -102,3 +142,35 @@ def space_signature(space: spaces.Space) -> dict[str, Any]:
     if isinstance(space, spaces.Box):
         sig |= {"dtype": str(space.dtype), "low": space.low.ravel().tolist(), "high": space.high.ravel().tolist()}
     return sig
+
+
+class RecurrentActor:
+    """A recurrent policy acting (not learning) in many episodes at once: one LSTM state per stream.
+
+    A stream is one seat of one game (a game copy in training, a game in a
+    tournament); its state is zeros at :meth:`start` and carried from one
+    :meth:`predict` to the next. Streams are any hashable keys.
+    """
+
+    def __init__(self, policy: RecurrentActorCriticPolicy):
+        self.policy = policy
+        self.zeros = np.zeros((policy.lstm_actor.num_layers, policy.lstm_actor.hidden_size), dtype=np.float32)
+        self.states: dict[Any, tuple[np.ndarray, np.ndarray]] = {}
+        """stream -> (h, c) of shape (layers, hidden) after its last step; absent: a new episode."""
+
+    def start(self, streams) -> None:
+        """New episodes in ``streams``: their next step starts from a zero LSTM state."""
+        for s in streams:
+            self.states.pop(s, None)
+
+    def predict(self, observation: np.ndarray, deterministic: bool = False, streams=None) -> tuple[np.ndarray, None]:
+        """Actions for a batch (B, ...) of ``streams`` (default 0..B-1), advancing their states."""
+        streams = list(range(len(observation))) if streams is None else list(streams)
+        hidden = [self.states.get(s, (self.zeros, self.zeros)) for s in streams]
+        h = np.stack([x[0] for x in hidden], axis=1)  # (layers, B, hidden)
+        c = np.stack([x[1] for x in hidden], axis=1)
+        starts = np.array([s not in self.states for s in streams], dtype=np.float32)
+        actions, (h, c) = self.policy.predict(observation, state=(h, c), episode_start=starts, deterministic=deterministic)
+        for i, s in enumerate(streams):
+            self.states[s] = (h[:, i], c[:, i])
+        return actions, None

@@ -11,6 +11,11 @@ Kinds (``TrainConfig.pool``):
 - ``pfsp``: prioritised fictitious self-play (AlphaStar, Vinyals et al. 2019):
   opponents weighted by ``(1 - learner's win rate against them)^2``.
 
+``current is None`` means the paradigm's default opponent: in ``selfplay`` the
+learner's latest weights; in ``fot`` (``anchor=True``) the frozen team, which
+then stays a candidate of every draw (``recent_fraction`` and ``pfsp`` too)
+and keeps its own score and Elo.
+
 Snapshots are weight files under ``RUN/pool/`` written once and never touched
 again; the pool's bookkeeping travels in every checkpoint's ``state.json`` so
 ``--resume`` restores it with the learner.
@@ -28,6 +33,7 @@ import torch
 from selfplay.atomic import write_atomic
 
 POOL_KINDS = ("latest", "history", "recent_fraction", "pfsp")
+POOL_PARADIGMS = ("selfplay", "fot")
 ELO_K = 16.0  # online Elo step for learner-vs-snapshot results
 PFSP_POWER = 2.0  # AlphaStar's f_hard(x) = (1 - x)^p
 
@@ -54,7 +60,11 @@ class OpponentPool:
     window: int
     latest_ratio: float
     recent_fraction: float
+    anchor: bool = False
+    """fot: the default opponent (``current is None``) is the frozen team, a permanent candidate."""
     snapshots: list[Snapshot] = field(default_factory=list)
+    anchor_record: Snapshot = field(default_factory=lambda: Snapshot(-1, 0))
+    """The learner's score and Elo against the frozen team (``anchor`` only)."""
     learner_elo: float = 0.0
     last_save: int = -(10**12)
     last_swap: int = -(10**12)
@@ -90,9 +100,11 @@ class OpponentPool:
             return [None, *ids], np.concatenate([[self.latest_ratio], p])
         if self.kind == "recent_fraction":
             keep = max(1, int(np.ceil(self.recent_fraction * len(ids))))
-            return ids[-keep:], np.full(keep, 1.0 / keep)
-        weights = np.array([(1.0 - s.learner_win_rate()) ** PFSP_POWER for s in pool]) + 1e-6
-        return ids, weights / weights.sum()
+            chosen: list[int | None] = [None, *ids[-keep:]] if self.anchor else ids[-keep:]
+            return chosen, np.full(len(chosen), 1.0 / len(chosen))
+        records = [self.anchor_record, *pool] if self.anchor else pool
+        weights = np.array([(1.0 - s.learner_win_rate()) ** PFSP_POWER for s in records]) + 1e-6
+        return ([None, *ids] if self.anchor else ids), weights / weights.sum()
 
     def maybe_swap(self, env_step: int, rng: np.random.Generator) -> int | None:
         """Draw a new opponent if ``swap_steps`` have passed; returns the one to play."""
@@ -106,6 +118,8 @@ class OpponentPool:
     def record(self, score: float) -> None:
         """The learner scored ``score`` (1 / 0.5 / 0) in a game against the current opponent."""
         opponent = next((s for s in self.snapshots if s.id == self.current), None)
+        if opponent is None and self.anchor:
+            opponent = self.anchor_record
         their = opponent.elo if opponent else self.learner_elo
         expected = 1.0 / (1.0 + 10.0 ** ((their - self.learner_elo) / 400.0))
         delta = ELO_K * (score - expected)
@@ -135,9 +149,12 @@ class OpponentPool:
             "last_save": self.last_save,
             "last_swap": self.last_swap,
             "current": self.current,
+            "anchor": asdict(self.anchor_record),
         }
 
     def restore(self, state: dict[str, Any]) -> None:
         self.snapshots = [Snapshot(**s) for s in state["snapshots"]]
         self.learner_elo = state["learner_elo"]
         self.last_save, self.last_swap, self.current = state["last_save"], state["last_swap"], state["current"]
+        if "anchor" in state:
+            self.anchor_record = Snapshot(**state["anchor"])

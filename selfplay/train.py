@@ -15,7 +15,7 @@ from selfplay.engine import Engine, EngineState
 from selfplay.errors import UsageError
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.paradigms import Paradigm, build_paradigm, role
-from selfplay.policies import load_model, make_model, save_model, space_signature
+from selfplay.policies import algo_key, load_model, make_model, save_model, space_signature
 from selfplay.run import (
     RUN_FILE,
     RunRef,
@@ -51,21 +51,32 @@ class Plan:
         self.spaces = {
             name: (first.observation_space(seat), first.action_space(seat)) for name, seat in self.paradigm.policies.items()
         }
-        self.policy_records = {
-            name: {
-                "seat": seat,
-                "role": role(seat),
-                "frozen": name in self.paradigm.frozen,
-                "algo": cfg.ppo_for(name).algo,
-                "policy_class": "MlpPolicy",
-                "net_arch": list(cfg.ppo_for(name).net_arch),
-                "activation": cfg.ppo_for(name).activation,
-                "observation_space": space_signature(self.spaces[name][0]),
-                "action_space": space_signature(self.spaces[name][1]),
-            }
-            for name, seat in self.paradigm.policies.items()
-        }
+        unknown = sorted(set(cfg.policy_overrides) - set(self.spaces))
+        if unknown:
+            raise UsageError(f"overrides for unknown policies {unknown}; {cfg.env} {cfg.paradigm} has {sorted(self.spaces)}")
+        for name in self.spaces:
+            cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
+        self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
         self.init = self._check_init(cfg.init) if cfg.init else None
+
+    def _record(self, name: str, seat: str) -> dict[str, Any]:
+        """What run.json says about a policy: enough to rebuild its network without unpickling anything."""
+        ppo = self.cfg.ppo_for(name)
+        record = {
+            "seat": seat,
+            "role": role(seat),
+            "frozen": name in self.paradigm.frozen,
+            "algo": algo_key(ppo),
+            "policy_class": ppo.policy,
+            "net_arch": list(ppo.net_arch),
+            "activation": ppo.activation,
+            "frame_stack": ppo.frame_stack,
+            "observation_space": space_signature(self.spaces[name][0]),
+            "action_space": space_signature(self.spaces[name][1]),
+        }
+        if ppo.recurrent:
+            record["lstm_hidden_size"] = ppo.lstm_hidden_size
+        return record
 
     def _check_init(self, text: str) -> dict[str, Any]:
         ref = RunRef.parse(text)
@@ -83,7 +94,9 @@ class Plan:
             for key in ("observation_space", "action_space"):
                 if theirs[key] != record[key]:
                     raise UsageError(f"--init {ref.run_dir}: policy {source} has another {key.replace('_', ' ')} than {name}")
-            if theirs.get("net_arch") != record["net_arch"] or theirs.get("activation") != record["activation"]:
+            network = ("policy_class", "net_arch", "activation", "frame_stack", "lstm_hidden_size")
+            defaults = {"policy_class": "MlpPolicy", "frame_stack": 1}  # runs from before pixel policies
+            if any(theirs.get(k, defaults.get(k)) != record.get(k, defaults.get(k)) for k in network):
                 raise UsageError(f"--init {ref.run_dir}: policy {source} has another network than {name}")
             sources[name] = source
         return {"run": str(ref.run_dir), "step": step, "policies": sources}
@@ -137,12 +150,14 @@ def train(
         write_json(run_dir / RUN_FILE, info)
 
     pool = None
-    uses_snapshots = any(d.startswith("snapshot:") for ph in plan.paradigm.phases for sl in ph.slots for d in sl.drivers.values())
-    if uses_snapshots and cfg.pool != "latest":
+    slots = [sl for ph in plan.paradigm.phases for sl in ph.slots]
+    uses_snapshots = any(d.startswith("snapshot:") for sl in slots for d in sl.drivers.values())
+    anchored = any(sl.pool_drivers for sl in slots)  # fot: the frozen team stays a candidate
+    if (uses_snapshots or anchored) and cfg.pool != "latest":
         from selfplay.pool import OpponentPool
 
         pool = OpponentPool(cfg.pool, run_dir / "pool", cfg.pool_save_steps, cfg.pool_swap_steps, cfg.pool_window,
-                            cfg.pool_latest_ratio, cfg.pool_recent_fraction)
+                            cfg.pool_latest_ratio, cfg.pool_recent_fraction, anchor=anchored)
         if pool_state:
             pool.restore(pool_state)
     engine = Engine(
@@ -157,6 +172,7 @@ def train(
         normalize_reward={name: cfg.ppo_for(name).normalize_reward for name in models},
         scaler_states=scalers,
         pool=pool,
+        frame_stacks={name: cfg.ppo_for(name).frame_stack for name in models},
         checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
         save_checkpoint=save,
     )
@@ -186,7 +202,7 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         pool_state = saved.pop("pool", None)
         state = EngineState(**saved)
         models = {
-            name: load_model(folder / f"{name}.zip", *plan.spaces[name], cfg.n_envs, cfg.ppo_for(name).algo)
+            name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs)
             for name in plan.paradigm.policies
         }
         for name in models:

@@ -4,7 +4,8 @@ SB3's ``PPO.load`` unpickles (cloudpickle) the ``:serialized:`` entries of the
 zip's ``data`` file, so a downloaded checkpoint could run code. Here the
 weights come from ``policy.pth`` through ``torch.load(weights_only=True)``
 and the architecture from the run's ``run.json`` (plain JSON) and our own
-code; ``data`` is never read.
+code; ``data`` is never read. MlpPolicy and CnnPolicy (PPO, PPOKLPenalty)
+and sb3-contrib's MlpLstmPolicy and CnnLstmPolicy (RecurrentPPO) load this way.
 """
 
 from __future__ import annotations
@@ -20,7 +21,16 @@ from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from selfplay.errors import UsageError
-from selfplay.policies import ACTIVATIONS
+from selfplay.observations import policy_observation_space
+from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, network_kwargs
+
+ALGOS_OF = {
+    "MlpPolicy": ("ppo", "ppo_klpen"),
+    "CnnPolicy": ("ppo", "ppo_klpen"),
+    "MlpLstmPolicy": ("recurrent_ppo",),
+    "CnnLstmPolicy": ("recurrent_ppo",),
+}
+"""policy_class -> the algorithms (run.json ``algo``) whose checkpoints hold it."""
 
 
 def space_from_signature(sig: dict[str, Any]) -> spaces.Space:
@@ -40,8 +50,14 @@ def load_policy(path: Path, record: dict[str, Any]) -> ActorCriticPolicy:
     path = Path(path)
     if not path.exists():
         raise UsageError(f"checkpoint missing: {path}")
-    if record.get("policy_class") != "MlpPolicy" or record.get("algo") not in ("ppo", "ppo_klpen"):
-        raise UsageError(f"{path}: unsupported policy {record.get('algo')}/{record.get('policy_class')}")
+    policy_class = record.get("policy_class")
+    if policy_class not in ALGOS_OF or record.get("algo") not in ALGOS_OF[policy_class]:
+        raise UsageError(f"{path}: unsupported policy {record.get('algo')}/{policy_class}")
+    if record.get("activation") not in ACTIVATIONS:
+        raise UsageError(f"{path}: unsupported activation {record.get('activation')!r} in run.json")
+    frame_stack = record.get("frame_stack", 1)
+    if not isinstance(frame_stack, int) or frame_stack < 1:
+        raise UsageError(f"{path}: bad frame_stack {frame_stack!r} in run.json")
     try:
         with zipfile.ZipFile(path) as z:
             if "policy.pth" not in z.namelist():
@@ -55,13 +71,9 @@ def load_policy(path: Path, record: dict[str, Any]) -> ActorCriticPolicy:
         raise UsageError(f"{path}: refusing policy.pth that is not plain weights ({type(e).__name__})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise UsageError(f"{path}: policy.pth does not hold a state dict of tensors")
-    policy = ActorCriticPolicy(
-        space_from_signature(record["observation_space"]),
-        space_from_signature(record["action_space"]),
-        lr_schedule=lambda _: 0.0,
-        net_arch=list(record["net_arch"]),
-        activation_fn=ACTIVATIONS[record["activation"]],
-    )
+    obs_space = policy_observation_space(space_from_signature(record["observation_space"]), frame_stack)
+    kwargs = network_kwargs(policy_class, list(record["net_arch"]), record["activation"], record.get("lstm_hidden_size", 256))
+    policy = POLICY_CLASSES[policy_class](obs_space, space_from_signature(record["action_space"]), lambda _: 0.0, **kwargs)
     try:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as e:

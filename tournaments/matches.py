@@ -2,6 +2,12 @@
 
 A match is a pairing on a seed, played twice with the sides swapped (lander
 colours, racing grid slots). Every game becomes one row of the match table.
+
+Each game keeps, per pixel seat, the frames its drivers stack
+(:class:`~selfplay.observations.FrameHistory`, as in training), and each seat
+of each game is one stream of a recurrent policy's
+:class:`~selfplay.policies.RecurrentActor`, so one forward pass still serves
+every game a policy plays in.
 """
 
 from __future__ import annotations
@@ -14,10 +20,13 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from envs.registry import EnvEntry
-from tournaments.checkpoints import load_policy
+from selfplay.observations import FrameHistory, is_pixels
 from selfplay.paradigms import role
+from selfplay.policies import RecurrentActor
+from tournaments.checkpoints import load_policy
 from tournaments.players import Player
 
 DRAW_TOLERANCE = 1.0  # lander: |net episode reward| below this is a draw
@@ -60,7 +69,11 @@ def plan_matches(players: list[Player], seeds: int, base_seed: int = 0, size: in
 
 
 class PolicyCache:
-    """Loads each checkpoint policy once (safely) and shares it between games."""
+    """Loads each checkpoint policy once (safely) and shares it between games.
+
+    Recurrent policies come wrapped in a :class:`RecurrentActor` (one LSTM
+    state per game seat); :meth:`frames` says how many frames a policy stacks.
+    """
 
     def __init__(self, records: dict[str, dict[str, Any]]):
         self.records, self._cache = records, {}
@@ -68,15 +81,21 @@ class PolicyCache:
     def get(self, player: Player, role: str):
         key = (player.run, player.step, player.policies[role])
         if key not in self._cache:
-            record = self.records[player.run][player.policies[role]]
-            self._cache[key] = load_policy(player.zip_for(role), record)
+            policy = load_policy(player.zip_for(role), self._record(player, role))
+            self._cache[key] = RecurrentActor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else policy
         return self._cache[key]
+
+    def frames(self, player: Player, role: str) -> int:
+        return int(self._record(player, role).get("frame_stack", 1))
+
+    def _record(self, player: Player, role: str) -> dict[str, Any]:
+        return self.records[player.run][player.policies[role]]
 
 
 class _Game:
     """One game in progress in one slot of the batch."""
 
-    def __init__(self, spec: MatchSpec, env, entry: EnvEntry, cache: PolicyCache, stochastic: bool):
+    def __init__(self, spec: MatchSpec, env, entry: EnvEntry, cache: PolicyCache, stochastic: bool, slot: int = 0):
         self.spec, self.env, self.entry, self.start = spec, env, entry, time.perf_counter()
         n = len(spec.players)
         if entry.name == "racing":  # player i drives car i from grid slot (i + leg) mod n
@@ -89,16 +108,43 @@ class _Game:
         self.obs, _ = env.reset(seed=spec.seed, options=options)
         rng = np.random.default_rng(spec.seed)
         self.drivers: dict[str, Any] = {}
+        self.frames: dict[str, int] = {}
+        """seat -> frames its driver stacks (0: raw observations, scripted players)."""
+        agents = list(env.possible_agents)
+        self.streams = {seat: slot * len(agents) + j for j, seat in enumerate(agents)}  # unique over the batch
         for player, seats in zip(spec.players, self.seats):
             for seat in seats:
                 if player.is_scripted:
                     factory = entry.scripted[player.scripted]
                     self.drivers[seat] = factory(seat, env.observation_space(seat), env.action_space(seat), rng)
+                    self.frames[seat] = 0
                 else:
                     self.drivers[seat] = cache.get(player, role(seat))
+                    self.frames[seat] = cache.frames(player, role(seat))
+                if isinstance(self.drivers[seat], RecurrentActor):
+                    self.drivers[seat].start([self.streams[seat]])
+        depth = max([1, *self.frames.values()])
+        self.histories = {s: FrameHistory(1, depth, env.observation_space(s)) for s in agents if is_pixels(env.observation_space(s))}
+        for seat, history in self.histories.items():
+            history.start([0], self.obs[seat][None])
         self.returns = dict.fromkeys(env.possible_agents, 0.0)
         self.steps = 0
         self.infos: dict = {}
+
+    def view(self, seat: str) -> np.ndarray:
+        """``seat``'s observation as its driver sees it: raw, or its last frames channel-first."""
+        if self.frames[seat] and seat in self.histories:
+            return self.histories[seat].view(self.frames[seat])[0]
+        return self.obs[seat]
+
+    def step(self, actions: dict) -> None:
+        self.obs, rewards, _, _, self.infos = self.env.step(actions)
+        self.steps += 1
+        for seat, r in rewards.items():
+            self.returns[seat] += r
+        for seat, history in self.histories.items():
+            if seat in self.obs:
+                history.push([0], self.obs[seat][None])
 
     def record(self) -> dict[str, Any]:
         """The game's row: who played where, returns, and the result (score_a for two players, order for more)."""
@@ -146,7 +192,7 @@ def play_batched(
     games: list[_Game | None] = [None] * len(envs)
 
     def refill(i: int) -> None:
-        games[i] = _Game(queue.popleft(), envs[i], entry, cache, stochastic) if queue else None
+        games[i] = _Game(queue.popleft(), envs[i], entry, cache, stochastic, slot=i) if queue else None
 
     for i in range(len(envs)):
         refill(i)
@@ -160,18 +206,18 @@ def play_batched(
                 driver = g.drivers[seat]
                 groups.setdefault(id(driver), (driver, []))[1].append((i, seat))
         for driver, members in groups.values():
-            obs = np.stack([games[i].obs[seat] for i, seat in members])
-            batch_actions, _ = driver.predict(obs, deterministic=not stochastic)
+            obs = np.stack([games[i].view(seat) for i, seat in members])
+            if isinstance(driver, RecurrentActor):  # each game seat is its own stream
+                streams = [games[i].streams[seat] for i, seat in members]
+                batch_actions, _ = driver.predict(obs, deterministic=not stochastic, streams=streams)
+            else:
+                batch_actions, _ = driver.predict(obs, deterministic=not stochastic)
             for (i, seat), action in zip(members, batch_actions):
                 actions[i][seat] = action
         for i, g in enumerate(games):
             if g is None:
                 continue
-            g.obs, rewards, _, _, infos = g.env.step(actions[i])
-            g.steps += 1
-            for seat, r in rewards.items():
-                g.returns[seat] += r
-            g.infos = infos
+            g.step(actions[i])
             if not g.env.agents:
                 on_result(g.record())
                 refill(i)
@@ -183,11 +229,12 @@ def play_naive(specs, entry, env_options, cache, on_result, stochastic: bool = F
     for spec in specs:
         g = _Game(spec, env, entry, cache, stochastic)
         while env.agents:
-            actions = {s: g.drivers[s].predict(g.obs[s], deterministic=not stochastic)[0] for s in env.agents}
-            g.obs, rewards, _, _, g.infos = env.step(actions)
-            g.steps += 1
-            for seat, r in rewards.items():
-                g.returns[seat] += r
+            actions = {}
+            for s in env.agents:
+                driver, obs = g.drivers[s], g.view(s)[None]
+                kw = {"streams": [g.streams[s]]} if isinstance(driver, RecurrentActor) else {}
+                actions[s] = driver.predict(obs, deterministic=not stochastic, **kw)[0][0]
+            g.step(actions)
         on_result(g.record())
 
 

@@ -78,3 +78,50 @@ def test_snapshot_is_a_frozen_deep_copy():
     obs = np.zeros((3, 32), np.float32)
     actions, _ = frozen.predict(obs, deterministic=True)
     assert actions.shape == (3,)
+
+
+PPO_LSTM = PPOConfig(policy="MlpLstmPolicy", lstm_hidden_size=8, n_steps=64, batch_size=32, n_epochs=2, net_arch=(16,))
+
+
+def recurrent_params(use_learner: bool, steps: int = 192) -> dict[str, torch.Tensor]:
+    from selfplay.engine import RecurrentLearner
+
+    vec = DummyVecEnv([seat_env])
+    vec.seed(1)
+    probe = multilander_v0.parallel_env()
+    model = make_model(PPO_LSTM, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
+    model.set_logger(configure(None, []))
+    set_random_seed(5)
+    if use_learner:
+        learner = RecurrentLearner("d", model, 1, steps)
+        obs = vec.reset()
+        learner.begin(obs)
+        for _ in range(steps):
+            obs, r, dones, infos = vec.step(learner.act())
+            truncated = [bool(i.get("TimeLimit.truncated")) for i in infos]
+            learner.record(obs, r, dones, truncated, [i.get("terminal_observation") for i in infos])
+    else:
+        model.set_env(vec)
+        model.learn(steps)
+    return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+
+def test_recurrent_learner_reproduces_recurrent_ppo_learn():
+    ours, contrib = recurrent_params(True), recurrent_params(False)
+    initial = recurrent_params(True, steps=0)
+    for key in contrib:
+        torch.testing.assert_close(ours[key], contrib[key], atol=1e-6, rtol=1e-5)
+    assert any(not torch.equal(initial[k], contrib[k]) for k in contrib)
+    assert any("lstm" in k for k in contrib)
+
+
+def test_recurrent_snapshot_is_a_frozen_deep_copy_with_its_lstm():
+    probe = multilander_v0.parallel_env()
+    model = make_model(PPO_LSTM, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=0)
+    frozen = snapshot(model.policy)
+    assert frozen.lstm_actor.hidden_size == 8
+    before = {k: v.clone() for k, v in frozen.state_dict().items()}
+    with torch.no_grad():
+        for p in model.policy.parameters():
+            p.add_(1.0)
+    assert all(torch.equal(before[k], v) for k, v in frozen.state_dict().items())

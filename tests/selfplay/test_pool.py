@@ -121,3 +121,22 @@ def test_bad_pool_settings(tmp_path, capsys):
         assert main(args) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_fot_anchor_stays_a_candidate_of_every_kind(tmp_path):
+    recent = make_pool("recent_fraction", tmp_path, n=8, recent_fraction=0.25)
+    recent.anchor = True
+    assert_matches(draws(recent), [None, 6, 7], [1 / 3] * 3)  # the frozen team plus the newest quarter
+    pfsp = make_pool("pfsp", tmp_path, n=2)
+    pfsp.anchor = True
+    pfsp.anchor_record.wins, pfsp.anchor_record.games = 1, 10  # the frozen team beats the learner
+    for snap in pfsp.snapshots:
+        snap.wins, snap.games = 9, 10
+    ids, p = pfsp.probabilities()
+    assert ids == [None, 0, 1] and p[0] > 0.9
+    pfsp.current = None
+    pfsp.record(1.0)  # a win against the frozen team is the anchor's record, not the learner's own
+    assert pfsp.anchor_record.games == 11 and pfsp.anchor_record.elo < 0 < pfsp.learner_elo
+    restored = make_pool("pfsp", tmp_path, n=0)
+    restored.restore(pfsp.state())
+    assert restored.anchor_record == pfsp.anchor_record

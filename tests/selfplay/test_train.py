@@ -277,3 +277,88 @@ def test_toml_config_overrides_and_init_at_step(tmp_path, tiny):
     assert info["init"]["step"] == 32
     assert same(params(base / "checkpoints" / "32" / "blue_descender.zip"), params(out / "checkpoints" / "0" / "blue_descender.zip"))
     assert main(["train", "--init", f"{base}@31", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
+
+
+PIXELS = ["--env", "racing", "--set", "env_options.obs_type=pixels", "--set", "env_options.max_cycles=40"]
+
+
+@pytest.mark.parametrize(
+    "policy, extra, rotation",
+    [
+        ("CnnPolicy", ["--set", "ppo.frame_stack=2"], "round_robin"),
+        ("CnnLstmPolicy", ["--set", "ppo.lstm_hidden_size=16"], "round_robin"),
+        ("CnnPolicy", ["--set", "ppo.frame_stack=2"], "simultaneous"),
+        ("CnnLstmPolicy", ["--set", "ppo.lstm_hidden_size=16"], "simultaneous"),
+    ],
+)
+def test_pixel_policies_train_under_sct_and_save_checkpoints(policy, extra, rotation, tmp_path, tiny):
+    from sb3_contrib import RecurrentPPO
+
+    out = tmp_path / "run"
+    assert main(["train", *PIXELS, "--paradigm", "sct", "--rotation", rotation, "--rotation-steps", "32",
+                 "--timesteps", "128", "--checkpoints", "0,128", "--set", f"ppo.policy={policy}", *extra,
+                 "--out", str(out), *tiny]) == 0
+    info = read_run(out)
+    assert info["status"] == "finished" and info["checkpoints"] == [0, 128]
+    frames = 2 if policy == "CnnPolicy" else 1
+    algo = RecurrentPPO if policy == "CnnLstmPolicy" else PPO
+    for name, record in info["policies"].items():
+        assert record["policy_class"] == policy and record["frame_stack"] == frames
+        assert record["algo"] == ("recurrent_ppo" if algo is RecurrentPPO else "ppo")
+        assert record["observation_space"]["shape"] == [64, 64, 3]  # the seat's own space; the policy's is CHW
+        first, last = (algo.load(out / "checkpoints" / str(s) / f"{name}.zip", device="cpu") for s in (0, 128))
+        assert first.observation_space.shape == (3 * frames, 64, 64)
+        assert not same(first.policy.state_dict(), last.policy.state_dict())  # it learned
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--set", "ppo.policy=CnnPolicy"], "CnnPolicy needs pixel observations (HxWxC uint8), the seat observes Box(32,)"),
+        (["--set", "ppo.policy=CnnLstmPolicy"], "CnnLstmPolicy needs pixel observations"),
+        (["--env", "racing", "--set", "red_attacker.policy=CnnPolicy"], "overrides for unknown policies ['red_attacker']"),
+        (["--env", "racing", "--set", "car_1.policy=CnnPolicy"], "policy car_1: CnnPolicy needs pixel observations"),
+        (["--set", "ppo.frame_stack=4"], "frame_stack 4 needs pixel observations"),
+        (["--set", "ppo.frame_stack=0"], "frame_stack must be at least 1"),
+        (["--set", "ppo.policy=TransformerPolicy"], "ppo.policy must be one of"),
+        ([*PIXELS, "--algo", "ppo_klpen", "--set", "ppo.policy=CnnLstmPolicy"], "trains with RecurrentPPO"),
+        (["--set", "pool=history"], "pool history is for paradigms selfplay and fot, not sct"),
+    ],
+)
+def test_policy_type_that_does_not_fit_one_line_exit_2(argv, message, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *argv, "--timesteps", "64", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_fot_with_a_pool_plays_past_learners_in_the_frozen_seats(tmp_path, tiny):
+    from selfplay.config import TrainConfig, apply_sets
+    from selfplay.train import train
+
+    sets = [s for s in tiny if "=" in s] + ["pool=history", "pool_latest_ratio=0", "pool_save_steps=32",
+                                            "pool_swap_steps=32", "env_options.max_cycles=40"]
+    cfg = TrainConfig.from_dict(apply_sets({"env": "racing", "paradigm": "fot", "timesteps": 192}, sets))
+    seen: list = []
+
+    def watch(engine):
+        driver = engine.drivers["car_1"][0]
+        if engine.pool.current is None:
+            assert driver is engine.models["car_1"].policy  # the frozen car itself
+        else:
+            assert driver is not engine.models["car_0"].policy  # a frozen copy of a past car_0...
+            weights = engine.pool.weights(engine.pool.current)["car_0"]
+            assert all(torch.equal(v, weights[k]) for k, v in driver.state_dict().items())  # ...from the pool
+        seen.append(engine.pool.current)
+
+    out = train(cfg, out=tmp_path / "fot", progress=False, hooks={"on_step": [watch]})
+    assert seen[0] is None and {s for s in seen if s is not None} >= {0, 1}  # frozen car first, then past learners
+    assert set(read_run(out)["schedule"]["phases"][0]["slots"][0]["pool_drivers"]) == {"car_1"}
+    ckpt = out / "checkpoints"
+    assert same(params(ckpt / "0" / "car_1.zip"), params(ckpt / "192" / "car_1.zip"))  # never trained, never overwritten
+    assert not same(params(ckpt / "0" / "car_0.zip"), params(ckpt / "192" / "car_0.zip"))
+    pool = json.loads((ckpt / "192" / "state.json").read_text())["pool"]
+    assert pool["snapshots"] and pool["anchor"]["id"] == -1
+    snap = torch.load(out / "pool" / "0.pt", weights_only=True)
+    assert set(snap) == {"car_0"}  # only the learner is snapshotted

@@ -1,0 +1,70 @@
+"""What a policy sees of a seat: vector observations as they are, pixels channel-first and frame-stacked.
+
+Pixel seats (the racing car's ``obs_type="pixels"``) observe HxWxC uint8
+frames. SB3's CNNs want CxHxW, which SB3 gets from ``VecTransposeImage`` and
+stacks with ``VecFrameStack``; selfplay drives its games without SB3 vec envs,
+so this module does both, once, for the engine (training) and the tournament
+alike: a :class:`FrameHistory` per pixel seat keeps the last frames of each
+stream (a game copy, a tournament game), and each policy views as many of
+them as its ``frame_stack`` says, oldest first along the channel axis (the
+layout ``VecFrameStack`` + ``VecTransposeImage`` give). Frames before an
+episode's first are zeros, as in ``VecFrameStack``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
+
+NATURE_CNN_MIN_SIDE = 36  # px: NatureCNN's 8/4, 4/2, 3/1 convolutions need at least this much height and width
+
+
+def is_pixels(space: spaces.Space) -> bool:
+    """A seat observing HxWxC uint8 images in [0, 255] (C = 1, 3 or 4)."""
+    return is_image_space(space, check_channels=True) and space.shape[-1] in (1, 3, 4)
+
+
+def policy_observation_space(space: spaces.Space, frame_stack: int = 1) -> spaces.Space:
+    """The space a policy of this seat is built on: pixels as ``(C * frame_stack, H, W)`` uint8, vectors unchanged."""
+    if not is_pixels(space):
+        return space
+    h, w, c = space.shape
+    return spaces.Box(0, 255, (c * frame_stack, h, w), dtype=np.uint8)
+
+
+class FrameHistory:
+    """The last ``depth`` frames of one pixel seat in each of ``n_streams`` streams, stored channel-first.
+
+    ``frames[stream, -1]`` is the newest frame, shape (C, H, W) uint8.
+    """
+
+    def __init__(self, n_streams: int, depth: int, space: spaces.Box):
+        h, w, c = space.shape
+        self.depth = depth
+        self.frames = np.zeros((n_streams, depth, c, h, w), dtype=np.uint8)
+
+    def start(self, streams: Sequence[int], frames: np.ndarray) -> None:
+        """New episodes in ``streams``: their first frames (B, H, W, C), zeros before them."""
+        streams = list(streams)
+        if not streams:
+            return
+        self.frames[streams] = 0
+        self.frames[streams, -1] = np.moveaxis(np.asarray(frames), -1, 1)
+
+    def push(self, streams: Sequence[int], frames: np.ndarray) -> None:
+        """The next frames (B, H, W, C) of ``streams``; the oldest ones drop out."""
+        streams = list(streams)
+        if not streams:
+            return
+        if self.depth > 1:
+            self.frames[streams, :-1] = self.frames[streams, 1:]
+        self.frames[streams, -1] = np.moveaxis(np.asarray(frames), -1, 1)
+
+    def view(self, n_frames: int, streams: Sequence[int] | None = None) -> np.ndarray:
+        """The last ``n_frames`` frames of ``streams`` (default all) as (B, n_frames * C, H, W) uint8."""
+        frames = self.frames if streams is None else self.frames[list(streams)]
+        recent = frames[:, self.depth - n_frames :]
+        return recent.reshape(len(frames), -1, *frames.shape[-2:])
