@@ -9,12 +9,31 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from selfplay.atomic import write_atomic
 
-FLOAT_FORMAT = ".4g"
 MAX_SHOWN_ROWS = 40  # longer tables are only linked as CSV
+
+
+def format_number(v) -> str:
+    """Readable fixed-point: thousands as whole numbers, small values to 4 significant digits."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (float, np.floating)):
+        return str(v)
+    if not np.isfinite(v):
+        return "" if np.isnan(v) else str(v)
+    a = abs(v)
+    if a >= 1e9:
+        return f"{v:.3e}"
+    if v == int(v):
+        return f"{int(v):,}"
+    return f"{v:,.0f}" if a >= 1000 else f"{v:.2f}" if a >= 10 else f"{v:.4g}" if a >= 1e-3 else f"{v:.2e}"
+
+
+def formatted(frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` with every value as display text (the CSVs keep full precision)."""
+    return frame.apply(lambda col: col.map(format_number))
 
 
 @dataclass
@@ -66,7 +85,7 @@ class Document:
                 shown = self._shown(t)
                 out += [f"**{t.caption or t.name}** ([CSV](tables/{t.name}.csv))", ""]
                 if shown is not None:
-                    out += [shown.to_markdown(index=False, floatfmt=FLOAT_FORMAT), ""]
+                    out += [formatted(shown).to_markdown(index=False, disable_numparse=True), ""]
             for caption, path in s.figures:
                 out += [f"![{caption}]({Path(path).relative_to(folder).as_posix()})", "", f"*{caption}*", ""]
         return "\n".join(out) + "\n"
@@ -83,7 +102,7 @@ class Document:
                 body.append(f"<p><b>{esc(t.caption or t.name)}</b> (tables/{esc(t.name)}.csv)</p>")
                 shown = self._shown(t)
                 if shown is not None:
-                    body.append(shown.to_html(index=False, float_format=lambda v: format(v, FLOAT_FORMAT), border=0))
+                    body.append(formatted(shown).to_html(index=False, border=0))
             for caption, path in s.figures:
                 data = base64.b64encode(Path(path).read_bytes()).decode()
                 body.append(f"<figure><img src='data:image/png;base64,{data}' alt='{esc(caption)}'>"
