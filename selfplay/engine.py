@@ -157,6 +157,9 @@ class RecurrentLearner(Learner):
         lstm = self.model.policy.lstm_actor
         zeros = lambda: torch.zeros(lstm.num_layers, self.n_envs, lstm.hidden_size, device=self.model.device)  # noqa: E731
         self.lstm_states = RNNStates((zeros(), zeros()), (zeros(), zeros()))
+        # The states are zeros already, so an episode-start flag would change nothing but make sb3-contrib's
+        # train() step the rollout's first sequence through the LSTM one sample at a time (GAE never reads it).
+        self.episode_starts = np.zeros(self.n_envs, dtype=bool)
 
     def _starts(self) -> torch.Tensor:
         return torch.tensor(self.episode_starts, dtype=torch.float32, device=self.model.device)
