@@ -21,7 +21,7 @@ _FIELDS = (
 )
 _LAYOUT = batch.get_body_layout(_FIELDS)
 _STRIDE = _LAYOUT.float_stride
-_COLUMNS = (  # x, y, vx, vy, angle, omega within a row
+COLUMNS = (  # x, y, vx, vy, angle, omega within a row
     _LAYOUT[batch.BodyFields.POSITION][0],
     _LAYOUT[batch.BodyFields.POSITION][0] + 1,
     _LAYOUT[batch.BodyFields.VELOCITY][0],
@@ -43,13 +43,21 @@ class BodyReader:
         """Bodies were added to or removed from the space: find the rows again on the next read."""
         self._offsets = None
 
-    def read(self) -> list[list[float]]:
+    def rows(self) -> tuple[memoryview, list[int]]:
+        """The fresh batch of every body's floats and where each of ``bodies`` starts in it.
+
+        ``f[offset + COLUMNS[k]]`` is field k (x, y, vx, vy, angle, omega) of a
+        body; the view is valid until the next call.
+        """
         buf = self.buffer
         buf.clear()
         batch.get_space_bodies(self.space, _FIELDS, buf)
         if self._offsets is None:
             ids = np.frombuffer(buf.int_buf(), dtype=np.uintp).tolist()
             self._offsets = [ids.index(b.id) * _STRIDE for b in self.bodies]
-        f = memoryview(buf.float_buf()).cast("d")
-        px, py, vx, vy, a, w = _COLUMNS
-        return [[f[o + px], f[o + py], f[o + vx], f[o + vy], f[o + a], f[o + w]] for o in self._offsets]
+        return memoryview(buf.float_buf()).cast("d"), self._offsets
+
+    def read(self) -> list[list[float]]:
+        f, offsets = self.rows()
+        px, py, vx, vy, a, w = COLUMNS
+        return [[f[o + px], f[o + py], f[o + vx], f[o + vy], f[o + a], f[o + w]] for o in offsets]

@@ -16,7 +16,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from envs.physics import BodyReader
+from envs.physics import COLUMNS, BodyReader
 from envs.rendering import FrameOutput
 
 # --- arena -------------------------------------------------------------------
@@ -205,7 +205,7 @@ class MultiLanderEnv(ParallelEnv):
         self._build_world()
         self._read_state()
         obs = self._observations()
-        infos = {a: self._info(0.0, (0.0,) * 4) for a in AGENTS}
+        infos = {a: _info(0.0, 0.0, 0.0, 0.0, 0.0) for a in AGENTS}
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -302,8 +302,10 @@ class MultiLanderEnv(ParallelEnv):
                 hull.apply_force_at_local_point((SIDE_FORCE, 0.0), (-SIDE_ARM[0], SIDE_ARM[1]))
             elif a == FIRE and self.cooldown[i] == 0:
                 self._fire(i)
-        if any(self.cooldown):
-            self.cooldown = [c - 1 if c else 0 for c in self.cooldown]
+        cooldown = self.cooldown
+        for i in (1, 3):  # only attackers fire
+            if cooldown[i]:
+                cooldown[i] -= 1
         self.space.step(1.0 / FPS)
         self.num_steps += 1
         while self.projectiles and self.projectiles[0][1] <= self.num_steps:
@@ -313,7 +315,7 @@ class MultiLanderEnv(ParallelEnv):
             self._hull_reader.moved()
 
         self._read_state()
-        own, components = self._rewards()
+        own, infos = self._rewards()
         team = (own[0] + own[1], own[2] + own[3])
         net = (team[0] - team[1], team[1] - team[0])
         if self.reward_mode == "net":
@@ -324,7 +326,6 @@ class MultiLanderEnv(ParallelEnv):
             values = tuple(own)
         rewards = dict(zip(AGENTS, values))
         obs = self._observations()
-        infos = {a: self._info(own[i], components[i]) for i, a in enumerate(AGENTS)}
         done = self.num_steps >= self.max_cycles
         terminations = dict.fromkeys(AGENTS, False)
         truncations = dict.fromkeys(AGENTS, done)
@@ -335,8 +336,15 @@ class MultiLanderEnv(ParallelEnv):
         return obs, rewards, terminations, truncations, infos
 
     def _validate(self, actions: dict[str, Any]) -> list[int]:
+        """Physical actions in ``AGENTS`` order; ValueError for anything but a full dict of valid actions."""
         if not self.agents:
             raise ValueError("multilander: step() called after the episode ended; call reset()")
+        try:  # the common case, a dict of the 4 agents with in-range integers, costs one pass
+            a0, a1, a2, a3 = (int(actions[a]) if type(actions[a]) in _INTEGERS else -1 for a in AGENTS)
+            if len(actions) == 4 and 0 <= a0 < 4 and 0 <= a1 < 5 and 0 <= a2 < 4 and 0 <= a3 < 5:
+                return [a0, a1, MIRROR_ACTION[a2], MIRROR_ACTION[a3]]
+        except (KeyError, TypeError):
+            pass
         if not isinstance(actions, dict):
             raise ValueError(f"multilander: actions must be a dict agent -> action, got {type(actions).__name__}")
         missing = [a for a in self.agents if a not in actions]
@@ -388,20 +396,21 @@ class MultiLanderEnv(ParallelEnv):
     # floats and a few whole-array numpy operations; see benchmarks/env_speed.py.
     def _read_state(self) -> None:
         """Fill ``self._state``: each lander's normalized block (8 floats) in red's frame, unclipped."""
-        c = self.leg_contacts
-        tau = 2 * math.pi
+        f, offsets = self._hull_reader.rows()
+        px, py, vx, vy, a, w = COLUMNS
+        c, pi, tau = self.leg_contacts, math.pi, 2 * math.pi
         self._state = [
             [
-                x / X_SCALE,
-                (y - PAD_REF_Y) / Y_SCALE,
-                vx * VX_SCALE,
-                vy * VY_SCALE,
-                (angle + math.pi) % tau - math.pi,
-                omega * OMEGA_SCALE,
+                f[o + px] / X_SCALE,
+                (f[o + py] - PAD_REF_Y) / Y_SCALE,
+                f[o + vx] * VX_SCALE,
+                f[o + vy] * VY_SCALE,
+                (f[o + a] + pi) % tau - pi,
+                f[o + w] * OMEGA_SCALE,
                 1.0 if c[2 * i] else 0.0,
                 1.0 if c[2 * i + 1] else 0.0,
             ]
-            for i, (x, y, vx, vy, angle, omega) in enumerate(self._hull_reader.read())
+            for i, o in enumerate(offsets)
         ]
 
     @property
@@ -425,28 +434,19 @@ class MultiLanderEnv(ParallelEnv):
         """Which landers are outside the arena now (from the unclipped state)."""
         return [abs(b[0]) > X_BOUND or b[1] > Y_BOUND for b in self._state]
 
-    def _rewards(self) -> tuple[list[float], list[list[float]]]:
-        """Own rewards (4,) and their components per agent: distance, speed, legs, bounds."""
-        s = self._state
-        comps = []
-        for i, oob in enumerate(self.out_of_bounds()):
-            bounds = -OUT_OF_BOUNDS_PENALTY if oob else 0.0
+    def _rewards(self) -> tuple[list[float], dict[str, dict]]:
+        """Own rewards (4,) and each agent's info: the own reward and its distance, speed, legs, bounds parts."""
+        own, infos = [], {}
+        for i, ((x, y, vx, vy, _, _, left, right), out) in enumerate(zip(self._state, self.out_of_bounds())):
+            bounds = -OUT_OF_BOUNDS_PENALTY if out else 0.0
             if i % 2 == 0:  # descenders
-                x, y, vx, vy, _, _, left, right = s[i]
-                comps.append([-10.0 * math.hypot(x, y), -15.0 * math.hypot(vx, vy), 0.5 * left + 0.5 * right, bounds])
+                dist, speed, legs = -10.0 * math.hypot(x, y), -15.0 * math.hypot(vx, vy), 0.5 * left + 0.5 * right
             else:
-                comps.append([0.0, 0.0, 0.0, bounds])
-        return [sum(c) for c in comps], comps
-
-    @staticmethod
-    def _info(own: float, comp) -> dict:
-        return {
-            "reward_own": own,
-            "reward_distance": comp[0],
-            "reward_speed": comp[1],
-            "reward_legs": comp[2],
-            "reward_bounds": comp[3],
-        }
+                dist = speed = legs = 0.0
+            r = dist + speed + legs + bounds
+            own.append(r)
+            infos[AGENTS[i]] = _info(r, dist, speed, legs, bounds)
+        return own, infos
 
     # --- rendering -----------------------------------------------------------
     def render(self) -> np.ndarray | None:
@@ -461,7 +461,13 @@ class MultiLanderEnv(ParallelEnv):
             self._output.close()
 
 
+def _info(own: float, distance: float, speed: float, legs: float, bounds: float) -> dict[str, float]:
+    return {"reward_own": own, "reward_distance": distance, "reward_speed": speed, "reward_legs": legs,
+            "reward_bounds": bounds}
+
+
 _OBS_LOW32, _OBS_HIGH32 = np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4)
+_INTEGERS = frozenset((int, np.int64, np.int32, np.intp))  # action types the fast path of _validate takes
 # Blue's view of the flat red-frame observation: blocks reordered (own team first),
 # legs swapped, then x, vx, angle and omega negated.
 _BLUE_VIEW = np.array([b * BLOCK + c for b in (2, 3, 0, 1) for c in (0, 1, 2, 3, 4, 5, 7, 6)])
