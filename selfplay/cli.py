@@ -17,7 +17,8 @@ def _play(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from selfplay.play import REPLAY_FORMATS, frame_skip_for, play_episode, save_replay
-    from selfplay.players import side_player
+    from selfplay.players import checkpoint_options, resolve_player
+    from tournaments.matches import PolicyCache
 
     entry = _env_entry(args.env)
     if args.episodes <= 0:
@@ -26,7 +27,9 @@ def _play(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in REPLAY_FORMATS:
         raise UsageError(f"--out must end in {' or '.join(REPLAY_FORMATS)}, got {out.name!r}")
     render = not args.no_gif
-    options = {entry.players_option: len(args.players)} if entry.players_option else {}
+    options = checkpoint_options(entry, args.players)
+    if entry.players_option:
+        options[entry.players_option] = len(args.players)
     try:
         env = entry.make(render_mode="rgb_array" if render else None, **options)
     except ValueError as e:
@@ -34,13 +37,13 @@ def _play(args: argparse.Namespace) -> int:
     sides = list(entry.teams(env))
     if len(args.players) != len(sides):
         raise UsageError(f"env {entry.name} needs {len(sides)} players ({', '.join(sides)}), got {len(args.players)}")
-    rng = np.random.default_rng(args.seed)
-    controllers: dict = {}
+    players, records = [], {}
     for name, side in zip(args.players, sides):
-        try:
-            controllers |= side_player(entry, env, name, side, rng)
-        except ValueError as e:
-            raise UsageError(f"player {name!r}: {e}") from None
+        player, policies = resolve_player(entry, env, name, side)
+        players.append(player)
+        if policies:
+            records[player.run] = policies
+    cache = PolicyCache(records)
 
     console = Console()
     table = Table(title=f"{entry.name}: " + " vs ".join(f"{n} ({s})" for n, s in zip(args.players, sides)))
@@ -51,7 +54,7 @@ def _play(args: argparse.Namespace) -> int:
     frames = []
     skip = frame_skip_for(env.metadata["render_fps"]) if render else 0
     for episode in range(args.episodes):
-        result = play_episode(env, controllers, seed=args.seed + episode, frame_every=skip)
+        result = play_episode(env, entry, players, cache, seed=args.seed + episode, frame_every=skip)
         frames += result.frames
         side_returns = [np.mean([result.returns[a] for a in entry.teams(env)[s]]) for s in sides]
         table.add_row(str(episode), str(result.seed), *(f"{r:.1f}" for r in side_returns))

@@ -8,8 +8,10 @@ from pathlib import Path
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from envs.controllers import Controller
+from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
+from tournaments.matches import Game, MatchSpec, PolicyCache
+from tournaments.players import Player
 
 GIF_FPS = 25  # frames per second of recorded replays
 
@@ -25,28 +27,24 @@ class EpisodeResult:
 
 def play_episode(
     env: ParallelEnv,
-    controllers: dict[str, Controller],
+    entry: EnvEntry,
+    players: list[Player],
+    cache: PolicyCache,
     seed: int,
-    deterministic: bool = True,
     frame_every: int = 0,
 ) -> EpisodeResult:
-    """Run one episode from ``reset(seed=seed)``; every live agent acts through its controller.
+    """Play one greedy episode from ``reset(seed=seed)``, ``players[i]`` on side i (lander red, blue; car i).
 
-    ``frame_every > 0`` keeps every n-th rendered frame (the env needs ``render_mode="rgb_array"``).
+    It is a tournament game (same seating, frame stacks and LSTM states);
+    ``frame_every > 0`` keeps every n-th rendered frame (``render_mode="rgb_array"``).
     """
-    obs, _ = env.reset(seed=seed)
-    returns = dict.fromkeys(env.possible_agents, 0.0)
+    game = Game(MatchSpec(tuple(players), seed, leg=0), env, entry, cache, stochastic=False)
     frames = [env.render()] if frame_every else []
-    steps = 0
     while env.agents:
-        actions = {a: controllers[a].predict(obs[a], deterministic=deterministic)[0] for a in env.agents}
-        obs, rewards, _, _, _ = env.step(actions)
-        for agent, r in rewards.items():
-            returns[agent] += r
-        steps += 1
-        if frame_every and steps % frame_every == 0:
+        game.step(game.act())
+        if frame_every and game.steps % frame_every == 0:
             frames.append(env.render())
-    return EpisodeResult(seed=seed, steps=steps, returns=returns, frames=frames)
+    return EpisodeResult(seed=seed, steps=game.steps, returns=dict(game.returns), frames=frames)
 
 
 def frame_skip_for(env_fps: int) -> int:

@@ -1,4 +1,4 @@
-"""Turn player names from the command line into controllers for one side of a game.
+"""Turn player names from the command line into tournament players for a replay.
 
 A player is a scripted name (``heuristic``, ``random``, ``noop``) or a
 checkpoint ``runs/NAME[@STEP][:SIDE]`` (the run's last checkpoint and its
@@ -8,61 +8,64 @@ learning side by default).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 from pettingzoo import ParallelEnv
 
-from envs.controllers import Controller
 from envs.registry import EnvEntry
 from selfplay.errors import UsageError
 from selfplay.paradigms import role
+from selfplay.run import read_run
+from tournaments.players import Player, check_scripted, checkpoint_player
 
 
 def is_checkpoint(name: str) -> bool:
-    return "/" in name or "@" in name or Path(name.rsplit(":", 1)[0].split("@")[0]).is_dir()
+    return "/" in name or "@" in name or Path(name.rsplit(":", 1)[0]).is_dir()
 
 
-def scripted_player(
-    entry: EnvEntry, env: ParallelEnv, name: str, side: str, rng: np.random.Generator
-) -> dict[str, Controller]:
-    """Controllers for every seat of ``side`` driven by the scripted player ``name``."""
-    if name not in entry.scripted:
+def checkpoint_options(entry: EnvEntry, names: list[str]) -> dict[str, Any]:
+    """The game options the checkpoints among ``names`` were trained with (e.g. pixel observations).
+
+    A solo racing car's ``obs_cars`` layout is dropped (the replay sets the
+    number of cars); runs that disagree on an option are a UsageError.
+    """
+    options: dict[str, Any] = {}
+    for name in names:
+        if name in entry.scripted or not is_checkpoint(name):
+            continue
+        (player,) = checkpoint_player(name)
+        run_options = dict(read_run(Path(player.run))["config"].get("env_options", {}))
+        run_options.pop("obs_cars", None)
+        for key, value in run_options.items():
+            if options.setdefault(key, value) != value:
+                raise UsageError(f"the checkpoints disagree on the game option {key}: {options[key]!r} vs {value!r}")
+    return options
+
+
+def resolve_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str) -> tuple[Player, dict[str, Any]]:
+    """The player ``name`` for ``side`` of this game, and its run's policy records ({} if scripted).
+
+    UsageError for an unknown name, a checkpoint of another env, or one whose
+    policies observe a different shape than this game gives.
+    """
+    if name in entry.scripted:
+        check_scripted(entry, env, name)
+        return Player(id=name, scripted=name), {}
+    if not is_checkpoint(name):
         raise UsageError(
             f"unknown player {name!r} for env {entry.name}; valid: {', '.join(sorted(entry.scripted))} "
             "or a checkpoint RUN[@STEP][:SIDE]"
         )
-    factory = entry.scripted[name]
-    return {
-        agent: factory(agent, env.observation_space(agent), env.action_space(agent), rng)
-        for agent in entry.teams(env)[side]
-    }
-
-
-def checkpoint_controllers(entry: EnvEntry, env: ParallelEnv, ref: str, side: str) -> dict[str, Controller]:
-    """Controllers for every seat of ``side`` from the checkpoint ``ref`` (loaded without unpickling)."""
-    from selfplay.run import read_run
-    from tournaments.checkpoints import load_policy
-    from tournaments.players import checkpoint_player
-
-    (player,) = checkpoint_player(ref)
+    (player,) = checkpoint_player(name)
     info = read_run(Path(player.run))
     if info["env"] != entry.name:
-        raise UsageError(f"{ref} is a {info['env']} checkpoint; this game is {entry.name}")
-    controllers = {}
+        raise UsageError(f"{name} is a {info['env']} checkpoint; this game is {entry.name}")
     for seat in entry.teams(env)[side]:
         r = role(seat)
         if r not in player.policies:
-            raise UsageError(f"{ref} has no {r} policy (it has {', '.join(player.policies)})")
-        policy = load_policy(player.zip_for(r), info["policies"][player.policies[r]])
-        if policy.observation_space.shape != env.observation_space(seat).shape:
-            raise UsageError(f"{ref}: its {r} observes shape {policy.observation_space.shape}, "
-                             f"this game gives {env.observation_space(seat).shape}")
-        controllers[seat] = policy
-    return controllers
-
-
-def side_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str, rng: np.random.Generator) -> dict[str, Controller]:
-    """A scripted player or a checkpoint for ``side``."""
-    if name in entry.scripted or not is_checkpoint(name):
-        return scripted_player(entry, env, name, side, rng)
-    return checkpoint_controllers(entry, env, name, side)
+            raise UsageError(f"{name} has no {r} policy (it has {', '.join(player.policies)})")
+        shape = info["policies"][player.policies[r]]["observation_space"]["shape"]
+        if tuple(shape) != env.observation_space(seat).shape:
+            raise UsageError(f"{name}: its {r} observes shape {tuple(shape)}, this game gives "
+                             f"{env.observation_space(seat).shape}")
+    return player, info["policies"]

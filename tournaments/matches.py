@@ -92,7 +92,7 @@ class PolicyCache:
         return self.records[player.run][player.policies[role]]
 
 
-class _Game:
+class Game:
     """One game in progress in one slot of the batch."""
 
     def __init__(self, spec: MatchSpec, env, entry: EnvEntry, cache: PolicyCache, stochastic: bool, slot: int = 0):
@@ -137,7 +137,12 @@ class _Game:
             return self.histories[seat].view(self.frames[seat])[0]
         return self.obs[seat]
 
-    def step(self, actions: dict) -> None:
+    def act(self, deterministic: bool = True) -> dict[str, Any]:
+        """Every live seat's action for this one game (see :func:`batch_actions` for many games)."""
+        return batch_actions([self], deterministic)[0]
+
+    def step(self, actions: dict) -> dict[str, float]:
+        """Step the game; returns the step's rewards."""
         self.obs, rewards, _, _, self.infos = self.env.step(actions)
         self.steps += 1
         for seat, r in rewards.items():
@@ -145,6 +150,7 @@ class _Game:
         for seat, history in self.histories.items():
             if seat in self.obs:
                 history.push([0], self.obs[seat][None])
+        return rewards
 
     def record(self) -> dict[str, Any]:
         """The game's row: who played where, returns, and the result (score_a for two players, order for more)."""
@@ -177,6 +183,36 @@ class _Game:
         return row
 
 
+Forward = Callable[[Any, np.ndarray, list[tuple[int, str]]], "np.ndarray | None"]
+"""``forward(driver, obs, members)``: actions for a batch, or None to let the driver ``predict``."""
+
+
+def batch_actions(games: list[Game | None], deterministic: bool = True, forward: Forward | None = None) -> list[dict]:
+    """Actions of every live seat of ``games``: one forward pass per driver for all the seats it plays."""
+    groups: dict[int, tuple[Any, list[tuple[int, str]]]] = {}
+    for i, g in enumerate(games):
+        if g is None:
+            continue
+        for seat in g.env.agents:
+            driver = g.drivers[seat]
+            groups.setdefault(id(driver), (driver, []))[1].append((i, seat))
+    actions: list[dict] = [{} for _ in games]
+    for driver, members in groups.values():
+        obs = np.stack([games[i].view(seat) for i, seat in members])
+        if isinstance(driver, RecurrentActor):  # each game seat is its own stream
+            streams = [games[i].streams[seat] for i, seat in members]
+            batch, _ = driver.predict(obs, deterministic=deterministic, streams=streams)
+        elif forward is None or (batch := forward(driver, obs, members)) is None:
+            batch, _ = driver.predict(obs, deterministic=deterministic)
+        for (i, seat), action in zip(members, batch):
+            actions[i][seat] = action
+    return actions
+
+
+StepHook = Callable[[int, Game, dict, dict, dict], None]
+"""``on_step(slot, game, obs_before, actions, rewards)`` after every step of every game."""
+
+
 def play_batched(
     specs: list[MatchSpec],
     entry: EnvEntry,
@@ -185,49 +221,49 @@ def play_batched(
     on_result: Callable[[dict[str, Any]], None],
     stochastic: bool = False,
     batch: int = BATCH,
+    forward: Forward | None = None,
+    on_step: StepHook | None = None,
+    on_end: Callable[[int, Game], None] | None = None,
 ) -> None:
-    """Play ``specs`` ``batch`` games at a time; policies act once per step for all their seats."""
+    """Play ``specs`` ``batch`` games at a time; policies act once per step for all their seats.
+
+    ``forward``, ``on_step`` and ``on_end`` let evaluations read the policies'
+    latents and record every step (``selfplay.reports.evaluation``).
+    """
     queue = deque(specs)
     envs = [entry.make(**env_options) for _ in range(min(batch, len(specs)))]
-    games: list[_Game | None] = [None] * len(envs)
+    games: list[Game | None] = [None] * len(envs)
 
     def refill(i: int) -> None:
-        games[i] = _Game(queue.popleft(), envs[i], entry, cache, stochastic, slot=i) if queue else None
+        games[i] = Game(queue.popleft(), envs[i], entry, cache, stochastic, slot=i) if queue else None
 
     for i in range(len(envs)):
         refill(i)
-    while any(g is not None for g in games):
-        actions: list[dict] = [{} for _ in games]
-        groups: dict[int, tuple[Any, list[tuple[int, str]]]] = {}
-        for i, g in enumerate(games):
-            if g is None:
-                continue
-            for seat in g.env.agents:
-                driver = g.drivers[seat]
-                groups.setdefault(id(driver), (driver, []))[1].append((i, seat))
-        for driver, members in groups.values():
-            obs = np.stack([games[i].view(seat) for i, seat in members])
-            if isinstance(driver, RecurrentActor):  # each game seat is its own stream
-                streams = [games[i].streams[seat] for i, seat in members]
-                batch_actions, _ = driver.predict(obs, deterministic=not stochastic, streams=streams)
-            else:
-                batch_actions, _ = driver.predict(obs, deterministic=not stochastic)
-            for (i, seat), action in zip(members, batch_actions):
-                actions[i][seat] = action
-        for i, g in enumerate(games):
-            if g is None:
-                continue
-            g.step(actions[i])
-            if not g.env.agents:
-                on_result(g.record())
-                refill(i)
+    try:
+        while any(g is not None for g in games):
+            actions = batch_actions(games, not stochastic, forward)
+            for i, g in enumerate(games):
+                if g is None:
+                    continue
+                before = g.obs
+                rewards = g.step(actions[i])
+                if on_step is not None:
+                    on_step(i, g, before, actions[i], rewards)
+                if not g.env.agents:
+                    on_result(g.record())
+                    if on_end is not None:
+                        on_end(i, g)
+                    refill(i)
+    finally:
+        for env in envs:
+            env.close()
 
 
 def play_naive(specs, entry, env_options, cache, on_result, stochastic: bool = False) -> None:
     """The baseline: one game at a time, one ``predict`` per seat per step (for the benchmark)."""
     env = entry.make(**env_options)
     for spec in specs:
-        g = _Game(spec, env, entry, cache, stochastic)
+        g = Game(spec, env, entry, cache, stochastic)
         while env.agents:
             actions = {}
             for s in env.agents:

@@ -39,6 +39,17 @@ def scripted_player(name: str) -> Player:
     return Player(id=name, scripted=name)
 
 
+def check_scripted(entry, env, name: str) -> None:
+    """UsageError unless the scripted player ``name`` can drive every seat of ``env`` (e.g. pixel games)."""
+    import numpy as np
+
+    for seat in env.possible_agents:
+        try:
+            entry.scripted[name](seat, env.observation_space(seat), env.action_space(seat), np.random.default_rng(0))
+        except ValueError as e:
+            raise UsageError(f"player {name!r} cannot play this game: {e}") from None
+
+
 def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[Player], dict[str, Any]]:
     """Players of every run (``checkpoints``: last, all or STEP,STEP,...) and the runs' shared env facts.
 

@@ -17,7 +17,7 @@ from selfplay.errors import UsageError
 from selfplay.run import write_json
 from tournaments import ratings as R
 from tournaments.matches import PolicyCache, plan_matches, play_batched, play_in_workers, tournament_id
-from tournaments.players import Player, expand_runs, scripted_player
+from tournaments.players import Player, check_scripted, expand_runs, scripted_player
 from tournaments.store import MatchTable
 
 DEFAULT_SEEDS = 4  # seeds per pairing; each is played twice (sides swapped)
@@ -78,7 +78,7 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
         raise UsageError(f"--cars is for racing; {facts['env']} games have two sides")
     if cfg.cars > len(players):
         raise UsageError(f"--cars {cfg.cars} needs at least {cfg.cars} players, got {len(players)}")
-    env_options = game_options(entry, facts, cfg.cars)
+    env_options = game_options(entry, facts, cfg.cars, cfg.anchors)
     out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{facts['env']}"
     tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed, cfg.cars)
     table = MatchTable(out / f"matches_{tid}.jsonl")
@@ -119,16 +119,19 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     return result
 
 
-def game_options(entry, facts: dict[str, Any], cars: int = 2) -> dict[str, Any]:
+def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[str, ...] = ()) -> dict[str, Any]:
     """Options of the games the runs' policies meet in: ``cars`` players, no solo-car layout.
 
-    UsageError if the policies observe a different shape than these games give.
+    UsageError if the policies observe a different shape than these games give,
+    or a ``scripted`` player cannot play them.
     """
     env_options = dict(facts["env_options"])
     if entry.players_option:
         env_options[entry.players_option] = cars
     env_options.pop("obs_cars", None)
     probe = entry.make(**env_options)
+    for name in scripted:
+        check_scripted(entry, probe, name)
     game_space = probe.observation_space(probe.possible_agents[0])
     for record in (r for recs in facts["records"].values() for r in recs.values()):
         if record["observation_space"]["shape"] != list(game_space.shape):

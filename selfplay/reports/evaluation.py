@@ -39,12 +39,13 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from stable_baselines3.common.policies import ActorCriticPolicy
 
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.paradigms import role
 from selfplay.reports.network import PolicyNetwork
-from tournaments.matches import DRAW_TOLERANCE, MatchSpec, PolicyCache, _Game, game_seed
+from tournaments.matches import DRAW_TOLERANCE, Game, MatchSpec, PolicyCache, game_seed, play_batched
 from tournaments.players import Player
 
 DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
@@ -98,8 +99,8 @@ def plan_games(contenders: list[Contender], sessions: int, episodes: int, base_s
 class _Recorder:
     """Everything one game produces, step by step, as arrays (turned into rows when it ends)."""
 
-    def __init__(self, game: EvalGame, play: _Game, seats: list[str]):
-        self.game, self.play, self.seats = game, play, seats
+    def __init__(self, game: EvalGame, seats: list[str], keep_obs: bool):
+        self.game, self.seats, self.keep_obs = game, seats, keep_obs
         self.obs: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
         self.rewards: list[np.ndarray] = []
@@ -115,60 +116,51 @@ def evaluate(
     latents: Callable[[EvalGame], bool] = lambda g: False,
     on_game: Callable[[], None] = lambda: None,
 ) -> pd.DataFrame:
-    """Play ``games`` greedily, ``BATCH`` at a time, and return the records table (see the module doc)."""
-    networks: dict[int, PolicyNetwork] = {}
+    """Play ``games`` greedily, ``BATCH`` at a time, and return the records table (see the module doc).
+
+    The tournament's batched engine plays them (same seating, frame stacks and
+    LSTM states); feed-forward policies act through :class:`PolicyNetwork`
+    so their latents can be kept, recurrent ones through their own ``predict``.
+    """
+    networks: dict[int, PolicyNetwork | None] = {}
+    by_spec = {id(g.spec): g for g in games}
+    recorders: dict[int, _Recorder] = {}
+    pending: dict[tuple[int, str], np.ndarray] = {}  # (slot, seat) -> latent of the step being played
     chunks: list[pd.DataFrame] = []
-    queue = list(reversed(games))
-    envs = [entry.make(**env_options) for _ in range(min(BATCH, len(games)))]
-    slots: list[_Recorder | None] = [None] * len(envs)
 
-    def refill(i: int) -> None:
-        if not queue:
-            slots[i] = None
-            return
-        game = queue.pop()
-        play = _Game(game.spec, envs[i], entry, cache, stochastic=False)
-        slots[i] = _Recorder(game, play, list(envs[i].possible_agents))
+    def forward(driver, obs: np.ndarray, members: list[tuple[int, str]]) -> np.ndarray | None:
+        if id(driver) not in networks:
+            networks[id(driver)] = PolicyNetwork(driver) if isinstance(driver, ActorCriticPolicy) else None
+        net = networks[id(driver)]
+        if net is None:
+            return None
+        actions, z = net.act(obs)
+        pending.update(zip(members, z))
+        return actions
 
-    for i in range(len(envs)):
-        refill(i)
-    while any(slots):
-        groups: dict[int, tuple[Any, list[tuple[int, str]]]] = {}
-        for i, rec in enumerate(slots):
-            if rec is not None:
-                for seat in rec.play.env.agents:
-                    driver = rec.play.drivers[seat]
-                    groups.setdefault(id(driver), (driver, []))[1].append((i, seat))
-        actions: list[dict] = [{} for _ in slots]
-        for driver, members in groups.values():
-            obs = np.stack([slots[i].play.obs[seat] for i, seat in members])
-            if hasattr(driver, "mlp_extractor"):
-                net = networks.setdefault(id(driver), PolicyNetwork(driver))
-                batch_actions, z = net.act(obs)
-                for (i, seat), latent in zip(members, z):
-                    if latents(slots[i].game):
-                        slots[i].latents[seat].append(latent)
-            else:
-                batch_actions, _ = driver.predict(obs, deterministic=True)
-            for (i, seat), action in zip(members, batch_actions):
-                actions[i][seat] = action
-        for i, rec in enumerate(slots):
-            if rec is None:
-                continue
-            g = rec.play
-            rec.obs.append(np.stack([g.obs[s] for s in rec.seats]))
-            rec.actions.append(np.stack([np.atleast_1d(np.asarray(actions[i][s], dtype=np.float32)) for s in rec.seats]))
-            g.obs, rewards, _, _, infos = g.env.step(actions[i])
-            g.steps += 1
-            rec.rewards.append(np.array([rewards.get(s, 0.0) for s in rec.seats], dtype=np.float32))
-            if entry.name == "racing":
-                rec.extras.append(_racing_state(g.env, infos, rec.seats))
-            if not g.env.agents:
-                chunks.append(_rows(rec, entry))
-                on_game()
-                refill(i)
-    for env in envs:
-        env.close()
+    def on_step(slot: int, play: Game, before: dict, actions: dict, rewards: dict) -> None:
+        rec = recorders.get(slot)
+        if rec is None:
+            space = play.env.observation_space(play.env.possible_agents[0])
+            keep = space.dtype != np.uint8 and int(np.prod(space.shape)) <= MAX_OBS_COLUMNS
+            rec = recorders[slot] = _Recorder(by_spec[id(play.spec)], list(play.env.possible_agents), keep)
+        if rec.keep_obs:
+            rec.obs.append(np.stack([before[s] for s in rec.seats]))
+        rec.actions.append(np.stack([np.atleast_1d(np.asarray(actions[s], dtype=np.float32)) for s in rec.seats]))
+        rec.rewards.append(np.array([rewards.get(s, 0.0) for s in rec.seats], dtype=np.float32))
+        for seat in rec.seats:
+            z = pending.pop((slot, seat), None)
+            if z is not None and latents(rec.game):
+                rec.latents[seat].append(z)
+        if entry.name == "racing":
+            rec.extras.append(_racing_state(play.env, play.infos, rec.seats))
+
+    def on_end(slot: int, play: Game) -> None:
+        chunks.append(_rows(recorders.pop(slot), play, entry))
+        on_game()
+
+    play_batched([g.spec for g in games], entry, env_options, cache, on_result=lambda row: None, batch=BATCH,
+                 forward=forward, on_step=on_step, on_end=on_end)
     return pd.concat(chunks, ignore_index=True) if chunks else pd.DataFrame()
 
 
@@ -181,9 +173,9 @@ def _racing_state(env, infos: dict, seats: list[str]) -> dict[str, np.ndarray]:
     return {"x_m": pos[:, 0], "y_m": pos[:, 1], "speed": speed, "tiles": tiles, "finished": finished}
 
 
-def _rows(rec: _Recorder, entry: EnvEntry) -> pd.DataFrame:
-    game, play = rec.game, rec.play
-    obs = np.stack(rec.obs)  # (T, S, *obs_shape)
+def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
+    game = rec.game
+    obs = np.stack(rec.obs) if rec.keep_obs else None  # (T, S, D)
     acts = np.stack(rec.actions)  # (T, S, A)
     rewards = np.stack(rec.rewards)  # (T, S)
     steps, n_seats = rewards.shape
@@ -214,8 +206,8 @@ def _rows(rec: _Recorder, entry: EnvEntry) -> pd.DataFrame:
             cols["action"] = a[:, 0].astype(np.int64) if entry.name == "lander" else a[:, 0]
         else:
             cols |= {f"action_{k}": a[:, k] for k in range(a.shape[1])}
-        o = obs[:, s].reshape(steps, -1)
-        if obs.dtype != np.uint8 and o.shape[1] <= MAX_OBS_COLUMNS:
+        if obs is not None:
+            o = obs[:, s]
             cols |= {f"obs_{k}": o[:, k].astype(np.float32) for k in range(o.shape[1])}
         if entry.name == "lander":  # the agent's own block of its canonical view
             block = 0 if role(seat) == "descender" else 1

@@ -68,7 +68,7 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
         raise UsageError("a run is given twice")
     _, facts = expand_runs(run_dirs, "all")  # same env and spaces for all, else a one-line error
     entry = get_env(facts["env"])
-    env_options = game_options(entry, facts)
+    env_options = game_options(entry, facts, scripted=(cfg.opponent,) if len(contenders) == 1 else ())
     tourney = load_tournament(cfg.tournament, run_dirs) if cfg.tournament else None
 
     paradigms = [p[0].paradigm for p in contenders]

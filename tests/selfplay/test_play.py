@@ -57,3 +57,23 @@ def test_bad_checkpoint_players(lander_runs, tmp_path, capsys, player, message):
 def test_replay_format_is_checked(capsys, tmp_path):
     assert main(["play", "--out", str(tmp_path / "x.avi")]) == 2
     assert "--out must end in .gif or .mp4" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def pixel_run(tmp_path_factory):
+    """A tiny racing run with frame-stacked CNN policies on pixel observations."""
+    run = tmp_path_factory.mktemp("pixels") / "cnn"
+    assert main(["train", "--env", "racing", "--timesteps", "64", "--out", str(run), "--set", "env_options.obs_type=pixels",
+                 "--set", "ppo.policy=CnnPolicy", "--set", "ppo.frame_stack=2", *TINY]) == 0
+    return run
+
+
+def test_pixel_checkpoints_replay_with_their_frame_stacks(pixel_run, capsys):
+    assert main(["play", "--env", "racing", "--players", f"{pixel_run}:car_0", f"{pixel_run}:car_1", "--no-gif"]) == 0
+    assert "car_0 return" in capsys.readouterr().out
+
+
+def test_scripted_player_that_cannot_read_pixels_is_a_one_line_error(pixel_run, capsys):
+    assert main(["play", "--env", "racing", "--players", f"{pixel_run}:car_0", "heuristic", "--no-gif"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot play this game" in err and "\n" not in err

@@ -64,14 +64,14 @@ def test_batched_games_play_exactly_like_one_at_a_time(pixel_runs, monkeypatch):
     players, facts = expand_runs(pixel_runs)
     specs = [s for s in plan_matches(players, 1) if s.a.run != s.b.run]  # CnnPolicy vs CnnLstmPolicy: 8 games
     entry, options = get_env("racing"), dict(facts["env_options"])
-    step = matches._Game.step
+    step = matches.Game.step
     actions: dict = {}
 
     def recording_step(game, chosen):
         actions[(game.spec.key, game.steps)] = np.concatenate([chosen[s] for s in sorted(chosen)])
-        step(game, chosen)
+        return step(game, chosen)
 
-    monkeypatch.setattr(matches._Game, "step", recording_step)
+    monkeypatch.setattr(matches.Game, "step", recording_step)
     results, played = {}, {}
     for name, play in (("batched", matches.play_batched), ("naive", matches.play_naive)):
         rows: list = []

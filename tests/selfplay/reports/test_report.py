@@ -131,3 +131,17 @@ def test_racing_report_has_race_statistics(tmp_path):
     assert set(races["group"]) == {"sct", "single"} and (races["races"] == 2).all()
     assert {"lap_completion", "lap_time_s", "mean_place", "overtakes_per_race", "place_1_share"} <= set(races.columns)
     assert (out / "figures" / "races.png").exists()
+
+
+def test_report_over_a_pixel_run_without_observation_columns(tmp_path, monkeypatch):
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+    run = tmp_path / "cnn"
+    assert main(["train", "--env", "racing", "--timesteps", "64", "--checkpoints", "64", "--out", str(run),
+                 "--set", "env_options.obs_type=pixels", "--set", "ppo.policy=CnnPolicy", "--set", "ppo.frame_stack=2",
+                 *TINY]) == 0
+    out = tmp_path / "report"
+    assert main(["report", str(run), "--opponent", "random", "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    records = load_records(out / "records.parquet")
+    assert records.filter(like="obs_").shape[1] == 0  # pixels are not recorded
+    assert records.filter(like="z_").shape[1] == 16  # the actor's last layer (TINY: net_arch 16) after the CNN
+    assert "against random" in (out / "report.md").read_text()
