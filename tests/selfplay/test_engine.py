@@ -23,15 +23,18 @@ def seat_env():
     return SeatEnv(lambda render_mode=None: multilander_v0.parallel_env(reward="own", max_cycles=100), SEAT, ctrl)
 
 
-def train_params(use_learner: bool, steps: int = 256) -> dict[str, torch.Tensor]:
+def train_params(use_learner: bool, steps: int = 256, ppo: PPOConfig = PPO_TINY) -> dict[str, torch.Tensor]:
+    """Parameters after ``steps`` of our learner (``make_learner``) or of the SB3 model's own ``learn``."""
+    from selfplay.engine import make_learner
+
     vec = DummyVecEnv([seat_env])
     vec.seed(1)
     probe = multilander_v0.parallel_env()
-    model = make_model(PPO_TINY, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
+    model = make_model(ppo, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
     model.set_logger(configure(None, []))
     set_random_seed(5)
     if use_learner:
-        learner = Learner("d", model, 1, steps)
+        learner = make_learner("d", model, 1, steps)
         obs = vec.reset()
         learner.begin(obs)
         for _ in range(steps):
@@ -83,32 +86,9 @@ def test_snapshot_is_a_frozen_deep_copy():
 PPO_LSTM = PPOConfig(policy="MlpLstmPolicy", lstm_hidden_size=8, n_steps=64, batch_size=32, n_epochs=2, net_arch=(16,))
 
 
-def recurrent_params(use_learner: bool, steps: int = 192) -> dict[str, torch.Tensor]:
-    from selfplay.engine import RecurrentLearner
-
-    vec = DummyVecEnv([seat_env])
-    vec.seed(1)
-    probe = multilander_v0.parallel_env()
-    model = make_model(PPO_LSTM, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
-    model.set_logger(configure(None, []))
-    set_random_seed(5)
-    if use_learner:
-        learner = RecurrentLearner("d", model, 1, steps)
-        obs = vec.reset()
-        learner.begin(obs)
-        for _ in range(steps):
-            obs, r, dones, infos = vec.step(learner.act())
-            truncated = [bool(i.get("TimeLimit.truncated")) for i in infos]
-            learner.record(obs, r, dones, truncated, [i.get("terminal_observation") for i in infos])
-    else:
-        model.set_env(vec)
-        model.learn(steps)
-    return {k: v.clone() for k, v in model.policy.state_dict().items()}
-
-
 def test_recurrent_learner_reproduces_recurrent_ppo_learn():
-    ours, contrib = recurrent_params(True), recurrent_params(False)
-    initial = recurrent_params(True, steps=0)
+    ours, contrib = train_params(True, 192, PPO_LSTM), train_params(False, 192, PPO_LSTM)
+    initial = train_params(True, 0, PPO_LSTM)
     for key in contrib:
         torch.testing.assert_close(ours[key], contrib[key], atol=1e-6, rtol=1e-5)
     assert any(not torch.equal(initial[k], contrib[k]) for k in contrib)
