@@ -100,16 +100,9 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _tournament(args: argparse.Namespace) -> int:
-    import glob
-
     from tournaments.tournament import TournamentConfig, print_ratings, run_tournament
 
-    runs: list[Path] = []
-    for pattern in args.runs:
-        matches = sorted(glob.glob(pattern)) if any(c in pattern for c in "*?[") else [pattern]
-        if not matches:
-            raise UsageError(f"no runs match {pattern!r}")
-        runs += [Path(m) for m in matches if not Path(m).name.startswith("tournament")]
+    runs = [Path(r) for r in _expand_runs(args.runs)]
     anchor = None
     if args.anchor:
         name, sep, value = args.anchor.partition("=")
@@ -142,25 +135,34 @@ def _tournament(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    import glob
-
     from selfplay.reports.report import ReportConfig, build_report
 
-    refs: list[str] = []
-    for pattern in args.runs:
-        path, sep, side = pattern.rpartition(":") if ":" in pattern else (pattern, "", "")
-        if any(c in path for c in "*?["):
-            matches = sorted(glob.glob(path))
-            if not matches:
-                raise UsageError(f"no runs match {path!r}")
-            refs += [m + sep + side for m in matches if not Path(m).name.startswith(("tournament", "report"))]
-        else:
-            refs.append(pattern)
+    refs = _expand_runs(args.runs)
     cfg = ReportConfig(runs=tuple(refs), out=args.out, tournament=args.tournament, episodes=args.episodes,
                        seed=args.seed, opponent=args.opponent)
     out = build_report(cfg, progress=not args.no_progress)
     print(f"wrote {out}/report.md, {out}/report.html, records.parquet, tables/*.csv, figures/*.png")
     return 0
+
+
+def _expand_runs(patterns: list[str]) -> list[str]:
+    """Run folders from the command line: globs (``runs/*``, optionally ``:SIDE``) expand to the run folders
+    they match, skipping what is not a run (tournament and report folders); plain paths stay as given."""
+    import glob
+
+    from selfplay.run import RUN_FILE
+
+    refs: list[str] = []
+    for pattern in patterns:
+        path, sep, side = pattern.rpartition(":") if ":" in pattern else (pattern, "", "")
+        if not any(c in path for c in "*?["):
+            refs.append(pattern)
+            continue
+        matches = [m for m in sorted(glob.glob(path)) if (Path(m) / RUN_FILE).exists()]
+        if not matches:
+            raise UsageError(f"no runs match {path!r}")
+        refs += [m + sep + side for m in matches]
+    return refs
 
 
 def _env_entry(name: str):

@@ -40,3 +40,21 @@ def test_bad_input_one_line_error_exit_2(argv, message, capsys, tmp_path):
 
 def test_unknown_subcommand_exit_2(capsys):
     assert main(["fly"]) == 2
+
+
+def test_run_globs_skip_what_is_not_a_run(lander_runs, tmp_path):
+    import shutil
+
+    from selfplay.cli import _expand_runs
+    from selfplay.errors import UsageError
+
+    for name in ("sct", "fot"):
+        shutil.copytree(lander_runs / name, tmp_path / name)
+    (tmp_path / "report").mkdir()  # a report folder, a tournament folder and a stray file beside the runs
+    (tmp_path / "tournament_lander").mkdir()
+    (tmp_path / "notes.txt").write_text("x")
+    assert _expand_runs([str(tmp_path / "*")]) == [str(tmp_path / "fot"), str(tmp_path / "sct")]
+    assert _expand_runs([str(tmp_path / "s*") + ":blue"]) == [str(tmp_path / "sct") + ":blue"]
+    assert _expand_runs([str(tmp_path / "report")]) == [str(tmp_path / "report")]  # named explicitly: checked later
+    with pytest.raises(UsageError, match="no runs match"):
+        _expand_runs([str(tmp_path / "report*")])
