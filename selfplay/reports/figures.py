@@ -13,9 +13,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from selfplay.atomic import write_atomic  # noqa: E402
-from selfplay.reports.stats import predict_curve  # noqa: E402
+from selfplay.reports.stats import FIT_MODELS, predict_curve  # noqa: E402
 
 DPI = 110
+FIT_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (8, 2)))  # one line style per trend model
 
 
 def _save(fig, path: Path) -> Path:
@@ -64,8 +65,9 @@ def inference_rewards(summary: pd.DataFrame, fits: pd.DataFrame, path: Path) -> 
         ax2.plot(d["checkpoint_step"], d["mean"], "o", color=colours[g])
         for _, f in fits[(fits["group"] == g) & fits["params"].notna()].iterrows():
             xs = np.linspace(0, d["checkpoint_step"].max(), 100)
-            ax2.plot(xs, predict_curve(f["model"], f["params"], xs, f["x_scale"]), lw=0.8, color=colours[g],
-                     alpha=0.6, label=f"{g} {f['model']} R²={f['r2']:.2f}")
+            style = FIT_STYLES[FIT_MODELS.index(f["model"])]
+            ax2.plot(xs, predict_curve(f["model"], f["params"], xs, f["x_scale"]), lw=0.9, ls=style, color=colours[g],
+                     alpha=0.7, label=f"{g} {f['model']} R²={f['r2']:.2f}")
     ax1.set_xlabel("inference session (checkpoint index)")
     ax1.set_ylabel("net episode reward (clipped 5-95%)")
     ax1.legend(fontsize=8)
