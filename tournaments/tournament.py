@@ -126,6 +126,7 @@ def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[st
     or a ``scripted`` player cannot play them.
     """
     env_options = dict(facts["env_options"])
+    env_options.pop("reward", None)  # games are scored on the env's own reward (lander: net), not a training variant
     if entry.players_option:
         env_options[entry.players_option] = cars
     env_options.pop("obs_cars", None)

@@ -39,7 +39,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from stable_baselines3.common.policies import ActorCriticPolicy
 
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
@@ -76,14 +75,14 @@ class EvalGame:
 
 def plan_games(contenders: list[Contender], sessions: int, episodes: int, base_seed: int = 0,
                opponent: Player | None = None) -> list[EvalGame]:
-    """Every pair of contenders (or each against ``opponent`` if there is one contender) per session."""
+    """Every pair of contenders from different groups (or the one contender against ``opponent``) per session."""
     games: list[EvalGame] = []
     if len(contenders) == 1:
         if opponent is None:
             raise ValueError("one contender needs an opponent")
         pairs = [(contenders[0], None)]
     else:
-        pairs = list(itertools.combinations(contenders, 2))
+        pairs = [(a, b) for a, b in itertools.combinations(contenders, 2) if a.group != b.group]
     for session in range(sessions):
         for a, b in pairs:
             pa = a.players[session]
@@ -122,16 +121,17 @@ def evaluate(
     LSTM states); feed-forward policies act through :class:`PolicyNetwork`
     so their latents can be kept, recurrent ones through their own ``predict``.
     """
-    networks: dict[int, PolicyNetwork | None] = {}
+    networks: dict[int, tuple[Any, PolicyNetwork | None]] = {}  # id -> (driver, its network); ids can be reused
     by_spec = {id(g.spec): g for g in games}
     recorders: dict[int, _Recorder] = {}
     pending: dict[tuple[int, str], np.ndarray] = {}  # (slot, seat) -> latent of the step being played
     chunks: list[pd.DataFrame] = []
 
     def forward(driver, obs: np.ndarray, members: list[tuple[int, str]]) -> np.ndarray | None:
-        if id(driver) not in networks:
-            networks[id(driver)] = PolicyNetwork(driver) if isinstance(driver, ActorCriticPolicy) else None
-        net = networks[id(driver)]
+        known = networks.get(id(driver))
+        if known is None or known[0] is not driver:
+            known = networks[id(driver)] = (driver, PolicyNetwork(driver) if PolicyNetwork.supports(driver) else None)
+        net = known[1]
         if net is None:
             return None
         actions, z = net.act(obs)

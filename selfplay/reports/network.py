@@ -19,9 +19,14 @@ from selfplay.errors import UsageError
 class PolicyNetwork:
     """A loaded :class:`ActorCriticPolicy` (feed-forward: MLP or CNN) seen through its actor."""
 
+    @staticmethod
+    def supports(policy) -> bool:
+        """Feed-forward SB3 actor-critics only: an LSTM policy's output also depends on its state."""
+        return isinstance(policy, ActorCriticPolicy) and getattr(policy, "lstm_actor", None) is None
+
     def __init__(self, policy: ActorCriticPolicy):
-        if getattr(policy, "lstm_actor", None) is not None:
-            raise UsageError("report evaluations need feed-forward policies; recurrent (LSTM) policies are not supported")
+        if not self.supports(policy):
+            raise UsageError(f"{type(policy).__name__}: latents and action distributions need a feed-forward policy")
         self.policy = policy
         space = policy.action_space
         self.low = space.low if isinstance(space, spaces.Box) else None

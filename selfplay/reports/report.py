@@ -26,7 +26,7 @@ from selfplay.errors import UsageError
 from selfplay.reports import behaviour, divergence, evaluation, figures, racing, representations, stats, training
 from selfplay.reports.document import Document, Section, Table, publish
 from selfplay.reports.network import PolicyNetwork
-from selfplay.reports.tournament import TournamentData, elo_table, load_tournament, paradigm_ratings
+from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
 from tournaments.matches import PolicyCache
 from tournaments.players import checkpoint_player, expand_runs, scripted_player
 from tournaments.tournament import game_options, plot_crossplay
@@ -72,11 +72,11 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     tourney = load_tournament(cfg.tournament, run_dirs) if cfg.tournament else None
 
     paradigms = [p[0].paradigm for p in contenders]
-    distinct = len(set(paradigms)) == len(paradigms)
+    labels = run_labels(run_dirs)
+    by_paradigm = len(set(paradigms)) > 1  # compare paradigms (seeds pooled); runs of one paradigm compare as runs
     cands = [
-        evaluation.Contender(Path(p[0].run).name, p[0].paradigm, p[0].paradigm if distinct else Path(p[0].run).name,
-                             tuple(p))
-        for p in contenders
+        evaluation.Contender(label, p[0].paradigm, p[0].paradigm if by_paradigm else label, tuple(p))
+        for label, p in zip(labels, contenders)
     ]
     sessions = min(len(c.players) for c in cands)
     opponent = scripted_player(cfg.opponent) if len(cands) == 1 else None
@@ -104,6 +104,16 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return out
+
+
+def run_labels(run_dirs: list[Path]) -> list[str]:
+    """Short unique names for runs: the folder name, with parent folders added until they differ."""
+    parts = [Path(d).resolve().parts for d in run_dirs]
+    for depth in range(1, max(len(p) for p in parts) + 1):
+        labels = ["/".join(p[-depth:]) for p in parts]
+        if len(set(labels)) == len(labels):
+            return labels
+    return [str(d) for d in run_dirs]
 
 
 def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: TournamentData | None, cache, folder) -> Document:
@@ -134,7 +144,8 @@ def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: Tourna
     if env_name == "lander":
         doc.sections += _lander_sections(records, cands, cache, folder, cfg.seed)
     else:
-        table = racing.race_table(mine, records[records["group"].isin(groups)])
+        table = racing.race_table(episodes, records)
+        table = table[table["group"].isin(groups)]
         rc = Section("Races", ["Lap completion, lap time (finishers), finishing places and overtakes per race."])
         rc.tables.append(Table("races", table, "Race statistics per session and paradigm"))
         if not table.empty:
@@ -157,12 +168,13 @@ def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: Tourna
     # --- tournament ratings ---------------------------------------------------------------------
     ranking = None
     if tourney is not None:
-        ranking = paradigm_ratings(tourney.ratings)
+        ranking = paradigm_ratings(tourney.ratings, contender_players(tourney.ratings, cands))
         rt = Section("Ratings", [f"From tournament {tourney.folder}: Elo (seed 002, Algorithm 2), Bradley-Terry with "
-                                 "bootstrap 95% intervals, and Nash averaging."])
+                                 "bootstrap 95% intervals, and Nash averaging. Per paradigm: the compared side of each "
+                                 "run at its last rated checkpoint (not, e.g., fot's frozen team), and the scripted anchors."])
         rt.tables += [Table("ratings", tourney.ratings, "Ratings of every player"),
                       Table("paradigm_ratings", ranking, "Ratings per paradigm (last checkpoints)"),
-                      Table("elo_table", elo_table(tourney), "Seed 002 Table 1 layout")]
+                      Table("elo_table", elo_table(tourney, ranking), "Seed 002 Table 1 layout")]
         rt.figures.append(("Bradley-Terry ratings with 95% intervals",
                            figures.ratings_intervals(tourney.ratings, fig / "ratings.png")))
         path = fig / "crossplay.png"
@@ -223,21 +235,33 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
             rep.figures.append(("Probe accuracies", figures.grouped_bars(
                 probes, "probe", "group", "accuracy", "label", fig / "probes.png", "test accuracy")))
 
-    networks = {}
+    networks, skipped = {}, []
     for c in cands:
         player = c.players[own["session"].max()]
         for rl in player.policies:
-            networks[(c.label, rl)] = PolicyNetwork(cache.get(player, rl))
+            policy = cache.get(player, rl)
+            if PolicyNetwork.supports(policy):
+                networks[(c.label, rl)] = PolicyNetwork(policy)
+            else:
+                skipped.append(f"{c.label} {rl}")
     cpd = divergence.cpd_table(final, networks, seed=seed)
     cp = Section("Counterfactual policy divergence", [
         "Mean KL between a policy's action distribution on real states and on states where only one other "
         "agent's position is resampled from positions seen (seed 004, Fig. 5 A-B). 0 = the policy ignores that agent.",
-    ])
+    ] + ([f"Not measured for recurrent policies (their action depends on the LSTM state too): {', '.join(skipped)}."]
+         if skipped else []))
     cp.tables.append(Table("cpd", cpd, "Counterfactual policy divergence (nats)"))
     if not cpd.empty:
         cp.figures.append(("Counterfactual policy divergence", figures.grouped_bars(
             cpd, "agent", "group", "cpd", "role", fig / "cpd.png", "KL (nats)")))
     return [sec, rep, cp]
+
+
+def paired_returns(episodes: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
+    """Games between groups ``a`` and ``b``: one row per episode, the two sides' returns as columns a, b."""
+    both = episodes[episodes["group"].isin([a, b])]
+    wide = both.pivot_table(index="episode", columns="group", values="net_return", aggfunc="first")
+    return wide.dropna(subset=[c for c in (a, b) if c in wide]).reindex(columns=[a, b])
 
 
 def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ranking,
@@ -257,32 +281,34 @@ def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ra
             if key == "bt" and top["ci_low"] <= second["ci_high"]:
                 warns.append(f"The rating intervals of {top['paradigm']} and {second['paradigm']} overlap: the ranking is not certain.")
         lines.append(text + ").")
-    means = final.groupby("group")["net_return"].agg(["mean", "size"])
+    steps = ", ".join(f"{c.label} at step {c.players[sessions - 1].step}" for c in cands)
     if len(groups) >= 2:
-        a, b = (means.reindex(groups)["mean"].sort_values(ascending=False).index[:2])
-        va, vb = final.loc[final["group"] == a, "net_return"], final.loc[final["group"] == b, "net_return"]
-        sa = stats.clipped_summary(va)
-        score = final.loc[(final["group"] == a) & (final["opponent"].isin([c.label for c in cands if c.group == b])),
-                          "score"]
-        lines.append(f"At the last checkpoint {a} scores a mean {reward} of {sa['mean']:.1f} per episode "
-                     f"(95% CI [{sa['ci_low']:.1f}, {sa['ci_high']:.1f}]) against {b}'s {vb.mean():.1f}; "
-                     f"its mean game score against {b} is {score.mean():.2f} (1 = won every game) over {len(score)} games.")
-        if len(va) >= 2 and len(vb) >= 2 and (va.std() > 0 or vb.std() > 0):
+        a, b = final.groupby("group")["net_return"].mean().reindex(groups).sort_values(ascending=False).index[:2]
+        pairs = paired_returns(final, a, b)
+        diff = stats.clipped_summary(pairs[a] - pairs[b])
+        score = final.loc[final["episode"].isin(pairs.index) & (final["group"] == a), "score"]
+        lines.append(f"At the last checkpoint ({steps}), {a} scores {diff['mean']:.1f} more {reward} per game than {b} "
+                     f"(95% CI [{diff['ci_low']:.1f}, {diff['ci_high']:.1f}], clipped 5-95%) and a mean game score "
+                     f"of {score.mean():.2f} against it (1 = won every game) over {len(pairs)} games.")
+        if len(pairs) >= 2 and (pairs[a] - pairs[b]).std() > 0:
             from scipy import stats as st
 
-            p = st.ttest_ind(va, vb, equal_var=False).pvalue
-            d = stats.cohens_d(va, vb)
-            lines.append(f"Welch's t-test: p = {p:.3g}, Cohen's d = {d:.2f}.")
-            if p > 0.05:
-                warns.append(f"The last-checkpoint difference between {a} and {b} is not significant (p = {p:.2g}).")
-        sb = stats.clipped_summary(vb)
-        if sa["ci_low"] <= sb["ci_high"] and sb["ci_low"] <= sa["ci_high"]:
-            warns.append(f"The 95% intervals of {a} and {b} at the last checkpoint overlap.")
+            test = st.ttest_rel(pairs[a], pairs[b])  # the same games: a paired test (zero-sum: vs 0)
+            d = float((pairs[a] - pairs[b]).mean() / (pairs[a] - pairs[b]).std(ddof=1))
+            lines.append(f"Paired t-test over those games: p = {test.pvalue:.3g}, effect size d_z = {d:.2f}.")
+            if test.pvalue > 0.05:
+                warns.append(f"The last-checkpoint difference between {a} and {b} is not significant (p = {test.pvalue:.2g}).")
+        if diff["ci_low"] <= 0 <= diff["ci_high"]:
+            warns.append(f"The 95% interval of {a}'s advantage over {b} at the last checkpoint includes 0.")
     else:
         g = groups[0]
         s = stats.clipped_summary(final["net_return"])
-        lines.append(f"At the last checkpoint {g} scores a mean {reward} of {s['mean']:.1f} per episode against "
-                     f"{cfg.opponent} (95% CI [{s['ci_low']:.1f}, {s['ci_high']:.1f}]).")
+        lines.append(f"At the last checkpoint ({steps}), {g} scores a mean {reward} of {s['mean']:.1f} per episode "
+                     f"against {cfg.opponent} (95% CI [{s['ci_low']:.1f}, {s['ci_high']:.1f}]).")
+    counts = [len(c.players) for c in cands]
+    if len(set(counts)) > 1:
+        warns.append(f"The runs have {', '.join(map(str, counts))} checkpoints: session i pairs each run's i-th, and "
+                     f"only the first {sessions} are evaluated (the last one is {steps}).")
     counts = final.groupby("group").size()
     if counts.min() < MIN_EPISODES:
         warns.append(f"Only {counts.min()} evaluation games per group and checkpoint (seed 004 used 2,000); "

@@ -56,8 +56,14 @@ def tactical_labels(records: pd.DataFrame) -> pd.DataFrame:
 
 
 def with_latents(records: pd.DataFrame) -> pd.DataFrame:
+    """Rows that carry latents (networks of different widths leave the others' extra columns NaN)."""
     cols = latent_columns(records)
-    return records.dropna(subset=cols) if cols else records.iloc[0:0]
+    return records[records[cols].notna().any(axis=1)] if cols else records.iloc[0:0]
+
+
+def latents_of(part: pd.DataFrame) -> list[str]:
+    """The latent columns every row of ``part`` (one network's rows) fills."""
+    return [c for c in latent_columns(part) if part[c].notna().all()]
 
 
 def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = None,
@@ -70,11 +76,11 @@ def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = No
 
     points = TSNE_POINTS if points is None else points
     data = with_latents(records)
-    cols = latent_columns(data)
     out = []
     rng = np.random.default_rng(seed)
     for (group, rl), d in data.groupby(["group", "role"]):
-        if len(d) < 5:
+        cols = latents_of(d)
+        if len(d) < 5 or not cols:
             continue
         d = d.iloc[np.sort(rng.choice(len(d), size=min(points, len(d)), replace=False))]
         emb = TSNE(n_components=2, perplexity=min(perplexity, (len(d) - 1) / 3), random_state=seed,
@@ -95,18 +101,19 @@ def selective_neurons(records: pd.DataFrame) -> pd.DataFrame:
     from sklearn.metrics import roc_auc_score
 
     data = with_latents(records)
-    cols = latent_columns(data)
     rows = []
     for group, d in data.groupby("group"):
         for label, rl in LABELS.items():
             part = d[d["role"] == rl]
+            cols = latents_of(part)
             y = tactical_labels(part)[label].to_numpy()
             row = {"group": group, "label": label, "role": rl, "n": len(y), "positives": int(y.sum()),
                    "neuron": -1, "auc": np.nan, "selectivity": np.nan}
-            if 0 < y.sum() < len(y):
+            if 0 < y.sum() < len(y) and cols:
                 aucs = np.array([roc_auc_score(y, part[c].to_numpy()) for c in cols])
-                best = int(np.argmax(np.maximum(aucs, 1 - aucs)))
-                row |= {"neuron": best, "auc": float(aucs[best]), "selectivity": float(max(aucs[best], 1 - aucs[best]))}
+                best = int(cols[int(np.argmax(np.maximum(aucs, 1 - aucs)))][2:])
+                top = aucs[cols.index(f"z_{best}")]
+                row |= {"neuron": best, "auc": float(top), "selectivity": float(max(top, 1 - top))}
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -129,14 +136,15 @@ def probe_accuracies(records: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     from sklearn.exceptions import ConvergenceWarning
 
     data = with_latents(records)
-    zcols, ocols = latent_columns(data), obs_columns(data)
+    ocols = obs_columns(data)
     rows = []
     for group, d in data.groupby("group"):
         for label, rl in LABELS.items():
             part = d[d["role"] == rl]
+            zcols = latents_of(part)
             y = tactical_labels(part)[label].to_numpy()
             base = {"group": group, "label": label, "n": len(y), "positives": int(y.sum())}
-            if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y):
+            if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y) or not zcols:
                 rows += [base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan} for p in ("lr_obs", "lr_latent", "mlp_latent")]
                 continue
             split = GroupShuffleSplit(n_splits=1, test_size=PROBE_TEST_SHARE, random_state=seed)

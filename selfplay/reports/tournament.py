@@ -43,15 +43,31 @@ def load_tournament(folder: Path, run_dirs: list[Path]) -> TournamentData:
     return TournamentData(folder, meta, ratings, crossplay, matches)
 
 
-def paradigm_ratings(ratings: pd.DataFrame) -> pd.DataFrame:
-    """Per paradigm, the ratings of its players at each run's last rated checkpoint.
+def contender_players(ratings: pd.DataFrame, contenders) -> list[str]:
+    """Rated ids of each contender's side at the last checkpoint the tournament rated for it."""
+    ids = []
+    for c in contenders:
+        run, side = Path(c.players[0].run).resolve(), c.players[0].side
+        mine = ratings[[Path(str(r)).resolve() == run if str(r) else False for r in ratings["run"].fillna("")]]
+        mine = mine[mine["player"].str.endswith(f":{side}")]
+        if len(mine):
+            ids.append(mine.loc[mine["checkpoint_step"].idxmax(), "player"])
+    return ids
+
+
+def paradigm_ratings(ratings: pd.DataFrame, players: list[str] | None = None) -> pd.DataFrame:
+    """Per paradigm, the mean ratings of ``players`` (default: every run's last rated checkpoint) and the anchors.
 
     Columns: paradigm, players, elo (mean), bt (mean), ci_low / ci_high (the
     widest bounds of its players), win_rate; sorted best first.
     """
     r = ratings.copy()
-    r["last"] = r.groupby("run")["checkpoint_step"].transform("max")
-    r = r[(r["checkpoint_step"] == r["last"]) | (r["paradigm"] == "scripted")]
+    if players is None:
+        r["last"] = r.groupby("run")["checkpoint_step"].transform("max")
+        keep = r["checkpoint_step"] == r["last"]
+    else:
+        keep = r["player"].isin(players)
+    r = r[keep | (r["paradigm"] == "scripted")]
     r["paradigm"] = np.where(r["paradigm"] == "scripted", r["player"], r["paradigm"])
     out = r.groupby("paradigm").agg(players=("player", "size"), elo=("elo", "mean"), bt=("bt", "mean"),
                                     ci_low=("ci_low", "min"), ci_high=("ci_high", "max"),
@@ -60,10 +76,11 @@ def paradigm_ratings(ratings: pd.DataFrame) -> pd.DataFrame:
     return out.sort_values(key, ascending=False).reset_index()
 
 
-def elo_table(data: TournamentData) -> pd.DataFrame:
+def elo_table(data: TournamentData, ranking: pd.DataFrame | None = None) -> pd.DataFrame:
     """Seed 002's Table 1: the Elo parameters, then one Elo rating per paradigm (Metric, Value)."""
+    ranking = paradigm_ratings(data.ratings) if ranking is None else ranking
     rows = [("Evaluation Rounds", data.meta.get("rounds")), ("Update Rate (k)", data.meta.get("k")),
             ("Episode Length (steps)", round(float(data.matches["steps"].mean()), 1))]
-    for _, r in paradigm_ratings(data.ratings).iterrows():
+    for _, r in ranking.iterrows():
         rows.append((f"{r['paradigm']} Elo Rating", round(float(r["elo"]))))
     return pd.DataFrame(rows, columns=["Metric", "Value"])

@@ -145,3 +145,18 @@ def test_report_over_a_pixel_run_without_observation_columns(tmp_path, monkeypat
     assert records.filter(like="obs_").shape[1] == 0  # pixels are not recorded
     assert records.filter(like="z_").shape[1] == 16  # the actor's last layer (TINY: net_arch 16) after the CNN
     assert "against random" in (out / "report.md").read_text()
+
+
+def test_run_labels_are_unique_even_for_same_named_folders(tmp_path):
+    from selfplay.reports.report import run_labels
+
+    a, b, c = tmp_path / "sct" / "seed0", tmp_path / "fot" / "seed0", tmp_path / "fot" / "seed1"
+    assert run_labels([a, b, c]) == ["sct/seed0", "fot/seed0", "fot/seed1"]
+    assert run_labels([a, c]) == ["seed0", "seed1"]
+
+
+def test_paradigm_ratings_count_only_the_compared_sides(report):
+    ranking = pd.read_csv(report / "tables" / "paradigm_ratings.csv").set_index("paradigm")
+    assert ranking.loc["sct", "players"] == 1 and ranking.loc["fot", "players"] == 1  # not fot's frozen blue team
+    md = (report / "report.md").read_text()
+    assert "Paired t-test" in md or "includes 0" in md

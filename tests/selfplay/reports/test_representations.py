@@ -65,3 +65,14 @@ def test_tsne_embeds_every_sampled_row_reproducibly():
     assert len(one) == 60 and set(one.columns) >= {"tsne_x", "tsne_y", "descender_near_pad"}
     two = rep.tsne_embedding(data, seed=0, points=60)
     assert one[["tsne_x", "tsne_y"]].to_numpy() == pytest.approx(two[["tsne_x", "tsne_y"]].to_numpy())
+
+
+def test_networks_of_different_widths_are_each_analysed():
+    wide = _episodes(seed=0).assign(group="wide")
+    narrow = _episodes(seed=1).assign(group="narrow", episode=lambda d: d["episode"] + 100)
+    narrow[[f"z_{k}" for k in range(4, 8)]] = np.nan  # a 4-unit network: no z_4..z_7
+    neurons = rep.selective_neurons(pd.concat([wide, narrow], ignore_index=True))
+    near = neurons[neurons["label"] == "descender_near_pad"].set_index("group")
+    assert near.loc["wide", "neuron"] == 3 and near.loc["narrow", "neuron"] == 3
+    probes = rep.probe_accuracies(pd.concat([wide, narrow], ignore_index=True))
+    assert probes.query("label == 'descender_near_pad' and probe == 'lr_latent'")["accuracy"].notna().all()
