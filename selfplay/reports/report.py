@@ -273,14 +273,19 @@ def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ra
     final = episodes[episodes["session"] == sessions - 1]
     if ranking is not None and len(ranking):
         key = "bt" if ranking["bt"].notna().any() else "elo"
-        top = ranking.iloc[0]
-        text = f"The tournament ranks {top['paradigm']} first ({key} {top[key]:.0f}"
-        if len(ranking) > 1:
-            second = ranking.iloc[1]
-            text += f", {top[key] - second[key]:.0f} above {second['paradigm']}"
-            if key == "bt" and top["ci_low"] <= second["ci_high"]:
-                warns.append(f"The rating intervals of {top['paradigm']} and {second['paradigm']} overlap: the ranking is not certain.")
-        lines.append(text + ").")
+        compared = ranking[ranking["paradigm"].isin({c.paradigm for c in cands})]
+        anchors = ranking[~ranking["paradigm"].isin({c.paradigm for c in cands})]
+        if len(compared):
+            top = compared.iloc[0]
+            text = f"The tournament ranks {top['paradigm']} first of the compared paradigms ({key} {top[key]:.0f}"
+            if len(compared) > 1:
+                second = compared.iloc[1]
+                text += f", {top[key] - second[key]:.0f} above {second['paradigm']}"
+                if key == "bt" and top["ci_low"] <= second["ci_high"]:
+                    warns.append(f"The rating intervals of {top['paradigm']} and {second['paradigm']} overlap: "
+                                 "the ranking is not certain.")
+            lines.append(text + ")" + (", scripted anchors: " + ", ".join(
+                f"{r['paradigm']} {r[key]:.0f}" for _, r in anchors.iterrows()) if len(anchors) else "") + ".")
     steps = ", ".join(f"{c.label} at step {c.players[sessions - 1].step}" for c in cands)
     if len(groups) >= 2:
         a, b = final.groupby("group")["net_return"].mean().reindex(groups).sort_values(ascending=False).index[:2]
