@@ -13,6 +13,8 @@ The first two are read from descender networks, the third from attacker networks
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 
@@ -91,6 +93,14 @@ def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = No
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
+def _labelled(records: pd.DataFrame):
+    """(group, label, role, rows of that role's network, its latent columns, the label per row) per label."""
+    for group, d in with_latents(records).groupby("group"):
+        for label, rl in LABELS.items():
+            part = d[d["role"] == rl]
+            yield group, label, rl, part, latents_of(part), tactical_labels(part)[label].to_numpy()
+
+
 def selective_neurons(records: pd.DataFrame) -> pd.DataFrame:
     """Per (group, label): the hidden unit whose activation best separates the label, by ROC AUC.
 
@@ -100,21 +110,15 @@ def selective_neurons(records: pd.DataFrame) -> pd.DataFrame:
     """
     from sklearn.metrics import roc_auc_score
 
-    data = with_latents(records)
     rows = []
-    for group, d in data.groupby("group"):
-        for label, rl in LABELS.items():
-            part = d[d["role"] == rl]
-            cols = latents_of(part)
-            y = tactical_labels(part)[label].to_numpy()
-            row = {"group": group, "label": label, "role": rl, "n": len(y), "positives": int(y.sum()),
-                   "neuron": -1, "auc": np.nan, "selectivity": np.nan}
-            if 0 < y.sum() < len(y) and cols:
-                aucs = np.array([roc_auc_score(y, part[c].to_numpy()) for c in cols])
-                best = int(cols[int(np.argmax(np.maximum(aucs, 1 - aucs)))][2:])
-                top = aucs[cols.index(f"z_{best}")]
-                row |= {"neuron": best, "auc": float(top), "selectivity": float(max(top, 1 - top))}
-            rows.append(row)
+    for group, label, rl, part, cols, y in _labelled(records):
+        row = {"group": group, "label": label, "role": rl, "n": len(y), "positives": int(y.sum()),
+               "neuron": -1, "auc": np.nan, "selectivity": np.nan}
+        if 0 < y.sum() < len(y) and cols:
+            aucs = np.array([roc_auc_score(y, part[c].to_numpy()) for c in cols])
+            k = int(np.argmax(np.maximum(aucs, 1 - aucs)))
+            row |= {"neuron": int(cols[k][2:]), "auc": float(aucs[k]), "selectivity": float(max(aucs[k], 1 - aucs[k]))}
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -130,39 +134,32 @@ def probe_accuracies(records: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     from sklearn.model_selection import GroupShuffleSplit
     from sklearn.neural_network import MLPClassifier
     from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-    import warnings
-
     from sklearn.exceptions import ConvergenceWarning
+    from sklearn.preprocessing import StandardScaler
 
-    data = with_latents(records)
-    ocols = obs_columns(data)
+    ocols = obs_columns(records)
     rows = []
-    for group, d in data.groupby("group"):
-        for label, rl in LABELS.items():
-            part = d[d["role"] == rl]
-            zcols = latents_of(part)
-            y = tactical_labels(part)[label].to_numpy()
-            base = {"group": group, "label": label, "n": len(y), "positives": int(y.sum())}
-            if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y) or not zcols:
-                rows += [base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan} for p in ("lr_obs", "lr_latent", "mlp_latent")]
-                continue
-            split = GroupShuffleSplit(n_splits=1, test_size=PROBE_TEST_SHARE, random_state=seed)
-            train, test = next(split.split(part, y, groups=part["episode"]))
-            probes = {
-                "lr_obs": (ocols, make_pipeline(StandardScaler(), LogisticRegression(max_iter=PROBE_ITERATIONS))),
-                "lr_latent": (zcols, make_pipeline(StandardScaler(), LogisticRegression(max_iter=PROBE_ITERATIONS))),
-                "mlp_latent": (zcols, make_pipeline(StandardScaler(), MLPClassifier(
-                    hidden_layer_sizes=(PROBE_HIDDEN,), max_iter=PROBE_ITERATIONS, random_state=seed))),
-            }
-            y_test = y[test]
-            base_rate = max(y_test.mean(), 1 - y_test.mean()) if len(np.unique(y_test)) == 2 else np.nan
-            for name, (cols, model) in probes.items():
-                acc = np.nan
-                if len(np.unique(y[train])) == 2 and len(np.unique(y_test)) == 2:
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore", ConvergenceWarning)
-                        model.fit(part[cols].to_numpy(np.float64)[train], y[train])
-                    acc = float(model.score(part[cols].to_numpy(np.float64)[test], y_test))
-                rows.append(base | {"probe": name, "accuracy": acc, "base_rate": base_rate})
+    for group, label, rl, part, zcols, y in _labelled(records):
+        base = {"group": group, "label": label, "n": len(y), "positives": int(y.sum())}
+        if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y) or not zcols:
+            rows += [base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan} for p in ("lr_obs", "lr_latent", "mlp_latent")]
+            continue
+        split = GroupShuffleSplit(n_splits=1, test_size=PROBE_TEST_SHARE, random_state=seed)
+        train, test = next(split.split(part, y, groups=part["episode"]))
+        probes = {
+            "lr_obs": (ocols, make_pipeline(StandardScaler(), LogisticRegression(max_iter=PROBE_ITERATIONS))),
+            "lr_latent": (zcols, make_pipeline(StandardScaler(), LogisticRegression(max_iter=PROBE_ITERATIONS))),
+            "mlp_latent": (zcols, make_pipeline(StandardScaler(), MLPClassifier(
+                hidden_layer_sizes=(PROBE_HIDDEN,), max_iter=PROBE_ITERATIONS, random_state=seed))),
+        }
+        y_test = y[test]
+        base_rate = max(y_test.mean(), 1 - y_test.mean()) if len(np.unique(y_test)) == 2 else np.nan
+        for name, (cols, model) in probes.items():
+            acc = np.nan
+            if len(np.unique(y[train])) == 2 and len(np.unique(y_test)) == 2:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", ConvergenceWarning)
+                    model.fit(part[cols].to_numpy(np.float64)[train], y[train])
+                acc = float(model.score(part[cols].to_numpy(np.float64)[test], y_test))
+            rows.append(base | {"probe": name, "accuracy": acc, "base_rate": base_rate})
     return pd.DataFrame(rows)
