@@ -12,8 +12,9 @@ column                    meaning
 episode                   evaluation game id (unique over the whole table)
 session, checkpoint_step  checkpoint index, and that contender's env steps
 contender, paradigm       run label (folder name) and its training paradigm
-group                     what comparisons group by: the paradigm, or the run
-                          label when two runs share a paradigm
+group                     what comparisons group by: the paradigm (seeds
+                          pooled), or the run label when every run has the
+                          same paradigm
 opponent, seed, t         who it played, the game's seed, step in the episode
 seat, role, side          e.g. ``blue_attacker``, ``attacker``, ``blue``
 action / action_0..       the action taken (racing: steer, gas, brake)
@@ -22,7 +23,8 @@ obs_0..obs_{D-1}          the agent's observation (vector observations only)
 z_0..z_{H-1}              the actor's last hidden layer (``latents=True``)
 lander: x, y, vx, vy,     the agent's own block of its side-canonical
 angle, omega, left, right observation (normalised like LunarLander)
-racing: x_m, y_m, speed,  world position (m), speed (m/s), tiles reached,
+racing: x_m, y_m, vx_m,   world position (m), velocity and speed (m/s),
+vy_m, speed, heading,     heading (rad, world frame), tiles reached and
 tiles, finished           whether the lap is complete
 ========================  ===================================================
 
@@ -167,10 +169,12 @@ def evaluate(
 def _racing_state(env, infos: dict, seats: list[str]) -> dict[str, np.ndarray]:
     env = env.unwrapped
     pos = np.array([tuple(car.position) for car in env.cars], dtype=np.float32)
-    speed = np.array([car.velocity.length for car in env.cars], dtype=np.float32)
+    vel = np.array([tuple(car.velocity) for car in env.cars], dtype=np.float32)
+    heading = np.array([car.angle for car in env.cars], dtype=np.float32)
     tiles = np.array([infos.get(s, {}).get("tiles", 0) for s in seats], dtype=np.int32)
     finished = np.array([infos.get(s, {}).get("finished", False) for s in seats], dtype=bool)
-    return {"x_m": pos[:, 0], "y_m": pos[:, 1], "speed": speed, "tiles": tiles, "finished": finished}
+    return {"x_m": pos[:, 0], "y_m": pos[:, 1], "vx_m": vel[:, 0], "vy_m": vel[:, 1], "speed": np.hypot(vel[:, 0], vel[:, 1]),
+            "heading": heading, "tiles": tiles, "finished": finished}
 
 
 def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
