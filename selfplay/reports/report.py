@@ -155,8 +155,9 @@ def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: Tourna
         doc.sections.append(rc)
 
     # --- training curves ----------------------------------------------------------------------
-    curves = training.training_curves(run_dirs)
-    bounds = training.phase_boundaries(run_dirs)
+    labels = [c.label for c in cands]
+    curves = training.training_curves(run_dirs, labels=labels)
+    bounds = training.phase_boundaries(run_dirs, labels)
     tr = Section("Training", ["Smoothed episode reward and approx KL of every policy over env steps (TensorBoard "
                               "smoothing 0.6); dotted lines mark phase starts."])
     tr.tables += [Table("training_curves", curves, "Training curves (long format)", show=False),

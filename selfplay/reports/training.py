@@ -25,15 +25,15 @@ def smooth(values: np.ndarray, weight: float = SMOOTHING) -> np.ndarray:
     return out
 
 
-def training_curves(run_dirs: list[Path], weight: float = SMOOTHING) -> pd.DataFrame:
+def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: list[str] | None = None) -> pd.DataFrame:
     """Tidy curves of every policy of every run: one row per (run, policy, logged update, metric).
 
-    Columns: run, paradigm, policy, env_steps, phase, phase_name, metric
+    ``run`` is the folder name unless ``labels`` names the runs. Columns: run, paradigm, policy, env_steps, phase, phase_name, metric
     (episode_reward, approx_kl), value and smoothed. Policies that never
     updated (frozen) have no rows.
     """
     frames = []
-    for run_dir in run_dirs:
+    for run_dir, label in zip(run_dirs, labels or [Path(d).name for d in run_dirs]):
         info = read_run(run_dir)
         for policy in info["policies"]:
             path = Path(run_dir) / "logs" / policy / "progress.csv"
@@ -47,7 +47,7 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING) -> pd.DataF
                     continue
                 values = pd.to_numeric(log[column], errors="coerce").to_numpy()
                 frames.append(pd.DataFrame({
-                    "run": Path(run_dir).name, "paradigm": info["paradigm"], "policy": policy,
+                    "run": label, "paradigm": info["paradigm"], "policy": policy,
                     "env_steps": log[ENV_STEPS_KEY].to_numpy(), "phase": log.get("run/phase", 0),
                     "phase_name": log.get("run/phase_name", info["paradigm"]), "metric": metric,
                     "value": values, "smoothed": smooth(values, weight),
@@ -56,13 +56,13 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING) -> pd.DataF
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
 
 
-def phase_boundaries(run_dirs: list[Path]) -> pd.DataFrame:
+def phase_boundaries(run_dirs: list[Path], labels: list[str] | None = None) -> pd.DataFrame:
     """Where each run's phases start, from its schedule: run, phase, phase_name, env_steps (> 0 only)."""
     rows = []
-    for run_dir in run_dirs:
+    for run_dir, label in zip(run_dirs, labels or [Path(d).name for d in run_dirs]):
         start = 0
         for k, phase in enumerate(read_run(run_dir)["schedule"]["phases"]):
             if start > 0:
-                rows.append({"run": Path(run_dir).name, "phase": k, "phase_name": phase["name"], "env_steps": start})
+                rows.append({"run": label, "phase": k, "phase_name": phase["name"], "env_steps": start})
             start += int(phase["steps"])
     return pd.DataFrame(rows, columns=["run", "phase", "phase_name", "env_steps"])
