@@ -151,10 +151,12 @@ def _expand_runs(patterns: list[str]) -> list[str]:
     import glob
 
     from selfplay.run import RUN_FILE
+    from tournaments.players import split_side
 
     refs: list[str] = []
     for pattern in patterns:
-        path, sep, side = pattern.rpartition(":") if ":" in pattern else (pattern, "", "")
+        path, side = split_side(pattern)
+        sep = ":" if side else ""
         if not any(c in path for c in "*?["):
             refs.append(pattern)
             continue

@@ -295,6 +295,8 @@ class Engine:
 
     def _advance_frames(self, ended: np.ndarray, infos: list[dict]) -> dict[str, dict[int, np.ndarray]]:
         """Move the pixel seats' histories on to ``self.obs``; returns the learners' views of their terminal frames."""
+        if not self.histories:  # vector observations: nothing to stack
+            return {}
         done = np.flatnonzero(ended)
         live = np.flatnonzero(~ended)
         terminal: dict[str, dict[int, np.ndarray]] = {}

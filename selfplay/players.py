@@ -16,11 +16,11 @@ from envs.registry import EnvEntry
 from selfplay.errors import UsageError
 from selfplay.paradigms import role
 from selfplay.run import read_run
-from tournaments.players import Player, check_scripted, checkpoint_player
+from tournaments.players import Player, check_scripted, checkpoint_player, split_side
 
 
 def is_checkpoint(name: str) -> bool:
-    return "/" in name or "@" in name or Path(name.rsplit(":", 1)[0]).is_dir()
+    return "/" in name or "@" in name or Path(split_side(name)[0]).is_dir()
 
 
 def checkpoint_options(entry: EnvEntry, names: list[str]) -> dict[str, Any]:

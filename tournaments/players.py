@@ -126,6 +126,12 @@ def learning_side(info: dict[str, Any]) -> str:
     return next(iter(info["players"]))
 
 
+def split_side(text: str) -> tuple[str, str]:
+    """``RUN[@STEP][:SIDE]`` -> (``RUN[@STEP]``, SIDE or ""); a ':' inside the path is not a side."""
+    head, sep, side = text.rpartition(":")
+    return (head, side) if sep and "/" not in side else (text, "")
+
+
 def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
     """Players named ``RUN[@STEP][:SIDE]`` (``steps`` = last or all when no @STEP is given).
 
@@ -134,9 +140,7 @@ def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
     """
     from selfplay.run import RunRef
 
-    head, sep, side = text.rpartition(":")
-    if not sep or "/" in side:  # no SIDE (a ':' inside the path is not one)
-        head, side = text, ""
+    head, side = split_side(text)
     ref = RunRef.parse(head)
     info, last = ref.resolve()
     side = side or learning_side(info)

@@ -10,7 +10,7 @@ from envs import multilander_v0
 from envs.controllers import NoopController
 from envs.seat_env import SeatEnv
 from selfplay.config import PPOConfig
-from selfplay.engine import Learner, RewardScaler
+from selfplay.engine import RewardScaler
 from selfplay.policies import make_model, snapshot
 
 SEAT = "red_descender"
