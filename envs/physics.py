@@ -3,7 +3,9 @@
 Attribute access costs about a microsecond per property per body; pymunk's
 batch API reads every body of a space in one C call. Its rows follow the
 space's internal order, which changes when bodies are added or removed, so
-the reader maps rows by body id and is told (``moved()``) when to redo that.
+the reader maps rows by body id on its first read: the games add every body
+when they build a world and remove none until the next one (the lander
+parks its projectiles instead).
 """
 
 from __future__ import annotations
@@ -38,10 +40,6 @@ class BodyReader:
         self.space, self.bodies = space, bodies
         self.buffer = batch.Buffer()
         self._offsets: list[int] | None = None
-
-    def moved(self) -> None:
-        """Bodies were added to or removed from the space: find the rows again on the next read."""
-        self._offsets = None
 
     def rows(self) -> tuple[memoryview, list[int]]:
         """The fresh batch of every body's floats and where each of ``bodies`` starts in it.

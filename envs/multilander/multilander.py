@@ -80,6 +80,7 @@ BLOCK = 8  # floats per lander: x, y, vx, vy, angle, omega, left_contact, right_
 OBS_LOW = np.array([-1.5, -0.5, -5.0, -5.0, -math.pi, -5.0, 0.0, 0.0], dtype=np.float32)
 OBS_HIGH = np.array([1.5, 1.7, 5.0, 5.0, math.pi, 5.0, 1.0, 1.0], dtype=np.float32)
 REWARD_MODES = ("net", "team", "own")
+INFO_KEYS = ("reward_own", "reward_distance", "reward_speed", "reward_legs", "reward_bounds")
 
 # --- agents ------------------------------------------------------------------
 AGENTS = ("red_descender", "red_attacker", "blue_descender", "blue_attacker")
@@ -203,9 +204,8 @@ class MultiLanderEnv(ParallelEnv):
         self.agents = list(AGENTS)
         self.num_steps = 0
         self._build_world()
-        self._read_state()
-        obs = self._observations()
-        infos = {a: _info(0.0, 0.0, 0.0, 0.0, 0.0) for a in AGENTS}
+        obs, _, _ = self._observe()
+        infos = {a: dict.fromkeys(INFO_KEYS, 0.0) for a in AGENTS}
         if self.render_mode == "human":
             self.render()
         return obs, infos
@@ -227,6 +227,7 @@ class MultiLanderEnv(ParallelEnv):
         right = [(0.0, HELIPAD_Y), (HELIPAD_HALF_W, HELIPAD_Y), *zip(pad_x, pad_y)]
         right = [(float(x), float(y)) for x, y in right]
         self.terrain = [(-x, y) for x, y in reversed(right[1:])] + right  # polyline, left to right
+        ground = []
         for a, b in zip(right[:-1], right[1:]):
             # Each left segment is the exact mirror of a right one, endpoints in the same order,
             # so contacts on both sides are computed alike.
@@ -234,7 +235,8 @@ class MultiLanderEnv(ParallelEnv):
                 seg = pymunk.Segment(space.static_body, seg_a, seg_b, 0.1)
                 seg.friction = GROUND_FRICTION
                 seg.collision_type = _COLL_GROUND
-                space.add(seg)
+                ground.append(seg)
+        space.add(*ground)
 
         # Landers: red on the left; blue mirrors red's spawn jitter so the start is fair.
         jitter = rng.uniform(-SPAWN_JITTER, SPAWN_JITTER, size=(2, 2))
@@ -251,7 +253,7 @@ class MultiLanderEnv(ParallelEnv):
         space.on_collision(_COLL_LEG, _COLL_GROUND, begin=self._leg_begin, separate=self._leg_separate)
         self.projectiles: list[tuple[pymunk.Body, int, int]] = []  # (body, expiry step, shooter)
         shots = -(-PROJECTILE_LIFETIME // PROJECTILE_COOLDOWN)  # most projectiles one attacker has in flight
-        self._projectile_pool = {i: [self._make_projectile(i) for _ in range(shots)] for i in (1, 3)}
+        self._projectile_pool = {i: [self._add_projectile() for _ in range(shots)] for i in (1, 3)}
         self.cooldown = [0, 0, 0, 0]  # env steps until each lander may fire again
         self._main_force = (DESCENDER_MAIN_FORCE, ATTACKER_MAIN_FORCE) * 2
         self._hull_reader = BodyReader(space, self.hulls)
@@ -310,22 +312,19 @@ class MultiLanderEnv(ParallelEnv):
         self.num_steps += 1
         while self.projectiles and self.projectiles[0][1] <= self.num_steps:
             body, _, shooter = self.projectiles.pop(0)
-            self.space.remove(body, *body.shapes)
+            _park(body)
             self._projectile_pool[shooter].append(body)
-            self._hull_reader.moved()
 
-        self._read_state()
-        own, infos = self._rewards()
-        team = (own[0] + own[1], own[2] + own[3])
-        net = (team[0] - team[1], team[1] - team[0])
-        if self.reward_mode == "net":
-            values = (net[0], net[0], net[1], net[1])
-        elif self.reward_mode == "team":
-            values = (team[0], team[0], team[1], team[1])
+        obs, own, infos = self._observe()
+        if self.reward_mode == "own":
+            r0, r1, r2, r3 = own
         else:
-            values = tuple(own)
-        rewards = dict(zip(AGENTS, values))
-        obs = self._observations()
+            r0 = r1 = own[0] + own[1]  # team rewards
+            r2 = r3 = own[2] + own[3]
+            if self.reward_mode == "net":
+                r0 = r1 = r0 - r2
+                r2 = r3 = -r0
+        rewards = {AGENTS[0]: r0, AGENTS[1]: r1, AGENTS[2]: r2, AGENTS[3]: r3}
         done = self.num_steps >= self.max_cycles
         terminations = dict.fromkeys(AGENTS, False)
         truncations = dict.fromkeys(AGENTS, done)
@@ -340,9 +339,10 @@ class MultiLanderEnv(ParallelEnv):
         if not self.agents:
             raise ValueError("multilander: step() called after the episode ended; call reset()")
         try:  # the common case, a dict of the 4 agents with in-range integers, costs one pass
-            a0, a1, a2, a3 = (int(actions[a]) if type(actions[a]) in _INTEGERS else -1 for a in AGENTS)
-            if len(actions) == 4 and 0 <= a0 < 4 and 0 <= a1 < 5 and 0 <= a2 < 4 and 0 <= a3 < 5:
-                return [a0, a1, MIRROR_ACTION[a2], MIRROR_ACTION[a3]]
+            a0, a1, a2, a3 = actions[AGENTS[0]], actions[AGENTS[1]], actions[AGENTS[2]], actions[AGENTS[3]]
+            if (len(actions) == 4 and type(a0) in _INTEGERS and type(a1) in _INTEGERS and type(a2) in _INTEGERS
+                    and type(a3) in _INTEGERS and 0 <= a0 < 4 and 0 <= a1 < 5 and 0 <= a2 < 4 and 0 <= a3 < 5):
+                return [int(a0), int(a1), MIRROR_ACTION[a2], MIRROR_ACTION[a3]]
         except (KeyError, TypeError):
             pass
         if not isinstance(actions, dict):
@@ -367,86 +367,88 @@ class MultiLanderEnv(ParallelEnv):
             physical.append(a if i < 2 else MIRROR_ACTION[a])
         return physical
 
-    def _make_projectile(self, i: int) -> pymunk.Body:
+    def _add_projectile(self) -> pymunk.Body:
+        """A projectile, parked in the space until an attacker fires it."""
         body = pymunk.Body(PROJECTILE_MASS, pymunk.moment_for_poly(PROJECTILE_MASS, PROJECTILE_POLY))
         shape = pymunk.Poly(body, PROJECTILE_POLY)
         shape.elasticity, shape.friction = 0.3, 0.5
         shape.collision_type = _COLL_PROJECTILE
-        shape.filter = pymunk.ShapeFilter(group=i + 1)  # never hits its own attacker
+        _park(body)
+        self.space.add(body, shape)
         return body
 
     def _fire(self, i: int) -> None:
-        """Launch a projectile from lander ``i``'s nose; bodies are pooled (creating one costs ~50 us)."""
+        """Launch one of attacker ``i``'s parked projectiles from its nose.
+
+        A projectile that is not in flight stays in the space, parked (see
+        ``_park``): adding and removing bodies every few steps cost more than
+        simulating a few bodies that touch nothing.
+        """
         hull = self.hulls[i]
-        pool = self._projectile_pool[i]
-        body = pool.pop() if pool else self._make_projectile(i)
-        up = pymunk.Vec2d(0.0, 1.0).rotated(hull.angle)
-        body.position = hull.position + up * NOSE_OFFSET
-        body.angle = hull.angle
-        body.velocity = hull.velocity + up * PROJECTILE_SPEED
+        body = self._projectile_pool[i].pop()  # never empty: the cooldown allows at most this many in flight
+        angle = hull.angle
+        ux, uy = -math.sin(angle), math.cos(angle)  # the hull's up axis in the world
+        (x, y), (vx, vy) = hull.position, hull.velocity
+        body.position = (x + ux * NOSE_OFFSET, y + uy * NOSE_OFFSET)
+        body.angle = angle
+        body.velocity = (vx + ux * PROJECTILE_SPEED, vy + uy * PROJECTILE_SPEED)
         body.angular_velocity = 0.0
-        self.space.add(body, *body.shapes)
+        for shape in body.shapes:
+            shape.filter = _SHOT_FILTERS[i]
         hull.apply_impulse_at_local_point((0.0, -PROJECTILE_MASS * PROJECTILE_SPEED))  # recoil
         self.projectiles.append((body, self.num_steps + PROJECTILE_LIFETIME, i))
         self.cooldown[i] = PROJECTILE_COOLDOWN
-        self._hull_reader.moved()
 
     # --- state, observations, rewards ----------------------------------------
     # The hot path: one batched read of every body (envs.physics), then plain
-    # floats and a few whole-array numpy operations; see benchmarks/env_speed.py.
-    def _read_state(self) -> None:
-        """Fill ``self._state``: each lander's normalized block (8 floats) in red's frame, unclipped."""
+    # floats in one pass and a few whole-array numpy operations; a numpy
+    # version of the per-lander arithmetic was slower at this size.
+    # See benchmarks/env_speed.py.
+    def _observe(self) -> tuple[dict[str, np.ndarray], list[float], dict[str, dict]]:
+        """Read every lander once: observations, own rewards (4,) and infos.
+
+        Also keeps ``self._state``, the 32 unclipped normalized floats of the
+        four blocks in red's frame (``lander_states``).
+        """
         f, offsets = self._hull_reader.rows()
-        px, py, vx, vy, a, w = COLUMNS
-        c, pi, tau = self.leg_contacts, math.pi, 2 * math.pi
-        self._state = [
-            [
-                f[o + px] / X_SCALE,
-                (f[o + py] - PAD_REF_Y) / Y_SCALE,
-                f[o + vx] * VX_SCALE,
-                f[o + vy] * VY_SCALE,
-                (f[o + a] + pi) % tau - pi,
-                f[o + w] * OMEGA_SCALE,
-                1.0 if c[2 * i] else 0.0,
-                1.0 if c[2 * i + 1] else 0.0,
-            ]
-            for i, o in enumerate(offsets)
-        ]
-
-    @property
-    def lander_states(self) -> np.ndarray:
-        """(4, 8) float64: every lander's unclipped normalized block in red's frame, in ``AGENTS`` order."""
-        return np.array(self._state)
-
-    def _observations(self) -> dict[str, np.ndarray]:
-        s = self._state
-        red = np.array(s[0] + s[1] + s[2] + s[3], dtype=np.float32)
-        np.minimum(np.maximum(red, _OBS_LOW32, out=red), _OBS_HIGH32, out=red)
-        blue = red[_BLUE_VIEW] * _BLUE_SIGN
-        return {
-            AGENTS[0]: red,
-            AGENTS[1]: red.copy(),
-            AGENTS[2]: blue,
-            AGENTS[3]: blue.copy(),
-        }
-
-    def out_of_bounds(self) -> list[bool]:
-        """Which landers are outside the arena now (from the unclipped state)."""
-        return [abs(b[0]) > X_BOUND or b[1] > Y_BOUND for b in self._state]
-
-    def _rewards(self) -> tuple[list[float], dict[str, dict]]:
-        """Own rewards (4,) and each agent's info: the own reward and its distance, speed, legs, bounds parts."""
-        own, infos = [], {}
-        for i, ((x, y, vx, vy, _, _, left, right), out) in enumerate(zip(self._state, self.out_of_bounds())):
-            bounds = -OUT_OF_BOUNDS_PENALTY if out else 0.0
+        c = self.leg_contacts
+        state: list[float] = []
+        own: list[float] = []
+        infos: dict[str, dict] = {}
+        for i, agent in enumerate(AGENTS):
+            o = offsets[i]
+            x = f[o + _PX] / X_SCALE
+            y = (f[o + _PY] - PAD_REF_Y) / Y_SCALE
+            vx, vy = f[o + _VX] * VX_SCALE, f[o + _VY] * VY_SCALE
+            left = 1.0 if c[2 * i] else 0.0
+            right = 1.0 if c[2 * i + 1] else 0.0
+            state += (x, y, vx, vy, (f[o + _ANGLE] + math.pi) % _TAU - math.pi, f[o + _OMEGA] * OMEGA_SCALE,
+                      left, right)
+            bounds = -OUT_OF_BOUNDS_PENALTY if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
             if i % 2 == 0:  # descenders
                 dist, speed, legs = -10.0 * math.hypot(x, y), -15.0 * math.hypot(vx, vy), 0.5 * left + 0.5 * right
             else:
                 dist = speed = legs = 0.0
             r = dist + speed + legs + bounds
             own.append(r)
-            infos[AGENTS[i]] = _info(r, dist, speed, legs, bounds)
-        return own, infos
+            infos[agent] = {"reward_own": r, "reward_distance": dist, "reward_speed": speed, "reward_legs": legs,
+                            "reward_bounds": bounds}
+        self._state = state
+        red = np.array(state, dtype=np.float32)
+        np.minimum(np.maximum(red, _OBS_LOW32, out=red), _OBS_HIGH32, out=red)
+        views = red.take(_VIEWS)  # (4, 32): one row per agent, none shared
+        views *= _VIEW_SIGNS
+        return {AGENTS[0]: views[0], AGENTS[1]: views[1], AGENTS[2]: views[2], AGENTS[3]: views[3]}, own, infos
+
+    @property
+    def lander_states(self) -> np.ndarray:
+        """(4, 8) float64: every lander's unclipped normalized block in red's frame, in ``AGENTS`` order."""
+        return np.array(self._state).reshape(4, BLOCK)
+
+    def out_of_bounds(self) -> list[bool]:
+        """Which landers are outside the arena now (from the unclipped state)."""
+        s = self._state
+        return [abs(s[b]) > X_BOUND or s[b + 1] > Y_BOUND for b in range(0, 4 * BLOCK, BLOCK)]
 
     # --- rendering -----------------------------------------------------------
     def render(self) -> np.ndarray | None:
@@ -461,14 +463,23 @@ class MultiLanderEnv(ParallelEnv):
             self._output.close()
 
 
-def _info(own: float, distance: float, speed: float, legs: float, bounds: float) -> dict[str, float]:
-    return {"reward_own": own, "reward_distance": distance, "reward_speed": speed, "reward_legs": legs,
-            "reward_bounds": bounds}
-
-
 _OBS_LOW32, _OBS_HIGH32 = np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4)
 _INTEGERS = frozenset((int, np.int64, np.int32, np.intp))  # action types the fast path of _validate takes
-# Blue's view of the flat red-frame observation: blocks reordered (own team first),
-# legs swapped, then x, vx, angle and omega negated.
-_BLUE_VIEW = np.array([b * BLOCK + c for b in (2, 3, 0, 1) for c in (0, 1, 2, 3, 4, 5, 7, 6)])
-_BLUE_SIGN = np.tile(np.array([-1, 1, -1, 1, -1, -1, 1, 1], dtype=np.float32), 4)
+# Every agent's view of the flat red-frame observation, one row each: red as is; blue with
+# the blocks reordered (own team first), legs swapped, then x, vx, angle and omega negated.
+_BLUE_VIEW = [b * BLOCK + c for b in (2, 3, 0, 1) for c in (0, 1, 2, 3, 4, 5, 7, 6)]
+_BLUE_SIGN = [-1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, 1.0] * 4
+_VIEWS = np.array([[*range(4 * BLOCK)]] * 2 + [_BLUE_VIEW] * 2)
+_VIEW_SIGNS = np.array([[1.0] * 4 * BLOCK] * 2 + [_BLUE_SIGN] * 2, dtype=np.float32)
+_PX, _PY, _VX, _VY, _ANGLE, _OMEGA = COLUMNS
+_TAU = 2 * math.pi
+_PARKED = pymunk.ShapeFilter(categories=0)  # collides with nothing
+_PARKING = (0.0, -1000.0)  # m, far below the arena, where projectiles wait between shots
+_SHOT_FILTERS = {i: pymunk.ShapeFilter(group=i + 1) for i in (1, 3)}  # never hits its own attacker
+
+
+def _park(projectile: pymunk.Body) -> None:
+    """Take a projectile out of play without removing it from the space (firing sets its whole state)."""
+    projectile.position, projectile.velocity = _PARKING, (0.0, 0.0)
+    for shape in projectile.shapes:
+        shape.filter = _PARKED

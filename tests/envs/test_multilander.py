@@ -172,7 +172,6 @@ def test_out_of_bounds_penalty_exactly_when_outside():
         env.reset(seed=seed)
         env.hulls[1].position = (-ml.ARENA_W / 2 - 3.0, 15.0)  # push the red attacker out
         env.hulls[1].velocity = (-5.0, 0.0)
-        env._rows_stale = True
         while env.agents:
             _, r, _, _, info = env.step(random_actions(rng))
             outside = env.out_of_bounds()
@@ -278,6 +277,25 @@ def test_attacker_fires_with_cooldown_and_projectiles_expire():
     assert counts[0] == 1
     assert counts[ml.PROJECTILE_COOLDOWN - 1] == 1 and counts[ml.PROJECTILE_COOLDOWN] == 2
     assert max(counts) == ml.PROJECTILE_LIFETIME // ml.PROJECTILE_COOLDOWN  # old shots vanish
+
+
+def test_state_is_read_from_the_right_bodies_while_projectiles_fly_and_park():
+    env = multilander_v0.parallel_env()
+    rng = np.random.default_rng(3)
+    env.reset(seed=3)
+    for _ in range(3 * ml.PROJECTILE_LIFETIME):
+        env.step({**random_actions(rng), "red_attacker": 4, "blue_attacker": 4})
+        for i, hull in enumerate(env.hulls):
+            x, y, vx, vy, angle, omega = env.lander_states[i, :6]
+            assert (x * ml.X_SCALE, y * ml.Y_SCALE + ml.PAD_REF_Y) == pytest.approx(tuple(hull.position))
+            assert (vx / ml.VX_SCALE, vy / ml.VY_SCALE) == pytest.approx(tuple(hull.velocity))
+            assert math.cos(angle) == pytest.approx(math.cos(hull.angle))
+            assert omega / ml.OMEGA_SCALE == pytest.approx(hull.angular_velocity)
+    parked = [body for pool in env._projectile_pool.values() for body in pool]
+    assert parked  # some shots expired and wait, in the space, colliding with nothing
+    for body in parked:
+        assert body.space is env.space and body.position.y < -ml.ARENA_H
+        assert all(shape.filter.categories == 0 for shape in body.shapes)
 
 
 def test_human_render_opens_and_closes_a_window():
