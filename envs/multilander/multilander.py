@@ -65,6 +65,7 @@ PROJECTILE_SPEED = 30.0  # m/s relative to the attacker, along its nose
 PROJECTILE_COOLDOWN = 20  # env steps (0.2 s) between two shots of one attacker
 PROJECTILE_LIFETIME = 60  # env steps (0.6 s, about 18 m of flight) before a projectile disappears
 NOSE_OFFSET = 0.9  # m from the hull centre along its up axis, where projectiles spawn
+PROJECTILE_PARKING = (0.0, -1000.0)  # m, far below the arena: where projectiles wait, colliding with nothing
 
 # --- observation and reward (seed 004) ---------------------------------------
 X_SCALE = ARENA_W / 2  # x_norm = x / 20 m
@@ -474,12 +475,11 @@ _VIEW_SIGNS = np.array([[1.0] * 4 * BLOCK] * 2 + [_BLUE_SIGN] * 2, dtype=np.floa
 _PX, _PY, _VX, _VY, _ANGLE, _OMEGA = COLUMNS
 _TAU = 2 * math.pi
 _PARKED = pymunk.ShapeFilter(categories=0)  # collides with nothing
-_PARKING = (0.0, -1000.0)  # m, far below the arena, where projectiles wait between shots
 _SHOT_FILTERS = {i: pymunk.ShapeFilter(group=i + 1) for i in (1, 3)}  # never hits its own attacker
 
 
 def _park(projectile: pymunk.Body) -> None:
     """Take a projectile out of play without removing it from the space (firing sets its whole state)."""
-    projectile.position, projectile.velocity = _PARKING, (0.0, 0.0)
+    projectile.position, projectile.velocity = PROJECTILE_PARKING, (0.0, 0.0)
     for shape in projectile.shapes:
         shape.filter = _PARKED
