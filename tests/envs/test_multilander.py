@@ -289,7 +289,7 @@ def test_state_is_read_from_the_right_bodies_while_projectiles_fly_and_park():
             x, y, vx, vy, angle, omega = env.lander_states[i, :6]
             assert (x * ml.X_SCALE, y * ml.Y_SCALE + ml.PAD_REF_Y) == pytest.approx(tuple(hull.position))
             assert (vx / ml.VX_SCALE, vy / ml.VY_SCALE) == pytest.approx(tuple(hull.velocity))
-            assert math.cos(angle) == pytest.approx(math.cos(hull.angle))
+            assert (math.cos(angle), math.sin(angle)) == pytest.approx((math.cos(hull.angle), math.sin(hull.angle)))
             assert omega / ml.OMEGA_SCALE == pytest.approx(hull.angular_velocity)
     parked = [body for pool in env._projectile_pool.values() for body in pool]
     assert parked  # some shots expired and wait, in the space, colliding with nothing
