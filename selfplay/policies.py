@@ -24,7 +24,7 @@ from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticP
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from selfplay.atomic import write_atomic
-from selfplay.config import PPOConfig
+from selfplay.config import RECURRENT_POLICIES, PPOConfig
 from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty
 
@@ -48,7 +48,7 @@ def algo_key(ppo: PPOConfig) -> str:
 def network_kwargs(policy: str, net_arch: list[int], activation: str, lstm_hidden_size: int = 256) -> dict[str, Any]:
     """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it."""
     kwargs: dict[str, Any] = {"net_arch": list(net_arch), "activation_fn": ACTIVATIONS[activation]}
-    if policy.endswith("LstmPolicy"):
+    if policy in RECURRENT_POLICIES:
         kwargs["lstm_hidden_size"] = int(lstm_hidden_size)
     return kwargs
 

@@ -20,16 +20,12 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from selfplay.config import POLICY_TYPES, RECURRENT_POLICIES
 from selfplay.errors import UsageError
 from selfplay.observations import policy_observation_space
 from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, network_kwargs
 
-ALGOS_OF = {
-    "MlpPolicy": ("ppo", "ppo_klpen"),
-    "CnnPolicy": ("ppo", "ppo_klpen"),
-    "MlpLstmPolicy": ("recurrent_ppo",),
-    "CnnLstmPolicy": ("recurrent_ppo",),
-}
+ALGOS_OF = {policy: ("recurrent_ppo",) if policy in RECURRENT_POLICIES else ("ppo", "ppo_klpen") for policy in POLICY_TYPES}
 """policy_class -> the algorithms (run.json ``algo``) whose checkpoints hold it."""
 
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from selfplay.errors import UsageError
 from selfplay.run import checkpoint_dir, checkpoint_steps, read_run
 
@@ -41,8 +43,6 @@ def scripted_player(name: str) -> Player:
 
 def check_scripted(entry, env, name: str) -> None:
     """UsageError unless the scripted player ``name`` can drive every seat of ``env`` (e.g. pixel games)."""
-    import numpy as np
-
     for seat in env.possible_agents:
         try:
             entry.scripted[name](seat, env.observation_space(seat), env.action_space(seat), np.random.default_rng(0))

@@ -256,7 +256,6 @@ class MultiLanderEnv(ParallelEnv):
         shots = -(-PROJECTILE_LIFETIME // PROJECTILE_COOLDOWN)  # most projectiles one attacker has in flight
         self._projectile_pool = {i: [self._add_projectile() for _ in range(shots)] for i in (1, 3)}
         self.cooldown = [0, 0, 0, 0]  # env steps until each lander may fire again
-        self._main_force = (DESCENDER_MAIN_FORCE, ATTACKER_MAIN_FORCE) * 2
         self._hull_reader = BodyReader(space, self.hulls)
 
     def _add_lander(self, i: int, pos: tuple[float, float], vel: tuple[float, float]) -> None:
@@ -298,7 +297,7 @@ class MultiLanderEnv(ParallelEnv):
         for i, hull in enumerate(self.hulls):
             a = physical[i]
             if a == MAIN:
-                hull.apply_force_at_local_point((0.0, self._main_force[i]), (0.0, 0.0))
+                hull.apply_force_at_local_point(_MAIN_THRUST[i], (0.0, 0.0))
             elif a == LEFT:  # exhaust right of the hull's top: turns CCW, pushes left
                 hull.apply_force_at_local_point((-SIDE_FORCE, 0.0), SIDE_ARM)
             elif a == RIGHT:
@@ -473,6 +472,7 @@ _BLUE_SIGN = [-1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, 1.0] * 4
 _VIEWS = np.array([[*range(4 * BLOCK)]] * 2 + [_BLUE_VIEW] * 2)
 _VIEW_SIGNS = np.array([[1.0] * 4 * BLOCK] * 2 + [_BLUE_SIGN] * 2, dtype=np.float32)
 _PX, _PY, _VX, _VY, _ANGLE, _OMEGA = COLUMNS
+_MAIN_THRUST = ((0.0, DESCENDER_MAIN_FORCE), (0.0, ATTACKER_MAIN_FORCE)) * 2  # N, hull frame, in AGENTS order
 _TAU = 2 * math.pi
 _PARKED = pymunk.ShapeFilter(categories=0)  # collides with nothing
 _SHOT_FILTERS = {i: pymunk.ShapeFilter(group=i + 1) for i in (1, 3)}  # never hits its own attacker

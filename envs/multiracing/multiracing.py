@@ -247,8 +247,7 @@ class MultiRacingEnv(ParallelEnv):
         self._slip = np.zeros((self.num_cars, 2))  # sideways slip at the front and rear axle, m/s
         self.agents = list(self.possible_agents)
         self.num_steps = 0
-        self.visited = np.zeros((self.num_cars, self.num_tiles), dtype=bool)
-        self._visited = self.visited.tolist()  # the same flags as plain lists, for the step loop
+        self.visited = [[False] * self.num_tiles for _ in range(self.num_cars)]  # per car, per tile
         self.tiles_reached = [0] * self.num_cars
         self.tile_counts = [0] * self.num_tiles  # how many cars reached each tile
         self.finish_step = [-1] * self.num_cars
@@ -293,9 +292,8 @@ class MultiRacingEnv(ParallelEnv):
             zip(self.agents, self.nearest, self.on_road, self.heading_error, self.pos.tolist())
         ):
             tiles = 0.0
-            if road and not self._visited[i][k]:  # the nearest tile counts as reached while on the road
-                self._visited[i][k] = True
-                self.visited[i, k] = True
+            if road and not self.visited[i][k]:  # the nearest tile counts as reached while on the road
+                self.visited[i][k] = True
                 self.tiles_reached[i] += 1
                 tiles = TILE_REWARD / self.num_tiles * (1.0 - self.tile_counts[k] / n)
                 self.tile_counts[k] += 1

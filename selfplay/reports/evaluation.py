@@ -167,10 +167,9 @@ def evaluate(
 
 
 def _racing_state(env, infos: dict, seats: list[str]) -> dict[str, np.ndarray]:
-    env = env.unwrapped
-    pos = np.array([tuple(car.position) for car in env.cars], dtype=np.float32)
-    vel = np.array([tuple(car.velocity) for car in env.cars], dtype=np.float32)
-    heading = np.array([car.angle for car in env.cars], dtype=np.float32)
+    env = env.unwrapped  # the state the env read after this step (world frame, SI units)
+    pos, vel = env.pos.astype(np.float32), env.vel.astype(np.float32)
+    heading = env.angle.astype(np.float32)
     tiles = np.array([infos.get(s, {}).get("tiles", 0) for s in seats], dtype=np.int32)
     finished = np.array([infos.get(s, {}).get("finished", False) for s in seats], dtype=bool)
     return {"x_m": pos[:, 0], "y_m": pos[:, 1], "vx_m": vel[:, 0], "vy_m": vel[:, 1], "speed": np.hypot(vel[:, 0], vel[:, 1]),

@@ -58,10 +58,7 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
 
     cfg.validate()
     torch.set_num_threads(1)  # small batched forward passes: one thread is fastest (FACTS), and no OpenMP fights
-    contenders = []
-    for ref in cfg.runs:
-        players = checkpoint_player(ref, steps="all")
-        contenders.append(players)
+    contenders = [checkpoint_player(ref, steps="all") for ref in cfg.runs]
     run_dirs = [Path(p[0].run) for p in contenders]
     if len({d.resolve() for d in run_dirs}) < len(run_dirs):
         raise UsageError("a run is given twice")
