@@ -35,7 +35,7 @@ def steps_per_second(reset, step, actions, seconds: float) -> float:
 def multilander_case(rng):
     from envs import multilander_v0
 
-    env = multilander_v0.parallel_env()
+    env = multilander_v0.parallel_env(frame_skip=1)  # one physics step per env step, as LunarLander's
     seeds = iter(range(10**9))
     agents = env.possible_agents
     draws = np.stack([rng.integers(0, env.action_space(a).n, size=4096) for a in agents], axis=1).tolist()

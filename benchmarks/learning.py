@@ -1,89 +1,257 @@
-"""Can PPO learn the descender's task? ``single`` training against the scripted baseline.
+"""Do trained agents learn the games' tasks? Training over seeds, judged against the scripted anchors.
 
-    python benchmarks/learning.py [--timesteps 200000] [--episodes 20]
+    python benchmarks/learning.py --game lander        # a descender alone, red and blue seat, 3 seeds
+    python benchmarks/learning.py --game lander-sct    # SCT 2v2, 3 seeds
+    python benchmarks/learning.py --game racing        # a single racing car, 3 seeds
 
-Trains a descender alone (the other landers noop, own reward) through
-selfplay's engine with the default PPO settings, then evaluates it
-deterministically on seeded episodes next to the heuristic and noop
-descenders, and prints ``RATIO descender_ppo_vs_heuristic=<(ppo - noop) /
-(heuristic - noop)>`` on mean episode reward.
+Every run trains through selfplay's engine with the default settings (``--set
+ppo.KEY=VALUE`` to override) for ``--timesteps`` env steps, then plays
+deterministic games on held-out seeds. Each finished run's figures are
+written to ``--out`` (one JSON per run) and reused, and the SCT and racing
+runs are ordinary run folders that ``selfplay train --resume`` continues,
+so a killed benchmark picks up where it stopped. Prints per run, then the
+``RATIO`` lines the learning issue sets its bars on:
+
+- lander: ``(ppo - noop) / (heuristic - noop)`` of the descender's own
+  return, the landed share (both legs on the pad at the end) and the mean
+  final pad distance; ``RATIO descender_ppo_vs_heuristic`` (median of the
+  runs) and ``RATIO descender_worst`` (minimum).
+- lander-sct: each final team's win rate against the noop, random and
+  heuristic teams (colours swapped) and red's wins over blue;
+  ``RATIO sct_vs_random`` (median over teams and seeds).
+- racing: the lap completion share and ``RATIO racer_ppo_vs_heuristic``
+  (median of ``(ppo - noop) / (heuristic - noop)`` on the car's return).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import json
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from envs import multilander_v0
-from envs.controllers import NoopController
-from envs.multilander.heuristic import HeuristicDescender
-from selfplay.config import TrainConfig
+from envs.multilander import multilander as ml
+from envs.registry import get_env
+from selfplay.config import TrainConfig, apply_sets
 from selfplay.engine import Engine
-from selfplay.paradigms import build_paradigm
-from selfplay.policies import make_model
-from selfplay.train import Plan
+from selfplay.paradigms import Paradigm, Phase, Slot
+from selfplay.policies import load_model, make_model
+from selfplay.run import checkpoint_dir, checkpoint_steps, read_run, write_json
+from selfplay.train import Plan, train
 
-SEAT = "red_descender"
-
-
-def evaluate(controller, seeds) -> float:
-    env = multilander_v0.parallel_env(reward="own")
-    totals = []
-    for seed in seeds:
-        obs, _ = env.reset(seed=seed)
-        total = 0.0
-        while env.agents:
-            actions = dict.fromkeys(env.possible_agents, 0)
-            actions[SEAT] = int(np.asarray(controller.predict(obs[SEAT], deterministic=True)[0]))
-            obs, r, *_ = env.step(actions)
-            total += r[SEAT]
-        totals.append(total)
-    return float(np.mean(totals))
+EVAL_SEED = 10_000  # held-out game seeds start here (training draws its own from the run seed)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--timesteps", type=int, default=200_000)
-    parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--n-envs", type=int, default=1)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--set", action="append", default=[], metavar="ppo.KEY=VALUE", help="PPO overrides")
-    args = parser.parse_args()
-    import torch
+def scripted(env_name: str, kind: str, env, agent: str, rng: np.random.Generator):
+    return get_env(env_name).scripted[kind](agent, env.observation_space(agent), env.action_space(agent), rng)
 
-    torch.set_num_threads(1)
-    from selfplay.config import apply_sets
 
-    data = apply_sets({"paradigm": "single", "timesteps": args.timesteps, "n_envs": args.n_envs, "seed": args.seed}, args.set)
-    cfg = TrainConfig.from_dict(data)
+def play(env, drivers: dict, seed: int) -> tuple[dict[str, float], dict]:
+    """One deterministic game; returns every agent's summed reward and the last infos."""
+    obs, infos = env.reset(seed=seed)
+    totals = dict.fromkeys(env.possible_agents, 0.0)
+    while env.agents:
+        actions = {a: np.asarray(drivers[a].predict(obs[a], deterministic=True)[0]) for a in env.agents}
+        actions = {a: int(v) if v.ndim == 0 else v for a, v in actions.items()}
+        obs, rewards, _, _, infos = env.step(actions)
+        for a, r in rewards.items():
+            totals[a] += r
+    return totals, infos
+
+
+# --- lander: a descender alone ----------------------------------------------------
+def descender_alone(env_name: str, seat: str, controller, episodes: int) -> dict[str, float]:
+    """The descender on ``seat`` flies with ``controller``, every other lander noops, on its own reward."""
+    env = get_env(env_name).make(reward="own")
+    rng = np.random.default_rng(0)
+    returns, landed, distance = [], [], []
+    for k in range(episodes):
+        drivers = {a: scripted(env_name, "noop", env, a, rng) for a in env.possible_agents} | {seat: controller}
+        totals, _ = play(env, drivers, EVAL_SEED + k)
+        x, y, *_, left, right = env.unwrapped.lander_states[env.possible_agents.index(seat)]
+        returns.append(totals[seat])
+        landed.append(bool(left and right and abs(x) * ml.X_SCALE < ml.HELIPAD_HALF_W))
+        distance.append(float(np.hypot(x * ml.X_SCALE, y * ml.Y_SCALE)))
+    return {"return": float(np.mean(returns)), "landed": float(np.mean(landed)), "pad_distance": float(np.mean(distance))}
+
+
+def train_descender(seat: str, cfg: TrainConfig):
+    """PPO on one descender seat, the other landers noop, own reward: the engine with a one-slot paradigm."""
     plan = Plan(cfg)
-    paradigm = build_paradigm(cfg, list(multilander_v0.parallel_env().possible_agents))
-    descender_phase = dataclasses.replace(paradigm.phases[0], steps=args.timesteps)
-    paradigm = dataclasses.replace(paradigm, phases=(descender_phase,), policies={"descender": SEAT})
+    seats = list(get_env("lander").make().possible_agents)
+    slot = Slot({s: ("policy:descender" if s == seat else "noop") for s in seats}, ("descender",))
+    paradigm = Paradigm("single", "simultaneous", {"descender": seat}, (),
+                        (Phase("descender", cfg.timesteps, (slot,), env_options={"reward": "own"}),), {})
     model = make_model(cfg.ppo, *plan.spaces["descender"], cfg.n_envs, seed=cfg.seed)
     with tempfile.TemporaryDirectory() as tmp:
         from selfplay.logs import policy_logger
 
         model.set_logger(policy_logger(Path(tmp), tensorboard=False))
-        start = time.perf_counter()
-        Engine(
-            "lander", paradigm, {"descender": model}, cfg.n_envs, seed=cfg.seed,
-            normalize_reward={"descender": cfg.ppo.normalize_reward},
-        ).run()
-        print(f"trained {args.timesteps} env steps in {time.perf_counter() - start:.0f} s")
-    env = multilander_v0.parallel_env()
-    spaces = env.observation_space(SEAT), env.action_space(SEAT)
-    seeds = range(10_000, 10_000 + args.episodes)
-    ppo = evaluate(model, seeds)
-    heuristic = evaluate(HeuristicDescender(*spaces), seeds)
-    noop = evaluate(NoopController(*spaces), seeds)
-    print(f"mean episode reward: ppo {ppo:.0f}, heuristic {heuristic:.0f}, noop {noop:.0f}")
-    print(f"RATIO descender_ppo_vs_heuristic={(ppo - noop) / (heuristic - noop):.2f}")
+        Engine("lander", paradigm, {"descender": model}, cfg.n_envs, seed=cfg.seed,
+               env_options=dict(cfg.env_options), normalize_reward={"descender": cfg.ppo.normalize_reward}).run()
+    return model
+
+
+def bench_lander(args, base: dict) -> None:
+    env = get_env("lander").make()
+    rows = []
+    for seed in args.seeds:
+        for seat in ("red_descender", "blue_descender"):
+            def run(seed=seed, seat=seat):
+                cfg = TrainConfig.from_dict(base | {"paradigm": "single", "seed": seed})
+                start = time.perf_counter()
+                model = train_descender(seat, cfg)
+                model.save(args.out / "lander" / f"{seat}_s{seed}.zip")  # to replay: selfplay play
+                return {"train_s": time.perf_counter() - start} | descender_alone("lander", seat, model, args.episodes)
+            result = cached(args.out / "lander" / f"{seat}_s{seed}.json", run)
+            spaces_ = env.observation_space(seat), env.action_space(seat)
+            rng = np.random.default_rng(0)
+            heuristic = descender_alone("lander", seat, get_env("lander").scripted["heuristic"](seat, *spaces_, rng), args.episodes)
+            noop = descender_alone("lander", seat, get_env("lander").scripted["noop"](seat, *spaces_, rng), args.episodes)
+            ratio = (result["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
+            rows.append(ratio)
+            print(f"seed {seed} {seat:15s} ratio {ratio:5.2f}  return ppo {result['return']:7.1f} heuristic "
+                  f"{heuristic['return']:7.1f} noop {noop['return']:7.1f}  landed {result['landed']:.2f}  "
+                  f"pad distance {result['pad_distance']:5.2f} m  ({result['train_s']:.0f} s)", flush=True)
+    print(f"RATIO descender_ppo_vs_heuristic={np.median(rows):.2f}")
+    print(f"RATIO descender_worst={np.min(rows):.2f}")
+
+
+# --- lander: SCT 2v2 --------------------------------------------------------------------
+def run_models(run_dir: Path) -> tuple[dict, dict]:
+    """The final checkpoint's models of a run, by policy name, and its run.json."""
+    info = read_run(run_dir)
+    cfg = TrainConfig.from_dict(info["config"])
+    plan = Plan(cfg)
+    folder = checkpoint_dir(run_dir, checkpoint_steps(run_dir)[-1])
+    models = {n: load_model(folder / f"{n}.zip", cfg.ppo_for(n), *plan.spaces[n], cfg.n_envs) for n in plan.spaces}
+    return models, info
+
+
+def trained_run(path: Path, data: dict) -> Path:
+    """Train the run at ``path`` or resume it; a finished one is reused."""
+    if (path / "run.json").exists():
+        return train(resume=path, progress=False)
+    return train(TrainConfig.from_dict(data), out=path, progress=False)
+
+
+def team_drivers(env, side: str, team: dict | str, rng) -> dict:
+    """Drivers of one colour: a trained team (role -> model) or a scripted kind."""
+    seats = [a for a in env.possible_agents if a.startswith(side)]
+    if isinstance(team, str):
+        return {s: scripted("lander", team, env, s, rng) for s in seats}
+    return {s: team[s.split("_", 1)[1]] for s in seats}
+
+
+def lander_games(a, b, games: int) -> list[float]:
+    """Net rewards of team ``a`` over ``games`` games against ``b``, colours swapped every other game."""
+    env = get_env("lander").make()
+    nets = []
+    for k in range(games):
+        rng = np.random.default_rng(k)
+        red, blue = (a, b) if k % 2 == 0 else (b, a)
+        drivers = team_drivers(env, "red", red, rng) | team_drivers(env, "blue", blue, rng)
+        totals, _ = play(env, drivers, EVAL_SEED + k // 2)
+        nets.append(totals["red_descender"] if k % 2 == 0 else totals["blue_descender"])
+    return nets
+
+
+def bench_lander_sct(args, base: dict) -> None:
+    band = get_env("lander").make().draw_band
+    rates = []
+    for seed in args.seeds:
+        def run(seed=seed):
+            start = time.perf_counter()
+            run_dir = trained_run(args.out / "lander-sct" / f"s{seed}", base | {"paradigm": "sct", "seed": seed})
+            models, _ = run_models(run_dir)
+            teams = {side: {r: models[f"{side}_{r}"] for r in ("descender", "attacker")} for side in ("red", "blue")}
+            out = {"train_s": time.perf_counter() - start}
+            for side, team in teams.items():
+                for anchor in ("noop", "random", "heuristic"):
+                    nets = lander_games(team, anchor, args.games)
+                    out[f"{side}_vs_{anchor}"] = float(np.mean([n > band for n in nets]))
+            nets = lander_games(teams["red"], teams["blue"], args.games)
+            out["red_over_blue"] = int(sum(n > band for n in nets))
+            out["blue_over_red"] = int(sum(n < -band for n in nets))
+            return out
+        r = cached(args.out / "lander-sct" / f"s{seed}.json", run)
+        for side in ("red", "blue"):
+            print(f"seed {seed} {side:4s} win rate vs noop {r[f'{side}_vs_noop']:.2f}  random "
+                  f"{r[f'{side}_vs_random']:.2f}  heuristic {r[f'{side}_vs_heuristic']:.2f}", flush=True)
+            rates.append(r[f"{side}_vs_random"])
+        print(f"seed {seed} red beats blue in {r['red_over_blue']} of {args.games} games, blue red in "
+              f"{r['blue_over_red']} ({r['train_s']:.0f} s)", flush=True)
+    print(f"RATIO sct_vs_random={np.median(rates):.2f}")
+
+
+# --- racing: a single car -------------------------------------------------------------
+def racing_alone(options: dict, controller_for, episodes: int) -> dict[str, float]:
+    env = get_env("racing").make(**options)
+    returns, laps = [], []
+    for k in range(episodes):
+        rng = np.random.default_rng(k)
+        drivers = {a: controller_for(env, a, rng) for a in env.possible_agents}
+        totals, infos = play(env, drivers, EVAL_SEED + k)
+        car = env.possible_agents[0]
+        returns.append(totals[car])
+        laps.append(bool(infos[car].get("finished")))
+    return {"return": float(np.mean(returns)), "laps": float(np.mean(laps))}
+
+
+def bench_racing(args, base: dict) -> None:
+    ratios = []
+    for seed in args.seeds:
+        data = base | {"env": "racing", "paradigm": "single", "seed": seed}
+        run_dir = args.out / "racing" / f"s{seed}"
+
+        def run():
+            start = time.perf_counter()
+            trained_run(run_dir, data)
+            models, info = run_models(run_dir)
+            options = info["paradigm"]["phases"][0]["env_options"] | dict(info["config"]["env_options"])
+            result = racing_alone(options, lambda env, a, rng: models["car"], args.episodes)
+            return {"train_s": time.perf_counter() - start, "options": options} | result
+        r = cached(args.out / "racing" / f"s{seed}.json", run)
+        options = r["options"]
+        heuristic = racing_alone(options, lambda env, a, rng: scripted("racing", "heuristic", env, a, rng), args.episodes)
+        noop = racing_alone(options, lambda env, a, rng: scripted("racing", "noop", env, a, rng), args.episodes)
+        ratio = (r["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
+        ratios.append(ratio)
+        print(f"seed {seed} ratio {ratio:5.2f}  return ppo {r['return']:7.1f} heuristic {heuristic['return']:7.1f} "
+              f"noop {noop['return']:7.1f}  laps completed: ppo {r['laps']:.2f} heuristic {heuristic['laps']:.2f} "
+              f"({r['train_s']:.0f} s)", flush=True)
+    print(f"RATIO racer_ppo_vs_heuristic={np.median(ratios):.2f}")
+
+
+def cached(path: Path, compute) -> dict:
+    """``compute()``'s figures, stored at ``path`` (atomically) and reused on the next call."""
+    if path.exists():
+        return json.loads(path.read_text())
+    result = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, result)
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--game", choices=("lander", "lander-sct", "racing"), required=True)
+    parser.add_argument("--timesteps", type=int, default=300_000)
+    parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1, 2])
+    parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes (lander, racing)")
+    parser.add_argument("--games", type=int, default=40, help="games per pairing, colours swapped (lander-sct)")
+    parser.add_argument("--n-envs", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/learning"))
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    base = apply_sets({"timesteps": args.timesteps, "n_envs": args.n_envs}, args.set)
+    {"lander": bench_lander, "lander-sct": bench_lander_sct, "racing": bench_racing}[args.game](args, base)
 
 
 if __name__ == "__main__":

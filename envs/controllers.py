@@ -45,12 +45,28 @@ class ScriptedController:
 
 
 class NoopController(ScriptedController):
-    """Always the "do nothing" action: 0 for ``Discrete``, zeros (clipped into the box) for ``Box``."""
+    """Always the "do nothing" action.
+
+    ``action`` is the game's own (e.g. racing's ``NOOP_ACTION``: no gas is not
+    the zero vector there); without it, ``start`` for ``Discrete`` and zeros
+    (clipped into the box) for ``Box``.
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, action: Any = None):
+        super().__init__(observation_space, action_space)
+        if action is None:
+            if isinstance(action_space, spaces.Discrete):
+                action = action_space.start
+            else:
+                action = np.clip(np.zeros(action_space.shape, action_space.dtype), action_space.low, action_space.high)
+        elif isinstance(action_space, spaces.Box):
+            action = np.asarray(action, dtype=action_space.dtype)
+        if not action_space.contains(action):
+            raise ValueError(f"noop action {action!r} is not in the action space {action_space}")
+        self.action = action
 
     def act(self, observation):
-        if isinstance(self.action_space, spaces.Discrete):
-            return self.action_space.start
-        return np.clip(np.zeros(self.action_space.shape, self.action_space.dtype), self.action_space.low, self.action_space.high)
+        return self.action.copy() if isinstance(self.action, np.ndarray) else self.action  # callers may write into it
 
 
 class RandomController(ScriptedController):

@@ -6,6 +6,10 @@ space's internal order, which changes when bodies are added or removed, so
 the reader maps rows by body id on its first read: the games add every body
 when they build a world and remove none until the next one (the lander
 parks its projectiles instead).
+
+A reader pickles and deep-copies with its space (pymunk spaces do): the
+batch buffer is C memory, so a copy gets a fresh one and maps its rows
+again on its first read (the copied bodies have new ids).
 """
 
 from __future__ import annotations
@@ -40,6 +44,12 @@ class BodyReader:
         self.space, self.bodies = space, bodies
         self.buffer = batch.Buffer()
         self._offsets: list[int] | None = None
+
+    def __getstate__(self) -> dict:
+        return {"space": self.space, "bodies": self.bodies}  # not the C buffer, nor offsets into it
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["space"], state["bodies"])
 
     def rows(self) -> tuple[memoryview, list[int]]:
         """The fresh batch of every body's floats and where each of ``bodies`` starts in it.

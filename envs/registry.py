@@ -29,6 +29,8 @@ class EnvEntry:
     """Scripted players by name."""
     players_option: str | None = None
     """Constructor option set to the number of players (racing: num_cars), if the game has one."""
+    draw_band: Callable[[ParallelEnv], float] = lambda env: 0.0
+    """A game of this env is a draw when its first side's episode return is within +-this (lander: net)."""
 
 
 def _noop(agent, obs_space, act_space, rng):
@@ -57,7 +59,14 @@ def _lander() -> EnvEntry:
             team: tuple(a for a in env.possible_agents if a.startswith(team)) for team in ("red", "blue")
         },
         scripted={"heuristic": _lander_heuristic, "random": _random, "noop": _noop},
+        draw_band=lambda env: env.unwrapped.draw_band,
     )
+
+
+def _racing_noop(agent, obs_space, act_space, rng):
+    from envs.multiracing.multiracing import NOOP_ACTION
+
+    return NoopController(obs_space, act_space, NOOP_ACTION)  # no gas, no brake: not the zero action
 
 
 def _racing_heuristic(agent, obs_space, act_space, rng):
@@ -74,7 +83,7 @@ def _racing() -> EnvEntry:
         env_id="multiracing_v0",
         make=multiracing_v0.parallel_env,
         teams=lambda env: {a: (a,) for a in env.possible_agents},
-        scripted={"heuristic": _racing_heuristic, "random": _random, "noop": _noop},
+        scripted={"heuristic": _racing_heuristic, "random": _random, "noop": _racing_noop},
         players_option="num_cars",
     )
 

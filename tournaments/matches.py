@@ -29,7 +29,6 @@ from selfplay.policies import RecurrentActor
 from tournaments.checkpoints import load_policy
 from tournaments.players import Player
 
-DRAW_TOLERANCE = 1.0  # lander: |net episode reward| below this is a draw
 BATCH = 32  # games stepped together by one process
 
 
@@ -171,7 +170,8 @@ class Game:
             score = 1.0 if places[0] < places[1] else 0.0 if places[0] > places[1] else 0.5
         else:
             net = returns[0]  # every agent's net reward is its team's: players[0]'s episode net
-            score = 1.0 if net > DRAW_TOLERANCE else 0.0 if net < -DRAW_TOLERANCE else 0.5
+            band = self.entry.draw_band(self.env)
+            score = 1.0 if net > band else 0.0 if net < -band else 0.5
         if len(players) == 2:
             for tag, p, seat in (("a", players[0], first_seats[0]), ("b", players[1], first_seats[1])):
                 side = seat.split("_")[0] if self.entry.name == "lander" else seat

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import math
 import sys
-
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +14,8 @@ import pandas as pd
 from envs.registry import get_env
 from selfplay.atomic import write_atomic
 from selfplay.errors import UsageError
+from selfplay.paradigms import role
+from selfplay.policies import space_signature
 from selfplay.run import write_json
 from tournaments import ratings as R
 from tournaments.matches import PolicyCache, plan_matches, play_batched, play_in_workers, tournament_id
@@ -115,6 +117,7 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
         "checkpoints": cfg.checkpoints, "anchors": list(cfg.anchors), "cars": cfg.cars, "seeds": cfg.seeds,
         "base_seed": cfg.base_seed, "stochastic": cfg.stochastic, "rounds": cfg.rounds, "k": cfg.k,
         "initial": cfg.initial, "anchor": cfg.anchor, "bootstrap": cfg.bootstrap, "games": len(games),
+        "warnings": result.warnings,
     })
     return result
 
@@ -134,13 +137,28 @@ def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[st
     for name in scripted:
         check_scripted(entry, probe, name)
     game_space = probe.observation_space(probe.possible_agents[0])
+    actions = {role(seat): space_signature(probe.action_space(seat)) for seat in probe.possible_agents}
     for record in (r for recs in facts["records"].values() for r in recs.values()):
         if record["observation_space"]["shape"] != list(game_space.shape):
             raise UsageError(
                 f"policies observe shape {record['observation_space']['shape']}, these games give {list(game_space.shape)}"
                 + (f"; for {cars}-car races train with --set env_options.obs_cars={cars}" if entry.players_option else "")
             )
+        if record["action_space"] != actions.get(record["role"], record["action_space"]):
+            raise UsageError(f"{record['role']} policies act in {_brief(record['action_space'])}, these games take "
+                             f"{_brief(actions[record['role']])}: the run is from another version of the game")
     return env_options
+
+
+def _brief(sig: dict[str, Any]) -> str:
+    """A space signature as one short phrase, e.g. ``Box [-1, 0, 0]..[1, 1, 1]``."""
+    if sig["type"] == "Box":
+        return f"Box {_numbers(sig['low'])}..{_numbers(sig['high'])}"
+    return f"{sig['type']}({sig.get('n', '')})"
+
+
+def _numbers(values: list[float]) -> str:
+    return "[" + ", ".join(f"{v:g}" for v in values) + "]"
 
 
 def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> TournamentResult:
@@ -176,7 +194,90 @@ def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> T
     frame["games"] = long.groupby("p")["s"].size().reindex(index).fillna(0).astype(int)
     frame["win_rate"] = long.groupby("p")["s"].mean().reindex(index)
     frame = frame.sort_values("bt" if frame["bt"].notna().any() else "elo", ascending=False)
+    for group, shared in identical_players(races, players):
+        warnings.append(identical_warning(group, shared))
     return TournamentResult(Path("."), 0, 0, races, frame.reset_index(), cross, warnings)
+
+
+Outcome = tuple[float, ...]
+"""One game as one player saw it: its own result, each opponent's (by id), the length."""
+
+
+def _seat_results(row: dict[str, Any]) -> tuple[list[str], list[tuple[float, ...]]]:
+    """The players of a match-table row in order and each one's result (score or place, finish, progress, return)."""
+    if isinstance(row.get("players"), list):  # racing: places and the race order
+        ids = list(row["players"])
+        returns = row["returns"] if isinstance(row.get("returns"), list) else [row["return_a"], row["return_b"]]
+        return ids, [tuple(map(float, r)) for r in zip(row["places"], row["finish"], row["progress"], returns)]
+    score = float(row["score_a"])
+    return [row["player_a"], row["player_b"]], [(score, row["return_a"]), (1.0 - score, row["return_b"])]
+
+
+def _plays(games: pd.DataFrame) -> dict[str, dict[tuple, Outcome]]:
+    """player -> {(seed, its side, the opponents and their sides): how the game ended for everyone}.
+
+    Leg l puts player i on side (i + l) mod n (colour, grid slot), so the key
+    lines up the games two players played from the same side against the
+    same opponents on the same seed.
+    """
+    plays: dict[str, dict[tuple, Outcome]] = {}
+    for row in games.to_dict("records"):
+        ids, results = _seat_results(row)
+        n, leg = len(ids), int(row["leg"])
+        sides = [(i + leg) % n for i in range(n)]
+        for i, player in enumerate(ids):
+            others = sorted(((ids[j], sides[j], results[j]) for j in range(n) if j != i), key=lambda o: o[:2])
+            key = (int(row["seed"]), sides[i], tuple(o[:2] for o in others))
+            plays.setdefault(player, {})[key] = (*results[i], *(x for o in others for x in o[2]), float(row["steps"]))
+    return plays
+
+
+def _same_play(a: dict[tuple, Outcome], b: dict[tuple, Outcome]) -> int:
+    """How many games ``a`` and ``b`` share if every one of them ended the same (to float noise), else 0."""
+    shared = a.keys() & b.keys()
+    same = all(
+        len(a[k]) == len(b[k]) and all(math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-9) for x, y in zip(a[k], b[k]))
+        for k in shared
+    )
+    return len(shared) if same else 0
+
+
+def identical_players(games: pd.DataFrame, players: list[Player]) -> list[tuple[list[str], int]]:
+    """Checkpoints of one run and side that play identically, with how many games the evidence covers.
+
+    Two checkpoints play identically when they share at least one game (same
+    seed, same side, the same opponents on the same sides) and every shared
+    game ended the same for everyone in it: scores or places, finish steps,
+    progress, every player's return and the game's length. Games against each
+    other have no counterpart and do not count. Returns ``(ids oldest first,
+    fewest shared games between the first and any other)`` per group of two or more.
+    """
+    if games.empty:
+        return []
+    plays = _plays(games)
+    by_side: dict[tuple[str, str], list[Player]] = {}
+    for p in players:
+        if not p.is_scripted and p.id in plays:
+            by_side.setdefault((p.run, p.side), []).append(p)
+    found = []
+    for members in by_side.values():
+        groups: list[tuple[list[str], list[int]]] = []
+        for p in sorted(members, key=lambda p: p.step):
+            for ids, shared in groups:
+                if n := _same_play(plays[ids[0]], plays[p.id]):
+                    ids.append(p.id)
+                    shared.append(n)
+                    break
+            else:
+                groups.append(([p.id], []))
+        found += [(ids, min(shared)) for ids, shared in groups if len(ids) > 1]
+    return found
+
+
+def identical_warning(ids: list[str], shared: int) -> str:
+    names = ", ".join(ids[:-1]) + f" and {ids[-1]}"
+    return (f"checkpoints {names} play identically in every game they have in common ({shared} games: same seeds, "
+            "sides and opponents, same results): they have not learned distinct behaviour")
 
 
 def write_outputs(result: TournamentResult, env_name: str) -> None:
@@ -228,5 +329,5 @@ def print_ratings(result: TournamentResult) -> None:
         table.add_row(*(_fmt(c, row[c]) for c in cols))
     console = Console(width=None if sys.stdout.isatty() else 160)  # pipes and CI logs: do not truncate
     console.print(table)
-    for w in result.warnings:
-        console.print(f"[yellow]warning:[/yellow] {w}")
+    for w in result.warnings:  # one plain line each, on stderr: never wrapped, never mixed into the table
+        print(f"warning: {w}", file=sys.stderr)

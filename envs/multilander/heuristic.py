@@ -21,6 +21,7 @@ MAX_SPEED_X = 11.0  # m/s
 MAX_SPEED_Y = 7.0  # m/s
 SPEED_GAIN = 2.5  # 1/s, wanted acceleration = gain * (wanted - actual velocity)
 GLIDE_SLOPE = 0.35  # m of altitude kept above the target per m of horizontal distance
+SINK_ALARM = 15.0  # m/s^2: wanting more upward acceleration than this, the main engine overrides steering
 TOUCHDOWN_DEPTH = 0.4  # m, aim this far below the landed height so the legs really touch
 MAX_TILT = 0.7  # rad, steepest bank the controller commands
 ANGLE_GAIN = 10.0  # 1/s^2, attitude PD on the bank error
@@ -52,7 +53,8 @@ def fly_to(block: np.ndarray, target: tuple[float, float], hover: bool, speed: f
     A speed plan that can still brake in time gives the wanted acceleration;
     its direction sets the bank angle. Attitude errors fire the side engines,
     otherwise the main engine fires whenever more than gravity is wanted
-    (bang-bang, which averages out at 100 Hz). ``hover`` keeps a glide slope
+    (bang-bang, which averages out at the 25 Hz of the default frame skip);
+    falling far faster than planned, it brakes before it steers. ``hover`` keeps a glide slope
     above the target and aims slightly below it, for landing. ``speed``
     scales the speed plan (the attacker's stronger engine affords more).
     """
@@ -66,6 +68,8 @@ def fly_to(block: np.ndarray, target: tuple[float, float], hover: bool, speed: f
     tilt = float(np.clip(math.atan2(-ax, max(ay + ml.GRAVITY, 1.0)), -MAX_TILT, MAX_TILT))
     turn = ANGLE_GAIN * (tilt - angle) - SPIN_GAIN * omega
     wants_main = ay > 0.0 and abs(angle) < 1.2
+    if ay > SINK_ALARM and abs(angle) < MAX_TILT + 0.1:  # falling far too fast: brake before steering
+        return ml.MAIN
     if abs(turn) > TURN_DEADBAND and not (wants_main and abs(turn) < 3 * TURN_DEADBAND):
         return ml.LEFT if turn > 0 else ml.RIGHT
     return ml.MAIN if wants_main else ml.NOOP

@@ -6,7 +6,6 @@ physical quantities are SI: metres, kilograms, seconds, newtons, radians.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -16,13 +15,15 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from envs.copies import CopyableGame
 from envs.physics import COLUMNS, BodyReader
 from envs.rendering import FrameOutput
 
 # --- arena -------------------------------------------------------------------
-FPS = 100  # physics steps per simulated second; one env step is one physics step
+FPS = 100  # physics steps per simulated second (seed 004)
 EPISODE_SECONDS = 5.0  # an episode truncates for everyone after this much simulated time
-MAX_CYCLES = int(FPS * EPISODE_SECONDS)  # 500 env steps per episode
+FRAME_SKIP = 4  # physics steps per env step by default: agents decide at 25 Hz, each action held 40 ms
+MAX_CYCLES = int(FPS * EPISODE_SECONDS) // FRAME_SKIP  # 125 env steps per episode at the default frame skip
 VIEWPORT_W, VIEWPORT_H = 1200, 800  # seed 004's viewport, pixels
 SCALE = 30.0  # pixels per metre of that viewport (seed 004: the 800/30 ratio)
 ARENA_W = VIEWPORT_W / SCALE  # 40 m wide, x in [-20, 20], the pad centre at x = 0
@@ -62,12 +63,12 @@ SPAWN_SPEED = 1.0  # m/s, uniform jitter of the initial velocity components
 PROJECTILE_POLY = ((0.0, 0.25), (-0.12, -0.15), (0.12, -0.15))  # triangle, nose up, m
 PROJECTILE_MASS = 0.4  # kg
 PROJECTILE_SPEED = 30.0  # m/s relative to the attacker, along its nose
-PROJECTILE_COOLDOWN = 20  # env steps (0.2 s) between two shots of one attacker
-PROJECTILE_LIFETIME = 60  # env steps (0.6 s, about 18 m of flight) before a projectile disappears
+PROJECTILE_COOLDOWN = 20  # physics steps (0.2 s) between two shots of one attacker
+PROJECTILE_LIFETIME = 60  # physics steps (0.6 s, about 18 m of flight) before a projectile disappears
 NOSE_OFFSET = 0.9  # m from the hull centre along its up axis, where projectiles spawn
 PROJECTILE_PARKING = (0.0, -1000.0)  # m, far below the arena: where projectiles wait, colliding with nothing
 
-# --- observation and reward (seed 004) ---------------------------------------
+# --- observation (seed 004) -------------------------------------------------
 X_SCALE = ARENA_W / 2  # x_norm = x / 20 m
 Y_SCALE = ARENA_H / 2  # y_norm = (y - PAD_REF_Y) / 13.33 m
 PAD_REF_Y = HELIPAD_Y + LANDED_HEIGHT  # hull centre height when landed on the pad: y_norm = 0
@@ -76,12 +77,39 @@ VY_SCALE = Y_SCALE / FPS  # vy_norm = vy * 13.33 / FPS
 OMEGA_SCALE = 20.0 / FPS  # omega_norm = omega * 20 / FPS  (LunarLander's convention)
 X_BOUND = 1.0  # out of bounds when |x_norm| > 1: beyond the arena's side edges
 Y_BOUND = (ARENA_H - PAD_REF_Y) / Y_SCALE  # ... or y_norm > 1.43: above the arena's top
-OUT_OF_BOUNDS_PENALTY = 20.0  # subtracted from an agent's own reward on every step it is out
 BLOCK = 8  # floats per lander: x, y, vx, vy, angle, omega, left_contact, right_contact
 OBS_LOW = np.array([-1.5, -0.5, -5.0, -5.0, -math.pi, -5.0, 0.0, 0.0], dtype=np.float32)
 OBS_HIGH = np.array([1.5, 1.7, 5.0, 5.0, math.pi, 5.0, 1.0, 1.0], dtype=np.float32)
 REWARD_MODES = ("net", "team", "own")
-INFO_KEYS = ("reward_own", "reward_distance", "reward_speed", "reward_legs", "reward_bounds")
+REWARD_SHAPES = ("task", "paper")
+
+# --- reward "task" (the default): potential-based shaping, Ng et al. 1999 ----------
+# A lander's potential; each env step pays its change, so a whole episode pays
+# potential(end) - potential(start) whatever the path, plus the events below.
+DISTANCE_WEIGHT = 100.0  # per normalized unit of hull distance to the pad's landed point
+SPEED_WEIGHT = 100.0  # per normalized unit of speed |(vx, vy)|
+ANGLE_WEIGHT = 50.0  # per radian of tilt
+LEG_WEIGHT = 10.0  # per leg touching the ground
+OUT_OF_BOUNDS_COST = 100.0  # potential while out of bounds: leaving costs it once, coming back refunds it
+APPROACH_WEIGHT = 50.0  # attacker: per normalized unit of distance to the opposing descender
+HOLD_REWARD = 50.0  # per second with both legs on the pad (|x| < HELIPAD_HALF_W), descenders only
+CRASH_PENALTY = 150.0  # once per episode, at the lander's first crash (below)
+CRASH_SPEED = 5.0  # m/s: a crash is the hull touching the ground, or a leg touching it faster than this
+DRAW_BAND = 100.0  # |net episode reward| within this is a draw: 90% of mirror games fall inside (see Rewards)
+
+# --- reward "paper": seed 004's literal formula, per physics step ---------------
+PAPER_DISTANCE_WEIGHT = 10.0  # -10 * dist
+PAPER_SPEED_WEIGHT = 15.0  # -15 * speed
+PAPER_LEG_REWARD = 0.5  # per leg in contact with any ground
+OUT_OF_BOUNDS_PENALTY = 20.0  # subtracted from an agent's own reward on every physics step it is out
+PAPER_DRAW_BAND = 150.0  # the same under the paper's shape
+
+INFO_KEYS = (
+    "reward_own", "reward_distance", "reward_speed", "reward_angle", "reward_legs", "reward_hold",
+    "reward_approach", "reward_disruption", "reward_crash", "reward_bounds",
+)
+# Potential weights of the four landers in AGENTS order (descender, attacker, descender, attacker).
+_DESCENDER = (True, False, True, False)
 
 # --- agents ------------------------------------------------------------------
 AGENTS = ("red_descender", "red_attacker", "blue_descender", "blue_attacker")
@@ -98,7 +126,7 @@ _COLORS = {  # descenders light, attackers dark (seed 004, Fig. 1)
 }
 
 
-class MultiLanderEnv(ParallelEnv):
+class MultiLanderEnv(ParallelEnv, CopyableGame):
     """Two teams of landers fight over a central pad; zero-sum.
 
     Each team has a ``descender``, rewarded for resting near the pad, and an
@@ -129,70 +157,134 @@ class MultiLanderEnv(ParallelEnv):
     actions 1 and 3 swapped, so a team trained as red plays blue unchanged.
 
     ## Rewards
-    Own reward ``r``: descender ``-10*dist - 15*speed + 0.5*left + 0.5*right``
-    with ``dist = |(x, y)|`` and ``speed = |(vx, vy)|`` in normalized units;
-    every agent ``-20`` on each step it is out of bounds (``|x| > 1`` or
-    ``y > Y_BOUND``, i.e. outside the arena). Team reward ``R_T`` sums the
-    team's own rewards. ``reward="net"`` (default) gives every agent
-    ``R_T - R_other`` (red + blue = 0 each step), ``"team"`` gives ``R_T``,
-    ``"own"`` gives ``r``. ``infos[agent]`` always holds the agent's own reward
-    and its parts: ``reward_own``, ``reward_distance``, ``reward_speed``,
-    ``reward_legs``, ``reward_bounds`` (0 or -20).
+    ``reward_shape="task"`` (default) pays for the task, holding the pad, by
+    potential-based shaping (Ng et al. 1999, as Gymnasium's LunarLander):
+    every env step pays the change of each lander's potential, so an episode
+    pays ``potential(end) - potential(start)`` whatever the path, plus events.
+    A descender's potential is ``-100 dist - 100 speed - 50 |angle| + 10 per
+    leg on the ground`` (normalized units of the clipped observation,
+    radians) and ``-100`` while out of bounds, so leaving costs 100 once and
+    coming back refunds it: no per-step stream. It also earns ``+50`` per
+    second with both legs on the pad and ``-150`` once, at its first crash
+    (the hull touching the ground, or a leg touching it faster than
+    ``CRASH_SPEED``, 5 m/s). An attacker's own reward is its own crash and
+    bounds terms, an approach potential ``-50 * distance`` to the opposing
+    descender, and *disruption*: minus the opposing descender's own reward.
+    That is its signal where it trains alone (``single``, the curriculum's
+    isolation phase: reach the opposing descender, knock it off its course);
+    in the team games its signal is the net reward, which its shots and rams
+    move through the opposing descender's reward. The team reward ``R_T`` is
+    its descender's own reward plus its attacker's crash and bounds terms
+    (seed 004: team rewards come from the descenders).
+
+    Measured on seeds 0-19, a descender alone (others noop, ``reward="own"``,
+    either colour): the scripted pad-lander earns a median 207 (min 25; on
+    the pad at the end in 20 of 20), hovering at the spawn point 4 (-5 to
+    14), random -144 and noop -174 (it crashes; -810 when it slides off the
+    arena and falls). Every seed ranks pad-lander > hover > noop, by at least
+    15 and 59. The scripted team beats a noop or random team by more than
+    the draw band in 20 of 20 games in each colour (net at least 122).
+    A descender's episode returns stay within about [-850, 250], and one env
+    step pays at most about 250 either way (net, scripted and random teams,
+    a crash included): LunarLander's scale, where SB3's PPO defaults with
+    return-std reward scaling (``ppo.normalize_reward``) work.
+
+    ``reward_shape="paper"`` is seed 004's literal formula, for reproduction:
+    per physics step, a descender gets ``-10 dist - 15 speed + 0.5`` per leg
+    in contact with any ground, and every agent ``-20`` on each physics step
+    it is out of bounds; ``R_T`` sums the team's own rewards. Its measured
+    pathology (20 seeds, descender alone): hovering at the spawn point
+    (-7.7k) earns more than landing on the pad (-10.3k), because the speed
+    term adds up to a cost proportional to path length; the leg bonus pays
+    any ground contact, so noop collects more of it than a lander; and the
+    out-of-bounds stream dominates net rewards (a lander that slides out
+    hands the other team +20 per physics step for the rest of the episode).
+
+    ``reward="net"`` (default) gives every agent ``R_T - R_other`` (red +
+    blue = 0 each step), ``"team"`` gives ``R_T``, ``"own"`` the agent's own
+    reward. ``infos[agent]`` holds the agent's own reward, ``reward_own``, and
+    its parts (``INFO_KEYS``; parts a shape lacks are 0).
+
+    A game whose ``|net|`` ends within ``DRAW_BAND`` (100; ``PAPER_DRAW_BAND``,
+    150, under the paper's shape) is a draw; tournaments and reports score
+    games so. Mirror games, the scripted team against itself on seeds
+    100-199, measure the noise: ``|net|`` median 15, 90th percentile 91,
+    maximum 292 ("task"); median 17, 90th percentile 145, maximum 358
+    ("paper"). Two identical teams contest one pad, and bang-bang control
+    turns the solver's floating-point asymmetries (1e-13 m) into different
+    actions within about 30 env steps, so one side keeps the pad; the band
+    makes 90% of mirror games draws, and a scripted team still beats noop and
+    random teams by more than it in every game of 20 seeds, both colours.
 
     ## Episode Termination
-    None: after ``max_cycles`` steps (500 = 5 s) every agent truncates.
+    None: after 5 simulated seconds (``max_cycles`` env steps, 125 at the
+    default frame skip) every agent truncates.
 
     ## Arguments
     ``render_mode``: ``None``, ``"rgb_array"`` (600x400 frames, headless) or
     ``"human"``. Options: ``reward`` (``"net"``, ``"team"``, ``"own"``),
-    ``max_cycles`` (int > 0). ``reset(options=...)`` takes no options.
+    ``reward_shape`` (``"task"``, ``"paper"``), ``frame_skip`` (physics steps
+    per env step, int > 0, default 4: each action is held for them, as in
+    Atari; seed 004 decided every physics step, ``frame_skip=1``), and
+    ``max_cycles`` (env steps, int > 0; default 5 s of physics).
+    ``reset(options=...)`` takes no options. A pickled env unpickles as a
+    fresh one built from the same options, with its own generator (PettingZoo's
+    ``EzPickle``; SuperSuit's vector copies); ``copy.deepcopy`` is a snapshot of
+    the running episode, equal to rounding error (``envs.copies``).
 
     ## Version History
-    v0: initial release.
+    v0: initial release; the task reward and the frame skip became the defaults.
     """
 
     metadata = {
         "name": "multilander_v0",
         "render_modes": ["human", "rgb_array"],
-        "render_fps": FPS,  # one frame per physics step is real time
+        "render_fps": FPS / FRAME_SKIP,  # one frame per env step is real time (the instance's follows frame_skip)
         "is_parallelizable": True,
     }
 
     def __init__(self, render_mode: str | None = None, **options: Any):
+        CopyableGame.__init__(self, render_mode=render_mode, **options)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(
                 f"multilander: unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}"
             )
-        unknown = set(options) - {"reward", "max_cycles"}
+        valid = ["frame_skip", "max_cycles", "reward", "reward_shape"]
+        unknown = set(options) - set(valid)
         if unknown:
-            raise ValueError(
-                f"multilander: unknown option(s) {sorted(unknown)}; valid: ['max_cycles', 'reward']"
-            )
+            raise ValueError(f"multilander: unknown option(s) {sorted(unknown)}; valid: {valid}")
         self.reward_mode = options.get("reward", "net")
         if self.reward_mode not in REWARD_MODES:
             raise ValueError(f"multilander: unknown reward {self.reward_mode!r}; valid: {list(REWARD_MODES)}")
-        self.max_cycles = options.get("max_cycles", MAX_CYCLES)
+        self.reward_shape = options.get("reward_shape", "task")
+        if self.reward_shape not in REWARD_SHAPES:
+            raise ValueError(f"multilander: unknown reward_shape {self.reward_shape!r}; valid: {list(REWARD_SHAPES)}")
+        self.frame_skip = options.get("frame_skip", FRAME_SKIP)
+        if not isinstance(self.frame_skip, int) or isinstance(self.frame_skip, bool) or self.frame_skip <= 0:
+            raise ValueError(f"multilander: frame_skip must be a positive int, got {self.frame_skip!r}")
+        self.max_cycles = options.get("max_cycles", max(1, int(FPS * EPISODE_SECONDS) // self.frame_skip))
         if not isinstance(self.max_cycles, int) or self.max_cycles <= 0:
             raise ValueError(f"multilander: max_cycles must be a positive int, got {self.max_cycles!r}")
+        self.draw_band = DRAW_BAND if self.reward_shape == "task" else PAPER_DRAW_BAND
+        self.metadata = {**self.metadata, "render_fps": FPS / self.frame_skip}  # one frame per env step is real time
         self.render_mode = render_mode
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
-        self._n_actions = {a: 5 if a.endswith("attacker") else 4 for a in AGENTS}
-        self._obs_space = spaces.Box(np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4), dtype=np.float32)
+        obs_space = spaces.Box(np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4), dtype=np.float32)
+        # PettingZoo asks for the same space object on every call (seeding relies on it).
+        self._observation_spaces = {a: obs_space for a in AGENTS}
+        self._action_spaces = {a: spaces.Discrete(5 if a.endswith("attacker") else 4) for a in AGENTS}
         self.np_random, _ = seeding.np_random(None)
         self._output = FrameOutput(render_mode, self.metadata["render_fps"]) if render_mode else None
         self.space: pymunk.Space | None = None
 
-    # PettingZoo asks for the same space object on every call (seeding relies on it).
-    @functools.cache
     def observation_space(self, agent: str) -> spaces.Box:
         self._check_agent_name(agent)
-        return self._obs_space
+        return self._observation_spaces[agent]
 
-    @functools.cache
     def action_space(self, agent: str) -> spaces.Discrete:
         self._check_agent_name(agent)
-        return spaces.Discrete(self._n_actions[agent])
+        return self._action_spaces[agent]
 
     def _check_agent_name(self, agent: str) -> None:
         if agent not in AGENTS:
@@ -204,8 +296,10 @@ class MultiLanderEnv(ParallelEnv):
             self.np_random, _ = seeding.np_random(seed)
         self.agents = list(AGENTS)
         self.num_steps = 0
+        self.physics_steps = 0
         self._build_world()
-        obs, _, _ = self._observe()
+        obs = self._observe()
+        self._potentials = self._potential()
         infos = {a: dict.fromkeys(INFO_KEYS, 0.0) for a in AGENTS}
         if self.render_mode == "human":
             self.render()
@@ -245,6 +339,7 @@ class MultiLanderEnv(ParallelEnv):
         self.hulls: list[pymunk.Body] = []
         self.legs: list[pymunk.Body] = []
         self._leg_index: dict[pymunk.Shape, int] = {}
+        self._hull_index: dict[pymunk.Shape, int] = {}
         for i, agent in enumerate(AGENTS):
             role, sign = i % 2, (1.0 if i < 2 else -1.0)
             pos = (sign * (SPAWN_X[role] + jitter[role, 0]), SPAWN_Y + jitter[role, 1])
@@ -252,6 +347,9 @@ class MultiLanderEnv(ParallelEnv):
             self._add_lander(i, pos, vel)
         self.leg_contacts = [0] * 8  # ground contacts of each leg (left, right per lander)
         space.on_collision(_COLL_LEG, _COLL_GROUND, begin=self._leg_begin, separate=self._leg_separate)
+        self.crashed = [False] * 4  # whose hull has touched the ground this episode
+        self._crashes: list[int] = []  # landers whose hull first touched the ground during this env step
+        space.on_collision(_COLL_HULL, _COLL_GROUND, begin=self._hull_begin)
         self.projectiles: list[tuple[pymunk.Body, int, int]] = []  # (body, expiry step, shooter)
         shots = -(-PROJECTILE_LIFETIME // PROJECTILE_COOLDOWN)  # most projectiles one attacker has in flight
         self._projectile_pool = {i: [self._add_projectile() for _ in range(shots)] for i in (1, 3)}
@@ -267,6 +365,7 @@ class MultiLanderEnv(ParallelEnv):
         shape.collision_type = _COLL_HULL
         shape.filter = pymunk.ShapeFilter(group=group)
         self.space.add(hull, shape)
+        self._hull_index[shape] = i
         self.hulls.append(hull)
         for side in (-1.0, 1.0):  # left leg, then right leg
             hinge = (side * LEG_HINGE[0], LEG_HINGE[1])
@@ -285,7 +384,18 @@ class MultiLanderEnv(ParallelEnv):
             self.legs.append(leg)
 
     def _leg_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
-        self.leg_contacts[self._leg_index[arbiter.shapes[0]]] += 1
+        leg = self._leg_index[arbiter.shapes[0]]
+        self.leg_contacts[leg] += 1
+        if self.hulls[leg // 2].velocity.length > CRASH_SPEED:  # touchdown too hard for the legs to take
+            self._crash(leg // 2)
+
+    def _hull_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
+        self._crash(self._hull_index[arbiter.shapes[0]])
+
+    def _crash(self, i: int) -> None:
+        if not self.crashed[i]:
+            self.crashed[i] = True
+            self._crashes.append(i)
 
     def _leg_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
         leg = self._leg_index.get(arbiter.shapes[0])
@@ -294,33 +404,34 @@ class MultiLanderEnv(ParallelEnv):
 
     def step(self, actions: dict[str, Any]):
         physical = self._validate(actions)
-        for i, hull in enumerate(self.hulls):
-            a = physical[i]
-            if a == MAIN:
-                hull.apply_force_at_local_point(_MAIN_THRUST[i], (0.0, 0.0))
-            elif a == LEFT:  # exhaust right of the hull's top: turns CCW, pushes left
-                hull.apply_force_at_local_point((-SIDE_FORCE, 0.0), SIDE_ARM)
-            elif a == RIGHT:
-                hull.apply_force_at_local_point((SIDE_FORCE, 0.0), (-SIDE_ARM[0], SIDE_ARM[1]))
-            elif a == FIRE and self.cooldown[i] == 0:
-                self._fire(i)
-        cooldown = self.cooldown
-        for i in (1, 3):  # only attackers fire
-            if cooldown[i]:
-                cooldown[i] -= 1
-        self.space.step(1.0 / FPS)
+        paper = self.reward_shape == "paper"
+        paper_own = [0.0] * 4
+        paper_parts = [[0.0, 0.0, 0.0, 0.0] for _ in range(4)]
+        self._crashes = []
+        for sub in range(self.frame_skip):  # each action is held for frame_skip physics steps
+            self._apply(physical, fire=sub == 0)
+            self.space.step(1.0 / FPS)
+            self.physics_steps += 1
+            while self.projectiles and self.projectiles[0][1] <= self.physics_steps:
+                body, _, shooter = self.projectiles.pop(0)
+                _park(body)
+                self._projectile_pool[shooter].append(body)
+            if paper:  # seed 004's formula is per physics step
+                self._read_state()
+                for i, parts in enumerate(self._paper_reward()):
+                    paper_own[i] += sum(parts)
+                    paper_parts[i] = [p + q for p, q in zip(paper_parts[i], parts)]
         self.num_steps += 1
-        while self.projectiles and self.projectiles[0][1] <= self.num_steps:
-            body, _, shooter = self.projectiles.pop(0)
-            _park(body)
-            self._projectile_pool[shooter].append(body)
-
-        obs, own, infos = self._observe()
+        obs = self._observe()
+        if paper:
+            own, team, infos = paper_own, paper_own, self._paper_infos(paper_own, paper_parts)
+        else:
+            own, team, infos = self._task_reward()
         if self.reward_mode == "own":
             r0, r1, r2, r3 = own
         else:
-            r0 = r1 = own[0] + own[1]  # team rewards
-            r2 = r3 = own[2] + own[3]
+            r0 = r1 = team[0] + team[1]  # team rewards
+            r2 = r3 = team[2] + team[3]
             if self.reward_mode == "net":
                 r0 = r1 = r0 - r2
                 r2 = r3 = -r0
@@ -333,6 +444,23 @@ class MultiLanderEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminations, truncations, infos
+
+    def _apply(self, physical: list[int], fire: bool) -> None:
+        """One physics step of engine forces (pymunk clears forces after each step); shots only if ``fire``."""
+        for i, hull in enumerate(self.hulls):
+            a = physical[i]
+            if a == MAIN:
+                hull.apply_force_at_local_point(_MAIN_THRUST[i], (0.0, 0.0))
+            elif a == LEFT:  # exhaust right of the hull's top: turns CCW, pushes left
+                hull.apply_force_at_local_point((-SIDE_FORCE, 0.0), SIDE_ARM)
+            elif a == RIGHT:
+                hull.apply_force_at_local_point((SIDE_FORCE, 0.0), (-SIDE_ARM[0], SIDE_ARM[1]))
+            elif a == FIRE and fire and self.cooldown[i] == 0:
+                self._fire(i)
+        cooldown = self.cooldown
+        for i in (1, 3):  # only attackers fire
+            if cooldown[i]:
+                cooldown[i] -= 1
 
     def _validate(self, actions: dict[str, Any]) -> list[int]:
         """Physical actions in ``AGENTS`` order; ValueError for anything but a full dict of valid actions."""
@@ -355,7 +483,7 @@ class MultiLanderEnv(ParallelEnv):
         physical = []
         for i, agent in enumerate(AGENTS):
             a = actions[agent]
-            n = self._n_actions[agent]
+            n = self._action_spaces[agent].n
             if type(a) is not int:  # numpy scalars and 0-d arrays are fine if integral
                 try:
                     value = int(a)
@@ -396,7 +524,7 @@ class MultiLanderEnv(ParallelEnv):
         for shape in body.shapes:
             shape.filter = _SHOT_FILTERS[i]
         hull.apply_impulse_at_local_point((0.0, -PROJECTILE_MASS * PROJECTILE_SPEED))  # recoil
-        self.projectiles.append((body, self.num_steps + PROJECTILE_LIFETIME, i))
+        self.projectiles.append((body, self.physics_steps + PROJECTILE_LIFETIME, i))
         self.cooldown[i] = PROJECTILE_COOLDOWN
 
     # --- state, observations, rewards ----------------------------------------
@@ -404,41 +532,101 @@ class MultiLanderEnv(ParallelEnv):
     # floats in one pass and a few whole-array numpy operations; a numpy
     # version of the per-lander arithmetic was slower at this size.
     # See benchmarks/env_speed.py.
-    def _observe(self) -> tuple[dict[str, np.ndarray], list[float], dict[str, dict]]:
-        """Read every lander once: observations, own rewards (4,) and infos.
-
-        Also keeps ``self._state``, the 32 unclipped normalized floats of the
-        four blocks in red's frame (``lander_states``).
-        """
+    def _read_state(self) -> list[float]:
+        """Read every lander once into ``self._state``: the 32 unclipped normalized floats of the
+        four blocks in red's frame (``lander_states``)."""
         f, offsets = self._hull_reader.rows()
         c = self.leg_contacts
         state: list[float] = []
-        own: list[float] = []
-        infos: dict[str, dict] = {}
-        for i, agent in enumerate(AGENTS):
+        for i in range(4):
             o = offsets[i]
-            x = f[o + _PX] / X_SCALE
-            y = (f[o + _PY] - PAD_REF_Y) / Y_SCALE
-            vx, vy = f[o + _VX] * VX_SCALE, f[o + _VY] * VY_SCALE
-            left = 1.0 if c[2 * i] else 0.0
-            right = 1.0 if c[2 * i + 1] else 0.0
-            state += (x, y, vx, vy, (f[o + _ANGLE] + math.pi) % _TAU - math.pi, f[o + _OMEGA] * OMEGA_SCALE,
-                      left, right)
-            bounds = -OUT_OF_BOUNDS_PENALTY if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
-            if i % 2 == 0:  # descenders
-                dist, speed, legs = -10.0 * math.hypot(x, y), -15.0 * math.hypot(vx, vy), 0.5 * left + 0.5 * right
-            else:
-                dist = speed = legs = 0.0
-            r = dist + speed + legs + bounds
-            own.append(r)
-            infos[agent] = {"reward_own": r, "reward_distance": dist, "reward_speed": speed, "reward_legs": legs,
-                            "reward_bounds": bounds}
+            state += (f[o + _PX] / X_SCALE, (f[o + _PY] - PAD_REF_Y) / Y_SCALE, f[o + _VX] * VX_SCALE,
+                      f[o + _VY] * VY_SCALE, (f[o + _ANGLE] + math.pi) % _TAU - math.pi, f[o + _OMEGA] * OMEGA_SCALE,
+                      1.0 if c[2 * i] else 0.0, 1.0 if c[2 * i + 1] else 0.0)
         self._state = state
-        red = np.array(state, dtype=np.float32)
+        return state
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        """Every agent's observation of the current state (read afresh)."""
+        red = np.array(self._read_state(), dtype=np.float32)
         np.minimum(np.maximum(red, _OBS_LOW32, out=red), _OBS_HIGH32, out=red)
+        self._clipped = red.tolist()
         views = red.take(_VIEWS)  # (4, 32): one row per agent, none shared
         views *= _VIEW_SIGNS
-        return {AGENTS[0]: views[0], AGENTS[1]: views[1], AGENTS[2]: views[2], AGENTS[3]: views[3]}, own, infos
+        return {AGENTS[0]: views[0], AGENTS[1]: views[1], AGENTS[2]: views[2], AGENTS[3]: views[3]}
+
+    def _potential(self) -> list[tuple[float, float, float, float, float, float]]:
+        """Each lander's task potential in parts: (distance, speed, angle, legs, approach, bounds).
+
+        Read from the state clipped to the observation box (``OBS_LOW``..``OBS_HIGH``), so a lander
+        falling away out of bounds costs a bounded amount.
+        """
+        s = self._clipped
+        out = []
+        for i in range(4):
+            b = i * BLOCK
+            x, y, vx, vy, angle = s[b], s[b + 1], s[b + 2], s[b + 3], s[b + 4]
+            bounds = -OUT_OF_BOUNDS_COST if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
+            if _DESCENDER[i]:
+                out.append((-DISTANCE_WEIGHT * math.hypot(x, y), -SPEED_WEIGHT * math.hypot(vx, vy),
+                            -ANGLE_WEIGHT * abs(angle), LEG_WEIGHT * (s[b + 6] + s[b + 7]), 0.0, bounds))
+            else:
+                t = (i + 1) % 4 * BLOCK  # the opposing descender's block
+                out.append((0.0, 0.0, 0.0, 0.0, -APPROACH_WEIGHT * math.hypot(s[t] - x, s[t + 1] - y), bounds))
+        return out
+
+    def _task_reward(self) -> tuple[list[float], list[float], dict[str, dict]]:
+        """Own rewards, team shares (what each agent adds to its team's reward) and infos, for this env step."""
+        now = self._potential()
+        before, self._potentials = self._potentials, now
+        s = self._state
+        hold_step = HOLD_REWARD * self.frame_skip / FPS
+        parts = []
+        for i in range(4):
+            d = [n - p for n, p in zip(now[i], before[i])]
+            b = i * BLOCK
+            on_pad = _DESCENDER[i] and s[b + 6] and s[b + 7] and abs(s[b]) * X_SCALE < HELIPAD_HALF_W
+            crash = -CRASH_PENALTY if i in self._crashes else 0.0
+            parts.append({"reward_distance": d[0], "reward_speed": d[1], "reward_angle": d[2], "reward_legs": d[3],
+                          "reward_hold": hold_step if on_pad else 0.0, "reward_approach": d[4],
+                          "reward_crash": crash, "reward_bounds": d[5]})
+        own, team, infos = [0.0] * 4, [0.0] * 4, {}
+        for i in (0, 2):  # descenders first: an attacker's disruption is the opposing descender's loss
+            own[i] = team[i] = sum(parts[i].values())
+        for i in (1, 3):
+            p = parts[i]
+            team[i] = p["reward_crash"] + p["reward_bounds"]
+            p["reward_disruption"] = -own[(i + 1) % 4]
+            own[i] = team[i] + p["reward_approach"] + p["reward_disruption"]
+        for i, agent in enumerate(AGENTS):
+            infos[agent] = {"reward_own": own[i], "reward_disruption": 0.0, **parts[i]}
+        return own, team, infos
+
+    def _paper_reward(self) -> list[tuple[float, float, float, float]]:
+        """Seed 004's per-physics-step reward of each lander, in parts: (distance, speed, legs, bounds)."""
+        s = self._state
+        out = []
+        for i in range(4):
+            b = i * BLOCK
+            x, y = s[b], s[b + 1]
+            bounds = -OUT_OF_BOUNDS_PENALTY if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
+            if _DESCENDER[i]:
+                out.append((-PAPER_DISTANCE_WEIGHT * math.hypot(x, y),
+                            -PAPER_SPEED_WEIGHT * math.hypot(s[b + 2], s[b + 3]),
+                            PAPER_LEG_REWARD * (s[b + 6] + s[b + 7]), bounds))
+            else:
+                out.append((0.0, 0.0, 0.0, bounds))
+        return out
+
+    @staticmethod
+    def _paper_infos(own: list[float], parts: list[list[float]]) -> dict[str, dict]:
+        infos = {}
+        for i, agent in enumerate(AGENTS):
+            info = dict.fromkeys(INFO_KEYS, 0.0)
+            info["reward_own"] = own[i]
+            info["reward_distance"], info["reward_speed"], info["reward_legs"], info["reward_bounds"] = parts[i]
+            infos[agent] = info
+        return infos
 
     @property
     def lander_states(self) -> np.ndarray:

@@ -2,6 +2,8 @@
 
 It reads the vector observation only (pure pursuit needs the centre line's
 bearing ahead, which the vector observation carries), so it plays any car.
+It decides steering, gas and brake and emits them in the env's symmetric
+action layout (:func:`envs.multiracing.multiracing.action_for`).
 """
 
 from __future__ import annotations
@@ -44,4 +46,4 @@ class HeuristicDriver(ScriptedController):
         error = wanted - speed
         gas = float(np.clip(SPEED_GAIN * error, 0, 1))
         brake = float(np.clip(-SPEED_GAIN * error, 0, 1)) if error < -1.0 else 0.0
-        return np.array([steer, gas, brake], dtype=np.float32)
+        return mr.action_for(steer, gas, brake)  # the env's symmetric action layout

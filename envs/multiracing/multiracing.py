@@ -5,7 +5,7 @@ All physical quantities are SI: metres, kilograms, seconds, newtons, radians.
 
 from __future__ import annotations
 
-import functools
+import copy
 import math
 from typing import Any
 
@@ -15,6 +15,7 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
+from envs.copies import CopyableGame
 from envs.physics import BodyReader
 from envs.rendering import FrameOutput
 
@@ -49,6 +50,15 @@ GRAVITY = 9.81  # m/s^2, for the tyres' load
 GRID_GAP = 7.0  # m between grid rows, behind the start line
 GRID_OFFSET = 2.5  # m, grid columns sit this far left / right of the centre line
 
+# --- actions -------------------------------------------------------------------
+# Each car's action is symmetric, Box(-1, 1, (3,)), as SB3 recommends: a fresh Gaussian
+# policy's mean action (about 0) must already drive, or PPO never sees a tile reward.
+# steering = a[0]; gas: piecewise linear in a[1], 0 at -1, GAS_AT_ZERO at 0, 1 at +1;
+# brake: 0 up to a[2] = BRAKE_FROM, then linear to 1 at a[2] = +1.
+GAS_AT_ZERO = 0.5  # gas at a[1] = 0: the zero action drives at 4000 N (top speed 22 m/s)
+BRAKE_FROM = 0.5  # a[2] above this brakes: uniform random actions brake a quarter of the time, not half
+NOOP_ACTION = (0.0, -1.0, -1.0)  # wheels straight, both pedals released: the car coasts to a stop
+
 # --- rewards (seed 002) --------------------------------------------------------
 STEP_PENALTY = 0.1  # every step
 TILE_REWARD = 1000.0  # shared over the K tiles, weighted by 1 - previous_cars / total_cars
@@ -73,12 +83,26 @@ _ABSENT_BLOCK = list(ABSENT_CAR)
 AGENT_NAMES = tuple(f"car_{i}" for i in range(MAX_CARS))
 
 
-class MultiRacingEnv(ParallelEnv):
+class MultiRacingEnv(ParallelEnv, CopyableGame):
     """N cars race for the tiles of one random track.
 
     ## Action Space
-    ``Box([-1, 0, 0], [1, 1, 1])`` per car: steering (positive = left),
-    gas, brake. NaN or out-of-range actions raise ``ValueError``.
+    ``Box(-1, 1, (3,), float32)`` per car, mapped to the controls (see
+    :func:`controls` and its inverse :func:`action_for`):
+
+    - ``a[0]``: steering in [-1, 1], positive = left (front wheels at
+      ``a[0] * 0.5 rad``);
+    - ``a[1]``: gas in [0, 1], piecewise linear: 0 at ``a[1] = -1``,
+      ``GAS_AT_ZERO`` (0.5) at 0, 1 at +1; with 0.5 that is ``(1 + a[1]) / 2``
+      (full gas is 8000 N);
+    - ``a[2]``: brake in [0, 1]: 0 up to ``a[2] = BRAKE_FROM`` (0.5), then
+      linear to 1 at +1, i.e. ``max(0, 2 a[2] - 1)`` (full brake is 12000 N
+      and never reverses the car).
+
+    The zero action (an untrained policy's mean) drives ahead at half gas
+    without braking; uniform random actions drive too (brake a quarter of
+    the time). Doing nothing is ``NOOP_ACTION = (0, -1, -1)``: no gas, no
+    brake, wheels straight. NaN or out-of-range actions raise ``ValueError``.
 
     ## Observation Space
     ``obs_type="vector"`` (default): float32, ``15 + 4 * (N - 1)`` values:
@@ -122,8 +146,18 @@ class MultiRacingEnv(ParallelEnv):
     start grid (slot 0 is the front row); by default slots are a random
     permutation from the env's RNG.
 
+    ## Copies
+    Pickling (SuperSuit's vector wrappers, subprocess vector envs) rebuilds
+    the env from its constructor arguments (``EzPickle``, as PettingZoo's
+    envs do): a copy has its own freshly seeded RNG, so copies draw their own
+    tracks, and needs ``reset()``. ``copy.deepcopy`` is a snapshot of the
+    running episode, RNG state included: the copy steps exactly like the
+    original from there on.
+
     ## Version History
-    v0: initial release.
+    v0: initial release. Early v0 actions were ``Box([-1, 0, 0], [1, 1, 1])``
+    (steering, gas, brake taken directly); policies trained on that layout do
+    not drive as trained in this one.
     """
 
     metadata = {
@@ -149,11 +183,12 @@ class MultiRacingEnv(ParallelEnv):
         self.max_cycles = options.get("max_cycles", MAX_CYCLES)
         if not isinstance(self.max_cycles, int) or self.max_cycles <= 0:
             raise ValueError(f"multiracing: max_cycles must be a positive int, got {self.max_cycles!r}")
+        CopyableGame.__init__(self, num_cars=num_cars, obs_type=obs_type, render_mode=render_mode, **options)
         self.num_cars, self.obs_type, self.render_mode = num_cars, obs_type, render_mode
         self.possible_agents = list(AGENT_NAMES[:num_cars])
         self.agents: list[str] = []
         self.np_random, _ = seeding.np_random(None)
-        self._action_space = spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32), dtype=np.float32)
+        self._action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         if obs_type == "pixels":
             self._obs_space = spaces.Box(0, 255, (PIXELS, PIXELS, 3), dtype=np.uint8)
         else:
@@ -161,17 +196,18 @@ class MultiRacingEnv(ParallelEnv):
             low = np.r_[np.zeros(len(RAY_ANGLES)), [-2, -2, -2, -1, -10], -np.ones(len(LOOKAHEAD)), -5 * np.ones(others)]
             high = np.r_[np.ones(len(RAY_ANGLES)), [2, 2, 2, 1, 10], np.ones(len(LOOKAHEAD)), 5 * np.ones(others)]
             self._obs_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        # One space object per agent, the same on every call (PettingZoo's contract; seeding one seeds it).
+        self.observation_spaces = {a: copy.deepcopy(self._obs_space) for a in self.possible_agents}
+        self.action_spaces = {a: copy.deepcopy(self._action_space) for a in self.possible_agents}
         self._output = FrameOutput(render_mode, self.metadata["render_fps"]) if render_mode else None
 
-    @functools.cache
     def observation_space(self, agent: str) -> spaces.Box:
         self._check_agent(agent)
-        return self._obs_space
+        return self.observation_spaces[agent]
 
-    @functools.cache
     def action_space(self, agent: str) -> spaces.Box:
         self._check_agent(agent)
-        return self._action_space
+        return self.action_spaces[agent]
 
     def _check_agent(self, agent: str) -> None:
         if agent not in self.possible_agents:
@@ -332,10 +368,8 @@ class MultiRacingEnv(ParallelEnv):
             out = np.array([actions[a] for a in self.agents], dtype=np.float32)
         except (TypeError, ValueError):
             out = None
-        low, high = self._action_space.low, self._action_space.high
         if out is not None and out.shape == (self.num_cars, 3):
-            steer, gas, brake = out.T.tolist()  # plain comparisons: NaN fails every one of them
-            if all(-1.0 <= v <= 1.0 for v in steer) and all(0.0 <= v <= 1.0 for v in gas + brake):
+            if all(-1.0 <= v <= 1.0 for v in out.ravel().tolist()):  # plain comparisons: NaN fails every one
                 return out
         for agent in self.agents:  # find the culprit for the error message
             try:
@@ -346,17 +380,21 @@ class MultiRacingEnv(ParallelEnv):
                 raise ValueError(f"multiracing: action for {agent} must have shape (3,), got {a.shape}")
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"multiracing: action for {agent} contains NaN or inf: {a.tolist()}")
-            if np.any(a < low) or np.any(a > high):
-                raise ValueError(f"multiracing: action for {agent} {a.tolist()} is outside [-1,1]x[0,1]x[0,1]")
+            if np.any(a < -1.0) or np.any(a > 1.0):
+                raise ValueError(f"multiracing: action for {agent} {a.tolist()} is outside [-1, 1]^3")
         raise ValueError(f"multiracing: bad actions {actions!r}")  # pragma: no cover - caught above
 
     # --- physics -------------------------------------------------------------------
     def _apply_forces(self, act: np.ndarray) -> None:
-        """Engine, brakes, drag and a grip-limited tyre force at each axle, as one force and torque per car."""
+        """Engine, brakes, drag and a grip-limited tyre force at each axle, as one force and torque per car.
+
+        ``act`` is (N, 3) actions in the symmetric layout, mapped by :func:`controls`.
+        """
         dt = 1.0 / FPS
         half_mass = CAR_MASS / 2
         arm = WHEELBASE / 2
-        for i, (car, (steer, gas, brake)) in enumerate(zip(self.cars, act.tolist())):
+        for i, (car, action) in enumerate(zip(self.cars, act.tolist())):
+            steer, gas, brake = controls(action)
             c, s = math.cos(self.angle[i]), math.sin(self.angle[i])
             vx, vy = self.vel[i]
             omega = float(self.omega[i])
@@ -504,6 +542,23 @@ class MultiRacingEnv(ParallelEnv):
     def close(self) -> None:
         if self._output is not None:
             self._output.close()
+
+
+def controls(action) -> tuple[float, float, float]:
+    """(steering, gas, brake) of one action in ``Box(-1, 1, (3,))``: see the env's "Action Space"."""
+    steer, a_gas, a_brake = action
+    gas = GAS_AT_ZERO * (1.0 + a_gas) if a_gas < 0.0 else GAS_AT_ZERO + (1.0 - GAS_AT_ZERO) * a_gas
+    brake = max(0.0, (a_brake - BRAKE_FROM) / (1.0 - BRAKE_FROM))
+    return float(steer), float(gas), float(brake)
+
+
+def action_for(steer: float, gas: float, brake: float) -> np.ndarray:
+    """The action that gives these controls (steer in [-1, 1], gas and brake in [0, 1]); inverse of :func:`controls`."""
+    if not (-1.0 <= steer <= 1.0 and 0.0 <= gas <= 1.0 and 0.0 <= brake <= 1.0):
+        raise ValueError(f"multiracing: controls out of range: steer {steer}, gas {gas}, brake {brake}")
+    a_gas = gas / GAS_AT_ZERO - 1.0 if gas < GAS_AT_ZERO else (gas - GAS_AT_ZERO) / (1.0 - GAS_AT_ZERO)
+    a_brake = BRAKE_FROM + (1.0 - BRAKE_FROM) * brake if brake > 0.0 else 0.0  # no brake: the zero action's 0
+    return np.array([steer, a_gas, a_brake], dtype=np.float32)
 
 
 def _wrap(a):

@@ -17,7 +17,9 @@ group                     what comparisons group by: the paradigm (seeds
                           same paradigm
 opponent, seed, t         who it played, the game's seed, step in the episode
 seat, role, side          e.g. ``blue_attacker``, ``attacker``, ``blue``
-action / action_0..       the action taken (racing: steer, gas, brake)
+action / action_0..       the action taken (racing: in the env's symmetric
+                          layout, ``multiracing.controls`` gives steer,
+                          gas, brake)
 reward                    the agent's reward for this step (lander: net)
 obs_0..obs_{D-1}          the agent's observation (vector observations only)
 z_0..z_{H-1}              the actor's last hidden layer (``latents=True``)
@@ -46,7 +48,7 @@ from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.paradigms import role
 from selfplay.reports.network import PolicyNetwork
-from tournaments.matches import DRAW_TOLERANCE, Game, MatchSpec, PolicyCache, game_seed, play_batched
+from tournaments.matches import Game, MatchSpec, PolicyCache, game_seed, play_batched
 from tournaments.players import Player
 
 DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
@@ -225,12 +227,12 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
+def episodes_table(records: pd.DataFrame, draw_band: float = 0.0) -> pd.DataFrame:
     """One row per (episode, contender): session, group, steps, the episode return and the game score.
 
     Lander returns are net (zero-sum): one agent's return is its team's net
     reward, and ``score`` is 1 / 0.5 / 0 for a net above / within / below
-    +-DRAW_TOLERANCE (the tournament's rule). Racing rows add ``finished``,
+    +-``draw_band`` (the tournament's rule: the game's ``EnvEntry.draw_band``). Racing rows add ``finished``,
     ``finish_t`` (steps to complete the lap, NaN if it did not), ``place``
     (1 = first) and score 1 for the best place (0.5 if shared).
     """
@@ -250,7 +252,7 @@ def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
         table["score"] = np.where(table["place"] == best, 1.0 / shared, 0.0)
     else:
         net = table["net_return"]
-        table["score"] = np.where(net > DRAW_TOLERANCE, 1.0, np.where(net < -DRAW_TOLERANCE, 0.0, 0.5))
+        table["score"] = np.where(net > draw_band, 1.0, np.where(net < -draw_band, 0.0, 0.5))
     return table
 
 

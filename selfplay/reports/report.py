@@ -92,7 +92,8 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     shutil.rmtree(staging, ignore_errors=True)
     (staging / "figures").mkdir(parents=True)
     try:
-        doc = _document(cfg, cands, sessions, records, entry.name, run_dirs, tourney, cache, staging)
+        band = entry.draw_band(entry.make(**env_options))
+        doc = _document(cfg, cands, sessions, records, entry.name, band, run_dirs, tourney, cache, staging)
         evaluation.save_records(records, staging / "records.parquet")
         doc.write(staging)
         publish(staging, out)
@@ -112,11 +113,11 @@ def run_labels(run_dirs: list[Path]) -> list[str]:
     return [str(d) for d in run_dirs]
 
 
-def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: TournamentData | None, cache, folder) -> Document:
+def _document(cfg, cands, sessions, records, env_name, draw_band, run_dirs, tourney: TournamentData | None, cache, folder) -> Document:
     fig = folder / "figures"
     groups = sorted({c.group for c in cands})
     doc = Document(f"selfplay report: {env_name}, " + " vs ".join(groups))
-    episodes = evaluation.episodes_table(records)
+    episodes = evaluation.episodes_table(records, draw_band)
     mine = episodes[episodes["group"].isin(groups)]
 
     # --- inference evaluations (seed 004 Table 2, Fig. 3) -------------------------------------
@@ -180,6 +181,8 @@ def _document(cfg, cands, sessions, records, env_name, run_dirs, tourney: Tourna
         doc.sections.append(rt)
 
     doc.summary, doc.warnings = _summary(mine, sessions, cands, cfg, ranking, env_name)
+    if tourney is not None:  # e.g. checkpoints that play identically: their ratings say nothing about learning
+        doc.warnings += [f"Tournament: {w}" for w in tourney.meta.get("warnings", [])]
     return doc
 
 

@@ -6,25 +6,7 @@ from envs.controllers import NoopController, RandomController
 from envs.multilander import multilander as ml
 from envs.multilander.heuristic import HeuristicAttacker, HeuristicDescender
 from envs.registry import get_env
-
-
-def descender_alone(controller, seeds):
-    """Red descender flies with ``controller``; everyone else noops. Returns (returns, landed flags)."""
-    env = multilander_v0.parallel_env(reward="own")
-    returns, landed = [], []
-    for seed in seeds:
-        obs, _ = env.reset(seed=seed)
-        total = 0.0
-        while env.agents:
-            actions = dict.fromkeys(ml.AGENTS, 0)
-            actions["red_descender"] = int(controller.predict(obs["red_descender"])[0])
-            obs, r, *_ = env.step(actions)
-            total += r["red_descender"]
-        x, y, *_, left, right = env.lander_states[0]
-        distance = np.hypot(x * ml.X_SCALE, y * ml.Y_SCALE)
-        landed.append(distance < 2.0 and left and right)
-        returns.append(total)
-    return np.array(returns), np.array(landed)
+from tests.envs.lander_games import descender_alone
 
 
 @pytest.fixture(scope="module")
@@ -33,18 +15,18 @@ def spaces():
     return env.observation_space("red_descender"), env.action_space("red_descender")
 
 
-def test_heuristic_descender_lands_on_the_pad(spaces):
-    returns, landed = descender_alone(HeuristicDescender(*spaces), range(20))
-    assert landed.mean() >= 0.8, landed
+@pytest.mark.parametrize("frame_skip", [4, 1])
+def test_heuristic_descender_lands_on_the_pad(frame_skip):
+    returns, landed = descender_alone("pad", "red_descender", range(20), frame_skip=frame_skip)
+    assert landed.mean() >= 0.9, landed
 
 
-def test_heuristic_descender_beats_noop_and_random_by_far(spaces):
+def test_heuristic_descender_beats_noop_and_random_by_far():
     seeds = range(8)
-    heuristic, _ = descender_alone(HeuristicDescender(*spaces), seeds)
-    noop, _ = descender_alone(NoopController(*spaces), seeds)
-    random, _ = descender_alone(RandomController(*spaces, rng=np.random.default_rng(0)), seeds)
-    for baseline in (noop, random):
-        assert heuristic.mean() > baseline.mean() + 0.25 * abs(baseline.mean())
+    heuristic, _ = descender_alone("pad", "red_descender", seeds)
+    for baseline in ("noop", "random"):
+        returns, _ = descender_alone(baseline, "red_descender", seeds)
+        assert heuristic.mean() > returns.mean() + 0.25 * abs(returns.mean())
 
 
 def test_heuristic_team_beats_random_team():

@@ -172,3 +172,99 @@ def test_three_car_races_record_the_order_and_rate_with_plackett_luce(tmp_path, 
     assert ratings.loc["heuristic", "pl_mu"] > ratings.loc["noop", "pl_mu"]
     assert main(["tournament", str(run), "--cars", "2", "--out", str(tmp_path / "t2"), *QUICK]) == 2
     assert "obs_cars=2" in capsys.readouterr().err
+
+
+# --- checkpoints that play identically --------------------------------------------------
+
+
+def _lander_row(a, b, seed, leg, score_a, return_a, steps=100):
+    return {"game": f"{a}|{b}|{seed}|{leg}", "seed": seed, "leg": leg, "steps": steps, "player_a": a, "player_b": b,
+            "score_a": score_a, "return_a": return_a, "return_b": -return_a}
+
+
+def _race_row(players, seed, leg, places, progress, returns, steps=1000):
+    n = len(players)
+    return {"game": "|".join(players) + f"|{seed}|{leg}", "seed": seed, "leg": leg, "steps": steps,
+            "players": players, "places": places, "finish": [-1] * n, "progress": progress, "returns": returns,
+            "grid": [(i + leg) % n for i in range(n)]}
+
+
+def _checkpoints(*steps, run="r", side="red"):
+    from tournaments.players import Player
+
+    return [Player(id=f"{run}@{s}:{side}", run=run, paradigm="sct", step=s, side=side) for s in steps]
+
+
+def test_identical_players_needs_every_shared_game_to_end_the_same():
+    from tournaments.players import scripted_player
+    from tournaments.tournament import identical_players
+
+    players = [*_checkpoints(0, 10, 20), scripted_player("random"), scripted_player("heuristic")]
+    rows = []
+    for seed in (1, 2):
+        for leg in (0, 1):
+            for p in ("r@0:red", "r@10:red", "r@20:red"):
+                # r@20 scores like the others but its returns differ in one game: different play
+                ret = 5.0 + seed + leg + (0.5 if p == "r@20:red" and seed == 2 and leg == 1 else 0.0)
+                rows.append(_lander_row("heuristic", p, seed, leg, 1.0, ret))
+                rows.append(_lander_row(p, "random", seed, leg, 0.5, 0.0))
+    rows.append(_lander_row("r@0:red", "r@10:red", 1, 0, 1.0, 30.0))  # against each other: no counterpart, ignored
+    rows.append(_lander_row("r@0:red", "r@10:red", 1, 1, 0.0, -7.0))
+    games = pd.DataFrame(rows)
+    assert identical_players(games, players) == [(["r@0:red", "r@10:red"], 8)]
+    # a small rounding difference in a return is the same play; a different side of the run is another player
+    games.loc[games["player_b"] == "r@10:red", "return_b"] += 1e-12
+    assert identical_players(games, players) == [(["r@0:red", "r@10:red"], 8)]
+    other_side = _checkpoints(0, 10, side="blue")
+    blue = pd.DataFrame([_lander_row(p.id, "random", 1, 0, 0.5, 0.0) for p in other_side])
+    assert identical_players(blue, [*other_side, *players]) == [(["r@0:blue", "r@10:blue"], 1)]
+    # no shared game, no claim
+    apart = pd.DataFrame([_lander_row("r@0:red", "random", 1, 0, 0.5, 0.0),
+                          _lander_row("r@10:red", "random", 2, 0, 0.5, 0.0)])
+    assert identical_players(apart, players) == []
+
+
+def test_identical_racers_are_matched_by_seed_grid_slot_and_opponents():
+    from tournaments.players import scripted_player
+    from tournaments.tournament import identical_players
+
+    players = [*_checkpoints(0, 10, side="car"), scripted_player("heuristic"), scripted_player("noop")]
+    rows = []
+    for leg in range(3):
+        for p in ("r@0:car", "r@10:car"):
+            group = ["heuristic", "noop", p]  # the order plan_matches gives: by id
+            places = [1, 3, 2] if leg < 2 else [1, 2, 3]
+            rows.append(_race_row(group, 7, leg, places, [1.0, 0.02, 0.4 + 0.1 * leg], [900.0, -100.0, 300.0 + leg]))
+    games = pd.DataFrame(rows)
+    assert identical_players(games, players) == [(["r@0:car", "r@10:car"], 3)]
+    games.at[5, "places"] = [1, 3, 2]  # r@10 beats noop in the last race, r@0 did not
+    assert identical_players(games, players) == []
+
+
+def test_tournament_warns_when_checkpoints_play_identically(runs, tmp_path, capsys):
+    shutil.copytree(runs / "sct" / "checkpoints" / "64", runs / "sct" / "checkpoints" / "100")  # learned nothing
+    out = tmp_path / "t"
+    assert main(["tournament", str(runs / "sct"), "--checkpoints", "64,100", "--out", str(out), *QUICK]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    for side in ("red", "blue"):
+        line = f"warning: checkpoints sct@64:{side} and sct@100:{side} play identically in every game"
+        assert sum(w.startswith(line) for w in err) == 1, err
+    assert all("not learned distinct behaviour" in w for w in err) and len(err) == 2
+    meta = json.loads((out / "tournament.json").read_text())
+    assert [w.removeprefix("warning: ") for w in err] == meta["warnings"]
+
+
+def test_policies_of_an_older_action_layout_are_refused(tmp_path, capsys):
+    run = tmp_path / "racing"
+    assert main(["train", "--env", "racing", "--timesteps", "32", "--out", str(run), "--set", "ppo.n_steps=32",
+                 "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16", "--no-progress"]) == 0
+    assert main(["tournament", str(run), "--anchors", "noop", "--out", str(tmp_path / "ok"), *QUICK]) == 0
+    info = json.loads((run / "run.json").read_text())
+    for record in info["policies"].values():  # as trained before the symmetric layout: gas and brake in [0, 1]
+        record["action_space"]["low"] = [-1.0, 0.0, 0.0]
+    (run / "run.json").write_text(json.dumps(info))
+    capsys.readouterr()
+    assert main(["tournament", str(run), "--anchors", "noop", "--out", str(tmp_path / "old"), *QUICK]) == 2
+    err = capsys.readouterr().err
+    assert "car policies act in Box [-1, 0, 0]..[1, 1, 1], these games take Box [-1, -1, -1]..[1, 1, 1]" in err
+    assert len(err.strip().splitlines()) == 1

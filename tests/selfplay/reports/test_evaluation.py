@@ -2,7 +2,6 @@ import numpy as np
 import pandas as pd
 
 from selfplay.reports.evaluation import Contender, episodes_table, plan_games
-from tournaments.matches import DRAW_TOLERANCE
 from tournaments.players import Player
 
 
@@ -32,12 +31,13 @@ def test_single_contender_plays_the_opponent():
 
 def test_episode_scores_follow_the_tournament_draw_rule():
     rows = []
-    for episode, net in enumerate([5.0, -5.0, DRAW_TOLERANCE / 2]):
+    band = 3.0
+    for episode, net in enumerate([5.0, -5.0, band / 2]):
         for contender, sign, seat in (("a", 1, "red_descender"), ("b", -1, "blue_descender")):
             rows.append({"episode": episode, "contender": contender, "session": 0, "checkpoint_step": 0,
                          "paradigm": contender, "group": contender, "opponent": "b" if contender == "a" else "a",
                          "seed": 0, "side": seat.split("_")[0], "seat": seat, "t": 0, "reward": sign * net})
-    table = episodes_table(pd.DataFrame(rows)).set_index(["episode", "contender"])
+    table = episodes_table(pd.DataFrame(rows), band).set_index(["episode", "contender"])
     assert table.loc[(0, "a"), "score"] == 1.0 and table.loc[(0, "b"), "score"] == 0.0
     assert table.loc[(1, "a"), "score"] == 0.0
     assert table.loc[(2, "a"), "score"] == 0.5 == table.loc[(2, "b"), "score"]

@@ -1,3 +1,4 @@
+import json
 import re
 import shutil
 from pathlib import Path
@@ -5,6 +6,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from envs.multilander import multilander as ml
 from selfplay.cli import main
 from selfplay.reports import representations
 from selfplay.reports.evaluation import load_records
@@ -59,8 +61,8 @@ def test_report_tables_are_csv_and_records_reload(report):
     assert set(rewards["group"]) == {"sct", "fot"} and set(rewards["session"]) == {0, 1}
     assert (rewards["n"] == 2).all()
     records = load_records(report / "records.parquet")
-    assert len(records) == 2 * 2 * 500 * 4  # sessions x games x steps x agents
-    assert records.filter(like="z_").notna().any(axis=1).sum() == 2 * 500 * 4  # latents: last session only
+    assert len(records) == 2 * 2 * ml.MAX_CYCLES * 4  # sessions x games x steps x agents
+    assert records.filter(like="z_").notna().any(axis=1).sum() == 2 * ml.MAX_CYCLES * 4  # latents: last session only
     # zero-sum: per game, the two contenders' net returns cancel
     nets = records[records["role"] == "descender"].groupby(["episode", "contender"])["reward"].sum()
     assert nets.groupby("episode").sum().abs().max() < 1e-2 * nets.abs().max() + 1e-6
@@ -160,3 +162,17 @@ def test_paradigm_ratings_count_only_the_compared_sides(report):
     assert ranking.loc["sct", "players"] == 1 and ranking.loc["fot", "players"] == 1  # not fot's frozen blue team
     md = (report / "report.md").read_text()
     assert "Paired t-test" in md or "includes 0" in md
+
+
+def test_tournament_warnings_reach_the_report(compared, tmp_path, monkeypatch):
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+    tournament = tmp_path / "tournament"
+    shutil.copytree(compared / "tournament", tournament)
+    meta = json.loads((tournament / "tournament.json").read_text())
+    assert meta["warnings"] == []  # sct and fot at their last checkpoints play differently
+    warning = "checkpoints sct@0:red and sct@128:red play identically in every game they have in common"
+    (tournament / "tournament.json").write_text(json.dumps(meta | {"warnings": [warning]}))
+    out = tmp_path / "report"
+    assert main(["report", str(compared / "sct"), str(compared / "fot"), "--tournament", str(tournament),
+                 "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    assert f"- Tournament: {warning}" in (out / "report.md").read_text()

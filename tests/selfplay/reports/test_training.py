@@ -21,7 +21,7 @@ def test_curves_and_phase_boundaries_of_a_foundation_run(tmp_path):
     run = tmp_path / "f"
     assert main(["train", "--paradigm", "foundation", "--timesteps", "512", "--out", str(run), *TINY]) == 0
     curves = training_curves([run])
-    assert "approx_kl" in set(curves["metric"])  # no 500-step episode ends within 512 steps: no reward yet
+    assert "approx_kl" in set(curves["metric"])
     assert set(curves["policy"]) == {"red_descender", "red_attacker", "blue_descender", "blue_attacker"}
     assert curves.groupby(["policy", "metric"])["env_steps"].apply(
         lambda s: s.is_monotonic_increasing).all()
