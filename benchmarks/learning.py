@@ -106,12 +106,11 @@ def bench_lander(args, base: dict) -> None:
                 model = train_descender(seat, cfg)
                 model.save(args.out / "lander" / f"{seat}_s{seed}.zip")  # to replay: selfplay play
                 return {"train_s": time.perf_counter() - start} | descender_alone("lander", seat, model, args.episodes)
-            result = cached(args.out / "lander" / f"{seat}_s{seed}.json", run)
-            spaces_ = env.observation_space(seat), env.action_space(seat)
+            result = cached(args.out / "lander" / f"{seat}_s{seed}.json", run, base)
             rng = np.random.default_rng(0)
-            heuristic = descender_alone("lander", seat, get_env("lander").scripted["heuristic"](seat, *spaces_, rng), args.episodes)
-            noop = descender_alone("lander", seat, get_env("lander").scripted["noop"](seat, *spaces_, rng), args.episodes)
-            ratio = (result["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
+            heuristic, noop = (descender_alone("lander", seat, scripted("lander", kind, env, seat, rng), args.episodes)
+                               for kind in ("heuristic", "noop"))
+            ratio = anchored(result, heuristic, noop)
             rows.append(ratio)
             print(f"seed {seed} {seat:15s} ratio {ratio:5.2f}  return ppo {result['return']:7.1f} heuristic "
                   f"{heuristic['return']:7.1f} noop {noop['return']:7.1f}  landed {result['landed']:.2f}  "
@@ -132,10 +131,11 @@ def run_models(run_dir: Path) -> tuple[dict, dict]:
 
 
 def trained_run(path: Path, data: dict) -> Path:
-    """Train the run at ``path`` or resume it; a finished one is reused."""
-    if (path / "run.json").exists():
+    """Train the run at ``path`` or resume it; a finished one is reused, one with other settings replaced."""
+    cfg = TrainConfig.from_dict(data)
+    if (path / "run.json").exists() and read_run(path)["config"] == json.loads(json.dumps(cfg.to_dict())):
         return train(resume=path, progress=False)
-    return train(TrainConfig.from_dict(data), out=path, progress=False)
+    return train(cfg, out=path, force=True, progress=False)
 
 
 def team_drivers(env, side: str, team: dict | str, rng) -> dict:
@@ -177,7 +177,7 @@ def bench_lander_sct(args, base: dict) -> None:
             out["red_over_blue"] = int(sum(n > band for n in nets))
             out["blue_over_red"] = int(sum(n < -band for n in nets))
             return out
-        r = cached(args.out / "lander-sct" / f"s{seed}.json", run)
+        r = cached(args.out / "lander-sct" / f"s{seed}.json", run, base | {"games": args.games})
         for side in ("red", "blue"):
             print(f"seed {seed} {side:4s} win rate vs noop {r[f'{side}_vs_noop']:.2f}  random "
                   f"{r[f'{side}_vs_random']:.2f}  heuristic {r[f'{side}_vs_heuristic']:.2f}", flush=True)
@@ -211,14 +211,14 @@ def bench_racing(args, base: dict) -> None:
             start = time.perf_counter()
             trained_run(run_dir, data)
             models, info = run_models(run_dir)
-            options = info["paradigm"]["phases"][0]["env_options"] | dict(info["config"]["env_options"])
+            options = dict(info["config"]["env_options"]) | info["schedule"]["phases"][0]["env_options"]
             result = racing_alone(options, lambda env, a, rng: models["car"], args.episodes)
             return {"train_s": time.perf_counter() - start, "options": options} | result
-        r = cached(args.out / "racing" / f"s{seed}.json", run)
+        r = cached(args.out / "racing" / f"s{seed}.json", run, base)
         options = r["options"]
-        heuristic = racing_alone(options, lambda env, a, rng: scripted("racing", "heuristic", env, a, rng), args.episodes)
-        noop = racing_alone(options, lambda env, a, rng: scripted("racing", "noop", env, a, rng), args.episodes)
-        ratio = (r["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
+        heuristic, noop = (racing_alone(options, lambda env, a, rng, k=kind: scripted("racing", k, env, a, rng), args.episodes)
+                           for kind in ("heuristic", "noop"))
+        ratio = anchored(r, heuristic, noop)
         ratios.append(ratio)
         print(f"seed {seed} ratio {ratio:5.2f}  return ppo {r['return']:7.1f} heuristic {heuristic['return']:7.1f} "
               f"noop {noop['return']:7.1f}  laps completed: ppo {r['laps']:.2f} heuristic {heuristic['laps']:.2f} "
@@ -226,11 +226,18 @@ def bench_racing(args, base: dict) -> None:
     print(f"RATIO racer_ppo_vs_heuristic={np.median(ratios):.2f}")
 
 
-def cached(path: Path, compute) -> dict:
-    """``compute()``'s figures, stored at ``path`` (atomically) and reused on the next call."""
+def anchored(ppo: dict, heuristic: dict, noop: dict) -> float:
+    """``(ppo - noop) / (heuristic - noop)`` of the mean episode return: 0 is noop, 1 the scripted player."""
+    return (ppo["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
+
+
+def cached(path: Path, compute, settings: dict) -> dict:
+    """``compute()``'s figures, stored at ``path`` (atomically) and reused by a call with the same ``settings``."""
     if path.exists():
-        return json.loads(path.read_text())
-    result = compute()
+        stored = json.loads(path.read_text())
+        if stored.get("settings") == settings:
+            return stored
+    result = compute() | {"settings": settings}
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, result)
     return result

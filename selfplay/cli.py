@@ -67,7 +67,7 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from selfplay.config import TrainConfig, apply_sets, load_toml
+    from selfplay.config import TrainConfig, apply_preset, apply_sets, load_toml
     from selfplay.summary import print_run_summary
     from selfplay.train import train
 
@@ -76,6 +76,8 @@ def _train(args: argparse.Namespace) -> int:
         print_run_summary(run_dir)
         return 0
     data = load_toml(args.config) if args.config else {}
+    if args.ppo_preset:
+        data = apply_preset(data, args.ppo_preset)
     flags = {
         "env": args.env,
         "paradigm": args.paradigm,
@@ -213,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init", help="RUN or RUN@STEP to start from (e.g. a foundation run)")
     tr.add_argument("--algo", help="ppo (default) or ppo_klpen: PPO with an adaptive KL penalty (seed 002)")
     tr.add_argument("--config", type=Path, help="TOML file: config keys, [ppo] and [policies.NAME] tables")
+    tr.add_argument("--ppo-preset", metavar="NAME",
+                    help="named PPO settings under --config and --set: seed004 (seed 004's Table 1, SB3's defaults)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config key: timesteps=1000, ppo.n_steps=32, red_attacker.learning_rate=1e-4")
     tr.add_argument("--out", type=Path, help="run folder (default runs/ENV_PARADIGM_sSEED)")

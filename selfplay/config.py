@@ -23,7 +23,10 @@ RECURRENT_POLICIES = ("MlpLstmPolicy", "CnnLstmPolicy")
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters; defaults are seed 004's Table 1 (= SB3's defaults)."""
+    """PPO hyperparameters; defaults are seed 004's Table 1 (= SB3's defaults) but ``gamma`` 0.995.
+
+    0.995 learned the lander's task where 0.99 did not (benchmarks/learning.py; README,
+    "Learning"); ``--ppo-preset seed004`` restores Table 1 exactly."""
 
     algo: str = "ppo"
     """ppo (SB3's clipped PPO) or ppo_klpen (adaptive KL penalty, seed 002's Algorithm 1)."""
@@ -50,8 +53,8 @@ class PPOConfig:
     """Minibatch size of each gradient step."""
     n_epochs: int = 10
     """Passes over a rollout per update."""
-    gamma: float = 0.99
-    """Discount factor."""
+    gamma: float = 0.995
+    """Discount factor (seed 004: 0.99): at 25 decisions per second a horizon of 8 s, beyond the 5 s episode."""
     gae_lambda: float = 0.95
     """GAE lambda."""
     clip_range: float = 0.2
@@ -69,8 +72,9 @@ class PPOConfig:
     normalize_reward: bool = True
     """Scale rewards by a running std of the discounted return (SB3 VecNormalize's norm_reward).
 
-    The lander's per-step rewards are tens and its returns tens of thousands;
-    unscaled, the value loss swamps the clipped gradient and PPO learns nothing."""
+    Under the lander's ``reward_shape="paper"`` per-step rewards are tens and returns tens of
+    thousands; unscaled, the value loss swamps the clipped gradient and PPO learns nothing.
+    The default task shape's returns are LunarLander-sized (hundreds)."""
 
     def validate(self, who: str = "ppo") -> None:
         positive = ("learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range", "max_grad_norm")
@@ -281,6 +285,22 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
         return type(default)(value)
     except (TypeError, ValueError):
         raise UsageError(f"{where}: cannot read {value!r} as {type(default).__name__}") from None
+
+
+PPO_PRESETS: dict[str, dict[str, Any]] = {
+    "seed004": {  # seed 004's Table 1, which is SB3's PPO defaults
+        "learning_rate": 3e-4, "n_steps": 2048, "batch_size": 64, "n_epochs": 10, "gamma": 0.99,
+        "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "vf_coef": 0.5, "max_grad_norm": 0.5,
+    },
+}
+"""Named PPO settings (``--ppo-preset``), applied under a config file's and ``--set``'s values."""
+
+
+def apply_preset(data: dict[str, Any], name: str) -> dict[str, Any]:
+    """``data`` with the PPO preset ``name`` under its own ``ppo`` values."""
+    if name not in PPO_PRESETS:
+        raise UsageError(f"unknown --ppo-preset {name!r}; valid: {', '.join(sorted(PPO_PRESETS))}")
+    return data | {"ppo": PPO_PRESETS[name] | dict(data.get("ppo", {}))}
 
 
 def load_toml(path: Path) -> dict[str, Any]:

@@ -279,6 +279,21 @@ def test_toml_config_overrides_and_init_at_step(tmp_path, tiny):
     assert main(["train", "--init", f"{base}@31", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
 
 
+def test_ppo_preset_sits_under_set_and_unknown_presets_are_refused(tmp_path, tiny, capsys):
+    from selfplay.config import PPO_PRESETS, PPOConfig
+
+    assert PPOConfig().gamma == 0.995 and PPO_PRESETS["seed004"]["gamma"] == 0.99
+    out = tmp_path / "table1"
+    assert main(["train", "--timesteps", "32", "--ppo-preset", "seed004", "--out", str(out), *tiny]) == 0
+    ppo = read_run(out)["config"]["ppo"]
+    assert ppo["gamma"] == 0.99 and ppo["n_steps"] == 32  # the preset's gamma, --set's n_steps
+    assert PPO.load(out / "checkpoints" / "32" / "red_descender.zip", device="cpu").gamma == 0.99
+    capsys.readouterr()
+    assert main(["train", "--ppo-preset", "zoo", "--out", str(tmp_path / "x"), *tiny]) == 2
+    err = capsys.readouterr().err
+    assert "unknown --ppo-preset 'zoo'; valid: seed004" in err and not (tmp_path / "x").exists()
+
+
 PIXELS = ["--env", "racing", "--set", "env_options.obs_type=pixels", "--set", "env_options.max_cycles=40"]
 
 
