@@ -104,7 +104,8 @@ def bench_lander(args, base: dict) -> None:
                 cfg = TrainConfig.from_dict(base | {"paradigm": "single", "seed": seed})
                 start = time.perf_counter()
                 model = train_descender(seat, cfg)
-                model.save(args.out / "lander" / f"{seat}_s{seed}.zip")  # to replay: selfplay play
+                (args.out / "lander").mkdir(parents=True, exist_ok=True)
+                model.save(args.out / "lander" / f"{seat}_s{seed}.zip")  # plain SB3 zip: PPO.load it to look
                 return {"train_s": time.perf_counter() - start} | descender_alone("lander", seat, model, args.episodes)
             result = cached(args.out / "lander" / f"{seat}_s{seed}.json", run, base)
             rng = np.random.default_rng(0)
