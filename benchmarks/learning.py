@@ -111,11 +111,8 @@ def bench_lander(args, base: dict) -> None:
             rng = np.random.default_rng(0)
             heuristic, noop = (descender_alone("lander", seat, scripted("lander", kind, env, seat, rng), args.episodes)
                                for kind in ("heuristic", "noop"))
-            ratio = anchored(result, heuristic, noop)
-            rows.append(ratio)
-            print(f"seed {seed} {seat:15s} ratio {ratio:5.2f}  return ppo {result['return']:7.1f} heuristic "
-                  f"{heuristic['return']:7.1f} noop {noop['return']:7.1f}  landed {result['landed']:.2f}  "
-                  f"pad distance {result['pad_distance']:5.2f} m  ({result['train_s']:.0f} s)", flush=True)
+            rows.append(print_anchored(f"seed {seed} {seat:15s}", result, heuristic, noop,
+                                       f"landed {result['landed']:.2f}  pad distance {result['pad_distance']:5.2f} m"))
     print(f"RATIO descender_ppo_vs_heuristic={np.median(rows):.2f}")
     print(f"RATIO descender_worst={np.min(rows):.2f}")
 
@@ -219,17 +216,17 @@ def bench_racing(args, base: dict) -> None:
         options = r["options"]
         heuristic, noop = (racing_alone(options, lambda env, a, rng, k=kind: scripted("racing", k, env, a, rng), args.episodes)
                            for kind in ("heuristic", "noop"))
-        ratio = anchored(r, heuristic, noop)
-        ratios.append(ratio)
-        print(f"seed {seed} ratio {ratio:5.2f}  return ppo {r['return']:7.1f} heuristic {heuristic['return']:7.1f} "
-              f"noop {noop['return']:7.1f}  laps completed: ppo {r['laps']:.2f} heuristic {heuristic['laps']:.2f} "
-              f"({r['train_s']:.0f} s)", flush=True)
+        ratios.append(print_anchored(f"seed {seed}", r, heuristic, noop,
+                                     f"laps completed: ppo {r['laps']:.2f} heuristic {heuristic['laps']:.2f}"))
     print(f"RATIO racer_ppo_vs_heuristic={np.median(ratios):.2f}")
 
 
-def anchored(ppo: dict, heuristic: dict, noop: dict) -> float:
-    """``(ppo - noop) / (heuristic - noop)`` of the mean episode return: 0 is noop, 1 the scripted player."""
-    return (ppo["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
+def print_anchored(label: str, ppo: dict, heuristic: dict, noop: dict, extra: str) -> float:
+    """Print and return ``(ppo - noop) / (heuristic - noop)`` of the mean episode return (0 noop, 1 the heuristic)."""
+    ratio = (ppo["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
+    print(f"{label} ratio {ratio:5.2f}  return ppo {ppo['return']:7.1f} heuristic {heuristic['return']:7.1f} "
+          f"noop {noop['return']:7.1f}  {extra}  ({ppo['train_s']:.0f} s)", flush=True)
+    return ratio
 
 
 def cached(path: Path, compute, settings: dict) -> dict:
