@@ -115,7 +115,7 @@ _DESCENDER = (True, False, True, False)
 AGENTS = ("red_descender", "red_attacker", "blue_descender", "blue_attacker")
 TEAMS = ("red", "blue")
 NOOP, LEFT, MAIN, RIGHT, FIRE = range(5)
-MIRROR_ACTION = (NOOP, RIGHT, MAIN, LEFT, FIRE)  # blue's canonical action -> physical action
+MIRROR_ACTION = (NOOP, RIGHT, MAIN, LEFT, FIRE)  # the right-hand team's canonical action -> physical action
 
 _COLL_GROUND, _COLL_HULL, _COLL_LEG, _COLL_PROJECTILE = 1, 2, 3, 4
 _COLORS = {  # descenders light, attackers dark (seed 004, Fig. 1)
@@ -130,9 +130,11 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     """Two teams of landers fight over a central pad; zero-sum.
 
     Each team has a ``descender``, rewarded for resting near the pad, and an
-    ``attacker`` that can fire projectiles and ram. Red spawns at the top-left
-    corner, blue at the top-right; the terrain is random each episode and
-    mirror-symmetric about the pad, so the colours are equal.
+    ``attacker`` that can fire projectiles and ram. The teams spawn in the two
+    top corners, which team on which side drawn each episode (``red_right``;
+    seed 004 always put red on the left: see ``_build_world`` for why it is
+    drawn); the terrain is random each episode and mirror-symmetric about the
+    pad, so the colours are equal.
 
     ## Action Space
     Descender ``Discrete(4)``: 0 noop, 1 left orientation engine (turns the
@@ -152,9 +154,10 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     ``omega = omega_rad_s * 20 / FPS``; clipped to x in [-1.5, 1.5],
     y in [-0.5, 1.7], velocities in [-5, 5]; contacts are 0/1 (leg on ground).
 
-    **Side-canonical**: each team sees the world as red does. For blue, x, vx,
-    angle and omega are negated, the left/right contacts swapped, and its
-    actions 1 and 3 swapped, so a team trained as red plays blue unchanged.
+    **Side-canonical**: each team sees the world as if it had spawned on the
+    left. For the team on the right, x, vx, angle and omega are negated, the
+    left/right contacts swapped, and its actions 1 and 3 swapped, so a team
+    plays either colour on either side unchanged.
 
     ## Rewards
     ``reward_shape="task"`` (default) pays for the task, holding the pad, by
@@ -233,7 +236,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     the running episode, equal to rounding error (``envs.copies``).
 
     ## Version History
-    v0: initial release; the task reward and the frame skip became the defaults.
+    v0: initial release; the task reward, the frame skip and the drawn sides became the defaults.
     """
 
     metadata = {
@@ -340,11 +343,17 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         self.legs: list[pymunk.Body] = []
         self._leg_index: dict[pymunk.Shape, int] = {}
         self._hull_index: dict[pymunk.Shape, int] = {}
+        # Which team spawns on the right is drawn per episode. Chipmunk's contacts between landers are
+        # not mirror-exact, and the team on the right wins more shoves: in scripted mirror games (seeds
+        # 1000-1599, decided beyond the draw band) it won 33 of 41 as blue and 30 of 40 as red. With red
+        # always on the left, blue won 33 of 41 on seeds 1000-1299; with the side drawn, 22 of 45.
+        self.red_right = bool(rng.integers(2))
         for i, agent in enumerate(AGENTS):
-            role, sign = i % 2, (1.0 if i < 2 else -1.0)
+            role, sign = i % 2, (1.0 if (i < 2) != self.red_right else -1.0)
             pos = (sign * (SPAWN_X[role] + jitter[role, 0]), SPAWN_Y + jitter[role, 1])
             vel = (sign * velocity[role, 0], velocity[role, 1])
             self._add_lander(i, pos, vel)
+        self._views, self._view_signs, self._action_maps = _SIDE_TABLES[self.red_right]
         self.leg_contacts = [0] * 8  # ground contacts of each leg (left, right per lander)
         space.on_collision(_COLL_LEG, _COLL_GROUND, begin=self._leg_begin, separate=self._leg_separate)
         self.crashed = [False] * 4  # whose hull has touched the ground this episode
@@ -470,7 +479,8 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             a0, a1, a2, a3 = actions[AGENTS[0]], actions[AGENTS[1]], actions[AGENTS[2]], actions[AGENTS[3]]
             if (len(actions) == 4 and type(a0) in _INTEGERS and type(a1) in _INTEGERS and type(a2) in _INTEGERS
                     and type(a3) in _INTEGERS and 0 <= a0 < 4 and 0 <= a1 < 5 and 0 <= a2 < 4 and 0 <= a3 < 5):
-                return [int(a0), int(a1), MIRROR_ACTION[a2], MIRROR_ACTION[a3]]
+                m = self._action_maps
+                return [m[0][a0], m[1][a1], m[2][a2], m[3][a3]]
         except (KeyError, TypeError):
             pass
         if not isinstance(actions, dict):
@@ -492,7 +502,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
                     a = None
             if a is None or not 0 <= a < n:
                 raise ValueError(f"multilander: action {actions[agent]!r} for {agent} is outside Discrete({n})")
-            physical.append(a if i < 2 else MIRROR_ACTION[a])
+            physical.append(self._action_maps[i][a])
         return physical
 
     def _add_projectile(self) -> pymunk.Body:
@@ -534,7 +544,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     # See benchmarks/env_speed.py.
     def _read_state(self) -> list[float]:
         """Read every lander once into ``self._state``: the 32 unclipped normalized floats of the
-        four blocks in red's frame (``lander_states``)."""
+        four blocks in the world frame (``lander_states``)."""
         f, offsets = self._hull_reader.rows()
         c = self.leg_contacts
         state: list[float] = []
@@ -551,8 +561,8 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         red = np.array(self._read_state(), dtype=np.float32)
         np.minimum(np.maximum(red, _OBS_LOW32, out=red), _OBS_HIGH32, out=red)
         self._clipped = red.tolist()
-        views = red.take(_VIEWS)  # (4, 32): one row per agent, none shared
-        views *= _VIEW_SIGNS
+        views = red.take(self._views)  # (4, 32): one row per agent, none shared
+        views *= self._view_signs
         return {AGENTS[0]: views[0], AGENTS[1]: views[1], AGENTS[2]: views[2], AGENTS[3]: views[3]}
 
     def _potential(self) -> list[tuple[float, float, float, float, float, float]]:
@@ -630,7 +640,8 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
 
     @property
     def lander_states(self) -> np.ndarray:
-        """(4, 8) float64: every lander's unclipped normalized block in red's frame, in ``AGENTS`` order."""
+        """(4, 8) float64: every lander's unclipped normalized block in the world frame (x to the right), in
+        ``AGENTS`` order."""
         return np.array(self._state).reshape(4, BLOCK)
 
     def out_of_bounds(self) -> list[bool]:
@@ -653,12 +664,27 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
 
 _OBS_LOW32, _OBS_HIGH32 = np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4)
 _INTEGERS = frozenset((int, np.int64, np.int32, np.intp))  # action types the fast path of _validate takes
-# Every agent's view of the flat red-frame observation, one row each: red as is; blue with
-# the blocks reordered (own team first), legs swapped, then x, vx, angle and omega negated.
-_BLUE_VIEW = [b * BLOCK + c for b in (2, 3, 0, 1) for c in (0, 1, 2, 3, 4, 5, 7, 6)]
-_BLUE_SIGN = [-1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, 1.0] * 4
-_VIEWS = np.array([[*range(4 * BLOCK)]] * 2 + [_BLUE_VIEW] * 2)
-_VIEW_SIGNS = np.array([[1.0] * 4 * BLOCK] * 2 + [_BLUE_SIGN] * 2, dtype=np.float32)
+
+
+def _side_tables(red_right: bool):
+    """Every agent's view of the flat world-frame state and its physical actions, for one side assignment.
+
+    A view puts the agent's own team's blocks first; the team on the right sees the world mirrored
+    (legs swapped, then x, vx, angle and omega negated) and has its actions 1 and 3 swapped.
+    """
+    views, signs, actions = [], [], []
+    for agent in range(4):
+        team = agent // 2
+        mirrored = (team == 0) == red_right
+        order = (0, 1, 2, 3) if team == 0 else (2, 3, 0, 1)
+        legs = (0, 1, 2, 3, 4, 5, 7, 6) if mirrored else tuple(range(BLOCK))
+        views.append([b * BLOCK + c for b in order for c in legs])
+        signs.append(([-1.0, 1.0, -1.0, 1.0, -1.0, -1.0, 1.0, 1.0] if mirrored else [1.0] * BLOCK) * 4)
+        actions.append(MIRROR_ACTION if mirrored else (NOOP, LEFT, MAIN, RIGHT, FIRE))
+    return np.array(views), np.array(signs, dtype=np.float32), actions
+
+
+_SIDE_TABLES = {red_right: _side_tables(red_right) for red_right in (False, True)}
 _PX, _PY, _VX, _VY, _ANGLE, _OMEGA = COLUMNS
 _MAIN_THRUST = ((0.0, DESCENDER_MAIN_FORCE), (0.0, ATTACKER_MAIN_FORCE)) * 2  # N, hull frame, in AGENTS order
 _TAU = 2 * math.pi

@@ -87,13 +87,18 @@ def test_terrain_is_mirror_symmetric_with_flat_pad():
     assert pad and all(y == ml.HELIPAD_Y for y in pad)
 
 
-def test_red_spawns_top_left_blue_top_right():
+def test_teams_spawn_in_opposite_top_corners_each_colour_on_either_side():
     env = multilander_v0.parallel_env()
-    env.reset(seed=0)
-    for i, hull in enumerate(env.hulls):
-        x, y = hull.position
-        assert (x < -10) if i < 2 else (x > 10)
-        assert y > ml.ARENA_H - 4
+    sides = []
+    for seed in range(200):
+        env.reset(seed=seed)
+        red_sign = 1.0 if env.red_right else -1.0
+        for i, hull in enumerate(env.hulls):
+            x, y = hull.position
+            assert x * (red_sign if i < 2 else -red_sign) > 10
+            assert y > ml.ARENA_H - 4
+        sides.append(env.red_right)
+    assert 80 <= sum(sides) <= 120  # drawn per episode: neither colour keeps a side
 
 
 def test_observations_stay_in_box_under_random_play_and_fights():
@@ -249,10 +254,12 @@ def test_side_canonical_observation_layout():
     red, blue = obs["red_descender"], obs["blue_descender"]
     np.testing.assert_array_equal(red, obs["red_attacker"])
     np.testing.assert_array_equal(blue, obs["blue_attacker"])
-    # Blue's own descender block is the blue lander mirrored into red's frame.
+    # The team on the right sees the world mirrored; each sees the other's descender third.
+    red_sign, blue_sign = (-1.0, 1.0) if env.red_right else (1.0, -1.0)
     s = env.lander_states[2]
-    assert blue[0] == pytest.approx(-s[0]) and blue[1] == pytest.approx(s[1])
-    assert red[16] == pytest.approx(s[0])  # red sees blue's descender third, unmirrored
+    assert blue[0] == pytest.approx(blue_sign * s[0]) and blue[1] == pytest.approx(s[1])
+    assert red[16] == pytest.approx(red_sign * s[0])
+    assert red[0] < 0 and blue[0] < 0  # both start on the left of their own view
 
 
 def test_mirror_symmetry_when_blue_mirrors_red():

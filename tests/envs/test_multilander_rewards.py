@@ -97,3 +97,15 @@ def _without_red_attacker(seed):
         obs, rewards, *_ = env.step({a: int(drivers[a].predict(obs[a])[0]) for a in ml.AGENTS})
         net += rewards["red_descender"]
     return net
+
+
+def test_neither_colour_is_favoured_in_mirror_games():
+    """The side is (Chipmunk's contacts are not mirror-exact), the colour must not be: sides are drawn per game.
+
+    With red always on the left, blue won 33 of these 41 decided games; with the side drawn, 22 of 45.
+    """
+    red = blue = 0
+    for seed in range(1000, 1300):
+        net = team_game("heuristic", "heuristic", seed)["red_descender"]
+        red, blue = red + (net > ml.DRAW_BAND), blue + (net < -ml.DRAW_BAND)
+    assert red + blue >= 20 and min(red, blue) / max(red, blue) > 0.6, (red, blue)
