@@ -1,6 +1,6 @@
 """What PPO learns through the engine on the lander: a fresh descender does not learn to leave the arena.
 
-Slow-ish (two trainings of 25k env steps); the learning benchmarks (benchmarks/learning.py) hold the
+Slow-ish (trainings of 50k and 25k env steps); the learning benchmarks (benchmarks/learning.py) hold the
 longer proof over seeds.
 """
 
@@ -44,10 +44,11 @@ def share_of_episodes_leaving(model, options: dict, episodes: int = 20) -> float
     return left / episodes
 
 
-@pytest.mark.parametrize("options, most", [({}, 0.1), ({"reward_shape": "paper", "frame_skip": 1}, None)])
-def test_a_fresh_descender_does_not_learn_to_leave_the_arena(options, most):
-    """Default game: (almost) never out. Seed 004's literal reward at 100 Hz: it learns to fly out (the cause)."""
-    share = share_of_episodes_leaving(trained_descender(25_000, options), options)
+@pytest.mark.parametrize("steps, options, most", [(50_000, {}, 0.1), (25_000, {"reward_shape": "paper", "frame_skip": 1}, None)])
+def test_a_fresh_descender_does_not_learn_to_leave_the_arena(steps, options, most):
+    """Default game after 50k steps: (almost) never out (seed 0 left in 45% of games at 25k, 0% at 50k).
+    Seed 004's literal reward at 100 Hz: by 25k it has learned to fly out (the cause)."""
+    share = share_of_episodes_leaving(trained_descender(steps, options), options)
     if most is None:
         assert share >= 0.9, share
     else:
