@@ -37,7 +37,7 @@ from envs.multilander import multilander as ml
 from envs.registry import get_env
 from selfplay.config import TrainConfig, apply_sets
 from selfplay.engine import Engine
-from selfplay.paradigms import Paradigm, Phase, Slot
+from selfplay.paradigms import seat_alone
 from selfplay.policies import load_model, make_model
 from selfplay.run import checkpoint_dir, checkpoint_steps, read_run, write_json
 from selfplay.train import Plan, train
@@ -81,10 +81,7 @@ def descender_alone(env_name: str, seat: str, controller, episodes: int) -> dict
 def train_descender(seat: str, cfg: TrainConfig):
     """PPO on one descender seat, the other landers noop, own reward: the engine with a one-slot paradigm."""
     plan = Plan(cfg)
-    seats = list(get_env("lander").make().possible_agents)
-    slot = Slot({s: ("policy:descender" if s == seat else "noop") for s in seats}, ("descender",))
-    paradigm = Paradigm("single", "simultaneous", {"descender": seat}, (),
-                        (Phase("descender", cfg.timesteps, (slot,), env_options={"reward": "own"}),), {})
+    paradigm = seat_alone(list(get_env("lander").make().possible_agents), seat, "descender", cfg.timesteps)
     model = make_model(cfg.ppo, *plan.spaces["descender"], cfg.n_envs, seed=cfg.seed)
     with tempfile.TemporaryDirectory() as tmp:
         from selfplay.logs import policy_logger

@@ -184,6 +184,13 @@ def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
     raise _not_for_env(cfg.paradigm, "racing", ("single", "sct", "fot", "selfplay", "alternating"))
 
 
+def seat_alone(seats: list[str], seat: str, policy: str, steps: int) -> Paradigm:
+    """``policy`` learns ``seat`` for ``steps`` env steps on its own reward while every other seat noops."""
+    slot = Slot({s: (f"policy:{policy}" if s == seat else "noop") for s in seats}, (policy,))
+    phase = Phase(f"{policy}_alone", steps, (slot,), env_options={"reward": "own"})
+    return Paradigm("single", "simultaneous", {policy: seat}, (), (phase,), {})
+
+
 PARADIGMS = {"lander": lander_paradigm, "racing": racing_paradigm}
 ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation")
 

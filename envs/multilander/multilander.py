@@ -108,7 +108,7 @@ INFO_KEYS = (
     "reward_own", "reward_distance", "reward_speed", "reward_angle", "reward_legs", "reward_hold",
     "reward_approach", "reward_disruption", "reward_crash", "reward_bounds",
 )
-# Potential weights of the four landers in AGENTS order (descender, attacker, descender, attacker).
+# Which of the four landers, in AGENTS order, are descenders.
 _DESCENDER = (True, False, True, False)
 
 # --- agents ------------------------------------------------------------------
@@ -414,7 +414,6 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     def step(self, actions: dict[str, Any]):
         physical = self._validate(actions)
         paper = self.reward_shape == "paper"
-        paper_own = [0.0] * 4
         paper_parts = [[0.0, 0.0, 0.0, 0.0] for _ in range(4)]
         self._crashes = []
         for sub in range(self.frame_skip):  # each action is held for frame_skip physics steps
@@ -428,12 +427,12 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             if paper:  # seed 004's formula is per physics step
                 self._read_state()
                 for i, parts in enumerate(self._paper_reward()):
-                    paper_own[i] += sum(parts)
                     paper_parts[i] = [p + q for p, q in zip(paper_parts[i], parts)]
         self.num_steps += 1
-        obs = self._observe()
+        obs = self._observe(read=not paper)  # the paper's loop has just read the last physics step
         if paper:
-            own, team, infos = paper_own, paper_own, self._paper_infos(paper_own, paper_parts)
+            own = [sum(parts) for parts in paper_parts]
+            team, infos = own, self._paper_infos(own, paper_parts)
         else:
             own, team, infos = self._task_reward()
         if self.reward_mode == "own":
@@ -556,9 +555,9 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         self._state = state
         return state
 
-    def _observe(self) -> dict[str, np.ndarray]:
-        """Every agent's observation of the current state (read afresh)."""
-        red = np.array(self._read_state(), dtype=np.float32)
+    def _observe(self, read: bool = True) -> dict[str, np.ndarray]:
+        """Every agent's observation of the current state (read afresh unless ``read`` is False)."""
+        red = np.array(self._read_state() if read else self._state, dtype=np.float32)
         np.minimum(np.maximum(red, _OBS_LOW32, out=red), _OBS_HIGH32, out=red)
         self._clipped = red.tolist()
         views = red.take(self._views)  # (4, 32): one row per agent, none shared

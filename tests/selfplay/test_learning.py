@@ -12,7 +12,7 @@ from envs import multilander_v0
 from envs.multilander import multilander as ml
 from selfplay.config import PPOConfig
 from selfplay.engine import Engine
-from selfplay.paradigms import Paradigm, Phase, Slot
+from selfplay.paradigms import seat_alone
 from selfplay.policies import make_model
 
 SEAT = "red_descender"
@@ -21,9 +21,7 @@ SEAT = "red_descender"
 def trained_descender(steps: int, options: dict):
     """A default PPO descender trained alone (others noop, own reward) for ``steps`` env steps."""
     probe = multilander_v0.parallel_env(**options)
-    slot = Slot({s: ("policy:d" if s == SEAT else "noop") for s in ml.AGENTS}, ("d",))
-    phase = Phase("alone", steps, (slot,), env_options={"reward": "own"})
-    paradigm = Paradigm("single", "simultaneous", {"d": SEAT}, (), (phase,), {})
+    paradigm = seat_alone(list(ml.AGENTS), SEAT, "d", steps)
     model = make_model(PPOConfig(), probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=0)
     model.set_logger(configure(None, []))
     Engine("lander", paradigm, {"d": model}, 1, seed=0, env_options=options, normalize_reward={"d": True}).run()
