@@ -99,6 +99,16 @@ class PPOConfig:
             raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
             raise UsageError(f"{who}.net_arch must be a list of positive layer sizes, got {list(self.net_arch)}")
+        if self.batch_size < 2:  # SB3 asserts it: a minibatch of 1 has no advantage spread to normalise by
+            raise UsageError(f"{who}.batch_size must be at least 2 (SB3 normalises advantages per minibatch), got {self.batch_size}")
+
+    def check_rollout(self, n_envs: int, who: str = "ppo") -> None:
+        """UsageError unless a rollout of ``n_steps * n_envs`` samples is one SB3 can train on."""
+        if self.n_steps * n_envs < 2:  # SB3's PPO asserts the same rule in its constructor
+            raise UsageError(
+                f"{who}.n_steps * --n-envs must be at least 2 (SB3 normalises advantages over the rollout), "
+                f"got {self.n_steps} * {n_envs}"
+            )
 
     @property
     def recurrent(self) -> bool:
@@ -231,8 +241,10 @@ class TrainConfig:
         if self.torch_threads <= 0:
             raise UsageError(f"torch_threads must be positive, got {self.torch_threads}")
         self.ppo.validate()
+        self.ppo.check_rollout(self.n_envs)
         for policy in self.policy_overrides:
             self.ppo_for(policy).validate(f"policies.{policy}")
+            self.ppo_for(policy).check_rollout(self.n_envs, f"policies.{policy}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -96,6 +96,40 @@ def write_checkpoint(run_dir: Path, step: int, files: dict[str, Any], state: dic
     return final
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def remove_stale_temp(run_dir: Path) -> list[Path]:
+    """Delete the ``.tmp-STEP-PID`` checkpoint folders of writers that are no longer alive."""
+    folder = Path(run_dir) / "checkpoints"
+    removed = []
+    for tmp in sorted(folder.glob(".tmp-*-*")) if folder.is_dir() else []:
+        pid = tmp.name.rpartition("-")[2]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(tmp, ignore_errors=True)
+            removed.append(tmp)
+    return removed
+
+
+def set_aside_damaged(run_dir: Path, step: int) -> Path:
+    """Rename a damaged checkpoint out of the way (kept, never deleted) so the step can be written again."""
+    folder = checkpoint_dir(run_dir, step)
+    target = folder.parent / f".damaged-{step}"
+    n = 1
+    while target.exists():
+        n += 1
+        target = folder.parent / f".damaged-{step}-{n}"
+    os.replace(folder, target)
+    return target
+
+
 @dataclass(frozen=True)
 class RunRef:
     """``RUN`` or ``RUN@STEP`` from the command line."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,8 @@ from selfplay.run import (
     checkpoint_steps,
     new_run_record,
     read_run,
+    remove_stale_temp,
+    set_aside_damaged,
     write_checkpoint,
     write_json,
 )
@@ -119,20 +122,29 @@ def train(
             print(f"{run_dir} already finished at {cfg.timesteps} env steps; nothing to do")
             return run_dir
         plan = Plan(cfg)
+        for tmp in remove_stale_temp(run_dir):
+            print(f"removed {tmp}, the temp folder of a killed writer", file=sys.stderr)
+        models, state, scalers, pool_state = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
+        info["checkpoints"] = checkpoint_steps(run_dir)
+        if state.env_steps >= cfg.timesteps:  # killed after the final checkpoint, before run.json said so
+            info["status"] = "finished"
+            write_json(run_dir / RUN_FILE, info)
+            print(f"{run_dir}: its final checkpoint {state.env_steps} is on disk; run.json repaired to finished", file=sys.stderr)
+            return run_dir
     else:
         assert cfg is not None
         plan = Plan(cfg)
         run_dir = Path(out) if out is not None else default_out(cfg)
-        if (run_dir / RUN_FILE).exists() and not force:
-            raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it or --force to replace it")
-        if run_dir.exists() and any(run_dir.iterdir()) and not (run_dir / RUN_FILE).exists() and not force:
-            raise UsageError(f"{run_dir} exists and is not empty; choose another --out or use --force")
+        _check_out(run_dir, force)
+        models, state, scalers, pool_state = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
     torch.set_num_threads(cfg.torch_threads)
-    models, state, scalers, pool_state = _models_and_state(plan, run_dir, resume is not None)  # may refuse: nothing written
     if resume is None:
-        if force and run_dir.exists():
+        if force and (run_dir / RUN_FILE).exists():
             shutil.rmtree(run_dir)
-        run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UsageError(f"cannot create --out {run_dir}: {e.strerror}") from None
         info = new_run_record(
             cfg.to_dict(), plan.entry.env_id, plan.paradigm.to_dict(), plan.policy_records, plan.paradigm.players, plan.init
         )
@@ -195,20 +207,51 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         steps = checkpoint_steps(run_dir)
         if not steps:  # killed before the step-0 checkpoint: start over
             return _fresh_models(plan), EngineState(), {}, None
-        step = steps[-1]
-        folder = checkpoint_dir(run_dir, step)
-        saved = json.loads((folder / "state.json").read_text())
+        damaged: dict[int, str] = {}
+        for step in reversed(steps):
+            try:
+                models, saved = _load_checkpoint(plan, checkpoint_dir(run_dir, step))
+                break
+            except Exception as e:  # noqa: BLE001 - whatever the zip or state.json holds, the checkpoint is damaged
+                damaged[step] = f"{type(e).__name__}: {e}".splitlines()[0]
+        else:
+            raise UsageError(f"--resume {run_dir}: no checkpoint is intact ({', '.join(f'{s}: {m}' for s, m in damaged.items())})")
+        for bad, why in damaged.items():  # newer than the one resumed: set aside so training writes them again
+            target = set_aside_damaged(run_dir, bad)
+            print(f"checkpoint {bad} of {run_dir} is damaged ({why}); moved to {target}", file=sys.stderr)
+        if damaged:
+            print(f"resuming {run_dir} from checkpoint {step}, the newest intact one", file=sys.stderr)
         scalers = saved.pop("reward_scalers", {})
         pool_state = saved.pop("pool", None)
         state = EngineState(**saved)
-        models = {
-            name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs)
-            for name in plan.paradigm.policies
-        }
         for name in models:
             truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
         return models, state, scalers, pool_state
     return _fresh_models(plan), EngineState(), {}, None
+
+
+def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
+    """The models and the engine state saved in one checkpoint folder; raises if any file is damaged."""
+    cfg = plan.cfg
+    saved = json.loads((folder / "state.json").read_text())
+    if not isinstance(saved, dict) or "env_steps" not in saved:
+        raise ValueError("state.json holds no engine state")
+    models = {
+        name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs)
+        for name in plan.paradigm.policies
+    }
+    return models, saved
+
+
+def _check_out(run_dir: Path, force: bool) -> None:
+    """A new run goes into a missing or empty folder; ``force`` may replace a run folder, never anything else."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UsageError(f"--out {run_dir} is a file; give a folder for the run")
+    if (run_dir / RUN_FILE).exists():
+        if not force:
+            raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it or --force to replace it")
+    elif run_dir.exists() and any(run_dir.iterdir()):
+        raise UsageError(f"{run_dir} is not empty and holds no selfplay run; choose another --out")
 
 
 def _fresh_models(plan: Plan) -> dict:

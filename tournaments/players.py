@@ -57,6 +57,7 @@ def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[P
     """
     if not run_dirs:
         raise UsageError("no runs given (an empty glob?)")
+    check_distinct(run_dirs)
     players: list[Player] = []
     reference: dict[str, Any] | None = None
     for run_dir in run_dirs:
@@ -99,6 +100,21 @@ def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[P
         info = read_run(run_dir)
         reference["records"][str(run_dir)] = info["policies"]
     return players, reference
+
+
+def check_distinct(run_dirs: list[Path]) -> None:
+    """UsageError if a run is given twice (a player never plays itself) or two runs share a folder name
+    (their players' ids would clash)."""
+    seen: dict[Path, Path] = {}
+    names: dict[str, Path] = {}
+    for run_dir in map(Path, run_dirs):
+        where = run_dir.resolve()
+        if where in seen:
+            raise UsageError(f"run {run_dir} is given twice (as {seen[where]} and {run_dir}); a player never plays itself")
+        if run_dir.name in names:
+            raise UsageError(f"runs {names[run_dir.name]} and {run_dir} share the folder name {run_dir.name!r}; "
+                             "players are named after it, so rename one")
+        seen[where], names[run_dir.name] = run_dir, run_dir
 
 
 def _env_facts(info: dict[str, Any]) -> dict[str, Any]:

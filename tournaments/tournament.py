@@ -72,6 +72,8 @@ class TournamentResult:
 def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentResult:
     cfg.validate()
     players, facts = expand_runs(list(cfg.runs), cfg.checkpoints)
+    if len(set(cfg.anchors)) < len(cfg.anchors):
+        raise UsageError(f"--anchors names a player twice: {' '.join(cfg.anchors)}")
     players += [scripted_player(name) for name in cfg.anchors]
     if len(players) < 2:
         raise UsageError("a tournament needs at least two players (add runs, --checkpoints all, or --anchors)")
@@ -164,7 +166,9 @@ def _numbers(values: list[float]) -> str:
 def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> TournamentResult:
     """Every rating and table from the games: a pure function of the match table."""
     warnings: list[str] = []
-    races = games
+    # Elo's passes and Plackett-Luce are online and the bootstrap resamples rows by position: rate the games
+    # in key order, so ratings are a function of the set of games, not of the order in which they finished.
+    races = games = games.sort_values("game", kind="stable").reset_index(drop=True)
     games = R.pairwise(games)
     index = [p.id for p in players]
     frame = pd.DataFrame(

@@ -60,8 +60,6 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     torch.set_num_threads(1)  # small batched forward passes: one thread is fastest (FACTS), and no OpenMP fights
     contenders = [checkpoint_player(ref, steps="all") for ref in cfg.runs]
     run_dirs = [Path(p[0].run) for p in contenders]
-    if len({d.resolve() for d in run_dirs}) < len(run_dirs):
-        raise UsageError("a run is given twice")
     _, facts = expand_runs(run_dirs, "all")  # same env and spaces for all, else a one-line error
     entry = get_env(facts["env"])
     env_options = game_options(entry, facts, scripted=(cfg.opponent,) if len(contenders) == 1 else ())

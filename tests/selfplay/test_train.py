@@ -1,5 +1,6 @@
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -144,6 +145,9 @@ def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
         (["--n-envs", "0"], "--n-envs must be positive"),
         (["--set", "ppo.n_steps=-1"], "n_steps must be positive"),
         (["--set", "ppo.bogus=1"], "unknown ppo key"),
+        (["--set", "ppo.n_steps=1"], "n_steps * --n-envs must be at least 2"),
+        (["--set", "ppo.batch_size=1"], "batch_size must be at least 2"),
+        (["--set", "red_attacker.batch_size=1"], "policies.red_attacker.batch_size must be at least 2"),
         (["--init", "does/not/exist"], "not a selfplay run"),
     ],
 )
@@ -164,6 +168,105 @@ def test_out_holding_a_run_is_refused_unless_force(tmp_path, tiny, capsys):
     assert (out / "run.json").read_text() == before
     assert main(["train", "--timesteps", "64", "--out", str(out), "--force", *tiny]) == 0
     assert read_run(out)["config"]["timesteps"] == 64
+
+
+def test_out_that_is_a_file_is_refused(tmp_path, tiny, capsys):
+    out = tmp_path / "notes.txt"
+    out.write_text("mine")
+    for extra in ([], ["--force"]):
+        assert main(["train", "--timesteps", "32", "--out", str(out), *extra, *tiny]) == 2
+        err = capsys.readouterr().err
+        assert "is a file" in err and len(err.strip().splitlines()) == 1
+    assert out.read_text() == "mine"
+    assert main(["train", "--timesteps", "32", "--out", str(out / "run"), *tiny]) == 2
+    assert "cannot create" in capsys.readouterr().err
+
+
+def test_force_replaces_only_a_run_folder(tmp_path, tiny, capsys):
+    out = tmp_path / "photos"
+    out.mkdir()
+    (out / "holiday.jpg").write_text("precious")
+    for extra in ([], ["--force"]):
+        assert main(["train", "--timesteps", "32", "--out", str(out), *extra, *tiny]) == 2
+        err = capsys.readouterr().err
+        assert "holds no selfplay run" in err and "--force" not in err and len(err.strip().splitlines()) == 1
+    assert (out / "holiday.jpg").read_text() == "precious"
+
+
+def _stop_before(run: Path, step: int) -> None:
+    """Make ``run`` look killed just after its checkpoint ``step``: later checkpoints gone, run.json still running."""
+    for later in (s for s in checkpoint_steps(run) if s > step):
+        shutil.rmtree(run / "checkpoints" / str(later))
+    info = json.loads((run / "run.json").read_text())
+    info |= {"status": "running", "checkpoints": checkpoint_steps(run)}
+    (run / "run.json").write_text(json.dumps(info))
+
+
+def test_resume_falls_back_past_a_truncated_checkpoint(tmp_path, tiny, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--timesteps", "128", "--checkpoint-every", "32", "--out", str(out), *tiny]) == 0
+    steps = checkpoint_steps(out)
+    _stop_before(out, 96)
+    zip_96 = out / "checkpoints" / "96" / "red_descender.zip"
+    zip_96.write_bytes(zip_96.read_bytes()[:200])
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    intact = max(s for s in steps if s < 96)
+    assert "checkpoint 96" in err and "damaged" in err and f"from checkpoint {intact}," in err
+    assert (out / "checkpoints" / ".damaged-96" / "red_descender.zip").stat().st_size == 200  # kept, not deleted
+    info = read_run(out)
+    assert info["status"] == "finished" and info["checkpoints"] == steps
+    PPO.load(out / "checkpoints" / "96" / "red_descender.zip", device="cpu")  # written again, intact
+
+
+def test_resume_with_no_intact_checkpoint_is_refused_and_changes_nothing(tmp_path, tiny, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--timesteps", "64", "--checkpoint-every", "32", "--out", str(out), *tiny]) == 0
+    _stop_before(out, 32)
+    for z in (out / "checkpoints").glob("*/red_attacker.zip"):
+        z.write_bytes(b"")
+    before = sorted(p.name for p in (out / "checkpoints").iterdir())
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "no checkpoint is intact" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == before
+
+
+def test_run_killed_after_its_final_checkpoint_is_recognised_finished(tmp_path, tiny, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--timesteps", "64", "--out", str(out), *tiny]) == 0
+    info = json.loads((out / "run.json").read_text())
+    info |= {"status": "running", "checkpoints": info["checkpoints"][:-1]}  # the kill came before run.json's rewrite
+    (out / "run.json").write_text(json.dumps(info))
+    final = out / "checkpoints" / "64" / "red_descender.zip"
+    written = final.stat().st_mtime_ns
+    log = pd.read_csv(out / "logs" / "red_descender" / "progress.csv")
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert "repaired" in capsys.readouterr().err
+    info = read_run(out)
+    assert info["status"] == "finished" and info["checkpoints"] == checkpoint_steps(out) and info["checkpoints"][-1] == 64
+    assert final.stat().st_mtime_ns == written  # nothing trained again
+    pd.testing.assert_frame_equal(pd.read_csv(out / "logs" / "red_descender" / "progress.csv"), log)
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert "already finished" in capsys.readouterr().out
+
+
+def test_resume_removes_the_temp_folders_of_dead_writers_only(tmp_path, tiny):
+    out = tmp_path / "run"
+    assert main(["train", "--timesteps", "96", "--checkpoint-every", "32", "--out", str(out), *tiny]) == 0
+    _stop_before(out, 32)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = out / "checkpoints" / f".tmp-64-{int(dead.stdout)}"
+    live = out / "checkpoints" / f".tmp-64-{os.getppid()}"  # a writer that is still alive keeps its folder
+    for folder in (stale, live):
+        folder.mkdir()
+        (folder / "red_descender.zip").write_bytes(b"half")
+    assert main(["train", "--resume", str(out), "--no-progress"]) == 0
+    assert not stale.exists() and live.exists()
+    assert read_run(out)["status"] == "finished"
 
 
 def test_init_with_other_spaces_is_refused(tmp_path, tiny, capsys):

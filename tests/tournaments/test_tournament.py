@@ -136,6 +136,30 @@ def test_bad_input(runs, tmp_path, capsys):
     assert "has no checkpoints" in capsys.readouterr().err
 
 
+def test_a_run_given_twice_is_refused_before_any_game(runs, tmp_path, capsys):
+    out = tmp_path / "t"
+    for argv in ([str(runs / "sct"), str(runs / "sct")], [str(runs / "sct"), str(runs / "sct") + "/"],
+                 [str(runs / "sct"), "--anchors", "random,random"]):
+        assert main(["tournament", *argv, "--out", str(out), *QUICK]) == 2, argv
+        err = capsys.readouterr().err
+        assert "twice" in err and len(err.strip().splitlines()) == 1
+        assert not out.exists()
+
+
+def test_ratings_are_a_function_of_the_set_of_games(runs, tmp_path):
+    out = tmp_path / "t"
+    argv = ["tournament", str(runs / "sct"), "--anchors", "heuristic,random,noop", "--seeds", "2", "--out", str(out),
+            "--bootstrap", "50", "--no-progress"]
+    assert main(argv) == 0
+    ratings = (out / "ratings.csv").read_bytes()
+    table = next(out.glob("matches_*.jsonl"))
+    lines = table.read_text().splitlines()
+    for order in (lines[::-1], lines[1::2] + lines[::2]):  # the same games, finished in other orders
+        table.write_text("\n".join(order) + "\n")
+        assert main(argv) == 0
+        assert (out / "ratings.csv").read_bytes() == ratings
+
+
 def test_incompatible_runs_are_refused(runs, tmp_path, capsys):
     racing = tmp_path / "racing"
     assert main(["train", "--env", "racing", "--timesteps", "32", "--out", str(racing), "--set", "ppo.n_steps=32",
