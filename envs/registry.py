@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from gymnasium import spaces
@@ -31,6 +31,13 @@ class EnvEntry:
     """Constructor option set to the number of players (racing: num_cars), if the game has one."""
     draw_band: Callable[[ParallelEnv], float] = lambda env: 0.0
     """A game of this env is a draw when its first side's episode return is within +-this (lander: net)."""
+    state: Callable[[ParallelEnv, dict], dict[str, np.ndarray]] = lambda env, infos: {}
+    """The state a report records after every step: column -> one value per seat, in ``possible_agents`` order."""
+    failures: dict[str, str] = field(default_factory=dict)
+    """Boolean state columns that mark a failed game when true at any step, with what they mean
+    (a report warns when a player's games mostly fail this way)."""
+    goals: dict[str, str] = field(default_factory=dict)
+    """Boolean state columns that mark the task done, with what they mean (a report warns when never reached)."""
 
 
 def _noop(agent, obs_space, act_space, rng):
@@ -60,6 +67,9 @@ def _lander() -> EnvEntry:
         },
         scripted={"heuristic": _lander_heuristic, "random": _random, "noop": _noop},
         draw_band=lambda env: env.unwrapped.draw_band,
+        state=lambda env, infos: {"out_of_bounds": np.array(env.unwrapped.out_of_bounds()),
+                                  "crashed": np.array(env.unwrapped.crashed)},
+        failures={"out_of_bounds": "left the arena"},  # not crashes: attacked, even the heuristic crashes in 9 of 10
     )
 
 
@@ -77,6 +87,7 @@ def _racing_heuristic(agent, obs_space, act_space, rng):
 
 def _racing() -> EnvEntry:
     from envs import multiracing_v0
+    from envs.multiracing.multiracing import report_state
 
     return EnvEntry(
         name="racing",
@@ -85,6 +96,8 @@ def _racing() -> EnvEntry:
         teams=lambda env: {a: (a,) for a in env.possible_agents},
         scripted={"heuristic": _racing_heuristic, "random": _random, "noop": _racing_noop},
         players_option="num_cars",
+        state=report_state,
+        goals={"finished": "completed a lap"},
     )
 
 

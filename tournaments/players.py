@@ -133,13 +133,16 @@ def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path)
             raise UsageError(f"{run_dir}: its {role} spaces differ from {ref['first_run']}'s")
 
 
+def learning_sides(info: dict[str, Any]) -> list[str]:
+    """The run's players with a policy that learned (sct: red and blue; fot: the learners), else its first."""
+    frozen = set(info["schedule"].get("frozen", ()))
+    sides = [side for side, roles in info["players"].items() if any(p not in frozen for p in roles.values())]
+    return sides or [next(iter(info["players"]))]
+
+
 def learning_side(info: dict[str, Any]) -> str:
     """The side a run is "about": its first player with a policy that learned (sct: red; fot: the learners)."""
-    frozen = set(info["schedule"].get("frozen", ()))
-    for side, roles in info["players"].items():
-        if any(policy not in frozen for policy in roles.values()):
-            return side
-    return next(iter(info["players"]))
+    return learning_sides(info)[0]
 
 
 def split_side(text: str) -> tuple[str, str]:

@@ -544,6 +544,17 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
             self._output.close()
 
 
+def report_state(env, infos: dict) -> dict[str, np.ndarray]:
+    """What a report records of every car after a step (world frame, SI units), in ``possible_agents`` order."""
+    env = env.unwrapped
+    pos, vel = env.pos.astype(np.float32), env.vel.astype(np.float32)
+    seats = env.possible_agents
+    return {"x_m": pos[:, 0], "y_m": pos[:, 1], "vx_m": vel[:, 0], "vy_m": vel[:, 1], "speed": np.hypot(vel[:, 0], vel[:, 1]),
+            "heading": env.angle.astype(np.float32),
+            "tiles": np.array([infos.get(s, {}).get("tiles", 0) for s in seats], dtype=np.int32),
+            "finished": np.array([infos.get(s, {}).get("finished", False) for s in seats], dtype=bool)}
+
+
 def controls(action) -> tuple[float, float, float]:
     """(steering, gas, brake) of one action in ``Box(-1, 1, (3,))``: see the env's "Action Space"."""
     steer, a_gas, a_brake = action

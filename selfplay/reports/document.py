@@ -44,6 +44,8 @@ class Table:
     caption: str = ""
     show: bool = True
     """Print it in the document (otherwise only the CSV)."""
+    empty: str = ""
+    """Why the table can be empty: said in its place when it is (an empty table without a reason is left out)."""
 
 
 @dataclass
@@ -75,16 +77,24 @@ class Document:
     def _shown(self, t: Table) -> pd.DataFrame | None:
         return t.frame if t.show and len(t.frame) <= MAX_SHOWN_ROWS else None
 
+    @staticmethod
+    def _listed(section: Section) -> list[tuple[Table, str]]:
+        """The tables the document names, each with the note that replaces it when it has no rows."""
+        return [(t, f"No rows: {t.empty}." if t.frame.empty else "") for t in section.tables
+                if not t.frame.empty or t.empty]
+
     def _markdown(self, folder: Path) -> str:
         out = [f"# {self.title}", "", "## Summary", ""] + [f"- {s}" for s in self.summary]
         if self.warnings:
             out += ["", "**Warnings**", ""] + [f"- {w}" for w in self.warnings]
         for s in self.sections:
             out += ["", f"## {s.title}", ""] + [p + "\n" for p in s.text]
-            for t in s.tables:
+            for t, note in self._listed(s):
                 shown = self._shown(t)
                 out += [f"**{t.caption or t.name}** ([CSV](tables/{t.name}.csv))", ""]
-                if shown is not None:
+                if note:
+                    out += [note, ""]
+                elif shown is not None:
                     out += [formatted(shown).to_markdown(index=False, disable_numparse=True), ""]
             for caption, path in s.figures:
                 out += [f"![{caption}]({Path(path).relative_to(folder).as_posix()})", "", f"*{caption}*", ""]
@@ -98,10 +108,12 @@ class Document:
             body += ["<div class='warn'><b>Warnings</b><ul>"] + [f"<li>{esc(w)}</li>" for w in self.warnings] + ["</ul></div>"]
         for s in self.sections:
             body += [f"<h2>{esc(s.title)}</h2>"] + [f"<p>{esc(p)}</p>" for p in s.text]
-            for t in s.tables:
+            for t, note in self._listed(s):
                 body.append(f"<p><b>{esc(t.caption or t.name)}</b> (tables/{esc(t.name)}.csv)</p>")
                 shown = self._shown(t)
-                if shown is not None:
+                if note:
+                    body.append(f"<p>{esc(note)}</p>")
+                elif shown is not None:
                     body.append(formatted(shown).to_html(index=False, border=0))
             for caption, path in s.figures:
                 data = base64.b64encode(Path(path).read_bytes()).decode()

@@ -1,10 +1,11 @@
 """Inference evaluations (seed 004): deterministic head-to-head episodes at every checkpoint.
 
-Each compared run contributes one *contender* (a lander team or a racing
-car policy). At every checkpoint index ("inference session" i: the i-th
-checkpoint of each run), every pair of contenders plays ``episodes`` games,
-seeds shared and sides swapped on every other game. The result is the
-*records* table, one row per step per agent:
+Each judged side of a compared run is one *contender* (a lander team or a
+racing car policy). At every checkpoint index ("inference session" i: the
+i-th checkpoint of each run) contenders of different groups play each other
+and every contender plays a fixed scripted opponent; at the last session
+every contender also meets the other scripted anchors (:func:`plan_games`).
+The result is the *records* table, one row per step per agent:
 
 ========================  ===================================================
 column                    meaning
@@ -15,7 +16,9 @@ contender, paradigm       run label (folder name) and its training paradigm
 group                     what comparisons group by: the paradigm (seeds
                           pooled), or the run label when every run has the
                           same paradigm
-opponent, seed, t         who it played, the game's seed, step in the episode
+opponent, opponent_group  who it played (a contender's label or a scripted
+                          anchor) and that player's group
+seed, leg, t              the game's seed, which side order (0, 1), the step
 seat, role, side          e.g. ``blue_attacker``, ``attacker``, ``blue``
 action / action_0..       the action taken (racing: in the env's symmetric
                           layout, ``multiracing.controls`` gives steer,
@@ -25,9 +28,9 @@ obs_0..obs_{D-1}          the agent's observation (vector observations only)
 z_0..z_{H-1}              the actor's last hidden layer (``latents=True``)
 lander: x, y, vx, vy,     the agent's own block of its side-canonical
 angle, omega, left, right observation (normalised like LunarLander)
-racing: x_m, y_m, vx_m,   world position (m), velocity and speed (m/s),
-vy_m, speed, heading,     heading (rad, world frame), tiles reached and
-tiles, finished           whether the lap is complete
+state columns             the game's ``EnvEntry.state`` after the step
+                          (lander: out_of_bounds, crashed; racing: x_m, y_m,
+                          vx_m, vy_m, speed, heading, tiles, finished)
 ========================  ===================================================
 
 Save and reload it with :func:`save_records` / :func:`load_records` (parquet).
@@ -43,6 +46,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from gymnasium import spaces
 
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
@@ -78,24 +82,34 @@ class EvalGame:
 
 
 def plan_games(contenders: list[Contender], sessions: int, episodes: int, base_seed: int = 0,
-               opponent: Player | None = None) -> list[EvalGame]:
-    """Every pair of contenders from different groups (or the one contender against ``opponent``) per session."""
+               opponent: Player | None = None, anchors: tuple[Player, ...] = ()) -> list[EvalGame]:
+    """The evaluation games, ``episodes`` per pairing (seeds shared, sides swapped every other game):
+
+    * every session: every pair of contenders from different groups (head-to-head), and every
+      contender against ``opponent`` (the fixed yardstick of the trend over checkpoints);
+    * the last session: every contender against each of ``anchors`` (other than ``opponent``).
+    """
+    if len(contenders) == 1 and opponent is None:
+        raise ValueError("one contender needs an opponent")
+    heads = [(a, b) for a, b in itertools.combinations(contenders, 2) if a.group != b.group]
     games: list[EvalGame] = []
-    if len(contenders) == 1:
-        if opponent is None:
-            raise ValueError("one contender needs an opponent")
-        pairs = [(contenders[0], None)]
-    else:
-        pairs = [(a, b) for a, b in itertools.combinations(contenders, 2) if a.group != b.group]
+
+    def add(session: int, a: Contender, b: Contender | Player) -> None:
+        pb = b.players[session] if isinstance(b, Contender) else b
+        name = b.label if isinstance(b, Contender) else b.id
+        group = b.group if isinstance(b, Contender) else b.id
+        for e in range(episodes):
+            spec = MatchSpec((a.players[session], pb), game_seed(base_seed, e // 2), e % 2)
+            games.append(EvalGame(spec, session, len(games), (a.label, name), (a.group, group)))
+
     for session in range(sessions):
-        for a, b in pairs:
-            pa = a.players[session]
-            pb = b.players[session] if b is not None else opponent
-            labels = (a.label, b.label if b is not None else opponent.id)
-            groups = (a.group, b.group if b is not None else opponent.id)
-            for e in range(episodes):
-                spec = MatchSpec((pa, pb), game_seed(base_seed, e // 2), e % 2)
-                games.append(EvalGame(spec, session, len(games), labels, groups))
+        for a, b in heads:
+            add(session, a, b)
+        for a in contenders if opponent is not None else ():
+            add(session, a, opponent)
+    for anchor in (x for x in anchors if opponent is None or x.id != opponent.id):
+        for a in contenders:
+            add(sessions - 1, a, anchor)
     return games
 
 
@@ -156,8 +170,7 @@ def evaluate(
             z = pending.pop((slot, seat), None)
             if z is not None and latents(rec.game):
                 rec.latents[seat].append(z)
-        if entry.name == "racing":
-            rec.extras.append(_racing_state(play.env, play.infos, rec.seats))
+        rec.extras.append(entry.state(play.env, play.infos))
 
     def on_end(slot: int, play: Game) -> None:
         chunks.append(_rows(recorders.pop(slot), play, entry))
@@ -168,26 +181,14 @@ def evaluate(
     return pd.concat(chunks, ignore_index=True) if chunks else pd.DataFrame()
 
 
-def _racing_state(env, infos: dict, seats: list[str]) -> dict[str, np.ndarray]:
-    env = env.unwrapped  # the state the env read after this step (world frame, SI units)
-    pos, vel = env.pos.astype(np.float32), env.vel.astype(np.float32)
-    heading = env.angle.astype(np.float32)
-    tiles = np.array([infos.get(s, {}).get("tiles", 0) for s in seats], dtype=np.int32)
-    finished = np.array([infos.get(s, {}).get("finished", False) for s in seats], dtype=bool)
-    return {"x_m": pos[:, 0], "y_m": pos[:, 1], "vx_m": vel[:, 0], "vy_m": vel[:, 1], "speed": np.hypot(vel[:, 0], vel[:, 1]),
-            "heading": heading, "tiles": tiles, "finished": finished}
-
-
 def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
     game = rec.game
     obs = np.stack(rec.obs) if rec.keep_obs else None  # (T, S, D)
     acts = np.stack(rec.actions)  # (T, S, A)
     rewards = np.stack(rec.rewards)  # (T, S)
     steps, n_seats = rewards.shape
-    owner = {}  # seat -> index of the player driving it
-    for p, seats in enumerate(play.seats):
-        for seat in seats:
-            owner[seat] = p
+    owner = {seat: p for p, seats in enumerate(play.seats) for seat in seats}  # seat -> the player driving it
+    side_of = {seat: side for side, seats in entry.teams(play.env).items() for seat in seats}
     frames = []
     for s, seat in enumerate(rec.seats):
         p = owner[seat]
@@ -199,16 +200,19 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
             "paradigm": game.spec.players[p].paradigm,
             "group": game.groups[p],
             "opponent": game.labels[1 - p],
+            "opponent_group": game.groups[1 - p],
             "seed": game.spec.seed,
+            "leg": game.spec.leg,
             "t": np.arange(steps),
             "seat": seat,
             "role": role(seat),
-            "side": seat.split("_")[0] if entry.name == "lander" else seat,
+            "side": side_of[seat],
             "reward": rewards[:, s],
         }
         a = acts[:, s]
         if a.shape[1] == 1:
-            cols["action"] = a[:, 0].astype(np.int64) if entry.name == "lander" else a[:, 0]
+            discrete = isinstance(play.env.action_space(seat), spaces.Discrete)
+            cols["action"] = a[:, 0].astype(np.int64) if discrete else a[:, 0]
         else:
             cols |= {f"action_{k}": a[:, k] for k in range(a.shape[1])}
         if obs is not None:
@@ -217,8 +221,7 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
         if entry.name == "lander":  # the agent's own block of its canonical view
             block = 0 if role(seat) == "descender" else 1
             cols |= {name: o[:, 8 * block + k].astype(np.float32) for k, name in enumerate(LANDER_BLOCK)}
-        else:
-            cols |= {k: np.array([e[k][s] for e in rec.extras]) for k in rec.extras[0]}
+        cols |= {k: np.array([e[k][s] for e in rec.extras]) for k in rec.extras[0]}
         z = rec.latents[seat]
         if z:
             z = np.stack(z)
@@ -238,7 +241,9 @@ def episodes_table(records: pd.DataFrame, draw_band: float = 0.0) -> pd.DataFram
     """
     first_seat = records.groupby(["episode", "contender"])["seat"].transform("min")
     own = records[records["seat"] == first_seat]
-    keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group", "opponent", "seed", "side"]
+    keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group", "opponent", "opponent_group",
+            "seed", "leg", "side"]
+    keys = [k for k in keys if k in records]
     table = own.groupby(keys, sort=True).agg(steps=("t", "size"), net_return=("reward", "sum")).reset_index()
     if "finished" in records:
         done = own[own["finished"]].groupby(["episode", "contender"])["t"].min().rename("finish_t")

@@ -19,8 +19,9 @@ DPI = 110
 FIT_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (8, 2)))  # one line style per trend model
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+def _save(fig, path: Path, tight: bool = True) -> Path:
+    if tight:
+        fig.tight_layout()
     write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=DPI))
     plt.close(fig)
     return Path(path)
@@ -35,15 +36,19 @@ def training_curves(curves: pd.DataFrame, boundaries: pd.DataFrame, path: Path) 
     """Smoothed episode reward and approx KL over env steps, one line per (run, policy); phase starts dashed."""
     metrics = [m for m in ("episode_reward", "approx_kl") if m in set(curves["metric"])]
     fig, axes = plt.subplots(len(metrics), 1, figsize=(9, 3.2 * len(metrics)), squeeze=False)
-    colours = _colours(curves["run"])
-    styles = ["-", "--", ":", "-."]
+    lines = sorted({(r, p) for r, p in zip(curves["run"], curves["policy"])})
+    colours = _colours([f"{r}: {p}" for r, p in lines])  # one colour per line, so every legend entry is findable
+    styles = ["-", "--", "-.", ":"]
     for ax, metric in zip(axes[:, 0], metrics):
         d = curves[curves["metric"] == metric]
         for (run, policy), c in d.groupby(["run", "policy"]):
+            # teammates share their team's reward, so their curves coincide: a run's later policies are drawn
+            # thinner and dashed on top of its earlier ones, so every line stays visible
             k = sorted(d[d["run"] == run]["policy"].unique()).index(policy)
-            ax.plot(c["env_steps"], c["smoothed"], styles[k % 4], color=colours[run], lw=1.2, label=f"{run}: {policy}")
+            ax.plot(c["env_steps"], c["smoothed"], ls=styles[k % 4], color=colours[f"{run}: {policy}"],
+                    lw=2.6 - 0.5 * min(k, 3), label=f"{run}: {policy}")
         for _, b in boundaries.iterrows():
-            ax.axvline(b["env_steps"], color=colours.get(b["run"], "grey"), ls=":", lw=0.8)
+            ax.axvline(b["env_steps"], color="grey", ls=":", lw=0.8)
         ax.set_ylabel(metric.replace("_", " "))
         ax.set_xlabel("env steps")
         ax.grid(alpha=0.3)
@@ -73,7 +78,8 @@ def inference_rewards(summary: pd.DataFrame, fits: pd.DataFrame, path: Path) -> 
     ax1.legend(fontsize=8)
     ax2.set_xlabel("checkpoint env steps")
     ax2.set_ylabel("mean net reward")
-    ax2.legend(fontsize=6, ncol=2)
+    if ax2.get_legend_handles_labels()[0]:
+        ax2.legend(fontsize=6, ncol=2)
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
     return _save(fig, path)
@@ -137,23 +143,33 @@ def position_heatmaps(positions: pd.DataFrame, path: Path) -> Path:
                       norm=matplotlib.colors.PowerNorm(0.4, vmin=0, vmax=vmax))  # paths show beside resting spots
             ax.plot([0], [0], "c+", ms=8)
             ax.set_title(f"session {s}, {g}: {rl}", fontsize=8)
-    return _save(fig, path)
+            ax.set_xlabel("x (normalised, pad at 0)", fontsize=7)
+            ax.set_ylabel("y (normalised)", fontsize=7)
+    fig.tight_layout()
+    image = matplotlib.cm.ScalarMappable(norm=matplotlib.colors.PowerNorm(0.4, vmin=0, vmax=vmax), cmap="inferno")
+    fig.colorbar(image, ax=axes.ravel().tolist(), label="share of steps per cell", shrink=0.8)
+    return _save(fig, path, tight=False)
 
 
 def tsne_maps(tsne: pd.DataFrame, labels: dict[str, str], path: Path) -> Path:
-    """t-SNE of latents per group (rows) and tactical label (columns), label-true points highlighted."""
-    groups = sorted(tsne["group"].unique())
+    """t-SNE of latents per contender (rows) and tactical label (columns), label-true points highlighted."""
+    groups = sorted(tsne["contender"].unique())
     fig, axes = plt.subplots(len(groups), len(labels), figsize=(3.4 * len(labels), 3.0 * len(groups)), squeeze=False)
     for i, g in enumerate(groups):
         for j, (label, rl) in enumerate(labels.items()):
             ax = axes[i, j]
-            d = tsne[(tsne["group"] == g) & (tsne["role"] == rl)]
+            d = tsne[(tsne["contender"] == g) & (tsne["role"] == rl)]
             on = d[label].astype(bool)
-            ax.scatter(d.loc[~on, "tsne_x"], d.loc[~on, "tsne_y"], s=2, c="lightgrey")
-            ax.scatter(d.loc[on, "tsne_x"], d.loc[on, "tsne_y"], s=3, c="crimson")
-            ax.set_title(f"{g} {rl}: {label.replace('_', ' ')} ({int(on.sum())})", fontsize=7)
             ax.set_xticks([])
             ax.set_yticks([])
+            if not 0 < on.sum() < len(d):  # nothing to separate: no panel, say why
+                ax.axis("off")
+                ax.text(0.5, 0.5, f"{g} {rl}:\n{label.replace('_', ' ')}\n{'never' if on.sum() == 0 else 'always'} "
+                        f"true in {len(d)} points", ha="center", va="center", fontsize=7, transform=ax.transAxes)
+                continue
+            ax.scatter(d.loc[~on, "tsne_x"], d.loc[~on, "tsne_y"], s=2, c="lightgrey")
+            ax.scatter(d.loc[on, "tsne_x"], d.loc[on, "tsne_y"], s=3, c="crimson")
+            ax.set_title(f"{g} {rl}: {label.replace('_', ' ')}\ntrue at {int(on.sum())} of {len(d)} points", fontsize=7)
     return _save(fig, path)
 
 
@@ -164,13 +180,15 @@ def neuron_densities(records: pd.DataFrame, neurons: pd.DataFrame, labels: pd.Da
     cols = min(n, 3)
     fig, axes = plt.subplots(int(np.ceil(n / cols)), cols, figsize=(3.6 * cols, 2.8 * np.ceil(n / cols)), squeeze=False)
     for ax, (_, r) in zip(axes.ravel(), rows.iterrows()):
-        part = records[(records["group"] == r["group"]) & (records["role"] == r["role"])]
+        part = records[(records["contender"] == r["contender"]) & (records["role"] == r["role"])]
         z = part[f"z_{r['neuron']}"].to_numpy()
         on = labels.loc[part.index, r["label"]].to_numpy()
         bins = np.linspace(z.min(), z.max() + 1e-6, 30)
         ax.hist(z[~on], bins=bins, density=True, alpha=0.5, label="false")
         ax.hist(z[on], bins=bins, density=True, alpha=0.5, label="true")
-        ax.set_title(f"{r['group']}: z_{r['neuron']} for {r['label'].replace('_', ' ')}\nAUC {r['auc']:.2f}", fontsize=7)
+        higher = "higher" if r["auc"] > 0.5 else "lower"
+        ax.set_title(f"{r['contender']}: z_{r['neuron']} for {r['label'].replace('_', ' ')}\nAUC {r['auc']:.2f} "
+                     f"({higher} when true; |AUC-0.5| = {abs(r['auc'] - 0.5):.2f})", fontsize=7)
     for ax in axes.ravel()[len(rows):]:
         ax.axis("off")
     if len(rows):
@@ -178,8 +196,10 @@ def neuron_densities(records: pd.DataFrame, neurons: pd.DataFrame, labels: pd.Da
     return _save(fig, path)
 
 
-def grouped_bars(table: pd.DataFrame, x: str, hue: str, value: str, facet: str, path: Path, ylabel: str) -> Path:
-    """Bars of ``value`` over ``x`` coloured by ``hue``, one panel per ``facet`` (probes, CPD, ratings)."""
+def grouped_bars(table: pd.DataFrame, x: str, hue: str, value: str, facet: str, path: Path, ylabel: str,
+                 reference: str | None = None) -> Path:
+    """Bars of ``value`` over ``x`` coloured by ``hue``, one panel per ``facet`` (probes, CPD); ``reference``
+    (e.g. a probe's base rate) is drawn as a black line across each bar."""
     facets = sorted(table[facet].unique())
     fig, axes = plt.subplots(1, len(facets), figsize=(4.2 * len(facets), 3.3), squeeze=False)
     colours = _colours(table[hue])
@@ -190,13 +210,19 @@ def grouped_bars(table: pd.DataFrame, x: str, hue: str, value: str, facet: str, 
         width = 0.8 / len(hues)
         for k, h in enumerate(hues):
             v = d[d[hue] == h].set_index(x)[value]
-            ax.bar(np.arange(len(xs)) + (k - (len(hues) - 1) / 2) * width, [v.get(i, np.nan) for i in xs], width,
-                   color=colours[h], label=h)
+            at = np.arange(len(xs)) + (k - (len(hues) - 1) / 2) * width
+            ax.bar(at, [v.get(i, np.nan) for i in xs], width, color=colours[h], label=h)
+            if reference is not None:
+                ref = d[d[hue] == h].set_index(x)[reference]
+                ax.hlines([ref.get(i, np.nan) for i in xs], at - width / 2, at + width / 2, colors="black", lw=1.5)
         ax.set_xticks(range(len(xs)), [str(i).replace("_", " ") for i in xs], rotation=20, ha="right", fontsize=7)
         ax.set_title(str(f).replace("_", " "), fontsize=8)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3, axis="y")
-    axes[0, 0].legend(fontsize=7)
+    handles = [matplotlib.patches.Patch(color=c, label=h) for h, c in colours.items()]  # every hue, whichever panel has it
+    if reference is not None:
+        handles.append(matplotlib.lines.Line2D([], [], color="black", lw=1.5, label=reference.replace("_", " ")))
+    axes[0, -1].legend(handles=handles, fontsize=7, loc="lower right")
     return _save(fig, path)
 
 
@@ -209,7 +235,10 @@ def ratings_intervals(ratings: pd.DataFrame, path: Path) -> Path:
     y = np.arange(len(r))
     if key == "bt" and r["ci_low"].notna().any():
         ax.errorbar(r[key], y, xerr=[r[key] - r["ci_low"], r["ci_high"] - r[key]], fmt="none", ecolor="grey", capsize=3)
-    ax.scatter(r[key], y, c=[colours[p] for p in r["paradigm"]], zorder=3)
+    for paradigm in sorted(set(r["paradigm"])):
+        on = (r["paradigm"] == paradigm).to_numpy()
+        ax.scatter(r[key][on], y[on], color=colours[paradigm], zorder=3, label=paradigm)
+    ax.legend(fontsize=7, title="paradigm", title_fontsize=7, loc="lower right")
     ax.set_yticks(y, r["player"], fontsize=7)
     ax.set_xlabel("Bradley-Terry rating (Elo scale, 95% bootstrap CI)" if key == "bt" else "Elo")
     ax.grid(alpha=0.3, axis="x")

@@ -36,7 +36,7 @@ def race_table(episodes: pd.DataFrame, records: pd.DataFrame) -> pd.DataFrame:
     ``episodes`` is :func:`selfplay.reports.evaluation.episodes_table` of racing records.
     """
     table = episodes.merge(overtakes(records), on=["episode", "contender"], how="left")
-    places = sorted(table["place"].unique())
+    places = range(1, int(table["place"].max()) + 1) if len(table) else []
     rows = []
     for (session, group), d in table.groupby(["session", "group"]):
         row = {"session": session, "group": group, "races": len(d), "lap_completion": d["finished"].mean(),

@@ -18,20 +18,24 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from envs.registry import get_env
 from selfplay.errors import UsageError
-from selfplay.reports import behaviour, divergence, evaluation, figures, racing, representations, stats, training
+from selfplay.run import RunRef, read_run
+from selfplay.reports import behaviour, divergence, evaluation, figures, racing, representations, sanity, stats, training
 from selfplay.reports.document import Document, Section, Table, publish
 from selfplay.reports.network import PolicyNetwork
 from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
 from tournaments.matches import PolicyCache
-from tournaments.players import checkpoint_player, expand_runs, scripted_player
+from tournaments.players import Player, check_scripted, checkpoint_player, expand_runs, learning_sides, scripted_player, split_side
 from tournaments.tournament import game_options, plot_crossplay
 
 MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
+ANCHORS = ("noop", "random", "heuristic")  # every contender meets each at the last checkpoint
 LANDER_ACTIONS = {"descender": ["noop", "left", "main", "right"], "attacker": ["noop", "left", "main", "right", "fire"]}
+ACTION_NAMES = {"lander": {rl: dict(enumerate(names)) for rl, names in LANDER_ACTIONS.items()}}
 
 
 @dataclass(frozen=True)
@@ -58,23 +62,24 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
 
     cfg.validate()
     torch.set_num_threads(1)  # small batched forward passes: one thread is fastest (FACTS), and no OpenMP fights
-    contenders = [checkpoint_player(ref, steps="all") for ref in cfg.runs]
-    run_dirs = [Path(p[0].run) for p in contenders]
-    _, facts = expand_runs(run_dirs, "all")  # same env and spaces for all, else a one-line error
+    judged = [judged_sides(ref) for ref in cfg.runs]
+    run_dirs = [Path(sides[0][0].run) for sides in judged]
+    _, facts = expand_runs(run_dirs, "all")  # same env and spaces for all, distinct runs, else a one-line error
     entry = get_env(facts["env"])
-    env_options = game_options(entry, facts, scripted=(cfg.opponent,) if len(contenders) == 1 else ())
+    env_options = game_options(entry, facts, scripted=(cfg.opponent,))
+    anchors, unplayable = playable_anchors(entry, env_options, cfg.opponent)
     tourney = load_tournament(cfg.tournament, run_dirs) if cfg.tournament else None
 
-    paradigms = [p[0].paradigm for p in contenders]
-    labels = run_labels(run_dirs)
-    by_paradigm = len(set(paradigms)) > 1  # compare paradigms (seeds pooled); runs of one paradigm compare as runs
-    cands = [
-        evaluation.Contender(label, p[0].paradigm, p[0].paradigm if by_paradigm else label, tuple(p))
-        for label, p in zip(labels, contenders)
-    ]
+    by_paradigm = len({sides[0][0].paradigm for sides in judged}) > 1  # compare paradigms (seeds pooled)
+    cands = []
+    for label, sides in zip(run_labels(run_dirs), judged):
+        for players in sides:
+            name = f"{label}:{players[0].side}" if len(sides) > 1 else label
+            cands.append(evaluation.Contender(name, players[0].paradigm, players[0].paradigm if by_paradigm else name,
+                                              tuple(players)))
     sessions = min(len(c.players) for c in cands)
-    opponent = scripted_player(cfg.opponent) if len(cands) == 1 else None
-    games = evaluation.plan_games(cands, sessions, cfg.episodes, cfg.seed, opponent)
+    games = evaluation.plan_games(cands, sessions, cfg.episodes, cfg.seed, scripted_player(cfg.opponent),
+                                  tuple(scripted_player(a) for a in anchors))
     cache = PolicyCache(facts["records"])
     last = sessions - 1
 
@@ -82,7 +87,8 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
 
     with Progress(disable=not progress) as bar:
         task = bar.add_task("evaluation episodes", total=len(games))
-        records = evaluation.evaluate(games, entry, env_options, cache, latents=lambda g: g.session == last,
+        records = evaluation.evaluate(games, entry, env_options, cache,
+                                      latents=lambda g: g.session == last and g.groups[1] == cfg.opponent,
                                       on_game=lambda: bar.advance(task))
 
     out = Path(cfg.out)
@@ -91,7 +97,8 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     (staging / "figures").mkdir(parents=True)
     try:
         band = entry.draw_band(entry.make(**env_options))
-        doc = _document(cfg, cands, sessions, records, entry.name, band, run_dirs, tourney, cache, staging)
+        doc = _document(cfg, cands, sessions, records, entry, band, run_dirs, tourney, cache, staging)
+        doc.warnings += [f"Not an anchor here: {why}." for why in unplayable]
         evaluation.save_records(records, staging / "records.parquet")
         doc.write(staging)
         publish(staging, out)
@@ -99,6 +106,26 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return out
+
+
+def playable_anchors(entry, env_options: dict, opponent: str) -> tuple[tuple[str, ...], list[str]]:
+    """The scripted anchors that can play these games (``opponent`` first), and what the others said."""
+    probe, anchors, unplayable = entry.make(**env_options), [opponent], []
+    for name in (a for a in ANCHORS if a != opponent):
+        try:
+            check_scripted(entry, probe, name)
+            anchors.append(name)
+        except UsageError as e:
+            unplayable.append(str(e))
+    return tuple(anchors), unplayable
+
+
+def judged_sides(ref: str) -> list[list[Player]]:
+    """``RUN:SIDE`` -> that side at every checkpoint; ``RUN`` -> every side that learned (sct: red and blue)."""
+    head, side = split_side(ref)
+    if side:
+        return [checkpoint_player(ref, steps="all")]
+    return [checkpoint_player(f"{head}:{s}", steps="all") for s in learning_sides(read_run(RunRef.parse(head).run_dir))]
 
 
 def run_labels(run_dirs: list[Path]) -> list[str]:
@@ -111,52 +138,72 @@ def run_labels(run_dirs: list[Path]) -> list[str]:
     return [str(d) for d in run_dirs]
 
 
-def _document(cfg, cands, sessions, records, env_name, draw_band, run_dirs, tourney: TournamentData | None, cache, folder) -> Document:
+def _document(cfg, cands, sessions, records, entry, draw_band, run_dirs, tourney: TournamentData | None, cache,
+              folder) -> Document:
     fig = folder / "figures"
+    env_name = entry.name
     groups = sorted({c.group for c in cands})
     doc = Document(f"selfplay report: {env_name}, " + " vs ".join(groups))
     episodes = evaluation.episodes_table(records, draw_band)
     mine = episodes[episodes["group"].isin(groups)]
+    yardstick = mine[mine["opponent_group"] == cfg.opponent]
+    heads = mine[mine["opponent_group"].isin(groups)]
+    reward = "net reward" if env_name == "lander" else "return"
 
-    # --- inference evaluations (seed 004 Table 2, Fig. 3) -------------------------------------
-    summary = pd.DataFrame([
-        {"session": s, "group": g, "checkpoint_step": int(d["checkpoint_step"].iat[0])} | stats.clipped_summary(d["net_return"])
-        for (s, g), d in mine.groupby(["session", "group"])
+    # --- the anchors, and the trend against the fixed opponent (seed 004 Table 2, Fig. 3) ------------
+    anchors = anchor_table(mine[mine["session"] == sessions - 1])
+    trends = trend_table(yardstick)
+    inf = Section("Inference evaluations", [
+        f"Deterministic games at each of {sessions} checkpoints (session i = the i-th checkpoint of every run), "
+        f"{cfg.episodes} games per pairing and session, sides swapped every other game. Every judged side plays "
+        f"{cfg.opponent} at every checkpoint (the yardstick of the trend) and each scripted anchor at the last; "
+        f"sides of different groups also play each other. Statistics of the {reward} are after clipping to the "
+        "5th-95th percentile (seed 004, Table 2).",
     ])
+    summary = _session_summary(yardstick)
     fits = pd.concat([stats.fit_curves(d["checkpoint_step"], d["mean"]).assign(group=g)
                       for g, d in summary.groupby("group")], ignore_index=True)
-    inf = Section("Inference evaluations", [
-        f"Deterministic head-to-head games at each of {sessions} checkpoints (session i = the i-th checkpoint of "
-        f"every run), {cfg.episodes} games per pairing and session, sides swapped every other game. Net episode "
-        "reward (lander) or return (racing) of each contender; statistics after clipping to the 5th-95th percentile (seed 004, Table 2).",
-    ])
-    inf.tables += [Table("inference_rewards", summary, "Net episode reward per session (clipped 5-95%)"),
-                   Table("reward_trend_fits", fits.drop(columns=["params"]), "Trend fits of mean reward over checkpoints")]
-    inf.figures.append(("Mean net reward per session with 95% CIs, and trend fits",
+    inf.tables += [Table("anchor_win_rates", anchors, "Last checkpoint against each scripted anchor: win rate with "
+                                                      "its Wilson 95% interval"),
+                   Table("trends", trends, f"Trend of the {reward} against {cfg.opponent} over checkpoints "
+                                           "(slope per 10k env steps, 95% CI)"),
+                   Table("inference_rewards", summary, f"{reward.capitalize()} against {cfg.opponent} per session "
+                                                       "(clipped 5-95%)"),
+                   Table("reward_trend_fits", fits.drop(columns=["params"]), "Trend model fits of the mean over checkpoints")]
+    inf.figures.append((f"Mean {reward} against {cfg.opponent} per session with 95% CIs, and trend fits",
                         figures.inference_rewards(summary, fits, fig / "inference_rewards.png")))
+    if not heads.empty:
+        h2h = _session_summary(heads)
+        inf.tables.append(Table("head_to_head", h2h, f"{reward.capitalize()} in head-to-head games per session (clipped 5-95%)"))
+        inf.figures.append((f"Mean {reward} in head-to-head games per session with 95% CIs",
+                            figures.inference_rewards(h2h, fits.iloc[0:0], fig / "head_to_head.png")))
     doc.sections.append(inf)
 
     if env_name == "lander":
-        doc.sections += _lander_sections(records, cands, cache, folder, cfg.seed)
+        doc.sections += _lander_sections(records[records["opponent_group"] == cfg.opponent], cands, cache, folder,
+                                         cfg.seed)
     else:
-        table = racing.race_table(episodes, records)
+        table = racing.race_table(episodes[episodes["opponent_group"] == cfg.opponent],
+                                  records[records["opponent_group"] == cfg.opponent])
         table = table[table["group"].isin(groups)]
-        rc = Section("Races", ["Lap completion, lap time (finishers), finishing places and overtakes per race."])
+        rc = Section("Races", [f"Lap completion, lap time (finishers), finishing places and overtakes per race "
+                               f"against {cfg.opponent}."])
         rc.tables.append(Table("races", table, "Race statistics per session and paradigm"))
         if not table.empty:
-            rc.figures.append(("Lap completion rate and mean place per session",
-                               figures.metric_by_session(mine.assign(lap_completed=mine["finished"].astype(float)),
+            rc.figures.append((f"Lap completion rate and mean place per session against {cfg.opponent}",
+                               figures.metric_by_session(yardstick.assign(lap_completed=yardstick["finished"].astype(float)),
                                                          ["lap_completed", "place"], fig / "races.png")))
         doc.sections.append(rc)
 
     # --- training curves ----------------------------------------------------------------------
-    labels = [c.label for c in cands]
+    labels = run_labels(run_dirs)
     curves = training.training_curves(run_dirs, labels=labels)
     bounds = training.phase_boundaries(run_dirs, labels)
     tr = Section("Training", ["Smoothed episode reward and approx KL of every policy over env steps (TensorBoard "
-                              "smoothing 0.6); dotted lines mark phase starts."])
+                              "smoothing 0.6); dotted lines mark phase starts. Teammates learn from their team's "
+                              "reward, so their reward curves coincide (each line has its own colour; coinciding lines dash in turn)."])
     tr.tables += [Table("training_curves", curves, "Training curves (long format)", show=False),
-                  Table("phase_boundaries", bounds, "Phase starts")]
+                  Table("phase_boundaries", bounds, "Phase starts", empty="every run has a single phase")]
     if not curves.empty:
         tr.figures.append(("Training curves", figures.training_curves(curves, bounds, fig / "training.png")))
     doc.sections.append(tr)
@@ -166,8 +213,9 @@ def _document(cfg, cands, sessions, records, env_name, draw_band, run_dirs, tour
     if tourney is not None:
         ranking = paradigm_ratings(tourney.ratings, contender_players(tourney.ratings, cands))
         rt = Section("Ratings", [f"From tournament {tourney.folder}: Elo (seed 002, Algorithm 2), Bradley-Terry with "
-                                 "bootstrap 95% intervals, and Nash averaging. Per paradigm: the compared side of each "
-                                 "run at its last rated checkpoint (not, e.g., fot's frozen team), and the scripted anchors."])
+                                 "bootstrap 95% intervals, and Nash averaging. Per paradigm: every judged side of each "
+                                 "run at its last rated checkpoint (sct: both teams; not, e.g., fot's frozen team), "
+                                 "and the scripted anchors."])
         rt.tables += [Table("ratings", tourney.ratings, "Ratings of every player"),
                       Table("paradigm_ratings", ranking, "Ratings per paradigm (last checkpoints)"),
                       Table("elo_table", elo_table(tourney, ranking), "Seed 002 Table 1 layout")]
@@ -178,10 +226,144 @@ def _document(cfg, cands, sessions, records, env_name, draw_band, run_dirs, tour
         rt.figures.append(("Cross-play: mean score of row vs column", path))
         doc.sections.append(rt)
 
-    doc.summary, doc.warnings = _summary(mine, sessions, cands, cfg, ranking, env_name)
+    doc.summary = _answers(anchors, trends, heads, cands, sessions, cfg, ranking, reward)
+    doc.warnings = _warnings(mine, records[records["group"].isin(groups)], entry, sessions, cands, cfg)
     if tourney is not None:  # e.g. checkpoints that play identically: their ratings say nothing about learning
         doc.warnings += [f"Tournament: {w}" for w in tourney.meta.get("warnings", [])]
     return doc
+
+
+def _session_summary(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per (session, group): the checkpoint step and the clipped summary of the episodes' returns."""
+    return pd.DataFrame([
+        {"session": s, "group": g, "checkpoint_step": int(d["checkpoint_step"].iat[0])} | stats.clipped_summary(d["net_return"])
+        for (s, g), d in episodes.groupby(["session", "group"])
+    ])
+
+
+def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
+    """Per (contender, anchor) at the last checkpoint: games, wins, draws, losses, win rate with its 95% CI."""
+    rows = []
+    scripted = last[~last["opponent_group"].isin(set(last["group"]))]
+    for (contender, anchor), d in scripted.groupby(["contender", "opponent"]):
+        wins, losses = int((d["score"] == 1).sum()), int((d["score"] == 0).sum())
+        rate = stats.win_rate(wins, len(d))
+        rows.append({"contender": contender, "anchor": anchor, "checkpoint_step": int(d["checkpoint_step"].iat[0]),
+                     "games": len(d), "wins": wins, "draws": len(d) - wins - losses, "losses": losses,
+                     "win_rate": rate["rate"], "ci_low": rate["ci_low"], "ci_high": rate["ci_high"],
+                     "mean_return": float(d["net_return"].mean())})
+    order = {a: k for k, a in enumerate(ANCHORS)}
+    out = pd.DataFrame(rows, columns=["contender", "anchor", "checkpoint_step", "games", "wins", "draws", "losses",
+                                      "win_rate", "ci_low", "ci_high", "mean_return"])
+    return out.sort_values(["contender", "anchor"], key=lambda c: c.map(order) if c.name == "anchor" else c,
+                           ignore_index=True)
+
+
+TREND_UNIT = 10_000  # env steps: trend slopes are per this many
+
+
+def trend_table(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per contender: the least-squares slope of its episode returns over checkpoint steps (per TREND_UNIT env
+    steps) with its 95% CI, the first and last checkpoints' means, and a verdict from the interval's sign."""
+    rows = []
+    for contender, d in episodes.groupby("contender"):
+        t = stats.trend(d["checkpoint_step"] / TREND_UNIT, d["net_return"])
+        means = d.groupby("checkpoint_step")["net_return"].mean()
+        verdict = ("improving" if t["ci_low"] > 0 else "worsening" if t["ci_high"] < 0
+                   else "no detectable trend" if np.isfinite(t["slope"]) else "too few checkpoints")
+        rows.append({"contender": contender, "checkpoints": len(means), "first_step": int(means.index[0]),
+                     "first_mean": float(means.iloc[0]), "last_step": int(means.index[-1]),
+                     "last_mean": float(means.iloc[-1])} | t | {"verdict": verdict})
+    return pd.DataFrame(rows)
+
+
+def _verdict(row) -> str:
+    if row["ci_low"] > 0.5:
+        return "beats"
+    loss = stats.win_rate(int(row["losses"]), int(row["games"]))
+    return "loses to" if loss["ci_low"] > 0.5 else "is not clearly better than"
+
+
+def _answers(anchors: pd.DataFrame, trends: pd.DataFrame, heads: pd.DataFrame, cands, sessions: int,
+             cfg: ReportConfig, ranking, reward: str) -> list[str]:
+    """The summary's first lines: the questions a user asks of a comparison, each answered with its interval."""
+    lines = []
+    for contender, d in anchors.groupby("contender", sort=False):
+        parts = [f"{_verdict(r)} {r['anchor']} ({r['wins']}/{r['games']} won, {r['win_rate']:.0%}, 95% CI "
+                 f"{r['ci_low']:.0%}-{r['ci_high']:.0%})" for _, r in d.iterrows()]
+        lines.append(f"Against the anchors at its last checkpoint (step {d['checkpoint_step'].iat[0]}), {contender} "
+                     + "; ".join(parts) + ".")
+    for _, t in trends.iterrows():
+        if not np.isfinite(t["slope"]):
+            lines.append(f"{t['contender']}: too few checkpoints ({t['checkpoints']}) to tell a trend.")
+            continue
+        lines.append(f"Over training, {t['contender']} is {t['verdict']} against {cfg.opponent}: {t['slope']:+.1f} "
+                     f"{reward} per {TREND_UNIT:,} env steps (95% CI [{t['ci_low']:+.1f}, {t['ci_high']:+.1f}]); mean "
+                     f"{t['first_mean']:.1f} at step {t['first_step']} -> {t['last_mean']:.1f} at step {t['last_step']}.")
+    paradigms = sorted({c.paradigm for c in cands})
+    final = heads[heads["session"] == sessions - 1]
+    if len(paradigms) == 1:
+        lines.append(f"Only one paradigm ({paradigms[0]}) is compared, so no paradigm is ranked.")
+    groups = sorted(final["group"].unique())
+    if len(groups) >= 2:
+        a, b = final.groupby("group")["net_return"].mean().reindex(groups).sort_values(ascending=False).index[:2]
+        pairs = paired_returns(final, a, b)
+        diff = stats.clipped_summary(pairs[a] - pairs[b])
+        score = final.loc[final["episode"].isin(pairs.index) & (final["group"] == a), "score"]
+        sure = diff["ci_low"] > 0
+        what = "paradigm" if len(paradigms) > 1 else "side"
+        lines.append(
+            (f"Head-to-head at the last checkpoint, {a} beats {b}: " if sure else
+             f"Head-to-head at the last checkpoint, no detectable difference between the {what}s {a} and {b} at this "
+             "budget: ") +
+            f"{a} scores {diff['mean']:+.1f} {reward} per game against {b} (95% CI [{diff['ci_low']:+.1f}, "
+            f"{diff['ci_high']:+.1f}], clipped 5-95%), a mean game score of {score.mean():.2f} over {len(pairs)} games.")
+    if ranking is not None and len(ranking) and len(paradigms) > 1:
+        key = "bt" if ranking["bt"].notna().any() else "elo"
+        compared = ranking[ranking["paradigm"].isin(paradigms)]
+        top, second = compared.iloc[0], compared.iloc[1]
+        apart = key == "bt" and top["ci_low"] > second["ci_high"]
+        lines.append(f"The tournament rates {top['paradigm']} {top[key] - second[key]:.0f} {key} above "
+                     f"{second['paradigm']} ({'intervals apart' if apart else 'intervals overlap: not certain'}).")
+    return lines
+
+
+def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, cands, cfg: ReportConfig) -> list[str]:
+    """Thin data and degenerate results: what a reader must know before trusting the figures."""
+    warns = []
+    steps = ", ".join(f"{c.label} at step {c.players[sessions - 1].step}" for c in cands)
+    counts = [len(c.players) for c in cands]
+    if len(set(counts)) > 1:
+        warns.append(f"The runs have {', '.join(map(str, counts))} checkpoints: session i pairs each run's i-th, and "
+                     f"only the first {sessions} are evaluated (the last one is {steps}).")
+    per_group = mine[mine["session"] == sessions - 1].groupby(["group", "opponent_group"]).size()
+    if len(per_group) and per_group.min() < MIN_EPISODES:
+        warns.append(f"Only {per_group.min()} evaluation games per pairing and checkpoint (seed 004 used 2,000); "
+                     f"use --episodes {MIN_EPISODES} or more for firmer statistics.")
+    per_paradigm = pd.Series([c.paradigm for c in cands]).value_counts()
+    if len({c.paradigm for c in cands}) > 1 and per_paradigm.max() < 2:
+        warns.append("One run (seed) per paradigm: a difference may be seed noise; train more seeds to be sure.")
+    if sessions < 3:
+        warns.append(f"Only {sessions} checkpoints in common: the trends are not meaningful.")
+    yard = records[records["opponent_group"] == cfg.opponent]
+    for _, r in sanity.identical_checkpoints(yard).iterrows():
+        warns.append(f"{r['contender']}'s checkpoints at steps {', '.join(map(str, r['steps']))} play identically in "
+                     f"all {r['games']} games against {cfg.opponent}: training changed nothing they do.")
+    names = ACTION_NAMES.get(entry.name, {})
+    last = records[records["session"] == sessions - 1]
+    for _, r in sanity.dominant_actions(last).iterrows():
+        action = names.get(r["role"], {}).get(r["action"], r["action"]) if not isinstance(r["action"], list) else r["action"]
+        warns.append(f"{r['contender']}'s {r['role']} takes the action {action} on {r['share']:.0%} of its steps at "
+                     f"step {r['checkpoint_step']}: a collapsed policy.")
+    for _, r in sanity.flag_rates(last, list(entry.failures)).iterrows():
+        if r["games"] > r["total"] / 2:
+            warns.append(f"{r['contender']} {entry.failures[r['flag']]} in {r['games']} of its {r['total']} games "
+                         "at the last checkpoint.")
+    for flag, meaning in entry.goals.items():
+        rates = sanity.flag_rates(records, [flag])
+        if len(rates) and rates["games"].sum() == 0:
+            warns.append(f"No judged player {meaning} in any evaluation game (a rate of 0 everywhere).")
+    return warns
 
 
 def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: int) -> list[Section]:
@@ -196,7 +378,8 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
         "pad and speed (lower = more stable). Cohen's d and Welch's t-test between groups (seed 004, Fig. 6).",
     ])
     sec.tables += [Table("behaviour", table, "Behaviour metrics per episode", show=False),
-                   Table("behaviour_comparison", comparison, "Group comparison per session and metric")]
+                   Table("behaviour_comparison", comparison, "Group comparison per session and metric",
+                         empty="a comparison needs two groups; this report has one")]
     sec.figures.append(("Behaviour metrics per session (95% CIs)",
                         figures.metric_by_session(table, list(behaviour.METRICS), fig / "behaviour.png", log=("aggression",))))
     actions = behaviour.action_distribution(own)
@@ -221,17 +404,27 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
         neurons = representations.selective_neurons(latents)
         probes = representations.probe_accuracies(latents, seed=seed)
         labels = representations.tactical_labels(latents)
+        constant = neurons[(neurons["positives"] == 0) | (neurons["positives"] == neurons["n"])]
+        rep.text += [f"{r['label'].replace('_', ' ')} is {'never' if r['positives'] == 0 else 'always'} true in "
+                     f"{r['contender']}'s {r['n']} {r['role']} steps: no neuron or probe can separate it, so it has no panel."
+                     for _, r in constant.iterrows()]
+        rep.text.append(f"Each network (contender and role) is analysed on its own. The t-SNE maps embed up to "
+                        f"{representations.TSNE_POINTS} sampled steps per network; "
+                        "the neuron and probe tables use every step (n, positives).")
         rep.tables += [Table("tsne", tsne, "t-SNE coordinates", show=False),
-                       Table("selective_neurons", neurons, "Most selective neuron per label (ROC AUC)"),
+                       Table("selective_neurons", neurons, "Most selective neuron per label (ranked by |AUC - 0.5|)"),
                        Table("probes", probes, "Probe accuracies")]
         if not tsne.empty:
             rep.figures.append(("t-SNE of latents, label-true points in red",
                                 figures.tsne_maps(tsne, representations.LABELS, fig / "tsne.png")))
-        rep.figures.append(("Activation of each label's most selective neuron",
-                            figures.neuron_densities(latents, neurons, labels, fig / "neurons.png")))
-        if probes["accuracy"].notna().any():
-            rep.figures.append(("Probe accuracies", figures.grouped_bars(
-                probes, "probe", "group", "accuracy", "label", fig / "probes.png", "test accuracy")))
+        if (neurons["neuron"] >= 0).any():
+            rep.figures.append(("Activation of each label's most selective neuron",
+                                figures.neuron_densities(latents, neurons, labels, fig / "neurons.png")))
+        measured = probes[probes["accuracy"].notna()]
+        if len(measured):
+            rep.figures.append(("Probe test accuracies; black lines: the base rate (majority-class accuracy)",
+                                figures.grouped_bars(measured, "probe", "contender", "accuracy", "label", fig / "probes.png",
+                                                     "test accuracy", reference="base_rate")))
 
     networks, skipped = {}, []
     for c in cands:
@@ -251,7 +444,7 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
     cp.tables.append(Table("cpd", cpd, "Counterfactual policy divergence (nats)"))
     if not cpd.empty:
         cp.figures.append(("Counterfactual policy divergence", figures.grouped_bars(
-            cpd, "agent", "group", "cpd", "role", fig / "cpd.png", "KL (nats)")))
+            cpd, "agent", "contender", "cpd", "role", fig / "cpd.png", "KL (nats)")))
     return [sec, rep, cp]
 
 
@@ -260,65 +453,3 @@ def paired_returns(episodes: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     both = episodes[episodes["group"].isin([a, b])]
     wide = both.pivot_table(index="episode", columns="group", values="net_return", aggfunc="first")
     return wide.dropna(subset=[c for c in (a, b) if c in wide]).reindex(columns=[a, b])
-
-
-def _summary(episodes: pd.DataFrame, sessions: int, cands, cfg: ReportConfig, ranking,
-             env_name: str) -> tuple[list[str], list[str]]:
-    """Plain-language findings and warnings about thin data, from the episodes and the ratings."""
-    lines, warns = [], []
-    reward = "net reward" if env_name == "lander" else "return"
-    groups = sorted({c.group for c in cands})
-    final = episodes[episodes["session"] == sessions - 1]
-    if ranking is not None and len(ranking):
-        key = "bt" if ranking["bt"].notna().any() else "elo"
-        compared = ranking[ranking["paradigm"].isin({c.paradigm for c in cands})]
-        anchors = ranking[~ranking["paradigm"].isin({c.paradigm for c in cands})]
-        if len(compared):
-            top = compared.iloc[0]
-            text = f"The tournament ranks {top['paradigm']} first of the compared paradigms ({key} {top[key]:.0f}"
-            if len(compared) > 1:
-                second = compared.iloc[1]
-                text += f", {top[key] - second[key]:.0f} above {second['paradigm']}"
-                if key == "bt" and top["ci_low"] <= second["ci_high"]:
-                    warns.append(f"The rating intervals of {top['paradigm']} and {second['paradigm']} overlap: "
-                                 "the ranking is not certain.")
-            lines.append(text + ")" + (", scripted anchors: " + ", ".join(
-                f"{r['paradigm']} {r[key]:.0f}" for _, r in anchors.iterrows()) if len(anchors) else "") + ".")
-    steps = ", ".join(f"{c.label} at step {c.players[sessions - 1].step}" for c in cands)
-    if len(groups) >= 2:
-        a, b = final.groupby("group")["net_return"].mean().reindex(groups).sort_values(ascending=False).index[:2]
-        pairs = paired_returns(final, a, b)
-        diff = stats.clipped_summary(pairs[a] - pairs[b])
-        score = final.loc[final["episode"].isin(pairs.index) & (final["group"] == a), "score"]
-        lines.append(f"At the last checkpoint ({steps}), {a} scores {diff['mean']:.1f} more {reward} per game than {b} "
-                     f"(95% CI [{diff['ci_low']:.1f}, {diff['ci_high']:.1f}], clipped 5-95%) and a mean game score "
-                     f"of {score.mean():.2f} against it (1 = won every game) over {len(pairs)} games.")
-        if len(pairs) >= 2 and (pairs[a] - pairs[b]).std() > 0:
-            from scipy import stats as st
-
-            test = st.ttest_rel(pairs[a], pairs[b])  # the same games: a paired test (zero-sum: vs 0)
-            d = float((pairs[a] - pairs[b]).mean() / (pairs[a] - pairs[b]).std(ddof=1))
-            lines.append(f"Paired t-test over those games: p = {test.pvalue:.3g}, effect size d_z = {d:.2f}.")
-            if test.pvalue > 0.05:
-                warns.append(f"The last-checkpoint difference between {a} and {b} is not significant (p = {test.pvalue:.2g}).")
-        if diff["ci_low"] <= 0 <= diff["ci_high"]:
-            warns.append(f"The 95% interval of {a}'s advantage over {b} at the last checkpoint includes 0.")
-    else:
-        g = groups[0]
-        s = stats.clipped_summary(final["net_return"])
-        lines.append(f"At the last checkpoint ({steps}), {g} scores a mean {reward} of {s['mean']:.1f} per episode "
-                     f"against {cfg.opponent} (95% CI [{s['ci_low']:.1f}, {s['ci_high']:.1f}]).")
-    counts = [len(c.players) for c in cands]
-    if len(set(counts)) > 1:
-        warns.append(f"The runs have {', '.join(map(str, counts))} checkpoints: session i pairs each run's i-th, and "
-                     f"only the first {sessions} are evaluated (the last one is {steps}).")
-    counts = final.groupby("group").size()
-    if counts.min() < MIN_EPISODES:
-        warns.append(f"Only {counts.min()} evaluation games per group and checkpoint (seed 004 used 2,000); "
-                     f"use --episodes {MIN_EPISODES} or more for firmer statistics.")
-    per_paradigm = pd.Series([c.paradigm for c in cands]).value_counts()
-    if per_paradigm.max() < 2:
-        warns.append("One run (seed) per paradigm: a difference may be seed noise; train more seeds to be sure.")
-    if sessions < 3:
-        warns.append(f"Only {sessions} checkpoints in common: the trend fits are not meaningful.")
-    return lines, warns

@@ -22,7 +22,7 @@ from selfplay.reports.behaviour import OPP_ATTACKER, OPP_DESCENDER, OWN_ATTACKER
 
 NEAR = 0.4  # normalised distance below which a label is true (seed 004)
 TSNE_PERPLEXITY = 30.0
-TSNE_POINTS = 1000  # rows embedded per (group, role): about 10 s each on one core
+TSNE_POINTS = 1000  # rows embedded per (contender, role): about 10 s each on one core
 PROBE_TEST_SHARE = 0.3  # held out, grouped by episode (seed 004: 70/30)
 PROBE_ITERATIONS = 200  # seed 004: 200 iterations
 PROBE_HIDDEN = 64  # seed 004: an MLP with 64 hidden units
@@ -70,9 +70,10 @@ def latents_of(part: pd.DataFrame) -> list[str]:
 
 def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = None,
                    perplexity: float = TSNE_PERPLEXITY) -> pd.DataFrame:
-    """2-D t-SNE of the latents per (group, role), on up to ``points`` (default TSNE_POINTS) rows each.
+    """2-D t-SNE of the latents per (contender, role), i.e. per network, on up to ``points`` (default
+    TSNE_POINTS) rows each.
 
-    Columns: group, role, episode, tsne_x, tsne_y and the three label columns.
+    Columns: contender, group, role, episode, tsne_x, tsne_y and the three label columns.
     """
     from sklearn.manifold import TSNE
 
@@ -80,7 +81,7 @@ def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = No
     data = with_latents(records)
     out = []
     rng = np.random.default_rng(seed)
-    for (group, rl), d in data.groupby(["group", "role"]):
+    for (contender, rl), d in data.groupby(["contender", "role"]):
         cols = latents_of(d)
         if len(d) < 5 or not cols:
             continue
@@ -88,42 +89,45 @@ def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = No
         emb = TSNE(n_components=2, perplexity=min(perplexity, (len(d) - 1) / 3), random_state=seed,
                    init="pca").fit_transform(d[cols].to_numpy(np.float64))
         labels = tactical_labels(d)
-        out.append(pd.DataFrame({"group": group, "role": rl, "episode": d["episode"].to_numpy(),
+        out.append(pd.DataFrame({"contender": contender, "group": d["group"].iat[0], "role": rl,
+                                 "episode": d["episode"].to_numpy(),
                                  "tsne_x": emb[:, 0], "tsne_y": emb[:, 1]}).join(labels.reset_index(drop=True)))
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
 def _labelled(records: pd.DataFrame):
-    """(group, label, role, rows of that role's network, its latent columns, the label per row) per label."""
-    for group, d in with_latents(records).groupby("group"):
+    """Per network (contender and role) and label: (the network's contender and group, label, role, its rows,
+    its latent columns, the label per row). Networks are never pooled: their units mean different things."""
+    for contender, d in with_latents(records).groupby("contender"):
         for label, rl in LABELS.items():
             part = d[d["role"] == rl]
+            group = {"contender": contender, "group": d["group"].iat[0]}
             yield group, label, rl, part, latents_of(part), tactical_labels(part)[label].to_numpy()
 
 
 def selective_neurons(records: pd.DataFrame) -> pd.DataFrame:
-    """Per (group, label): the hidden unit whose activation best separates the label, by ROC AUC.
+    """Per (contender, label): the hidden unit whose activation best separates the label, by ROC AUC.
 
-    ``auc`` is that unit's raw ROC AUC (below 0.5: it fires less when the label
-    holds); ``selectivity`` = max(auc, 1 - auc). NaN when the label never or
-    always holds.
+    Units are ranked by ``selectivity`` = |AUC - 0.5| (0: chance, 0.5: perfect);
+    ``auc`` is the chosen unit's raw ROC AUC (below 0.5: it fires less when the
+    label holds). NaN when the label never or always holds.
     """
     from sklearn.metrics import roc_auc_score
 
     rows = []
     for group, label, rl, part, cols, y in _labelled(records):
-        row = {"group": group, "label": label, "role": rl, "n": len(y), "positives": int(y.sum()),
+        row = group | {"label": label, "role": rl, "n": len(y), "positives": int(y.sum()),
                "neuron": -1, "auc": np.nan, "selectivity": np.nan}
         if 0 < y.sum() < len(y) and cols:
             aucs = np.array([roc_auc_score(y, part[c].to_numpy()) for c in cols])
-            k = int(np.argmax(np.maximum(aucs, 1 - aucs)))
-            row |= {"neuron": int(cols[k][2:]), "auc": float(aucs[k]), "selectivity": float(max(aucs[k], 1 - aucs[k]))}
+            k = int(np.argmax(np.abs(aucs - 0.5)))
+            row |= {"neuron": int(cols[k][2:]), "auc": float(aucs[k]), "selectivity": float(abs(aucs[k] - 0.5))}
         rows.append(row)
     return pd.DataFrame(rows)
 
 
 def probe_accuracies(records: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
-    """Test accuracy of three probes per (group, label), trained on 70% of the episodes.
+    """Test accuracy of three probes per (contender, label), trained on 70% of the episodes.
 
     Probes: ``lr_obs`` (logistic regression on the raw observation),
     ``lr_latent`` (on the latents) and ``mlp_latent`` (an MLP, 64 hidden units,
@@ -140,7 +144,7 @@ def probe_accuracies(records: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     ocols = obs_columns(records)
     rows = []
     for group, label, rl, part, zcols, y in _labelled(records):
-        base = {"group": group, "label": label, "n": len(y), "positives": int(y.sum())}
+        base = group | {"label": label, "n": len(y), "positives": int(y.sum())}
         if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y) or not zcols:
             rows += [base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan} for p in ("lr_obs", "lr_latent", "mlp_latent")]
             continue

@@ -35,6 +35,25 @@ def clipped_summary(values: np.ndarray, percentiles: tuple[float, float] = CLIP_
             "range": float(v.max() - v.min()), "ci_low": mean - half, "ci_high": mean + half}
 
 
+def win_rate(wins: int, n: int) -> dict[str, float]:
+    """Share of ``n`` games won with its Wilson score 95% interval (scipy's ``binomtest``)."""
+    if n == 0:
+        return {"rate": np.nan, "ci_low": np.nan, "ci_high": np.nan}
+    ci = stats.binomtest(int(wins), int(n)).proportion_ci(CONFIDENCE, method="wilson")
+    return {"rate": wins / n, "ci_low": float(ci.low), "ci_high": float(ci.high)}
+
+
+def trend(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
+    """Least-squares slope of ``y`` over ``x`` with its t-based 95% interval (NaN with fewer than 3 distinct x)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(np.unique(x)) < 3:
+        return {"slope": np.nan, "ci_low": np.nan, "ci_high": np.nan, "p_value": np.nan}
+    fit = stats.linregress(x, y)
+    half = stats.t.ppf(0.5 + CONFIDENCE / 2, len(x) - 2) * fit.stderr
+    return {"slope": float(fit.slope), "ci_low": float(fit.slope - half), "ci_high": float(fit.slope + half),
+            "p_value": float(fit.pvalue)}
+
+
 def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
     """Standardised mean difference (mean(a) - mean(b)) / pooled std (ddof 1)."""
     a, b = np.asarray(a, float), np.asarray(b, float)

@@ -42,3 +42,18 @@ def test_episode_scores_follow_the_tournament_draw_rule():
     assert table.loc[(1, "a"), "score"] == 0.0
     assert table.loc[(2, "a"), "score"] == 0.5 == table.loc[(2, "b"), "score"]
     assert np.allclose(table["net_return"].groupby("episode").sum(), 0)
+
+
+def test_every_contender_meets_the_opponent_every_session_and_the_anchors_at_the_last():
+    from tournaments.players import scripted_player
+
+    cands = [_contender("sct_s0:red", "sct"), _contender("sct_s0:blue", "sct"), _contender("fot_s0", "fot")]
+    anchors = tuple(scripted_player(a) for a in ("heuristic", "noop", "random"))
+    games = plan_games(cands, sessions=2, episodes=2, opponent=anchors[0], anchors=anchors)
+    kinds = {(g.session, g.labels) for g in games}
+    for session in (0, 1):
+        assert {(session, (c.label, "heuristic")) for c in cands} <= kinds
+        assert (session, ("sct_s0:red", "fot_s0")) in kinds and (session, ("sct_s0:red", "sct_s0:blue")) not in kinds
+    assert {g.labels[1] for g in games if g.session == 0} == {"heuristic", "fot_s0"}  # anchors only at the last
+    assert sum(g.labels[1] in ("noop", "random") for g in games) == 3 * 2 * 2
+    assert len(games) == 2 * (2 + 3) * 2 + 3 * 2 * 2

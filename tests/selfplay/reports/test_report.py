@@ -40,7 +40,7 @@ def report(compared) -> Path:
 def test_report_end_to_end_with_every_image_embedded(report):
     pngs = sorted((report / "figures").glob("*.png"))
     names = {p.stem for p in pngs}
-    assert {"inference_rewards", "behaviour", "actions", "positions", "tsne", "neurons", "cpd", "training",
+    assert {"inference_rewards", "head_to_head", "behaviour", "actions", "positions", "tsne", "cpd", "training",
             "ratings", "crossplay"} <= names
     page = (report / "report.html").read_text()
     embedded = re.findall(r"<img src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
@@ -50,19 +50,36 @@ def test_report_end_to_end_with_every_image_embedded(report):
     for p in pngs:
         assert f"figures/{p.name}" in md
     assert md.startswith("# selfplay report") and "## Summary" in md
-    assert "tournament ranks" in md
+    summary = md.split("## Summary")[1].split("**Warnings**")[0]
+    answers = summary.strip().splitlines()
+    # the user's questions first: each judged side against each anchor, its trend, which paradigm wins
+    for side in ("sct:red", "sct:blue", "fot"):
+        assert any(line.startswith(f"- Against the anchors") and f" {side} " in line for line in answers), side
+    assert all(a in summary for a in ("noop (", "random (", "heuristic (", "95% CI"))
+    assert "Head-to-head at the last checkpoint" in summary and "tournament rates" in summary
+    assert " first" not in summary
 
 
 def test_report_tables_are_csv_and_records_reload(report):
     tables = {p.stem for p in (report / "tables").glob("*.csv")}
-    assert {"inference_rewards", "reward_trend_fits", "behaviour", "behaviour_comparison", "cpd", "probes",
-            "selective_neurons", "ratings", "paradigm_ratings", "elo_table", "training_curves"} <= tables
-    rewards = pd.read_csv(report / "tables" / "inference_rewards.csv")
+    assert {"anchor_win_rates", "trends", "inference_rewards", "head_to_head", "reward_trend_fits", "behaviour",
+            "behaviour_comparison", "cpd", "probes", "selective_neurons", "ratings", "paradigm_ratings", "elo_table",
+            "training_curves"} <= tables
+    rewards = pd.read_csv(report / "tables" / "inference_rewards.csv")  # against the heuristic, every session
     assert set(rewards["group"]) == {"sct", "fot"} and set(rewards["session"]) == {0, 1}
-    assert (rewards["n"] == 2).all()
+    assert rewards.set_index(["group", "session"])["n"].to_dict() == {("sct", 0): 4, ("sct", 1): 4, ("fot", 0): 2,
+                                                                       ("fot", 1): 2}  # sct: both teams judged
+    anchors = pd.read_csv(report / "tables" / "anchor_win_rates.csv")
+    assert len(anchors) == 3 * 3 and set(anchors["anchor"]) == {"noop", "random", "heuristic"}
+    assert (anchors["wins"] + anchors["draws"] + anchors["losses"] == anchors["games"]).all()
+    assert ((anchors["ci_low"] <= anchors["win_rate"]) & (anchors["win_rate"] <= anchors["ci_high"])).all()
     records = load_records(report / "records.parquet")
-    assert len(records) == 2 * 2 * ml.MAX_CYCLES * 4  # sessions x games x steps x agents
-    assert records.filter(like="z_").notna().any(axis=1).sum() == 2 * ml.MAX_CYCLES * 4  # latents: last session only
+    heads, yardstick, anchor_games = 2 * 2 * 2, 2 * 3 * 2, 3 * 2 * 2  # sct:red, sct:blue vs fot; 3 vs heuristic; noop, random
+    assert records["episode"].nunique() == heads + yardstick + anchor_games
+    assert len(records) == (heads + yardstick + anchor_games) * ml.MAX_CYCLES * 4  # games x steps x agents
+    # latents: last session, games against the heuristic, the trained team's two seats
+    assert records.filter(like="z_").notna().any(axis=1).sum() == 3 * 2 * ml.MAX_CYCLES * 2
+    assert {"out_of_bounds", "crashed", "opponent_group", "leg"} <= set(records.columns)
     # zero-sum: per game, the two contenders' net returns cancel
     nets = records[records["role"] == "descender"].groupby(["episode", "contender"])["reward"].sum()
     assert nets.groupby("episode").sum().abs().max() < 1e-2 * nets.abs().max() + 1e-6
@@ -99,7 +116,7 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, ca
     racing = tmp_path / "racing"
     assert main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "64", "--out", str(racing), *TINY]) == 0
     capsys.readouterr()
-    assert "cannot play them together" in _error(capsys, ["report", str(compared / "sct"), str(racing), "--out", str(out)])
+    assert "run one report per env" in _error(capsys, ["report", str(compared / "sct"), str(racing), "--out", str(out)])
     other = tmp_path / "other_tournament"
     shutil.copytree(compared / "tournament", other)
     ratings = pd.read_csv(other / "ratings.csv")
@@ -130,7 +147,7 @@ def test_racing_report_has_race_statistics(tmp_path):
     assert main(["report", str(tmp_path / "sct"), str(tmp_path / "single"), "--episodes", "2", "--out", str(out),
                  "--no-progress"]) == 0
     races = pd.read_csv(out / "tables" / "races.csv")
-    assert set(races["group"]) == {"sct", "single"} and (races["races"] == 2).all()
+    assert races.set_index("group")["races"].to_dict() == {"sct": 4, "single": 2}  # sct: both cars judged
     assert {"lap_completion", "lap_time_s", "mean_place", "overtakes_per_race", "place_1_share"} <= set(races.columns)
     assert (out / "figures" / "races.png").exists()
 
@@ -159,9 +176,8 @@ def test_run_labels_are_unique_even_for_same_named_folders(tmp_path):
 
 def test_paradigm_ratings_count_only_the_compared_sides(report):
     ranking = pd.read_csv(report / "tables" / "paradigm_ratings.csv").set_index("paradigm")
-    assert ranking.loc["sct", "players"] == 1 and ranking.loc["fot", "players"] == 1  # not fot's frozen blue team
-    md = (report / "report.md").read_text()
-    assert "Paired t-test" in md or "includes 0" in md
+    assert ranking.loc["sct", "players"] == 2  # both learning teams: sct's rating is not one side's
+    assert ranking.loc["fot", "players"] == 1  # not fot's frozen blue team
 
 
 def test_tournament_warnings_reach_the_report(compared, tmp_path, monkeypatch):
@@ -176,3 +192,26 @@ def test_tournament_warnings_reach_the_report(compared, tmp_path, monkeypatch):
     assert main(["report", str(compared / "sct"), str(compared / "fot"), "--tournament", str(tournament),
                  "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
     assert f"- Tournament: {warning}" in (out / "report.md").read_text()
+
+
+def test_one_sct_run_is_judged_on_both_sides_and_never_ranked_first(compared, tmp_path, monkeypatch):
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+    out = tmp_path / "sct"
+    assert main(["report", str(compared / "sct"), "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    md = (out / "report.md").read_text()
+    summary = md.split("## Summary")[1].split("## ")[0]
+    assert "Only one paradigm (sct) is compared, so no paradigm is ranked." in summary
+    assert "sct:red" in summary and "sct:blue" in summary and " first" not in summary
+    assert set(load_records(out / "records.parquet")["contender"]) >= {"sct:red", "sct:blue"}
+
+
+def test_checkpoints_that_play_identically_are_flagged(compared, tmp_path, monkeypatch):
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+    run = tmp_path / "still"
+    shutil.copytree(compared / "fot", run)
+    for zip_ in (run / "checkpoints" / "0").glob("*.zip"):  # the last checkpoint is the first one again
+        shutil.copy(zip_, run / "checkpoints" / "128" / zip_.name)
+    out = tmp_path / "report"
+    assert main(["report", str(run), "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    warnings = (out / "report.md").read_text().split("**Warnings**")[1].split("## ")[0]
+    assert "checkpoints at steps 0, 128 play identically in all 2 games against heuristic" in warnings

@@ -68,11 +68,12 @@ def test_tsne_embeds_every_sampled_row_reproducibly():
 
 
 def test_networks_of_different_widths_are_each_analysed():
-    wide = _episodes(seed=0).assign(group="wide")
-    narrow = _episodes(seed=1).assign(group="narrow", episode=lambda d: d["episode"] + 100)
+    # two networks of one group (e.g. both teams of one sct run): each is analysed on its own
+    wide = _episodes(seed=0).assign(group="sct", contender="wide")
+    narrow = _episodes(seed=1).assign(group="sct", contender="narrow", episode=lambda d: d["episode"] + 100)
     narrow[[f"z_{k}" for k in range(4, 8)]] = np.nan  # a 4-unit network: no z_4..z_7
     neurons = rep.selective_neurons(pd.concat([wide, narrow], ignore_index=True))
-    near = neurons[neurons["label"] == "descender_near_pad"].set_index("group")
+    near = neurons[neurons["label"] == "descender_near_pad"].set_index("contender")
     assert near.loc["wide", "neuron"] == 3 and near.loc["narrow", "neuron"] == 3
     probes = rep.probe_accuracies(pd.concat([wide, narrow], ignore_index=True))
     assert probes.query("label == 'descender_near_pad' and probe == 'lr_latent'")["accuracy"].notna().all()
