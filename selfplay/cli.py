@@ -1,4 +1,8 @@
-"""The ``selfplay`` command line: one ``main(argv) -> int`` dispatching to subcommands."""
+"""The ``selfplay`` command line: one ``main(argv) -> int`` dispatching to subcommands.
+
+Only light modules are imported here, so help and usage errors answer at once; each
+command imports torch, SB3 and pandas when it runs.
+"""
 
 from __future__ import annotations
 
@@ -6,13 +10,24 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from selfplay import __version__
 from selfplay.errors import UsageError
+from selfplay.paradigms import ALL_PARADIGMS
+
+SEED_002 = 'seed 002 ("Emergent Autonomous Racing via Multi-Agent PPO")'
+SEED_004 = 'seed 004 ("From Static to Adaptive", SCT vs FOT)'
+PAPERS = (
+    "Papers: seed 002 is \"Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization\" "
+    "(racing, Elo); seed 004 is \"From Static to Adaptive: A Performance and Representational Analysis of "
+    "Competitive MARL Training Paradigms\" (lander, SCT vs FOT). See README.md, References."
+)
+REPORT_EPISODES = 20
+"""``selfplay.reports.evaluation.DEFAULT_EPISODES``, repeated so that help does not import the reports."""
+NO_PROGRESS = "no progress bar (without a terminal: no plain progress lines)"
 
 
 def _play(args: argparse.Namespace) -> int:
+    import numpy as np
     from rich.console import Console
     from rich.table import Table
 
@@ -67,14 +82,21 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from selfplay.config import TrainConfig, apply_preset, apply_sets, load_toml
-    from selfplay.summary import print_run_summary
+    cfg = None if args.resume is not None else _train_config(args)
+    from selfplay.summary import print_run_summary  # torch and pandas: after the config's cheap checks
     from selfplay.train import train
 
-    if args.resume is not None:
+    if cfg is None:
         run_dir = train(resume=args.resume, progress=not args.no_progress)
-        print_run_summary(run_dir)
-        return 0
+    else:
+        run_dir = train(cfg, out=args.out, force=args.force, progress=not args.no_progress)
+    print_run_summary(run_dir)
+    return 0
+
+
+def _train_config(args: argparse.Namespace):
+    from selfplay.config import TrainConfig, apply_preset, apply_sets, load_toml
+
     data = load_toml(args.config) if args.config else {}
     if args.ppo_preset:
         data = apply_preset(data, args.ppo_preset)
@@ -94,17 +116,13 @@ def _train(args: argparse.Namespace) -> int:
     data |= {k: v for k, v in flags.items() if v is not None}
     if args.algo:
         data.setdefault("ppo", {})["algo"] = args.algo
-    data = apply_sets(data, args.set)
-    cfg = TrainConfig.from_dict(data)
-    run_dir = train(cfg, out=args.out, force=args.force, progress=not args.no_progress)
-    print_run_summary(run_dir)
-    return 0
+    return TrainConfig.from_dict(apply_sets(data, args.set))
 
 
 def _tournament(args: argparse.Namespace) -> int:
     from tournaments.tournament import TournamentConfig, print_ratings, run_tournament
 
-    runs = [Path(r) for r in _expand_runs(args.runs)]
+    runs = [Path(r) for r in _expand_runs(args.runs, "tournament")]
     anchor = None
     if args.anchor:
         name, sep, value = args.anchor.partition("=")
@@ -139,33 +157,59 @@ def _tournament(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from selfplay.reports.report import ReportConfig, build_report
 
-    refs = _expand_runs(args.runs)
-    cfg = ReportConfig(runs=tuple(refs), out=args.out, tournament=args.tournament, episodes=args.episodes,
-                       seed=args.seed, opponent=args.opponent)
+    refs = _expand_runs(args.runs, "report")
+    episodes = {} if args.episodes is None else {"episodes": args.episodes}
+    cfg = ReportConfig(runs=tuple(refs), out=args.out, tournament=args.tournament, seed=args.seed,
+                       opponent=args.opponent, **episodes)
     out = build_report(cfg, progress=not args.no_progress)
     print(f"wrote {out}/report.md, {out}/report.html, records.parquet, tables/*.csv, figures/*.png")
     return 0
 
 
-def _expand_runs(patterns: list[str]) -> list[str]:
-    """Run folders from the command line: globs (``runs/*``, optionally ``:SIDE``) expand to the run folders
-    they match, skipping what is not a run (tournament and report folders); plain paths stay as given."""
+def _expand_runs(patterns: list[str], command: str) -> list[str]:
+    """Runs from the command line, ``RUN[@STEP][:SIDE]`` each, all of one env.
+
+    The shell expands ``runs/*`` into every folder there, so a given path that exists but is not a run
+    (a tournament or report folder, a file) is skipped with a note, as long as a run remains; a path that
+    does not exist is left for the command to refuse. Quoted globs expand here, to run folders only.
+    """
     import glob
 
-    from selfplay.run import RUN_FILE
+    from selfplay.run import RUN_FILE, RunRef, read_run
     from tournaments.players import split_side
 
     refs: list[str] = []
+    skipped: list[str] = []
     for pattern in patterns:
         path, side = split_side(pattern)
-        sep = ":" if side else ""
-        if not any(c in path for c in "*?["):
+        if any(c in path for c in "*?["):
+            matches = [m for m in sorted(glob.glob(path)) if (Path(m) / RUN_FILE).exists()]
+            if not matches:
+                raise UsageError(f"no runs match {path!r}")
+            refs += [m + (":" + side if side else "") for m in matches]
+        elif Path(path).exists() and not (Path(path) / RUN_FILE).exists():
+            skipped.append(path)
+        else:
             refs.append(pattern)
-            continue
-        matches = [m for m in sorted(glob.glob(path)) if (Path(m) / RUN_FILE).exists()]
-        if not matches:
-            raise UsageError(f"no runs match {path!r}")
-        refs += [m + sep + side for m in matches]
+    if skipped and not refs:
+        raise UsageError(f"{', '.join(skipped)}: not a selfplay run (no {RUN_FILE})" if len(skipped) > 1
+                         else f"{skipped[0]} is not a selfplay run (no {RUN_FILE})")
+    if skipped:
+        print(f"selfplay: skipping {', '.join(skipped)}: not a run (no {RUN_FILE})", file=sys.stderr)
+
+    by_env: dict[str, list[Path]] = {}
+    for ref in refs:
+        run_dir = RunRef.parse(split_side(ref)[0]).run_dir
+        if (run_dir / RUN_FILE).exists():  # a missing one is refused by the command, in its own words
+            by_env.setdefault(read_run(run_dir)["env"], []).append(run_dir)
+    if len(by_env) > 1:
+        env, runs = next(iter(by_env.items()))
+        parents = {r.parent for r in runs}
+        if len(parents) == 1 and all(r.name.startswith(f"{env}_") for r in runs):
+            example = str(parents.pop() / f"{env}_*")
+        else:
+            example = " ".join(map(str, runs))
+        raise UsageError(f"runs of {' and '.join(by_env)}: run one {command} per env, e.g. selfplay {command} {example}")
     return refs
 
 
@@ -181,7 +225,9 @@ def _env_entry(name: str):
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="selfplay",
-        description="Competitive multi-agent RL on Stable-Baselines3: envs, training paradigms, tournaments.",
+        description="Competitive multi-agent RL on Stable-Baselines3: a 2v2 lander game and N-car racing, "
+        f"training paradigms ({', '.join(ALL_PARADIGMS)}), tournaments that rate checkpoints, and reports.",
+        epilog=PAPERS,
     )
     parser.add_argument("--version", action="version", version=f"selfplay {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -201,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--no-gif", action="store_true", help="play without rendering a replay")
     play.set_defaults(func=_play)
 
-    tr = sub.add_parser("train", help="train policies under a paradigm (single, sct, fot, selfplay, alternating)")
+    tr = sub.add_parser("train", help=f"train policies under a paradigm ({', '.join(ALL_PARADIGMS)})", epilog=PAPERS)
     tr.add_argument("--env", help="game: lander (default) or racing")
     tr.add_argument("--paradigm", help="single, sct (default), fot, selfplay, alternating (racing), foundation (lander)")
     tr.add_argument("--timesteps", type=int, help="budget in env steps of the game, over all copies (default 50000)")
@@ -213,20 +259,22 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--checkpoints", help="comma-separated env steps to checkpoint (default 0/20/45/70/100%%)")
     tr.add_argument("--checkpoint-every", type=int, help="also checkpoint every N env steps")
     tr.add_argument("--init", help="RUN or RUN@STEP to start from (e.g. a foundation run)")
-    tr.add_argument("--algo", help="ppo (default) or ppo_klpen: PPO with an adaptive KL penalty (seed 002)")
+    tr.add_argument("--algo", help=f"ppo (default) or ppo_klpen: PPO with an adaptive KL penalty ({SEED_002})")
     tr.add_argument("--config", type=Path, help="TOML file: config keys, [ppo] and [policies.NAME] tables")
     tr.add_argument("--ppo-preset", metavar="NAME",
-                    help="named PPO settings under --config and --set: seed004 (seed 004's Table 1, SB3's defaults)")
+                    help=f"named PPO settings under --config and --set: seed004 (Table 1 of {SEED_004}: SB3's defaults)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config key: timesteps=1000, ppo.n_steps=32, red_attacker.learning_rate=1e-4")
-    tr.add_argument("--out", type=Path, help="run folder (default runs/ENV_PARADIGM_sSEED)")
+    tr.add_argument("--out", type=Path, help="run folder (default runs/ENV_PARADIGM_sSEED); the same config "
+                    "into it again reuses its finished run, or resumes an unfinished one")
     tr.add_argument("--resume", type=Path, metavar="RUN", help="continue RUN from its last checkpoint")
     tr.add_argument("--force", action="store_true", help="replace a run already in --out")
-    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     tr.set_defaults(func=_train)
 
-    to = sub.add_parser("tournament", help="play saved checkpoints against each other and rate them")
-    to.add_argument("runs", nargs="+", metavar="RUN", help="run folders (globs such as runs/* are expanded)")
+    to = sub.add_parser("tournament", help="play saved checkpoints against each other and rate them", epilog=PAPERS)
+    to.add_argument("runs", nargs="+", metavar="RUN",
+                    help="run folders of one env (runs/*: folders that are not runs are skipped)")
     to.add_argument("--checkpoints", default="last", help="last (default), all, or STEP,STEP,...")
     to.add_argument("--anchors", default="", help="scripted players to add, e.g. heuristic,random")
     to.add_argument("--cars", type=int, default=2, help="racing: cars per race (2-4; above 2 the full order is rated)")
@@ -234,27 +282,27 @@ def build_parser() -> argparse.ArgumentParser:
     to.add_argument("--seed", type=int, default=0, help="base seed of the games and the ratings")
     to.add_argument("--stochastic", action="store_true", help="sample actions instead of the greedy ones")
     to.add_argument("--workers", type=int, default=0, help="worker processes (default 0: this process)")
-    to.add_argument("--rounds", type=int, default=200, help="Elo rounds (seed 002: 200)")
-    to.add_argument("--k", type=float, default=32.0, help="Elo update rate (seed 002: 32)")
-    to.add_argument("--initial", type=float, default=0.0, help="initial Elo rating (seed 002: 0)")
+    to.add_argument("--rounds", type=int, default=200, help=f"Elo rounds (default 200, as in {SEED_002})")
+    to.add_argument("--k", type=float, default=32.0, help="Elo update rate (default 32, as in seed 002)")
+    to.add_argument("--initial", type=float, default=0.0, help="initial Elo rating (default 0, as in seed 002)")
     to.add_argument("--anchor", help="pin a Bradley-Terry rating, e.g. random=0")
     to.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples for the 95%% intervals")
     to.add_argument("--out", type=Path, help="tournament folder (default runs/tournament_ENV)")
-    to.add_argument("--no-progress", action="store_true")
+    to.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     to.set_defaults(func=_tournament)
 
-    from selfplay.reports.evaluation import DEFAULT_EPISODES
-
-    rp = sub.add_parser("report", help="evaluate runs head to head and write tables, figures, report.md/html")
+    rp = sub.add_parser("report", help="evaluate runs head to head and write tables, figures, report.md/html",
+                        epilog=PAPERS)
     rp.add_argument("runs", nargs="+", metavar="RUN[:SIDE]",
-                    help="runs to compare (globs expanded); SIDE picks the judged player (default: the learning side)")
+                    help="runs of one env to compare (runs/*: folders that are not runs are skipped); "
+                    "SIDE picks the judged player (default: the learning side)")
     rp.add_argument("--tournament", type=Path, help="a tournament folder over these runs: adds its ratings")
-    rp.add_argument("--episodes", type=int, default=DEFAULT_EPISODES,
-                    help=f"evaluation games per pairing and checkpoint (default {DEFAULT_EPISODES}; seed 004: 2000)")
+    rp.add_argument("--episodes", type=int,
+                    help=f"evaluation games per pairing and checkpoint (default {REPORT_EPISODES}; {SEED_004}: 2000)")
     rp.add_argument("--opponent", default="heuristic", help="scripted opponent when one run is given (default heuristic)")
     rp.add_argument("--seed", type=int, default=0, help="seed of the evaluation games and the analyses")
     rp.add_argument("--out", type=Path, default=Path("runs") / "report", help="report folder (default runs/report)")
-    rp.add_argument("--no-progress", action="store_true")
+    rp.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     rp.set_defaults(func=_report)
     return parser
 

@@ -1,20 +1,88 @@
-"""A rich progress bar for training: env steps, steps per second, recent reward per policy."""
+"""Progress of training, tournaments and reports: a rich bar on a terminal, plain lines otherwise.
+
+Without a terminal (a pipe, a log file, CI) a live bar would leave one garbled line, so
+progress is printed as a plain line every 10% of the total or every 30 s:
+``train 12000/50000 env steps (24%)``.
+"""
 
 from __future__ import annotations
 
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+import sys
+import time
 
 UPDATE_EVERY = 50  # engine steps between redraws: drawing costs more than a step
+PLAIN_EVERY_S = 30.0
+
+
+def on_terminal() -> bool:
+    return sys.stdout.isatty()
+
+
+class PlainLines:
+    """One line per tenth of ``total`` done, or per ``every_s`` seconds, and one at the end."""
+
+    def __init__(self, label: str, total: int, unit: str, completed: int = 0, every_s: float = PLAIN_EVERY_S):
+        self.label, self.total, self.unit, self.every_s = label, total, unit, every_s
+        self.tenth, self.time, self.done = self._tenth(completed), time.monotonic(), False
+
+    def _tenth(self, completed: int) -> int:
+        return completed * 10 // max(self.total, 1)
+
+    def update(self, completed: int, note: str = "") -> None:
+        now, tenth = time.monotonic(), self._tenth(completed)
+        if self.done or (completed < self.total and tenth <= self.tenth and now - self.time < self.every_s):
+            return
+        self.tenth, self.time, self.done = tenth, now, completed >= self.total
+        pct = 100 * completed // max(self.total, 1)
+        print(f"{self.label} {completed}/{self.total} {self.unit} ({pct}%)" + (f"  {note}" if note else ""), flush=True)
+
+
+class Counter:
+    """Counts ``total`` things (games, episodes) as they finish: ``with Counter(...) as c: ... c.advance()``."""
+
+    def __init__(self, label: str, total: int, unit: str, enabled: bool = True):
+        self.label, self.total, self.unit, self.enabled = label, total, unit, enabled and total > 0
+        self.completed = 0
+        self.bar = self.lines = None
+
+    def __enter__(self) -> Counter:
+        if self.enabled and on_terminal():
+            from rich.progress import Progress
+
+            self.bar = Progress()
+            self.bar.start()
+            self.task = self.bar.add_task(self.label, total=self.total)
+        elif self.enabled:
+            self.lines = PlainLines(self.label, self.total, self.unit)
+        return self
+
+    def advance(self, n: int = 1) -> None:
+        self.completed += n
+        if self.bar is not None:
+            self.bar.advance(self.task, n)
+        elif self.lines is not None:
+            self.lines.update(self.completed)
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.stop()
 
 
 class TrainingProgress:
+    """Env steps, steps per second and recent reward per policy, updated from the engine's ``on_step``."""
+
     def __init__(self, engine, total: int, enabled: bool = True):
         self.engine, self.total, self.enabled = engine, total, enabled
         self.calls = 0
+        self.bar = self.lines = None
 
     def __enter__(self) -> TrainingProgress:
-        if self.enabled:
-            self.progress = Progress(
+        done = self.engine.state.env_steps
+        if self.enabled and on_terminal():
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                       TimeRemainingColumn)
+
+            self.bar = Progress(
                 TextColumn("[bold]{task.description}"),
                 BarColumn(),
                 MofNCompleteColumn(),
@@ -23,23 +91,27 @@ class TrainingProgress:
                 TimeRemainingColumn(),
                 TextColumn("{task.fields[rewards]}"),
             )
-            self.progress.start()
-            self.task = self.progress.add_task("train", total=self.total, completed=self.engine.state.env_steps,
-                                               speed="", rewards="")
+            self.bar.start()
+            self.task = self.bar.add_task("train", total=self.total, completed=done, speed="", rewards="")
+        elif self.enabled:
+            self.lines = PlainLines("train", self.total, "env steps", completed=done)
         return self
 
     def update(self, engine) -> None:
         self.calls += 1
         if not self.enabled or (self.calls % UPDATE_EVERY and engine.state.env_steps < self.total):
             return
-        task = self.progress.tasks[self.task]
-        speed = f"{task.speed:,.0f} steps/s" if task.speed else ""
         rewards = "  ".join(
             f"{name} {r:.1f}" for name, lrn in engine.learners.items() if (r := lrn.mean_reward()) is not None
         )
         phase = engine.paradigm.phases[min(engine.state.phase, len(engine.paradigm.phases) - 1)].name
-        self.progress.update(self.task, completed=engine.state.env_steps, description=phase, speed=speed, rewards=rewards)
+        if self.lines is not None:
+            self.lines.update(engine.state.env_steps, f"{phase}  {rewards}".strip())
+            return
+        task = self.bar.tasks[self.task]
+        speed = f"{task.speed:,.0f} steps/s" if task.speed else ""
+        self.bar.update(self.task, completed=engine.state.env_steps, description=phase, speed=speed, rewards=rewards)
 
     def __exit__(self, *exc) -> None:
-        if self.enabled:
-            self.progress.stop()
+        if self.bar is not None:
+            self.bar.stop()

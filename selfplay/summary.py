@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import math
 import sys
-
 from pathlib import Path
 
 import pandas as pd
@@ -35,6 +35,13 @@ def training_summary(run_dir: Path) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _cell(value, frozen: bool) -> str:
+    """A frozen policy never learns: its missing reward and KL read "frozen"; a learner's read "-"."""
+    if isinstance(value, float):
+        return ("frozen" if frozen else "-") if math.isnan(value) else f"{value:.3g}"
+    return str(value)
+
+
 def print_run_summary(run_dir: Path) -> None:
     info = read_run(run_dir)
     df = training_summary(run_dir)
@@ -42,5 +49,5 @@ def print_run_summary(run_dir: Path) -> None:
     for col in df.columns:
         table.add_column(col, justify="right" if df[col].dtype.kind in "if" else "left")
     for _, row in df.iterrows():
-        table.add_row(*(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row))
+        table.add_row(*(_cell(v, row["frozen"]) for v in row))
     Console(width=None if sys.stdout.isatty() else 160).print(table)  # pipes and CI logs: do not truncate

@@ -135,6 +135,13 @@ def train(
         assert cfg is not None
         plan = Plan(cfg)
         run_dir = Path(out) if out is not None else default_out(cfg)
+        if not force and _holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
+            if read_run(run_dir)["status"] == "finished":
+                print(f"{run_dir} already holds this run, finished at {cfg.timesteps} env steps; reusing it "
+                      "(--force retrains it)")
+                return run_dir
+            print(f"{run_dir} holds this run, unfinished; resuming it", file=sys.stderr)
+            return train(resume=run_dir, progress=progress, hooks=hooks)
         _check_out(run_dir, force)
         models, state, scalers, pool_state = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
     torch.set_num_threads(cfg.torch_threads)
@@ -243,13 +250,24 @@ def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
     return models, saved
 
 
+def _holds_config(run_dir: Path, cfg: TrainConfig) -> bool:
+    """Whether ``run_dir`` holds a run of exactly this config."""
+    if not (run_dir / RUN_FILE).is_file():
+        return False
+    try:
+        return TrainConfig.from_dict(read_run(run_dir)["config"]) == cfg
+    except (UsageError, KeyError, TypeError, ValueError):  # unreadable or from another version: not the same
+        return False
+
+
 def _check_out(run_dir: Path, force: bool) -> None:
     """A new run goes into a missing or empty folder; ``force`` may replace a run folder, never anything else."""
     if run_dir.exists() and not run_dir.is_dir():
         raise UsageError(f"--out {run_dir} is a file; give a folder for the run")
     if (run_dir / RUN_FILE).exists():
         if not force:
-            raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} to continue it or --force to replace it")
+            raise UsageError(f"{run_dir} already holds a run of another config; use --resume {run_dir} to continue it "
+                             "or --force to replace it")
     elif run_dir.exists() and any(run_dir.iterdir()):
         raise UsageError(f"{run_dir} is not empty and holds no selfplay run; choose another --out")
 

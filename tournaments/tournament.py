@@ -95,14 +95,13 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
         for role in p.policies:
             cache.get(p, role)
 
-    from rich.progress import Progress
+    from selfplay.progress import Counter
 
-    with Progress(disable=not progress) as bar:
-        task = bar.add_task("games", total=len(specs))
+    with Counter("tournament", len(specs), "games", enabled=progress) as bar:
 
         def on_result(row: dict[str, Any]) -> None:
             table.append(row | {"tournament": tid})
-            bar.advance(task)
+            bar.advance()
 
         if cfg.workers > 0 and specs:
             play_in_workers(specs, entry, env_options, facts["records"], on_result, cfg.stochastic, cfg.workers)

@@ -1,3 +1,7 @@
+import argparse
+import subprocess
+import sys
+
 import pytest
 
 from selfplay.cli import main
@@ -42,7 +46,7 @@ def test_unknown_subcommand_exit_2(capsys):
     assert main(["fly"]) == 2
 
 
-def test_run_globs_skip_what_is_not_a_run(lander_runs, tmp_path):
+def test_run_globs_skip_what_is_not_a_run(lander_runs, tmp_path, capsys):
     import shutil
 
     from selfplay.cli import _expand_runs
@@ -53,8 +57,169 @@ def test_run_globs_skip_what_is_not_a_run(lander_runs, tmp_path):
     (tmp_path / "report").mkdir()  # a report folder, a tournament folder and a stray file beside the runs
     (tmp_path / "tournament_lander").mkdir()
     (tmp_path / "notes.txt").write_text("x")
-    assert _expand_runs([str(tmp_path / "*")]) == [str(tmp_path / "fot"), str(tmp_path / "sct")]
-    assert _expand_runs([str(tmp_path / "s*") + ":blue"]) == [str(tmp_path / "sct") + ":blue"]
-    assert _expand_runs([str(tmp_path / "report")]) == [str(tmp_path / "report")]  # named explicitly: checked later
+    assert _expand_runs([str(tmp_path / "*")], "tournament") == [str(tmp_path / "fot"), str(tmp_path / "sct")]
+    assert _expand_runs([str(tmp_path / "s*") + ":blue"], "report") == [str(tmp_path / "sct") + ":blue"]
+    assert capsys.readouterr().err == ""
     with pytest.raises(UsageError, match="no runs match"):
-        _expand_runs([str(tmp_path / "report*")])
+        _expand_runs([str(tmp_path / "report*")], "tournament")
+    with pytest.raises(UsageError, match="report is not a selfplay run"):
+        _expand_runs([str(tmp_path / "report")], "tournament")
+    missing = str(tmp_path / "missing")  # a typo is not skipped: the command refuses it
+    assert _expand_runs([missing, str(tmp_path / "sct")], "tournament") == [missing, str(tmp_path / "sct")]
+
+
+def test_shell_expanded_glob_skips_folders_that_are_not_runs(lander_runs, tmp_path, capsys):
+    """``selfplay tournament runs/*`` after the main job: the shell hands over runs/report too."""
+    import shutil
+
+    shutil.copytree(lander_runs / "sct", tmp_path / "sct")
+    (tmp_path / "report").mkdir()
+    (tmp_path / "notes.txt").write_text("x")
+    argv = sorted(str(p) for p in tmp_path.iterdir())
+    assert main(["tournament", *argv, "--seeds", "1", "--bootstrap", "20", "--out", str(tmp_path / "t")]) == 0
+    out, err = capsys.readouterr()
+    assert err.strip() == f"selfplay: skipping {tmp_path / 'notes.txt'}, {tmp_path / 'report'}: not a run (no run.json)"
+    assert "tournament 2/2 games (100%)" in out  # no terminal: plain progress lines
+
+
+def test_runs_of_two_envs_say_how_to_split_them(lander_runs, tmp_path, capsys):
+    import json
+    import shutil
+
+    runs = tmp_path / "runs"
+    shutil.copytree(lander_runs / "sct", runs / "lander_sct_s0")
+    shutil.copytree(lander_runs / "fot", runs / "racing_single_s0")
+    info = json.loads((runs / "racing_single_s0" / "run.json").read_text())
+    (runs / "racing_single_s0" / "run.json").write_text(json.dumps(info | {"env": "racing"}))
+    for command in ("tournament", "report"):
+        assert main([command, str(runs / "lander_sct_s0"), str(runs / "racing_single_s0"),
+                     "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert err == (f"selfplay: error: runs of lander and racing: run one {command} per env, "
+                       f"e.g. selfplay {command} {runs / 'lander_*'}\n")
+    assert not (tmp_path / "out").exists()
+
+
+def test_importing_the_cli_imports_nothing_heavy():
+    code = "import sys, selfplay.cli; print(sorted(m for m in ('torch', 'stable_baselines3', 'pandas', 'numpy', " \
+           "'rich', 'matplotlib', 'envs', 'tournaments') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_help_answers_without_heavy_imports():
+    """--help of every subcommand and a usage error, in a fresh interpreter: no torch."""
+    code = ("import sys\nfrom selfplay.cli import main\n"
+            "codes = [main([*c, '--help']) for c in ([], ['play'], ['train'], ['tournament'], ['report'])]\n"
+            "codes += [main(['train', '--timesteps', 'many']), main(['train', '--set', 'bogus=1'])]\n"
+            "print(codes, 'torch' in sys.modules, 'pandas' in sys.modules, file=sys.stderr)")
+    err = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stderr
+    assert err.strip().splitlines()[-1] == "[0, 0, 0, 0, 0, 2, 2] False False"
+
+
+def _helps() -> dict[str, str]:
+    from selfplay.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return {"": parser.format_help()} | {name: p.format_help() for name, p in sub.choices.items()}
+
+
+@pytest.mark.parametrize("command", ["", "play", "train", "tournament", "report"])
+def test_every_help_exits_0(command, capsys):
+    assert main([command, "--help"] if command else ["--help"]) == 0
+    assert capsys.readouterr().out.startswith("usage: selfplay")
+
+
+def test_every_option_has_help_and_papers_are_named():
+    from selfplay.cli import build_parser
+    from selfplay.paradigms import ALL_PARADIGMS
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        for action in p._actions:
+            assert action.help, (name, action.option_strings)
+    helps = _helps()
+    for paradigm in ALL_PARADIGMS:
+        assert paradigm in " ".join(helps[""].split()) and paradigm in " ".join(helps["train"].split())
+    titles = {"seed 002": "Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization",
+              "seed 004": "From Static to Adaptive: A Performance and Representational Analysis of "
+                          "Competitive MARL Training Paradigms"}
+    for name, text in helps.items():
+        text = " ".join(text.split())
+        for seed, title in titles.items():
+            if seed in text:
+                assert title in text, (name, seed)
+
+
+def test_report_help_names_the_reports_default():
+    from selfplay.cli import REPORT_EPISODES
+    from selfplay.reports.evaluation import DEFAULT_EPISODES
+
+    assert REPORT_EPISODES == DEFAULT_EPISODES
+
+
+def test_the_same_train_command_again_reuses_a_finished_run(tmp_path, tiny, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--timesteps", "64", "--out", str(out), *tiny]
+    assert main(argv) == 0
+    capsys.readouterr()
+    before = (out / "run.json").read_text()
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert f"{out} already holds this run, finished at 64 env steps; reusing it" in text
+    assert (out / "run.json").read_text() == before
+    assert main(["train", "--timesteps", "96", "--out", str(out), *tiny]) == 2  # another config
+    assert "already holds a run of another config; use --resume" in capsys.readouterr().err
+
+
+def test_the_same_train_command_again_resumes_an_unfinished_run(tmp_path, tiny, capsys):
+    import json
+    import shutil
+
+    out = tmp_path / "run"
+    argv = ["train", "--timesteps", "64", "--out", str(out), *tiny]
+    assert main(argv) == 0
+    info = json.loads((out / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps(info | {"status": "running", "checkpoints": info["checkpoints"][:-1]}))
+    shutil.rmtree(out / "checkpoints" / "64")  # as if killed before its last checkpoint
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert f"{out} holds this run, unfinished; resuming it" in capsys.readouterr().err
+    info = json.loads((out / "run.json").read_text())
+    assert info["status"] == "finished" and info["checkpoints"][-1] == 64
+
+
+def test_training_summary_says_frozen_not_nan(lander_runs, capsys):
+    from selfplay.summary import print_run_summary
+
+    print_run_summary(lander_runs / "fot")
+    rows = [line for line in capsys.readouterr().out.splitlines() if "blue_" in line]
+    assert len(rows) == 2 and all("frozen" in r and "nan" not in r for r in rows)
+
+
+def test_progress_without_a_terminal_prints_plain_lines(tmp_path, tiny, capsys):
+    assert main(["train", "--timesteps", "320", "--out", str(tmp_path / "run"),
+                 *[a for a in tiny if a != "--no-progress"]]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("train ")]
+    assert 3 <= len(lines) <= 11 and lines[-1].startswith("train 320/320 env steps (100%)")
+    assert all("\x1b" not in line and "\r" not in line for line in lines)
+
+
+def test_plain_lines_every_tenth_or_every_interval(capsys, monkeypatch):
+    from selfplay import progress
+
+    lines = progress.PlainLines("games", 1000, "games")
+    for done in range(1, 1001):
+        lines.update(done)
+    lines.update(1000)
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "games 100/1000 games (10%)" and out[-1] == "games 1000/1000 games (100%)" and len(out) == 10
+    clock = iter([0.0, 10.0, 31.0, 40.0])
+    monkeypatch.setattr(progress.time, "monotonic", lambda: next(clock))
+    lines = progress.PlainLines("train", 1000, "env steps")
+    lines.update(1)  # 10 s: too soon
+    lines.update(2)  # 31 s: a line although under a tenth
+    lines.update(3)
+    assert capsys.readouterr().out == "train 2/1000 env steps (0%)\n"

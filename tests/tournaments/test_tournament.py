@@ -165,8 +165,9 @@ def test_incompatible_runs_are_refused(runs, tmp_path, capsys):
     assert main(["train", "--env", "racing", "--timesteps", "32", "--out", str(racing), "--set", "ppo.n_steps=32",
                  "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16", "--no-progress"]) == 0
     assert main(["tournament", str(runs / "sct"), str(racing), "--out", str(tmp_path / "t"), *QUICK]) == 2
-    err = capsys.readouterr().err
-    assert "cannot play them together" in err and str(racing) in err
+    err = capsys.readouterr().err  # two envs: the error says how to split them
+    assert err == (f"selfplay: error: runs of lander and racing: run one tournament per env, "
+                   f"e.g. selfplay tournament {runs / 'sct'}\n")
 
 
 def test_workers_play_the_same_games(runs, tmp_path):

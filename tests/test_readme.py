@@ -1,0 +1,86 @@
+"""The README's command lines run as written, in order: the quickstart's main job twice, then "## Commands".
+
+Budgets are cut to tiny ones (flags appended or overridden), nothing else is changed.
+"""
+
+import glob
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from selfplay.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+TIMESTEPS = 64
+
+
+def _bash_block(section: str) -> str:
+    """The first ```bash block after the heading ``section``."""
+    text = README.read_text()
+    start = text.index(f"\n{section}\n")
+    return text[start:].split("```bash\n", 1)[1].split("```", 1)[0]
+
+
+def quickstart_commands() -> list[list[str]]:
+    parts = [p.strip() for p in _bash_block("## Quickstart").split("&&")]
+    return [shlex.split(p)[1:] for p in parts if p.startswith(".venv/bin/selfplay ")]
+
+
+def commands_block() -> list[list[str]]:
+    lines = [line.strip() for line in _bash_block("## Commands").splitlines()]
+    return [shlex.split(line, comments=True)[1:] for line in lines if line.startswith("selfplay")]
+
+
+def _put(argv: list[str], flag: str, value: str) -> None:
+    if flag in argv:
+        argv[argv.index(flag) + 1] = value
+    else:
+        argv += [flag, value]
+
+
+def tiny_budget(argv: list[str], tiny_ppo: list[str]) -> list[str]:
+    """``argv`` with the shell's globbing and tiny budgets: what the README runs, in seconds."""
+    argv = [m for a in argv for m in (sorted(glob.glob(a)) or [a] if any(c in a for c in "*?[") else [a])]
+    argv = [re.sub(r"@\d+", f"@{TIMESTEPS}", a) for a in argv]  # the one checkpoint a tiny run has
+    command = argv[0] if argv else ""
+    if command == "train" and "--resume" not in argv:
+        _put(argv, "--timesteps", str(TIMESTEPS))
+        _put(argv, "--checkpoints", str(TIMESTEPS))
+        argv += tiny_ppo
+    elif command == "train":
+        argv.append("--no-progress")
+    elif command == "tournament":
+        _put(argv, "--seeds", "1")
+        _put(argv, "--bootstrap", "20")
+        argv.append("--no-progress")
+    elif command == "report":
+        _put(argv, "--episodes", "2")
+        argv.append("--no-progress")
+    return argv
+
+
+def test_readme_commands_are_found():
+    assert [c[0] for c in quickstart_commands()] == ["train", "tournament", "report"]
+    assert [c[0] for c in commands_block()] == ["--help", "train", "train", "tournament", "report", "play", "play"]
+
+
+def test_readme_commands_run_in_order_and_the_main_job_reruns(tmp_path, monkeypatch, capsys, tiny):
+    monkeypatch.chdir(tmp_path)
+    for attempt in ("first", "again"):
+        for argv in quickstart_commands():
+            assert main(tiny_budget(argv, tiny)) == 0, (attempt, argv)
+        out = capsys.readouterr().out
+        if attempt == "again":  # the finished run is reused and no game is played twice
+            assert "runs/lander_sct_s0 already holds this run, finished at 64 env steps; reusing it" in out
+            assert ": 0 games played" in out
+    for argv in commands_block():
+        assert main(tiny_budget(argv, tiny)) == 0, argv
+        out, err = capsys.readouterr()
+        if argv[0] == "tournament":
+            assert "skipping runs/report, runs/tournament_lander: not a run" in err
+    for path in ("runs/lander_fot_s0/run.json", "runs/report_sct_fot/report.html", "runs/play/race.gif",
+                 "runs/play/match.mp4"):
+        assert Path(path).is_file(), path
+
