@@ -39,7 +39,7 @@ from selfplay.config import TrainConfig, apply_sets
 from selfplay.engine import Engine
 from selfplay.paradigms import seat_alone
 from selfplay.policies import load_model, make_model
-from selfplay.run import checkpoint_dir, checkpoint_steps, read_run, write_json
+from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps, write_json
 from selfplay.train import Plan, train
 
 EVAL_SEED = 10_000  # held-out game seeds start here (training draws its own from the run seed)
@@ -117,8 +117,8 @@ def bench_lander(args, base: dict) -> None:
 # --- lander: SCT 2v2 --------------------------------------------------------------------
 def run_models(run_dir: Path) -> tuple[dict, dict]:
     """The final checkpoint's models of a run, by policy name, and its run.json."""
-    info = read_run(run_dir)
-    cfg = TrainConfig.from_dict(info["config"])
+    info = RunRecord.load(run_dir)
+    cfg = info.train_config()
     plan = Plan(cfg)
     folder = checkpoint_dir(run_dir, checkpoint_steps(run_dir)[-1])
     models = {n: load_model(folder / f"{n}.zip", cfg.ppo_for(n), *plan.spaces[n], cfg.n_envs) for n in plan.spaces}
@@ -128,7 +128,7 @@ def run_models(run_dir: Path) -> tuple[dict, dict]:
 def trained_run(path: Path, data: dict) -> Path:
     """Train the run at ``path`` or resume it; a finished one is reused, one with other settings replaced."""
     cfg = TrainConfig.from_dict(data)
-    if (path / "run.json").exists() and read_run(path)["config"] == json.loads(json.dumps(cfg.to_dict())):
+    if (path / "run.json").exists() and RunRecord.load(path).config == json.loads(json.dumps(cfg.to_dict())):
         return train(resume=path, progress=False)
     return train(cfg, out=path, force=True, progress=False)
 
@@ -206,7 +206,7 @@ def bench_racing(args, base: dict) -> None:
             start = time.perf_counter()
             trained_run(run_dir, data)
             models, info = run_models(run_dir)
-            options = dict(info["config"]["env_options"]) | info["schedule"]["phases"][0]["env_options"]
+            options = info.env_options | info.schedule["phases"][0]["env_options"]
             result = racing_alone(options, lambda env, a, rng: models["car"], args.episodes)
             return {"train_s": time.perf_counter() - start, "options": options} | result
         r = cached(args.out / "racing" / f"s{seed}.json", run, base)

@@ -175,7 +175,7 @@ def _expand_runs(patterns: list[str], command: str) -> list[str]:
     """
     import glob
 
-    from selfplay.run import RUN_FILE, RunRef, read_run
+    from selfplay.run import RUN_FILE, RunRecord, RunRef
     from tournaments.players import split_side
 
     refs: list[str] = []
@@ -201,7 +201,7 @@ def _expand_runs(patterns: list[str], command: str) -> list[str]:
     for ref in refs:
         run_dir = RunRef.parse(split_side(ref)[0]).run_dir
         if (run_dir / RUN_FILE).exists():  # a missing one is refused by the command, in its own words
-            by_env.setdefault(read_run(run_dir)["env"], []).append(run_dir)
+            by_env.setdefault(RunRecord.load(run_dir).env, []).append(run_dir)
     if len(by_env) > 1:
         env, runs = next(iter(by_env.items()))
         parents = {r.parent for r in runs}

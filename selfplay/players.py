@@ -15,7 +15,7 @@ from pettingzoo import ParallelEnv
 from envs.registry import EnvEntry
 from selfplay.errors import UsageError
 from selfplay.paradigms import role
-from selfplay.run import read_run
+from selfplay.run import PolicyRecord, RunRecord
 from tournaments.players import Player, check_scripted, checkpoint_player, split_side
 
 
@@ -34,7 +34,7 @@ def checkpoint_options(entry: EnvEntry, names: list[str]) -> dict[str, Any]:
         if name in entry.scripted or not is_checkpoint(name):
             continue
         (player,) = checkpoint_player(name)
-        run_options = dict(read_run(Path(player.run))["config"].get("env_options", {}))
+        run_options = RunRecord.load(player.run).env_options
         run_options.pop("obs_cars", None)
         for key, value in run_options.items():
             if options.setdefault(key, value) != value:
@@ -42,7 +42,7 @@ def checkpoint_options(entry: EnvEntry, names: list[str]) -> dict[str, Any]:
     return options
 
 
-def resolve_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str) -> tuple[Player, dict[str, Any]]:
+def resolve_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str) -> tuple[Player, dict[str, PolicyRecord]]:
     """The player ``name`` for ``side`` of this game, and its run's policy records ({} if scripted).
 
     UsageError for an unknown name, a checkpoint of another env, or one whose
@@ -57,15 +57,15 @@ def resolve_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str) -> t
             "or a checkpoint RUN[@STEP][:SIDE]"
         )
     (player,) = checkpoint_player(name)
-    info = read_run(Path(player.run))
-    if info["env"] != entry.name:
-        raise UsageError(f"{name} is a {info['env']} checkpoint; this game is {entry.name}")
+    info = RunRecord.load(player.run)
+    if info.env != entry.name:
+        raise UsageError(f"{name} is a {info.env} checkpoint; this game is {entry.name}")
     for seat in entry.teams(env)[side]:
         r = role(seat)
         if r not in player.policies:
             raise UsageError(f"{name} has no {r} policy (it has {', '.join(player.policies)})")
-        shape = info["policies"][player.policies[r]]["observation_space"]["shape"]
+        shape = info.policies[player.policies[r]].observation_space["shape"]
         if tuple(shape) != env.observation_space(seat).shape:
             raise UsageError(f"{name}: its {r} observes shape {tuple(shape)}, this game gives "
                              f"{env.observation_space(seat).shape}")
-    return player, info["policies"]
+    return player, info.policies

@@ -45,10 +45,11 @@ def algo_key(ppo: PPOConfig) -> str:
     return "recurrent_ppo" if ppo.recurrent else ppo.algo
 
 
-def network_kwargs(policy: str, net_arch: list[int], activation: str, lstm_hidden_size: int = 256) -> dict[str, Any]:
-    """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it."""
+def network_kwargs(policy: str, net_arch: list[int], activation: str, lstm_hidden_size: int | None = None) -> dict[str, Any]:
+    """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it
+    (``lstm_hidden_size``: recurrent policies only; None leaves sb3-contrib's default)."""
     kwargs: dict[str, Any] = {"net_arch": list(net_arch), "activation_fn": ACTIVATIONS[activation]}
-    if policy in RECURRENT_POLICIES:
+    if policy in RECURRENT_POLICIES and lstm_hidden_size is not None:
         kwargs["lstm_hidden_size"] = int(lstm_hidden_size)
     return kwargs
 
@@ -132,16 +133,6 @@ def snapshot(policy: BasePolicy) -> BasePolicy:
     for p in frozen.parameters():
         p.requires_grad_(False)
     return frozen
-
-
-def space_signature(space: spaces.Space) -> dict[str, Any]:
-    """What must match for a checkpoint to play a seat: kind, shape, size, dtype and bounds."""
-    sig: dict[str, Any] = {"type": type(space).__name__, "shape": list(space.shape or ())}
-    if isinstance(space, spaces.Discrete):
-        sig |= {"n": int(space.n), "start": int(space.start)}
-    if isinstance(space, spaces.Box):
-        sig |= {"dtype": str(space.dtype), "low": space.low.ravel().tolist(), "high": space.high.ravel().tolist()}
-    return sig
 
 
 class RecurrentActor:

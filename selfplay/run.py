@@ -15,12 +15,13 @@ import os
 import platform
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field, fields
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 from selfplay.atomic import write_atomic
+from selfplay.config import PPOConfig, TrainConfig
 from selfplay.errors import UsageError
 
 RUN_FORMAT = 1
@@ -43,18 +44,109 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
-def read_run(run_dir: Path) -> dict[str, Any]:
-    """``run.json`` of ``run_dir``; a one-line UsageError if it is missing or unreadable."""
-    path = Path(run_dir) / RUN_FILE
-    if not path.exists():
-        raise UsageError(f"{run_dir} is not a selfplay run (no {RUN_FILE})")
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise UsageError(f"{path} is corrupt: {e}") from None
-    if not isinstance(data, dict) or data.get("format") != RUN_FORMAT or "policies" not in data:
-        raise UsageError(f"{path} is not a selfplay run file of format {RUN_FORMAT}")
-    return data
+@dataclass
+class PolicyRecord:
+    """What run.json says about one policy: enough to rebuild its network without unpickling anything."""
+
+    seat: str
+    """The seat whose spaces the policy uses."""
+    role: str
+    frozen: bool
+    algo: str
+    """ppo, ppo_klpen or recurrent_ppo."""
+    observation_space: dict[str, Any]
+    """The seat's observation space as a :func:`selfplay.space_signatures.space_signature`."""
+    action_space: dict[str, Any]
+    net_arch: list[int]
+    activation: str
+    policy_class: str = PPOConfig.policy  # runs written before pixel policies have none: they are MlpPolicy
+    frame_stack: int = PPOConfig.frame_stack
+    lstm_hidden_size: int | None = None
+    """Recurrent policies only."""
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PolicyRecord:
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        if out["lstm_hidden_size"] is None:
+            del out["lstm_hidden_size"]
+        return out
+
+    def network(self) -> tuple:
+        """What must match for one policy's weights to load into another's network."""
+        return (self.policy_class, list(self.net_arch), self.activation, self.frame_stack, self.lstm_hidden_size)
+
+
+@dataclass
+class RunRecord:
+    """``run.json``: the resolved config, versions, the schedule, the policies and the players a run produces."""
+
+    env: str
+    env_id: str
+    paradigm: str
+    config: dict[str, Any]
+    """:meth:`selfplay.config.TrainConfig.to_dict` (see :meth:`train_config`)."""
+    schedule: dict[str, Any]
+    """:meth:`selfplay.paradigms.Paradigm.to_dict`."""
+    policies: dict[str, PolicyRecord]
+    players: dict[str, dict[str, str]]
+    """What the run produces for tournaments: player (a side) -> {role: policy}."""
+    init: dict[str, Any] | None = None
+    """``--init``: {"run", "step", "policies": {policy: its source policy}}."""
+    status: str = "running"
+    """running or finished."""
+    checkpoints: list[int] = field(default_factory=list)
+    created: str = ""
+    versions: dict[str, str] = field(default_factory=dict)
+    format: int = RUN_FORMAT
+
+    @classmethod
+    def new(cls, **values: Any) -> RunRecord:
+        return cls(**values, created=time.strftime("%Y-%m-%dT%H:%M:%S%z"), versions=package_versions())
+
+    @classmethod
+    def load(cls, run_dir: str | os.PathLike) -> RunRecord:
+        """``RUN/run.json``; a one-line UsageError if it is missing, unreadable or not a run of this format."""
+        path = Path(run_dir) / RUN_FILE
+        if not path.exists():
+            raise UsageError(f"{run_dir} is not a selfplay run (no {RUN_FILE})")
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise UsageError(f"{path} is corrupt: {e}") from None
+        if not isinstance(data, dict) or data.get("format") != RUN_FORMAT or "policies" not in data:
+            raise UsageError(f"{path} is not a selfplay run file of format {RUN_FORMAT}")
+        known = {f.name for f in fields(cls)}
+        try:
+            values = {k: v for k, v in data.items() if k in known}
+            values["policies"] = {name: PolicyRecord.from_dict(r) for name, r in data["policies"].items()}
+            return cls(**values)
+        except (TypeError, AttributeError) as e:
+            raise UsageError(f"{path} is not a selfplay run file of format {RUN_FORMAT}: {e}") from None
+
+    def save(self, run_dir: str | os.PathLike) -> None:
+        data = asdict(self) | {"policies": {name: r.to_dict() for name, r in self.policies.items()}}
+        write_json(Path(run_dir) / RUN_FILE, {"format": data.pop("format")} | data)
+
+    def train_config(self) -> TrainConfig:
+        """The run's training config."""
+        return TrainConfig.from_dict(self.config)
+
+    @property
+    def env_options(self) -> dict[str, Any]:
+        return dict(self.config.get("env_options", {}))
+
+    @property
+    def frozen(self) -> set[str]:
+        return set(self.schedule.get("frozen", ()))
+
+    def learning_sides(self) -> list[str]:
+        """The run's players with a policy that learned (sct: red and blue; fot: the learners), else its first."""
+        sides = [side for side, roles in self.players.items() if any(p not in self.frozen for p in roles.values())]
+        return sides or [next(iter(self.players))]
 
 
 def checkpoint_steps(run_dir: Path) -> list[int]:
@@ -144,9 +236,9 @@ class RunRef:
             raise UsageError(f"bad checkpoint reference {text!r}: use RUN or RUN@STEP")
         return cls(Path(path), int(step) if sep else None)
 
-    def resolve(self) -> tuple[dict[str, Any], int]:
+    def resolve(self) -> tuple[RunRecord, int]:
         """(run.json, checkpoint step) after checking the run and the step exist."""
-        info = read_run(self.run_dir)
+        info = RunRecord.load(self.run_dir)
         steps = checkpoint_steps(self.run_dir)
         if not steps:
             raise UsageError(f"{self.run_dir} has no checkpoints")
@@ -155,21 +247,3 @@ class RunRef:
         if self.step not in steps:
             raise UsageError(f"{self.run_dir} has no checkpoint at step {self.step}; it has {steps}")
         return info, self.step
-
-
-def new_run_record(cfg_dict: dict, env_id: str, paradigm: dict, policies: dict, players: dict, init: dict | None) -> dict:
-    return {
-        "format": RUN_FORMAT,
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "versions": package_versions(),
-        "env": cfg_dict["env"],
-        "env_id": env_id,
-        "paradigm": cfg_dict["paradigm"],
-        "config": cfg_dict,
-        "schedule": paradigm,
-        "policies": policies,
-        "players": players,
-        "init": init,
-        "status": "running",
-        "checkpoints": [],
-    }

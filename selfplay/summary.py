@@ -10,16 +10,16 @@ import pandas as pd
 from rich.console import Console
 from rich.table import Table
 
-from selfplay.run import read_run
+from selfplay.run import RunRecord
 
 
 def training_summary(run_dir: Path) -> pd.DataFrame:
     """One row per learning policy: samples, updates, last mean episode reward and approx KL."""
-    info = read_run(run_dir)
+    info = RunRecord.load(run_dir)
     rows = []
-    for name, record in info["policies"].items():
+    for name, record in info.policies.items():
         path = Path(run_dir) / "logs" / name / "progress.csv"
-        row = {"policy": name, "frozen": record["frozen"], "samples": 0, "updates": 0,
+        row = {"policy": name, "frozen": record.frozen, "samples": 0, "updates": 0,
                "ep_rew_mean": float("nan"), "approx_kl": float("nan")}
         if path.exists() and path.stat().st_size:
             df = pd.read_csv(path)
@@ -43,9 +43,9 @@ def _cell(value, frozen: bool) -> str:
 
 
 def print_run_summary(run_dir: Path) -> None:
-    info = read_run(run_dir)
+    info = RunRecord.load(run_dir)
     df = training_summary(run_dir)
-    table = Table(title=f"{run_dir}: {info['env']} / {info['paradigm']} ({info['status']}, checkpoints {info['checkpoints']})")
+    table = Table(title=f"{run_dir}: {info.env} / {info.paradigm} ({info.status}, checkpoints {info.checkpoints})")
     for col in df.columns:
         table.add_column(col, justify="right" if df[col].dtype.kind in "if" else "left")
     for _, row in df.iterrows():

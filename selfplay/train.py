@@ -16,18 +16,18 @@ from selfplay.engine import Engine, EngineState
 from selfplay.errors import UsageError
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.paradigms import Paradigm, build_paradigm, role
-from selfplay.policies import algo_key, load_model, make_model, save_model, space_signature
+from selfplay.policies import algo_key, load_model, make_model, save_model
+from selfplay.space_signatures import space_signature
 from selfplay.run import (
     RUN_FILE,
     RunRef,
     checkpoint_dir,
+    PolicyRecord,
+    RunRecord,
     checkpoint_steps,
-    new_run_record,
-    read_run,
     remove_stale_temp,
     set_aside_damaged,
     write_checkpoint,
-    write_json,
 )
 
 
@@ -62,44 +62,32 @@ class Plan:
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
         self.init = self._check_init(cfg.init) if cfg.init else None
 
-    def _record(self, name: str, seat: str) -> dict[str, Any]:
-        """What run.json says about a policy: enough to rebuild its network without unpickling anything."""
+    def _record(self, name: str, seat: str) -> PolicyRecord:
         ppo = self.cfg.ppo_for(name)
-        record = {
-            "seat": seat,
-            "role": role(seat),
-            "frozen": name in self.paradigm.frozen,
-            "algo": algo_key(ppo),
-            "policy_class": ppo.policy,
-            "net_arch": list(ppo.net_arch),
-            "activation": ppo.activation,
-            "frame_stack": ppo.frame_stack,
-            "observation_space": space_signature(self.spaces[name][0]),
-            "action_space": space_signature(self.spaces[name][1]),
-        }
-        if ppo.recurrent:
-            record["lstm_hidden_size"] = ppo.lstm_hidden_size
-        return record
+        return PolicyRecord(
+            seat=seat, role=role(seat), frozen=name in self.paradigm.frozen, algo=algo_key(ppo),
+            observation_space=space_signature(self.spaces[name][0]), action_space=space_signature(self.spaces[name][1]),
+            net_arch=list(ppo.net_arch), activation=ppo.activation, policy_class=ppo.policy, frame_stack=ppo.frame_stack,
+            lstm_hidden_size=ppo.lstm_hidden_size if ppo.recurrent else None,
+        )
 
     def _check_init(self, text: str) -> dict[str, Any]:
         ref = RunRef.parse(text)
         info, step = ref.resolve()
-        if info["env_id"] != self.entry.env_id:
-            raise UsageError(f"--init {ref.run_dir} is from env {info['env_id']}, this run is {self.entry.env_id}")
+        if info.env_id != self.entry.env_id:
+            raise UsageError(f"--init {ref.run_dir} is from env {info.env_id}, this run is {self.entry.env_id}")
         sources: dict[str, str] = {}
         for name, record in self.policy_records.items():
-            source = name if name in info["policies"] else None
+            source = name if name in info.policies else None
             if source is None:  # same role under another name, e.g. sct's red_descender -> selfplay's descender
-                source = next((p for p, r in info["policies"].items() if r.get("role") == record["role"]), None)
+                source = next((p for p, r in info.policies.items() if r.role == record.role), None)
             if source is None:
-                raise UsageError(f"--init {ref.run_dir} has no policy for {name} (role {record['role']})")
-            theirs = info["policies"][source]
+                raise UsageError(f"--init {ref.run_dir} has no policy for {name} (role {record.role})")
+            theirs = info.policies[source]
             for key in ("observation_space", "action_space"):
-                if theirs[key] != record[key]:
+                if getattr(theirs, key) != getattr(record, key):
                     raise UsageError(f"--init {ref.run_dir}: policy {source} has another {key.replace('_', ' ')} than {name}")
-            network = ("policy_class", "net_arch", "activation", "frame_stack", "lstm_hidden_size")
-            defaults = {"policy_class": "MlpPolicy", "frame_stack": 1}  # runs from before pixel policies
-            if any(theirs.get(k, defaults.get(k)) != record.get(k, defaults.get(k)) for k in network):
+            if theirs.network() != record.network():
                 raise UsageError(f"--init {ref.run_dir}: policy {source} has another network than {name}")
             sources[name] = source
         return {"run": str(ref.run_dir), "step": step, "policies": sources}
@@ -115,20 +103,20 @@ def train(
 ) -> Path:
     """Train a new run into ``out``, or continue the run folder ``resume``. Returns the run folder."""
     if resume is not None:
-        info = read_run(resume)
-        cfg = TrainConfig.from_dict(info["config"])
+        info = RunRecord.load(resume)
+        cfg = info.train_config()
         run_dir = Path(resume)
-        if info["status"] == "finished":
+        if info.status == "finished":
             print(f"{run_dir} already finished at {cfg.timesteps} env steps; nothing to do")
             return run_dir
         plan = Plan(cfg)
         for tmp in remove_stale_temp(run_dir):
             print(f"removed {tmp}, the temp folder of a killed writer", file=sys.stderr)
         models, state, scalers, pool_state = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
-        info["checkpoints"] = checkpoint_steps(run_dir)
+        info.checkpoints = checkpoint_steps(run_dir)
         if state.env_steps >= cfg.timesteps:  # killed after the final checkpoint, before run.json said so
-            info["status"] = "finished"
-            write_json(run_dir / RUN_FILE, info)
+            info.status = "finished"
+            info.save(run_dir)
             print(f"{run_dir}: its final checkpoint {state.env_steps} is on disk; run.json repaired to finished", file=sys.stderr)
             return run_dir
     else:
@@ -136,7 +124,7 @@ def train(
         plan = Plan(cfg)
         run_dir = Path(out) if out is not None else default_out(cfg)
         if not force and _holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
-            if read_run(run_dir)["status"] == "finished":
+            if RunRecord.load(run_dir).status == "finished":
                 print(f"{run_dir} already holds this run, finished at {cfg.timesteps} env steps; reusing it "
                       "(--force retrains it)")
                 return run_dir
@@ -152,10 +140,10 @@ def train(
             run_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise UsageError(f"cannot create --out {run_dir}: {e.strerror}") from None
-        info = new_run_record(
-            cfg.to_dict(), plan.entry.env_id, plan.paradigm.to_dict(), plan.policy_records, plan.paradigm.players, plan.init
-        )
-        write_json(run_dir / RUN_FILE, info)
+        info = RunRecord.new(env=cfg.env, env_id=plan.entry.env_id, paradigm=cfg.paradigm, config=cfg.to_dict(),
+                             schedule=plan.paradigm.to_dict(), policies=plan.policy_records,
+                             players=plan.paradigm.players, init=plan.init)
+        info.save(run_dir)
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
             model.set_logger(policy_logger(run_dir / "logs" / name))
@@ -163,10 +151,10 @@ def train(
     def save(engine: Engine) -> None:
         files = {f"{name}.zip": (lambda path, m=m: save_model(m, path)) for name, m in engine.models.items()}
         write_checkpoint(run_dir, engine.state.env_steps, files, engine.snapshot_state())
-        info["checkpoints"] = checkpoint_steps(run_dir)
+        info.checkpoints = checkpoint_steps(run_dir)
         if engine.state.env_steps >= cfg.timesteps:
-            info["status"] = "finished"
-        write_json(run_dir / RUN_FILE, info)
+            info.status = "finished"
+        info.save(run_dir)
 
     pool = None
     slots = [sl for ph in plan.paradigm.phases for sl in ph.slots]
@@ -255,7 +243,7 @@ def _holds_config(run_dir: Path, cfg: TrainConfig) -> bool:
     if not (run_dir / RUN_FILE).is_file():
         return False
     try:
-        return TrainConfig.from_dict(read_run(run_dir)["config"]) == cfg
+        return RunRecord.load(run_dir).train_config() == cfg
     except (UsageError, KeyError, TypeError, ValueError):  # unreadable or from another version: not the same
         return False
 

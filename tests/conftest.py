@@ -31,3 +31,10 @@ def lander_runs(tmp_path_factory) -> Path:
     assert main(["train", "--paradigm", "sct", "--timesteps", "64", "--out", str(root / "sct"), *TINY]) == 0
     assert main(["train", "--paradigm", "fot", "--timesteps", "64", "--out", str(root / "fot"), *TINY]) == 0
     return root
+
+
+def run_json(run_dir) -> dict:
+    """A run's run.json as the plain JSON on disk (the tests check the file format itself)."""
+    import json
+
+    return json.loads((Path(run_dir) / "run.json").read_text())

@@ -13,45 +13,32 @@ from __future__ import annotations
 import io
 import zipfile
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import torch
-from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from selfplay.config import POLICY_TYPES, RECURRENT_POLICIES
 from selfplay.errors import UsageError
 from selfplay.observations import policy_observation_space
 from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, network_kwargs
+from selfplay.run import PolicyRecord
+from selfplay.space_signatures import space_from_signature
 
 ALGOS_OF = {policy: ("recurrent_ppo",) if policy in RECURRENT_POLICIES else ("ppo", "ppo_klpen") for policy in POLICY_TYPES}
 """policy_class -> the algorithms (run.json ``algo``) whose checkpoints hold it."""
 
 
-def space_from_signature(sig: dict[str, Any]) -> spaces.Space:
-    """Rebuild a space from :func:`selfplay.policies.space_signature`."""
-    if sig["type"] == "Discrete":
-        return spaces.Discrete(sig["n"], start=sig.get("start", 0))
-    if sig["type"] == "Box":
-        shape = tuple(sig["shape"])
-        low = np.asarray(sig["low"], dtype=sig["dtype"]).reshape(shape)
-        high = np.asarray(sig["high"], dtype=sig["dtype"]).reshape(shape)
-        return spaces.Box(low, high, dtype=np.dtype(sig["dtype"]))
-    raise UsageError(f"unsupported space type {sig['type']!r} in run.json")
-
-
-def load_policy(path: Path, record: dict[str, Any]) -> ActorCriticPolicy:
+def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
     """The policy stored at ``path``, built from its ``run.json`` ``record``; UsageError if anything is off."""
     path = Path(path)
     if not path.exists():
         raise UsageError(f"checkpoint missing: {path}")
-    policy_class = record.get("policy_class")
-    if policy_class not in ALGOS_OF or record.get("algo") not in ALGOS_OF[policy_class]:
-        raise UsageError(f"{path}: unsupported policy {record.get('algo')}/{policy_class}")
-    if record.get("activation") not in ACTIVATIONS:
-        raise UsageError(f"{path}: unsupported activation {record.get('activation')!r} in run.json")
-    frame_stack = record.get("frame_stack", 1)
+    policy_class = record.policy_class
+    if policy_class not in ALGOS_OF or record.algo not in ALGOS_OF[policy_class]:
+        raise UsageError(f"{path}: unsupported policy {record.algo}/{policy_class}")
+    if record.activation not in ACTIVATIONS:
+        raise UsageError(f"{path}: unsupported activation {record.activation!r} in run.json")
+    frame_stack = record.frame_stack
     if not isinstance(frame_stack, int) or frame_stack < 1:
         raise UsageError(f"{path}: bad frame_stack {frame_stack!r} in run.json")
     try:
@@ -67,9 +54,9 @@ def load_policy(path: Path, record: dict[str, Any]) -> ActorCriticPolicy:
         raise UsageError(f"{path}: refusing policy.pth that is not plain weights ({type(e).__name__})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise UsageError(f"{path}: policy.pth does not hold a state dict of tensors")
-    obs_space = policy_observation_space(space_from_signature(record["observation_space"]), frame_stack)
-    kwargs = network_kwargs(policy_class, list(record["net_arch"]), record["activation"], record.get("lstm_hidden_size", 256))
-    policy = POLICY_CLASSES[policy_class](obs_space, space_from_signature(record["action_space"]), lambda _: 0.0, **kwargs)
+    obs_space = policy_observation_space(space_from_signature(record.observation_space), frame_stack)
+    kwargs = network_kwargs(policy_class, list(record.net_arch), record.activation, record.lstm_hidden_size)
+    policy = POLICY_CLASSES[policy_class](obs_space, space_from_signature(record.action_space), lambda _: 0.0, **kwargs)
     try:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as e:

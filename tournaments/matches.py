@@ -26,6 +26,7 @@ from envs.registry import EnvEntry
 from selfplay.observations import FrameHistory, is_pixels
 from selfplay.paradigms import role
 from selfplay.policies import RecurrentActor
+from selfplay.run import PolicyRecord
 from tournaments.checkpoints import load_policy
 from tournaments.players import Player
 
@@ -74,7 +75,7 @@ class PolicyCache:
     state per game seat); :meth:`frames` says how many frames a policy stacks.
     """
 
-    def __init__(self, records: dict[str, dict[str, Any]]):
+    def __init__(self, records: dict[str, dict[str, PolicyRecord]]):
         self.records, self._cache = records, {}
 
     def get(self, player: Player, role: str):
@@ -85,9 +86,9 @@ class PolicyCache:
         return self._cache[key]
 
     def frames(self, player: Player, role: str) -> int:
-        return int(self._record(player, role).get("frame_stack", 1))
+        return self._record(player, role).frame_stack
 
-    def _record(self, player: Player, role: str) -> dict[str, Any]:
+    def _record(self, player: Player, role: str) -> PolicyRecord:
         return self.records[player.run][player.policies[role]]
 
 

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from selfplay.errors import UsageError
-from selfplay.run import checkpoint_dir, checkpoint_steps, read_run
+from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps
 
 SCRIPTED = ("heuristic", "random", "noop")
 
@@ -61,7 +61,7 @@ def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[P
     players: list[Player] = []
     reference: dict[str, Any] | None = None
     for run_dir in run_dirs:
-        info = read_run(run_dir)
+        info = RunRecord.load(run_dir)
         steps = checkpoint_steps(run_dir)
         if not steps:
             raise UsageError(f"{run_dir} has no checkpoints")
@@ -83,22 +83,19 @@ def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[P
         else:
             _check_compatible(reference, facts, run_dir)
         for step in chosen:
-            for side, roles in info["players"].items():
+            for side, roles in info.players.items():
                 players.append(
                     Player(
                         id=f"{Path(run_dir).name}@{step}:{side}",
                         run=str(run_dir),
-                        paradigm=info["paradigm"],
+                        paradigm=info.paradigm,
                         step=step,
                         side=side,
                         policies=dict(roles),
                     )
                 )
     assert reference is not None
-    reference["records"] = {}
-    for run_dir in run_dirs:
-        info = read_run(run_dir)
-        reference["records"][str(run_dir)] = info["policies"]
+    reference["records"] = {str(run_dir): RunRecord.load(run_dir).policies for run_dir in run_dirs}
     return players, reference
 
 
@@ -117,12 +114,11 @@ def check_distinct(run_dirs: list[Path]) -> None:
         seen[where], names[run_dir.name] = run_dir, run_dir
 
 
-def _env_facts(info: dict[str, Any]) -> dict[str, Any]:
+def _env_facts(info: RunRecord) -> dict[str, Any]:
     roles: dict[str, Any] = {}
-    for record in info["policies"].values():
-        roles.setdefault(record["role"], (record["observation_space"], record["action_space"]))
-    options = info["config"].get("env_options", {})
-    return {"env": info["env"], "env_id": info["env_id"], "roles": roles, "env_options": options}
+    for record in info.policies.values():
+        roles.setdefault(record.role, (record.observation_space, record.action_space))
+    return {"env": info.env, "env_id": info.env_id, "roles": roles, "env_options": info.env_options}
 
 
 def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path) -> None:
@@ -133,16 +129,6 @@ def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path)
             raise UsageError(f"{run_dir}: its {role} spaces differ from {ref['first_run']}'s")
 
 
-def learning_sides(info: dict[str, Any]) -> list[str]:
-    """The run's players with a policy that learned (sct: red and blue; fot: the learners), else its first."""
-    frozen = set(info["schedule"].get("frozen", ()))
-    sides = [side for side, roles in info["players"].items() if any(p not in frozen for p in roles.values())]
-    return sides or [next(iter(info["players"]))]
-
-
-def learning_side(info: dict[str, Any]) -> str:
-    """The side a run is "about": its first player with a policy that learned (sct: red; fot: the learners)."""
-    return learning_sides(info)[0]
 
 
 def split_side(text: str) -> tuple[str, str]:
@@ -155,19 +141,19 @@ def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
     """Players named ``RUN[@STEP][:SIDE]`` (``steps`` = last or all when no @STEP is given).
 
     SIDE is one of the run's players (lander: red or blue; racing: a car policy);
-    without it the run's :func:`learning_side` plays.
+    without it the run's first learning side (:meth:`RunRecord.learning_sides`) plays.
     """
     from selfplay.run import RunRef
 
     head, side = split_side(text)
     ref = RunRef.parse(head)
     info, last = ref.resolve()
-    side = side or learning_side(info)
-    if side not in info["players"]:
-        raise UsageError(f"{ref.run_dir} has no player {side!r}; it has {', '.join(info['players'])}")
+    side = side or info.learning_sides()[0]
+    if side not in info.players:
+        raise UsageError(f"{ref.run_dir} has no player {side!r}; it has {', '.join(info.players)}")
     chosen = [ref.step] if ref.step is not None else checkpoint_steps(ref.run_dir) if steps == "all" else [last]
     return [
-        Player(id=f"{Path(ref.run_dir).name}@{step}:{side}", run=str(ref.run_dir), paradigm=info["paradigm"],
-               step=step, side=side, policies=dict(info["players"][side]))
+        Player(id=f"{Path(ref.run_dir).name}@{step}:{side}", run=str(ref.run_dir), paradigm=info.paradigm,
+               step=step, side=side, policies=dict(info.players[side]))
         for step in chosen
     ]

@@ -15,7 +15,7 @@ from envs.registry import get_env
 from selfplay.atomic import write_atomic
 from selfplay.errors import UsageError
 from selfplay.paradigms import role
-from selfplay.policies import space_signature
+from selfplay.space_signatures import space_signature
 from selfplay.run import write_json
 from tournaments import ratings as R
 from tournaments.matches import PolicyCache, plan_matches, play_batched, play_in_workers, tournament_id
@@ -140,14 +140,14 @@ def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[st
     game_space = probe.observation_space(probe.possible_agents[0])
     actions = {role(seat): space_signature(probe.action_space(seat)) for seat in probe.possible_agents}
     for record in (r for recs in facts["records"].values() for r in recs.values()):
-        if record["observation_space"]["shape"] != list(game_space.shape):
+        if record.observation_space["shape"] != list(game_space.shape):
             raise UsageError(
-                f"policies observe shape {record['observation_space']['shape']}, these games give {list(game_space.shape)}"
+                f"policies observe shape {record.observation_space['shape']}, these games give {list(game_space.shape)}"
                 + (f"; for {cars}-car races train with --set env_options.obs_cars={cars}" if entry.players_option else "")
             )
-        if record["action_space"] != actions.get(record["role"], record["action_space"]):
-            raise UsageError(f"{record['role']} policies act in {_brief(record['action_space'])}, these games take "
-                             f"{_brief(actions[record['role']])}: the run is from another version of the game")
+        if record.action_space != actions.get(record.role, record.action_space):
+            raise UsageError(f"{record.role} policies act in {_brief(record.action_space)}, these games take "
+                             f"{_brief(actions[record.role])}: the run is from another version of the game")
     return env_options
 
 

@@ -23,13 +23,13 @@ import pandas as pd
 
 from envs.registry import get_env
 from selfplay.errors import UsageError
-from selfplay.run import RunRef, read_run
+from selfplay.run import RunRecord, RunRef
 from selfplay.reports import behaviour, divergence, evaluation, figures, racing, representations, sanity, stats, training
 from selfplay.reports.document import Document, Section, Table, publish
 from selfplay.reports.network import PolicyNetwork
 from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
 from tournaments.matches import PolicyCache
-from tournaments.players import Player, check_scripted, checkpoint_player, expand_runs, learning_sides, scripted_player, split_side
+from tournaments.players import Player, check_scripted, checkpoint_player, expand_runs, scripted_player, split_side
 from tournaments.tournament import game_options, plot_crossplay
 
 MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
@@ -83,13 +83,12 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     cache = PolicyCache(facts["records"])
     last = sessions - 1
 
-    from rich.progress import Progress
+    from selfplay.progress import Counter
 
-    with Progress(disable=not progress) as bar:
-        task = bar.add_task("evaluation episodes", total=len(games))
+    with Counter("report", len(games), "evaluation games", enabled=progress) as bar:
         records = evaluation.evaluate(games, entry, env_options, cache,
                                       latents=lambda g: g.session == last and g.groups[1] == cfg.opponent,
-                                      on_game=lambda: bar.advance(task))
+                                      on_game=bar.advance)
 
     out = Path(cfg.out)
     staging = out.with_name(f".{out.name}.tmp-{os.getpid()}")
@@ -125,7 +124,7 @@ def judged_sides(ref: str) -> list[list[Player]]:
     head, side = split_side(ref)
     if side:
         return [checkpoint_player(ref, steps="all")]
-    return [checkpoint_player(f"{head}:{s}", steps="all") for s in learning_sides(read_run(RunRef.parse(head).run_dir))]
+    return [checkpoint_player(f"{head}:{s}", steps="all") for s in RunRecord.load(RunRef.parse(head).run_dir).learning_sides()]
 
 
 def run_labels(run_dirs: list[Path]) -> list[str]:

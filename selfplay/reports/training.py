@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 
 from selfplay.logs import ENV_STEPS_KEY
-from selfplay.run import read_run
+from selfplay.run import RunRecord
 
 CURVE_METRICS = {"rollout/ep_rew_mean": "episode_reward", "train/approx_kl": "approx_kl"}
 SMOOTHING = 0.6  # TensorBoard's exponential smoothing weight
@@ -34,8 +34,8 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: lis
     """
     frames = []
     for run_dir, label in zip(run_dirs, labels or [Path(d).name for d in run_dirs]):
-        info = read_run(run_dir)
-        for policy in info["policies"]:
+        info = RunRecord.load(run_dir)
+        for policy in info.policies:
             path = Path(run_dir) / "logs" / policy / "progress.csv"
             if not path.exists() or path.stat().st_size == 0:
                 continue
@@ -47,9 +47,9 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: lis
                     continue
                 values = pd.to_numeric(log[column], errors="coerce").to_numpy()
                 frames.append(pd.DataFrame({
-                    "run": label, "paradigm": info["paradigm"], "policy": policy,
+                    "run": label, "paradigm": info.paradigm, "policy": policy,
                     "env_steps": log[ENV_STEPS_KEY].to_numpy(), "phase": log.get("run/phase", 0),
-                    "phase_name": log.get("run/phase_name", info["paradigm"]), "metric": metric,
+                    "phase_name": log.get("run/phase_name", info.paradigm), "metric": metric,
                     "value": values, "smoothed": smooth(values, weight),
                 }))
     columns = ["run", "paradigm", "policy", "env_steps", "phase", "phase_name", "metric", "value", "smoothed"]
@@ -61,7 +61,7 @@ def phase_boundaries(run_dirs: list[Path], labels: list[str] | None = None) -> p
     rows = []
     for run_dir, label in zip(run_dirs, labels or [Path(d).name for d in run_dirs]):
         start = 0
-        for k, phase in enumerate(read_run(run_dir)["schedule"]["phases"]):
+        for k, phase in enumerate(RunRecord.load(run_dir).schedule["phases"]):
             if start > 0:
                 rows.append({"run": label, "phase": k, "phase_name": phase["name"], "env_steps": start})
             start += int(phase["steps"])

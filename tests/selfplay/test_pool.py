@@ -6,7 +6,8 @@ import scipy.stats
 import torch
 
 from selfplay.pool import OpponentPool, Snapshot
-from selfplay.run import checkpoint_steps, read_run, write_json
+from selfplay.run import checkpoint_steps, write_json
+from tests.conftest import run_json
 
 
 def make_pool(kind, tmp_path, n=6, **kw):
@@ -98,14 +99,14 @@ def test_pool_and_elo_survive_resume(tmp_path):
     for step in checkpoint_steps(out):
         if step > 320:
             shutil.rmtree(out / "checkpoints" / str(step))
-    info = read_run(out)
+    info = run_json(out)
     info["status"] = "running"
     write_json(out / "run.json", info)
     seen = []
     train(resume=out, progress=False, hooks={"on_step": [lambda e: seen.append(e.pool.state()) if not seen else None]})
     first = seen[0]
     assert [s["id"] for s in first["snapshots"]][: len(mid["snapshots"])] == [s["id"] for s in mid["snapshots"]]
-    assert read_run(out)["status"] == "finished"
+    assert run_json(out)["status"] == "finished"
     final = json.loads((out / "checkpoints" / "640" / "state.json").read_text())["pool"]
     assert len(final["snapshots"]) >= len(mid["snapshots"])
 

@@ -6,7 +6,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from selfplay.cli import main
 from selfplay.ppo_klpen import PPOKLPenalty, update_beta
-from selfplay.run import read_run
+from tests.conftest import run_json
 
 
 @pytest.mark.parametrize(
@@ -43,7 +43,7 @@ def test_engine_trains_ppo_klpen_and_tournament_loads_it(tmp_path):
     tiny = ["--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16"]
     assert main(["train", "--paradigm", "fot", "--algo", "ppo_klpen", "--timesteps", "64", "--out", str(out), *tiny,
                  "--no-progress"]) == 0
-    info = read_run(out)
+    info = run_json(out)
     assert {r["algo"] for r in info["policies"].values()} == {"ppo_klpen"}
     import pandas as pd
 

@@ -14,7 +14,8 @@ from stable_baselines3 import PPO
 
 from selfplay.cli import main
 from selfplay.engine import Engine
-from selfplay.run import checkpoint_steps, read_run
+from selfplay.run import checkpoint_steps
+from tests.conftest import run_json
 
 LANDER_PARADIGMS = ["single", "sct", "fot", "selfplay"]
 
@@ -31,7 +32,7 @@ def same(a: dict, b: dict) -> bool:
 def test_every_lander_paradigm_runs_end_to_end(paradigm, tmp_path, tiny):
     out = tmp_path / paradigm
     assert main(["train", "--env", "lander", "--paradigm", paradigm, "--timesteps", "128", "--out", str(out), *tiny]) == 0
-    info = read_run(out)
+    info = run_json(out)
     assert info["status"] == "finished" and info["paradigm"] == paradigm
     assert checkpoint_steps(out) == info["checkpoints"] and info["checkpoints"][-1] == 128
     assert 0 in info["checkpoints"]
@@ -94,7 +95,7 @@ def test_fot_from_init_freezes_the_init_runs_other_team(tmp_path, tiny):
     for name in ("blue_descender", "red_descender"):
         assert same(params(base / "checkpoints" / "64" / f"{name}.zip"), params(out / "checkpoints" / "0" / f"{name}.zip"))
     assert same(params(base / "checkpoints" / "64" / "blue_attacker.zip"), params(out / "checkpoints" / "64" / "blue_attacker.zip"))
-    assert read_run(out)["init"]["step"] == 64
+    assert run_json(out)["init"]["step"] == 64
 
 
 def test_same_seed_twice_identical_parameters(tmp_path, tiny):
@@ -121,9 +122,9 @@ def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
     proc.wait()
     killed_at = checkpoint_steps(out)[-1]
     assert 400 <= killed_at < 4000, "the run finished before it could be killed"
-    assert read_run(out)["status"] == "running"
+    assert run_json(out)["status"] == "running"
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
-    info = read_run(out)
+    info = run_json(out)
     assert info["status"] == "finished" and info["checkpoints"][-1] == 4000
     state = json.loads((out / "checkpoints" / "4000" / "state.json").read_text())
     assert state["env_steps"] == 4000
@@ -167,7 +168,7 @@ def test_out_holding_a_run_is_refused_unless_force(tmp_path, tiny, capsys):
     assert "already holds a run" in capsys.readouterr().err
     assert (out / "run.json").read_text() == before
     assert main(["train", "--timesteps", "64", "--out", str(out), "--force", *tiny]) == 0
-    assert read_run(out)["config"]["timesteps"] == 64
+    assert run_json(out)["config"]["timesteps"] == 64
 
 
 def test_out_that_is_a_file_is_refused(tmp_path, tiny, capsys):
@@ -215,7 +216,7 @@ def test_resume_falls_back_past_a_truncated_checkpoint(tmp_path, tiny, capsys):
     intact = max(s for s in steps if s < 96)
     assert "checkpoint 96" in err and "damaged" in err and f"from checkpoint {intact}," in err
     assert (out / "checkpoints" / ".damaged-96" / "red_descender.zip").stat().st_size == 200  # kept, not deleted
-    info = read_run(out)
+    info = run_json(out)
     assert info["status"] == "finished" and info["checkpoints"] == steps
     PPO.load(out / "checkpoints" / "96" / "red_descender.zip", device="cpu")  # written again, intact
 
@@ -246,7 +247,7 @@ def test_run_killed_after_its_final_checkpoint_is_recognised_finished(tmp_path, 
     capsys.readouterr()
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert "repaired" in capsys.readouterr().err
-    info = read_run(out)
+    info = run_json(out)
     assert info["status"] == "finished" and info["checkpoints"] == checkpoint_steps(out) and info["checkpoints"][-1] == 64
     assert final.stat().st_mtime_ns == written  # nothing trained again
     pd.testing.assert_frame_equal(pd.read_csv(out / "logs" / "red_descender" / "progress.csv"), log)
@@ -266,13 +267,13 @@ def test_resume_removes_the_temp_folders_of_dead_writers_only(tmp_path, tiny):
         (folder / "red_descender.zip").write_bytes(b"half")
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert not stale.exists() and live.exists()
-    assert read_run(out)["status"] == "finished"
+    assert run_json(out)["status"] == "finished"
 
 
 def test_init_with_other_spaces_is_refused(tmp_path, tiny, capsys):
     base = tmp_path / "base"
     assert main(["train", "--timesteps", "32", "--out", str(base), *tiny]) == 0
-    info = read_run(base)
+    info = run_json(base)
     info["policies"]["red_descender"]["observation_space"]["shape"] = [30]
     (base / "run.json").write_text(json.dumps(info))
     out = tmp_path / "fot"
@@ -284,7 +285,7 @@ def test_init_with_other_spaces_is_refused(tmp_path, tiny, capsys):
 def test_init_from_another_env_is_refused(tmp_path, tiny, capsys):
     base = tmp_path / "base"
     assert main(["train", "--timesteps", "32", "--out", str(base), *tiny]) == 0
-    info = read_run(base)
+    info = run_json(base)
     info["env_id"] = "multiracing_v0"
     (base / "run.json").write_text(json.dumps(info))
     assert main(["train", "--init", str(base), "--out", str(tmp_path / "x"), *tiny]) == 2
@@ -295,7 +296,7 @@ def test_init_from_another_env_is_refused(tmp_path, tiny, capsys):
 def test_every_racing_paradigm_runs_end_to_end(paradigm, tmp_path, tiny):
     out = tmp_path / paradigm
     assert main(["train", "--env", "racing", "--paradigm", paradigm, "--timesteps", "96", "--out", str(out), *tiny]) == 0
-    info = read_run(out)
+    info = run_json(out)
     assert info["status"] == "finished" and info["env_id"] == "multiracing_v0"
     shapes = {r["observation_space"]["shape"][0] for r in info["policies"].values()}
     assert shapes == {19}  # 2-car layout everywhere, the single car included: they can race each other
@@ -334,7 +335,7 @@ def test_foundation_phases_then_sct_and_fot_start_from_identical_weights(tmp_pat
     # isolation and opponents: 4 turns of one 32-step rollout each; then each team 64 steps
     assert main(["train", "--paradigm", "foundation", "--timesteps", "384", "--set", "foundation_steps=128,128,64,64",
                  "--out", str(base), *tiny]) == 0
-    info = read_run(base)
+    info = run_json(base)
     assert [p["name"] for p in info["schedule"]["phases"]] == [
         "foundation_isolation", "foundation_opponents", "foundation_red_team", "foundation_blue_team"]
     df = pd.read_csv(base / "logs" / "red_descender" / "progress.csv")
@@ -374,7 +375,7 @@ def test_toml_config_overrides_and_init_at_step(tmp_path, tiny):
     )
     out = tmp_path / "fot"
     assert main(["train", "--config", str(config), "--init", f"{base}@32", "--out", str(out), "--no-progress"]) == 0
-    info = read_run(out)
+    info = run_json(out)
     assert info["config"]["policy_overrides"] == {"red_attacker": {"learning_rate": 0.001}}
     assert PPO.load(out / "checkpoints" / "32" / "red_attacker.zip", device="cpu").learning_rate == 0.001
     assert info["init"]["step"] == 32
@@ -388,7 +389,7 @@ def test_ppo_preset_sits_under_set_and_unknown_presets_are_refused(tmp_path, tin
     assert PPOConfig().gamma == 0.995 and PPO_PRESETS["seed004"]["gamma"] == 0.99
     out = tmp_path / "table1"
     assert main(["train", "--timesteps", "32", "--ppo-preset", "seed004", "--out", str(out), *tiny]) == 0
-    ppo = read_run(out)["config"]["ppo"]
+    ppo = run_json(out)["config"]["ppo"]
     assert ppo["gamma"] == 0.99 and ppo["n_steps"] == 32  # the preset's gamma, --set's n_steps
     assert PPO.load(out / "checkpoints" / "32" / "red_descender.zip", device="cpu").gamma == 0.99
     capsys.readouterr()
@@ -416,7 +417,7 @@ def test_pixel_policies_train_under_sct_and_save_checkpoints(policy, extra, rota
     assert main(["train", *PIXELS, "--paradigm", "sct", "--rotation", rotation, "--rotation-steps", "32",
                  "--timesteps", "128", "--checkpoints", "0,128", "--set", f"ppo.policy={policy}", *extra,
                  "--out", str(out), *tiny]) == 0
-    info = read_run(out)
+    info = run_json(out)
     assert info["status"] == "finished" and info["checkpoints"] == [0, 128]
     frames = 2 if policy == "CnnPolicy" else 1
     algo = RecurrentPPO if policy == "CnnLstmPolicy" else PPO
@@ -472,7 +473,7 @@ def test_fot_with_a_pool_plays_past_learners_in_the_frozen_seats(tmp_path, tiny)
 
     out = train(cfg, out=tmp_path / "fot", progress=False, hooks={"on_step": [watch]})
     assert seen[0] is None and {s for s in seen if s is not None} >= {0, 1}  # frozen car first, then past learners
-    assert set(read_run(out)["schedule"]["phases"][0]["slots"][0]["pool_drivers"]) == {"car_1"}
+    assert set(run_json(out)["schedule"]["phases"][0]["slots"][0]["pool_drivers"]) == {"car_1"}
     ckpt = out / "checkpoints"
     assert same(params(ckpt / "0" / "car_1.zip"), params(ckpt / "192" / "car_1.zip"))  # never trained, never overwritten
     assert not same(params(ckpt / "0" / "car_0.zip"), params(ckpt / "192" / "car_0.zip"))
