@@ -1,7 +1,7 @@
 """Do trained agents learn the games' tasks? Training over seeds, judged against the scripted anchors.
 
     python benchmarks/learning.py --game lander        # a descender alone, red and blue seat, 3 seeds
-    python benchmarks/learning.py --game lander-sct    # SCT 2v2, 3 seeds
+    python benchmarks/learning.py --game lander-sct    # SCT 2v2, 3 seeds (--pretrain 300000: from each role alone)
     python benchmarks/learning.py --game racing        # a single racing car, 3 seeds
 
 Every run trains through selfplay's engine with the default settings (``--set
@@ -156,11 +156,17 @@ def lander_games(a, b, games: int) -> list[float]:
 
 def bench_lander_sct(args, base: dict) -> None:
     band = get_env("lander").make().draw_band
+    folder = args.out / ("lander-sct" if not args.pretrain else f"lander-sct-pretrain{args.pretrain}")
     rates = []
     for seed in args.seeds:
         def run(seed=seed):
             start = time.perf_counter()
-            run_dir = trained_run(args.out / "lander-sct" / f"s{seed}", base | {"paradigm": "sct", "seed": seed})
+            sct = base | {"paradigm": "sct", "seed": seed}
+            if args.pretrain:  # seed 004's start: each role first learns alone (the curriculum's isolation phase)
+                alone = trained_run(folder / f"single_s{seed}", base | {"paradigm": "single", "seed": seed,
+                                                                        "timesteps": args.pretrain})
+                sct |= {"init": str(alone)}
+            run_dir = trained_run(folder / f"s{seed}", sct)
             models, _ = run_models(run_dir)
             teams = {side: {r: models[f"{side}_{r}"] for r in ("descender", "attacker")} for side in ("red", "blue")}
             out = {"train_s": time.perf_counter() - start}
@@ -172,7 +178,7 @@ def bench_lander_sct(args, base: dict) -> None:
             out["red_over_blue"] = int(sum(n > band for n in nets))
             out["blue_over_red"] = int(sum(n < -band for n in nets))
             return out
-        r = cached(args.out / "lander-sct" / f"s{seed}.json", run, base | {"games": args.games})
+        r = cached(folder / f"s{seed}.json", run, base | {"games": args.games, "pretrain": args.pretrain})
         for side in ("red", "blue"):
             print(f"seed {seed} {side:4s} win rate vs noop {r[f'{side}_vs_noop']:.2f}  random "
                   f"{r[f'{side}_vs_random']:.2f}  heuristic {r[f'{side}_vs_heuristic']:.2f}", flush=True)
@@ -246,6 +252,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes (lander, racing)")
     parser.add_argument("--games", type=int, default=40, help="games per pairing, colours swapped (lander-sct)")
     parser.add_argument("--n-envs", type=int, default=1)
+    parser.add_argument("--pretrain", type=int, default=0, metavar="STEPS",
+                        help="lander-sct: first train a `single` run (descender, then attacker, each alone) for STEPS "
+                             "env steps and start SCT from its policies (--init), as seed 004 starts SCT from its "
+                             "curriculum; 0 (default): SCT from scratch")
     parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/learning"))
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
     args = parser.parse_args()
