@@ -1,8 +1,9 @@
-"""Write files so a reader never sees half of one: temp file in the same folder, then rename."""
+"""Write files and folders so a reader never sees half of one: build a temp sibling, then rename it."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -27,5 +28,33 @@ def write_atomic(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def write_folder_atomic(path: str | os.PathLike, fill: Callable[[Path], None], replace: bool = False) -> Path:
+    """Call ``fill(tmp_folder)``, fsync what it wrote, then rename the folder onto ``path``.
+
+    The temp folder is ``.tmp-NAME-PID`` beside ``path`` (a dead writer's is recognisable by its PID). An
+    existing ``path`` is kept unless ``replace``; when replaced, the old folder goes only once the new one is in place.
+    """
+    path = Path(path)
+    if path.exists() and not replace:
+        return path
+    tmp = path.parent / f".tmp-{path.name}-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        fill(tmp)
+        for f in (f for f in tmp.rglob("*") if f.is_file()):
+            with open(f, "rb") as fh:
+                os.fsync(fh.fileno())
+        old = path.parent / f".old-{path.name}-{os.getpid()}"
+        if path.exists():
+            os.replace(path, old)
+        os.replace(tmp, path)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path

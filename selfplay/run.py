@@ -20,7 +20,7 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
-from selfplay.atomic import write_atomic
+from selfplay.atomic import write_atomic, write_folder_atomic
 from selfplay.config import PPOConfig, TrainConfig
 from selfplay.errors import UsageError
 
@@ -167,25 +167,12 @@ def write_checkpoint(run_dir: Path, step: int, files: dict[str, Any], state: dic
     The folder appears under its final name only when every file is written,
     so a killed run leaves no half checkpoint behind.
     """
-    final = checkpoint_dir(run_dir, step)
-    if final.exists():
-        return final
-    tmp = final.parent / f".tmp-{step}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    try:
+    def fill(tmp: Path) -> None:
         for name, write in files.items():
             write(tmp / name)
         (tmp / "state.json").write_text(json.dumps(state, indent=2) + "\n")
-        for f in tmp.iterdir():
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return final
+
+    return write_folder_atomic(checkpoint_dir(run_dir, step), fill)
 
 
 def _alive(pid: int) -> bool:

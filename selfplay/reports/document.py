@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import base64
 import html
-import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -124,13 +122,3 @@ class Document:
                  "img{max-width:100%}.warn{background:#fff4d6;padding:4px 12px}figcaption{font-size:12px;color:#555}")
         return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{esc(self.title)}</title>"
                 f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
-
-
-def publish(staging: Path, out: Path) -> None:
-    """Move a finished report folder into place: the old one (if any) goes only once the new one is complete."""
-    out = Path(out)
-    old = out.with_name(f".{out.name}.old-{os.getpid()}")
-    if out.exists():
-        os.replace(out, old)
-    os.replace(staging, out)
-    shutil.rmtree(old, ignore_errors=True)

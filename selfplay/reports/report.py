@@ -13,8 +13,6 @@ The folder is built next to OUT and moved into place when complete.
 
 from __future__ import annotations
 
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,10 +20,11 @@ import numpy as np
 import pandas as pd
 
 from envs.registry import get_env
+from selfplay.atomic import write_folder_atomic
 from selfplay.errors import UsageError
 from selfplay.run import RunRecord, RunRef
 from selfplay.reports import behaviour, divergence, evaluation, figures, racing, representations, sanity, stats, training
-from selfplay.reports.document import Document, Section, Table, publish
+from selfplay.reports.document import Document, Section, Table
 from selfplay.reports.network import PolicyNetwork
 from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
 from tournaments.matches import PolicyCache
@@ -90,21 +89,15 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
                                       latents=lambda g: g.session == last and g.groups[1] == cfg.opponent,
                                       on_game=bar.advance)
 
-    out = Path(cfg.out)
-    staging = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    (staging / "figures").mkdir(parents=True)
-    try:
+    def fill(staging: Path) -> None:
+        (staging / "figures").mkdir()
         band = entry.draw_band(entry.make(**env_options))
         doc = _document(cfg, cands, sessions, records, entry, band, run_dirs, tourney, cache, staging)
         doc.warnings += [f"Not an anchor here: {why}." for why in unplayable]
         evaluation.save_records(records, staging / "records.parquet")
         doc.write(staging)
-        publish(staging, out)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    return out
+
+    return write_folder_atomic(cfg.out, fill, replace=True)
 
 
 def playable_anchors(entry, env_options: dict, opponent: str) -> tuple[tuple[str, ...], list[str]]:

@@ -136,7 +136,7 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, ca
                                                             "--out", str(out)])
     assert "given twice" in _error(capsys, ["report", str(compared / "sct"), str(compared / "sct"), "--out", str(out)])
     assert not out.exists()
-    assert not list(tmp_path.glob(".bad*"))
+    assert not list(tmp_path.glob(".tmp-bad-*"))
 
 
 def test_racing_report_has_race_statistics(tmp_path):
