@@ -2,16 +2,16 @@
 
 SB3's ``learn()`` owns its env loop, so several policies cannot learn from the
 same game steps through it. This loop steps K copies of a multi-agent game
-and, for every learning policy, does what SB3's ``collect_rollouts`` does with
-that policy's own SB3 objects: ``policy(obs)`` for actions, values and
-log-probs, ``rollout_buffer.add``, timeout bootstrapping, GAE, then the
-model's own ``train()`` and ``dump_logs()``. Everything else (drivers, slot
-rotation, checkpoints) is read from the :class:`~selfplay.paradigms.Paradigm`.
+and hands every learning policy's seat to its :class:`~selfplay.learners.Learner`,
+which does what SB3's ``collect_rollouts`` does with that policy's own SB3
+objects, then the model's own ``train()`` and ``dump_logs()``. Everything else
+(drivers, slot rotation, checkpoints) is read from the
+:class:`~selfplay.paradigms.Paradigm`.
 
 Pixel seats reach every policy channel-first and frame-stacked through one
 :class:`~selfplay.observations.FrameHistory` per seat. Recurrent policies
 (RecurrentPPO) carry one LSTM state per game copy: a learner's lives in its
-:class:`RecurrentLearner`, an acting one's in a
+:class:`~selfplay.learners.RecurrentLearner`, an acting one's in a
 :class:`~selfplay.policies.RecurrentActor`. Both start from zeros at every
 episode start and whenever a slot (re)binds the seat's driver (a new turn
 in round robin, a new opponent drawn from the pool).
@@ -21,20 +21,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-import torch
-from gymnasium import spaces
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
-from sb3_contrib.common.recurrent.type_aliases import RNNStates
 from stable_baselines3 import PPO
-from stable_baselines3.common.running_mean_std import RunningMeanStd
-from stable_baselines3.common.utils import obs_as_tensor
 
-from selfplay.games import GameFactory, make_games
+from selfplay.games import GameFactory, Games, make_games
+from selfplay.learners import Learner, RewardScaler, make_learner
 from selfplay.observations import FrameHistory, is_pixels
-from selfplay.paradigms import Paradigm, Phase, Slot
+from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
 from selfplay.policies import RecurrentActor, snapshot
 
 
@@ -53,147 +49,16 @@ class EngineState:
         return asdict(self)
 
 
-REWARD_CLIP = 10.0  # scaled rewards are clipped to +-this (VecNormalize's clip_reward)
-
-
-class RewardScaler:
-    """Divides rewards by the running std of the discounted return, as SB3's VecNormalize does."""
-
-    def __init__(self, n_envs: int, gamma: float, state: dict | None = None):
-        self.gamma = gamma
-        self.returns = np.zeros(n_envs)
-        self.rms = RunningMeanStd(shape=())
-        if state:
-            self.rms.mean, self.rms.var, self.rms.count = state["mean"], state["var"], state["count"]
-
-    def __call__(self, rewards: np.ndarray, ended) -> np.ndarray:
-        self.returns = self.returns * self.gamma + rewards
-        self.rms.update(self.returns)
-        self.returns[np.asarray(ended, dtype=bool)] = 0.0
-        return np.clip(rewards / np.sqrt(self.rms.var + 1e-8), -REWARD_CLIP, REWARD_CLIP).astype(np.float32)
-
-    def state(self) -> dict:
-        return {"mean": float(self.rms.mean), "var": float(self.rms.var), "count": float(self.rms.count)}
-
-
-class Learner:
-    """A policy learning from one seat in each of K game copies through its SB3 model."""
-
-    def __init__(self, name: str, model: PPO, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
-        self.name, self.model, self.n_envs = name, model, n_envs
-        self.scaler = scaler
-        self.buffer = model.rollout_buffer
-        self.discrete = isinstance(model.action_space, spaces.Discrete)
-        self.low = getattr(model.action_space, "low", None)
-        self.high = getattr(model.action_space, "high", None)
-        model._setup_learn(total_timesteps, callback=None, reset_num_timesteps=model.num_timesteps == 0)
-        self.rollouts = 0
-        self.iteration = 0
-
-    def begin(self, obs: np.ndarray) -> None:
-        """Start a fresh rollout from ``obs`` (K, ...); a partial one is dropped."""
-        self.buffer.reset()
-        self.obs = obs
-        self.episode_starts = np.ones(self.n_envs, dtype=bool)
-        self.model.policy.set_training_mode(False)
-
-    def act(self) -> np.ndarray:
-        with torch.no_grad():
-            actions, self.values, self.log_probs = self.model.policy(obs_as_tensor(self.obs, self.model.device))
-        self.actions = actions.cpu().numpy()
-        if self.low is not None:
-            return np.clip(self.actions, self.low, self.high)
-        return self.actions
-
-    def record(self, obs, rewards, ended, truncated, terminal_obs) -> bool:
-        """Store one step; train when the buffer is full. Returns True after an update."""
-        rewards = np.asarray(rewards, dtype=np.float32)
-        if self.scaler is not None:
-            rewards = self.scaler(rewards, ended)
-        for k in np.flatnonzero(truncated):  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
-            t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
-            with torch.no_grad():
-                rewards[k] += self.model.gamma * float(self._terminal_value(k, t_obs))
-        actions = self.actions.reshape(-1, 1) if self.discrete else self.actions
-        self._add(actions, rewards)
-        self.model.num_timesteps += self.n_envs
-        self.obs, self.episode_starts = obs, np.asarray(ended, dtype=bool)
-        if not self.buffer.full:
-            return False
-        with torch.no_grad():
-            last_values = self._values(obs_as_tensor(obs, self.model.device))
-        self.buffer.compute_returns_and_advantage(last_values=last_values, dones=self.episode_starts)
-        self.model._update_current_progress_remaining(self.model.num_timesteps, self.model._total_timesteps)
-        self.model.train()
-        self.rollouts += 1
-        self.iteration += 1
-        self.buffer.reset()
-        self.model.policy.set_training_mode(False)
-        return True
-
-    def _terminal_value(self, k: int, t_obs: torch.Tensor) -> torch.Tensor:
-        return self.model.policy.predict_values(t_obs)[0, 0]
-
-    def _add(self, actions: np.ndarray, rewards: np.ndarray) -> None:
-        self.buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs)
-
-    def _values(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.model.policy.predict_values(obs)
-
-    def mean_reward(self) -> float | None:
-        buf = self.model.ep_info_buffer
-        return float(np.mean([e["r"] for e in buf])) if buf else None
-
-
-class RecurrentLearner(Learner):
-    """A RecurrentPPO policy learning from one seat in K copies: sb3-contrib's ``collect_rollouts`` step by step.
-
-    ``lstm_states`` are the actor's and critic's (h, c), each (layers, K, hidden),
-    before the current step; the buffer stores them with every sample.
-    """
-
-    def begin(self, obs: np.ndarray) -> None:
-        super().begin(obs)
-        lstm = self.model.policy.lstm_actor
-        zeros = lambda: torch.zeros(lstm.num_layers, self.n_envs, lstm.hidden_size, device=self.model.device)  # noqa: E731
-        self.lstm_states = RNNStates((zeros(), zeros()), (zeros(), zeros()))
-        # The states are zeros already, so an episode-start flag would change nothing but make sb3-contrib's
-        # train() step the rollout's first sequence through the LSTM one sample at a time (GAE never reads it).
-        self.episode_starts = np.zeros(self.n_envs, dtype=bool)
-
-    def _starts(self) -> torch.Tensor:
-        return torch.tensor(self.episode_starts, dtype=torch.float32, device=self.model.device)
-
-    def act(self) -> np.ndarray:
-        with torch.no_grad():
-            obs = obs_as_tensor(self.obs, self.model.device)
-            actions, self.values, self.log_probs, self.next_states = self.model.policy(obs, self.lstm_states, self._starts())
-        self.actions = actions.cpu().numpy()
-        if self.low is not None:
-            return np.clip(self.actions, self.low, self.high)
-        return self.actions
-
-    def _terminal_value(self, k: int, t_obs: torch.Tensor) -> torch.Tensor:
-        vf = self.next_states.vf  # the critic's state after the episode's last observation
-        state = (vf[0][:, k : k + 1].contiguous(), vf[1][:, k : k + 1].contiguous())
-        no_start = torch.zeros(1, dtype=torch.float32, device=self.model.device)
-        return self.model.policy.predict_values(t_obs, state, no_start)[0, 0]
-
-    def _add(self, actions: np.ndarray, rewards: np.ndarray) -> None:
-        self.buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs,
-                        lstm_states=self.lstm_states)
-        self.lstm_states = self.next_states
-
-    def _values(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.model.policy.predict_values(obs, self.lstm_states.vf, self._starts())
-
-
-def make_learner(name: str, model, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None) -> Learner:
-    kind = RecurrentLearner if isinstance(model.policy, RecurrentActorCriticPolicy) else Learner
-    return kind(name, model, n_envs, total_timesteps, scaler)
-
-
 StepHook = Callable[["Engine"], None]
+
+
+class Acting(NamedTuple):
+    """What acts for a seat nobody learns from: an acting policy, a snapshot or a scripted player."""
+
+    predictor: Any
+    """Anything with SB3's ``predict(obs, deterministic=...)`` over the K copies."""
+    frames: int
+    """Frames it sees of a pixel seat (0: the raw observation)."""
 
 
 @dataclass
@@ -213,7 +78,7 @@ class Engine:
     scaler_states: dict[str, dict] = field(default_factory=dict)
     """Reward scalers' statistics to resume from."""
     pool: Any = None
-    """An :class:`~selfplay.pool.OpponentPool` drawing the ``snapshot:`` drivers and the slots'
+    """An :class:`~selfplay.pool.OpponentPool` drawing the snapshot drivers' weights and the slots'
     ``pool_drivers`` (None: latest weights, plain FOT)."""
     frame_stacks: dict[str, int] = field(default_factory=dict)
     """Per policy: frames it sees of a pixel seat (``PPOConfig.frame_stack``); missing = 1."""
@@ -226,20 +91,41 @@ class Engine:
 
     def __post_init__(self) -> None:
         self._last_saved = -1 if self.state.env_steps == 0 else self.state.env_steps  # resumed: saved already
+        self.learners = self._make_learners()
+        # The phase being played (set by _start_games):
+        self.games: Games | None = None
+        self.obs: list[dict[str, np.ndarray]] = []
+        """Each copy's current observations, by seat."""
+        self.histories: dict[str, FrameHistory] = {}
+        """The pixel seats' frame histories (none for vector observations)."""
+        self.episode_returns: list[dict[str, float]] = []
+        """Each copy's return so far in its current episode, by seat."""
+        self.episode_lengths: list[int] = []
+        # The active slot (set by _activate):
+        self.slot: Slot | None = None
+        self.active: list[Learner] = []
+        """The slot's learners, each learning from its seat in ``learner_seat``."""
+        self.learner_seat: dict[str, str] = {}
+        self.drivers: dict[str, Acting] = {}
+        """Every seat nobody learns from -> what acts for it."""
+        self.opponent_seats: list[str] = []
+        """Seats played by the learners' own snapshots or pool draws; the pool scores games against the first."""
+        self.deterministic = False
+        self.slot_start_rollouts: dict[str, int] = {}
+        """Each active learner's rollouts when the slot became active (rotation counts from there)."""
+
+    def _make_learners(self) -> dict[str, Learner]:
+        """A learner for every policy the paradigm does not freeze, scaling rewards where ``normalize_reward`` says."""
         total = sum(p.steps for p in self.paradigm.phases)
-        self.learners = {
-            name: make_learner(
-                name,
-                model,
-                self.n_envs,
-                total,
-                RewardScaler(self.n_envs, model.gamma, self.scaler_states.get(name))
-                if self.normalize_reward.get(name)
-                else None,
-            )
-            for name, model in self.models.items()
-            if name not in self.paradigm.frozen
-        }
+        learners = {}
+        for name, model in self.models.items():
+            if name in self.paradigm.frozen:
+                continue
+            scaler = None
+            if self.normalize_reward.get(name):
+                scaler = RewardScaler(self.n_envs, model.gamma, self.scaler_states.get(name))
+            learners[name] = make_learner(name, model, self.n_envs, total, scaler)
+        return learners
 
     def snapshot_state(self) -> dict[str, Any]:
         """What a checkpoint stores besides the models (``state.json``)."""
@@ -263,22 +149,26 @@ class Engine:
         base_seed = int(np.random.SeedSequence([self.seed, self.state.phase, self.state.env_steps]).generate_state(1)[0])
         self.games = make_games(GameFactory(self.env_name, options), self.n_envs, base_seed, self.vec)
         try:
-            self.obs = self.games.reset()
-            depth = max([1, *self.frame_stacks.values()])
-            self.histories = {
-                seat: FrameHistory(self.n_envs, depth, space)
-                for seat, space in self.games.observation_spaces.items()
-                if is_pixels(space)
-            }
-            for seat, history in self.histories.items():
-                history.start(range(self.n_envs), self._raw(seat))
-            self.episode_returns: list[dict[str, float]] = [{} for _ in range(self.n_envs)]
-            self.episode_lengths = [0] * self.n_envs
+            self._start_games(self.games)
             self._activate(phase, self.state.slot)
             while self.state.phase_steps < phase.steps:
-                self._step(phase)
+                self._step(phase, self.games)
         finally:
             self.games.close()
+
+    def _start_games(self, games: Games) -> None:
+        """Reset the copies; start the pixel seats' frame histories and every copy's episode."""
+        self.obs = games.reset()
+        depth = max([1, *self.frame_stacks.values()])
+        self.histories = {
+            seat: FrameHistory(self.n_envs, depth, space)
+            for seat, space in games.observation_spaces.items()
+            if is_pixels(space)
+        }
+        for seat, history in self.histories.items():
+            history.start(range(self.n_envs), self._raw(seat))
+        self.episode_returns = [{} for _ in range(self.n_envs)]
+        self.episode_lengths = [0] * self.n_envs
 
     # --- observations -----------------------------------------------------------------
     def _raw(self, seat: str) -> np.ndarray:
@@ -315,63 +205,82 @@ class Engine:
     def _activate(self, phase: Phase, slot_index: int) -> None:
         """Make ``slot_index`` the active slot: bind drivers, refresh snapshots, start rollouts."""
         self.state.slot = slot_index
-        slot: Slot = phase.slots[slot_index]
-        self.slot = slot
+        slot = self.slot = phase.slots[slot_index]
         self.active = [self.learners[name] for name in slot.learners]
-        self.learner_seat: dict[str, str] = {}
-        self.drivers: dict[str, tuple[Any, int]] = {}  # seat -> (predictor, frames) for every non-learning seat
-        self.opponent_seats = [s for s, d in slot.drivers.items() if d.startswith("snapshot:") or s in slot.pool_drivers]
+        self.learner_seat, self.drivers = {}, {}
+        snapshots = slot.snapshot_seats()
+        self.opponent_seats = [s for s in slot.drivers if s in snapshots or s in slot.pool_drivers]
         rng = np.random.default_rng([self.seed, self.state.env_steps])
         if self.pool is not None:
             self.pool.maybe_swap(self.state.env_steps, rng)
         self._bind(slot, list(slot.drivers), rng)
+        assert self.games is not None
         for seat in sorted(set(self.games.seats) - set(slot.drivers)):  # seats the paradigm leaves out idle
-            self.drivers[seat] = (self._scripted("noop", seat, rng), 0)
+            self.drivers[seat] = Acting(self._scripted(NOOP, seat, rng), 0)
         self.deterministic = phase.deterministic_opponents
         self.slot_start_rollouts = {lrn.name: lrn.rollouts for lrn in self.active}
         for lrn in self.active:
-            seat = self.learner_seat[lrn.name]
-            lrn.begin(self._view(seat, self._frames(lrn.name)))
+            lrn.begin(self._view(self.learner_seat[lrn.name], self._frames(lrn.name)))
 
     def _bind(self, slot: Slot, seats: list[str], rng: np.random.Generator) -> None:
         """(Re)bind the drivers of ``seats``; snapshots and pool draws are fresh frozen copies."""
         opponent = self.pool.current if self.pool is not None else None
-        weights = self.pool.weights(opponent) if opponent is not None else {}
+        weights = self.pool.weights(opponent) if self.pool is not None and opponent is not None else {}
         snapshots: dict[str, Any] = {}
 
-        def frozen(name: str):
+        def frozen(name: str) -> Acting:
             if name not in snapshots:
                 snapshots[name] = snapshot(self.models[name].policy)  # the latest weights...
                 if name in weights:  # ...or the pool's pick
                     snapshots[name].load_state_dict(weights[name])
-            return self._acting(snapshots[name])
+            return Acting(self._acting(snapshots[name]), self._frames(name))
 
         for seat in seats:
-            kind, _, name = slot.drivers[seat].partition(":")
             if seat in slot.pool_drivers and opponent is not None:  # fot: a past learner replaces the frozen team
-                source = slot.pool_drivers[seat]
-                self.drivers[seat] = (frozen(source), self._frames(source))
-            elif kind == "policy" and name in slot.learners:
-                self.learner_seat[name] = seat
-            elif kind == "policy":
-                self.drivers[seat] = (self._acting(self.models[name].policy), self._frames(name))
-            elif kind == "snapshot":
-                self.drivers[seat] = (frozen(name), self._frames(name))
-            else:
-                self.drivers[seat] = (self._scripted(slot.drivers[seat], seat, rng), 0)
+                self.drivers[seat] = frozen(slot.pool_drivers[seat])
+                continue
+            match slot.drivers[seat]:
+                case PolicyDriver(name) if name in slot.learners:
+                    self.learner_seat[name] = seat
+                case PolicyDriver(name):
+                    self.drivers[seat] = Acting(self._acting(self.models[name].policy), self._frames(name))
+                case SnapshotDriver(name):
+                    self.drivers[seat] = frozen(name)
+                case ScriptedDriver() as scripted:
+                    self.drivers[seat] = Acting(self._scripted(scripted, seat, rng), 0)
+                case other:
+                    raise TypeError(f"seat {seat}: {other!r} is not a driver (see selfplay.paradigms)")
 
     def _acting(self, policy):
         return RecurrentActor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else policy
 
-    def _scripted(self, name: str, seat: str, rng: np.random.Generator):
+    def _scripted(self, driver: ScriptedDriver, seat: str, rng: np.random.Generator):
         from envs.registry import get_env
 
+        assert self.games is not None
         space = self.games.observation_spaces[seat], self.games.action_spaces[seat]
-        return get_env(self.env_name).scripted[name](seat, *space, rng)
+        return get_env(self.env_name).scripted[driver.kind](seat, *space, rng)
 
     # --- one step ---------------------------------------------------------------------------
-    def _step(self, phase: Phase) -> None:
-        actions: list[dict] = [{} for _ in range(self.n_envs)]
+    def _step(self, phase: Phase, games: Games) -> None:
+        """One env step of the K copies: act, step the games, count, learn, then what is due between steps."""
+        self.obs, rewards, ended, truncated, infos = games.step(self._actions())
+        ended_mask = np.asarray(ended, dtype=bool)
+        terminal_views = self._advance_frames(ended_mask, infos)
+        self._restart_actors(ended_mask)
+        self._count(rewards, ended_mask)
+        updated = self._learn(rewards, ended_mask, truncated, infos, terminal_views)
+        if self.pool is not None and self.opponent_seats:
+            self._feed_pool(updated)
+        for hook in self.on_step:
+            hook(self)
+        self._checkpoint_if_due()
+        if self._slot_done(phase):
+            self._activate(phase, (self.state.slot + 1) % len(phase.slots))
+
+    def _actions(self) -> list[dict[str, Any]]:
+        """Every copy's actions by seat: the learners' samples, then the other drivers' predictions."""
+        actions: list[dict[str, Any]] = [{} for _ in range(self.n_envs)]
         for lrn in self.active:
             seat = self.learner_seat[lrn.name]
             for k, a in enumerate(lrn.act()):
@@ -380,29 +289,41 @@ class Engine:
             batch_actions, _ = predictor.predict(self._view(seat, frames), deterministic=self.deterministic)
             for k, a in enumerate(batch_actions):
                 actions[k][seat] = a
-        self.obs, rewards, ended, truncated, infos = self.games.step(actions)
-        ended_mask = np.asarray(ended, dtype=bool)
-        terminal_views = self._advance_frames(ended_mask, infos)
+        return actions
+
+    def _restart_actors(self, ended: np.ndarray) -> None:
+        """Zero the LSTM state of every recurrent acting policy in the copies whose episode ended."""
         for predictor, _ in self.drivers.values():
             if isinstance(predictor, RecurrentActor):
-                predictor.start(np.flatnonzero(ended_mask).tolist())
+                predictor.start(np.flatnonzero(ended).tolist())
+
+    def _count(self, rewards: list[dict[str, float]], ended: np.ndarray) -> None:
+        """Advance the step counters and every copy's episode; a finished one is credited by :meth:`_end_episode`."""
         self.state.env_steps += self.n_envs
         self.state.phase_steps += self.n_envs
-        self.state.episodes += sum(ended)
+        self.state.episodes += int(ended.sum())
         for k, rw in enumerate(rewards):
             returns = self.episode_returns[k]
             for seat, r in rw.items():
                 returns[seat] = returns.get(seat, 0.0) + r
             self.episode_lengths[k] += 1
-            if ended[k]:  # credit the episode to whoever learns from each seat now
-                for lrn in self.active:
-                    ep = {"r": returns.get(self.learner_seat[lrn.name], 0.0), "l": self.episode_lengths[k]}
-                    lrn.model.ep_info_buffer.append(ep)
-                if self.pool is not None and self.opponent_seats and self.active:
-                    mine = returns.get(self.learner_seat[self.active[0].name], 0.0)
-                    theirs = returns.get(self.opponent_seats[0], 0.0)
-                    self.pool.record(1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5)
-                self.episode_returns[k], self.episode_lengths[k] = {}, 0
+            if ended[k]:
+                self._end_episode(k)
+
+    def _end_episode(self, k: int) -> None:
+        """Credit copy ``k``'s finished episode to whoever learns from each seat now and score it for the pool."""
+        returns = self.episode_returns[k]
+        for lrn in self.active:
+            lrn.add_episode(returns.get(self.learner_seat[lrn.name], 0.0), self.episode_lengths[k])
+        if self.pool is not None and self.opponent_seats and self.active:
+            mine = returns.get(self.learner_seat[self.active[0].name], 0.0)
+            theirs = returns.get(self.opponent_seats[0], 0.0)
+            self.pool.record(1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5)
+        self.episode_returns[k], self.episode_lengths[k] = {}, 0
+
+    def _learn(self, rewards: list[dict[str, float]], ended: np.ndarray, truncated: list[bool], infos: list[dict],
+               terminal_views: dict[str, dict[int, np.ndarray]]) -> bool:
+        """Every active learner records the step from its seat; True when one of them updated (hooks and logs ran)."""
         updated = False
         for lrn in self.active:
             seat = self.learner_seat[lrn.name]
@@ -416,21 +337,24 @@ class Engine:
                 for hook in self.on_update:
                     hook(self, lrn)
                 self._dump_logs(lrn)
-        if self.pool is not None and self.opponent_seats:
-            self.pool.maybe_save(self.state.env_steps, {n: self.models[n].policy for n in self.learners})
-            if updated and self.slot.pool_drivers:  # one slot for the whole phase: draw between rollouts
-                before = (self.pool.last_swap, self.pool.current)
-                rng = np.random.default_rng([self.seed, self.state.env_steps])
-                self.pool.maybe_swap(self.state.env_steps, rng)
-                if (self.pool.last_swap, self.pool.current) != before:
-                    self._bind(self.slot, list(self.slot.pool_drivers), rng)
-        for hook in self.on_step:
-            hook(self)
-        self._checkpoint_if_due()
-        if len(phase.slots) > 1 and all(
+        return updated
+
+    def _feed_pool(self, updated: bool) -> None:
+        """Let the pool snapshot the learners when due; in fot, after an update, rebind the seats of a new draw."""
+        assert self.pool is not None and self.slot is not None
+        self.pool.maybe_save(self.state.env_steps, {n: self.models[n].policy for n in self.learners})
+        if updated and self.slot.pool_drivers:  # one slot for the whole phase: draw between rollouts
+            before = (self.pool.last_swap, self.pool.current)
+            rng = np.random.default_rng([self.seed, self.state.env_steps])
+            self.pool.maybe_swap(self.state.env_steps, rng)
+            if (self.pool.last_swap, self.pool.current) != before:
+                self._bind(self.slot, list(self.slot.pool_drivers), rng)
+
+    def _slot_done(self, phase: Phase) -> bool:
+        """Whether the active slot's learners have each finished the phase's ``rotation_rollouts`` (several slots)."""
+        return len(phase.slots) > 1 and all(
             lrn.rollouts - self.slot_start_rollouts[lrn.name] >= phase.rotation_rollouts for lrn in self.active
-        ):
-            self._activate(phase, (self.state.slot + 1) % len(phase.slots))
+        )
 
     def _dump_logs(self, lrn: Learner) -> None:
         logger = lrn.model.logger

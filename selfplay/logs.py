@@ -5,29 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pandas as pd
-from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
+from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+
+from selfplay.sb3_internals import ResumableCSVOutputFormat
 
 ENV_STEPS_KEY = "time/env_steps"
 """Column of progress.csv with the run's env steps (the x axis of every curve)."""
-
-
-class ResumableCSVOutputFormat(CSVOutputFormat):
-    """SB3's CSV writer, but continuing an existing file instead of truncating it.
-
-    SB3 opens progress.csv with mode "w+", which would wipe a resumed run's
-    history; this opens it "r+" and picks up its header.
-    """
-
-    def __init__(self, filename: str):
-        path = Path(filename)
-        if not path.exists() or path.stat().st_size == 0:
-            super().__init__(filename)
-            return
-        self.file = open(filename, "r+")
-        header = self.file.readline().rstrip("\n")
-        self.keys = header.split(",") if header else []
-        self.separator, self.quotechar = ",", '"'
-        self.file.seek(0, 2)
 
 
 def truncate_progress(path: Path, env_steps: int) -> None:
@@ -40,6 +23,7 @@ def truncate_progress(path: Path, env_steps: int) -> None:
 
 
 def policy_logger(folder: Path, tensorboard: bool = True) -> Logger:
+    """SB3's logger for one policy of a run: ``folder/progress.csv`` (continued on resume) and TensorBoard events."""
     folder.mkdir(parents=True, exist_ok=True)
     formats = [ResumableCSVOutputFormat(str(folder / "progress.csv"))]
     if tensorboard:

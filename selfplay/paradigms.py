@@ -4,9 +4,12 @@ One engine (``selfplay.engine``) runs every paradigm. A paradigm is a list of
 phases; a phase cycles through *slots*; a slot says who drives each seat and
 which policies learn while it is active:
 
-- a driver is ``"policy:NAME"`` (the live policy), ``"snapshot:NAME"`` (a frozen
-  deep copy of NAME, refreshed each time the slot becomes active), or a
-  scripted player (``"noop"``, ``"random"``, ``"heuristic"``);
+- a driver is a :class:`PolicyDriver` (the live policy), a :class:`SnapshotDriver`
+  (a frozen deep copy of a policy, refreshed each time the slot becomes
+  active) or a :class:`ScriptedDriver` (``noop``, ``random``, ``heuristic``);
+  run.json's ``schedule`` stores each as its text (``policy:NAME``,
+  ``snapshot:NAME``, the scripted player's name), which :func:`parse_driver`
+  reads back;
 - each learner drives exactly one seat in each slot and learns from it;
 - ``pool_drivers`` (fot with a pool) name seats whose driver the opponent pool
   replaces, whenever it draws a past snapshot, by that snapshot of a learner;
@@ -18,7 +21,7 @@ which policies learn while it is active:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from selfplay.config import TrainConfig
@@ -28,13 +31,74 @@ SCRIPTED = ("noop", "random", "heuristic")
 
 
 @dataclass(frozen=True)
+class PolicyDriver:
+    """The live policy ``policy`` drives the seat; when it is a learner of the slot, it learns from the seat."""
+
+    policy: str
+
+    def __str__(self) -> str:
+        return f"policy:{self.policy}"
+
+
+@dataclass(frozen=True)
+class SnapshotDriver:
+    """A frozen copy of ``policy`` drives the seat: its weights when the slot became active, or the pool's pick."""
+
+    policy: str
+
+    def __str__(self) -> str:
+        return f"snapshot:{self.policy}"
+
+
+@dataclass(frozen=True)
+class ScriptedDriver:
+    """A scripted player of the game's registry entry (``EnvEntry.scripted``) drives the seat."""
+
+    kind: str
+    """noop, random or heuristic."""
+
+    def __str__(self) -> str:
+        return self.kind
+
+
+Driver = PolicyDriver | SnapshotDriver | ScriptedDriver
+NOOP = ScriptedDriver("noop")
+
+
+def parse_driver(text: str) -> Driver:
+    """The driver whose text (``str(driver)``, as run.json's schedule stores it) is ``text``."""
+    kind, sep, name = text.partition(":")
+    if not sep and text:
+        return ScriptedDriver(text)
+    if kind == "policy" and name:
+        return PolicyDriver(name)
+    if kind == "snapshot" and name:
+        return SnapshotDriver(name)
+    raise ValueError(f"unknown driver {text!r}: expected policy:NAME, snapshot:NAME or a scripted player's name")
+
+
+@dataclass(frozen=True)
 class Slot:
-    drivers: dict[str, str]
-    """seat -> driver (policy:NAME, snapshot:NAME, or a scripted player)."""
+    drivers: dict[str, Driver]
+    """seat -> who drives it."""
     learners: tuple[str, ...]
     """Policies that collect and update while this slot is active."""
     pool_drivers: dict[str, str] = field(default_factory=dict)
     """seat -> learning policy whose pool snapshots drive the seat when the pool draws one (fot)."""
+
+    def snapshot_seats(self) -> list[str]:
+        """The seats a :class:`SnapshotDriver` drives (self-play's opponents), in seat order."""
+        return [seat for seat, driver in self.drivers.items() if isinstance(driver, SnapshotDriver)]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The slot as run.json stores it, each driver as its text."""
+        return asdict(self) | {"drivers": {seat: str(driver) for seat, driver in self.drivers.items()}}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Slot:
+        """The slot :meth:`to_dict` wrote, drivers parsed back by :func:`parse_driver`."""
+        drivers = {seat: parse_driver(text) for seat, text in data["drivers"].items()}
+        return cls(drivers, tuple(data["learners"]), dict(data.get("pool_drivers", {})))
 
 
 @dataclass(frozen=True)
@@ -48,6 +112,16 @@ class Phase:
     env_options: dict[str, Any] = field(default_factory=dict)
     deterministic_opponents: bool = False
     """Acting (non-learning) policies and snapshots pick their greedy action."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The phase as run.json stores it (see :meth:`Slot.to_dict`)."""
+        return asdict(self) | {"slots": tuple(slot.to_dict() for slot in self.slots)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Phase:
+        """The phase :meth:`to_dict` wrote."""
+        slots = tuple(Slot.from_dict(slot) for slot in data["slots"])
+        return cls(**(data | {"slots": slots, "env_options": dict(data.get("env_options", {}))}))
 
 
 @dataclass(frozen=True)
@@ -64,9 +138,20 @@ class Paradigm:
     """What the run produces for tournaments: player -> {role: policy}."""
 
     def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
+        """The schedule as run.json stores it (``"schedule"``), drivers as their text."""
+        return asdict(self) | {"phases": tuple(phase.to_dict() for phase in self.phases)}
 
-        return asdict(self)
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Paradigm:
+        """The paradigm a run.json ``"schedule"`` (:meth:`to_dict`, through JSON) describes."""
+        return cls(
+            name=data["name"],
+            rotation=data["rotation"],
+            policies=dict(data["policies"]),
+            frozen=tuple(data["frozen"]),
+            phases=tuple(Phase.from_dict(phase) for phase in data["phases"]),
+            players={player: dict(roles) for player, roles in data["players"].items()},
+        )
 
 
 def role(seat: str) -> str:
@@ -78,7 +163,7 @@ def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
     red = [s for s in seats if s.startswith("red")]
     blue = [s for s in seats if s.startswith("blue")]
     team = lambda side: {role(s): s for s in side}  # noqa: E731
-    every = {s: f"policy:{s}" for s in seats}
+    every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
     steps = cfg.timesteps
     if cfg.paradigm == "single":  # each policy alone in turn, the other landers noop, on its own reward
         policies = {role(s): s for s in red}
@@ -87,7 +172,7 @@ def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
             Phase(
                 f"single_{role(seat)}",
                 share,
-                (Slot({s: (f"policy:{role(s)}" if s == seat else "noop") for s in seats}, (role(seat),)),),
+                (Slot({s: (PolicyDriver(role(s)) if s == seat else NOOP) for s in seats}, (role(seat),)),),
                 env_options={"reward": "own"},
             )
             for seat, share in zip(red, shares)
@@ -112,7 +197,8 @@ def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
         policies = {role(s): s for s in red}
         slots = []
         for ego, other in ((red, blue), (blue, red)):  # the learning side alternates every rollout
-            drivers = {s: f"policy:{role(s)}" for s in ego} | {s: f"snapshot:{role(s)}" for s in other}
+            drivers: dict[str, Driver] = {s: PolicyDriver(role(s)) for s in ego}
+            drivers |= {s: SnapshotDriver(role(s)) for s in other}
             slots.append(Slot(drivers, tuple(role(s) for s in ego)))
         phase = Phase("selfplay", steps, tuple(slots), deterministic_opponents=True)
         return Paradigm("selfplay", "simultaneous", policies, (), (phase,), {"team": {r: r for r in policies}})
@@ -132,11 +218,11 @@ def _foundation(cfg: TrainConfig, seats: list[str], red: list[str], blue: list[s
     """
     steps = list(cfg.foundation_steps) or _split(cfg.timesteps, 4, cfg)
     team_of = {s: (red if s in red else blue) for s in seats}
-    isolation = tuple(Slot({s: (f"policy:{s}" if s == p else "noop") for s in seats}, (p,)) for p in seats)
+    isolation = tuple(Slot({s: (PolicyDriver(s) if s == p else NOOP) for s in seats}, (p,)) for p in seats)
     opponents = tuple(
-        Slot({s: ("noop" if s in team_of[p] and s != p else f"policy:{s}") for s in seats}, (p,)) for p in seats
+        Slot({s: (NOOP if s in team_of[p] and s != p else PolicyDriver(s)) for s in seats}, (p,)) for p in seats
     )
-    every = {s: f"policy:{s}" for s in seats}
+    every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
     phases = (
         Phase("foundation_isolation", steps[0], isolation, env_options={"reward": "own"}),
         Phase("foundation_opponents", steps[1], opponents),
@@ -149,11 +235,11 @@ def _foundation(cfg: TrainConfig, seats: list[str], red: list[str], blue: list[s
 
 def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
     steps = cfg.timesteps
-    every = {s: f"policy:{s}" for s in seats}
+    every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
     if cfg.paradigm == "single":
         # One car on the track, observing the layout of the full field so it can race it later.
         solo = {"num_cars": 1, "obs_cars": max(len(seats), 1)}
-        phase = Phase("single", steps, (Slot({seats[0]: "policy:car"}, ("car",)),), env_options=solo)
+        phase = Phase("single", steps, (Slot({seats[0]: PolicyDriver("car")}, ("car",)),), env_options=solo)
         return Paradigm("single", "simultaneous", {"car": seats[0]}, (), (phase,), {"car": {"car": "car"}})
     if len(seats) < 2:
         raise UsageError(f"paradigm {cfg.paradigm} needs at least 2 cars (env_options.num_cars)")
@@ -172,7 +258,8 @@ def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
         return Paradigm("fot", "simultaneous", policies, tuple(seats[1:]), (phase,), {s: {"car": s} for s in seats})
     if cfg.paradigm == "selfplay":
         slots = tuple(
-            Slot({s: ("policy:car" if s == ego else "snapshot:car") for s in seats}, ("car",)) for ego in seats
+            Slot({s: (PolicyDriver("car") if s == ego else SnapshotDriver("car")) for s in seats}, ("car",))
+            for ego in seats
         )
         phase = Phase("selfplay", steps, slots, deterministic_opponents=True)
         return Paradigm("selfplay", "round_robin", {"car": seats[0]}, (), (phase,), {"car": {"car": "car"}})
@@ -186,7 +273,7 @@ def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
 
 def seat_alone(seats: list[str], seat: str, policy: str, steps: int) -> Paradigm:
     """``policy`` learns ``seat`` for ``steps`` env steps on its own reward while every other seat noops."""
-    slot = Slot({s: (f"policy:{policy}" if s == seat else "noop") for s in seats}, (policy,))
+    slot = Slot({s: (PolicyDriver(policy) if s == seat else NOOP) for s in seats}, (policy,))
     phase = Phase(f"{policy}_alone", steps, (slot,), env_options={"reward": "own"})
     return Paradigm("single", "simultaneous", {policy: seat}, (), (phase,), {})
 

@@ -15,6 +15,8 @@ from gymnasium import spaces
 from stable_baselines3 import PPO
 from torch.nn import functional as F
 
+from selfplay import sb3_internals
+
 KL_TARGET = 0.01  # d_targ
 INITIAL_BETA = 1.0
 BETA_BOUNDS = (1e-4, 1e4)  # keep beta finite when the measured KL sits far from the target for long
@@ -43,8 +45,8 @@ class PPOKLPenalty(PPO):
 
     def train(self) -> None:
         self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        clip_range = self.clip_range(self._current_progress_remaining)
+        sb3_internals.update_learning_rate(self, self.policy.optimizer)
+        clip_range = self.clip_range(sb3_internals.progress_remaining(self))
         pg_losses, value_losses, entropy_losses, kls = [], [], [], []
         for _ in range(self.n_epochs):
             kls = []  # the KL after the last epoch is the one the rule measures
@@ -72,7 +74,7 @@ class PPOKLPenalty(PPO):
                 value_losses.append(value_loss.item())
                 entropy_losses.append(entropy_loss.item())
                 kls.append(kl.item())
-        self._n_updates += self.n_epochs
+        n_updates = sb3_internals.add_updates(self, self.n_epochs)
         measured = float(np.mean(kls))
         self.logger.record("train/kl_beta", self.kl_beta)
         self.kl_beta = update_beta(self.kl_beta, measured, self.kl_target)
@@ -81,5 +83,5 @@ class PPOKLPenalty(PPO):
         self.logger.record("train/entropy_loss", np.mean(entropy_losses))
         self.logger.record("train/approx_kl", measured)
         self.logger.record("train/kl_target", self.kl_target)
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/n_updates", n_updates, exclude="tensorboard")
         self.logger.record("train/learning_rate", self.policy.optimizer.param_groups[0]["lr"])

@@ -158,7 +158,7 @@ def train(
 
     pool = None
     slots = [sl for ph in plan.paradigm.phases for sl in ph.slots]
-    uses_snapshots = any(d.startswith("snapshot:") for sl in slots for d in sl.drivers.values())
+    uses_snapshots = any(sl.snapshot_seats() for sl in slots)
     anchored = any(sl.pool_drivers for sl in slots)  # fot: the frozen team stays a candidate
     if (uses_snapshots or anchored) and cfg.pool != "latest":
         from selfplay.pool import OpponentPool

@@ -1,6 +1,9 @@
 """The engine's Learner must do exactly what SB3's own PPO.learn does on the same data."""
 
+import json
+
 import numpy as np
+import pytest
 import torch
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.utils import set_random_seed
@@ -8,9 +11,21 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from envs import multilander_v0
 from envs.controllers import NoopController
+from envs.registry import get_env
 from envs.seat_env import SeatEnv
-from selfplay.config import PPOConfig
-from selfplay.engine import RewardScaler
+from selfplay.config import PPOConfig, TrainConfig
+from selfplay.engine import Engine, RewardScaler
+from selfplay.paradigms import (
+    Paradigm,
+    Phase,
+    PolicyDriver,
+    ScriptedDriver,
+    Slot,
+    SnapshotDriver,
+    build_paradigm,
+    parse_driver,
+    seat_alone,
+)
 from selfplay.policies import make_model, snapshot
 
 SEAT = "red_descender"
@@ -105,3 +120,55 @@ def test_recurrent_snapshot_is_a_frozen_deep_copy_with_its_lstm():
         for p in model.policy.parameters():
             p.add_(1.0)
     assert all(torch.equal(before[k], v) for k, v in frozen.state_dict().items())
+
+
+def test_drivers_round_trip_through_their_text():
+    for driver in (PolicyDriver("red_descender"), SnapshotDriver("car"), ScriptedDriver("noop"), ScriptedDriver("heuristic")):
+        assert parse_driver(str(driver)) == driver
+    assert (str(PolicyDriver("car")), str(SnapshotDriver("car")), str(ScriptedDriver("random"))) == (
+        "policy:car", "snapshot:car", "random")
+    for text in ("", "policy:", "snapshot:", "league:car"):
+        with pytest.raises(ValueError, match="unknown driver"):
+            parse_driver(text)
+
+
+STORED_SCHEDULE = json.loads("""{"frozen": [], "name": "selfplay", "phases": [{"deterministic_opponents": true,
+  "env_options": {}, "name": "selfplay", "rotation_rollouts": 1, "slots": [
+  {"drivers": {"car_0": "policy:car", "car_1": "snapshot:car"}, "learners": ["car"], "pool_drivers": {}},
+  {"drivers": {"car_0": "snapshot:car", "car_1": "policy:car"}, "learners": ["car"], "pool_drivers": {}}],
+  "steps": 50000}], "players": {"car": {"car": "car"}}, "policies": {"car": "car_0"}, "rotation": "round_robin"}""")
+"""run.json's "schedule" of a racing selfplay run, as written before drivers were typed."""
+
+
+def test_a_stored_schedule_loads_and_is_written_back_the_same():
+    paradigm = Paradigm.from_dict(STORED_SCHEDULE)
+    assert paradigm.phases[0].slots[1].drivers == {"car_0": SnapshotDriver("car"), "car_1": PolicyDriver("car")}
+    assert paradigm.phases[0].deterministic_opponents and paradigm.policies == {"car": "car_0"}
+    assert json.loads(json.dumps(paradigm.to_dict())) == STORED_SCHEDULE
+
+
+@pytest.mark.parametrize("env, name", [("lander", p) for p in ("single", "sct", "fot", "selfplay", "foundation")]
+                         + [("racing", p) for p in ("single", "sct", "fot", "selfplay", "alternating")])
+def test_every_paradigm_round_trips_through_run_json(env, name):
+    cfg = TrainConfig.from_dict({"env": env, "paradigm": name, "pool": "history" if name in ("fot", "selfplay") else "latest"})
+    paradigm = build_paradigm(cfg, list(get_env(env).make().possible_agents))
+    stored = json.loads(json.dumps(paradigm.to_dict()))
+    drivers = [d for phase in stored["phases"] for slot in phase["slots"] for d in slot["drivers"].values()]
+    assert all(isinstance(d, str) for d in drivers)  # run.json keeps the driver text
+    assert Paradigm.from_dict(stored) == paradigm
+
+
+def test_engine_sets_every_attribute_in_init_and_refuses_what_is_not_a_driver():
+    probe = multilander_v0.parallel_env()
+    model = make_model(PPO_TINY, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=0)
+    model.set_logger(configure(None, []))
+    paradigm = seat_alone(list(probe.possible_agents), SEAT, "d", 64)
+    engine = Engine("lander", paradigm, {"d": model}, 1, seed=0, env_options={"max_cycles": 40})
+    attributes = set(vars(engine))
+    engine.run()
+    assert set(vars(engine)) == attributes and engine.state.env_steps == 64
+    assert engine.learner_seat == {"d": SEAT} and set(engine.drivers) == set(probe.possible_agents) - {SEAT}
+    text_driver = Phase("old", 64, (Slot({SEAT: "policy:d"}, ("d",)),))  # a string where a driver belongs
+    bad = Paradigm("single", "simultaneous", {"d": SEAT}, (), (text_driver,), {})
+    with pytest.raises(TypeError, match="not a driver"):
+        Engine("lander", bad, {"d": model}, 1, seed=0).run()

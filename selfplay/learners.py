@@ -1,0 +1,195 @@
+"""Learners: SB3 models collecting their own rollouts step by step, fed by the engine.
+
+SB3's ``collect_rollouts`` steps its own env. A :class:`Learner` does the same
+work one step at a time for one seat of K game copies the engine steps:
+``policy(obs)`` for actions, values and log-probs, ``rollout_buffer.add``,
+timeout bootstrapping, GAE, then the model's own ``train()``. Given the same
+data it leaves the same parameters as the model's own ``learn`` (test_engine
+checks it). :class:`RecurrentLearner` does sb3-contrib's recurrent version,
+carrying the LSTM states; :class:`RewardScaler` is VecNormalize's reward
+scaling for one seat.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from stable_baselines3 import PPO
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.utils import obs_as_tensor
+
+from selfplay import sb3_internals
+
+REWARD_CLIP = 10.0  # scaled rewards are clipped to +-this (VecNormalize's clip_reward)
+
+
+class RewardScaler:
+    """Divides rewards by the running std of the discounted return, as SB3's VecNormalize does."""
+
+    def __init__(self, n_envs: int, gamma: float, state: dict | None = None):
+        self.gamma = gamma
+        self.returns = np.zeros(n_envs)
+        self.rms = RunningMeanStd(shape=())
+        if state:
+            self.rms.mean, self.rms.var, self.rms.count = state["mean"], state["var"], state["count"]
+
+    def __call__(self, rewards: np.ndarray, ended) -> np.ndarray:
+        self.returns = self.returns * self.gamma + rewards
+        self.rms.update(self.returns)
+        self.returns[np.asarray(ended, dtype=bool)] = 0.0
+        return np.clip(rewards / np.sqrt(self.rms.var + 1e-8), -REWARD_CLIP, REWARD_CLIP).astype(np.float32)
+
+    def state(self) -> dict:
+        """The running statistics, as a checkpoint's ``state.json`` stores them (``state=`` restores them)."""
+        return {"mean": float(self.rms.mean), "var": float(self.rms.var), "count": float(self.rms.count)}
+
+
+class Learner:
+    """A policy learning from one seat in each of K game copies through its SB3 model.
+
+    Each step: :meth:`act` on the current observations, then :meth:`record`
+    with what the games returned; :meth:`begin` starts a rollout afresh.
+    """
+
+    def __init__(self, name: str, model: PPO, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
+        self.name, self.model, self.n_envs = name, model, n_envs
+        self.scaler = scaler
+        self.buffer = model.rollout_buffer
+        self.discrete = isinstance(model.action_space, spaces.Discrete)
+        self.low = getattr(model.action_space, "low", None)
+        self.high = getattr(model.action_space, "high", None)
+        sb3_internals.setup_learn(model, total_timesteps)
+        self.rollouts = 0
+        self.iteration = 0
+        self.obs = np.empty(0)
+        """The K copies' current observations of the seat, as the policy sees them (set by :meth:`begin`)."""
+        self.episode_starts = np.ones(n_envs, dtype=bool)
+        self.actions = np.empty(0)
+        """The last :meth:`act`'s actions; its values and log-probs follow, all stored by :meth:`record`."""
+        self.values = torch.empty(0)
+        self.log_probs = torch.empty(0)
+
+    def begin(self, obs: np.ndarray) -> None:
+        """Start a fresh rollout from ``obs`` (K, ...); a partial one is dropped."""
+        self.buffer.reset()
+        self.obs = obs
+        self.episode_starts = np.ones(self.n_envs, dtype=bool)
+        self.model.policy.set_training_mode(False)
+
+    def act(self) -> np.ndarray:
+        """The policy's actions for the current observations, clipped to a Box action space."""
+        with torch.no_grad():
+            actions = self._forward(obs_as_tensor(self.obs, self.model.device))
+        self.actions = actions.cpu().numpy()
+        if self.low is not None:
+            return np.clip(self.actions, self.low, self.high)
+        return self.actions
+
+    def record(self, obs, rewards, ended, truncated, terminal_obs) -> bool:
+        """Store one step; train when the buffer is full. Returns True after an update."""
+        rewards = np.asarray(rewards, dtype=np.float32)
+        if self.scaler is not None:
+            rewards = self.scaler(rewards, ended)
+        for k in np.flatnonzero(truncated):  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
+            t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
+            with torch.no_grad():
+                rewards[k] += self.model.gamma * float(self._terminal_value(k, t_obs))
+        actions = self.actions.reshape(-1, 1) if self.discrete else self.actions
+        self._add(actions, rewards)
+        self.model.num_timesteps += self.n_envs
+        self.obs, self.episode_starts = obs, np.asarray(ended, dtype=bool)
+        if not self.buffer.full:
+            return False
+        self._train(obs)
+        return True
+
+    def add_episode(self, reward: float, length: int) -> None:
+        """Count a finished episode of the seat in the model's statistics (rollout/ep_rew_mean, ep_len_mean)."""
+        self.model.ep_info_buffer.append({"r": reward, "l": length})
+
+    def mean_reward(self) -> float | None:
+        """Mean return of the model's recent episodes (None before the first one ends)."""
+        buf = self.model.ep_info_buffer
+        return float(np.mean([e["r"] for e in buf])) if buf else None
+
+    def _train(self, obs: np.ndarray) -> None:
+        """GAE from the values of ``obs`` (the step after the rollout), then one ``train()`` as SB3's learn does."""
+        with torch.no_grad():
+            last_values = self._values(obs_as_tensor(obs, self.model.device))
+        self.buffer.compute_returns_and_advantage(last_values=last_values, dones=self.episode_starts)
+        sb3_internals.update_progress_remaining(self.model)
+        self.model.train()
+        self.rollouts += 1
+        self.iteration += 1
+        self.buffer.reset()
+        self.model.policy.set_training_mode(False)
+
+    def _forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The policy's actions for ``obs``; keeps the values and log-probs the buffer stores with them."""
+        actions, self.values, self.log_probs = self.model.policy(obs)
+        return actions
+
+    def _terminal_value(self, k: int, t_obs: torch.Tensor) -> torch.Tensor:
+        return self.model.policy.predict_values(t_obs)[0, 0]
+
+    def _add(self, actions: np.ndarray, rewards: np.ndarray) -> None:
+        self.buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs)
+
+    def _values(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.model.policy.predict_values(obs)
+
+
+class RecurrentLearner(Learner):
+    """A RecurrentPPO policy learning from one seat in K copies: sb3-contrib's ``collect_rollouts`` step by step.
+
+    ``lstm_states`` are the actor's and critic's (h, c), each (layers, K, hidden),
+    before the current step; the buffer stores them with every sample.
+    ``next_states`` are the states after it, from the last :meth:`act`.
+    """
+
+    def __init__(self, name: str, model, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
+        super().__init__(name, model, n_envs, total_timesteps, scaler)
+        self.lstm_states = self._zero_states()
+        self.next_states = self.lstm_states
+
+    def begin(self, obs: np.ndarray) -> None:
+        super().begin(obs)
+        self.lstm_states = self._zero_states()
+        # The states are zeros already, so an episode-start flag would change nothing but make sb3-contrib's
+        # train() step the rollout's first sequence through the LSTM one sample at a time (GAE never reads it).
+        self.episode_starts = np.zeros(self.n_envs, dtype=bool)
+
+    def _zero_states(self) -> RNNStates:
+        lstm = self.model.policy.lstm_actor
+        zeros = lambda: torch.zeros(lstm.num_layers, self.n_envs, lstm.hidden_size, device=self.model.device)  # noqa: E731
+        return RNNStates((zeros(), zeros()), (zeros(), zeros()))
+
+    def _starts(self) -> torch.Tensor:
+        return torch.tensor(self.episode_starts, dtype=torch.float32, device=self.model.device)
+
+    def _forward(self, obs: torch.Tensor) -> torch.Tensor:
+        actions, self.values, self.log_probs, self.next_states = self.model.policy(obs, self.lstm_states, self._starts())
+        return actions
+
+    def _terminal_value(self, k: int, t_obs: torch.Tensor) -> torch.Tensor:
+        vf = self.next_states.vf  # the critic's state after the episode's last observation
+        state = (vf[0][:, k : k + 1].contiguous(), vf[1][:, k : k + 1].contiguous())
+        no_start = torch.zeros(1, dtype=torch.float32, device=self.model.device)
+        return self.model.policy.predict_values(t_obs, state, no_start)[0, 0]
+
+    def _add(self, actions: np.ndarray, rewards: np.ndarray) -> None:
+        self.buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs,
+                        lstm_states=self.lstm_states)
+        self.lstm_states = self.next_states
+
+    def _values(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.model.policy.predict_values(obs, self.lstm_states.vf, self._starts())
+
+
+def make_learner(name: str, model, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None) -> Learner:
+    """The learner for ``model``: a :class:`RecurrentLearner` for sb3-contrib's recurrent policies, else a plain one."""
+    kind = RecurrentLearner if isinstance(model.policy, RecurrentActorCriticPolicy) else Learner
+    return kind(name, model, n_envs, total_timesteps, scaler)
