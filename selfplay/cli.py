@@ -7,22 +7,27 @@ command imports torch, SB3 and pandas when it runs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
+from typing import Any
 
 from selfplay import __version__
+from selfplay.config import PPOConfig, TrainConfig, apply_preset, apply_sets, field_docs, load_toml
 from selfplay.errors import UsageError
 from selfplay.paradigms import ALL_PARADIGMS
 
-SEED_002 = 'seed 002 ("Emergent Autonomous Racing via Multi-Agent PPO")'
 SEED_004 = 'seed 004 ("From Static to Adaptive", SCT vs FOT)'
 PAPERS = (
     "Papers: seed 002 is \"Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization\" "
     "(racing, Elo); seed 004 is \"From Static to Adaptive: A Performance and Representational Analysis of "
     "Competitive MARL Training Paradigms\" (lander, SCT vs FOT). See README.md, References."
 )
-REPORT_EPISODES = 20
-"""``selfplay.reports.evaluation.DEFAULT_EPISODES``, repeated so that help does not import the reports."""
+TOURNAMENT_DEFAULTS = {"checkpoints": "last", "cars": 2, "seeds": 4, "base_seed": 0, "workers": 0,
+                       "rounds": 200, "k": 32.0, "initial": 0.0, "bootstrap": 200}
+REPORT_DEFAULTS = {"episodes": 20, "seed": 0, "opponent": "heuristic"}
+"""Defaults of ``TournamentConfig`` and ``ReportConfig`` fields, repeated so that help imports neither module
+(they load pandas and torch); only help shows them, and a test checks them against the fields."""
 NO_PROGRESS = "no progress bar (without a terminal: no plain progress lines)"
 
 
@@ -94,35 +99,30 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_config(args: argparse.Namespace):
-    from selfplay.config import TrainConfig, apply_preset, apply_sets, load_toml
-
+def _train_config(args: argparse.Namespace) -> TrainConfig:
     data = load_toml(args.config) if args.config else {}
     if args.ppo_preset:
         data = apply_preset(data, args.ppo_preset)
-    flags = {
-        "env": args.env,
-        "paradigm": args.paradigm,
-        "timesteps": args.timesteps,
-        "seed": args.seed,
-        "n_envs": args.n_envs,
-        "vec": args.vec,
-        "rotation": args.rotation,
-        "rotation_steps": args.rotation_steps,
-        "checkpoint_every": args.checkpoint_every,
-        "init": args.init,
-        "checkpoints": args.checkpoints,
-    }
-    data |= {k: v for k, v in flags.items() if v is not None}
+    data |= _given(args, TrainConfig)
     if args.algo:
         data.setdefault("ppo", {})["algo"] = args.algo
     return TrainConfig.from_dict(apply_sets(data, args.set))
 
 
 def _tournament(args: argparse.Namespace) -> int:
-    from tournaments.tournament import TournamentConfig, print_ratings, run_tournament
+    from tournaments.tournament import print_ratings, run_tournament
 
-    runs = [Path(r) for r in _expand_runs(args.runs, "tournament")]
+    result = run_tournament(_tournament_config(args), progress=not args.no_progress)
+    print_ratings(result)
+    print(f"wrote {result.out}/ratings.csv, crossplay.csv, crossplay.png, matches.csv")
+    return 0
+
+
+def _tournament_config(args: argparse.Namespace):
+    from tournaments.tournament import TournamentConfig
+
+    runs = tuple(Path(r) for r in _expand_runs(args.runs, "tournament"))
+    anchors = tuple(a for a in args.anchors.split(",") if a) if args.anchors else ()
     anchor = None
     if args.anchor:
         name, sep, value = args.anchor.partition("=")
@@ -132,38 +132,27 @@ def _tournament(args: argparse.Namespace) -> int:
             anchor = None
         if anchor is None:
             raise UsageError(f"--anchor expects PLAYER=RATING, got {args.anchor!r}")
-    cfg = TournamentConfig(
-        runs=tuple(runs),
-        checkpoints=args.checkpoints,
-        anchors=tuple(a for a in args.anchors.split(",") if a) if args.anchors else (),
-        cars=args.cars,
-        seeds=args.seeds,
-        base_seed=args.seed,
-        stochastic=args.stochastic,
-        workers=args.workers,
-        rounds=args.rounds,
-        k=args.k,
-        initial=args.initial,
-        anchor=anchor,
-        bootstrap=args.bootstrap,
-        out=args.out,
-    )
-    result = run_tournament(cfg, progress=not args.no_progress)
-    print_ratings(result)
-    print(f"wrote {result.out}/ratings.csv, crossplay.csv, crossplay.png, matches.csv")
-    return 0
+    return TournamentConfig(**_given(args, TournamentConfig) | {"runs": runs, "anchors": anchors, "anchor": anchor})
 
 
 def _report(args: argparse.Namespace) -> int:
-    from selfplay.reports.report import ReportConfig, build_report
+    from selfplay.reports.report import build_report
 
-    refs = _expand_runs(args.runs, "report")
-    episodes = {} if args.episodes is None else {"episodes": args.episodes}
-    cfg = ReportConfig(runs=tuple(refs), out=args.out, tournament=args.tournament, seed=args.seed,
-                       opponent=args.opponent, **episodes)
-    out = build_report(cfg, progress=not args.no_progress)
+    out = build_report(_report_config(args), progress=not args.no_progress)
     print(f"wrote {out}/report.md, {out}/report.html, records.parquet, tables/*.csv, figures/*.png")
     return 0
+
+
+def _report_config(args: argparse.Namespace):
+    from selfplay.reports.report import ReportConfig
+
+    return ReportConfig(**_given(args, ReportConfig) | {"runs": tuple(_expand_runs(args.runs, "report"))})
+
+
+def _given(args: argparse.Namespace, config: type) -> dict[str, Any]:
+    """The flags given on the command line for fields of ``config``: the others are None and keep its defaults."""
+    names = {f.name for f in dataclasses.fields(config)}
+    return {name: value for name, value in vars(args).items() if name in names and value is not None}
 
 
 def _expand_runs(patterns: list[str], command: str) -> list[str]:
@@ -222,6 +211,24 @@ def _env_entry(name: str):
         raise UsageError(str(e)) from None
 
 
+class _Fields:
+    """Flags that set fields of a config: the help is the field's docstring (its first paragraph) and the
+    default it shows is the field's; the flag's own default is None, so an omitted flag keeps the config's."""
+
+    def __init__(self, parser: argparse.ArgumentParser, module: str, config: str, defaults: dict[str, Any]):
+        self.parser, self.docs, self.defaults = parser, field_docs(module, config), defaults
+
+    def add(self, flag: str, field: str | None = None, note: str = "", **kwargs) -> argparse.Action:
+        """``flag`` for ``field`` (by default the flag's name); ``note`` follows the docstring."""
+        field = field or flag.removeprefix("--").replace("-", "_")
+        text = self.docs[field].split("\n\n")[0] + note
+        default = kwargs.setdefault("default", None)
+        default = self.defaults.get(field) if default is None else default
+        if default not in (None, "", ()) and kwargs.get("action") != "store_true":
+            text = f"{text if text.endswith('.') else text + '.'} Default: {default}."
+        return self.parser.add_argument(flag, dest=field, help=text.replace("%", "%%"), **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="selfplay",
@@ -248,18 +255,19 @@ def build_parser() -> argparse.ArgumentParser:
     play.set_defaults(func=_play)
 
     tr = sub.add_parser("train", help=f"train policies under a paradigm ({', '.join(ALL_PARADIGMS)})", epilog=PAPERS)
-    tr.add_argument("--env", help="game: lander (default) or racing")
-    tr.add_argument("--paradigm", help="single, sct (default), fot, selfplay, alternating (racing), foundation (lander)")
-    tr.add_argument("--timesteps", type=int, help="budget in env steps of the game, over all copies (default 50000)")
-    tr.add_argument("--seed", type=int, help="run seed (default 0)")
-    tr.add_argument("--n-envs", type=int, help="copies of the game stepped together (default 1)")
-    tr.add_argument("--vec", help="dummy (default) or subproc: copies in worker processes")
-    tr.add_argument("--rotation", help="sct: simultaneous (default) or round_robin")
-    tr.add_argument("--rotation-steps", type=int, help="round_robin: env steps per learner turn (default 250000)")
-    tr.add_argument("--checkpoints", help="comma-separated env steps to checkpoint (default 0/20/45/70/100%%)")
-    tr.add_argument("--checkpoint-every", type=int, help="also checkpoint every N env steps")
-    tr.add_argument("--init", help="RUN or RUN@STEP to start from (e.g. a foundation run)")
-    tr.add_argument("--algo", help=f"ppo (default) or ppo_klpen: PPO with an adaptive KL penalty ({SEED_002})")
+    train = _Fields(tr, "selfplay.config", "TrainConfig", dataclasses.asdict(TrainConfig()))
+    train.add("--env")
+    train.add("--paradigm")
+    train.add("--timesteps", type=int)
+    train.add("--seed", type=int)
+    train.add("--n-envs", type=int)
+    train.add("--vec")
+    train.add("--rotation")
+    train.add("--rotation-steps", type=int)
+    train.add("--checkpoints", note=" Comma-separated.")
+    train.add("--checkpoint-every", type=int)
+    train.add("--init")
+    _Fields(tr, "selfplay.config", "PPOConfig", dataclasses.asdict(PPOConfig())).add("--algo")
     tr.add_argument("--config", type=Path, help="TOML file: config keys, [ppo] and [policies.NAME] tables")
     tr.add_argument("--ppo-preset", metavar="NAME",
                     help=f"named PPO settings under --config and --set: seed004 (Table 1 of {SEED_004}: SB3's defaults)")
@@ -275,19 +283,20 @@ def build_parser() -> argparse.ArgumentParser:
     to = sub.add_parser("tournament", help="play saved checkpoints against each other and rate them", epilog=PAPERS)
     to.add_argument("runs", nargs="+", metavar="RUN",
                     help="run folders of one env (runs/*: folders that are not runs are skipped)")
-    to.add_argument("--checkpoints", default="last", help="last (default), all, or STEP,STEP,...")
-    to.add_argument("--anchors", default="", help="scripted players to add, e.g. heuristic,random")
-    to.add_argument("--cars", type=int, default=2, help="racing: cars per race (2-4; above 2 the full order is rated)")
-    to.add_argument("--seeds", type=int, default=4, help="seeds per pairing, each played with sides swapped (default 4)")
-    to.add_argument("--seed", type=int, default=0, help="base seed of the games and the ratings")
-    to.add_argument("--stochastic", action="store_true", help="sample actions instead of the greedy ones")
-    to.add_argument("--workers", type=int, default=0, help="worker processes (default 0: this process)")
-    to.add_argument("--rounds", type=int, default=200, help=f"Elo rounds (default 200, as in {SEED_002})")
-    to.add_argument("--k", type=float, default=32.0, help="Elo update rate (default 32, as in seed 002)")
-    to.add_argument("--initial", type=float, default=0.0, help="initial Elo rating (default 0, as in seed 002)")
-    to.add_argument("--anchor", help="pin a Bradley-Terry rating, e.g. random=0")
-    to.add_argument("--bootstrap", type=int, default=200, help="bootstrap resamples for the 95%% intervals")
-    to.add_argument("--out", type=Path, help="tournament folder (default runs/tournament_ENV)")
+    tournament = _Fields(to, "tournaments.tournament", "TournamentConfig", TOURNAMENT_DEFAULTS)
+    tournament.add("--checkpoints")
+    tournament.add("--anchors", note=" Comma-separated, e.g. heuristic,random.")
+    tournament.add("--cars", type=int, note=" 2 to 4.")
+    tournament.add("--seeds", type=int)
+    tournament.add("--seed", "base_seed", type=int, metavar="SEED")
+    tournament.add("--stochastic", action="store_true")
+    tournament.add("--workers", type=int)
+    tournament.add("--rounds", type=int)
+    tournament.add("--k", type=float)
+    tournament.add("--initial", type=float)
+    tournament.add("--anchor", metavar="PLAYER=RATING", note=" On the command line: random=0.")
+    tournament.add("--bootstrap", type=int)
+    tournament.add("--out", type=Path)
     to.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     to.set_defaults(func=_tournament)
 
@@ -296,12 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("runs", nargs="+", metavar="RUN[:SIDE]",
                     help="runs of one env to compare (runs/*: folders that are not runs are skipped); "
                     "SIDE picks the judged player (default: the learning side)")
-    rp.add_argument("--tournament", type=Path, help="a tournament folder over these runs: adds its ratings")
-    rp.add_argument("--episodes", type=int,
-                    help=f"evaluation games per pairing and checkpoint (default {REPORT_EPISODES}; {SEED_004}: 2000)")
-    rp.add_argument("--opponent", default="heuristic", help="scripted opponent when one run is given (default heuristic)")
-    rp.add_argument("--seed", type=int, default=0, help="seed of the evaluation games and the analyses")
-    rp.add_argument("--out", type=Path, default=Path("runs") / "report", help="report folder (default runs/report)")
+    report = _Fields(rp, "selfplay.reports.report", "ReportConfig", REPORT_DEFAULTS)
+    report.add("--tournament", type=Path)
+    report.add("--episodes", type=int)
+    report.add("--opponent")
+    report.add("--seed", type=int)
+    report.add("--out", type=Path, default=Path("runs") / "report")  # the config has no default folder
     rp.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     rp.set_defaults(func=_report)
     return parser

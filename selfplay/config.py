@@ -139,7 +139,7 @@ class TrainConfig:
     env: str = "lander"
     """Game: lander or racing."""
     paradigm: str = "sct"
-    """Training schedule: single, sct, fot, selfplay, alternating (racing)."""
+    """Training schedule: single, sct, fot, selfplay, alternating (racing) or foundation (lander)."""
     timesteps: int = 50_000
     """Budget in env steps of the game, summed over the n_envs copies (not agent samples)."""
     seed: int = 0
@@ -361,3 +361,22 @@ def _literal(value: str) -> Any:
         except ValueError:
             pass
     return {"true": True, "false": False}.get(value.lower(), value)
+
+
+def field_docs(module: str, name: str) -> dict[str, str]:
+    """The docstrings of dataclass ``name``'s fields (the string literal after each), by field name.
+
+    Read from ``module``'s source without importing it, so that ``--help`` can show the fields of
+    configs whose modules load torch or pandas. Paragraphs are kept, each on one line.
+    """
+    import ast
+    import importlib.util
+
+    source = Path(importlib.util.find_spec(module).origin).read_text()
+    cls = next(n for n in ast.parse(source).body if isinstance(n, ast.ClassDef) and n.name == name)
+    docs = {}
+    for node, after in zip(cls.body, cls.body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(after, ast.Expr)
+                and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str)):
+            docs[node.target.id] = "\n\n".join(" ".join(p.split()) for p in after.value.value.split("\n\n"))
+    return docs

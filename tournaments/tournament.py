@@ -35,16 +35,25 @@ class TournamentConfig:
     cars: int = 2
     """Racing: cars per race; above 2 every group of that many players races and the full order is kept."""
     seeds: int = DEFAULT_SEEDS
+    """Seeds per pairing, each played with sides swapped."""
     base_seed: int = 0
+    """Base seed of the games and the ratings."""
     stochastic: bool = False
+    """Sample actions instead of the greedy ones."""
     workers: int = 0
+    """Worker processes (0: this process)."""
     rounds: int = R.ELO_ROUNDS
+    """Elo rounds (seed 002: 200)."""
     k: float = R.ELO_K
+    """Elo update rate (seed 002: 32)."""
     initial: float = R.ELO_INITIAL
+    """Initial Elo rating (seed 002: 0)."""
     anchor: tuple[str, float] | None = None
     """Pin one player's Bradley-Terry rating, e.g. ("random", 0)."""
     bootstrap: int = R.BOOTSTRAP
+    """Bootstrap resamples for the 95% intervals."""
     out: Path | None = None
+    """Tournament folder (unset: runs/tournament_ENV)."""
 
     def validate(self) -> None:
         for name, value in (("--seeds", self.seeds), ("--rounds", self.rounds), ("--bootstrap", self.bootstrap)):

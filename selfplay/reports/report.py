@@ -42,10 +42,13 @@ class ReportConfig:
     runs: tuple[str, ...]
     """RUN or RUN:SIDE per compared run (SIDE: which of its players is judged; default its learning side)."""
     out: Path
+    """Report folder."""
     tournament: Path | None = None
+    """A tournament folder over these runs: adds its ratings."""
     episodes: int = evaluation.DEFAULT_EPISODES
-    """Evaluation games per pairing and checkpoint (sides alternate)."""
+    """Evaluation games per pairing and checkpoint (sides alternate; seed 004: 2,000)."""
     seed: int = 0
+    """Seed of the evaluation games and the analyses."""
     opponent: str = "heuristic"
     """Scripted opponent when only one run is given."""
 

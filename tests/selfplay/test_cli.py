@@ -117,12 +117,15 @@ def test_help_answers_without_heavy_imports():
     assert err.strip().splitlines()[-1] == "[0, 0, 0, 0, 0, 2, 2] False False"
 
 
+def _subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    return next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+
+
 def _helps() -> dict[str, str]:
     from selfplay.cli import build_parser
 
     parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return {"": parser.format_help()} | {name: p.format_help() for name, p in sub.choices.items()}
+    return {"": parser.format_help()} | {name: p.format_help() for name, p in _subcommands(parser).items()}
 
 
 @pytest.mark.parametrize("command", ["", "play", "train", "tournament", "report"])
@@ -153,11 +156,57 @@ def test_every_option_has_help_and_papers_are_named():
                 assert title in text, (name, seed)
 
 
-def test_report_help_names_the_reports_default():
-    from selfplay.cli import REPORT_EPISODES
-    from selfplay.reports.evaluation import DEFAULT_EPISODES
+def test_flags_of_config_fields_show_the_fields_docstring_and_default():
+    """Help cannot drift from the config: a flag that sets a field shows its docstring and its default."""
+    import dataclasses
 
-    assert REPORT_EPISODES == DEFAULT_EPISODES
+    from selfplay.cli import build_parser
+    from selfplay.config import PPOConfig, TrainConfig, field_docs
+    from selfplay.reports.report import ReportConfig
+    from tournaments.tournament import TournamentConfig
+
+    subcommands = _subcommands(build_parser())
+    configs = {"train": (TrainConfig, PPOConfig), "tournament": (TournamentConfig,), "report": (ReportConfig,)}
+    checked = set()
+    for command, classes in configs.items():
+        fields = {f.name: (cls, f) for cls in classes for f in dataclasses.fields(cls)}
+        for action in subcommands[command]._actions:
+            if action.dest not in fields or not action.option_strings:  # RUN: expanded by the command
+                continue
+            cls, field = fields[action.dest]
+            text = " ".join(action.help.replace("%%", "%").split())
+            assert text.startswith(field_docs(cls.__module__, cls.__name__)[field.name].split("\n\n")[0])
+            if field.default is dataclasses.MISSING:  # report --out: the CLI's own default
+                shown = action.default
+            else:
+                assert action.default is None, (command, action.dest)  # omitted: the config's default applies
+                shown = field.default
+            expected = shown not in (None, "", ()) and not isinstance(shown, bool)
+            assert (f"Default: {shown}." in text) == expected, (command, action.dest, text)
+            checked.add(f"{command} {action.option_strings[0]}")
+    assert {"train --timesteps", "train --algo", "tournament --seed", "report --episodes"} <= checked
+    assert len(checked) == 12 + 13 + 5
+
+
+def test_omitted_flags_keep_the_configs_defaults_and_given_ones_reach_it(tmp_path):
+    from pathlib import Path
+
+    from selfplay.cli import _report_config, _tournament_config, _train_config, build_parser
+    from selfplay.config import TrainConfig
+    from selfplay.reports.report import ReportConfig
+    from tournaments.tournament import TournamentConfig
+
+    parse, run = build_parser().parse_args, str(tmp_path / "run")
+    assert _train_config(parse(["train"])) == TrainConfig()
+    assert _tournament_config(parse(["tournament", run])) == TournamentConfig(runs=(Path(run),))
+    assert _report_config(parse(["report", run])) == ReportConfig(runs=(run,), out=Path("runs") / "report")
+    cfg = _train_config(parse(["train", "--timesteps", "7", "--n-envs", "2", "--checkpoints", "2,6", "--algo", "ppo_klpen"]))
+    assert (cfg.timesteps, cfg.n_envs, cfg.checkpoints, cfg.ppo.algo) == (7, 2, (2, 6), "ppo_klpen")
+    cfg = _tournament_config(parse(["tournament", run, "--seed", "3", "--stochastic", "--k", "16",
+                                    "--anchors", "random,noop", "--anchor", "random=0"]))
+    assert (cfg.base_seed, cfg.stochastic, cfg.k, cfg.anchors, cfg.anchor) == (3, True, 16.0, ("random", "noop"),
+                                                                               ("random", 0.0))
+    assert _report_config(parse(["report", run, "--episodes", "3", "--seed", "1"])).episodes == 3
 
 
 def test_the_same_train_command_again_reuses_a_finished_run(tmp_path, tiny, capsys):
