@@ -1,4 +1,9 @@
-"""The games selfplay knows, by the short names the CLI uses (``lander``, ``racing``)."""
+"""The games selfplay knows, by the short names the CLI uses (``lander``, ``racing``), and each game's contract.
+
+Everything outside ``envs/`` learns about a game through its :class:`EnvEntry`: its seats' roles and
+sides, how it is seated and scored, what a report records of it and how its observations are laid out.
+A new game is a folder in ``envs/`` plus an entry here.
+"""
 
 from __future__ import annotations
 
@@ -15,6 +20,32 @@ ControllerFactory = Callable[[str, spaces.Space, spaces.Space, np.random.Generat
 """Builds a scripted controller for one agent: ``(agent, obs_space, action_space, rng)``."""
 
 
+def _one_seat_each(env: ParallelEnv, players: int, leg: int) -> tuple[list[tuple[str, ...]], dict | None]:
+    """Player i takes the i-th side, rotated by ``leg``."""
+    return [(env.possible_agents[(i + leg) % players],) for i in range(players)], None
+
+
+def _by_return(env: ParallelEnv, returns: list[float], infos: list[dict]) -> dict:
+    """Places by episode return, highest first; equal returns share a place."""
+    return {"places": [1 + sum(r2 > r for r2 in returns) for r in returns]}
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """A flat vector observation made of equal named blocks (the lander: 4 landers x 8 floats)."""
+
+    blocks: tuple[str, ...]
+    """Block names in order, e.g. own_descender, own_attacker, opponent_descender, opponent_attacker."""
+    fields: tuple[str, ...]
+    """The fields of every block, e.g. x, y, vx, vy, angle, omega, left, right."""
+    metres: tuple[float, float] = (1.0, 1.0)
+    """Metres per unit of x and of y."""
+
+    def offset(self, block: str, name: str = "") -> int:
+        """Index of ``name`` (default the first field) of ``block`` in the observation."""
+        return self.blocks.index(block) * len(self.fields) + (self.fields.index(name) if name else 0)
+
+
 @dataclass(frozen=True)
 class EnvEntry:
     name: str
@@ -23,10 +54,17 @@ class EnvEntry:
     """Versioned module name, e.g. ``multilander_v0``: a checkpoint records it."""
     make: Callable[..., ParallelEnv]
     """``make(render_mode=None, **options)`` -> the ParallelEnv."""
-    teams: Callable[[ParallelEnv], dict[str, tuple[str, ...]]]
-    """Seats grouped by side: a player drives one side (a lander team, a racing car)."""
     scripted: dict[str, ControllerFactory]
-    """Scripted players by name."""
+    """Scripted players by name (a report's default yardstick is ``heuristic``)."""
+    role: Callable[[str], str] = lambda seat: seat
+    """Seat -> role (lander: ``red_descender`` -> ``descender``): policies are matched across runs by role."""
+    side: Callable[[str], str] = lambda seat: seat
+    """Seat -> the side it plays for (lander: ``red``): a player drives one side."""
+    seating: Callable[[ParallelEnv, int, int], tuple[list[tuple[str, ...]], dict | None]] = _one_seat_each
+    """``(env, players, leg)`` -> each player's seats, and the reset options that seat them (racing: the grid)."""
+    result: Callable[[ParallelEnv, list[float], list[dict]], dict] = _by_return
+    """``(env, each player's episode return, its first seat's last info)`` -> ``{"places": [...], ...}``:
+    1 is best, equal places are a draw; other keys are recorded with the game."""
     players_option: str | None = None
     """Constructor option set to the number of players (racing: num_cars), if the game has one."""
     draw_band: Callable[[ParallelEnv], float] = lambda env: 0.0
@@ -38,6 +76,24 @@ class EnvEntry:
     (a report warns when a player's games mostly fail this way)."""
     goals: dict[str, str] = field(default_factory=dict)
     """Boolean state columns that mark the task done, with what they mean (a report warns when never reached)."""
+    obs_layout: ObsLayout | None = None
+    """The observation's named blocks, for the analyses that read positions from it (lander)."""
+    action_names: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Role -> the names of its discrete actions."""
+    return_name: str = "return"
+    """What a player's episode return is called in reports (lander: net reward)."""
+    step_seconds: Callable[[ParallelEnv], float] = lambda env: 1.0
+    """Simulated seconds per env step."""
+    solo_options: Callable[[int], dict] | None = None
+    """Options for a game with one player alone, observing a field of this many (racing: one car on the
+    track); None: a player alone plays the full game with every other seat noop."""
+
+    def teams(self, env: ParallelEnv) -> dict[str, tuple[str, ...]]:
+        """Seats grouped by side, in ``possible_agents`` order."""
+        out: dict[str, tuple[str, ...]] = {}
+        for seat in env.possible_agents:
+            out[self.side(seat)] = (*out.get(self.side(seat), ()), seat)
+        return out
 
 
 def _noop(agent, obs_space, act_space, rng):
@@ -57,19 +113,25 @@ def _lander_heuristic(agent, obs_space, act_space, rng):
 
 def _lander() -> EnvEntry:
     from envs import multilander_v0
+    from envs.multilander import multilander as ml
 
     return EnvEntry(
         name="lander",
         env_id="multilander_v0",
         make=multilander_v0.parallel_env,
-        teams=lambda env: {
-            team: tuple(a for a in env.possible_agents if a.startswith(team)) for team in ("red", "blue")
-        },
         scripted={"heuristic": _lander_heuristic, "random": _random, "noop": _noop},
+        role=ml.seat_role,
+        side=ml.seat_side,
+        seating=ml.seating,
+        result=ml.result,
         draw_band=lambda env: env.unwrapped.draw_band,
         state=lambda env, infos: {"out_of_bounds": np.array(env.unwrapped.out_of_bounds()),
                                   "crashed": np.array(env.unwrapped.crashed)},
         failures={"out_of_bounds": "left the arena"},  # not crashes: attacked, even the heuristic crashes in 9 of 10
+        obs_layout=ObsLayout(ml.OBS_BLOCKS, ml.BLOCK_FIELDS, (ml.X_SCALE, ml.Y_SCALE)),
+        action_names=ml.ACTION_NAMES,
+        return_name="net reward",
+        step_seconds=lambda env: env.unwrapped.frame_skip / ml.FPS,
     )
 
 
@@ -87,17 +149,22 @@ def _racing_heuristic(agent, obs_space, act_space, rng):
 
 def _racing() -> EnvEntry:
     from envs import multiracing_v0
-    from envs.multiracing.multiracing import report_state
+    from envs.multiracing import multiracing as mr
 
     return EnvEntry(
         name="racing",
         env_id="multiracing_v0",
         make=multiracing_v0.parallel_env,
-        teams=lambda env: {a: (a,) for a in env.possible_agents},
         scripted={"heuristic": _racing_heuristic, "random": _random, "noop": _racing_noop},
+        role=mr.seat_role,
+        side=mr.seat_side,
+        seating=mr.seating,
+        result=mr.result,
         players_option="num_cars",
-        state=report_state,
+        state=mr.report_state,
         goals={"finished": "completed a lap"},
+        step_seconds=lambda env: 1.0 / mr.FPS,
+        solo_options=lambda field_size: {"num_cars": 1, "obs_cars": field_size},
     )
 
 
@@ -106,6 +173,11 @@ _ENTRIES: dict[str, Callable[[], EnvEntry]] = {"lander": _lander, "racing": _rac
 
 def env_names() -> list[str]:
     return sorted(_ENTRIES)
+
+
+def register(name: str, entry: Callable[[], EnvEntry]) -> None:
+    """Add a game under ``name`` (``entry()`` builds its :class:`EnvEntry` when first asked for)."""
+    _ENTRIES[name] = entry
 
 
 def get_env(name: str) -> EnvEntry:

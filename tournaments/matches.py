@@ -24,11 +24,11 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from envs.registry import EnvEntry
 from selfplay.observations import FrameHistory, is_pixels
-from selfplay.paradigms import role
 from selfplay.policies import RecurrentActor
 from selfplay.run import PolicyRecord
 from tournaments.checkpoints import load_policy
 from tournaments.players import Player
+from tournaments.ratings import pair_score
 
 BATCH = 32  # games stepped together by one process
 
@@ -97,15 +97,8 @@ class Game:
 
     def __init__(self, spec: MatchSpec, env, entry: EnvEntry, cache: PolicyCache, stochastic: bool, slot: int = 0):
         self.spec, self.env, self.entry, self.start = spec, env, entry, time.perf_counter()
-        n = len(spec.players)
-        if entry.name == "racing":  # player i drives car i from grid slot (i + leg) mod n
-            self.seats = [(car,) for car in env.possible_agents]
-            options = {"grid": [(i + spec.leg) % n for i in range(n)]}
-        else:  # lander: leg 0 puts players[0] on red
-            sides = list(entry.teams(env).values())
-            self.seats = [sides[(i + spec.leg) % n] for i in range(n)]
-            options = None
-        self.obs, _ = env.reset(seed=spec.seed, options=options)
+        self.seats, self.options = entry.seating(env, len(spec.players), spec.leg)
+        self.obs, _ = env.reset(seed=spec.seed, options=self.options)
         rng = np.random.default_rng(spec.seed)
         self.drivers: dict[str, Any] = {}
         self.frames: dict[str, int] = {}
@@ -119,8 +112,8 @@ class Game:
                     self.drivers[seat] = factory(seat, env.observation_space(seat), env.action_space(seat), rng)
                     self.frames[seat] = 0
                 else:
-                    self.drivers[seat] = cache.get(player, role(seat))
-                    self.frames[seat] = cache.frames(player, role(seat))
+                    self.drivers[seat] = cache.get(player, entry.role(seat))
+                    self.frames[seat] = cache.frames(player, entry.role(seat))
                 if isinstance(self.drivers[seat], RecurrentActor):
                     self.drivers[seat].start([self.streams[seat]])
         depth = max([1, *self.frames.values()])
@@ -153,32 +146,19 @@ class Game:
         return rewards
 
     def record(self) -> dict[str, Any]:
-        """The game's row: who played where, returns, and the result (score_a for two players, order for more)."""
+        """The game's row: who played where, returns, and the result: the game's places (1 = best, shared in a
+        draw) and, for two players, score_a (1 / 0.5 / 0)."""
         spec, players = self.spec, self.spec.players
         first_seats = [seats[0] for seats in self.seats]
         returns = [self.returns[s] for s in first_seats]
         row: dict[str, Any] = {"game": spec.key, "seed": spec.seed, "leg": spec.leg, "steps": self.steps,
-                               "seconds": round(time.perf_counter() - self.start, 3)}
-        if self.entry.name == "racing":
-            infos = [self.infos.get(s, {}) for s in first_seats]
-            finish = [i.get("finish_step", -1) for i in infos]
-            progress = [i.get("progress", 0.0) for i in infos]
-            # Finishers by finish step, then the rest by progress; equal keys share a place.
-            keys = [(0, f, 0.0) if f >= 0 else (1, 0, -p) for f, p in zip(finish, progress)]
-            places = [1 + sum(k2 < k for k2 in keys) for k in keys]
-            row |= {"players": [p.id for p in players], "places": places, "finish": finish, "progress": progress,
-                    "grid": [(i + spec.leg) % len(players) for i in range(len(players))]}
-            score = 1.0 if places[0] < places[1] else 0.0 if places[0] > places[1] else 0.5
-        else:
-            net = returns[0]  # every agent's net reward is its team's: players[0]'s episode net
-            band = self.entry.draw_band(self.env)
-            score = 1.0 if net > band else 0.0 if net < -band else 0.5
+                               "seconds": round(time.perf_counter() - self.start, 3), "players": [p.id for p in players]}
+        row |= self.entry.result(self.env, returns, [self.infos.get(s, {}) for s in first_seats]) | (self.options or {})
         if len(players) == 2:
             for tag, p, seat in (("a", players[0], first_seats[0]), ("b", players[1], first_seats[1])):
-                side = seat.split("_")[0] if self.entry.name == "lander" else seat
                 row |= {f"player_{tag}": p.id, f"run_{tag}": p.run, f"paradigm_{tag}": p.paradigm,
-                        f"step_{tag}": p.step, f"side_{tag}": side}
-            row |= {"return_a": returns[0], "return_b": returns[1], "score_a": score}
+                        f"step_{tag}": p.step, f"side_{tag}": self.entry.side(seat)}
+            row |= {"return_a": returns[0], "return_b": returns[1], "score_a": pair_score(*row["places"])}
         else:
             row |= {"returns": returns, "paradigms": [p.paradigm for p in players]}
         return row

@@ -24,37 +24,39 @@ PRIOR_GAMES = 1.0  # BT: each player also draws this many virtual games against 
 BOOTSTRAP = 200
 
 
+def pair_score(place_a: int, place_b: int) -> float:
+    """The first player's score from two places: 1 ahead, 0.5 level, 0 behind."""
+    return 1.0 if place_a < place_b else 0.0 if place_a > place_b else 0.5
+
+
+def finishes(game) -> tuple[list[str], list[int]]:
+    """A match-table row's players and places (1 = best, shared in a draw); rows of tables written before games
+    recorded places give them from the two-player score."""
+    places = getattr(game, "places", None)
+    if isinstance(places, list):
+        return list(game.players), places
+    return [game.player_a, game.player_b], {1.0: [1, 2], 0.5: [1, 1], 0.0: [2, 1]}[game.score_a]
+
+
 def pairwise(games: pd.DataFrame) -> pd.DataFrame:
     """Two-player rows (player_a, player_b, score_a) for every game; an N-car race gives one row per pair of cars."""
-    if "places" not in games or games["places"].isna().all():
-        return games
     rows = []
-    for race in games.itertuples(index=False):
-        if isinstance(race.places, list) and len(race.places) > 2:
-            for i, j in itertools.combinations(range(len(race.players)), 2):
-                pi, pj = race.places[i], race.places[j]
-                rows.append({"player_a": race.players[i], "player_b": race.players[j],
-                             "score_a": 1.0 if pi < pj else 0.0 if pi > pj else 0.5})
-        else:
-            rows.append({"player_a": race.player_a, "player_b": race.player_b, "score_a": race.score_a})
-    return pd.DataFrame(rows)
+    for game in games.itertuples(index=False):
+        players, places = finishes(game)
+        for i, j in itertools.combinations(range(len(players)), 2):
+            rows.append({"player_a": players[i], "player_b": players[j], "score_a": pair_score(places[i], places[j])})
+    return pd.DataFrame(rows, columns=["player_a", "player_b", "score_a"])
 
 
 def plackett_luce(games: pd.DataFrame) -> pd.DataFrame:
-    """Plackett-Luce ratings of race results through openskill (online, in table order): mu, sigma, ordinal.
-
-    Uses each game's finishing places (``places``) when present, else the two-player score.
-    """
+    """Plackett-Luce ratings of the games' finishing orders through openskill (online, in table order):
+    mu, sigma, ordinal."""
     from openskill.models import PlackettLuce
 
     model = PlackettLuce()
     ratings: dict[str, object] = {}
-    for race in games.itertuples(index=False):
-        if "places" in games and isinstance(getattr(race, "places", None), list):
-            players, places = race.players, race.places
-        else:
-            players = [race.player_a, race.player_b]
-            places = [1, 1] if race.score_a == 0.5 else [1, 2] if race.score_a == 1.0 else [2, 1]
+    for game in games.itertuples(index=False):
+        players, places = finishes(game)
         teams = [[ratings.setdefault(p, model.rating(name=p))] for p in players]
         for p, (new,) in zip(players, model.rate(teams, ranks=list(places))):
             ratings[p] = new

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from pathlib import Path
 from typing import Any
 
@@ -119,7 +120,7 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     planned_keys = {s.key for s in planned}
     games = table.frame()
     games = games[games["game"].isin(planned_keys)]
-    result = rate(games, players, cfg)
+    result = rate(games, players, cfg, orders=bool(entry.players_option))
     result.out, result.played, result.reused = out, len(specs), reused
     write_outputs(result, entry.name)
     write_json(out / "tournament.json", {
@@ -171,7 +172,7 @@ def _numbers(values: list[float]) -> str:
     return "[" + ", ".join(f"{v:g}" for v in values) + "]"
 
 
-def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> TournamentResult:
+def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig, orders: bool = False) -> TournamentResult:
     """Every rating and table from the games: a pure function of the match table."""
     warnings: list[str] = []
     # Elo's passes and Plackett-Luce are online and the bootstrap resamples rows by position: rate the games
@@ -199,7 +200,7 @@ def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig) -> T
         raise UsageError(str(e)) from None
     cross = R.crossplay(games).reindex(index=index, columns=index)
     frame = frame.join(R.nash_averaging(cross))
-    if "progress" in races:  # racing: Plackett-Luce over the finishing orders (openskill)
+    if orders:  # games of any number of players (racing): Plackett-Luce over the finishing orders (openskill)
         frame = frame.join(R.plackett_luce(races))
     long = pd.concat([games[["player_a", "score_a"]].rename(columns={"player_a": "p", "score_a": "s"}),
                       games[["player_b", "score_a"]].assign(score_a=lambda d: 1 - d["score_a"]).rename(columns={"player_b": "p", "score_a": "s"})])
@@ -216,13 +217,14 @@ Outcome = tuple[float, ...]
 
 
 def _seat_results(row: dict[str, Any]) -> tuple[list[str], list[tuple[float, ...]]]:
-    """The players of a match-table row in order and each one's result (score or place, finish, progress, return)."""
-    if isinstance(row.get("players"), list):  # racing: places and the race order
-        ids = list(row["players"])
-        returns = row["returns"] if isinstance(row.get("returns"), list) else [row["return_a"], row["return_b"]]
-        return ids, [tuple(map(float, r)) for r in zip(row["places"], row["finish"], row["progress"], returns)]
-    score = float(row["score_a"])
-    return [row["player_a"], row["player_b"]], [(score, row["return_a"]), (1.0 - score, row["return_b"])]
+    """The players of a match-table row in order and each one's result: place, the game's other per-player
+    fields (racing: finish step, progress, grid slot) and return."""
+    ids, places = R.finishes(SimpleNamespace(**row))
+    returns = row["returns"] if isinstance(row.get("returns"), list) else [row["return_a"], row["return_b"]]
+    extra = [v for k, v in sorted(row.items())
+             if isinstance(v, list) and len(v) == len(ids) and k not in ("players", "places", "returns", "paradigms")]
+    columns = [places, *extra, returns]
+    return ids, [tuple(float(c[i]) for c in columns) for i in range(len(ids))]
 
 
 def _plays(games: pd.DataFrame) -> dict[str, dict[tuple, Outcome]]:

@@ -696,3 +696,33 @@ def _park(projectile: pymunk.Body) -> None:
     projectile.position, projectile.velocity = PROJECTILE_PARKING, (0.0, 0.0)
     for shape in projectile.shapes:
         shape.filter = _PARKED
+
+
+# --- the game's contract with selfplay (see envs.registry.EnvEntry) ------------
+SIDES = ("red", "blue")
+ACTION_NAMES = {"descender": ("noop", "left", "main", "right"), "attacker": ("noop", "left", "main", "right", "fire")}
+OBS_BLOCKS = ("own_descender", "own_attacker", "opponent_descender", "opponent_attacker")
+"""The four BLOCK-float blocks of every observation, in order (side-canonical: the agent's team first)."""
+BLOCK_FIELDS = ("x", "y", "vx", "vy", "angle", "omega", "left", "right")
+
+
+def seat_role(seat: str) -> str:
+    """``red_descender`` -> ``descender``."""
+    return seat.split("_", 1)[1]
+
+
+def seat_side(seat: str) -> str:
+    """``red_descender`` -> ``red``."""
+    return seat.split("_", 1)[0]
+
+
+def seating(env, players: int, leg: int) -> tuple[list[tuple[str, ...]], dict | None]:
+    """The seats of each of the two players (leg 0: the first plays red), and no reset options."""
+    sides = [tuple(a for a in env.possible_agents if seat_side(a) == side) for side in SIDES]
+    return [sides[(i + leg) % players] for i in range(players)], None
+
+
+def result(env, returns: list[float], infos: list[dict]) -> dict:
+    """Places from the first player's net episode reward: a draw within +-``draw_band``."""
+    net, band = returns[0], env.unwrapped.draw_band
+    return {"places": [1, 2] if net > band else [2, 1] if net < -band else [1, 1]}

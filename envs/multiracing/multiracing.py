@@ -574,3 +574,27 @@ def action_for(steer: float, gas: float, brake: float) -> np.ndarray:
 
 def _wrap(a):
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+# --- the game's contract with selfplay (see envs.registry.EnvEntry) ------------
+def seat_role(seat: str) -> str:
+    """Every seat is a car."""
+    return "car"
+
+
+def seat_side(seat: str) -> str:
+    """Each car is its own player."""
+    return seat
+
+
+def seating(env, players: int, leg: int) -> tuple[list[tuple[str, ...]], dict]:
+    """Player i drives car i from grid slot (i + leg) mod n."""
+    return [(car,) for car in env.possible_agents], {"grid": [(i + leg) % players for i in range(players)]}
+
+
+def result(env, returns: list[float], infos: list[dict]) -> dict:
+    """Finishers by finish step, then the rest by progress; equal keys share a place."""
+    finish = [i.get("finish_step", -1) for i in infos]
+    progress = [i.get("progress", 0.0) for i in infos]
+    keys = [(0, f, 0.0) if f >= 0 else (1, 0, -p) for f, p in zip(finish, progress)]
+    return {"places": [1 + sum(k2 < k for k2 in keys) for k in keys], "finish": finish, "progress": progress}

@@ -7,8 +7,9 @@ Every table is a pure function returning a pandas DataFrame, for use in a notebo
     records = evaluation.load_records("runs/report/records.parquet")   # one row per step per agent
     episodes = evaluation.episodes_table(records)                       # net return per game
     stats.clipped_summary(episodes.query("session == 4 and group == 'sct'")["net_return"])
-    behaviour.behaviour_table(records)                                  # seed 004 Fig. 6 metrics
-    representations.probe_accuracies(records)                           # seed 004 Fig. 9 probes
+    layout = get_env("lander").obs_layout                               # from envs.registry
+    behaviour.behaviour_table(records, layout)                          # seed 004 Fig. 6 metrics
+    representations.probe_accuracies(records, layout)                   # seed 004 Fig. 9 probes
     training.training_curves(["runs/lander_sct_s0"])                    # smoothed reward and KL
 
 Modules: ``evaluation`` (play and record), ``stats`` (clipped CIs, Cohen's d,

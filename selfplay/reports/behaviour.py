@@ -11,19 +11,25 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from envs.multilander.multilander import BLOCK, X_SCALE, Y_SCALE
+from envs.registry import ObsLayout
 
 TILT_ANGLE = 0.6  # rad: a descender is destabilised above this |angle| (seed 004)
 TILT_MIN_Y = 0.1  # ... while higher than this (normalised) above the pad
 AGGRESSION_EPS = 0.01  # normalised distance added before inverting, so contact is finite
-OWN_DESCENDER, OWN_ATTACKER, OPP_DESCENDER, OPP_ATTACKER = range(4)  # block order of every observation
+BLOCKS = ("own_descender", "own_attacker", "opponent_descender", "opponent_attacker")
+"""The observation blocks these analyses read (a game's ``EnvEntry.obs_layout`` must have them)."""
 METRICS = ("accuracy", "aggression", "recovery_steps", "pad_distance", "speed")
 """Columns of :func:`behaviour_table`; lower is better for the last three."""
 
 
-def block(records: pd.DataFrame, index: int) -> np.ndarray:
-    """Block ``index`` (0..3) of each row's observation: (N, 8) = x, y, vx, vy, angle, omega, legs."""
-    cols = [f"obs_{BLOCK * index + k}" for k in range(BLOCK)]
+def supports(layout: ObsLayout | None) -> bool:
+    """Whether a game's observations carry the blocks these analyses read (x, y, angle of each lander)."""
+    return layout is not None and set(BLOCKS) <= set(layout.blocks) and {"x", "y", "angle"} <= set(layout.fields)
+
+
+def block(records: pd.DataFrame, layout: ObsLayout, name: str) -> np.ndarray:
+    """Block ``name`` of each row's observation: (N, fields) = x, y, vx, vy, angle, omega, legs for the lander."""
+    cols = [f"obs_{layout.offset(name) + k}" for k in range(len(layout.fields))]
     return records[cols].to_numpy(dtype=np.float64)
 
 
@@ -32,12 +38,13 @@ def heading(angle: np.ndarray) -> np.ndarray:
     return np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
 
 
-def attacker_accuracy(attacker: np.ndarray, target: np.ndarray) -> np.ndarray:
+def attacker_accuracy(attacker: np.ndarray, target: np.ndarray, metres: tuple[float, float]) -> np.ndarray:
     """Cosine between the attacker's nose and the direction to ``target`` (1 = pointing straight at it).
 
-    ``attacker`` and ``target`` are (N, >=5) blocks in normalised units; 0 where they coincide.
+    ``attacker`` and ``target`` are (N, >=5) blocks in normalised units (``metres`` per unit of x and y);
+    0 where they coincide.
     """
-    delta = np.stack([(target[:, 0] - attacker[:, 0]) * X_SCALE, (target[:, 1] - attacker[:, 1]) * Y_SCALE], axis=-1)
+    delta = np.stack([(target[:, 0] - attacker[:, 0]) * metres[0], (target[:, 1] - attacker[:, 1]) * metres[1]], axis=-1)
     norm = np.linalg.norm(delta, axis=-1)
     cos = np.einsum("ij,ij->i", heading(attacker[:, 4]), delta) / np.where(norm > 0, norm, 1.0)
     return np.where(norm > 0, cos, 0.0)
@@ -70,7 +77,7 @@ def recovery_times(angle: np.ndarray, y: np.ndarray) -> list[int]:
     return times
 
 
-def behaviour_table(records: pd.DataFrame) -> pd.DataFrame:
+def behaviour_table(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
     """One row per (episode, contender) with the episode means of every metric in :data:`METRICS`.
 
     accuracy and aggression are the attacker's (towards the opponent
@@ -80,9 +87,10 @@ def behaviour_table(records: pd.DataFrame) -> pd.DataFrame:
     keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group"]
     att = records[records["role"] == "attacker"]
     des = records[records["role"] == "descender"]
+    own, target = block(att, layout, "own_attacker"), block(att, layout, "opponent_descender")
     att_rows = att[keys].assign(
-        accuracy=attacker_accuracy(block(att, OWN_ATTACKER), block(att, OPP_DESCENDER)),
-        aggression=1.0 / (distance(block(att, OWN_ATTACKER), block(att, OPP_DESCENDER)) + AGGRESSION_EPS),
+        accuracy=attacker_accuracy(own, target, layout.metres),
+        aggression=1.0 / (distance(own, target) + AGGRESSION_EPS),
     )
     des_rows = des[keys].assign(
         pad_distance=np.hypot(des["x"], des["y"]),

@@ -17,14 +17,16 @@ import numpy as np
 import pandas as pd
 import torch
 
-from envs.multilander.multilander import BLOCK
+from envs.registry import ObsLayout
 from selfplay.reports.network import kl_divergence
 from selfplay.reports.representations import obs_columns
 
 CPD_POINTS = 2000  # states per (policy, agent)
 AGENTS_SEEN_BY = {  # role of the policy -> the other agents' blocks in its canonical observation
-    "descender": {"teammate": 1, "opponent_descender": 2, "opponent_attacker": 3},
-    "attacker": {"teammate": 0, "opponent_descender": 2, "opponent_attacker": 3},
+    "descender": {"teammate": "own_attacker", "opponent_descender": "opponent_descender",
+                  "opponent_attacker": "opponent_attacker"},
+    "attacker": {"teammate": "own_descender", "opponent_descender": "opponent_descender",
+                 "opponent_attacker": "opponent_attacker"},
 }
 
 
@@ -32,18 +34,18 @@ class HasDistribution(Protocol):
     def distribution(self, obs: np.ndarray) -> torch.distributions.Distribution: ...
 
 
-def counterfactual_divergence(network: HasDistribution, obs: np.ndarray, agent_block: int,
+def counterfactual_divergence(network: HasDistribution, obs: np.ndarray, position: int,
                               rng: np.random.Generator) -> float:
-    """Mean KL between the action distributions on ``obs`` (N, D) and on ``obs`` with block
-    ``agent_block``'s (x, y) swapped for those of randomly drawn rows of ``obs``."""
+    """Mean KL between the action distributions on ``obs`` (N, D) and on ``obs`` with the agent's (x, y), the
+    columns ``position`` and ``position + 1``, swapped for those of randomly drawn rows of ``obs``."""
     obs = np.asarray(obs, dtype=np.float32)
     moved = obs.copy()
-    cols = slice(BLOCK * agent_block, BLOCK * agent_block + 2)
+    cols = slice(position, position + 2)
     moved[:, cols] = obs[rng.integers(len(obs), size=len(obs)), cols]
     return float(np.mean(kl_divergence(network.distribution(obs), network.distribution(moved))))
 
 
-def cpd_table(records: pd.DataFrame, networks: dict[tuple[str, str], HasDistribution], seed: int = 0,
+def cpd_table(records: pd.DataFrame, networks: dict[tuple[str, str], HasDistribution], layout: ObsLayout, seed: int = 0,
               points: int = CPD_POINTS) -> pd.DataFrame:
     """CPD of every (contender, role) network in ``networks`` for each other agent, on its own states.
 
@@ -59,7 +61,7 @@ def cpd_table(records: pd.DataFrame, networks: dict[tuple[str, str], HasDistribu
             continue
         obs = part[cols].to_numpy(np.float32)
         obs = obs[rng.choice(len(obs), size=min(points, len(obs)), replace=False)]
-        for agent, index in AGENTS_SEEN_BY[rl].items():
+        for agent, name in AGENTS_SEEN_BY[rl].items():
             rows.append({"contender": contender, "group": part["group"].iat[0], "role": rl, "agent": agent,
-                         "cpd": counterfactual_divergence(net, obs, index, rng), "n": len(obs)})
+                         "cpd": counterfactual_divergence(net, obs, layout.offset(name, "x"), rng), "n": len(obs)})
     return pd.DataFrame(rows)

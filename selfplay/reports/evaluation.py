@@ -50,7 +50,6 @@ from gymnasium import spaces
 
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
-from selfplay.paradigms import role
 from selfplay.reports.network import PolicyNetwork
 from tournaments.matches import Game, MatchSpec, PolicyCache, game_seed, play_batched
 from tournaments.players import Player
@@ -58,7 +57,6 @@ from tournaments.players import Player
 DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
 BATCH = 16  # games stepped together
 MAX_OBS_COLUMNS = 128  # vector observations up to this size are recorded; pixels never are
-LANDER_BLOCK = ("x", "y", "vx", "vy", "angle", "omega", "left", "right")
 
 
 @dataclass(frozen=True)
@@ -173,7 +171,7 @@ def evaluate(
         rec.extras.append(entry.state(play.env, play.infos))
 
     def on_end(slot: int, play: Game) -> None:
-        chunks.append(_rows(recorders.pop(slot), play, entry))
+        chunks.append(_rows(recorders.pop(slot), play, entry, play.record()["places"]))
         on_game()
 
     play_batched([g.spec for g in games], entry, env_options, cache, on_result=lambda row: None, batch=BATCH,
@@ -181,14 +179,13 @@ def evaluate(
     return pd.concat(chunks, ignore_index=True) if chunks else pd.DataFrame()
 
 
-def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
+def _rows(rec: _Recorder, play: Game, entry: EnvEntry, places: list[int]) -> pd.DataFrame:
     game = rec.game
     obs = np.stack(rec.obs) if rec.keep_obs else None  # (T, S, D)
     acts = np.stack(rec.actions)  # (T, S, A)
     rewards = np.stack(rec.rewards)  # (T, S)
     steps, n_seats = rewards.shape
     owner = {seat: p for p, seats in enumerate(play.seats) for seat in seats}  # seat -> the player driving it
-    side_of = {seat: side for side, seats in entry.teams(play.env).items() for seat in seats}
     frames = []
     for s, seat in enumerate(rec.seats):
         p = owner[seat]
@@ -205,9 +202,10 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
             "leg": game.spec.leg,
             "t": np.arange(steps),
             "seat": seat,
-            "role": role(seat),
-            "side": side_of[seat],
+            "role": entry.role(seat),
+            "side": entry.side(seat),
             "reward": rewards[:, s],
+            "place": places[p],
         }
         a = acts[:, s]
         if a.shape[1] == 1:
@@ -218,9 +216,9 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
         if obs is not None:
             o = obs[:, s]
             cols |= {f"obs_{k}": o[:, k].astype(np.float32) for k in range(o.shape[1])}
-        if entry.name == "lander":  # the agent's own block of its canonical view
-            block = 0 if role(seat) == "descender" else 1
-            cols |= {name: o[:, 8 * block + k].astype(np.float32) for k, name in enumerate(LANDER_BLOCK)}
+        layout, own = entry.obs_layout, f"own_{entry.role(seat)}"
+        if obs is not None and layout is not None and own in layout.blocks:  # the agent's own block, e.g. x, y, angle
+            cols |= {name: o[:, layout.offset(own, name)].astype(np.float32) for name in layout.fields}
         cols |= {k: np.array([e[k][s] for e in rec.extras]) for k in rec.extras[0]}
         z = rec.latents[seat]
         if z:
@@ -230,34 +228,28 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def episodes_table(records: pd.DataFrame, draw_band: float = 0.0) -> pd.DataFrame:
-    """One row per (episode, contender): session, group, steps, the episode return and the game score.
+def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
+    """One row per (episode, contender): session, group, steps, the episode return, its place and score.
 
-    Lander returns are net (zero-sum): one agent's return is its team's net
-    reward, and ``score`` is 1 / 0.5 / 0 for a net above / within / below
-    +-``draw_band`` (the tournament's rule: the game's ``EnvEntry.draw_band``). Racing rows add ``finished``,
-    ``finish_t`` (steps to complete the lap, NaN if it did not), ``place``
-    (1 = first) and score 1 for the best place (0.5 if shared).
+    ``place`` is the game's own result (``EnvEntry.result``, the tournament's rule: 1 = best, shared
+    in a draw); ``score`` is 1 for the best place, split when shared, else 0. Lander returns are net
+    (zero-sum): one agent's return is its team's net reward. Games with a ``finished`` state column
+    (racing) add ``finished`` and ``finish_t`` (steps to complete the lap, NaN if it did not).
     """
     first_seat = records.groupby(["episode", "contender"])["seat"].transform("min")
     own = records[records["seat"] == first_seat]
     keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group", "opponent", "opponent_group",
             "seed", "leg", "side"]
     keys = [k for k in keys if k in records]
-    table = own.groupby(keys, sort=True).agg(steps=("t", "size"), net_return=("reward", "sum")).reset_index()
+    table = own.groupby(keys, sort=True).agg(steps=("t", "size"), net_return=("reward", "sum"),
+                                             place=("place", "first")).reset_index()
     if "finished" in records:
         done = own[own["finished"]].groupby(["episode", "contender"])["t"].min().rename("finish_t")
-        progress = own.groupby(["episode", "contender"])["tiles"].max().rename("tiles")
-        table = table.join(done, on=["episode", "contender"]).join(progress, on=["episode", "contender"])
+        table = table.join(done, on=["episode", "contender"])
         table["finished"] = table["finish_t"].notna()
-        key = np.where(table["finished"], table["finish_t"].fillna(0), 1e9 - table["tiles"])
-        table["place"] = pd.Series(key).groupby(table["episode"]).rank(method="min").astype(int).to_numpy()
-        best = table.groupby("episode")["place"].transform("min")
-        shared = table.groupby(["episode", "place"])["place"].transform("size")
-        table["score"] = np.where(table["place"] == best, 1.0 / shared, 0.0)
-    else:
-        net = table["net_return"]
-        table["score"] = np.where(net > draw_band, 1.0, np.where(net < -draw_band, 0.0, 0.5))
+    best = table.groupby("episode")["place"].transform("min")
+    shared = table.groupby(["episode", "place"])["place"].transform("size")
+    table["score"] = np.where(table["place"] == best, 1.0 / shared, 0.0)
     return table
 
 

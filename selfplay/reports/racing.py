@@ -7,7 +7,6 @@ import itertools
 import numpy as np
 import pandas as pd
 
-from envs.multiracing.multiracing import FPS
 
 
 def overtakes(records: pd.DataFrame) -> pd.DataFrame:
@@ -30,7 +29,7 @@ def overtakes(records: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["episode", "contender", "overtakes"])
 
 
-def race_table(episodes: pd.DataFrame, records: pd.DataFrame) -> pd.DataFrame:
+def race_table(episodes: pd.DataFrame, records: pd.DataFrame, step_seconds: float) -> pd.DataFrame:
     """Per (session, group): races, lap completion rate, lap time (s, finishers), place shares, overtakes/race.
 
     ``episodes`` is :func:`selfplay.reports.evaluation.episodes_table` of racing records.
@@ -40,7 +39,7 @@ def race_table(episodes: pd.DataFrame, records: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for (session, group), d in table.groupby(["session", "group"]):
         row = {"session": session, "group": group, "races": len(d), "lap_completion": d["finished"].mean(),
-               "lap_time_s": (d["finish_t"] + 1).mean() / FPS if d["finished"].any() else np.nan,
+               "lap_time_s": (d["finish_t"] + 1).mean() * step_seconds if d["finished"].any() else np.nan,
                "mean_place": d["place"].mean(), "overtakes_per_race": d["overtakes"].mean()}
         row |= {f"place_{p}_share": (d["place"] == p).mean() for p in places}
         rows.append(row)

@@ -33,8 +33,6 @@ from tournaments.tournament import game_options, plot_crossplay
 
 MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
 ANCHORS = ("noop", "random", "heuristic")  # every contender meets each at the last checkpoint
-LANDER_ACTIONS = {"descender": ["noop", "left", "main", "right"], "attacker": ["noop", "left", "main", "right", "fire"]}
-ACTION_NAMES = {"lander": {rl: dict(enumerate(names)) for rl, names in LANDER_ACTIONS.items()}}
 
 
 @dataclass(frozen=True)
@@ -94,8 +92,8 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
 
     def fill(staging: Path) -> None:
         (staging / "figures").mkdir()
-        band = entry.draw_band(entry.make(**env_options))
-        doc = _document(cfg, cands, sessions, records, entry, band, run_dirs, tourney, cache, staging)
+        probe = entry.make(**env_options)
+        doc = _document(cfg, cands, sessions, records, entry, entry.step_seconds(probe), run_dirs, tourney, cache, staging)
         doc.warnings += [f"Not an anchor here: {why}." for why in unplayable]
         evaluation.save_records(records, staging / "records.parquet")
         doc.write(staging)
@@ -133,17 +131,17 @@ def run_labels(run_dirs: list[Path]) -> list[str]:
     return [str(d) for d in run_dirs]
 
 
-def _document(cfg, cands, sessions, records, entry, draw_band, run_dirs, tourney: TournamentData | None, cache,
+def _document(cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: TournamentData | None, cache,
               folder) -> Document:
     fig = folder / "figures"
     env_name = entry.name
     groups = sorted({c.group for c in cands})
     doc = Document(f"selfplay report: {env_name}, " + " vs ".join(groups))
-    episodes = evaluation.episodes_table(records, draw_band)
+    episodes = evaluation.episodes_table(records)
     mine = episodes[episodes["group"].isin(groups)]
     yardstick = mine[mine["opponent_group"] == cfg.opponent]
     heads = mine[mine["opponent_group"].isin(groups)]
-    reward = "net reward" if env_name == "lander" else "return"
+    reward = entry.return_name
 
     # --- the anchors, and the trend against the fixed opponent (seed 004 Table 2, Fig. 3) ------------
     anchors = anchor_table(mine[mine["session"] == sessions - 1])
@@ -174,12 +172,12 @@ def _document(cfg, cands, sessions, records, entry, draw_band, run_dirs, tourney
                             figures.inference_rewards(h2h, fits.iloc[0:0], fig / "head_to_head.png")))
     doc.sections.append(inf)
 
-    if env_name == "lander":
-        doc.sections += _lander_sections(records[records["opponent_group"] == cfg.opponent], cands, cache, folder,
-                                         cfg.seed)
-    else:
+    if behaviour.supports(entry.obs_layout) and "obs_0" in records:  # the lander's seed 004 analyses
+        doc.sections += _lander_sections(records[records["opponent_group"] == cfg.opponent], entry, cands, cache,
+                                         folder, cfg.seed)
+    if "tiles" in records:  # races: laps, places, overtakes
         table = racing.race_table(episodes[episodes["opponent_group"] == cfg.opponent],
-                                  records[records["opponent_group"] == cfg.opponent])
+                                  records[records["opponent_group"] == cfg.opponent], step_seconds)
         table = table[table["group"].isin(groups)]
         rc = Section("Races", [f"Lap completion, lap time (finishers), finishing places and overtakes per race "
                                f"against {cfg.opponent}."])
@@ -344,10 +342,12 @@ def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, c
     for _, r in sanity.identical_checkpoints(yard).iterrows():
         warns.append(f"{r['contender']}'s checkpoints at steps {', '.join(map(str, r['steps']))} play identically in "
                      f"all {r['games']} games against {cfg.opponent}: training changed nothing they do.")
-    names = ACTION_NAMES.get(entry.name, {})
+    names = entry.action_names
     last = records[records["session"] == sessions - 1]
     for _, r in sanity.dominant_actions(last).iterrows():
-        action = names.get(r["role"], {}).get(r["action"], r["action"]) if not isinstance(r["action"], list) else r["action"]
+        action = r["action"]
+        if not isinstance(action, list) and r["role"] in names and 0 <= action < len(names[r["role"]]):
+            action = names[r["role"]][action]
         warns.append(f"{r['contender']}'s {r['role']} takes the action {action} on {r['share']:.0%} of its steps at "
                      f"step {r['checkpoint_step']}: a collapsed policy.")
     for _, r in sanity.flag_rates(last, list(entry.failures)).iterrows():
@@ -361,11 +361,12 @@ def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, c
     return warns
 
 
-def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: int) -> list[Section]:
+def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, seed: int) -> list[Section]:
     fig = folder / "figures"
     groups = sorted({c.group for c in cands})
     own = records[records["group"].isin(groups)]
-    table = behaviour.behaviour_table(own)
+    layout = entry.obs_layout
+    table = behaviour.behaviour_table(own, layout)
     comparison = stats.compare_groups(table, list(behaviour.METRICS))
     sec = Section("Behaviour", [
         "Per episode: attacker accuracy (cosine of its nose to the opponent descender) and aggression (inverse "
@@ -380,7 +381,7 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
     actions = behaviour.action_distribution(own)
     sec.tables.append(Table("actions", actions, "Action shares per session, group and role", show=False))
     sec.figures.append(("Action distribution at the last session",
-                        figures.action_histograms(actions, fig / "actions.png", LANDER_ACTIONS.__getitem__)))
+                        figures.action_histograms(actions, fig / "actions.png", lambda rl: list(entry.action_names[rl]))))
     first_last = sorted({own["session"].min(), own["session"].max()})
     pos = behaviour.positions(own[own["session"].isin(first_last)])
     sec.tables.append(Table("positions", pos, "Position densities (first and last session)", show=False))
@@ -395,10 +396,10 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
     ])
     latents = representations.with_latents(final)
     if representations.latent_columns(final) and not latents.empty:
-        tsne = representations.tsne_embedding(latents, seed=seed)
-        neurons = representations.selective_neurons(latents)
-        probes = representations.probe_accuracies(latents, seed=seed)
-        labels = representations.tactical_labels(latents)
+        tsne = representations.tsne_embedding(latents, layout, seed=seed)
+        neurons = representations.selective_neurons(latents, layout)
+        probes = representations.probe_accuracies(latents, layout, seed=seed)
+        labels = representations.tactical_labels(latents, layout)
         constant = neurons[(neurons["positives"] == 0) | (neurons["positives"] == neurons["n"])]
         rep.text += [f"{r['label'].replace('_', ' ')} is {'never' if r['positives'] == 0 else 'always'} true in "
                      f"{r['contender']}'s {r['n']} {r['role']} steps: no neuron or probe can separate it, so it has no panel."
@@ -430,7 +431,7 @@ def _lander_sections(records: pd.DataFrame, cands, cache, folder: Path, seed: in
                 networks[(c.label, rl)] = PolicyNetwork(policy)
             else:
                 skipped.append(f"{c.label} {rl}")
-    cpd = divergence.cpd_table(final, networks, seed=seed)
+    cpd = divergence.cpd_table(final, networks, layout, seed=seed)
     cp = Section("Counterfactual policy divergence", [
         "Mean KL between a policy's action distribution on real states and on states where only one other "
         "agent's position is resampled from positions seen (seed 004, Fig. 5 A-B). 0 = the policy ignores that agent.",

@@ -18,7 +18,8 @@ import warnings
 import numpy as np
 import pandas as pd
 
-from selfplay.reports.behaviour import OPP_ATTACKER, OPP_DESCENDER, OWN_ATTACKER, OWN_DESCENDER, block, distance
+from envs.registry import ObsLayout
+from selfplay.reports.behaviour import block, distance
 
 NEAR = 0.4  # normalised distance below which a label is true (seed 004)
 TSNE_PERPLEXITY = 30.0
@@ -42,10 +43,10 @@ def obs_columns(records: pd.DataFrame) -> list[str]:
     return sorted((c for c in records.columns if c.startswith("obs_")), key=lambda c: int(c[4:]))
 
 
-def tactical_labels(records: pd.DataFrame) -> pd.DataFrame:
+def tactical_labels(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
     """The three labels (bool columns) for every row; a label is False for rows of the other role."""
-    own_d, own_a = block(records, OWN_DESCENDER), block(records, OWN_ATTACKER)
-    opp_d, opp_a = block(records, OPP_DESCENDER), block(records, OPP_ATTACKER)
+    own_d, own_a = block(records, layout, "own_descender"), block(records, layout, "own_attacker")
+    opp_d, opp_a = block(records, layout, "opponent_descender"), block(records, layout, "opponent_attacker")
     is_desc = (records["role"] == "descender").to_numpy()
     return pd.DataFrame(
         {
@@ -68,7 +69,7 @@ def latents_of(part: pd.DataFrame) -> list[str]:
     return [c for c in latent_columns(part) if part[c].notna().all()]
 
 
-def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = None,
+def tsne_embedding(records: pd.DataFrame, layout: ObsLayout, seed: int = 0, points: int | None = None,
                    perplexity: float = TSNE_PERPLEXITY) -> pd.DataFrame:
     """2-D t-SNE of the latents per (contender, role), i.e. per network, on up to ``points`` (default
     TSNE_POINTS) rows each.
@@ -88,24 +89,24 @@ def tsne_embedding(records: pd.DataFrame, seed: int = 0, points: int | None = No
         d = d.iloc[np.sort(rng.choice(len(d), size=min(points, len(d)), replace=False))]
         emb = TSNE(n_components=2, perplexity=min(perplexity, (len(d) - 1) / 3), random_state=seed,
                    init="pca").fit_transform(d[cols].to_numpy(np.float64))
-        labels = tactical_labels(d)
+        labels = tactical_labels(d, layout)
         out.append(pd.DataFrame({"contender": contender, "group": d["group"].iat[0], "role": rl,
                                  "episode": d["episode"].to_numpy(),
                                  "tsne_x": emb[:, 0], "tsne_y": emb[:, 1]}).join(labels.reset_index(drop=True)))
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
-def _labelled(records: pd.DataFrame):
+def _labelled(records: pd.DataFrame, layout: ObsLayout):
     """Per network (contender and role) and label: (the network's contender and group, label, role, its rows,
     its latent columns, the label per row). Networks are never pooled: their units mean different things."""
     for contender, d in with_latents(records).groupby("contender"):
         for label, rl in LABELS.items():
             part = d[d["role"] == rl]
             group = {"contender": contender, "group": d["group"].iat[0]}
-            yield group, label, rl, part, latents_of(part), tactical_labels(part)[label].to_numpy()
+            yield group, label, rl, part, latents_of(part), tactical_labels(part, layout)[label].to_numpy()
 
 
-def selective_neurons(records: pd.DataFrame) -> pd.DataFrame:
+def selective_neurons(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
     """Per (contender, label): the hidden unit whose activation best separates the label, by ROC AUC.
 
     Units are ranked by ``selectivity`` = |AUC - 0.5| (0: chance, 0.5: perfect);
@@ -115,7 +116,7 @@ def selective_neurons(records: pd.DataFrame) -> pd.DataFrame:
     from sklearn.metrics import roc_auc_score
 
     rows = []
-    for group, label, rl, part, cols, y in _labelled(records):
+    for group, label, rl, part, cols, y in _labelled(records, layout):
         row = group | {"label": label, "role": rl, "n": len(y), "positives": int(y.sum()),
                "neuron": -1, "auc": np.nan, "selectivity": np.nan}
         if 0 < y.sum() < len(y) and cols:
@@ -126,7 +127,7 @@ def selective_neurons(records: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def probe_accuracies(records: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
+def probe_accuracies(records: pd.DataFrame, layout: ObsLayout, seed: int = 0) -> pd.DataFrame:
     """Test accuracy of three probes per (contender, label), trained on 70% of the episodes.
 
     Probes: ``lr_obs`` (logistic regression on the raw observation),
@@ -143,7 +144,7 @@ def probe_accuracies(records: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
 
     ocols = obs_columns(records)
     rows = []
-    for group, label, rl, part, zcols, y in _labelled(records):
+    for group, label, rl, part, zcols, y in _labelled(records, layout):
         base = group | {"label": label, "n": len(y), "positives": int(y.sum())}
         if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y) or not zcols:
             rows += [base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan} for p in ("lr_obs", "lr_latent", "mlp_latent")]

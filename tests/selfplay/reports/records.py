@@ -3,7 +3,9 @@
 import numpy as np
 import pandas as pd
 
-from selfplay.reports.evaluation import LANDER_BLOCK
+from envs.registry import get_env
+
+LAYOUT = get_env("lander").obs_layout
 
 
 def lander_records(blocks: np.ndarray, role: str = "descender", episode: int = 0, group: str = "g") -> pd.DataFrame:
@@ -13,9 +15,9 @@ def lander_records(blocks: np.ndarray, role: str = "descender", episode: int = 0
     obs = blocks.reshape(steps, 32)
     own = blocks[:, 0 if role == "descender" else 1]
     cols = {"episode": episode, "contender": group, "session": 0, "checkpoint_step": 0, "paradigm": group,
-            "group": group, "t": np.arange(steps), "seat": f"red_{role}", "role": role, "action": 0, "reward": 0.0}
+            "group": group, "t": np.arange(steps), "seat": f"red_{role}", "role": role, "action": 0, "reward": 0.0, "place": 1}
     cols |= {f"obs_{k}": obs[:, k] for k in range(32)}
-    cols |= {name: own[:, k] for k, name in enumerate(LANDER_BLOCK)}
+    cols |= {name: own[:, k] for k, name in enumerate(LAYOUT.fields)}
     return pd.DataFrame(cols)
 
 

@@ -3,7 +3,7 @@ import pandas as pd
 import pytest
 
 from selfplay.reports import behaviour
-from tests.selfplay.reports.records import lander_records, still
+from tests.selfplay.reports.records import LAYOUT, lander_records, still
 
 
 def test_attacker_pointing_straight_at_the_target_has_accuracy_one():
@@ -12,7 +12,7 @@ def test_attacker_pointing_straight_at_the_target_has_accuracy_one():
     # nose turned 90 degrees counter-clockwise points left (-x): a target to the left
     left = lander_records(still(10, {1: (0.3, 0.2), 2: (-0.4, 0.2)}, angles={1: np.pi / 2}), role="attacker", episode=1)
     away = lander_records(still(10, {1: (0.0, 0.0), 2: (0.0, -0.3)}), role="attacker", episode=2)
-    table = behaviour.behaviour_table(pd.concat([up, left, away], ignore_index=True)).set_index("episode")
+    table = behaviour.behaviour_table(pd.concat([up, left, away], ignore_index=True), LAYOUT).set_index("episode")
     assert table.loc[0, "accuracy"] == pytest.approx(1.0)
     assert table.loc[1, "accuracy"] == pytest.approx(1.0, abs=1e-6)
     assert table.loc[2, "accuracy"] == pytest.approx(-1.0)
@@ -22,18 +22,18 @@ def test_accuracy_measures_direction_in_metres_not_normalised_units():
     # 45 degrees in metres: dx = 1 m (0.05 normalised), dy = 1 m (0.075 normalised)
     att = np.array([[0.0, 0.0, 0, 0, np.pi / 4, 0, 0, 0]])  # nose at 45 degrees towards -x, +y
     target = np.array([[-1 / 20, 1 / 13.333333, 0, 0, 0, 0, 0, 0]])
-    assert behaviour.attacker_accuracy(att, target)[0] == pytest.approx(1.0, abs=1e-4)
+    assert behaviour.attacker_accuracy(att, target, LAYOUT.metres)[0] == pytest.approx(1.0, abs=1e-4)
 
 
 def test_aggression_is_inverse_distance():
     rec = lander_records(still(5, {1: (0.0, 0.0), 2: (0.3, 0.4)}), role="attacker")
-    table = behaviour.behaviour_table(rec)
+    table = behaviour.behaviour_table(rec, LAYOUT)
     assert table["aggression"].iat[0] == pytest.approx(1 / (0.5 + behaviour.AGGRESSION_EPS), rel=1e-5)
 
 
 def test_descender_resting_on_the_pad_has_distance_and_speed_zero():
     rec = lander_records(still(20, {0: (0.0, 0.0)}))
-    table = behaviour.behaviour_table(rec)
+    table = behaviour.behaviour_table(rec, LAYOUT)
     assert table["pad_distance"].iat[0] == 0.0
     assert table["speed"].iat[0] == 0.0
     assert np.isnan(table["recovery_steps"].iat[0])  # never tilted
@@ -42,7 +42,7 @@ def test_descender_resting_on_the_pad_has_distance_and_speed_zero():
 def test_speed_and_distance_in_normalised_units():
     blocks = still(4, {0: (0.3, 0.4)})
     blocks[:, 0, 2], blocks[:, 0, 3] = 0.6, -0.8
-    table = behaviour.behaviour_table(lander_records(blocks))
+    table = behaviour.behaviour_table(lander_records(blocks), LAYOUT)
     assert table["pad_distance"].iat[0] == pytest.approx(0.5)
     assert table["speed"].iat[0] == pytest.approx(1.0)
 
@@ -57,7 +57,7 @@ def test_scripted_tilt_and_recover_has_a_known_recovery_time():
     assert behaviour.recovery_times(angle, np.ones(len(angle))) == [2, 4]
     blocks = still(len(angle), {0: (0.0, 1.0)})
     blocks[:, 0, 4] = angle
-    assert behaviour.behaviour_table(lander_records(blocks))["recovery_steps"].iat[0] == pytest.approx(3.0)
+    assert behaviour.behaviour_table(lander_records(blocks), LAYOUT)["recovery_steps"].iat[0] == pytest.approx(3.0)
 
 
 def test_unrecovered_or_grounded_tilts_are_left_out():

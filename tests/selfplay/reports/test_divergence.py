@@ -20,11 +20,11 @@ def test_cpd_is_zero_for_a_policy_that_ignores_the_agent_and_positive_if_it_read
     rng = np.random.default_rng(0)
     obs = rng.uniform(-1, 1, size=(500, 32)).astype(np.float32)
     ignores = ReadsBlocks([0, 1])  # own descender and attacker only
-    assert counterfactual_divergence(ignores, obs, 2, np.random.default_rng(1)) == 0.0
-    assert counterfactual_divergence(ignores, obs, 3, np.random.default_rng(1)) == 0.0
+    assert counterfactual_divergence(ignores, obs, 16, np.random.default_rng(1)) == 0.0
+    assert counterfactual_divergence(ignores, obs, 24, np.random.default_rng(1)) == 0.0
     reads = ReadsBlocks([0, 2])
-    assert counterfactual_divergence(reads, obs, 2, np.random.default_rng(1)) > 0.05
-    assert counterfactual_divergence(reads, obs, 3, np.random.default_rng(1)) == 0.0
+    assert counterfactual_divergence(reads, obs, 16, np.random.default_rng(1)) > 0.05
+    assert counterfactual_divergence(reads, obs, 24, np.random.default_rng(1)) == 0.0
 
 
 def test_cpd_of_a_real_sb3_policy_is_finite_and_seeded():
@@ -37,9 +37,9 @@ def test_cpd_of_a_real_sb3_policy_is_finite_and_seeded():
     policy = ActorCriticPolicy(spaces.Box(-5, 5, (32,)), spaces.Discrete(5), lambda _: 0.0, net_arch=[16])
     net = PolicyNetwork(policy)
     obs = np.random.default_rng(0).uniform(-1, 1, (200, 32)).astype(np.float32)
-    one = counterfactual_divergence(net, obs, 2, np.random.default_rng(3))
+    one = counterfactual_divergence(net, obs, 16, np.random.default_rng(3))
     assert one > 0 and np.isfinite(one)
-    assert counterfactual_divergence(net, obs, 2, np.random.default_rng(3)) == one
+    assert counterfactual_divergence(net, obs, 16, np.random.default_rng(3)) == one
     actions, latents = net.act(obs)
     assert actions.shape == (200,) and latents.shape == (200, net.latent_size) == (200, 16)
     assert (actions == torch.argmax(net.distribution(obs).probs, dim=1).numpy()).all()

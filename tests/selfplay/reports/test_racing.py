@@ -1,3 +1,4 @@
+import pytest
 import pandas as pd
 
 from selfplay.reports.racing import overtakes, race_table
@@ -24,8 +25,8 @@ def test_race_table_rates_completion_time_and_places():
         "finished": [True, False, True, True], "finish_t": [499.0, None, 599.0, 549.0], "place": [1, 2, 2, 1],
     })
     rec = pd.concat([_race([0, 1], [1, 0], 0), _race([0, 0], [0, 0], 1)])
-    table = race_table(episodes, rec).set_index("group")
+    table = race_table(episodes, rec, step_seconds=1 / 50).set_index("group")
     assert table.loc["a", "lap_completion"] == 1.0 and table.loc["b", "lap_completion"] == 0.5
-    assert table.loc["a", "lap_time_s"] == (500 + 600) / 2 / 50  # FPS 50
+    assert table.loc["a", "lap_time_s"] == pytest.approx((500 + 600) / 2 / 50)  # 50 steps per second
     assert table.loc["a", "place_1_share"] == 0.5
     assert table.loc["a", "overtakes_per_race"] == 0.5

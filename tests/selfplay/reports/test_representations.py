@@ -3,7 +3,7 @@ import pandas as pd
 import pytest
 
 from selfplay.reports import representations as rep
-from tests.selfplay.reports.records import lander_records
+from tests.selfplay.reports.records import LAYOUT, lander_records
 
 
 def _episodes(n_episodes=6, steps=60, seed=0):
@@ -27,21 +27,21 @@ def test_tactical_labels_from_normalised_distances():
     blocks[0, 0, :2] = (0.1, 0.2)  # near the pad
     blocks[1, 0, :2] = (0.5, 0.0)  # not near
     blocks[:, 3, :2] = (0.1, 0.5)  # opponent attacker: 0.3 from step 0's descender
-    labels = rep.tactical_labels(lander_records(blocks))
+    labels = rep.tactical_labels(lander_records(blocks), LAYOUT)
     assert labels["descender_near_pad"].tolist() == [True, False]
     assert labels["descender_near_opponent_attacker"].tolist() == [True, False]
     assert not labels["attacker_near_opponent_descender"].any()  # descender rows
 
 
 def test_the_planted_neuron_is_the_most_selective():
-    neurons = rep.selective_neurons(_episodes()).set_index("label")
+    neurons = rep.selective_neurons(_episodes(), LAYOUT).set_index("label")
     row = neurons.loc["descender_near_pad"]
     assert row["neuron"] == 3 and row["auc"] > 0.95
     assert np.isnan(neurons.loc["descender_near_opponent_attacker", "auc"])  # never true
 
 
 def test_probes_read_from_latents_what_a_linear_probe_cannot_read_from_observations():
-    probes = rep.probe_accuracies(_episodes(), seed=0)
+    probes = rep.probe_accuracies(_episodes(), LAYOUT, seed=0)
     near = probes[probes["label"] == "descender_near_pad"].set_index("probe")
     assert near.loc["lr_latent", "accuracy"] > 0.9
     assert near.loc["mlp_latent", "accuracy"] > 0.9
@@ -61,9 +61,9 @@ def test_probe_split_keeps_episodes_whole():
 
 def test_tsne_embeds_every_sampled_row_reproducibly():
     data = _episodes(n_episodes=2, steps=40)
-    one = rep.tsne_embedding(data, seed=0, points=60)
+    one = rep.tsne_embedding(data, LAYOUT, seed=0, points=60)
     assert len(one) == 60 and set(one.columns) >= {"tsne_x", "tsne_y", "descender_near_pad"}
-    two = rep.tsne_embedding(data, seed=0, points=60)
+    two = rep.tsne_embedding(data, LAYOUT, seed=0, points=60)
     assert one[["tsne_x", "tsne_y"]].to_numpy() == pytest.approx(two[["tsne_x", "tsne_y"]].to_numpy())
 
 
@@ -72,8 +72,8 @@ def test_networks_of_different_widths_are_each_analysed():
     wide = _episodes(seed=0).assign(group="sct", contender="wide")
     narrow = _episodes(seed=1).assign(group="sct", contender="narrow", episode=lambda d: d["episode"] + 100)
     narrow[[f"z_{k}" for k in range(4, 8)]] = np.nan  # a 4-unit network: no z_4..z_7
-    neurons = rep.selective_neurons(pd.concat([wide, narrow], ignore_index=True))
+    neurons = rep.selective_neurons(pd.concat([wide, narrow], ignore_index=True), LAYOUT)
     near = neurons[neurons["label"] == "descender_near_pad"].set_index("contender")
     assert near.loc["wide", "neuron"] == 3 and near.loc["narrow", "neuron"] == 3
-    probes = rep.probe_accuracies(pd.concat([wide, narrow], ignore_index=True))
+    probes = rep.probe_accuracies(pd.concat([wide, narrow], ignore_index=True), LAYOUT)
     assert probes.query("label == 'descender_near_pad' and probe == 'lr_latent'")["accuracy"].notna().all()
