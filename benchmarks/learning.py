@@ -81,7 +81,8 @@ def descender_alone(env_name: str, seat: str, controller, episodes: int) -> dict
 def train_descender(seat: str, cfg: TrainConfig):
     """PPO on one descender seat, the other landers noop, own reward: the engine with a one-slot paradigm."""
     plan = Plan(cfg)
-    paradigm = seat_alone(list(get_env("lander").make().possible_agents), seat, "descender", cfg.timesteps)
+    lander = get_env("lander")
+    paradigm = seat_alone(list(lander.make().possible_agents), seat, "descender", cfg.timesteps, lander.alone_options)
     model = make_model(cfg.ppo, *plan.spaces["descender"], cfg.n_envs, seed=cfg.seed)
     with tempfile.TemporaryDirectory() as tmp:
         from selfplay.logs import policy_logger

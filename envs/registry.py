@@ -84,6 +84,8 @@ class EnvEntry:
     """What a player's episode return is called in reports (lander: net reward)."""
     step_seconds: Callable[[ParallelEnv], float] = lambda env: 1.0
     """Simulated seconds per env step."""
+    alone_options: dict = field(default_factory=dict)
+    """Options of the games where one seat learns alone, every other seat noop (lander: its own reward)."""
     solo_options: Callable[[int], dict] | None = None
     """Options for a game with one player alone, observing a field of this many (racing: one car on the
     track); None: a player alone plays the full game with every other seat noop."""
@@ -131,6 +133,7 @@ def _lander() -> EnvEntry:
         obs_layout=ObsLayout(ml.OBS_BLOCKS, ml.BLOCK_FIELDS, (ml.X_SCALE, ml.Y_SCALE)),
         action_names=ml.ACTION_NAMES,
         return_name="net reward",
+        alone_options={"reward": "own"},
         step_seconds=lambda env: env.unwrapped.frame_skip / ml.FPS,
     )
 

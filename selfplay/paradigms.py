@@ -22,12 +22,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from selfplay.config import TrainConfig
 from selfplay.errors import UsageError
 
-SCRIPTED = ("noop", "random", "heuristic")
+if TYPE_CHECKING:  # the CLI lists the paradigms without loading the games
+    from envs.registry import EnvEntry
 
 
 @dataclass(frozen=True)
@@ -154,138 +155,137 @@ class Paradigm:
         )
 
 
-def role(seat: str) -> str:
-    """``red_descender`` -> ``descender``; ``car_1`` -> ``car``."""
-    return seat.split("_", 1)[1] if seat.startswith(("red_", "blue_")) else seat.split("_")[0]
+def build_paradigm(cfg: TrainConfig, entry: EnvEntry, env) -> Paradigm:
+    """The schedule of ``cfg.paradigm`` for the game ``entry`` (its seats, sides and roles from ``env``)."""
+    if cfg.paradigm not in ALL_PARADIGMS:
+        raise UsageError(f"unknown paradigm {cfg.paradigm!r}; valid: {', '.join(ALL_PARADIGMS)}")
+    sides = [list(seats) for seats in entry.teams(env).values()]
+    valid = fitting_paradigms(entry, env)
+    if cfg.paradigm not in valid:
+        raise UsageError(f"paradigm {cfg.paradigm!r} does not fit env {entry.name}; valid for {entry.name}: {', '.join(valid)}")
+    if cfg.paradigm != "single" and len(sides) < 2:
+        raise UsageError(f"paradigm {cfg.paradigm} needs at least 2 players, this game has {len(sides)}"
+                         + (f" ({entry.players_option})" if entry.players_option else ""))
+    return _BUILDERS[cfg.paradigm](cfg, entry, sides)
 
 
-def lander_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
-    red = [s for s in seats if s.startswith("red")]
-    blue = [s for s in seats if s.startswith("blue")]
-    team = lambda side: {role(s): s for s in side}  # noqa: E731
+def fitting_paradigms(entry: EnvEntry, env) -> tuple[str, ...]:
+    """The paradigms a game supports: ``foundation`` needs teams (sides of several seats), ``alternating``
+    (seed 002's ego car) sides of one seat each."""
+    teams = any(len(seats) > 1 for seats in entry.teams(env).values())
+    return tuple(p for p in ALL_PARADIGMS if not (p == "foundation" and not teams) and not (p == "alternating" and teams))
+
+
+def _players(entry: EnvEntry, sides: list[list[str]]) -> dict[str, dict[str, str]]:
+    """Every side as a player: side -> {role: its seat's policy}, for paradigms with one policy per seat."""
+    return {entry.side(side[0]): {entry.role(s): s for s in side} for side in sides}
+
+
+def _shared_player(entry: EnvEntry, side: list[str]) -> dict[str, dict[str, str]]:
+    """The one player of a paradigm with one policy per role: named after the role when a side is one seat."""
+    roles = {entry.role(s): entry.role(s) for s in side}
+    return {next(iter(roles)) if len(side) == 1 else "team": roles}
+
+
+def _single(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
+    """Each role of the first side alone in turn, on its own reward; with ``solo_options`` (racing) alone on the
+    field, otherwise with every other seat noop."""
+    first, seats = sides[0], [s for side in sides for s in side]
+    policies = {entry.role(s): s for s in first}
+    if entry.solo_options is not None:  # one car on the track, observing the layout of the full field
+        phase = Phase("single", cfg.timesteps, (Slot({first[0]: PolicyDriver(entry.role(first[0]))}, (entry.role(first[0]),)),),
+                      env_options=entry.solo_options(len(seats)))
+        return Paradigm("single", "simultaneous", policies, (), (phase,), _shared_player(entry, first))
+    phases = tuple(
+        Phase(f"single_{entry.role(seat)}", share,
+              (Slot({s: (PolicyDriver(entry.role(s)) if s == seat else NOOP) for s in seats}, (entry.role(seat),)),),
+              env_options=dict(entry.alone_options))
+        for seat, share in zip(first, _split(cfg.timesteps, len(first), cfg))
+    )
+    return Paradigm("single", "round_robin", policies, (), phases, _shared_player(entry, first))
+
+
+def _sct(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
+    """Every seat's own policy learns at once (or one at a time with ``--rotation round_robin``)."""
+    seats = [s for side in sides for s in side]
     every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
-    steps = cfg.timesteps
-    if cfg.paradigm == "single":  # each policy alone in turn, the other landers noop, on its own reward
-        policies = {role(s): s for s in red}
-        shares = _split(steps, len(red), cfg)
-        phases = tuple(
-            Phase(
-                f"single_{role(seat)}",
-                share,
-                (Slot({s: (PolicyDriver(role(s)) if s == seat else NOOP) for s in seats}, (role(seat),)),),
-                env_options={"reward": "own"},
-            )
-            for seat, share in zip(red, shares)
-        )
-        return Paradigm("single", "round_robin", policies, (), phases, {"team": {r: r for r in policies}})
-    if cfg.paradigm == "sct":
-        policies = {s: s for s in seats}
-        if cfg.rotation == "round_robin":
-            rollouts = _rollouts(cfg.rotation_steps, cfg)
-            slots = tuple(Slot(every, (s,)) for s in seats)
-            phase = Phase("sct", steps, slots, rotation_rollouts=rollouts)
-        else:
-            phase = Phase("sct", steps, (Slot(every, tuple(seats)),))
-        return Paradigm("sct", cfg.rotation, policies, (), (phase,), {"red": team(red), "blue": team(blue)})
-    if cfg.paradigm == "fot":
-        policies = {s: s for s in seats}
-        by_role = {role(s): s for s in red}
-        pooled = {s: by_role[role(s)] for s in blue} if cfg.pool != "latest" else {}
-        phase = Phase("fot", steps, (Slot(every, tuple(red), pooled),))
-        return Paradigm("fot", "simultaneous", policies, tuple(blue), (phase,), {"red": team(red), "blue": team(blue)})
-    if cfg.paradigm == "selfplay":
-        policies = {role(s): s for s in red}
-        slots = []
-        for ego, other in ((red, blue), (blue, red)):  # the learning side alternates every rollout
-            drivers: dict[str, Driver] = {s: PolicyDriver(role(s)) for s in ego}
-            drivers |= {s: SnapshotDriver(role(s)) for s in other}
-            slots.append(Slot(drivers, tuple(role(s) for s in ego)))
-        phase = Phase("selfplay", steps, tuple(slots), deterministic_opponents=True)
-        return Paradigm("selfplay", "simultaneous", policies, (), (phase,), {"team": {r: r for r in policies}})
-    if cfg.paradigm == "foundation":
-        return _foundation(cfg, seats, red, blue)
-    raise _not_for_env(cfg.paradigm, "lander", ("single", "sct", "fot", "selfplay", "foundation"))
+    if cfg.rotation == "round_robin":
+        phase = Phase("sct", cfg.timesteps, tuple(Slot(every, (s,)) for s in seats),
+                      rotation_rollouts=_rollouts(cfg.rotation_steps, cfg))
+    else:
+        phase = Phase("sct", cfg.timesteps, (Slot(every, tuple(seats)),))
+    return Paradigm("sct", cfg.rotation, {s: s for s in seats}, (), (phase,), _players(entry, sides))
 
 
-def _foundation(cfg: TrainConfig, seats: list[str], red: list[str], blue: list[str]) -> Paradigm:
+def _fot(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
+    """The first side learns against the others, frozen (with a pool, past snapshots of the learner of the same
+    role may take their seats)."""
+    first, seats = sides[0], [s for side in sides for s in side]
+    others = [s for s in seats if s not in first]
+    by_role = {entry.role(s): s for s in first}
+    pooled = {s: by_role[entry.role(s)] for s in others} if cfg.pool != "latest" else {}
+    every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
+    phase = Phase("fot", cfg.timesteps, (Slot(every, tuple(first), pooled),))
+    return Paradigm("fot", "simultaneous", {s: s for s in seats}, tuple(others), (phase,), _players(entry, sides))
+
+
+def _selfplay(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
+    """One policy per role drives every side; the learning side alternates every rollout and the others play
+    its latest snapshot."""
+    slots = []
+    for ego in sides:
+        drivers: dict[str, Driver] = {s: (PolicyDriver(entry.role(s)) if s in ego else SnapshotDriver(entry.role(s)))
+                                      for side in sides for s in side}
+        slots.append(Slot(drivers, tuple(entry.role(s) for s in ego)))
+    phase = Phase("selfplay", cfg.timesteps, tuple(slots), deterministic_opponents=True)
+    rotation = "simultaneous" if len(sides[0]) > 1 else "round_robin"  # a team's roles learn together
+    return Paradigm("selfplay", rotation, {entry.role(s): s for s in sides[0]}, (), (phase,),
+                    _shared_player(entry, sides[0]))
+
+
+def _alternating(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
+    """Seed 002: every seat has its policy; the ego seat learns for one rollout while the others act greedily."""
+    seats = [s for side in sides for s in side]
+    every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
+    phase = Phase("alternating", cfg.timesteps, tuple(Slot(every, (ego,)) for ego in seats), deterministic_opponents=True)
+    return Paradigm("alternating", "round_robin", {s: s for s in seats}, (), (phase,), _players(entry, sides))
+
+
+def _foundation(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
     """Seed 004's foundational curriculum, before SCT and FOT diverge (its final checkpoint is their --init).
 
-    1. isolation: each policy in turn, every other lander noop, on its own reward;
-    2. opponents: each policy in turn with the opposing team acting (no update) and
-       the net reward; the teammate stays noop;
-    3. the red team learns together against the acting blue team;
-    4. the same for blue.
+    1. isolation: each policy in turn, every other seat noop, on its own reward;
+    2. opponents: each policy in turn with the opposing sides acting (no update) and
+       the game's reward; its teammates stay noop;
+    3. each side in turn learns together against the acting others.
     """
-    steps = list(cfg.foundation_steps) or _split(cfg.timesteps, 4, cfg)
-    team_of = {s: (red if s in red else blue) for s in seats}
+    seats = [s for side in sides for s in side]
+    steps = list(cfg.foundation_steps) or _split(cfg.timesteps, 2 + len(sides), cfg)
+    side_of = {s: side for side in sides for s in side}
     isolation = tuple(Slot({s: (PolicyDriver(s) if s == p else NOOP) for s in seats}, (p,)) for p in seats)
     opponents = tuple(
-        Slot({s: (NOOP if s in team_of[p] and s != p else PolicyDriver(s)) for s in seats}, (p,)) for p in seats
+        Slot({s: (NOOP if s in side_of[p] and s != p else PolicyDriver(s)) for s in seats}, (p,)) for p in seats
     )
     every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
     phases = (
-        Phase("foundation_isolation", steps[0], isolation, env_options={"reward": "own"}),
+        Phase("foundation_isolation", steps[0], isolation, env_options=dict(entry.alone_options)),
         Phase("foundation_opponents", steps[1], opponents),
-        Phase("foundation_red_team", steps[2], (Slot(every, tuple(red)),)),
-        Phase("foundation_blue_team", steps[3], (Slot(every, tuple(blue)),)),
+        *(Phase(f"foundation_{entry.side(side[0])}_team", n, (Slot(every, tuple(side)),)) for side, n in zip(sides, steps[2:])),
     )
-    team = lambda side: {role(s): s for s in side}  # noqa: E731
-    return Paradigm("foundation", "round_robin", {s: s for s in seats}, (), phases, {"red": team(red), "blue": team(blue)})
+    return Paradigm("foundation", "round_robin", {s: s for s in seats}, (), phases, _players(entry, sides))
 
 
-def racing_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
-    steps = cfg.timesteps
-    every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
-    if cfg.paradigm == "single":
-        # One car on the track, observing the layout of the full field so it can race it later.
-        solo = {"num_cars": 1, "obs_cars": max(len(seats), 1)}
-        phase = Phase("single", steps, (Slot({seats[0]: PolicyDriver("car")}, ("car",)),), env_options=solo)
-        return Paradigm("single", "simultaneous", {"car": seats[0]}, (), (phase,), {"car": {"car": "car"}})
-    if len(seats) < 2:
-        raise UsageError(f"paradigm {cfg.paradigm} needs at least 2 cars (env_options.num_cars)")
-    if cfg.paradigm == "sct":
-        policies = {s: s for s in seats}
-        if cfg.rotation == "round_robin":
-            slots = tuple(Slot(every, (s,)) for s in seats)
-            phase = Phase("sct", steps, slots, rotation_rollouts=_rollouts(cfg.rotation_steps, cfg))
-        else:
-            phase = Phase("sct", steps, (Slot(every, tuple(seats)),))
-        return Paradigm("sct", cfg.rotation, policies, (), (phase,), {s: {"car": s} for s in seats})
-    if cfg.paradigm == "fot":
-        policies = {s: s for s in seats}
-        pooled = {s: seats[0] for s in seats[1:]} if cfg.pool != "latest" else {}
-        phase = Phase("fot", steps, (Slot(every, (seats[0],), pooled),))
-        return Paradigm("fot", "simultaneous", policies, tuple(seats[1:]), (phase,), {s: {"car": s} for s in seats})
-    if cfg.paradigm == "selfplay":
-        slots = tuple(
-            Slot({s: (PolicyDriver("car") if s == ego else SnapshotDriver("car")) for s in seats}, ("car",))
-            for ego in seats
-        )
-        phase = Phase("selfplay", steps, slots, deterministic_opponents=True)
-        return Paradigm("selfplay", "round_robin", {"car": seats[0]}, (), (phase,), {"car": {"car": "car"}})
-    if cfg.paradigm == "alternating":
-        policies = {s: s for s in seats}
-        slots = tuple(Slot(every, (ego,)) for ego in seats)  # the ego agent alternates after each rollout
-        phase = Phase("alternating", steps, slots, deterministic_opponents=True)
-        return Paradigm("alternating", "round_robin", policies, (), (phase,), {s: {"car": s} for s in seats})
-    raise _not_for_env(cfg.paradigm, "racing", ("single", "sct", "fot", "selfplay", "alternating"))
-
-
-def seat_alone(seats: list[str], seat: str, policy: str, steps: int) -> Paradigm:
-    """``policy`` learns ``seat`` for ``steps`` env steps on its own reward while every other seat noops."""
+def seat_alone(seats: list[str], seat: str, policy: str, steps: int, env_options: dict[str, Any]) -> Paradigm:
+    """``policy`` learns ``seat`` for ``steps`` env steps while every other seat noops, under ``env_options``
+    (a game's ``alone_options``: the lander's own reward)."""
     slot = Slot({s: (PolicyDriver(policy) if s == seat else NOOP) for s in seats}, (policy,))
-    phase = Phase(f"{policy}_alone", steps, (slot,), env_options={"reward": "own"})
+    phase = Phase(f"{policy}_alone", steps, (slot,), env_options=dict(env_options))
     return Paradigm("single", "simultaneous", {policy: seat}, (), (phase,), {})
 
 
-PARADIGMS = {"lander": lander_paradigm, "racing": racing_paradigm}
 ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation")
-
-
-def build_paradigm(cfg: TrainConfig, seats: list[str]) -> Paradigm:
-    if cfg.paradigm not in ALL_PARADIGMS:
-        raise UsageError(f"unknown paradigm {cfg.paradigm!r}; valid: {', '.join(ALL_PARADIGMS)}")
-    return PARADIGMS[cfg.env](cfg, seats)
+_BUILDERS = {"single": _single, "sct": _sct, "fot": _fot, "selfplay": _selfplay, "alternating": _alternating,
+             "foundation": _foundation}
 
 
 def _split(steps: int, parts: int, cfg: TrainConfig) -> list[int]:
@@ -298,7 +298,3 @@ def _split(steps: int, parts: int, cfg: TrainConfig) -> list[int]:
 def _rollouts(rotation_steps: int, cfg: TrainConfig) -> int:
     per_rollout = cfg.ppo.n_steps * cfg.n_envs
     return max(1, math.ceil(rotation_steps / per_rollout))
-
-
-def _not_for_env(paradigm: str, env: str, valid: tuple[str, ...]) -> UsageError:
-    return UsageError(f"paradigm {paradigm!r} does not fit env {env}; valid for {env}: {', '.join(valid)}")

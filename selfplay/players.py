@@ -14,7 +14,6 @@ from pettingzoo import ParallelEnv
 
 from envs.registry import EnvEntry
 from selfplay.errors import UsageError
-from selfplay.paradigms import role
 from selfplay.run import PolicyRecord, RunRecord
 from tournaments.players import Player, check_scripted, checkpoint_player, split_side
 
@@ -61,7 +60,7 @@ def resolve_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str) -> t
     if info.env != entry.name:
         raise UsageError(f"{name} is a {info.env} checkpoint; this game is {entry.name}")
     for seat in entry.teams(env)[side]:
-        r = role(seat)
+        r = entry.role(seat)
         if r not in player.policies:
             raise UsageError(f"{name} has no {r} policy (it has {', '.join(player.policies)})")
         shape = info.policies[player.policies[r]].observation_space["shape"]

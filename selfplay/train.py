@@ -15,7 +15,7 @@ from selfplay.config import TrainConfig
 from selfplay.engine import Engine, EngineState
 from selfplay.errors import UsageError
 from selfplay.logs import policy_logger, truncate_progress
-from selfplay.paradigms import Paradigm, build_paradigm, role
+from selfplay.paradigms import Paradigm, build_paradigm
 from selfplay.policies import algo_key, load_model, make_model, save_model
 from selfplay.space_signatures import space_signature
 from selfplay.run import (
@@ -49,7 +49,7 @@ class Plan:
             probe = self.entry.make(**cfg.env_options)
         except (TypeError, ValueError) as e:
             raise UsageError(f"env_options {cfg.env_options}: {e}") from None
-        self.paradigm: Paradigm = build_paradigm(cfg, list(probe.possible_agents))
+        self.paradigm: Paradigm = build_paradigm(cfg, self.entry, probe)
         first = self.entry.make(**(cfg.env_options | self.paradigm.phases[0].env_options))
         self.spaces = {
             name: (first.observation_space(seat), first.action_space(seat)) for name, seat in self.paradigm.policies.items()
@@ -65,7 +65,7 @@ class Plan:
     def _record(self, name: str, seat: str) -> PolicyRecord:
         ppo = self.cfg.ppo_for(name)
         return PolicyRecord(
-            seat=seat, role=role(seat), frozen=name in self.paradigm.frozen, algo=algo_key(ppo),
+            seat=seat, role=self.entry.role(seat), frozen=name in self.paradigm.frozen, algo=algo_key(ppo),
             observation_space=space_signature(self.spaces[name][0]), action_space=space_signature(self.spaces[name][1]),
             net_arch=list(ppo.net_arch), activation=ppo.activation, policy_class=ppo.policy, frame_stack=ppo.frame_stack,
             lstm_hidden_size=ppo.lstm_hidden_size if ppo.recurrent else None,

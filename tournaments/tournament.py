@@ -15,7 +15,6 @@ import pandas as pd
 from envs.registry import get_env
 from selfplay.atomic import write_atomic
 from selfplay.errors import UsageError
-from selfplay.paradigms import role
 from selfplay.space_signatures import space_signature
 from selfplay.run import write_json
 from tournaments import ratings as R
@@ -148,7 +147,7 @@ def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[st
     for name in scripted:
         check_scripted(entry, probe, name)
     game_space = probe.observation_space(probe.possible_agents[0])
-    actions = {role(seat): space_signature(probe.action_space(seat)) for seat in probe.possible_agents}
+    actions = {entry.role(seat): space_signature(probe.action_space(seat)) for seat in probe.possible_agents}
     for record in (r for recs in facts["records"].values() for r in recs.values()):
         if record.observation_space["shape"] != list(game_space.shape):
             raise UsageError(

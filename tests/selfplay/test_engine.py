@@ -151,7 +151,7 @@ def test_a_stored_schedule_loads_and_is_written_back_the_same():
                          + [("racing", p) for p in ("single", "sct", "fot", "selfplay", "alternating")])
 def test_every_paradigm_round_trips_through_run_json(env, name):
     cfg = TrainConfig.from_dict({"env": env, "paradigm": name, "pool": "history" if name in ("fot", "selfplay") else "latest"})
-    paradigm = build_paradigm(cfg, list(get_env(env).make().possible_agents))
+    paradigm = build_paradigm(cfg, get_env(env), get_env(env).make())
     stored = json.loads(json.dumps(paradigm.to_dict()))
     drivers = [d for phase in stored["phases"] for slot in phase["slots"] for d in slot["drivers"].values()]
     assert all(isinstance(d, str) for d in drivers)  # run.json keeps the driver text
@@ -162,7 +162,7 @@ def test_engine_sets_every_attribute_in_init_and_refuses_what_is_not_a_driver():
     probe = multilander_v0.parallel_env()
     model = make_model(PPO_TINY, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=0)
     model.set_logger(configure(None, []))
-    paradigm = seat_alone(list(probe.possible_agents), SEAT, "d", 64)
+    paradigm = seat_alone(list(probe.possible_agents), SEAT, "d", 64, {"reward": "own"})
     engine = Engine("lander", paradigm, {"d": model}, 1, seed=0, env_options={"max_cycles": 40})
     attributes = set(vars(engine))
     engine.run()

@@ -21,7 +21,7 @@ SEAT = "red_descender"
 def trained_descender(steps: int, options: dict):
     """A default PPO descender trained alone (others noop, own reward) for ``steps`` env steps."""
     probe = multilander_v0.parallel_env(**options)
-    paradigm = seat_alone(list(ml.AGENTS), SEAT, "d", steps)
+    paradigm = seat_alone(list(ml.AGENTS), SEAT, "d", steps, {"reward": "own"})
     model = make_model(PPOConfig(), probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=0)
     model.set_logger(configure(None, []))
     Engine("lander", paradigm, {"d": model}, 1, seed=0, env_options=options, normalize_reward={"d": True}).run()
