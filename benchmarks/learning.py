@@ -54,8 +54,8 @@ def play(env, drivers: dict, seed: int) -> tuple[dict[str, float], dict]:
     obs, infos = env.reset(seed=seed)
     totals = dict.fromkeys(env.possible_agents, 0.0)
     while env.agents:
-        actions = {a: np.asarray(drivers[a].predict(obs[a], deterministic=True)[0]) for a in env.agents}
-        actions = {a: int(v) if v.ndim == 0 else v for a, v in actions.items()}
+        predicted = {a: np.asarray(drivers[a].predict(obs[a], deterministic=True)[0]) for a in env.agents}
+        actions = {a: int(v) if v.ndim == 0 else v for a, v in predicted.items()}
         obs, rewards, _, _, infos = env.step(actions)
         for a, r in rewards.items():
             totals[a] += r
@@ -116,7 +116,7 @@ def bench_lander(args, base: dict) -> None:
 
 
 # --- lander: SCT 2v2 --------------------------------------------------------------------
-def run_models(run_dir: Path) -> tuple[dict, dict]:
+def run_models(run_dir: Path) -> tuple[dict, RunRecord]:
     """The final checkpoint's models of a run, by policy name, and its run.json."""
     info = RunRecord.load(run_dir)
     cfg = info.train_config()
@@ -209,7 +209,7 @@ def bench_racing(args, base: dict) -> None:
         data = base | {"env": "racing", "paradigm": "single", "seed": seed}
         run_dir = args.out / "racing" / f"s{seed}"
 
-        def run():
+        def run(run_dir=run_dir, data=data):
             start = time.perf_counter()
             trained_run(run_dir, data)
             models, info = run_models(run_dir)

@@ -68,9 +68,9 @@ def sb3_samples_per_second(policy: str, timesteps: int, n_steps: int, carracing:
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack
 
     vec = DummyVecEnv([lambda: gym.make("CarRacing-v3")] if carracing else [seat_env])
-    if policy == "CnnPolicy":
-        vec = VecFrameStack(vec, FRAME_STACK)  # PPO adds VecTransposeImage itself
-        model = PPO(policy, vec, n_steps=n_steps, seed=0, device="cpu")
+    model: PPO | RecurrentPPO
+    if policy == "CnnPolicy":  # PPO adds VecTransposeImage itself
+        model = PPO(policy, VecFrameStack(vec, FRAME_STACK), n_steps=n_steps, seed=0, device="cpu")
     else:
         model = RecurrentPPO(policy, vec, n_steps=n_steps, batch_size=64, seed=0, device="cpu")
     start = time.perf_counter()

@@ -57,8 +57,10 @@ class NoopController(ScriptedController):
         if action is None:
             if isinstance(action_space, spaces.Discrete):
                 action = action_space.start
-            else:
+            elif isinstance(action_space, spaces.Box):
                 action = np.clip(np.zeros(action_space.shape, action_space.dtype), action_space.low, action_space.high)
+            else:
+                raise TypeError(f"no default noop action for {action_space}: pass action=")
         elif isinstance(action_space, spaces.Box):
             action = np.asarray(action, dtype=action_space.dtype)
         if not action_space.contains(action):
@@ -77,7 +79,9 @@ class RandomController(ScriptedController):
         self.rng = rng
 
     def act(self, observation):
-        if isinstance(self.action_space, spaces.Discrete):
-            return self.action_space.start + int(self.rng.integers(self.action_space.n))
-        low, high = self.action_space.low, self.action_space.high
-        return self.rng.uniform(low, high).astype(self.action_space.dtype)
+        space = self.action_space
+        if isinstance(space, spaces.Discrete):
+            return space.start + int(self.rng.integers(space.n))
+        if isinstance(space, spaces.Box):
+            return self.rng.uniform(space.low, space.high).astype(space.dtype)
+        raise TypeError(f"random actions need a Discrete or Box action space, not {space}")

@@ -14,6 +14,7 @@ never copied.
 from __future__ import annotations
 
 import copy
+from typing import Any
 
 from gymnasium.utils import EzPickle
 
@@ -22,6 +23,10 @@ from envs.rendering import FrameOutput
 
 class CopyableGame(EzPickle):
     """Mixin for a game with ``render_mode``, ``metadata`` and an ``_output`` window (or None)."""
+
+    render_mode: str | None
+    metadata: dict[str, Any]
+    _output: FrameOutput | None
 
     def __deepcopy__(self, memo: dict):
         clone = object.__new__(type(self))

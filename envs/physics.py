@@ -49,9 +49,9 @@ class BodyReader:
         return {"space": self.space, "bodies": self.bodies}  # not the C buffer, nor offsets into it
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["space"], state["bodies"])
+        BodyReader.__init__(self, state["space"], state["bodies"])
 
-    def rows(self) -> tuple[memoryview, list[int]]:
+    def rows(self) -> tuple[memoryview[float], list[int]]:
         """The fresh batch of every body's floats and where each of ``bodies`` starts in it.
 
         ``f[offset + COLUMNS[k]]`` is field k (x, y, vx, vy, angle, omega) of a

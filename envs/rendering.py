@@ -5,37 +5,41 @@ pygame (pygame-ce, a core dependency) is imported only when something renders.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    import pygame
 
 
 class FrameOutput:
     """``show(frame)``: an (H, W, 3) uint8 array for ``"rgb_array"``, a window updated at ``fps`` for ``"human"``."""
 
-    def __init__(self, render_mode: str, fps: int):
+    def __init__(self, render_mode: str, fps: float):
         self.render_mode, self.fps = render_mode, fps
-        self._screen = None
-        self._clock = None
+        self._window: tuple[pygame.Surface, pygame.time.Clock] | None = None  # screen and clock, once shown
 
     def show(self, frame) -> np.ndarray | None:
         import pygame
 
         if self.render_mode == "rgb_array":
             return np.transpose(pygame.surfarray.array3d(frame), (1, 0, 2))
-        if self._screen is None:
+        if self._window is None:
             pygame.init()
             pygame.display.init()
-            self._screen = pygame.display.set_mode(frame.get_size())
-            self._clock = pygame.time.Clock()
+            self._window = pygame.display.set_mode(frame.get_size()), pygame.time.Clock()
+        screen, clock = self._window
         pygame.event.pump()
-        self._screen.blit(frame, (0, 0))
+        screen.blit(frame, (0, 0))
         pygame.display.flip()
-        self._clock.tick(self.fps)
+        clock.tick(self.fps)
         return None
 
     def close(self) -> None:
-        if self._screen is not None:
+        if self._window is not None:
             import pygame
 
             pygame.display.quit()
             pygame.quit()
-            self._screen = None
+            self._window = None

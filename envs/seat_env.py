@@ -9,13 +9,12 @@ trains one seat against fixed opponents.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
-from pettingzoo import ParallelEnv
-
 from gymnasium.envs.registration import EnvSpec
+from pettingzoo import ParallelEnv
 
 from envs.controllers import Controller
 
@@ -33,7 +32,7 @@ class SeatEnv(gym.Env):
         self,
         make_env: Callable[..., ParallelEnv],
         seat: str,
-        controllers: dict[str, Controller],
+        controllers: Mapping[str, Controller],
         deterministic: bool = True,
         render_mode: str | None = None,
     ):
@@ -56,7 +55,7 @@ class SeatEnv(gym.Env):
         # A spec lets Gymnasium's checker rebuild the env in each render mode.
         self.spec = EnvSpec(
             id="selfplay/Seat-v0",
-            entry_point=SeatEnv,
+            entry_point=SeatEnv,  # type: ignore[arg-type]  # gymnasium's EnvCreator protocol is (**kwargs) only
             kwargs={"make_env": make_env, "seat": seat, "controllers": controllers, "deterministic": deterministic},
         )
         self._obs: dict[str, Any] = {}

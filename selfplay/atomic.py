@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 
-def write_atomic(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
+def write_atomic(path: str | os.PathLike, write: Callable[[str], object]) -> Path:
     """Call ``write(tmp_path)`` then rename ``tmp_path`` onto ``path`` (``os.replace`` is atomic).
 
     The temp file keeps ``path``'s suffix so writers that pick a format from it work.

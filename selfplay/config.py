@@ -273,7 +273,7 @@ def _replace_checked(obj, changes: dict[str, Any], where: str):
 
 
 def _coerce(value: Any, default: Any, where: str) -> Any:
-    if isinstance(default, PPOConfig) or isinstance(default, dict):
+    if isinstance(default, (PPOConfig, dict)):
         return value
     try:
         if isinstance(default, bool):
@@ -372,11 +372,14 @@ def field_docs(module: str, name: str) -> dict[str, str]:
     import ast
     import importlib.util
 
-    source = Path(importlib.util.find_spec(module).origin).read_text()
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise ModuleNotFoundError(f"no source for module {module!r}")
+    source = Path(spec.origin).read_text()
     cls = next(n for n in ast.parse(source).body if isinstance(n, ast.ClassDef) and n.name == name)
     docs = {}
     for node, after in zip(cls.body, cls.body[1:]):
-        if (isinstance(node, ast.AnnAssign) and isinstance(after, ast.Expr)
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(after, ast.Expr)
                 and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str)):
             docs[node.target.id] = "\n\n".join(" ".join(p.split()) for p in after.value.value.split("\n\n"))
     return docs

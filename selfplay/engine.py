@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
-from stable_baselines3 import PPO
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from selfplay.games import GameFactory, Games, make_games
 from selfplay.learners import Learner, RewardScaler, make_learner
@@ -67,7 +67,7 @@ class Engine:
 
     env_name: str
     paradigm: Paradigm
-    models: dict[str, PPO]
+    models: dict[str, OnPolicyAlgorithm]
     n_envs: int
     seed: int
     env_options: dict[str, Any] = field(default_factory=dict)
@@ -83,10 +83,10 @@ class Engine:
     frame_stacks: dict[str, int] = field(default_factory=dict)
     """Per policy: frames it sees of a pixel seat (``PPOConfig.frame_stack``); missing = 1."""
     checkpoint_steps: list[int] = field(default_factory=list)
-    save_checkpoint: Callable[["Engine"], None] | None = None
+    save_checkpoint: Callable[[Engine], None] | None = None
     on_step: list[StepHook] = field(default_factory=list)
     """Called after every env step (tests, progress bars)."""
-    on_update: list[Callable[["Engine", "Learner"], None]] = field(default_factory=list)
+    on_update: list[Callable[[Engine, Learner], None]] = field(default_factory=list)
     """Called after every PPO update, before the model's logs are written."""
 
     def __post_init__(self) -> None:

@@ -9,6 +9,7 @@ base seed, whatever runs them.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 from collections.abc import Callable
 from typing import Any
@@ -63,7 +64,7 @@ class Games:
 
     def step(self, actions: list[dict]) -> StepResult:
         out = [c.step(a) for c, a in zip(self.copies, actions)]
-        return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]
+        return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]  # five lists: mypy cannot count them
 
     def close(self) -> None:
         for c in self.copies:
@@ -115,14 +116,12 @@ class SubprocGames(Games):
         for r, a in zip(self.remotes, actions):
             r.send(("step", a))
         out = [r.recv() for r in self.remotes]
-        return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]
+        return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]  # five lists: mypy cannot count them
 
     def close(self) -> None:
         for r in self.remotes:
-            try:
+            with contextlib.suppress(BrokenPipeError, OSError):
                 r.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
         for p in self.processes:
             p.join(timeout=5)
             if p.is_alive():

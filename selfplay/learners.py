@@ -12,13 +12,17 @@ scaling for one seat.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import torch
 from gymnasium import spaces
+from sb3_contrib.common.recurrent.buffers import RecurrentRolloutBuffer
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from sb3_contrib.common.recurrent.type_aliases import RNNStates
-from stable_baselines3 import PPO
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import obs_as_tensor
 
 from selfplay import sb3_internals
@@ -54,7 +58,7 @@ class Learner:
     with what the games returned; :meth:`begin` starts a rollout afresh.
     """
 
-    def __init__(self, name: str, model: PPO, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
+    def __init__(self, name: str, model: OnPolicyAlgorithm, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
         self.name, self.model, self.n_envs = name, model, n_envs
         self.scaler = scaler
         self.buffer = model.rollout_buffer
@@ -93,7 +97,7 @@ class Learner:
         rewards = np.asarray(rewards, dtype=np.float32)
         if self.scaler is not None:
             rewards = self.scaler(rewards, ended)
-        for k in np.flatnonzero(truncated):  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
+        for k in np.flatnonzero(truncated).tolist():  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
             t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
             with torch.no_grad():
                 rewards[k] += self.model.gamma * float(self._terminal_value(k, t_obs))
@@ -108,6 +112,7 @@ class Learner:
 
     def add_episode(self, reward: float, length: int) -> None:
         """Count a finished episode of the seat in the model's statistics (rollout/ep_rew_mean, ep_len_mean)."""
+        assert self.model.ep_info_buffer is not None  # made by setup_learn
         self.model.ep_info_buffer.append({"r": reward, "l": length})
 
     def mean_reward(self) -> float | None:
@@ -127,18 +132,18 @@ class Learner:
         self.buffer.reset()
         self.model.policy.set_training_mode(False)
 
-    def _forward(self, obs: torch.Tensor) -> torch.Tensor:
+    def _forward(self, obs: PyTorchObs) -> torch.Tensor:
         """The policy's actions for ``obs``; keeps the values and log-probs the buffer stores with them."""
         actions, self.values, self.log_probs = self.model.policy(obs)
         return actions
 
-    def _terminal_value(self, k: int, t_obs: torch.Tensor) -> torch.Tensor:
+    def _terminal_value(self, k: int, t_obs: PyTorchObs) -> torch.Tensor:
         return self.model.policy.predict_values(t_obs)[0, 0]
 
     def _add(self, actions: np.ndarray, rewards: np.ndarray) -> None:
         self.buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs)
 
-    def _values(self, obs: torch.Tensor) -> torch.Tensor:
+    def _values(self, obs: PyTorchObs) -> torch.Tensor:
         return self.model.policy.predict_values(obs)
 
 
@@ -155,6 +160,11 @@ class RecurrentLearner(Learner):
         self.lstm_states = self._zero_states()
         self.next_states = self.lstm_states
 
+    @property
+    def policy(self) -> RecurrentActorCriticPolicy:
+        """The model's policy as the type it is (RecurrentPPO declares SB3's base ``ActorCriticPolicy``)."""
+        return cast(RecurrentActorCriticPolicy, self.model.policy)
+
     def begin(self, obs: np.ndarray) -> None:
         super().begin(obs)
         self.lstm_states = self._zero_states()
@@ -163,30 +173,32 @@ class RecurrentLearner(Learner):
         self.episode_starts = np.zeros(self.n_envs, dtype=bool)
 
     def _zero_states(self) -> RNNStates:
-        lstm = self.model.policy.lstm_actor
+        lstm = self.policy.lstm_actor
         zeros = lambda: torch.zeros(lstm.num_layers, self.n_envs, lstm.hidden_size, device=self.model.device)  # noqa: E731
         return RNNStates((zeros(), zeros()), (zeros(), zeros()))
 
     def _starts(self) -> torch.Tensor:
         return torch.tensor(self.episode_starts, dtype=torch.float32, device=self.model.device)
 
-    def _forward(self, obs: torch.Tensor) -> torch.Tensor:
-        actions, self.values, self.log_probs, self.next_states = self.model.policy(obs, self.lstm_states, self._starts())
+    def _forward(self, obs: PyTorchObs) -> torch.Tensor:
+        actions, self.values, self.log_probs, self.next_states = self.policy(obs, self.lstm_states, self._starts())
         return actions
 
-    def _terminal_value(self, k: int, t_obs: torch.Tensor) -> torch.Tensor:
+    def _terminal_value(self, k: int, t_obs: PyTorchObs) -> torch.Tensor:
         vf = self.next_states.vf  # the critic's state after the episode's last observation
         state = (vf[0][:, k : k + 1].contiguous(), vf[1][:, k : k + 1].contiguous())
         no_start = torch.zeros(1, dtype=torch.float32, device=self.model.device)
-        return self.model.policy.predict_values(t_obs, state, no_start)[0, 0]
+        # sb3-contrib types obs as a Tensor only, though its policies take dict observations as well
+        return self.policy.predict_values(t_obs, state, no_start)[0, 0]  # type: ignore[arg-type]
 
     def _add(self, actions: np.ndarray, rewards: np.ndarray) -> None:
-        self.buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs,
-                        lstm_states=self.lstm_states)
+        buffer = cast(RecurrentRolloutBuffer, self.buffer)  # RecurrentPPO declares SB3's base RolloutBuffer
+        buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs, lstm_states=self.lstm_states)
         self.lstm_states = self.next_states
 
-    def _values(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.model.policy.predict_values(obs, self.lstm_states.vf, self._starts())
+    def _values(self, obs: PyTorchObs) -> torch.Tensor:
+        # sb3-contrib types obs as a Tensor only (dicts too at runtime) and RNNStates' fields as tuple[Tensor, ...]
+        return self.policy.predict_values(obs, self.lstm_states.vf, self._starts())  # type: ignore[arg-type]
 
 
 def make_learner(name: str, model, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None) -> Learner:

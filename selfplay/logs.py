@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pandas as pd
-from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat
 
 from selfplay.sb3_internals import ResumableCSVOutputFormat
 
@@ -25,7 +25,7 @@ def truncate_progress(path: Path, env_steps: int) -> None:
 def policy_logger(folder: Path, tensorboard: bool = True) -> Logger:
     """SB3's logger for one policy of a run: ``folder/progress.csv`` (continued on resume) and TensorBoard events."""
     folder.mkdir(parents=True, exist_ok=True)
-    formats = [ResumableCSVOutputFormat(str(folder / "progress.csv"))]
+    formats: list[KVWriter] = [ResumableCSVOutputFormat(str(folder / "progress.csv"))]
     if tensorboard:
         formats.append(TensorBoardOutputFormat(str(folder)))
     return Logger(folder=str(folder), output_formats=formats)

@@ -13,7 +13,8 @@ episode's first are zeros, as in ``VecFrameStack``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable
+from typing import TypeGuard
 
 import numpy as np
 from gymnasium import spaces
@@ -22,9 +23,9 @@ from stable_baselines3.common.preprocessing import is_image_space
 NATURE_CNN_MIN_SIDE = 36  # px: NatureCNN's 8/4, 4/2, 3/1 convolutions need at least this much height and width
 
 
-def is_pixels(space: spaces.Space) -> bool:
+def is_pixels(space: spaces.Space) -> TypeGuard[spaces.Box]:
     """A seat observing HxWxC uint8 images in [0, 255] (C = 1, 3 or 4)."""
-    return is_image_space(space, check_channels=True) and space.shape[-1] in (1, 3, 4)
+    return isinstance(space, spaces.Box) and is_image_space(space, check_channels=True) and space.shape[-1] in (1, 3, 4)
 
 
 def policy_observation_space(space: spaces.Space, frame_stack: int = 1) -> spaces.Space:
@@ -46,7 +47,7 @@ class FrameHistory:
         self.depth = depth
         self.frames = np.zeros((n_streams, depth, c, h, w), dtype=np.uint8)
 
-    def start(self, streams: Sequence[int], frames: np.ndarray) -> None:
+    def start(self, streams: Iterable[int], frames: np.ndarray) -> None:
         """New episodes in ``streams``: their first frames (B, H, W, C), zeros before them."""
         streams = list(streams)
         if not streams:
@@ -54,7 +55,7 @@ class FrameHistory:
         self.frames[streams] = 0
         self.frames[streams, -1] = np.moveaxis(np.asarray(frames), -1, 1)
 
-    def push(self, streams: Sequence[int], frames: np.ndarray) -> None:
+    def push(self, streams: Iterable[int], frames: np.ndarray) -> None:
         """The next frames (B, H, W, C) of ``streams``; the oldest ones drop out."""
         streams = list(streams)
         if not streams:
@@ -63,7 +64,7 @@ class FrameHistory:
             self.frames[streams, :-1] = self.frames[streams, 1:]
         self.frames[streams, -1] = np.moveaxis(np.asarray(frames), -1, 1)
 
-    def view(self, n_frames: int, streams: Sequence[int] | None = None) -> np.ndarray:
+    def view(self, n_frames: int, streams: Iterable[int] | None = None) -> np.ndarray:
         """The last ``n_frames`` frames of ``streams`` (default all) as (B, n_frames * C, H, W) uint8."""
         frames = self.frames if streams is None else self.frames[list(streams)]
         recent = frames[:, self.depth - n_frames :]

@@ -72,7 +72,7 @@ def save_mp4(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> 
     def write(tmp: str) -> None:
         with imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=8) as w:
             for f in frames:
-                w.append_data(f)
+                w.append_data(f)  # type: ignore[attr-defined]  # imageio types the writer as its base class
 
     return write_atomic(path, write)
 

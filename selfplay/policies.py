@@ -20,6 +20,7 @@ from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticCnnPolicy, RecurrentActorCriticPolicy
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -29,7 +30,7 @@ from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
-ALGOS = {"ppo": PPO, "ppo_klpen": PPOKLPenalty, "recurrent_ppo": RecurrentPPO}
+ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {"ppo": PPO, "ppo_klpen": PPOKLPenalty, "recurrent_ppo": RecurrentPPO}
 """Algorithm key -> the class; run.json records the key (:func:`algo_key`)."""
 POLICY_CLASSES = {
     "MlpPolicy": ActorCriticPolicy,
@@ -66,7 +67,9 @@ class SpacesEnv(gym.Env):
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
-        return np.zeros(self.observation_space.shape, self.observation_space.dtype), {}
+        space = self.observation_space
+        assert space.shape is not None, "a seat's observations have a fixed shape"
+        return np.zeros(space.shape, space.dtype), {}
 
     def step(self, action):
         raise RuntimeError("SpacesEnv only carries spaces; selfplay's engine steps the real games")
@@ -76,13 +79,13 @@ def placeholder_vec_env(obs_space: spaces.Space, act_space: spaces.Space, n_envs
     return DummyVecEnv([lambda: SpacesEnv(obs_space, act_space)] * n_envs)
 
 
-def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> BaseAlgorithm:
+def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> OnPolicyAlgorithm:
     """A fresh PPO, PPOKLPenalty or RecurrentPPO for one policy, sized for ``n_envs`` learning seats per step.
 
     ``obs_space`` is the seat's own space; pixel seats get the channel-first,
     ``ppo.frame_stack``-deep space the engine feeds.
     """
-    extra = {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip} if ppo.algo == "ppo_klpen" else {}
+    extra: dict[str, Any] = {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip} if ppo.algo == "ppo_klpen" else {}
     return ALGOS[algo_key(ppo)](
         ppo.policy,
         placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs),
@@ -104,12 +107,12 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> 
     )
 
 
-def save_model(model: PPO, path: Path) -> None:
+def save_model(model: BaseAlgorithm, path: Path) -> None:
     """A plain SB3 zip (``PPO.load`` reads it), written atomically."""
     write_atomic(path, lambda tmp: model.save(tmp))
 
 
-def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int) -> BaseAlgorithm:
+def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int) -> OnPolicyAlgorithm:
     """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``); ``obs_space`` is the seat's."""
     env = placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs)
     return ALGOS[algo_key(ppo)].load(path, env=env, device="cpu")
@@ -161,7 +164,9 @@ class RecurrentActor:
         h = np.stack([x[0] for x in hidden], axis=1)  # (layers, B, hidden)
         c = np.stack([x[1] for x in hidden], axis=1)
         starts = np.array([s not in self.states for s in streams], dtype=np.float32)
-        actions, (h, c) = self.policy.predict(observation, state=(h, c), episode_start=starts, deterministic=deterministic)
+        actions, state = self.policy.predict(observation, state=(h, c), episode_start=starts, deterministic=deterministic)
+        assert state is not None  # a recurrent policy returns its (h, c)
+        h, c = state
         for i, s in enumerate(streams):
             self.states[s] = (h[:, i], c[:, i])
         return actions, None

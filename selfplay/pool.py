@@ -94,13 +94,13 @@ class OpponentPool:
         pool = self.candidates()
         if self.kind == "latest" or not pool:
             return [None], np.ones(1)
-        ids = [s.id for s in pool]
+        ids: list[int | None] = [s.id for s in pool]
         if self.kind == "history":
             p = np.full(len(ids), (1 - self.latest_ratio) / len(ids))
             return [None, *ids], np.concatenate([[self.latest_ratio], p])
         if self.kind == "recent_fraction":
             keep = max(1, int(np.ceil(self.recent_fraction * len(ids))))
-            chosen: list[int | None] = [None, *ids[-keep:]] if self.anchor else ids[-keep:]
+            chosen = [None, *ids[-keep:]] if self.anchor else ids[-keep:]
             return chosen, np.full(len(chosen), 1.0 / len(chosen))
         records = [self.anchor_record, *pool] if self.anchor else pool
         weights = np.array([(1.0 - s.learner_win_rate()) ** PFSP_POWER for s in records]) + 1e-6

@@ -46,8 +46,12 @@ class PPOKLPenalty(PPO):
     def train(self) -> None:
         self.policy.set_training_mode(True)
         sb3_internals.update_learning_rate(self, self.policy.optimizer)
-        clip_range = self.clip_range(sb3_internals.progress_remaining(self))
-        pg_losses, value_losses, entropy_losses, kls = [], [], [], []
+        # SB3 types clip_range as a float; _setup_model made it a schedule (SB3's PPO.train ignores this too)
+        clip_range = self.clip_range(sb3_internals.progress_remaining(self))  # type: ignore[operator]
+        pg_losses: list[float] = []
+        value_losses: list[float] = []
+        entropy_losses: list[float] = []
+        kls: list[float] = []
         for _ in range(self.n_epochs):
             kls = []  # the KL after the last epoch is the one the rule measures
             for batch in self.rollout_buffer.get(self.batch_size):

@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
 
 UPDATE_EVERY = 50  # engine steps between redraws: drawing costs more than a step
 PLAIN_EVERY_S = 30.0
@@ -43,7 +47,8 @@ class Counter:
     def __init__(self, label: str, total: int, unit: str, enabled: bool = True):
         self.label, self.total, self.unit, self.enabled = label, total, unit, enabled and total > 0
         self.completed = 0
-        self.bar = self.lines = None
+        self.bar: Progress | None = None
+        self.lines: PlainLines | None = None
 
     def __enter__(self) -> Counter:
         if self.enabled and on_terminal():
@@ -51,7 +56,7 @@ class Counter:
 
             self.bar = Progress()
             self.bar.start()
-            self.task = self.bar.add_task(self.label, total=self.total)
+            self.task: TaskID = self.bar.add_task(self.label, total=self.total)
         elif self.enabled:
             self.lines = PlainLines(self.label, self.total, self.unit)
         return self
@@ -74,15 +79,22 @@ class TrainingProgress:
     def __init__(self, engine, total: int, enabled: bool = True):
         self.engine, self.total, self.enabled = engine, total, enabled
         self.calls = 0
-        self.bar = self.lines = None
+        self.bar: Progress | None = None
+        self.lines: PlainLines | None = None
 
     def __enter__(self) -> TrainingProgress:
         done = self.engine.state.env_steps
         if self.enabled and on_terminal():
-            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                       TimeRemainingColumn)
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
-            self.bar = Progress(
+            self.bar = bar = Progress(
                 TextColumn("[bold]{task.description}"),
                 BarColumn(),
                 MofNCompleteColumn(),
@@ -91,8 +103,8 @@ class TrainingProgress:
                 TimeRemainingColumn(),
                 TextColumn("{task.fields[rewards]}"),
             )
-            self.bar.start()
-            self.task = self.bar.add_task("train", total=self.total, completed=done, speed="", rewards="")
+            bar.start()
+            self.task: TaskID = bar.add_task("train", total=self.total, completed=done, speed="", rewards="")
         elif self.enabled:
             self.lines = PlainLines("train", self.total, "env steps", completed=done)
         return self
@@ -108,6 +120,7 @@ class TrainingProgress:
         if self.lines is not None:
             self.lines.update(engine.state.env_steps, f"{phase}  {rewards}".strip())
             return
+        assert self.bar is not None  # enabled and not plain lines: __enter__ started the bar
         task = self.bar.tasks[self.task]
         speed = f"{task.speed:,.0f} steps/s" if task.speed else ""
         self.bar.update(self.task, completed=engine.state.env_steps, description=phase, speed=speed, rewards=rewards)

@@ -17,18 +17,18 @@ from selfplay.errors import UsageError
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.paradigms import Paradigm, build_paradigm
 from selfplay.policies import algo_key, load_model, make_model, save_model
-from selfplay.space_signatures import space_signature
 from selfplay.run import (
     RUN_FILE,
-    RunRef,
-    checkpoint_dir,
     PolicyRecord,
     RunRecord,
+    RunRef,
+    checkpoint_dir,
     checkpoint_steps,
     remove_stale_temp,
     set_aside_damaged,
     write_checkpoint,
 )
+from selfplay.space_signatures import space_signature
 
 
 def default_out(cfg: TrainConfig) -> Path:
@@ -197,7 +197,6 @@ def train(
 
 
 def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
-    cfg = plan.cfg
     if resuming:
         steps = checkpoint_steps(run_dir)
         if not steps:  # killed before the step-0 checkpoint: start over

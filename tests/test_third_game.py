@@ -8,7 +8,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from envs.controllers import NoopController, RandomController, ScriptedController
-from envs.registry import EnvEntry, _ENTRIES, get_env, register
+from envs.registry import _ENTRIES, EnvEntry, get_env, register
 from selfplay.cli import main
 from tests.conftest import TINY
 

@@ -16,8 +16,9 @@ import hashlib
 import itertools
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
@@ -76,7 +77,8 @@ class PolicyCache:
     """
 
     def __init__(self, records: dict[str, dict[str, PolicyRecord]]):
-        self.records, self._cache = records, {}
+        self.records = records
+        self._cache: dict[tuple[str, int, str], Any] = {}
 
     def get(self, player: Player, role: str):
         key = (player.run, player.step, player.policies[role])
@@ -170,20 +172,22 @@ Forward = Callable[[Any, np.ndarray, list[tuple[int, str]]], "np.ndarray | None"
 
 def batch_actions(games: list[Game | None], deterministic: bool = True, forward: Forward | None = None) -> list[dict]:
     """Actions of every live seat of ``games``: one forward pass per driver for all the seats it plays."""
+    live = {i: g for i, g in enumerate(games) if g is not None}
     groups: dict[int, tuple[Any, list[tuple[int, str]]]] = {}
-    for i, g in enumerate(games):
-        if g is None:
-            continue
+    for i, g in live.items():
         for seat in g.env.agents:
             driver = g.drivers[seat]
             groups.setdefault(id(driver), (driver, []))[1].append((i, seat))
     actions: list[dict] = [{} for _ in games]
     for driver, members in groups.values():
-        obs = np.stack([games[i].view(seat) for i, seat in members])
+        obs = np.stack([live[i].view(seat) for i, seat in members])
+        batch = None
         if isinstance(driver, RecurrentActor):  # each game seat is its own stream
-            streams = [games[i].streams[seat] for i, seat in members]
+            streams = [live[i].streams[seat] for i, seat in members]
             batch, _ = driver.predict(obs, deterministic=deterministic, streams=streams)
-        elif forward is None or (batch := forward(driver, obs, members)) is None:
+        elif forward is not None:
+            batch = forward(driver, obs, members)
+        if batch is None:
             batch, _ = driver.predict(obs, deterministic=deterministic)
         for (i, seat), action in zip(members, batch):
             actions[i][seat] = action

@@ -51,10 +51,10 @@ def pairwise(games: pd.DataFrame) -> pd.DataFrame:
 def plackett_luce(games: pd.DataFrame) -> pd.DataFrame:
     """Plackett-Luce ratings of the games' finishing orders through openskill (online, in table order):
     mu, sigma, ordinal."""
-    from openskill.models import PlackettLuce
+    from openskill.models import PlackettLuce, PlackettLuceRating
 
     model = PlackettLuce()
-    ratings: dict[str, object] = {}
+    ratings: dict[str, PlackettLuceRating] = {}
     for game in games.itertuples(index=False):
         players, places = finishes(game)
         teams = [[ratings.setdefault(p, model.rating(name=p))] for p in players]

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass, field
-from types import SimpleNamespace
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -15,8 +15,8 @@ import pandas as pd
 from envs.registry import get_env
 from selfplay.atomic import write_atomic
 from selfplay.errors import UsageError
-from selfplay.space_signatures import space_signature
 from selfplay.run import write_json
+from selfplay.space_signatures import space_signature
 from tournaments import ratings as R
 from tournaments.matches import PolicyCache, plan_matches, play_batched, play_in_workers, tournament_id
 from tournaments.players import Player, check_scripted, expand_runs, scripted_player

@@ -18,7 +18,7 @@ def _to_px(point) -> tuple[float, float]:
     return ((x + ml.ARENA_W / 2) * RENDER_SCALE, (ml.ARENA_H - y) * RENDER_SCALE)
 
 
-def draw_world(env: "ml.MultiLanderEnv") -> pygame.Surface:
+def draw_world(env: ml.MultiLanderEnv) -> pygame.Surface:
     """Return a 600x400 surface showing terrain, pad, flags, landers and projectiles."""
     size = (int(ml.ARENA_W * RENDER_SCALE), int(ml.ARENA_H * RENDER_SCALE))
     surf = pygame.Surface(size)

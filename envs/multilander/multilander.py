@@ -239,7 +239,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     v0: initial release; the task reward, the frame skip and the drawn sides became the defaults.
     """
 
-    metadata = {
+    metadata: dict[str, Any] = {
         "name": "multilander_v0",
         "render_modes": ["human", "rgb_array"],
         "render_fps": FPS / FRAME_SKIP,  # one frame per env step is real time (the instance's follows frame_skip)
@@ -348,11 +348,11 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         # 1000-1599, decided beyond the draw band) it won 33 of 41 as blue and 30 of 40 as red. With red
         # always on the left, blue won 33 of 41 on seeds 1000-1299; with the side drawn, 22 of 45.
         self.red_right = bool(rng.integers(2))
-        for i, agent in enumerate(AGENTS):
+        for i in range(len(AGENTS)):
             role, sign = i % 2, (1.0 if (i < 2) != self.red_right else -1.0)
             pos = (sign * (SPAWN_X[role] + jitter[role, 0]), SPAWN_Y + jitter[role, 1])
             vel = (sign * velocity[role, 0], velocity[role, 1])
-            self._add_lander(i, pos, vel)
+            self._add_lander(space, i, pos, vel)
         self._views, self._view_signs, self._action_maps = _SIDE_TABLES[self.red_right]
         self.leg_contacts = [0] * 8  # ground contacts of each leg (left, right per lander)
         space.on_collision(_COLL_LEG, _COLL_GROUND, begin=self._leg_begin, separate=self._leg_separate)
@@ -361,11 +361,11 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         space.on_collision(_COLL_HULL, _COLL_GROUND, begin=self._hull_begin)
         self.projectiles: list[tuple[pymunk.Body, int, int]] = []  # (body, expiry step, shooter)
         shots = -(-PROJECTILE_LIFETIME // PROJECTILE_COOLDOWN)  # most projectiles one attacker has in flight
-        self._projectile_pool = {i: [self._add_projectile() for _ in range(shots)] for i in (1, 3)}
+        self._projectile_pool = {i: [self._add_projectile(space) for _ in range(shots)] for i in (1, 3)}
         self.cooldown = [0, 0, 0, 0]  # env steps until each lander may fire again
         self._hull_reader = BodyReader(space, self.hulls)
 
-    def _add_lander(self, i: int, pos: tuple[float, float], vel: tuple[float, float]) -> None:
+    def _add_lander(self, space: pymunk.Space, i: int, pos: tuple[float, float], vel: tuple[float, float]) -> None:
         group = i + 1  # shapes of one lander (and its projectiles) never collide with each other
         hull = pymunk.Body(HULL_MASS, pymunk.moment_for_poly(HULL_MASS, HULL_POLY))
         hull.position, hull.velocity = pos, vel
@@ -373,7 +373,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         shape.friction, shape.elasticity = 0.6, 0.1
         shape.collision_type = _COLL_HULL
         shape.filter = pymunk.ShapeFilter(group=group)
-        self.space.add(hull, shape)
+        space.add(hull, shape)
         self._hull_index[shape] = i
         self.hulls.append(hull)
         for side in (-1.0, 1.0):  # left leg, then right leg
@@ -388,7 +388,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             pivot = pymunk.PivotJoint(hull, leg, hull.local_to_world(hinge))
             spring = pymunk.DampedRotarySpring(hull, leg, 0.0, LEG_STIFFNESS, LEG_DAMPING)
             limit = pymunk.RotaryLimitJoint(hull, leg, -LEG_TRAVEL, LEG_TRAVEL)
-            self.space.add(leg, leg_shape, pivot, spring, limit)
+            space.add(leg, leg_shape, pivot, spring, limit)
             self._leg_index[leg_shape] = len(self.legs)
             self.legs.append(leg)
 
@@ -416,9 +416,11 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         paper = self.reward_shape == "paper"
         paper_parts = [[0.0, 0.0, 0.0, 0.0] for _ in range(4)]
         self._crashes = []
+        space = self.space
+        assert space is not None  # _validate raised unless reset() built the world
         for sub in range(self.frame_skip):  # each action is held for frame_skip physics steps
             self._apply(physical, fire=sub == 0)
-            self.space.step(1.0 / FPS)
+            space.step(1.0 / FPS)
             self.physics_steps += 1
             while self.projectiles and self.projectiles[0][1] <= self.physics_steps:
                 body, _, shooter = self.projectiles.pop(0)
@@ -504,14 +506,14 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             physical.append(self._action_maps[i][a])
         return physical
 
-    def _add_projectile(self) -> pymunk.Body:
+    def _add_projectile(self, space: pymunk.Space) -> pymunk.Body:
         """A projectile, parked in the space until an attacker fires it."""
         body = pymunk.Body(PROJECTILE_MASS, pymunk.moment_for_poly(PROJECTILE_MASS, PROJECTILE_POLY))
         shape = pymunk.Poly(body, PROJECTILE_POLY)
         shape.elasticity, shape.friction = 0.3, 0.5
         shape.collision_type = _COLL_PROJECTILE
         _park(body)
-        self.space.add(body, shape)
+        space.add(body, shape)
         return body
 
     def _fire(self, i: int) -> None:
@@ -654,6 +656,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             return None
         from envs.multilander import drawing
 
+        assert self._output is not None  # made with render_mode
         return self._output.show(drawing.draw_world(self))
 
     def close(self) -> None:

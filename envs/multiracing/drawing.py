@@ -31,7 +31,7 @@ def _car_corners() -> np.ndarray:
 CAR = _car_corners()
 
 
-def ego_view(env: "mr.MultiRacingEnv", i: int) -> np.ndarray:
+def ego_view(env: mr.MultiRacingEnv, i: int) -> np.ndarray:
     """(64, 64, 3) uint8: the track around car ``i``, rotated so that it heads up."""
     scale = mr.PIXELS / mr.VIEW_M  # px per m
     surf = pygame.Surface((mr.PIXELS, mr.PIXELS))
@@ -52,7 +52,7 @@ def ego_view(env: "mr.MultiRacingEnv", i: int) -> np.ndarray:
         quads = np.stack([env.left_edge[near], env.left_edge[k1], env.right_edge[k1], env.right_edge[near]], axis=1)
         for quad in to_px(quads):
             pygame.draw.polygon(surf, ROAD, quad)
-    for j, car in enumerate(env.cars):
+    for j in range(len(env.cars)):
         cj, sj = math.cos(env.angle[j]), math.sin(env.angle[j])
         corners = env.pos[j] + CAR @ np.array([[cj, sj], [-sj, cj]])
         pygame.draw.polygon(surf, EGO if j == i else OTHER, to_px(corners))
@@ -60,7 +60,7 @@ def ego_view(env: "mr.MultiRacingEnv", i: int) -> np.ndarray:
     return np.transpose(pygame.surfarray.array3d(surf), (1, 0, 2))
 
 
-def _indicators(surf: pygame.Surface, env: "mr.MultiRacingEnv", i: int) -> None:
+def _indicators(surf: pygame.Surface, env: mr.MultiRacingEnv, i: int) -> None:
     """CarRacing's bars: true speed, the axles' slip (ABS), steering, gyroscope; backwards triangle."""
     top = mr.PIXELS - BAR_H
     pygame.draw.rect(surf, (0, 0, 0), (0, top, mr.PIXELS, BAR_H))
@@ -86,7 +86,7 @@ def _vbar(surf, x: int, top: int, value: float, color) -> None:
         pygame.draw.rect(surf, color, (x, top + BAR_H - 1 - h, 2, h))
 
 
-def overview(env: "mr.MultiRacingEnv") -> pygame.Surface:
+def overview(env: mr.MultiRacingEnv) -> pygame.Surface:
     """The whole playfield with every car (render_mode frames)."""
     size = OVERVIEW_PX
     half = float(np.abs(env.track).max()) + mr.TRACK_WIDTH  # m: frame the track, not the whole playfield

@@ -160,7 +160,7 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
     not drive as trained in this one.
     """
 
-    metadata = {
+    metadata: dict[str, Any] = {
         "name": "multiracing_v0",
         "render_modes": ["human", "rgb_array"],
         "render_fps": FPS,
@@ -190,7 +190,7 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
         self.np_random, _ = seeding.np_random(None)
         self._action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         if obs_type == "pixels":
-            self._obs_space = spaces.Box(0, 255, (PIXELS, PIXELS, 3), dtype=np.uint8)
+            self._obs_space: spaces.Box = spaces.Box(0, 255, (PIXELS, PIXELS, 3), dtype=np.uint8)
         else:
             others = 4 * (self.obs_cars - 1)
             low = np.r_[np.zeros(len(RAY_ANGLES)), [-2, -2, -2, -1, -10], -np.ones(len(LOOKAHEAD)), -5 * np.ones(others)]
@@ -368,9 +368,9 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
             out = np.array([actions[a] for a in self.agents], dtype=np.float32)
         except (TypeError, ValueError):
             out = None
-        if out is not None and out.shape == (self.num_cars, 3):
-            if all(-1.0 <= v <= 1.0 for v in out.ravel().tolist()):  # plain comparisons: NaN fails every one
-                return out
+        # plain comparisons: NaN fails every one
+        if out is not None and out.shape == (self.num_cars, 3) and all(-1.0 <= v <= 1.0 for v in out.ravel().tolist()):
+            return out
         for agent in self.agents:  # find the culprit for the error message
             try:
                 a = np.asarray(actions[agent], dtype=np.float32)
@@ -441,6 +441,7 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
                 dist = (px - tx - along * dx) ** 2 + (py - ty - along * dy) ** 2
                 if best is None or dist < best[0]:
                     best = (dist, k, along, dx * (py - ty) - dy * (px - tx))
+            assert best is not None  # set by the first of the two tiles
             _, k, along, lat = best
             nearest.append(k)
             lateral.append(lat)  # positive = left of the centre line
@@ -537,6 +538,7 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
             return None
         from envs.multiracing import drawing
 
+        assert self._output is not None  # made with render_mode
         return self._output.show(drawing.overview(self))
 
     def close(self) -> None:

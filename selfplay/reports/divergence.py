@@ -11,6 +11,7 @@ has CPD 0 exactly; one that reads b's position has CPD > 0.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Protocol
 
 import numpy as np
@@ -45,7 +46,7 @@ def counterfactual_divergence(network: HasDistribution, obs: np.ndarray, positio
     return float(np.mean(kl_divergence(network.distribution(obs), network.distribution(moved))))
 
 
-def cpd_table(records: pd.DataFrame, networks: dict[tuple[str, str], HasDistribution], layout: ObsLayout, seed: int = 0,
+def cpd_table(records: pd.DataFrame, networks: Mapping[tuple[str, str], HasDistribution], layout: ObsLayout, seed: int = 0,
               points: int = CPD_POINTS) -> pd.DataFrame:
     """CPD of every (contender, role) network in ``networks`` for each other agent, on its own states.
 

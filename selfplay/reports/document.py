@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import functools
 import html
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,7 @@ def format_number(v) -> str:
         return str(v)
     if not np.isfinite(v):
         return "" if np.isnan(v) else str(v)
-    a = abs(v)
+    a = abs(float(v))
     if a >= 1e9:
         return f"{v:.3e}"
     if v == int(v):
@@ -66,7 +67,7 @@ class Document:
         """Write tables/*.csv, report.md and report.html (images embedded) into ``folder``."""
         for section in self.sections:
             for t in section.tables:
-                write_atomic(folder / "tables" / f"{t.name}.csv", lambda tmp, f=t.frame: f.to_csv(tmp, index=False))
+                write_atomic(folder / "tables" / f"{t.name}.csv", functools.partial(t.frame.to_csv, index=False))
         md = self._markdown(folder)
         write_atomic(folder / "report.md", lambda tmp: Path(tmp).write_text(md))
         page = self._html(folder)

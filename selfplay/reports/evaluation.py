@@ -103,8 +103,9 @@ def plan_games(contenders: list[Contender], sessions: int, episodes: int, base_s
     for session in range(sessions):
         for a, b in heads:
             add(session, a, b)
-        for a in contenders if opponent is not None else ():
-            add(session, a, opponent)
+        if opponent is not None:
+            for a in contenders:
+                add(session, a, opponent)
     for anchor in (x for x in anchors if opponent is None or x.id != opponent.id):
         for a in contenders:
             add(sessions - 1, a, anchor)
@@ -220,9 +221,8 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry, places: list[int]) -> pd.
         if obs is not None and layout is not None and own in layout.blocks:  # the agent's own block, e.g. x, y, angle
             cols |= {name: o[:, layout.offset(own, name)].astype(np.float32) for name in layout.fields}
         cols |= {k: np.array([e[k][s] for e in rec.extras]) for k in rec.extras[0]}
-        z = rec.latents[seat]
-        if z:
-            z = np.stack(z)
+        if latents := rec.latents[seat]:
+            z = np.stack(latents)
             cols |= {f"z_{k}": z[:, k] for k in range(z.shape[1])}
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)

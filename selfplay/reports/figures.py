@@ -219,7 +219,8 @@ def grouped_bars(table: pd.DataFrame, x: str, hue: str, value: str, facet: str, 
         ax.set_title(str(f).replace("_", " "), fontsize=8)
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3, axis="y")
-    handles = [matplotlib.patches.Patch(color=c, label=h) for h, c in colours.items()]  # every hue, whichever panel has it
+    # every hue, whichever panel has it
+    handles: list[matplotlib.artist.Artist] = [matplotlib.patches.Patch(color=c, label=h) for h, c in colours.items()]
     if reference is not None:
         handles.append(matplotlib.lines.Line2D([], [], color="black", lw=1.5, label=reference.replace("_", " ")))
     axes[0, -1].legend(handles=handles, fontsize=7, loc="lower right")

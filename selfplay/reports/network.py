@@ -39,7 +39,8 @@ class PolicyNetwork:
     def _latent(self, obs: np.ndarray) -> torch.Tensor:
         obs_t = torch.as_tensor(np.asarray(obs), device=self.policy.device)
         features = self.policy.extract_features(obs_t, self.policy.pi_features_extractor)
-        return self.policy.mlp_extractor.forward_actor(features)
+        # SB3's return type admits a (pi, vf) pair, which it only gives when no extractor is passed
+        return self.policy.mlp_extractor.forward_actor(features)  # type: ignore[arg-type]
 
     def act(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(actions, latents) for a batch ``obs`` (N, *obs_shape); latents are (N, latent_size) float32."""
@@ -54,7 +55,8 @@ class PolicyNetwork:
     def distribution(self, obs: np.ndarray) -> torch.distributions.Distribution:
         """The torch action distribution for a batch ``obs`` (Categorical or a diagonal Normal)."""
         with torch.no_grad():
-            return self.policy._get_action_dist_from_latent(self._latent(obs)).distribution
+            # a list only for MultiDiscrete actions, which no game has
+            return self.policy._get_action_dist_from_latent(self._latent(obs)).distribution  # type: ignore[return-value]
 
 
 def kl_divergence(p: torch.distributions.Distribution, q: torch.distributions.Distribution) -> np.ndarray:

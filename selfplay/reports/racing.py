@@ -8,7 +8,6 @@ import numpy as np
 import pandas as pd
 
 
-
 def overtakes(records: pd.DataFrame) -> pd.DataFrame:
     """Overtakes each car made in each episode: (episode, contender, overtakes).
 

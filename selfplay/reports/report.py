@@ -22,11 +22,21 @@ import pandas as pd
 from envs.registry import get_env
 from selfplay.atomic import write_folder_atomic
 from selfplay.errors import UsageError
-from selfplay.run import RunRecord, RunRef
-from selfplay.reports import behaviour, divergence, evaluation, figures, racing, representations, sanity, stats, training
+from selfplay.reports import (
+    behaviour,
+    divergence,
+    evaluation,
+    figures,
+    racing,
+    representations,
+    sanity,
+    stats,
+    training,
+)
 from selfplay.reports.document import Document, Section, Table
 from selfplay.reports.network import PolicyNetwork
 from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
+from selfplay.run import RunRecord, RunRef
 from tournaments.matches import PolicyCache
 from tournaments.players import Player, check_scripted, checkpoint_player, expand_runs, scripted_player, split_side
 from tournaments.tournament import game_options, plot_crossplay

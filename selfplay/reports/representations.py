@@ -135,16 +135,16 @@ def probe_accuracies(records: pd.DataFrame, layout: ObsLayout, seed: int = 0) ->
     on the latents). ``base_rate`` is the majority-class accuracy of the test
     split: a probe is informative only above it. NaN when either split lacks a class.
     """
+    from sklearn.exceptions import ConvergenceWarning
     from sklearn.linear_model import LogisticRegression
     from sklearn.model_selection import GroupShuffleSplit
     from sklearn.neural_network import MLPClassifier
     from sklearn.pipeline import make_pipeline
-    from sklearn.exceptions import ConvergenceWarning
     from sklearn.preprocessing import StandardScaler
 
     ocols = obs_columns(records)
     rows = []
-    for group, label, rl, part, zcols, y in _labelled(records, layout):
+    for group, label, _rl, part, zcols, y in _labelled(records, layout):
         base = group | {"label": label, "n": len(y), "positives": int(y.sum())}
         if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y) or not zcols:
             rows += [base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan} for p in ("lr_obs", "lr_latent", "mlp_latent")]

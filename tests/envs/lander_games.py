@@ -58,8 +58,10 @@ def team(kind: str, env, side: str, rng) -> dict:
     for role, scripted in (("descender", HeuristicDescender), ("attacker", HeuristicAttacker)):
         seat = f"{side}_{role}"
         spaces = env.observation_space(seat), env.action_space(seat)
-        drivers[seat] = {"heuristic": lambda: scripted(*spaces), "noop": lambda: NoopController(*spaces),
-                         "random": lambda: RandomController(*spaces, rng)}[kind]()
+        if kind == "random":
+            drivers[seat] = RandomController(*spaces, rng)
+        else:
+            drivers[seat] = {"heuristic": scripted, "noop": NoopController}[kind](*spaces)
     return drivers
 
 

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from envs import multilander_v0
-from envs.controllers import NoopController, RandomController
+from envs.controllers import RandomController
 from envs.multilander import multilander as ml
 from envs.multilander.heuristic import HeuristicAttacker, HeuristicDescender
 from envs.registry import get_env

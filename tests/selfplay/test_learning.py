@@ -4,7 +4,6 @@ Slow-ish (trainings of 50k and 25k env steps); the learning benchmarks (benchmar
 longer proof over seeds.
 """
 
-import numpy as np
 import pytest
 from stable_baselines3.common.logger import configure
 

@@ -27,7 +27,7 @@ def test_recurrent_actor_keeps_one_state_per_stream():
     obs = np.random.default_rng(0).uniform(-1, 1, (6, 2, 5)).astype(np.float32)  # 6 steps of 2 streams
     actor = RecurrentActor(policy)
     together = [actor.predict(obs[t], deterministic=True, streams=["a", "b"])[0] for t in range(6)]
-    for j, stream in enumerate(("a", "b")):  # the same as running each stream alone through SB3's predict
+    for j, _stream in enumerate(("a", "b")):  # the same as running each stream alone through SB3's predict
         state, start = None, np.ones(1)
         for t in range(6):
             alone, state = policy.predict(obs[t, j : j + 1], state=state, episode_start=start, deterministic=True)

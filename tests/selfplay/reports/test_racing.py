@@ -1,5 +1,5 @@
-import pytest
 import pandas as pd
+import pytest
 
 from selfplay.reports.racing import overtakes, race_table
 

@@ -54,7 +54,7 @@ def test_report_end_to_end_with_every_image_embedded(report):
     answers = summary.strip().splitlines()
     # the user's questions first: each judged side against each anchor, its trend, which paradigm wins
     for side in ("sct:red", "sct:blue", "fot"):
-        assert any(line.startswith(f"- Against the anchors") and f" {side} " in line for line in answers), side
+        assert any(line.startswith("- Against the anchors") and f" {side} " in line for line in answers), side
     assert all(a in summary for a in ("noop (", "random (", "heuristic (", "95% CI"))
     assert "Head-to-head at the last checkpoint" in summary and "tournament rates" in summary
     assert " first" not in summary

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
+from selfplay.cli import main
 from selfplay.reports.training import phase_boundaries, smooth, training_curves
 from tests.conftest import TINY
-from selfplay.cli import main
 
 
 def test_smoothing_is_tensorboards_debiased_ema():
