@@ -75,7 +75,11 @@ def descender_alone(env_name: str, seat: str, controller, episodes: int) -> dict
         returns.append(totals[seat])
         landed.append(bool(left and right and abs(x) * ml.X_SCALE < ml.HELIPAD_HALF_W))
         distance.append(float(np.hypot(x * ml.X_SCALE, y * ml.Y_SCALE)))
-    return {"return": float(np.mean(returns)), "landed": float(np.mean(landed)), "pad_distance": float(np.mean(distance))}
+    return {
+        "return": float(np.mean(returns)),
+        "landed": float(np.mean(landed)),
+        "pad_distance": float(np.mean(distance)),
+    }
 
 
 def train_descender(seat: str, cfg: TrainConfig):
@@ -88,8 +92,15 @@ def train_descender(seat: str, cfg: TrainConfig):
         from selfplay.logs import policy_logger
 
         model.set_logger(policy_logger(Path(tmp), tensorboard=False))
-        Engine("lander", paradigm, {"descender": model}, cfg.n_envs, seed=cfg.seed,
-               env_options=dict(cfg.env_options), normalize_reward={"descender": cfg.ppo.normalize_reward}).run()
+        Engine(
+            "lander",
+            paradigm,
+            {"descender": model},
+            cfg.n_envs,
+            seed=cfg.seed,
+            env_options=dict(cfg.env_options),
+            normalize_reward={"descender": cfg.ppo.normalize_reward},
+        ).run()
     return model
 
 
@@ -98,6 +109,7 @@ def bench_lander(args, base: dict) -> None:
     rows = []
     for seed in args.seeds:
         for seat in ("red_descender", "blue_descender"):
+
             def run(seed=seed, seat=seat):
                 cfg = TrainConfig.from_dict(base | {"paradigm": "single", "seed": seed})
                 start = time.perf_counter()
@@ -105,12 +117,22 @@ def bench_lander(args, base: dict) -> None:
                 (args.out / "lander").mkdir(parents=True, exist_ok=True)
                 model.save(args.out / "lander" / f"{seat}_s{seed}.zip")  # plain SB3 zip: PPO.load it to look
                 return {"train_s": time.perf_counter() - start} | descender_alone("lander", seat, model, args.episodes)
+
             result = cached(args.out / "lander" / f"{seat}_s{seed}.json", run, base)
             rng = np.random.default_rng(0)
-            heuristic, noop = (descender_alone("lander", seat, scripted("lander", kind, env, seat, rng), args.episodes)
-                               for kind in ("heuristic", "noop"))
-            rows.append(print_anchored(f"seed {seed} {seat:15s}", result, heuristic, noop,
-                                       f"landed {result['landed']:.2f}  pad distance {result['pad_distance']:5.2f} m"))
+            heuristic, noop = (
+                descender_alone("lander", seat, scripted("lander", kind, env, seat, rng), args.episodes)
+                for kind in ("heuristic", "noop")
+            )
+            rows.append(
+                print_anchored(
+                    f"seed {seed} {seat:15s}",
+                    result,
+                    heuristic,
+                    noop,
+                    f"landed {result['landed']:.2f}  pad distance {result['pad_distance']:5.2f} m",
+                )
+            )
     print(f"RATIO descender_ppo_vs_heuristic={np.median(rows):.2f}")
     print(f"RATIO descender_worst={np.min(rows):.2f}")
 
@@ -160,12 +182,14 @@ def bench_lander_sct(args, base: dict) -> None:
     folder = args.out / ("lander-sct" if not args.pretrain else f"lander-sct-pretrain{args.pretrain}")
     rates = []
     for seed in args.seeds:
+
         def run(seed=seed):
             start = time.perf_counter()
             sct = base | {"paradigm": "sct", "seed": seed}
             if args.pretrain:  # seed 004's start: each role first learns alone (the curriculum's isolation phase)
-                alone = trained_run(folder / f"single_s{seed}", base | {"paradigm": "single", "seed": seed,
-                                                                        "timesteps": args.pretrain})
+                alone = trained_run(
+                    folder / f"single_s{seed}", base | {"paradigm": "single", "seed": seed, "timesteps": args.pretrain}
+                )
                 sct |= {"init": str(alone)}
             run_dir = trained_run(folder / f"s{seed}", sct)
             models, _ = run_models(run_dir)
@@ -179,13 +203,20 @@ def bench_lander_sct(args, base: dict) -> None:
             out["red_over_blue"] = int(sum(n > band for n in nets))
             out["blue_over_red"] = int(sum(n < -band for n in nets))
             return out
+
         r = cached(folder / f"s{seed}.json", run, base | {"games": args.games, "pretrain": args.pretrain})
         for side in ("red", "blue"):
-            print(f"seed {seed} {side:4s} win rate vs noop {r[f'{side}_vs_noop']:.2f}  random "
-                  f"{r[f'{side}_vs_random']:.2f}  heuristic {r[f'{side}_vs_heuristic']:.2f}", flush=True)
+            print(
+                f"seed {seed} {side:4s} win rate vs noop {r[f'{side}_vs_noop']:.2f}  random "
+                f"{r[f'{side}_vs_random']:.2f}  heuristic {r[f'{side}_vs_heuristic']:.2f}",
+                flush=True,
+            )
             rates.append(r[f"{side}_vs_random"])
-        print(f"seed {seed} red beats blue in {r['red_over_blue']} of {args.games} games, blue red in "
-              f"{r['blue_over_red']} ({r['train_s']:.0f} s)", flush=True)
+        print(
+            f"seed {seed} red beats blue in {r['red_over_blue']} of {args.games} games, blue red in "
+            f"{r['blue_over_red']} ({r['train_s']:.0f} s)",
+            flush=True,
+        )
     print(f"RATIO sct_vs_random={np.median(rates):.2f}")
 
 
@@ -216,20 +247,33 @@ def bench_racing(args, base: dict) -> None:
             options = info.env_options | info.schedule["phases"][0]["env_options"]
             result = racing_alone(options, lambda env, a, rng: models["car"], args.episodes)
             return {"train_s": time.perf_counter() - start, "options": options} | result
+
         r = cached(args.out / "racing" / f"s{seed}.json", run, base)
         options = r["options"]
-        heuristic, noop = (racing_alone(options, lambda env, a, rng, k=kind: scripted("racing", k, env, a, rng), args.episodes)
-                           for kind in ("heuristic", "noop"))
-        ratios.append(print_anchored(f"seed {seed}", r, heuristic, noop,
-                                     f"laps completed: ppo {r['laps']:.2f} heuristic {heuristic['laps']:.2f}"))
+        heuristic, noop = (
+            racing_alone(options, lambda env, a, rng, k=kind: scripted("racing", k, env, a, rng), args.episodes)
+            for kind in ("heuristic", "noop")
+        )
+        ratios.append(
+            print_anchored(
+                f"seed {seed}",
+                r,
+                heuristic,
+                noop,
+                f"laps completed: ppo {r['laps']:.2f} heuristic {heuristic['laps']:.2f}",
+            )
+        )
     print(f"RATIO racer_ppo_vs_heuristic={np.median(ratios):.2f}")
 
 
 def print_anchored(label: str, ppo: dict, heuristic: dict, noop: dict, extra: str) -> float:
     """Print and return ``(ppo - noop) / (heuristic - noop)`` of the mean episode return (0 noop, 1 the heuristic)."""
     ratio = (ppo["return"] - noop["return"]) / (heuristic["return"] - noop["return"])
-    print(f"{label} ratio {ratio:5.2f}  return ppo {ppo['return']:7.1f} heuristic {heuristic['return']:7.1f} "
-          f"noop {noop['return']:7.1f}  {extra}  ({ppo['train_s']:.0f} s)", flush=True)
+    print(
+        f"{label} ratio {ratio:5.2f}  return ppo {ppo['return']:7.1f} heuristic {heuristic['return']:7.1f} "
+        f"noop {noop['return']:7.1f}  {extra}  ({ppo['train_s']:.0f} s)",
+        flush=True,
+    )
     return ratio
 
 
@@ -253,10 +297,15 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes (lander, racing)")
     parser.add_argument("--games", type=int, default=40, help="games per pairing, colours swapped (lander-sct)")
     parser.add_argument("--n-envs", type=int, default=1)
-    parser.add_argument("--pretrain", type=int, default=0, metavar="STEPS",
-                        help="lander-sct: first train a `single` run (descender, then attacker, each alone) for STEPS "
-                             "env steps and start SCT from its policies (--init), as seed 004 starts SCT from its "
-                             "curriculum; 0 (default): SCT from scratch")
+    parser.add_argument(
+        "--pretrain",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="lander-sct: first train a `single` run (descender, then attacker, each alone) for STEPS "
+        "env steps and start SCT from its policies (--init), as seed 004 starts SCT from its "
+        "curriculum; 0 (default): SCT from scratch",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/learning"))
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
     args = parser.parse_args()

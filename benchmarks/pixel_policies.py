@@ -97,10 +97,14 @@ def main() -> None:
     if not args.no_carracing:
         figures["sb3_cnnlstm_carracing"] = sb3_samples_per_second("CnnLstmPolicy", t, n, carracing=True)
     print(f"{t} env steps, n_steps {n}, {args.threads} torch thread(s); agent samples/s:")
-    print(f"  CnnPolicy ({FRAME_STACK} frames): engine round robin {figures['engine_cnn']:.1f}, "
-          f"SB3 PPO.learn on one seat {figures['sb3_cnn']:.1f}")
-    print(f"  CnnLstmPolicy: engine round robin {figures['engine_cnnlstm']:.1f}, "
-          f"RecurrentPPO.learn on one seat {figures['sb3_cnnlstm']:.1f}")
+    print(
+        f"  CnnPolicy ({FRAME_STACK} frames): engine round robin {figures['engine_cnn']:.1f}, "
+        f"SB3 PPO.learn on one seat {figures['sb3_cnn']:.1f}"
+    )
+    print(
+        f"  CnnLstmPolicy: engine round robin {figures['engine_cnnlstm']:.1f}, "
+        f"RecurrentPPO.learn on one seat {figures['sb3_cnnlstm']:.1f}"
+    )
     print(f"  MlpPolicy, vector observations: engine round robin {figures['engine_mlp_vector']:.1f}")
     if "sb3_cnnlstm_carracing" in figures:
         print(f"  RecurrentPPO CnnLstmPolicy on CarRacing-v3 (96x96): {figures['sb3_cnnlstm_carracing']:.1f}")

@@ -23,8 +23,17 @@ from selfplay.cli import main as cli
 from tournaments.matches import PolicyCache, plan_matches, play_batched, play_naive
 from tournaments.players import expand_runs
 
-TINY = ["--timesteps", "64", "--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1",
-        "--no-progress"]
+TINY = [
+    "--timesteps",
+    "64",
+    "--set",
+    "ppo.n_steps=32",
+    "--set",
+    "ppo.batch_size=32",
+    "--set",
+    "ppo.n_epochs=1",
+    "--no-progress",
+]
 
 
 def main() -> None:

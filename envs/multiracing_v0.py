@@ -12,7 +12,9 @@ raw_env = MultiRacingEnv
 ENV_VERSION = 0
 
 
-def parallel_env(num_cars: int = 2, obs_type: str = "vector", render_mode: str | None = None, **options) -> MultiRacingEnv:
+def parallel_env(
+    num_cars: int = 2, obs_type: str = "vector", render_mode: str | None = None, **options
+) -> MultiRacingEnv:
     """The ``ParallelEnv``; arguments as documented on :class:`MultiRacingEnv`."""
     return MultiRacingEnv(num_cars=num_cars, obs_type=obs_type, render_mode=render_mode, **options)
 

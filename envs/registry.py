@@ -127,8 +127,10 @@ def _lander() -> EnvEntry:
         seating=ml.seating,
         result=ml.result,
         draw_band=lambda env: env.unwrapped.draw_band,
-        state=lambda env, infos: {"out_of_bounds": np.array(env.unwrapped.out_of_bounds()),
-                                  "crashed": np.array(env.unwrapped.crashed)},
+        state=lambda env, infos: {
+            "out_of_bounds": np.array(env.unwrapped.out_of_bounds()),
+            "crashed": np.array(env.unwrapped.crashed),
+        },
         failures={"out_of_bounds": "left the arena"},  # not crashes: attacked, even the heuristic crashes in 9 of 10
         obs_layout=ObsLayout(ml.OBS_BLOCKS, ml.BLOCK_FIELDS, (ml.X_SCALE, ml.Y_SCALE)),
         action_names=ml.ACTION_NAMES,

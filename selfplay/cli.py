@@ -19,12 +19,21 @@ from selfplay.paradigms import ALL_PARADIGMS
 
 SEED_004 = 'seed 004 ("From Static to Adaptive", SCT vs FOT)'
 PAPERS = (
-    "Papers: seed 002 is \"Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization\" "
-    "(racing, Elo); seed 004 is \"From Static to Adaptive: A Performance and Representational Analysis of "
-    "Competitive MARL Training Paradigms\" (lander, SCT vs FOT). See README.md, References."
+    'Papers: seed 002 is "Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization" '
+    '(racing, Elo); seed 004 is "From Static to Adaptive: A Performance and Representational Analysis of '
+    'Competitive MARL Training Paradigms" (lander, SCT vs FOT). See README.md, References.'
 )
-TOURNAMENT_DEFAULTS = {"checkpoints": "last", "cars": 2, "seeds": 4, "base_seed": 0, "workers": 0,
-                       "rounds": 200, "k": 32.0, "initial": 0.0, "bootstrap": 200}
+TOURNAMENT_DEFAULTS = {
+    "checkpoints": "last",
+    "cars": 2,
+    "seeds": 4,
+    "base_seed": 0,
+    "workers": 0,
+    "rounds": 200,
+    "k": 32.0,
+    "initial": 0.0,
+    "bootstrap": 200,
+}
 REPORT_DEFAULTS = {"episodes": 20, "seed": 0, "opponent": "heuristic"}
 """Defaults of ``TournamentConfig`` and ``ReportConfig`` fields, repeated so that help imports neither module
 (they load pandas and torch); only help shows them, and a test checks them against the fields."""
@@ -181,8 +190,11 @@ def _expand_runs(patterns: list[str], command: str) -> list[str]:
         else:
             refs.append(pattern)
     if skipped and not refs:
-        raise UsageError(f"{', '.join(skipped)}: not a selfplay run (no {RUN_FILE})" if len(skipped) > 1
-                         else f"{skipped[0]} is not a selfplay run (no {RUN_FILE})")
+        raise UsageError(
+            f"{', '.join(skipped)}: not a selfplay run (no {RUN_FILE})"
+            if len(skipped) > 1
+            else f"{skipped[0]} is not a selfplay run (no {RUN_FILE})"
+        )
     if skipped:
         print(f"selfplay: skipping {', '.join(skipped)}: not a run (no {RUN_FILE})", file=sys.stderr)
 
@@ -198,7 +210,9 @@ def _expand_runs(patterns: list[str], command: str) -> list[str]:
             example = str(parents.pop() / f"{env}_*")
         else:
             example = " ".join(map(str, runs))
-        raise UsageError(f"runs of {' and '.join(by_env)}: run one {command} per env, e.g. selfplay {command} {example}")
+        raise UsageError(
+            f"runs of {' and '.join(by_env)}: run one {command} per env, e.g. selfplay {command} {example}"
+        )
     return refs
 
 
@@ -269,20 +283,33 @@ def build_parser() -> argparse.ArgumentParser:
     train.add("--init")
     _Fields(tr, "selfplay.config", "PPOConfig", dataclasses.asdict(PPOConfig())).add("--algo")
     tr.add_argument("--config", type=Path, help="TOML file: config keys, [ppo] and [policies.NAME] tables")
-    tr.add_argument("--ppo-preset", metavar="NAME",
-                    help=f"named PPO settings under --config and --set: seed004 (Table 1 of {SEED_004}: SB3's defaults)")
-    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a config key: timesteps=1000, ppo.n_steps=32, red_attacker.learning_rate=1e-4")
-    tr.add_argument("--out", type=Path, help="run folder (default runs/ENV_PARADIGM_sSEED); the same config "
-                    "into it again reuses its finished run, or resumes an unfinished one")
+    tr.add_argument(
+        "--ppo-preset",
+        metavar="NAME",
+        help=f"named PPO settings under --config and --set: seed004 (Table 1 of {SEED_004}: SB3's defaults)",
+    )
+    tr.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config key: timesteps=1000, ppo.n_steps=32, red_attacker.learning_rate=1e-4",
+    )
+    tr.add_argument(
+        "--out",
+        type=Path,
+        help="run folder (default runs/ENV_PARADIGM_sSEED); the same config "
+        "into it again reuses its finished run, or resumes an unfinished one",
+    )
     tr.add_argument("--resume", type=Path, metavar="RUN", help="continue RUN from its last checkpoint")
     tr.add_argument("--force", action="store_true", help="replace a run already in --out")
     tr.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     tr.set_defaults(func=_train)
 
     to = sub.add_parser("tournament", help="play saved checkpoints against each other and rate them", epilog=PAPERS)
-    to.add_argument("runs", nargs="+", metavar="RUN",
-                    help="run folders of one env (runs/*: folders that are not runs are skipped)")
+    to.add_argument(
+        "runs", nargs="+", metavar="RUN", help="run folders of one env (runs/*: folders that are not runs are skipped)"
+    )
     tournament = _Fields(to, "tournaments.tournament", "TournamentConfig", TOURNAMENT_DEFAULTS)
     tournament.add("--checkpoints")
     tournament.add("--anchors", note=" Comma-separated, e.g. heuristic,random.")
@@ -300,11 +327,16 @@ def build_parser() -> argparse.ArgumentParser:
     to.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     to.set_defaults(func=_tournament)
 
-    rp = sub.add_parser("report", help="evaluate runs head to head and write tables, figures, report.md/html",
-                        epilog=PAPERS)
-    rp.add_argument("runs", nargs="+", metavar="RUN[:SIDE]",
-                    help="runs of one env to compare (runs/*: folders that are not runs are skipped); "
-                    "SIDE picks the judged player (default: the learning side)")
+    rp = sub.add_parser(
+        "report", help="evaluate runs head to head and write tables, figures, report.md/html", epilog=PAPERS
+    )
+    rp.add_argument(
+        "runs",
+        nargs="+",
+        metavar="RUN[:SIDE]",
+        help="runs of one env to compare (runs/*: folders that are not runs are skipped); "
+        "SIDE picks the judged player (default: the learning side)",
+    )
     report = _Fields(rp, "selfplay.reports.report", "ReportConfig", REPORT_DEFAULTS)
     report.add("--tournament", type=Path)
     report.add("--episodes", type=int)

@@ -88,7 +88,9 @@ class PPOConfig:
         if self.policy not in POLICY_TYPES:
             raise UsageError(f"{who}.policy must be one of {', '.join(POLICY_TYPES)}, got {self.policy!r}")
         if self.recurrent and self.algo != "ppo":
-            raise UsageError(f"{who}: {self.policy} trains with RecurrentPPO (clipped PPO); algo {self.algo} is not available for it")
+            raise UsageError(
+                f"{who}: {self.policy} trains with RecurrentPPO (clipped PPO); algo {self.algo} is not available for it"
+            )
         if self.frame_stack < 1:
             raise UsageError(f"{who}.frame_stack must be at least 1, got {self.frame_stack}")
         if self.lstm_hidden_size < 1:
@@ -100,7 +102,9 @@ class PPOConfig:
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
             raise UsageError(f"{who}.net_arch must be a list of positive layer sizes, got {list(self.net_arch)}")
         if self.batch_size < 2:  # SB3 asserts it: a minibatch of 1 has no advantage spread to normalise by
-            raise UsageError(f"{who}.batch_size must be at least 2 (SB3 normalises advantages per minibatch), got {self.batch_size}")
+            raise UsageError(
+                f"{who}.batch_size must be at least 2 (SB3 normalises advantages per minibatch), got {self.batch_size}"
+            )
 
     def check_rollout(self, n_envs: int, who: str = "ppo") -> None:
         """UsageError unless a rollout of ``n_steps * n_envs`` samples is one SB3 can train on."""
@@ -126,8 +130,10 @@ class PPOConfig:
                 f"use MlpPolicy or a pixel obs_type (racing: --set env_options.obs_type=pixels)"
             )
         if self.policy in IMAGE_POLICIES and min(space.shape[:2]) < NATURE_CNN_MIN_SIDE:
-            raise UsageError(f"{who}: {self.policy}'s NatureCNN needs frames of at least {NATURE_CNN_MIN_SIDE}x"
-                             f"{NATURE_CNN_MIN_SIDE} pixels, the seat observes {seen}")
+            raise UsageError(
+                f"{who}: {self.policy}'s NatureCNN needs frames of at least {NATURE_CNN_MIN_SIDE}x"
+                f"{NATURE_CNN_MIN_SIDE} pixels, the seat observes {seen}"
+            )
         if self.frame_stack > 1 and not pixels:
             raise UsageError(f"{who}.frame_stack {self.frame_stack} needs pixel observations, the seat observes {seen}")
 
@@ -195,9 +201,11 @@ class TrainConfig:
         return _replace_checked(self.ppo, overrides, f"policies.{policy}")
 
     def checkpoint_steps(self) -> list[int]:
-        steps = set(self.checkpoints) if self.checkpoints else {
-            int(round(f * self.timesteps)) for f in DEFAULT_CHECKPOINT_FRACTIONS
-        }
+        steps = (
+            set(self.checkpoints)
+            if self.checkpoints
+            else {int(round(f * self.timesteps)) for f in DEFAULT_CHECKPOINT_FRACTIONS}
+        )
         if self.checkpoint_every > 0:
             steps |= set(range(0, self.timesteps + 1, self.checkpoint_every))
         steps.add(self.timesteps)
@@ -301,8 +309,16 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
 
 PPO_PRESETS: dict[str, dict[str, Any]] = {
     "seed004": {  # seed 004's Table 1, which is SB3's PPO defaults
-        "learning_rate": 3e-4, "n_steps": 2048, "batch_size": 64, "n_epochs": 10, "gamma": 0.99,
-        "gae_lambda": 0.95, "clip_range": 0.2, "ent_coef": 0.0, "vf_coef": 0.5, "max_grad_norm": 0.5,
+        "learning_rate": 3e-4,
+        "n_steps": 2048,
+        "batch_size": 64,
+        "n_epochs": 10,
+        "gamma": 0.99,
+        "gae_lambda": 0.95,
+        "clip_range": 0.2,
+        "ent_coef": 0.0,
+        "vf_coef": 0.5,
+        "max_grad_norm": 0.5,
     },
 }
 """Named PPO settings (``--ppo-preset``), applied under a config file's and ``--set``'s values."""
@@ -379,7 +395,12 @@ def field_docs(module: str, name: str) -> dict[str, str]:
     cls = next(n for n in ast.parse(source).body if isinstance(n, ast.ClassDef) and n.name == name)
     docs = {}
     for node, after in zip(cls.body, cls.body[1:]):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(after, ast.Expr)
-                and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str)):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
             docs[node.target.id] = "\n\n".join(" ".join(p.split()) for p in after.value.value.split("\n\n"))
     return docs

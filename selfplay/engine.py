@@ -146,7 +146,9 @@ class Engine:
 
     def _run_phase(self, phase: Phase) -> None:
         options = self.env_options | phase.env_options
-        base_seed = int(np.random.SeedSequence([self.seed, self.state.phase, self.state.env_steps]).generate_state(1)[0])
+        base_seed = int(
+            np.random.SeedSequence([self.seed, self.state.phase, self.state.env_steps]).generate_state(1)[0]
+        )
         self.games = make_games(GameFactory(self.env_name, options), self.n_envs, base_seed, self.vec)
         try:
             self._start_games(self.games)
@@ -321,8 +323,14 @@ class Engine:
             self.pool.record(1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5)
         self.episode_returns[k], self.episode_lengths[k] = {}, 0
 
-    def _learn(self, rewards: list[dict[str, float]], ended: np.ndarray, truncated: list[bool], infos: list[dict],
-               terminal_views: dict[str, dict[int, np.ndarray]]) -> bool:
+    def _learn(
+        self,
+        rewards: list[dict[str, float]],
+        ended: np.ndarray,
+        truncated: list[bool],
+        infos: list[dict],
+        terminal_views: dict[str, dict[int, np.ndarray]],
+    ) -> bool:
         """Every active learner records the step from its seat; True when one of them updated (hooks and logs ran)."""
         updated = False
         for lrn in self.active:

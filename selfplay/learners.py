@@ -58,7 +58,9 @@ class Learner:
     with what the games returned; :meth:`begin` starts a rollout afresh.
     """
 
-    def __init__(self, name: str, model: OnPolicyAlgorithm, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
+    def __init__(
+        self, name: str, model: OnPolicyAlgorithm, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None
+    ):
         self.name, self.model, self.n_envs = name, model, n_envs
         self.scaler = scaler
         self.buffer = model.rollout_buffer
@@ -193,7 +195,9 @@ class RecurrentLearner(Learner):
 
     def _add(self, actions: np.ndarray, rewards: np.ndarray) -> None:
         buffer = cast(RecurrentRolloutBuffer, self.buffer)  # RecurrentPPO declares SB3's base RolloutBuffer
-        buffer.add(self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs, lstm_states=self.lstm_states)
+        buffer.add(
+            self.obs, actions, rewards, self.episode_starts, self.values, self.log_probs, lstm_states=self.lstm_states
+        )
         self.lstm_states = self.next_states
 
     def _values(self, obs: PyTorchObs) -> torch.Tensor:

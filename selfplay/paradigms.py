@@ -162,10 +162,14 @@ def build_paradigm(cfg: TrainConfig, entry: EnvEntry, env) -> Paradigm:
     sides = [list(seats) for seats in entry.teams(env).values()]
     valid = fitting_paradigms(entry, env)
     if cfg.paradigm not in valid:
-        raise UsageError(f"paradigm {cfg.paradigm!r} does not fit env {entry.name}; valid for {entry.name}: {', '.join(valid)}")
+        raise UsageError(
+            f"paradigm {cfg.paradigm!r} does not fit env {entry.name}; valid for {entry.name}: {', '.join(valid)}"
+        )
     if cfg.paradigm != "single" and len(sides) < 2:
-        raise UsageError(f"paradigm {cfg.paradigm} needs at least 2 players, this game has {len(sides)}"
-                         + (f" ({entry.players_option})" if entry.players_option else ""))
+        raise UsageError(
+            f"paradigm {cfg.paradigm} needs at least 2 players, this game has {len(sides)}"
+            + (f" ({entry.players_option})" if entry.players_option else "")
+        )
     return _BUILDERS[cfg.paradigm](cfg, entry, sides)
 
 
@@ -173,7 +177,9 @@ def fitting_paradigms(entry: EnvEntry, env) -> tuple[str, ...]:
     """The paradigms a game supports: ``foundation`` needs teams (sides of several seats), ``alternating``
     (seed 002's ego car) sides of one seat each."""
     teams = any(len(seats) > 1 for seats in entry.teams(env).values())
-    return tuple(p for p in ALL_PARADIGMS if not (p == "foundation" and not teams) and not (p == "alternating" and teams))
+    return tuple(
+        p for p in ALL_PARADIGMS if not (p == "foundation" and not teams) and not (p == "alternating" and teams)
+    )
 
 
 def _players(entry: EnvEntry, sides: list[list[str]]) -> dict[str, dict[str, str]]:
@@ -193,13 +199,20 @@ def _single(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradi
     first, seats = sides[0], [s for side in sides for s in side]
     policies = {entry.role(s): s for s in first}
     if entry.solo_options is not None:  # one car on the track, observing the layout of the full field
-        phase = Phase("single", cfg.timesteps, (Slot({first[0]: PolicyDriver(entry.role(first[0]))}, (entry.role(first[0]),)),),
-                      env_options=entry.solo_options(len(seats)))
+        phase = Phase(
+            "single",
+            cfg.timesteps,
+            (Slot({first[0]: PolicyDriver(entry.role(first[0]))}, (entry.role(first[0]),)),),
+            env_options=entry.solo_options(len(seats)),
+        )
         return Paradigm("single", "simultaneous", policies, (), (phase,), _shared_player(entry, first))
     phases = tuple(
-        Phase(f"single_{entry.role(seat)}", share,
-              (Slot({s: (PolicyDriver(entry.role(s)) if s == seat else NOOP) for s in seats}, (entry.role(seat),)),),
-              env_options=dict(entry.alone_options))
+        Phase(
+            f"single_{entry.role(seat)}",
+            share,
+            (Slot({s: (PolicyDriver(entry.role(s)) if s == seat else NOOP) for s in seats}, (entry.role(seat),)),),
+            env_options=dict(entry.alone_options),
+        )
         for seat, share in zip(first, _split(cfg.timesteps, len(first), cfg))
     )
     return Paradigm("single", "round_robin", policies, (), phases, _shared_player(entry, first))
@@ -210,8 +223,12 @@ def _sct(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
     seats = [s for side in sides for s in side]
     every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
     if cfg.rotation == "round_robin":
-        phase = Phase("sct", cfg.timesteps, tuple(Slot(every, (s,)) for s in seats),
-                      rotation_rollouts=_rollouts(cfg.rotation_steps, cfg))
+        phase = Phase(
+            "sct",
+            cfg.timesteps,
+            tuple(Slot(every, (s,)) for s in seats),
+            rotation_rollouts=_rollouts(cfg.rotation_steps, cfg),
+        )
     else:
         phase = Phase("sct", cfg.timesteps, (Slot(every, tuple(seats)),))
     return Paradigm("sct", cfg.rotation, {s: s for s in seats}, (), (phase,), _players(entry, sides))
@@ -234,20 +251,26 @@ def _selfplay(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Para
     its latest snapshot."""
     slots = []
     for ego in sides:
-        drivers: dict[str, Driver] = {s: (PolicyDriver(entry.role(s)) if s in ego else SnapshotDriver(entry.role(s)))
-                                      for side in sides for s in side}
+        drivers: dict[str, Driver] = {
+            s: (PolicyDriver(entry.role(s)) if s in ego else SnapshotDriver(entry.role(s)))
+            for side in sides
+            for s in side
+        }
         slots.append(Slot(drivers, tuple(entry.role(s) for s in ego)))
     phase = Phase("selfplay", cfg.timesteps, tuple(slots), deterministic_opponents=True)
     rotation = "simultaneous" if len(sides[0]) > 1 else "round_robin"  # a team's roles learn together
-    return Paradigm("selfplay", rotation, {entry.role(s): s for s in sides[0]}, (), (phase,),
-                    _shared_player(entry, sides[0]))
+    return Paradigm(
+        "selfplay", rotation, {entry.role(s): s for s in sides[0]}, (), (phase,), _shared_player(entry, sides[0])
+    )
 
 
 def _alternating(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
     """Seed 002: every seat has its policy; the ego seat learns for one rollout while the others act greedily."""
     seats = [s for side in sides for s in side]
     every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
-    phase = Phase("alternating", cfg.timesteps, tuple(Slot(every, (ego,)) for ego in seats), deterministic_opponents=True)
+    phase = Phase(
+        "alternating", cfg.timesteps, tuple(Slot(every, (ego,)) for ego in seats), deterministic_opponents=True
+    )
     return Paradigm("alternating", "round_robin", {s: s for s in seats}, (), (phase,), _players(entry, sides))
 
 
@@ -270,7 +293,10 @@ def _foundation(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Pa
     phases = (
         Phase("foundation_isolation", steps[0], isolation, env_options=dict(entry.alone_options)),
         Phase("foundation_opponents", steps[1], opponents),
-        *(Phase(f"foundation_{entry.side(side[0])}_team", n, (Slot(every, tuple(side)),)) for side, n in zip(sides, steps[2:])),
+        *(
+            Phase(f"foundation_{entry.side(side[0])}_team", n, (Slot(every, tuple(side)),))
+            for side, n in zip(sides, steps[2:])
+        ),
     )
     return Paradigm("foundation", "round_robin", {s: s for s in seats}, (), phases, _players(entry, sides))
 
@@ -284,8 +310,14 @@ def seat_alone(seats: list[str], seat: str, policy: str, steps: int, env_options
 
 
 ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation")
-_BUILDERS = {"single": _single, "sct": _sct, "fot": _fot, "selfplay": _selfplay, "alternating": _alternating,
-             "foundation": _foundation}
+_BUILDERS = {
+    "single": _single,
+    "sct": _sct,
+    "fot": _fot,
+    "selfplay": _selfplay,
+    "alternating": _alternating,
+    "foundation": _foundation,
+}
 
 
 def _split(steps: int, parts: int, cfg: TrainConfig) -> list[int]:

@@ -65,6 +65,7 @@ def resolve_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str) -> t
             raise UsageError(f"{name} has no {r} policy (it has {', '.join(player.policies)})")
         shape = info.policies[player.policies[r]].observation_space["shape"]
         if tuple(shape) != env.observation_space(seat).shape:
-            raise UsageError(f"{name}: its {r} observes shape {tuple(shape)}, this game gives "
-                             f"{env.observation_space(seat).shape}")
+            raise UsageError(
+                f"{name}: its {r} observes shape {tuple(shape)}, this game gives {env.observation_space(seat).shape}"
+            )
     return player, info.policies

@@ -30,7 +30,11 @@ from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
-ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {"ppo": PPO, "ppo_klpen": PPOKLPenalty, "recurrent_ppo": RecurrentPPO}
+ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {
+    "ppo": PPO,
+    "ppo_klpen": PPOKLPenalty,
+    "recurrent_ppo": RecurrentPPO,
+}
 """Algorithm key -> the class; run.json records the key (:func:`algo_key`)."""
 POLICY_CLASSES = {
     "MlpPolicy": ActorCriticPolicy,
@@ -46,7 +50,9 @@ def algo_key(ppo: PPOConfig) -> str:
     return "recurrent_ppo" if ppo.recurrent else ppo.algo
 
 
-def network_kwargs(policy: str, net_arch: list[int], activation: str, lstm_hidden_size: int | None = None) -> dict[str, Any]:
+def network_kwargs(
+    policy: str, net_arch: list[int], activation: str, lstm_hidden_size: int | None = None
+) -> dict[str, Any]:
     """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it
     (``lstm_hidden_size``: recurrent policies only; None leaves sb3-contrib's default)."""
     kwargs: dict[str, Any] = {"net_arch": list(net_arch), "activation_fn": ACTIVATIONS[activation]}
@@ -85,7 +91,9 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> 
     ``obs_space`` is the seat's own space; pixel seats get the channel-first,
     ``ppo.frame_stack``-deep space the engine feeds.
     """
-    extra: dict[str, Any] = {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip} if ppo.algo == "ppo_klpen" else {}
+    extra: dict[str, Any] = (
+        {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip} if ppo.algo == "ppo_klpen" else {}
+    )
     return ALGOS[algo_key(ppo)](
         ppo.policy,
         placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs),
@@ -127,8 +135,13 @@ def snapshot(policy: BasePolicy) -> BasePolicy:
     params = policy._get_constructor_parameters()
     if isinstance(policy, RecurrentActorCriticPolicy):  # sb3-contrib leaves its LSTM arguments out of these
         lstm = policy.lstm_actor
-        params |= {"lstm_hidden_size": lstm.hidden_size, "n_lstm_layers": lstm.num_layers, "shared_lstm": policy.shared_lstm,
-                   "enable_critic_lstm": policy.enable_critic_lstm, "lstm_kwargs": policy.lstm_kwargs}
+        params |= {
+            "lstm_hidden_size": lstm.hidden_size,
+            "n_lstm_layers": lstm.num_layers,
+            "shared_lstm": policy.shared_lstm,
+            "enable_critic_lstm": policy.enable_critic_lstm,
+            "lstm_kwargs": policy.lstm_kwargs,
+        }
     frozen = type(policy)(**params)
     frozen.load_state_dict(copy.deepcopy(policy.state_dict()))
     frozen.to(policy.device)
@@ -164,7 +177,9 @@ class RecurrentActor:
         h = np.stack([x[0] for x in hidden], axis=1)  # (layers, B, hidden)
         c = np.stack([x[1] for x in hidden], axis=1)
         starts = np.array([s not in self.states for s in streams], dtype=np.float32)
-        actions, state = self.policy.predict(observation, state=(h, c), episode_start=starts, deterministic=deterministic)
+        actions, state = self.policy.predict(
+            observation, state=(h, c), episode_start=starts, deterministic=deterministic
+        )
         assert state is not None  # a recurrent policy returns its (h, c)
         h, c = state
         for i, s in enumerate(streams):

@@ -39,7 +39,9 @@ class PPOKLPenalty(PPO):
     :param kl_clip: also clip the ratio as standard PPO does ("besides clipping").
     """
 
-    def __init__(self, *args, kl_target: float = KL_TARGET, kl_beta: float = INITIAL_BETA, kl_clip: bool = False, **kwargs):
+    def __init__(
+        self, *args, kl_target: float = KL_TARGET, kl_beta: float = INITIAL_BETA, kl_clip: bool = False, **kwargs
+    ):
         self.kl_target, self.kl_beta, self.kl_clip = kl_target, kl_beta, kl_clip
         super().__init__(*args, **kwargs)
 
@@ -55,7 +57,9 @@ class PPOKLPenalty(PPO):
         for _ in range(self.n_epochs):
             kls = []  # the KL after the last epoch is the one the rule measures
             for batch in self.rollout_buffer.get(self.batch_size):
-                actions = batch.actions.long().flatten() if isinstance(self.action_space, spaces.Discrete) else batch.actions
+                actions = (
+                    batch.actions.long().flatten() if isinstance(self.action_space, spaces.Discrete) else batch.actions
+                )
                 values, log_prob, entropy = self.policy.evaluate_actions(batch.observations, actions)
                 advantages = batch.advantages
                 if self.normalize_advantage and len(advantages) > 1:

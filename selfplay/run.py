@@ -167,6 +167,7 @@ def write_checkpoint(run_dir: Path, step: int, files: dict[str, Any], state: dic
     The folder appears under its final name only when every file is written,
     so a killed run leaves no half checkpoint behind.
     """
+
     def fill(tmp: Path) -> None:
         for name, write in files.items():
             write(tmp / name)

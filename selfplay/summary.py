@@ -19,8 +19,14 @@ def training_summary(run_dir: Path) -> pd.DataFrame:
     rows = []
     for name, record in info.policies.items():
         path = Path(run_dir) / "logs" / name / "progress.csv"
-        row = {"policy": name, "frozen": record.frozen, "samples": 0, "updates": 0,
-               "ep_rew_mean": float("nan"), "approx_kl": float("nan")}
+        row = {
+            "policy": name,
+            "frozen": record.frozen,
+            "samples": 0,
+            "updates": 0,
+            "ep_rew_mean": float("nan"),
+            "approx_kl": float("nan"),
+        }
         if path.exists() and path.stat().st_size:
             df = pd.read_csv(path)
             if len(df):
@@ -28,7 +34,9 @@ def training_summary(run_dir: Path) -> pd.DataFrame:
                 row |= {
                     "samples": int(last.get("time/total_timesteps", 0)),
                     "updates": len(df),
-                    "ep_rew_mean": float(df["rollout/ep_rew_mean"].dropna().iloc[-1]) if "rollout/ep_rew_mean" in df and df["rollout/ep_rew_mean"].notna().any() else float("nan"),
+                    "ep_rew_mean": float(df["rollout/ep_rew_mean"].dropna().iloc[-1])
+                    if "rollout/ep_rew_mean" in df and df["rollout/ep_rew_mean"].notna().any()
+                    else float("nan"),
                     "approx_kl": float(last.get("train/approx_kl", float("nan"))),
                 }
         rows.append(row)

@@ -52,11 +52,14 @@ class Plan:
         self.paradigm: Paradigm = build_paradigm(cfg, self.entry, probe)
         first = self.entry.make(**(cfg.env_options | self.paradigm.phases[0].env_options))
         self.spaces = {
-            name: (first.observation_space(seat), first.action_space(seat)) for name, seat in self.paradigm.policies.items()
+            name: (first.observation_space(seat), first.action_space(seat))
+            for name, seat in self.paradigm.policies.items()
         }
         unknown = sorted(set(cfg.policy_overrides) - set(self.spaces))
         if unknown:
-            raise UsageError(f"overrides for unknown policies {unknown}; {cfg.env} {cfg.paradigm} has {sorted(self.spaces)}")
+            raise UsageError(
+                f"overrides for unknown policies {unknown}; {cfg.env} {cfg.paradigm} has {sorted(self.spaces)}"
+            )
         for name in self.spaces:
             cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
@@ -65,9 +68,16 @@ class Plan:
     def _record(self, name: str, seat: str) -> PolicyRecord:
         ppo = self.cfg.ppo_for(name)
         return PolicyRecord(
-            seat=seat, role=self.entry.role(seat), frozen=name in self.paradigm.frozen, algo=algo_key(ppo),
-            observation_space=space_signature(self.spaces[name][0]), action_space=space_signature(self.spaces[name][1]),
-            net_arch=list(ppo.net_arch), activation=ppo.activation, policy_class=ppo.policy, frame_stack=ppo.frame_stack,
+            seat=seat,
+            role=self.entry.role(seat),
+            frozen=name in self.paradigm.frozen,
+            algo=algo_key(ppo),
+            observation_space=space_signature(self.spaces[name][0]),
+            action_space=space_signature(self.spaces[name][1]),
+            net_arch=list(ppo.net_arch),
+            activation=ppo.activation,
+            policy_class=ppo.policy,
+            frame_stack=ppo.frame_stack,
             lstm_hidden_size=ppo.lstm_hidden_size if ppo.recurrent else None,
         )
 
@@ -86,7 +96,9 @@ class Plan:
             theirs = info.policies[source]
             for key in ("observation_space", "action_space"):
                 if getattr(theirs, key) != getattr(record, key):
-                    raise UsageError(f"--init {ref.run_dir}: policy {source} has another {key.replace('_', ' ')} than {name}")
+                    raise UsageError(
+                        f"--init {ref.run_dir}: policy {source} has another {key.replace('_', ' ')} than {name}"
+                    )
             if theirs.network() != record.network():
                 raise UsageError(f"--init {ref.run_dir}: policy {source} has another network than {name}")
             sources[name] = source
@@ -117,7 +129,10 @@ def train(
         if state.env_steps >= cfg.timesteps:  # killed after the final checkpoint, before run.json said so
             info.status = "finished"
             info.save(run_dir)
-            print(f"{run_dir}: its final checkpoint {state.env_steps} is on disk; run.json repaired to finished", file=sys.stderr)
+            print(
+                f"{run_dir}: its final checkpoint {state.env_steps} is on disk; run.json repaired to finished",
+                file=sys.stderr,
+            )
             return run_dir
     else:
         assert cfg is not None
@@ -125,8 +140,10 @@ def train(
         run_dir = Path(out) if out is not None else default_out(cfg)
         if not force and _holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
             if RunRecord.load(run_dir).status == "finished":
-                print(f"{run_dir} already holds this run, finished at {cfg.timesteps} env steps; reusing it "
-                      "(--force retrains it)")
+                print(
+                    f"{run_dir} already holds this run, finished at {cfg.timesteps} env steps; reusing it "
+                    "(--force retrains it)"
+                )
                 return run_dir
             print(f"{run_dir} holds this run, unfinished; resuming it", file=sys.stderr)
             return train(resume=run_dir, progress=progress, hooks=hooks)
@@ -140,9 +157,16 @@ def train(
             run_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise UsageError(f"cannot create --out {run_dir}: {e.strerror}") from None
-        info = RunRecord.new(env=cfg.env, env_id=plan.entry.env_id, paradigm=cfg.paradigm, config=cfg.to_dict(),
-                             schedule=plan.paradigm.to_dict(), policies=plan.policy_records,
-                             players=plan.paradigm.players, init=plan.init)
+        info = RunRecord.new(
+            env=cfg.env,
+            env_id=plan.entry.env_id,
+            paradigm=cfg.paradigm,
+            config=cfg.to_dict(),
+            schedule=plan.paradigm.to_dict(),
+            policies=plan.policy_records,
+            players=plan.paradigm.players,
+            init=plan.init,
+        )
         info.save(run_dir)
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
@@ -163,8 +187,16 @@ def train(
     if (uses_snapshots or anchored) and cfg.pool != "latest":
         from selfplay.pool import OpponentPool
 
-        pool = OpponentPool(cfg.pool, run_dir / "pool", cfg.pool_save_steps, cfg.pool_swap_steps, cfg.pool_window,
-                            cfg.pool_latest_ratio, cfg.pool_recent_fraction, anchor=anchored)
+        pool = OpponentPool(
+            cfg.pool,
+            run_dir / "pool",
+            cfg.pool_save_steps,
+            cfg.pool_swap_steps,
+            cfg.pool_window,
+            cfg.pool_latest_ratio,
+            cfg.pool_recent_fraction,
+            anchor=anchored,
+        )
         if pool_state:
             pool.restore(pool_state)
     engine = Engine(
@@ -209,7 +241,9 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
             except Exception as e:  # noqa: BLE001 - whatever the zip or state.json holds, the checkpoint is damaged
                 damaged[step] = f"{type(e).__name__}: {e}".splitlines()[0]
         else:
-            raise UsageError(f"--resume {run_dir}: no checkpoint is intact ({', '.join(f'{s}: {m}' for s, m in damaged.items())})")
+            raise UsageError(
+                f"--resume {run_dir}: no checkpoint is intact ({', '.join(f'{s}: {m}' for s, m in damaged.items())})"
+            )
         for bad, why in damaged.items():  # newer than the one resumed: set aside so training writes them again
             target = set_aside_damaged(run_dir, bad)
             print(f"checkpoint {bad} of {run_dir} is damaged ({why}); moved to {target}", file=sys.stderr)
@@ -253,8 +287,10 @@ def _check_out(run_dir: Path, force: bool) -> None:
         raise UsageError(f"--out {run_dir} is a file; give a folder for the run")
     if (run_dir / RUN_FILE).exists():
         if not force:
-            raise UsageError(f"{run_dir} already holds a run of another config; use --resume {run_dir} to continue it "
-                             "or --force to replace it")
+            raise UsageError(
+                f"{run_dir} already holds a run of another config; use --resume {run_dir} to continue it "
+                "or --force to replace it"
+            )
     elif run_dir.exists() and any(run_dir.iterdir()):
         raise UsageError(f"{run_dir} is not empty and holds no selfplay run; choose another --out")
 

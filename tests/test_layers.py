@@ -4,7 +4,14 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMANDS = ("selfplay.cli", "selfplay.train", "selfplay.play", "selfplay.players", "selfplay.reports", "selfplay.__main__")
+COMMANDS = (
+    "selfplay.cli",
+    "selfplay.train",
+    "selfplay.play",
+    "selfplay.players",
+    "selfplay.reports",
+    "selfplay.__main__",
+)
 LAYERS = {"games": 0, "core": 1, "tournaments": 2, "commands": 3}
 
 

@@ -78,7 +78,10 @@ def test_readme_commands_run_in_order_and_the_main_job_reruns(tmp_path, monkeypa
         out, err = capsys.readouterr()
         if argv[0] == "tournament":
             assert "skipping runs/report, runs/tournament_lander: not a run" in err
-    for path in ("runs/lander_fot_s0/run.json", "runs/report_sct_fot/report.html", "runs/play/race.gif",
-                 "runs/play/match.mp4"):
+    for path in (
+        "runs/lander_fot_s0/run.json",
+        "runs/report_sct_fot/report.html",
+        "runs/play/race.gif",
+        "runs/play/match.mp4",
+    ):
         assert Path(path).is_file(), path
-

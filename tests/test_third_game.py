@@ -53,8 +53,13 @@ class DashEnv(ParallelEnv):
         rewards = {"p0": float(lead), "p1": float(-lead)}
         agents = self.agents
         self.agents = [] if over else agents
-        return (self._observe(), rewards, dict.fromkeys(agents, any(done)), dict.fromkeys(agents, over and not any(done)),
-                {a: {} for a in agents})
+        return (
+            self._observe(),
+            rewards,
+            dict.fromkeys(agents, any(done)),
+            dict.fromkeys(agents, over and not any(done)),
+            {a: {} for a in agents},
+        )
 
 
 class Runner(ScriptedController):
@@ -66,12 +71,20 @@ class Runner(ScriptedController):
 
 @pytest.fixture
 def dash():
-    register("dash", lambda: EnvEntry(
-        name="dash", env_id="dash_v0", make=lambda render_mode=None, **options: DashEnv(render_mode),
-        role=lambda seat: "runner",
-        scripted={"heuristic": lambda a, o, s, rng: Runner(o, s), "noop": lambda a, o, s, rng: NoopController(o, s),
-                  "random": lambda a, o, s, rng: RandomController(o, s, rng)},
-    ))
+    register(
+        "dash",
+        lambda: EnvEntry(
+            name="dash",
+            env_id="dash_v0",
+            make=lambda render_mode=None, **options: DashEnv(render_mode),
+            role=lambda seat: "runner",
+            scripted={
+                "heuristic": lambda a, o, s, rng: Runner(o, s),
+                "noop": lambda a, o, s, rng: NoopController(o, s),
+                "random": lambda a, o, s, rng: RandomController(o, s, rng),
+            },
+        ),
+    )
     yield get_env("dash")
     del _ENTRIES["dash"]
 
@@ -81,11 +94,42 @@ def test_a_toy_game_trains_plays_a_tournament_and_gets_a_report(dash, tmp_path):
     for paradigm in ("sct", "selfplay", "fot", "single"):
         assert main(["train", "--paradigm", paradigm, "--out", str(tmp_path / paradigm), *train]) == 0
     runs = [str(tmp_path / p) for p in ("sct", "selfplay", "fot", "single")]
-    assert main(["tournament", *runs, "--anchors", "heuristic,random,noop", "--seeds", "2", "--bootstrap", "20",
-                 "--out", str(tmp_path / "tournament"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "tournament",
+                *runs,
+                "--anchors",
+                "heuristic,random,noop",
+                "--seeds",
+                "2",
+                "--bootstrap",
+                "20",
+                "--out",
+                str(tmp_path / "tournament"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     ratings = pd.read_csv(tmp_path / "tournament" / "ratings.csv").set_index("player")
     assert ratings.loc["heuristic", "win_rate"] > ratings.loc["noop", "win_rate"]  # running beats standing still
-    assert main(["report", runs[0], runs[1], "--tournament", str(tmp_path / "tournament"), "--episodes", "2",
-                 "--out", str(tmp_path / "report"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "report",
+                runs[0],
+                runs[1],
+                "--tournament",
+                str(tmp_path / "tournament"),
+                "--episodes",
+                "2",
+                "--out",
+                str(tmp_path / "report"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     md = (tmp_path / "report" / "report.md").read_text()
     assert "Against the anchors" in md and "## Ratings" in md and "## Behaviour" not in md  # no lander analyses

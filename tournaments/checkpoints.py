@@ -24,7 +24,9 @@ from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, network_kwargs
 from selfplay.run import PolicyRecord
 from selfplay.space_signatures import space_from_signature
 
-ALGOS_OF = {policy: ("recurrent_ppo",) if policy in RECURRENT_POLICIES else ("ppo", "ppo_klpen") for policy in POLICY_TYPES}
+ALGOS_OF = {
+    policy: ("recurrent_ppo",) if policy in RECURRENT_POLICIES else ("ppo", "ppo_klpen") for policy in POLICY_TYPES
+}
 """policy_class -> the algorithms (run.json ``algo``) whose checkpoints hold it."""
 
 

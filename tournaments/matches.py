@@ -119,7 +119,9 @@ class Game:
                 if isinstance(self.drivers[seat], RecurrentActor):
                     self.drivers[seat].start([self.streams[seat]])
         depth = max([1, *self.frames.values()])
-        self.histories = {s: FrameHistory(1, depth, env.observation_space(s)) for s in agents if is_pixels(env.observation_space(s))}
+        self.histories = {
+            s: FrameHistory(1, depth, env.observation_space(s)) for s in agents if is_pixels(env.observation_space(s))
+        }
         for seat, history in self.histories.items():
             history.start([0], self.obs[seat][None])
         self.returns = dict.fromkeys(env.possible_agents, 0.0)
@@ -153,13 +155,24 @@ class Game:
         spec, players = self.spec, self.spec.players
         first_seats = [seats[0] for seats in self.seats]
         returns = [self.returns[s] for s in first_seats]
-        row: dict[str, Any] = {"game": spec.key, "seed": spec.seed, "leg": spec.leg, "steps": self.steps,
-                               "seconds": round(time.perf_counter() - self.start, 3), "players": [p.id for p in players]}
+        row: dict[str, Any] = {
+            "game": spec.key,
+            "seed": spec.seed,
+            "leg": spec.leg,
+            "steps": self.steps,
+            "seconds": round(time.perf_counter() - self.start, 3),
+            "players": [p.id for p in players],
+        }
         row |= self.entry.result(self.env, returns, [self.infos.get(s, {}) for s in first_seats]) | (self.options or {})
         if len(players) == 2:
             for tag, p, seat in (("a", players[0], first_seats[0]), ("b", players[1], first_seats[1])):
-                row |= {f"player_{tag}": p.id, f"run_{tag}": p.run, f"paradigm_{tag}": p.paradigm,
-                        f"step_{tag}": p.step, f"side_{tag}": self.entry.side(seat)}
+                row |= {
+                    f"player_{tag}": p.id,
+                    f"run_{tag}": p.run,
+                    f"paradigm_{tag}": p.paradigm,
+                    f"step_{tag}": p.step,
+                    f"side_{tag}": self.entry.side(seat),
+                }
             row |= {"return_a": returns[0], "return_b": returns[1], "score_a": pair_score(*row["places"])}
         else:
             row |= {"returns": returns, "paradigms": [p.paradigm for p in players]}

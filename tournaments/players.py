@@ -107,10 +107,14 @@ def check_distinct(run_dirs: list[Path]) -> None:
     for run_dir in map(Path, run_dirs):
         where = run_dir.resolve()
         if where in seen:
-            raise UsageError(f"run {run_dir} is given twice (as {seen[where]} and {run_dir}); a player never plays itself")
+            raise UsageError(
+                f"run {run_dir} is given twice (as {seen[where]} and {run_dir}); a player never plays itself"
+            )
         if run_dir.name in names:
-            raise UsageError(f"runs {names[run_dir.name]} and {run_dir} share the folder name {run_dir.name!r}; "
-                             "players are named after it, so rename one")
+            raise UsageError(
+                f"runs {names[run_dir.name]} and {run_dir} share the folder name {run_dir.name!r}; "
+                "players are named after it, so rename one"
+            )
         seen[where], names[run_dir.name] = run_dir, run_dir
 
 
@@ -123,12 +127,12 @@ def _env_facts(info: RunRecord) -> dict[str, Any]:
 
 def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path) -> None:
     if facts["env_id"] != ref["env_id"]:
-        raise UsageError(f"{run_dir} is a {facts['env_id']} run, {ref['first_run']} is {ref['env_id']}: cannot play them together")
+        raise UsageError(
+            f"{run_dir} is a {facts['env_id']} run, {ref['first_run']} is {ref['env_id']}: cannot play them together"
+        )
     for role, sig in facts["roles"].items():
         if role in ref["roles"] and ref["roles"][role] != sig:
             raise UsageError(f"{run_dir}: its {role} spaces differ from {ref['first_run']}'s")
-
-
 
 
 def split_side(text: str) -> tuple[str, str]:
@@ -153,7 +157,13 @@ def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
         raise UsageError(f"{ref.run_dir} has no player {side!r}; it has {', '.join(info.players)}")
     chosen = [ref.step] if ref.step is not None else checkpoint_steps(ref.run_dir) if steps == "all" else [last]
     return [
-        Player(id=f"{Path(ref.run_dir).name}@{step}:{side}", run=str(ref.run_dir), paradigm=info.paradigm,
-               step=step, side=side, policies=dict(info.players[side]))
+        Player(
+            id=f"{Path(ref.run_dir).name}@{step}:{side}",
+            run=str(ref.run_dir),
+            paradigm=info.paradigm,
+            step=step,
+            side=side,
+            policies=dict(info.players[side]),
+        )
         for step in chosen
     ]

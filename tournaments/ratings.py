@@ -61,8 +61,11 @@ def plackett_luce(games: pd.DataFrame) -> pd.DataFrame:
         for p, (new,) in zip(players, model.rate(teams, ranks=list(places))):
             ratings[p] = new
     return pd.DataFrame(
-        {"pl_mu": {p: r.mu for p, r in ratings.items()}, "pl_sigma": {p: r.sigma for p, r in ratings.items()},
-         "pl_ordinal": {p: r.ordinal() for p, r in ratings.items()}}
+        {
+            "pl_mu": {p: r.mu for p, r in ratings.items()},
+            "pl_sigma": {p: r.sigma for p, r in ratings.items()},
+            "pl_ordinal": {p: r.ordinal() for p, r in ratings.items()},
+        }
     )
 
 
@@ -207,7 +210,9 @@ def crossplay(games: pd.DataFrame) -> pd.DataFrame:
     """Mean score of each row player against each column player (NaN where they never met)."""
     both = pd.concat(
         [
-            games[["player_a", "player_b", "score_a"]].rename(columns={"player_a": "row", "player_b": "col", "score_a": "score"}),
+            games[["player_a", "player_b", "score_a"]].rename(
+                columns={"player_a": "row", "player_b": "col", "score_a": "score"}
+            ),
             games[["player_b", "player_a", "score_a"]]
             .assign(score_a=lambda d: 1.0 - d["score_a"])
             .rename(columns={"player_b": "row", "player_a": "col", "score_a": "score"}),
@@ -227,7 +232,7 @@ def nash_averaging(matrix: pd.DataFrame) -> pd.DataFrame:
     """
     from scipy.optimize import linprog, minimize
 
-    a = (matrix.fillna(0.5).to_numpy() - 0.5)
+    a = matrix.fillna(0.5).to_numpy() - 0.5
     np.fill_diagonal(a, 0.0)
     a = (a - a.T) / 2  # exactly antisymmetric
     n = len(a)
@@ -244,7 +249,10 @@ def nash_averaging(matrix: pd.DataFrame) -> pd.DataFrame:
         start,
         method="SLSQP",
         bounds=[(0, 1)] * n,
-        constraints=[{"type": "eq", "fun": lambda p: p.sum() - 1.0}, {"type": "ineq", "fun": lambda p: -(a @ p) + 1e-9}],
+        constraints=[
+            {"type": "eq", "fun": lambda p: p.sum() - 1.0},
+            {"type": "ineq", "fun": lambda p: -(a @ p) + 1e-9},
+        ],
     )
     p = res.x if res.success and np.all(a @ res.x <= 1e-6) else start
     p = np.clip(p, 0, None)

@@ -122,13 +122,28 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     result = rate(games, players, cfg, orders=bool(entry.players_option))
     result.out, result.played, result.reused = out, len(specs), reused
     write_outputs(result, entry.name)
-    write_json(out / "tournament.json", {
-        "id": tid, "env": facts["env"], "env_id": facts["env_id"], "runs": [str(r) for r in cfg.runs],
-        "checkpoints": cfg.checkpoints, "anchors": list(cfg.anchors), "cars": cfg.cars, "seeds": cfg.seeds,
-        "base_seed": cfg.base_seed, "stochastic": cfg.stochastic, "rounds": cfg.rounds, "k": cfg.k,
-        "initial": cfg.initial, "anchor": cfg.anchor, "bootstrap": cfg.bootstrap, "games": len(games),
-        "warnings": result.warnings,
-    })
+    write_json(
+        out / "tournament.json",
+        {
+            "id": tid,
+            "env": facts["env"],
+            "env_id": facts["env_id"],
+            "runs": [str(r) for r in cfg.runs],
+            "checkpoints": cfg.checkpoints,
+            "anchors": list(cfg.anchors),
+            "cars": cfg.cars,
+            "seeds": cfg.seeds,
+            "base_seed": cfg.base_seed,
+            "stochastic": cfg.stochastic,
+            "rounds": cfg.rounds,
+            "k": cfg.k,
+            "initial": cfg.initial,
+            "anchor": cfg.anchor,
+            "bootstrap": cfg.bootstrap,
+            "games": len(games),
+            "warnings": result.warnings,
+        },
+    )
     return result
 
 
@@ -152,11 +167,17 @@ def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[st
         if record.observation_space["shape"] != list(game_space.shape):
             raise UsageError(
                 f"policies observe shape {record.observation_space['shape']}, these games give {list(game_space.shape)}"
-                + (f"; for {cars}-car races train with --set env_options.obs_cars={cars}" if entry.players_option else "")
+                + (
+                    f"; for {cars}-car races train with --set env_options.obs_cars={cars}"
+                    if entry.players_option
+                    else ""
+                )
             )
         if record.action_space != actions.get(record.role, record.action_space):
-            raise UsageError(f"{record.role} policies act in {_brief(record.action_space)}, these games take "
-                             f"{_brief(actions[record.role])}: the run is from another version of the game")
+            raise UsageError(
+                f"{record.role} policies act in {_brief(record.action_space)}, these games take "
+                f"{_brief(actions[record.role])}: the run is from another version of the game"
+            )
     return env_options
 
 
@@ -190,7 +211,9 @@ def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig, orde
     frame["elo"] = R.elo(games, cfg.rounds, cfg.k, cfg.initial, np.random.default_rng(cfg.base_seed)).reindex(index)
     try:
         frame["bt"] = R.bradley_terry(games, anchor=cfg.anchor).reindex(index)
-        ci = R.bootstrap_bradley_terry(games, anchor=cfg.anchor, n=cfg.bootstrap, rng=np.random.default_rng(cfg.base_seed))
+        ci = R.bootstrap_bradley_terry(
+            games, anchor=cfg.anchor, n=cfg.bootstrap, rng=np.random.default_rng(cfg.base_seed)
+        )
         frame = frame.join(ci)
     except R.DisconnectedError as e:
         warnings.append(str(e))
@@ -201,8 +224,14 @@ def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig, orde
     frame = frame.join(R.nash_averaging(cross))
     if orders:  # games of any number of players (racing): Plackett-Luce over the finishing orders (openskill)
         frame = frame.join(R.plackett_luce(races))
-    long = pd.concat([games[["player_a", "score_a"]].rename(columns={"player_a": "p", "score_a": "s"}),
-                      games[["player_b", "score_a"]].assign(score_a=lambda d: 1 - d["score_a"]).rename(columns={"player_b": "p", "score_a": "s"})])
+    long = pd.concat(
+        [
+            games[["player_a", "score_a"]].rename(columns={"player_a": "p", "score_a": "s"}),
+            games[["player_b", "score_a"]]
+            .assign(score_a=lambda d: 1 - d["score_a"])
+            .rename(columns={"player_b": "p", "score_a": "s"}),
+        ]
+    )
     frame["games"] = long.groupby("p")["s"].size().reindex(index).fillna(0).astype(int)
     frame["win_rate"] = long.groupby("p")["s"].mean().reindex(index)
     frame = frame.sort_values("bt" if frame["bt"].notna().any() else "elo", ascending=False)
@@ -220,8 +249,11 @@ def _seat_results(row: dict[str, Any]) -> tuple[list[str], list[tuple[float, ...
     fields (racing: finish step, progress, grid slot) and return."""
     ids, places = R.finishes(SimpleNamespace(**row))
     returns = row["returns"] if isinstance(row.get("returns"), list) else [row["return_a"], row["return_b"]]
-    extra = [v for k, v in sorted(row.items())
-             if isinstance(v, list) and len(v) == len(ids) and k not in ("players", "places", "returns", "paradigms")]
+    extra = [
+        v
+        for k, v in sorted(row.items())
+        if isinstance(v, list) and len(v) == len(ids) and k not in ("players", "places", "returns", "paradigms")
+    ]
     columns = [places, *extra, returns]
     return ids, [tuple(float(c[i]) for c in columns) for i in range(len(ids))]
 
@@ -289,8 +321,10 @@ def identical_players(games: pd.DataFrame, players: list[Player]) -> list[tuple[
 
 def identical_warning(ids: list[str], shared: int) -> str:
     names = ", ".join(ids[:-1]) + f" and {ids[-1]}"
-    return (f"checkpoints {names} play identically in every game they have in common ({shared} games: same seeds, "
-            "sides and opponents, same results): they have not learned distinct behaviour")
+    return (
+        f"checkpoints {names} play identically in every game they have in common ({shared} games: same seeds, "
+        "sides and opponents, same results): they have not learned distinct behaviour"
+    )
 
 
 def write_outputs(result: TournamentResult, env_name: str) -> None:
@@ -334,7 +368,18 @@ def print_ratings(result: TournamentResult) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    cols = ["player", "paradigm", "checkpoint_step", "elo", "bt", "ci_low", "ci_high", "nash_skill", "games", "win_rate"]
+    cols = [
+        "player",
+        "paradigm",
+        "checkpoint_step",
+        "elo",
+        "bt",
+        "ci_low",
+        "ci_high",
+        "nash_skill",
+        "games",
+        "win_rate",
+    ]
     table = Table(title=f"tournament {result.out}: {result.played} games played, {result.reused} reused")
     for c in cols:
         table.add_column(c, justify="left" if c in ("player", "paradigm") else "right")

@@ -25,7 +25,9 @@ def draw_world(env: ml.MultiLanderEnv) -> pygame.Surface:
     surf.fill(SKY)
     ground = [_to_px(p) for p in env.terrain]
     pygame.draw.polygon(surf, GROUND, [_to_px((-ml.ARENA_W / 2, 0.0)), *ground, _to_px((ml.ARENA_W / 2, 0.0))])
-    pygame.draw.line(surf, PAD, _to_px((-ml.HELIPAD_HALF_W, ml.HELIPAD_Y)), _to_px((ml.HELIPAD_HALF_W, ml.HELIPAD_Y)), 3)
+    pygame.draw.line(
+        surf, PAD, _to_px((-ml.HELIPAD_HALF_W, ml.HELIPAD_Y)), _to_px((ml.HELIPAD_HALF_W, ml.HELIPAD_Y)), 3
+    )
     for x in (-ml.HELIPAD_HALF_W, ml.HELIPAD_HALF_W):
         top = (x, ml.HELIPAD_Y + ml.FLAG_H)
         pygame.draw.line(surf, (255, 255, 255), _to_px((x, ml.HELIPAD_Y)), _to_px(top), 1)

@@ -105,8 +105,16 @@ OUT_OF_BOUNDS_PENALTY = 20.0  # subtracted from an agent's own reward on every p
 PAPER_DRAW_BAND = 150.0  # the same under the paper's shape
 
 INFO_KEYS = (
-    "reward_own", "reward_distance", "reward_speed", "reward_angle", "reward_legs", "reward_hold",
-    "reward_approach", "reward_disruption", "reward_crash", "reward_bounds",
+    "reward_own",
+    "reward_distance",
+    "reward_speed",
+    "reward_angle",
+    "reward_legs",
+    "reward_hold",
+    "reward_approach",
+    "reward_disruption",
+    "reward_crash",
+    "reward_bounds",
 )
 # Which of the four landers, in AGENTS order, are descenders.
 _DESCENDER = (True, False, True, False)
@@ -321,7 +329,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         ys_right = rng.uniform(TERRAIN_MIN_Y, TERRAIN_MAX_Y, size=half + 1)
         ys_right = np.convolve(np.pad(ys_right, 1, mode="edge"), np.ones(3) / 3, mode="valid")
         pad_x = [x for x in xs_right if x > HELIPAD_HALF_W]
-        pad_y = ys_right[len(xs_right) - len(pad_x):]
+        pad_y = ys_right[len(xs_right) - len(pad_x) :]
         right = [(0.0, HELIPAD_Y), (HELIPAD_HALF_W, HELIPAD_Y), *zip(pad_x, pad_y)]
         right = [(float(x), float(y)) for x, y in right]
         self.terrain = [(-x, y) for x, y in reversed(right[1:])] + right  # polyline, left to right
@@ -478,8 +486,17 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             raise ValueError("multilander: step() called after the episode ended; call reset()")
         try:  # the common case, a dict of the 4 agents with in-range integers, costs one pass
             a0, a1, a2, a3 = actions[AGENTS[0]], actions[AGENTS[1]], actions[AGENTS[2]], actions[AGENTS[3]]
-            if (len(actions) == 4 and type(a0) in _INTEGERS and type(a1) in _INTEGERS and type(a2) in _INTEGERS
-                    and type(a3) in _INTEGERS and 0 <= a0 < 4 and 0 <= a1 < 5 and 0 <= a2 < 4 and 0 <= a3 < 5):
+            if (
+                len(actions) == 4
+                and type(a0) in _INTEGERS
+                and type(a1) in _INTEGERS
+                and type(a2) in _INTEGERS
+                and type(a3) in _INTEGERS
+                and 0 <= a0 < 4
+                and 0 <= a1 < 5
+                and 0 <= a2 < 4
+                and 0 <= a3 < 5
+            ):
                 m = self._action_maps
                 return [m[0][a0], m[1][a1], m[2][a2], m[3][a3]]
         except (KeyError, TypeError):
@@ -551,9 +568,16 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         state: list[float] = []
         for i in range(4):
             o = offsets[i]
-            state += (f[o + _PX] / X_SCALE, (f[o + _PY] - PAD_REF_Y) / Y_SCALE, f[o + _VX] * VX_SCALE,
-                      f[o + _VY] * VY_SCALE, (f[o + _ANGLE] + math.pi) % _TAU - math.pi, f[o + _OMEGA] * OMEGA_SCALE,
-                      1.0 if c[2 * i] else 0.0, 1.0 if c[2 * i + 1] else 0.0)
+            state += (
+                f[o + _PX] / X_SCALE,
+                (f[o + _PY] - PAD_REF_Y) / Y_SCALE,
+                f[o + _VX] * VX_SCALE,
+                f[o + _VY] * VY_SCALE,
+                (f[o + _ANGLE] + math.pi) % _TAU - math.pi,
+                f[o + _OMEGA] * OMEGA_SCALE,
+                1.0 if c[2 * i] else 0.0,
+                1.0 if c[2 * i + 1] else 0.0,
+            )
         self._state = state
         return state
 
@@ -579,8 +603,16 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             x, y, vx, vy, angle = s[b], s[b + 1], s[b + 2], s[b + 3], s[b + 4]
             bounds = -OUT_OF_BOUNDS_COST if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
             if _DESCENDER[i]:
-                out.append((-DISTANCE_WEIGHT * math.hypot(x, y), -SPEED_WEIGHT * math.hypot(vx, vy),
-                            -ANGLE_WEIGHT * abs(angle), LEG_WEIGHT * (s[b + 6] + s[b + 7]), 0.0, bounds))
+                out.append(
+                    (
+                        -DISTANCE_WEIGHT * math.hypot(x, y),
+                        -SPEED_WEIGHT * math.hypot(vx, vy),
+                        -ANGLE_WEIGHT * abs(angle),
+                        LEG_WEIGHT * (s[b + 6] + s[b + 7]),
+                        0.0,
+                        bounds,
+                    )
+                )
             else:
                 t = (i + 1) % 4 * BLOCK  # the opposing descender's block
                 out.append((0.0, 0.0, 0.0, 0.0, -APPROACH_WEIGHT * math.hypot(s[t] - x, s[t + 1] - y), bounds))
@@ -598,9 +630,18 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             b = i * BLOCK
             on_pad = _DESCENDER[i] and s[b + 6] and s[b + 7] and abs(s[b]) * X_SCALE < HELIPAD_HALF_W
             crash = -CRASH_PENALTY if i in self._crashes else 0.0
-            parts.append({"reward_distance": d[0], "reward_speed": d[1], "reward_angle": d[2], "reward_legs": d[3],
-                          "reward_hold": hold_step if on_pad else 0.0, "reward_approach": d[4],
-                          "reward_crash": crash, "reward_bounds": d[5]})
+            parts.append(
+                {
+                    "reward_distance": d[0],
+                    "reward_speed": d[1],
+                    "reward_angle": d[2],
+                    "reward_legs": d[3],
+                    "reward_hold": hold_step if on_pad else 0.0,
+                    "reward_approach": d[4],
+                    "reward_crash": crash,
+                    "reward_bounds": d[5],
+                }
+            )
         own, team, infos = [0.0] * 4, [0.0] * 4, {}
         for i in (0, 2):  # descenders first: an attacker's disruption is the opposing descender's loss
             own[i] = team[i] = sum(parts[i].values())
@@ -622,9 +663,14 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             x, y = s[b], s[b + 1]
             bounds = -OUT_OF_BOUNDS_PENALTY if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
             if _DESCENDER[i]:
-                out.append((-PAPER_DISTANCE_WEIGHT * math.hypot(x, y),
-                            -PAPER_SPEED_WEIGHT * math.hypot(s[b + 2], s[b + 3]),
-                            PAPER_LEG_REWARD * (s[b + 6] + s[b + 7]), bounds))
+                out.append(
+                    (
+                        -PAPER_DISTANCE_WEIGHT * math.hypot(x, y),
+                        -PAPER_SPEED_WEIGHT * math.hypot(s[b + 2], s[b + 3]),
+                        PAPER_LEG_REWARD * (s[b + 6] + s[b + 7]),
+                        bounds,
+                    )
+                )
             else:
                 out.append((0.0, 0.0, 0.0, bounds))
         return out

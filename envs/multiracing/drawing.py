@@ -70,8 +70,13 @@ def _indicators(surf: pygame.Surface, env: mr.MultiRacingEnv, i: int) -> None:
         _vbar(surf, 6 + 3 * n, top, abs(float(slip)) / 5.0, (0, 0, 255) if n == 0 else (153, 0, 255))
     mid = 30
     steer = float(env.last_action[i, 0])
-    pygame.draw.rect(surf, (0, 255, 0), (mid, top + 2, max(1, int(abs(steer) * 10)), 2) if steer >= 0 else
-                     (mid - max(1, int(abs(steer) * 10)), top + 2, max(1, int(abs(steer) * 10)), 2))
+    pygame.draw.rect(
+        surf,
+        (0, 255, 0),
+        (mid, top + 2, max(1, int(abs(steer) * 10)), 2)
+        if steer >= 0
+        else (mid - max(1, int(abs(steer) * 10)), top + 2, max(1, int(abs(steer) * 10)), 2),
+    )
     gyro = float(np.clip(env.omega[i] / mr.OMEGA_SCALE, -1, 1))
     w = max(1, int(abs(gyro) * 10))
     pygame.draw.rect(surf, (255, 0, 0), (mid, top + 5, w, 2) if gyro >= 0 else (mid - w, top + 5, w, 2))

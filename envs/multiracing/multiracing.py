@@ -173,7 +173,9 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
         if obs_type not in OBS_TYPES:
             raise ValueError(f"multiracing: unknown obs_type {obs_type!r}; valid: {list(OBS_TYPES)}")
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"multiracing: unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
+            raise ValueError(
+                f"multiracing: unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}"
+            )
         unknown = set(options) - {"max_cycles", "obs_cars"}
         if unknown:
             raise ValueError(f"multiracing: unknown option(s) {sorted(unknown)}; valid: ['max_cycles', 'obs_cars']")
@@ -193,7 +195,9 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
             self._obs_space: spaces.Box = spaces.Box(0, 255, (PIXELS, PIXELS, 3), dtype=np.uint8)
         else:
             others = 4 * (self.obs_cars - 1)
-            low = np.r_[np.zeros(len(RAY_ANGLES)), [-2, -2, -2, -1, -10], -np.ones(len(LOOKAHEAD)), -5 * np.ones(others)]
+            low = np.r_[
+                np.zeros(len(RAY_ANGLES)), [-2, -2, -2, -1, -10], -np.ones(len(LOOKAHEAD)), -5 * np.ones(others)
+            ]
             high = np.r_[np.ones(len(RAY_ANGLES)), [2, 2, 2, 1, 10], np.ones(len(LOOKAHEAD)), 5 * np.ones(others)]
             self._obs_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         # One space object per agent, the same on every call (PettingZoo's contract; seeding one seeds it).
@@ -493,8 +497,12 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
                 if j != i:
                     rx, ry = pos[j][0] - px, pos[j][1] - py
                     wx, wy = vel[j][0] - vx, vel[j][1] - vy
-                    row += [(rx * c + ry * s) / REL_POS_SCALE, (ry * c - rx * s) / REL_POS_SCALE,
-                            (wx * c + wy * s) / SPEED_SCALE, (wy * c - wx * s) / SPEED_SCALE]
+                    row += [
+                        (rx * c + ry * s) / REL_POS_SCALE,
+                        (ry * c - rx * s) / REL_POS_SCALE,
+                        (wx * c + wy * s) / SPEED_SCALE,
+                        (wy * c - wx * s) / SPEED_SCALE,
+                    ]
             row += _ABSENT_BLOCK * (self.obs_cars - n)  # empty grid places: a car parked far behind
             rows.append(row)
         vec = np.array(rows, dtype=np.float32)
@@ -551,10 +559,16 @@ def report_state(env, infos: dict) -> dict[str, np.ndarray]:
     env = env.unwrapped
     pos, vel = env.pos.astype(np.float32), env.vel.astype(np.float32)
     seats = env.possible_agents
-    return {"x_m": pos[:, 0], "y_m": pos[:, 1], "vx_m": vel[:, 0], "vy_m": vel[:, 1], "speed": np.hypot(vel[:, 0], vel[:, 1]),
-            "heading": env.angle.astype(np.float32),
-            "tiles": np.array([infos.get(s, {}).get("tiles", 0) for s in seats], dtype=np.int32),
-            "finished": np.array([infos.get(s, {}).get("finished", False) for s in seats], dtype=bool)}
+    return {
+        "x_m": pos[:, 0],
+        "y_m": pos[:, 1],
+        "vx_m": vel[:, 0],
+        "vy_m": vel[:, 1],
+        "speed": np.hypot(vel[:, 0], vel[:, 1]),
+        "heading": env.angle.astype(np.float32),
+        "tiles": np.array([infos.get(s, {}).get("tiles", 0) for s in seats], dtype=np.int32),
+        "finished": np.array([infos.get(s, {}).get("finished", False) for s in seats], dtype=bool),
+    }
 
 
 def controls(action) -> tuple[float, float, float]:

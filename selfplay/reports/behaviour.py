@@ -44,7 +44,9 @@ def attacker_accuracy(attacker: np.ndarray, target: np.ndarray, metres: tuple[fl
     ``attacker`` and ``target`` are (N, >=5) blocks in normalised units (``metres`` per unit of x and y);
     0 where they coincide.
     """
-    delta = np.stack([(target[:, 0] - attacker[:, 0]) * metres[0], (target[:, 1] - attacker[:, 1]) * metres[1]], axis=-1)
+    delta = np.stack(
+        [(target[:, 0] - attacker[:, 0]) * metres[0], (target[:, 1] - attacker[:, 1]) * metres[1]], axis=-1
+    )
     norm = np.linalg.norm(delta, axis=-1)
     cos = np.einsum("ij,ij->i", heading(attacker[:, 4]), delta) / np.where(norm > 0, norm, 1.0)
     return np.where(norm > 0, cos, 0.0)
@@ -96,12 +98,16 @@ def behaviour_table(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
         pad_distance=np.hypot(des["x"], des["y"]),
         speed=np.hypot(des["vx"], des["vy"]),
     )
-    table = att_rows.groupby(keys)[["accuracy", "aggression"]].mean().join(
-        des_rows.groupby(keys)[["pad_distance", "speed"]].mean(), how="outer"
+    table = (
+        att_rows.groupby(keys)[["accuracy", "aggression"]]
+        .mean()
+        .join(des_rows.groupby(keys)[["pad_distance", "speed"]].mean(), how="outer")
     )
     recovery = pd.Series(
-        {k: np.mean(r) if (r := recovery_times(d["angle"].to_numpy(), d["y"].to_numpy())) else np.nan
-         for k, d in des.groupby(keys)},
+        {
+            k: np.mean(r) if (r := recovery_times(d["angle"].to_numpy(), d["y"].to_numpy())) else np.nan
+            for k, d in des.groupby(keys)
+        },
         dtype=float,
     )
     recovery.index = recovery.index.set_names(keys) if len(recovery) else pd.MultiIndex.from_tuples([], names=keys)
@@ -128,6 +134,13 @@ def positions(records: pd.DataFrame, bins: int = 40) -> pd.DataFrame:
         h, _, _ = np.histogram2d(d["x"], d["y"], bins=(x_edges, y_edges))
         h = h / max(h.sum(), 1.0)
         xs, ys = np.meshgrid((x_edges[:-1] + x_edges[1:]) / 2, (y_edges[:-1] + y_edges[1:]) / 2, indexing="ij")
-        out.append(pd.DataFrame({"session": session, "group": group, "role": rl,
-                                 "x": xs.ravel(), "y": ys.ravel(), "density": h.ravel()}))
-    return pd.concat(out, ignore_index=True) if out else pd.DataFrame(columns=["session", "group", "role", "x", "y", "density"])
+        out.append(
+            pd.DataFrame(
+                {"session": session, "group": group, "role": rl, "x": xs.ravel(), "y": ys.ravel(), "density": h.ravel()}
+            )
+        )
+    return (
+        pd.concat(out, ignore_index=True)
+        if out
+        else pd.DataFrame(columns=["session", "group", "role", "x", "y", "density"])
+    )

@@ -24,10 +24,16 @@ from selfplay.reports.representations import obs_columns
 
 CPD_POINTS = 2000  # states per (policy, agent)
 AGENTS_SEEN_BY = {  # role of the policy -> the other agents' blocks in its canonical observation
-    "descender": {"teammate": "own_attacker", "opponent_descender": "opponent_descender",
-                  "opponent_attacker": "opponent_attacker"},
-    "attacker": {"teammate": "own_descender", "opponent_descender": "opponent_descender",
-                 "opponent_attacker": "opponent_attacker"},
+    "descender": {
+        "teammate": "own_attacker",
+        "opponent_descender": "opponent_descender",
+        "opponent_attacker": "opponent_attacker",
+    },
+    "attacker": {
+        "teammate": "own_descender",
+        "opponent_descender": "opponent_descender",
+        "opponent_attacker": "opponent_attacker",
+    },
 }
 
 
@@ -35,8 +41,9 @@ class HasDistribution(Protocol):
     def distribution(self, obs: np.ndarray) -> torch.distributions.Distribution: ...
 
 
-def counterfactual_divergence(network: HasDistribution, obs: np.ndarray, position: int,
-                              rng: np.random.Generator) -> float:
+def counterfactual_divergence(
+    network: HasDistribution, obs: np.ndarray, position: int, rng: np.random.Generator
+) -> float:
     """Mean KL between the action distributions on ``obs`` (N, D) and on ``obs`` with the agent's (x, y), the
     columns ``position`` and ``position + 1``, swapped for those of randomly drawn rows of ``obs``."""
     obs = np.asarray(obs, dtype=np.float32)
@@ -46,8 +53,13 @@ def counterfactual_divergence(network: HasDistribution, obs: np.ndarray, positio
     return float(np.mean(kl_divergence(network.distribution(obs), network.distribution(moved))))
 
 
-def cpd_table(records: pd.DataFrame, networks: Mapping[tuple[str, str], HasDistribution], layout: ObsLayout, seed: int = 0,
-              points: int = CPD_POINTS) -> pd.DataFrame:
+def cpd_table(
+    records: pd.DataFrame,
+    networks: Mapping[tuple[str, str], HasDistribution],
+    layout: ObsLayout,
+    seed: int = 0,
+    points: int = CPD_POINTS,
+) -> pd.DataFrame:
     """CPD of every (contender, role) network in ``networks`` for each other agent, on its own states.
 
     Columns: contender, group, role, agent (teammate / opponent_descender /
@@ -63,6 +75,14 @@ def cpd_table(records: pd.DataFrame, networks: Mapping[tuple[str, str], HasDistr
         obs = part[cols].to_numpy(np.float32)
         obs = obs[rng.choice(len(obs), size=min(points, len(obs)), replace=False)]
         for agent, name in AGENTS_SEEN_BY[rl].items():
-            rows.append({"contender": contender, "group": part["group"].iat[0], "role": rl, "agent": agent,
-                         "cpd": counterfactual_divergence(net, obs, layout.offset(name, "x"), rng), "n": len(obs)})
+            rows.append(
+                {
+                    "contender": contender,
+                    "group": part["group"].iat[0],
+                    "role": rl,
+                    "agent": agent,
+                    "cpd": counterfactual_divergence(net, obs, layout.offset(name, "x"), rng),
+                    "n": len(obs),
+                }
+            )
     return pd.DataFrame(rows)

@@ -79,8 +79,9 @@ class Document:
     @staticmethod
     def _listed(section: Section) -> list[tuple[Table, str]]:
         """The tables the document names, each with the note that replaces it when it has no rows."""
-        return [(t, f"No rows: {t.empty}." if t.frame.empty else "") for t in section.tables
-                if not t.frame.empty or t.empty]
+        return [
+            (t, f"No rows: {t.empty}." if t.frame.empty else "") for t in section.tables if not t.frame.empty or t.empty
+        ]
 
     def _markdown(self, folder: Path) -> str:
         out = [f"# {self.title}", "", "## Summary", ""] + [f"- {s}" for s in self.summary]
@@ -104,7 +105,11 @@ class Document:
         body = [f"<h1>{esc(self.title)}</h1>", "<h2>Summary</h2><ul>"]
         body += [f"<li>{esc(s)}</li>" for s in self.summary] + ["</ul>"]
         if self.warnings:
-            body += ["<div class='warn'><b>Warnings</b><ul>"] + [f"<li>{esc(w)}</li>" for w in self.warnings] + ["</ul></div>"]
+            body += (
+                ["<div class='warn'><b>Warnings</b><ul>"]
+                + [f"<li>{esc(w)}</li>" for w in self.warnings]
+                + ["</ul></div>"]
+            )
         for s in self.sections:
             body += [f"<h2>{esc(s.title)}</h2>"] + [f"<p>{esc(p)}</p>" for p in s.text]
             for t, note in self._listed(s):
@@ -116,10 +121,16 @@ class Document:
                     body.append(formatted(shown).to_html(index=False, border=0))
             for caption, path in s.figures:
                 data = base64.b64encode(Path(path).read_bytes()).decode()
-                body.append(f"<figure><img src='data:image/png;base64,{data}' alt='{esc(caption)}'>"
-                            f"<figcaption>{esc(caption)}</figcaption></figure>")
-        style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
-                 "table{border-collapse:collapse;font-size:12px}td,th{padding:2px 8px;border-bottom:1px solid #ddd}"
-                 "img{max-width:100%}.warn{background:#fff4d6;padding:4px 12px}figcaption{font-size:12px;color:#555}")
-        return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{esc(self.title)}</title>"
-                f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
+                body.append(
+                    f"<figure><img src='data:image/png;base64,{data}' alt='{esc(caption)}'>"
+                    f"<figcaption>{esc(caption)}</figcaption></figure>"
+                )
+        style = (
+            "body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+            "table{border-collapse:collapse;font-size:12px}td,th{padding:2px 8px;border-bottom:1px solid #ddd}"
+            "img{max-width:100%}.warn{background:#fff4d6;padding:4px 12px}figcaption{font-size:12px;color:#555}"
+        )
+        return (
+            f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{esc(self.title)}</title>"
+            f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n"
+        )

@@ -79,8 +79,14 @@ class EvalGame:
     groups: tuple[str, str]
 
 
-def plan_games(contenders: list[Contender], sessions: int, episodes: int, base_seed: int = 0,
-               opponent: Player | None = None, anchors: tuple[Player, ...] = ()) -> list[EvalGame]:
+def plan_games(
+    contenders: list[Contender],
+    sessions: int,
+    episodes: int,
+    base_seed: int = 0,
+    opponent: Player | None = None,
+    anchors: tuple[Player, ...] = (),
+) -> list[EvalGame]:
     """The evaluation games, ``episodes`` per pairing (seeds shared, sides swapped every other game):
 
     * every session: every pair of contenders from different groups (head-to-head), and every
@@ -175,8 +181,17 @@ def evaluate(
         chunks.append(_rows(recorders.pop(slot), play, entry, play.record()["places"]))
         on_game()
 
-    play_batched([g.spec for g in games], entry, env_options, cache, on_result=lambda row: None, batch=BATCH,
-                 forward=forward, on_step=on_step, on_end=on_end)
+    play_batched(
+        [g.spec for g in games],
+        entry,
+        env_options,
+        cache,
+        on_result=lambda row: None,
+        batch=BATCH,
+        forward=forward,
+        on_step=on_step,
+        on_end=on_end,
+    )
     return pd.concat(chunks, ignore_index=True) if chunks else pd.DataFrame()
 
 
@@ -238,11 +253,25 @@ def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
     """
     first_seat = records.groupby(["episode", "contender"])["seat"].transform("min")
     own = records[records["seat"] == first_seat]
-    keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group", "opponent", "opponent_group",
-            "seed", "leg", "side"]
+    keys = [
+        "episode",
+        "contender",
+        "session",
+        "checkpoint_step",
+        "paradigm",
+        "group",
+        "opponent",
+        "opponent_group",
+        "seed",
+        "leg",
+        "side",
+    ]
     keys = [k for k in keys if k in records]
-    table = own.groupby(keys, sort=True).agg(steps=("t", "size"), net_return=("reward", "sum"),
-                                             place=("place", "first")).reset_index()
+    table = (
+        own.groupby(keys, sort=True)
+        .agg(steps=("t", "size"), net_return=("reward", "sum"), place=("place", "first"))
+        .reset_index()
+    )
     if "finished" in records:
         done = own[own["finished"]].groupby(["episode", "contender"])["t"].min().rename("finish_t")
         table = table.join(done, on=["episode", "contender"])

@@ -45,8 +45,14 @@ def training_curves(curves: pd.DataFrame, boundaries: pd.DataFrame, path: Path) 
             # teammates share their team's reward, so their curves coincide: a run's later policies are drawn
             # thinner and dashed on top of its earlier ones, so every line stays visible
             k = sorted(d[d["run"] == run]["policy"].unique()).index(policy)
-            ax.plot(c["env_steps"], c["smoothed"], ls=styles[k % 4], color=colours[f"{run}: {policy}"],
-                    lw=2.6 - 0.5 * min(k, 3), label=f"{run}: {policy}")
+            ax.plot(
+                c["env_steps"],
+                c["smoothed"],
+                ls=styles[k % 4],
+                color=colours[f"{run}: {policy}"],
+                lw=2.6 - 0.5 * min(k, 3),
+                label=f"{run}: {policy}",
+            )
         for _, b in boundaries.iterrows():
             ax.axvline(b["env_steps"], color="grey", ls=":", lw=0.8)
         ax.set_ylabel(metric.replace("_", " "))
@@ -65,14 +71,28 @@ def inference_rewards(summary: pd.DataFrame, fits: pd.DataFrame, path: Path) -> 
     for k, g in enumerate(groups):
         d = summary[summary["group"] == g]
         err = np.vstack([d["mean"] - d["ci_low"], d["ci_high"] - d["mean"]])
-        ax1.bar(d["session"] + (k - (len(groups) - 1) / 2) * width, d["mean"], width, yerr=err, capsize=3,
-                color=colours[g], label=g)
+        ax1.bar(
+            d["session"] + (k - (len(groups) - 1) / 2) * width,
+            d["mean"],
+            width,
+            yerr=err,
+            capsize=3,
+            color=colours[g],
+            label=g,
+        )
         ax2.plot(d["checkpoint_step"], d["mean"], "o", color=colours[g])
         for _, f in fits[(fits["group"] == g) & fits["params"].notna()].iterrows():
             xs = np.linspace(0, d["checkpoint_step"].max(), 100)
             style = FIT_STYLES[FIT_MODELS.index(f["model"])]
-            ax2.plot(xs, predict_curve(f["model"], f["params"], xs, f["x_scale"]), lw=0.9, ls=style, color=colours[g],
-                     alpha=0.7, label=f"{g} {f['model']} R²={f['r2']:.2f}")
+            ax2.plot(
+                xs,
+                predict_curve(f["model"], f["params"], xs, f["x_scale"]),
+                lw=0.9,
+                ls=style,
+                color=colours[g],
+                alpha=0.7,
+                label=f"{g} {f['model']} R²={f['r2']:.2f}",
+            )
     ax1.set_xlabel("inference session (checkpoint index)")
     ax1.set_ylabel("net episode reward (clipped 5-95%)")
     ax1.legend(fontsize=8)
@@ -93,10 +113,18 @@ def metric_by_session(table: pd.DataFrame, metrics: list[str], path: Path, log: 
     colours = _colours(table["group"])
     for ax, metric in zip(axes[0], metrics):
         for k, (g, d) in enumerate(table.groupby("group")):
-            s = pd.DataFrame([clipped_summary(x[metric].to_numpy()) | {"session": sess}
-                              for sess, x in d.groupby("session")])
-            ax.errorbar(s["session"] + 0.08 * k, s["mean"], yerr=[s["mean"] - s["ci_low"], s["ci_high"] - s["mean"]],
-                        fmt="o-", color=colours[g], capsize=3, label=g)
+            s = pd.DataFrame(
+                [clipped_summary(x[metric].to_numpy()) | {"session": sess} for sess, x in d.groupby("session")]
+            )
+            ax.errorbar(
+                s["session"] + 0.08 * k,
+                s["mean"],
+                yerr=[s["mean"] - s["ci_low"], s["ci_high"] - s["mean"]],
+                fmt="o-",
+                color=colours[g],
+                capsize=3,
+                label=g,
+            )
         if metric in log:
             ax.set_yscale("log")
         ax.set_title(metric.replace("_", " "), fontsize=9)
@@ -119,7 +147,9 @@ def action_histograms(actions: pd.DataFrame, path: Path, names: Callable[[str], 
         for k, g in enumerate(groups):
             d = last[(last["role"] == rl) & (last["group"] == g)].set_index("action")["share"]
             shares = [float(d.get(a, 0.0)) for a in range(len(labels))]
-            ax.bar(np.arange(len(labels)) + (k - (len(groups) - 1) / 2) * width, shares, width, color=colours[g], label=g)
+            ax.bar(
+                np.arange(len(labels)) + (k - (len(groups) - 1) / 2) * width, shares, width, color=colours[g], label=g
+            )
         ax.set_xticks(range(len(labels)), labels, fontsize=8)
         ax.set_title(f"{rl} actions", fontsize=9)
         ax.set_ylabel("share of steps")
@@ -139,8 +169,14 @@ def position_heatmaps(positions: pd.DataFrame, path: Path) -> Path:
             xs, ys = np.unique(d["x"]), np.unique(d["y"])
             grid = d.pivot_table(index="y", columns="x", values="density").reindex(index=ys, columns=xs).to_numpy()
             ax = axes[i, j]
-            ax.imshow(grid, origin="lower", extent=(-1, 1, -0.5, 1.7), aspect="auto", cmap="inferno",
-                      norm=matplotlib.colors.PowerNorm(0.4, vmin=0, vmax=vmax))  # paths show beside resting spots
+            ax.imshow(
+                grid,
+                origin="lower",
+                extent=(-1, 1, -0.5, 1.7),
+                aspect="auto",
+                cmap="inferno",
+                norm=matplotlib.colors.PowerNorm(0.4, vmin=0, vmax=vmax),
+            )  # paths show beside resting spots
             ax.plot([0], [0], "c+", ms=8)
             ax.set_title(f"session {s}, {g}: {rl}", fontsize=8)
             ax.set_xlabel("x (normalised, pad at 0)", fontsize=7)
@@ -164,8 +200,16 @@ def tsne_maps(tsne: pd.DataFrame, labels: dict[str, str], path: Path) -> Path:
             ax.set_yticks([])
             if not 0 < on.sum() < len(d):  # nothing to separate: no panel, say why
                 ax.axis("off")
-                ax.text(0.5, 0.5, f"{g} {rl}:\n{label.replace('_', ' ')}\n{'never' if on.sum() == 0 else 'always'} "
-                        f"true in {len(d)} points", ha="center", va="center", fontsize=7, transform=ax.transAxes)
+                ax.text(
+                    0.5,
+                    0.5,
+                    f"{g} {rl}:\n{label.replace('_', ' ')}\n{'never' if on.sum() == 0 else 'always'} "
+                    f"true in {len(d)} points",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    transform=ax.transAxes,
+                )
                 continue
             ax.scatter(d.loc[~on, "tsne_x"], d.loc[~on, "tsne_y"], s=2, c="lightgrey")
             ax.scatter(d.loc[on, "tsne_x"], d.loc[on, "tsne_y"], s=3, c="crimson")
@@ -187,17 +231,21 @@ def neuron_densities(records: pd.DataFrame, neurons: pd.DataFrame, labels: pd.Da
         ax.hist(z[~on], bins=bins, density=True, alpha=0.5, label="false")
         ax.hist(z[on], bins=bins, density=True, alpha=0.5, label="true")
         higher = "higher" if r["auc"] > 0.5 else "lower"
-        ax.set_title(f"{r['contender']}: z_{r['neuron']} for {r['label'].replace('_', ' ')}\nAUC {r['auc']:.2f} "
-                     f"({higher} when true; |AUC-0.5| = {abs(r['auc'] - 0.5):.2f})", fontsize=7)
-    for ax in axes.ravel()[len(rows):]:
+        ax.set_title(
+            f"{r['contender']}: z_{r['neuron']} for {r['label'].replace('_', ' ')}\nAUC {r['auc']:.2f} "
+            f"({higher} when true; |AUC-0.5| = {abs(r['auc'] - 0.5):.2f})",
+            fontsize=7,
+        )
+    for ax in axes.ravel()[len(rows) :]:
         ax.axis("off")
     if len(rows):
         axes[0, 0].legend(fontsize=7)
     return _save(fig, path)
 
 
-def grouped_bars(table: pd.DataFrame, x: str, hue: str, value: str, facet: str, path: Path, ylabel: str,
-                 reference: str | None = None) -> Path:
+def grouped_bars(
+    table: pd.DataFrame, x: str, hue: str, value: str, facet: str, path: Path, ylabel: str, reference: str | None = None
+) -> Path:
     """Bars of ``value`` over ``x`` coloured by ``hue``, one panel per ``facet`` (probes, CPD); ``reference``
     (e.g. a probe's base rate) is drawn as a black line across each bar."""
     facets = sorted(table[facet].unique())

@@ -37,9 +37,15 @@ def race_table(episodes: pd.DataFrame, records: pd.DataFrame, step_seconds: floa
     places = range(1, int(table["place"].max()) + 1) if len(table) else []
     rows = []
     for (session, group), d in table.groupby(["session", "group"]):
-        row = {"session": session, "group": group, "races": len(d), "lap_completion": d["finished"].mean(),
-               "lap_time_s": (d["finish_t"] + 1).mean() * step_seconds if d["finished"].any() else np.nan,
-               "mean_place": d["place"].mean(), "overtakes_per_race": d["overtakes"].mean()}
+        row = {
+            "session": session,
+            "group": group,
+            "races": len(d),
+            "lap_completion": d["finished"].mean(),
+            "lap_time_s": (d["finish_t"] + 1).mean() * step_seconds if d["finished"].any() else np.nan,
+            "mean_place": d["place"].mean(),
+            "overtakes_per_race": d["overtakes"].mean(),
+        }
         row |= {f"place_{p}_share": (d["place"] == p).mean() for p in places}
         rows.append(row)
     return pd.DataFrame(rows)

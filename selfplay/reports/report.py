@@ -85,25 +85,41 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
     for label, sides in zip(run_labels(run_dirs), judged):
         for players in sides:
             name = f"{label}:{players[0].side}" if len(sides) > 1 else label
-            cands.append(evaluation.Contender(name, players[0].paradigm, players[0].paradigm if by_paradigm else name,
-                                              tuple(players)))
+            cands.append(
+                evaluation.Contender(
+                    name, players[0].paradigm, players[0].paradigm if by_paradigm else name, tuple(players)
+                )
+            )
     sessions = min(len(c.players) for c in cands)
-    games = evaluation.plan_games(cands, sessions, cfg.episodes, cfg.seed, scripted_player(cfg.opponent),
-                                  tuple(scripted_player(a) for a in anchors))
+    games = evaluation.plan_games(
+        cands,
+        sessions,
+        cfg.episodes,
+        cfg.seed,
+        scripted_player(cfg.opponent),
+        tuple(scripted_player(a) for a in anchors),
+    )
     cache = PolicyCache(facts["records"])
     last = sessions - 1
 
     from selfplay.progress import Counter
 
     with Counter("report", len(games), "evaluation games", enabled=progress) as bar:
-        records = evaluation.evaluate(games, entry, env_options, cache,
-                                      latents=lambda g: g.session == last and g.groups[1] == cfg.opponent,
-                                      on_game=bar.advance)
+        records = evaluation.evaluate(
+            games,
+            entry,
+            env_options,
+            cache,
+            latents=lambda g: g.session == last and g.groups[1] == cfg.opponent,
+            on_game=bar.advance,
+        )
 
     def fill(staging: Path) -> None:
         (staging / "figures").mkdir()
         probe = entry.make(**env_options)
-        doc = _document(cfg, cands, sessions, records, entry, entry.step_seconds(probe), run_dirs, tourney, cache, staging)
+        doc = _document(
+            cfg, cands, sessions, records, entry, entry.step_seconds(probe), run_dirs, tourney, cache, staging
+        )
         doc.warnings += [f"Not an anchor here: {why}." for why in unplayable]
         evaluation.save_records(records, staging / "records.parquet")
         doc.write(staging)
@@ -128,7 +144,10 @@ def judged_sides(ref: str) -> list[list[Player]]:
     head, side = split_side(ref)
     if side:
         return [checkpoint_player(ref, steps="all")]
-    return [checkpoint_player(f"{head}:{s}", steps="all") for s in RunRecord.load(RunRef.parse(head).run_dir).learning_sides()]
+    return [
+        checkpoint_player(f"{head}:{s}", steps="all")
+        for s in RunRecord.load(RunRef.parse(head).run_dir).learning_sides()
+    ]
 
 
 def run_labels(run_dirs: list[Path]) -> list[str]:
@@ -141,8 +160,9 @@ def run_labels(run_dirs: list[Path]) -> list[str]:
     return [str(d) for d in run_dirs]
 
 
-def _document(cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: TournamentData | None, cache,
-              folder) -> Document:
+def _document(
+    cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: TournamentData | None, cache, folder
+) -> Document:
     fig = folder / "figures"
     env_name = entry.name
     groups = sorted({c.group for c in cands})
@@ -156,57 +176,101 @@ def _document(cfg, cands, sessions, records, entry, step_seconds, run_dirs, tour
     # --- the anchors, and the trend against the fixed opponent (seed 004 Table 2, Fig. 3) ------------
     anchors = anchor_table(mine[mine["session"] == sessions - 1])
     trends = trend_table(yardstick)
-    inf = Section("Inference evaluations", [
-        f"Deterministic games at each of {sessions} checkpoints (session i = the i-th checkpoint of every run), "
-        f"{cfg.episodes} games per pairing and session, sides swapped every other game. Every judged side plays "
-        f"{cfg.opponent} at every checkpoint (the yardstick of the trend) and each scripted anchor at the last; "
-        f"sides of different groups also play each other. Statistics of the {reward} are after clipping to the "
-        "5th-95th percentile (seed 004, Table 2).",
-    ])
+    inf = Section(
+        "Inference evaluations",
+        [
+            f"Deterministic games at each of {sessions} checkpoints (session i = the i-th checkpoint of every run), "
+            f"{cfg.episodes} games per pairing and session, sides swapped every other game. Every judged side plays "
+            f"{cfg.opponent} at every checkpoint (the yardstick of the trend) and each scripted anchor at the last; "
+            f"sides of different groups also play each other. Statistics of the {reward} are after clipping to the "
+            "5th-95th percentile (seed 004, Table 2).",
+        ],
+    )
     summary = _session_summary(yardstick)
-    fits = pd.concat([stats.fit_curves(d["checkpoint_step"], d["mean"]).assign(group=g)
-                      for g, d in summary.groupby("group")], ignore_index=True)
-    inf.tables += [Table("anchor_win_rates", anchors, "Last checkpoint against each scripted anchor: win rate with "
-                                                      "its Wilson 95% interval"),
-                   Table("trends", trends, f"Trend of the {reward} against {cfg.opponent} over checkpoints "
-                                           "(slope per 10k env steps, 95% CI)"),
-                   Table("inference_rewards", summary, f"{reward.capitalize()} against {cfg.opponent} per session "
-                                                       "(clipped 5-95%)"),
-                   Table("reward_trend_fits", fits.drop(columns=["params"]), "Trend model fits of the mean over checkpoints")]
-    inf.figures.append((f"Mean {reward} against {cfg.opponent} per session with 95% CIs, and trend fits",
-                        figures.inference_rewards(summary, fits, fig / "inference_rewards.png")))
+    fits = pd.concat(
+        [stats.fit_curves(d["checkpoint_step"], d["mean"]).assign(group=g) for g, d in summary.groupby("group")],
+        ignore_index=True,
+    )
+    inf.tables += [
+        Table(
+            "anchor_win_rates",
+            anchors,
+            "Last checkpoint against each scripted anchor: win rate with its Wilson 95% interval",
+        ),
+        Table(
+            "trends",
+            trends,
+            f"Trend of the {reward} against {cfg.opponent} over checkpoints (slope per 10k env steps, 95% CI)",
+        ),
+        Table(
+            "inference_rewards", summary, f"{reward.capitalize()} against {cfg.opponent} per session (clipped 5-95%)"
+        ),
+        Table("reward_trend_fits", fits.drop(columns=["params"]), "Trend model fits of the mean over checkpoints"),
+    ]
+    inf.figures.append(
+        (
+            f"Mean {reward} against {cfg.opponent} per session with 95% CIs, and trend fits",
+            figures.inference_rewards(summary, fits, fig / "inference_rewards.png"),
+        )
+    )
     if not heads.empty:
         h2h = _session_summary(heads)
-        inf.tables.append(Table("head_to_head", h2h, f"{reward.capitalize()} in head-to-head games per session (clipped 5-95%)"))
-        inf.figures.append((f"Mean {reward} in head-to-head games per session with 95% CIs",
-                            figures.inference_rewards(h2h, fits.iloc[0:0], fig / "head_to_head.png")))
+        inf.tables.append(
+            Table("head_to_head", h2h, f"{reward.capitalize()} in head-to-head games per session (clipped 5-95%)")
+        )
+        inf.figures.append(
+            (
+                f"Mean {reward} in head-to-head games per session with 95% CIs",
+                figures.inference_rewards(h2h, fits.iloc[0:0], fig / "head_to_head.png"),
+            )
+        )
     doc.sections.append(inf)
 
     if behaviour.supports(entry.obs_layout) and "obs_0" in records:  # the lander's seed 004 analyses
-        doc.sections += _lander_sections(records[records["opponent_group"] == cfg.opponent], entry, cands, cache,
-                                         folder, cfg.seed)
+        doc.sections += _lander_sections(
+            records[records["opponent_group"] == cfg.opponent], entry, cands, cache, folder, cfg.seed
+        )
     if "tiles" in records:  # races: laps, places, overtakes
-        table = racing.race_table(episodes[episodes["opponent_group"] == cfg.opponent],
-                                  records[records["opponent_group"] == cfg.opponent], step_seconds)
+        table = racing.race_table(
+            episodes[episodes["opponent_group"] == cfg.opponent],
+            records[records["opponent_group"] == cfg.opponent],
+            step_seconds,
+        )
         table = table[table["group"].isin(groups)]
-        rc = Section("Races", [f"Lap completion, lap time (finishers), finishing places and overtakes per race "
-                               f"against {cfg.opponent}."])
+        rc = Section(
+            "Races",
+            [f"Lap completion, lap time (finishers), finishing places and overtakes per race against {cfg.opponent}."],
+        )
         rc.tables.append(Table("races", table, "Race statistics per session and paradigm"))
         if not table.empty:
-            rc.figures.append((f"Lap completion rate and mean place per session against {cfg.opponent}",
-                               figures.metric_by_session(yardstick.assign(lap_completed=yardstick["finished"].astype(float)),
-                                                         ["lap_completed", "place"], fig / "races.png")))
+            rc.figures.append(
+                (
+                    f"Lap completion rate and mean place per session against {cfg.opponent}",
+                    figures.metric_by_session(
+                        yardstick.assign(lap_completed=yardstick["finished"].astype(float)),
+                        ["lap_completed", "place"],
+                        fig / "races.png",
+                    ),
+                )
+            )
         doc.sections.append(rc)
 
     # --- training curves ----------------------------------------------------------------------
     labels = run_labels(run_dirs)
     curves = training.training_curves(run_dirs, labels=labels)
     bounds = training.phase_boundaries(run_dirs, labels)
-    tr = Section("Training", ["Smoothed episode reward and approx KL of every policy over env steps (TensorBoard "
-                              "smoothing 0.6); dotted lines mark phase starts. Teammates learn from their team's "
-                              "reward, so their reward curves coincide (each line has its own colour; coinciding lines dash in turn)."])
-    tr.tables += [Table("training_curves", curves, "Training curves (long format)", show=False),
-                  Table("phase_boundaries", bounds, "Phase starts", empty="every run has a single phase")]
+    tr = Section(
+        "Training",
+        [
+            "Smoothed episode reward and approx KL of every policy over env steps (TensorBoard "
+            "smoothing 0.6); dotted lines mark phase starts. Teammates learn from their team's "
+            "reward, so their reward curves coincide (each line has its own colour; coinciding lines dash in turn)."
+        ],
+    )
+    tr.tables += [
+        Table("training_curves", curves, "Training curves (long format)", show=False),
+        Table("phase_boundaries", bounds, "Phase starts", empty="every run has a single phase"),
+    ]
     if not curves.empty:
         tr.figures.append(("Training curves", figures.training_curves(curves, bounds, fig / "training.png")))
     doc.sections.append(tr)
@@ -215,15 +279,26 @@ def _document(cfg, cands, sessions, records, entry, step_seconds, run_dirs, tour
     ranking = None
     if tourney is not None:
         ranking = paradigm_ratings(tourney.ratings, contender_players(tourney.ratings, cands))
-        rt = Section("Ratings", [f"From tournament {tourney.folder}: Elo (seed 002, Algorithm 2), Bradley-Terry with "
-                                 "bootstrap 95% intervals, and Nash averaging. Per paradigm: every judged side of each "
-                                 "run at its last rated checkpoint (sct: both teams; not, e.g., fot's frozen team), "
-                                 "and the scripted anchors."])
-        rt.tables += [Table("ratings", tourney.ratings, "Ratings of every player"),
-                      Table("paradigm_ratings", ranking, "Ratings per paradigm (last checkpoints)"),
-                      Table("elo_table", elo_table(tourney, ranking), "Seed 002 Table 1 layout")]
-        rt.figures.append(("Bradley-Terry ratings with 95% intervals",
-                           figures.ratings_intervals(tourney.ratings, fig / "ratings.png")))
+        rt = Section(
+            "Ratings",
+            [
+                f"From tournament {tourney.folder}: Elo (seed 002, Algorithm 2), Bradley-Terry with "
+                "bootstrap 95% intervals, and Nash averaging. Per paradigm: every judged side of each "
+                "run at its last rated checkpoint (sct: both teams; not, e.g., fot's frozen team), "
+                "and the scripted anchors."
+            ],
+        )
+        rt.tables += [
+            Table("ratings", tourney.ratings, "Ratings of every player"),
+            Table("paradigm_ratings", ranking, "Ratings per paradigm (last checkpoints)"),
+            Table("elo_table", elo_table(tourney, ranking), "Seed 002 Table 1 layout"),
+        ]
+        rt.figures.append(
+            (
+                "Bradley-Terry ratings with 95% intervals",
+                figures.ratings_intervals(tourney.ratings, fig / "ratings.png"),
+            )
+        )
         path = fig / "crossplay.png"
         plot_crossplay(tourney.crossplay, str(path), env_name)
         rt.figures.append(("Cross-play: mean score of row vs column", path))
@@ -238,10 +313,13 @@ def _document(cfg, cands, sessions, records, entry, step_seconds, run_dirs, tour
 
 def _session_summary(episodes: pd.DataFrame) -> pd.DataFrame:
     """Per (session, group): the checkpoint step and the clipped summary of the episodes' returns."""
-    return pd.DataFrame([
-        {"session": s, "group": g, "checkpoint_step": int(d["checkpoint_step"].iat[0])} | stats.clipped_summary(d["net_return"])
-        for (s, g), d in episodes.groupby(["session", "group"])
-    ])
+    return pd.DataFrame(
+        [
+            {"session": s, "group": g, "checkpoint_step": int(d["checkpoint_step"].iat[0])}
+            | stats.clipped_summary(d["net_return"])
+            for (s, g), d in episodes.groupby(["session", "group"])
+        ]
+    )
 
 
 def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
@@ -251,15 +329,41 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
     for (contender, anchor), d in scripted.groupby(["contender", "opponent"]):
         wins, losses = int((d["score"] == 1).sum()), int((d["score"] == 0).sum())
         rate = stats.win_rate(wins, len(d))
-        rows.append({"contender": contender, "anchor": anchor, "checkpoint_step": int(d["checkpoint_step"].iat[0]),
-                     "games": len(d), "wins": wins, "draws": len(d) - wins - losses, "losses": losses,
-                     "win_rate": rate["rate"], "ci_low": rate["ci_low"], "ci_high": rate["ci_high"],
-                     "mean_return": float(d["net_return"].mean())})
+        rows.append(
+            {
+                "contender": contender,
+                "anchor": anchor,
+                "checkpoint_step": int(d["checkpoint_step"].iat[0]),
+                "games": len(d),
+                "wins": wins,
+                "draws": len(d) - wins - losses,
+                "losses": losses,
+                "win_rate": rate["rate"],
+                "ci_low": rate["ci_low"],
+                "ci_high": rate["ci_high"],
+                "mean_return": float(d["net_return"].mean()),
+            }
+        )
     order = {a: k for k, a in enumerate(ANCHORS)}
-    out = pd.DataFrame(rows, columns=["contender", "anchor", "checkpoint_step", "games", "wins", "draws", "losses",
-                                      "win_rate", "ci_low", "ci_high", "mean_return"])
-    return out.sort_values(["contender", "anchor"], key=lambda c: c.map(order) if c.name == "anchor" else c,
-                           ignore_index=True)
+    out = pd.DataFrame(
+        rows,
+        columns=[
+            "contender",
+            "anchor",
+            "checkpoint_step",
+            "games",
+            "wins",
+            "draws",
+            "losses",
+            "win_rate",
+            "ci_low",
+            "ci_high",
+            "mean_return",
+        ],
+    )
+    return out.sort_values(
+        ["contender", "anchor"], key=lambda c: c.map(order) if c.name == "anchor" else c, ignore_index=True
+    )
 
 
 TREND_UNIT = 10_000  # env steps: trend slopes are per this many
@@ -272,11 +376,27 @@ def trend_table(episodes: pd.DataFrame) -> pd.DataFrame:
     for contender, d in episodes.groupby("contender"):
         t = stats.trend(d["checkpoint_step"] / TREND_UNIT, d["net_return"])
         means = d.groupby("checkpoint_step")["net_return"].mean()
-        verdict = ("improving" if t["ci_low"] > 0 else "worsening" if t["ci_high"] < 0
-                   else "no detectable trend" if np.isfinite(t["slope"]) else "too few checkpoints")
-        rows.append({"contender": contender, "checkpoints": len(means), "first_step": int(means.index[0]),
-                     "first_mean": float(means.iloc[0]), "last_step": int(means.index[-1]),
-                     "last_mean": float(means.iloc[-1])} | t | {"verdict": verdict})
+        verdict = (
+            "improving"
+            if t["ci_low"] > 0
+            else "worsening"
+            if t["ci_high"] < 0
+            else "no detectable trend"
+            if np.isfinite(t["slope"])
+            else "too few checkpoints"
+        )
+        rows.append(
+            {
+                "contender": contender,
+                "checkpoints": len(means),
+                "first_step": int(means.index[0]),
+                "first_mean": float(means.iloc[0]),
+                "last_step": int(means.index[-1]),
+                "last_mean": float(means.iloc[-1]),
+            }
+            | t
+            | {"verdict": verdict}
+        )
     return pd.DataFrame(rows)
 
 
@@ -287,22 +407,38 @@ def _verdict(row) -> str:
     return "loses to" if loss["ci_low"] > 0.5 else "is not clearly better than"
 
 
-def _answers(anchors: pd.DataFrame, trends: pd.DataFrame, heads: pd.DataFrame, cands, sessions: int,
-             cfg: ReportConfig, ranking, reward: str) -> list[str]:
+def _answers(
+    anchors: pd.DataFrame,
+    trends: pd.DataFrame,
+    heads: pd.DataFrame,
+    cands,
+    sessions: int,
+    cfg: ReportConfig,
+    ranking,
+    reward: str,
+) -> list[str]:
     """The summary's first lines: the questions a user asks of a comparison, each answered with its interval."""
     lines = []
     for contender, d in anchors.groupby("contender", sort=False):
-        parts = [f"{_verdict(r)} {r['anchor']} ({r['wins']}/{r['games']} won, {r['win_rate']:.0%}, 95% CI "
-                 f"{r['ci_low']:.0%}-{r['ci_high']:.0%})" for _, r in d.iterrows()]
-        lines.append(f"Against the anchors at its last checkpoint (step {d['checkpoint_step'].iat[0]}), {contender} "
-                     + "; ".join(parts) + ".")
+        parts = [
+            f"{_verdict(r)} {r['anchor']} ({r['wins']}/{r['games']} won, {r['win_rate']:.0%}, 95% CI "
+            f"{r['ci_low']:.0%}-{r['ci_high']:.0%})"
+            for _, r in d.iterrows()
+        ]
+        lines.append(
+            f"Against the anchors at its last checkpoint (step {d['checkpoint_step'].iat[0]}), {contender} "
+            + "; ".join(parts)
+            + "."
+        )
     for _, t in trends.iterrows():
         if not np.isfinite(t["slope"]):
             lines.append(f"{t['contender']}: too few checkpoints ({t['checkpoints']}) to tell a trend.")
             continue
-        lines.append(f"Over training, {t['contender']} is {t['verdict']} against {cfg.opponent}: {t['slope']:+.1f} "
-                     f"{reward} per {TREND_UNIT:,} env steps (95% CI [{t['ci_low']:+.1f}, {t['ci_high']:+.1f}]); mean "
-                     f"{t['first_mean']:.1f} at step {t['first_step']} -> {t['last_mean']:.1f} at step {t['last_step']}.")
+        lines.append(
+            f"Over training, {t['contender']} is {t['verdict']} against {cfg.opponent}: {t['slope']:+.1f} "
+            f"{reward} per {TREND_UNIT:,} env steps (95% CI [{t['ci_low']:+.1f}, {t['ci_high']:+.1f}]); mean "
+            f"{t['first_mean']:.1f} at step {t['first_step']} -> {t['last_mean']:.1f} at step {t['last_step']}."
+        )
     paradigms = sorted({c.paradigm for c in cands})
     final = heads[heads["session"] == sessions - 1]
     if len(paradigms) == 1:
@@ -315,19 +451,23 @@ def _answers(anchors: pd.DataFrame, trends: pd.DataFrame, heads: pd.DataFrame, c
         score = final.loc[final["episode"].isin(pairs.index) & (final["group"] == a), "score"]
         sure = diff["ci_low"] > 0
         what = "paradigm" if len(paradigms) > 1 else "side"
+        verdict = (
+            f"{a} beats {b}" if sure else f"no detectable difference between the {what}s {a} and {b} at this budget"
+        )
         lines.append(
-            (f"Head-to-head at the last checkpoint, {a} beats {b}: " if sure else
-             f"Head-to-head at the last checkpoint, no detectable difference between the {what}s {a} and {b} at this "
-             "budget: ") +
+            f"Head-to-head at the last checkpoint, {verdict}: "
             f"{a} scores {diff['mean']:+.1f} {reward} per game against {b} (95% CI [{diff['ci_low']:+.1f}, "
-            f"{diff['ci_high']:+.1f}], clipped 5-95%), a mean game score of {score.mean():.2f} over {len(pairs)} games.")
+            f"{diff['ci_high']:+.1f}], clipped 5-95%), a mean game score of {score.mean():.2f} over {len(pairs)} games."
+        )
     if ranking is not None and len(ranking) and len(paradigms) > 1:
         key = "bt" if ranking["bt"].notna().any() else "elo"
         compared = ranking[ranking["paradigm"].isin(paradigms)]
         top, second = compared.iloc[0], compared.iloc[1]
         apart = key == "bt" and top["ci_low"] > second["ci_high"]
-        lines.append(f"The tournament rates {top['paradigm']} {top[key] - second[key]:.0f} {key} above "
-                     f"{second['paradigm']} ({'intervals apart' if apart else 'intervals overlap: not certain'}).")
+        lines.append(
+            f"The tournament rates {top['paradigm']} {top[key] - second[key]:.0f} {key} above "
+            f"{second['paradigm']} ({'intervals apart' if apart else 'intervals overlap: not certain'})."
+        )
     return lines
 
 
@@ -337,12 +477,16 @@ def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, c
     steps = ", ".join(f"{c.label} at step {c.players[sessions - 1].step}" for c in cands)
     counts = [len(c.players) for c in cands]
     if len(set(counts)) > 1:
-        warns.append(f"The runs have {', '.join(map(str, counts))} checkpoints: session i pairs each run's i-th, and "
-                     f"only the first {sessions} are evaluated (the last one is {steps}).")
+        warns.append(
+            f"The runs have {', '.join(map(str, counts))} checkpoints: session i pairs each run's i-th, and "
+            f"only the first {sessions} are evaluated (the last one is {steps})."
+        )
     per_group = mine[mine["session"] == sessions - 1].groupby(["group", "opponent_group"]).size()
     if len(per_group) and per_group.min() < MIN_EPISODES:
-        warns.append(f"Only {per_group.min()} evaluation games per pairing and checkpoint (seed 004 used 2,000); "
-                     f"use --episodes {MIN_EPISODES} or more for firmer statistics.")
+        warns.append(
+            f"Only {per_group.min()} evaluation games per pairing and checkpoint (seed 004 used 2,000); "
+            f"use --episodes {MIN_EPISODES} or more for firmer statistics."
+        )
     per_paradigm = pd.Series([c.paradigm for c in cands]).value_counts()
     if len({c.paradigm for c in cands}) > 1 and per_paradigm.max() < 2:
         warns.append("One run (seed) per paradigm: a difference may be seed noise; train more seeds to be sure.")
@@ -350,20 +494,26 @@ def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, c
         warns.append(f"Only {sessions} checkpoints in common: the trends are not meaningful.")
     yard = records[records["opponent_group"] == cfg.opponent]
     for _, r in sanity.identical_checkpoints(yard).iterrows():
-        warns.append(f"{r['contender']}'s checkpoints at steps {', '.join(map(str, r['steps']))} play identically in "
-                     f"all {r['games']} games against {cfg.opponent}: training changed nothing they do.")
+        warns.append(
+            f"{r['contender']}'s checkpoints at steps {', '.join(map(str, r['steps']))} play identically in "
+            f"all {r['games']} games against {cfg.opponent}: training changed nothing they do."
+        )
     names = entry.action_names
     last = records[records["session"] == sessions - 1]
     for _, r in sanity.dominant_actions(last).iterrows():
         action = r["action"]
         if not isinstance(action, list) and r["role"] in names and 0 <= action < len(names[r["role"]]):
             action = names[r["role"]][action]
-        warns.append(f"{r['contender']}'s {r['role']} takes the action {action} on {r['share']:.0%} of its steps at "
-                     f"step {r['checkpoint_step']}: a collapsed policy.")
+        warns.append(
+            f"{r['contender']}'s {r['role']} takes the action {action} on {r['share']:.0%} of its steps at "
+            f"step {r['checkpoint_step']}: a collapsed policy."
+        )
     for _, r in sanity.flag_rates(last, list(entry.failures)).iterrows():
         if r["games"] > r["total"] / 2:
-            warns.append(f"{r['contender']} {entry.failures[r['flag']]} in {r['games']} of its {r['total']} games "
-                         "at the last checkpoint.")
+            warns.append(
+                f"{r['contender']} {entry.failures[r['flag']]} in {r['games']} of its {r['total']} games "
+                "at the last checkpoint."
+            )
     for flag, meaning in entry.goals.items():
         rates = sanity.flag_rates(records, [flag])
         if len(rates) and rates["games"].sum() == 0:
@@ -378,32 +528,56 @@ def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, s
     layout = entry.obs_layout
     table = behaviour.behaviour_table(own, layout)
     comparison = stats.compare_groups(table, list(behaviour.METRICS))
-    sec = Section("Behaviour", [
-        "Per episode: attacker accuracy (cosine of its nose to the opponent descender) and aggression (inverse "
-        "distance to it); descender recovery steps (from |angle| > 0.6 back below, above y 0.1), distance to the "
-        "pad and speed (lower = more stable). Cohen's d and Welch's t-test between groups (seed 004, Fig. 6).",
-    ])
-    sec.tables += [Table("behaviour", table, "Behaviour metrics per episode", show=False),
-                   Table("behaviour_comparison", comparison, "Group comparison per session and metric",
-                         empty="a comparison needs two groups; this report has one")]
-    sec.figures.append(("Behaviour metrics per session (95% CIs)",
-                        figures.metric_by_session(table, list(behaviour.METRICS), fig / "behaviour.png", log=("aggression",))))
+    sec = Section(
+        "Behaviour",
+        [
+            "Per episode: attacker accuracy (cosine of its nose to the opponent descender) and aggression (inverse "
+            "distance to it); descender recovery steps (from |angle| > 0.6 back below, above y 0.1), distance to the "
+            "pad and speed (lower = more stable). Cohen's d and Welch's t-test between groups (seed 004, Fig. 6).",
+        ],
+    )
+    sec.tables += [
+        Table("behaviour", table, "Behaviour metrics per episode", show=False),
+        Table(
+            "behaviour_comparison",
+            comparison,
+            "Group comparison per session and metric",
+            empty="a comparison needs two groups; this report has one",
+        ),
+    ]
+    sec.figures.append(
+        (
+            "Behaviour metrics per session (95% CIs)",
+            figures.metric_by_session(table, list(behaviour.METRICS), fig / "behaviour.png", log=("aggression",)),
+        )
+    )
     actions = behaviour.action_distribution(own)
     sec.tables.append(Table("actions", actions, "Action shares per session, group and role", show=False))
-    sec.figures.append(("Action distribution at the last session",
-                        figures.action_histograms(actions, fig / "actions.png", lambda rl: list(entry.action_names[rl]))))
+    sec.figures.append(
+        (
+            "Action distribution at the last session",
+            figures.action_histograms(actions, fig / "actions.png", lambda rl: list(entry.action_names[rl])),
+        )
+    )
     first_last = sorted({own["session"].min(), own["session"].max()})
     pos = behaviour.positions(own[own["session"].isin(first_last)])
     sec.tables.append(Table("positions", pos, "Position densities (first and last session)", show=False))
-    sec.figures.append(("Positional heatmaps (side-canonical: every team seen as red; + = pad)",
-                        figures.position_heatmaps(pos, fig / "positions.png")))
+    sec.figures.append(
+        (
+            "Positional heatmaps (side-canonical: every team seen as red; + = pad)",
+            figures.position_heatmaps(pos, fig / "positions.png"),
+        )
+    )
 
     final = own[own["session"] == own["session"].max()]
-    rep = Section("Representations", [
-        "Latent features (the actor's last hidden layer) at the last checkpoint. Labels are true when a "
-        f"normalised distance is below {representations.NEAR}. Probes are trained on 70% of the episodes and "
-        "tested on the rest; base_rate is the majority-class accuracy (seed 004, Fig. 9).",
-    ])
+    rep = Section(
+        "Representations",
+        [
+            "Latent features (the actor's last hidden layer) at the last checkpoint. Labels are true when a "
+            f"normalised distance is below {representations.NEAR}. Probes are trained on 70% of the episodes and "
+            "tested on the rest; base_rate is the majority-class accuracy (seed 004, Fig. 9).",
+        ],
+    )
     latents = representations.with_latents(final)
     if representations.latent_columns(final) and not latents.empty:
         tsne = representations.tsne_embedding(latents, layout, seed=seed)
@@ -411,26 +585,52 @@ def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, s
         probes = representations.probe_accuracies(latents, layout, seed=seed)
         labels = representations.tactical_labels(latents, layout)
         constant = neurons[(neurons["positives"] == 0) | (neurons["positives"] == neurons["n"])]
-        rep.text += [f"{r['label'].replace('_', ' ')} is {'never' if r['positives'] == 0 else 'always'} true in "
-                     f"{r['contender']}'s {r['n']} {r['role']} steps: no neuron or probe can separate it, so it has no panel."
-                     for _, r in constant.iterrows()]
-        rep.text.append(f"Each network (contender and role) is analysed on its own. The t-SNE maps embed up to "
-                        f"{representations.TSNE_POINTS} sampled steps per network; "
-                        "the neuron and probe tables use every step (n, positives).")
-        rep.tables += [Table("tsne", tsne, "t-SNE coordinates", show=False),
-                       Table("selective_neurons", neurons, "Most selective neuron per label (ranked by |AUC - 0.5|)"),
-                       Table("probes", probes, "Probe accuracies")]
+        rep.text += [
+            f"{r['label'].replace('_', ' ')} is {'never' if r['positives'] == 0 else 'always'} true in "
+            f"{r['contender']}'s {r['n']} {r['role']} steps: no neuron or probe can separate it, so it has no panel."
+            for _, r in constant.iterrows()
+        ]
+        rep.text.append(
+            f"Each network (contender and role) is analysed on its own. The t-SNE maps embed up to "
+            f"{representations.TSNE_POINTS} sampled steps per network; "
+            "the neuron and probe tables use every step (n, positives)."
+        )
+        rep.tables += [
+            Table("tsne", tsne, "t-SNE coordinates", show=False),
+            Table("selective_neurons", neurons, "Most selective neuron per label (ranked by |AUC - 0.5|)"),
+            Table("probes", probes, "Probe accuracies"),
+        ]
         if not tsne.empty:
-            rep.figures.append(("t-SNE of latents, label-true points in red",
-                                figures.tsne_maps(tsne, representations.LABELS, fig / "tsne.png")))
+            rep.figures.append(
+                (
+                    "t-SNE of latents, label-true points in red",
+                    figures.tsne_maps(tsne, representations.LABELS, fig / "tsne.png"),
+                )
+            )
         if (neurons["neuron"] >= 0).any():
-            rep.figures.append(("Activation of each label's most selective neuron",
-                                figures.neuron_densities(latents, neurons, labels, fig / "neurons.png")))
+            rep.figures.append(
+                (
+                    "Activation of each label's most selective neuron",
+                    figures.neuron_densities(latents, neurons, labels, fig / "neurons.png"),
+                )
+            )
         measured = probes[probes["accuracy"].notna()]
         if len(measured):
-            rep.figures.append(("Probe test accuracies; black lines: the base rate (majority-class accuracy)",
-                                figures.grouped_bars(measured, "probe", "contender", "accuracy", "label", fig / "probes.png",
-                                                     "test accuracy", reference="base_rate")))
+            rep.figures.append(
+                (
+                    "Probe test accuracies; black lines: the base rate (majority-class accuracy)",
+                    figures.grouped_bars(
+                        measured,
+                        "probe",
+                        "contender",
+                        "accuracy",
+                        "label",
+                        fig / "probes.png",
+                        "test accuracy",
+                        reference="base_rate",
+                    ),
+                )
+            )
 
     networks, skipped = {}, []
     for c in cands:
@@ -442,15 +642,27 @@ def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, s
             else:
                 skipped.append(f"{c.label} {rl}")
     cpd = divergence.cpd_table(final, networks, layout, seed=seed)
-    cp = Section("Counterfactual policy divergence", [
-        "Mean KL between a policy's action distribution on real states and on states where only one other "
-        "agent's position is resampled from positions seen (seed 004, Fig. 5 A-B). 0 = the policy ignores that agent.",
-    ] + ([f"Not measured for recurrent policies (their action depends on the LSTM state too): {', '.join(skipped)}."]
-         if skipped else []))
+    cp = Section(
+        "Counterfactual policy divergence",
+        [
+            "Mean KL between a policy's action distribution on real states and on states where only one other "
+            "agent's position is resampled from positions seen (seed 004, Fig. 5 A-B). "
+            "0 = the policy ignores that agent.",
+        ]
+        + (
+            [f"Not measured for recurrent policies (their action depends on the LSTM state too): {', '.join(skipped)}."]
+            if skipped
+            else []
+        ),
+    )
     cp.tables.append(Table("cpd", cpd, "Counterfactual policy divergence (nats)"))
     if not cpd.empty:
-        cp.figures.append(("Counterfactual policy divergence", figures.grouped_bars(
-            cpd, "agent", "contender", "cpd", "role", fig / "cpd.png", "KL (nats)")))
+        cp.figures.append(
+            (
+                "Counterfactual policy divergence",
+                figures.grouped_bars(cpd, "agent", "contender", "cpd", "role", fig / "cpd.png", "KL (nats)"),
+            )
+        )
     return [sec, rep, cp]
 
 

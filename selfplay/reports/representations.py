@@ -69,8 +69,13 @@ def latents_of(part: pd.DataFrame) -> list[str]:
     return [c for c in latent_columns(part) if part[c].notna().all()]
 
 
-def tsne_embedding(records: pd.DataFrame, layout: ObsLayout, seed: int = 0, points: int | None = None,
-                   perplexity: float = TSNE_PERPLEXITY) -> pd.DataFrame:
+def tsne_embedding(
+    records: pd.DataFrame,
+    layout: ObsLayout,
+    seed: int = 0,
+    points: int | None = None,
+    perplexity: float = TSNE_PERPLEXITY,
+) -> pd.DataFrame:
     """2-D t-SNE of the latents per (contender, role), i.e. per network, on up to ``points`` (default
     TSNE_POINTS) rows each.
 
@@ -87,12 +92,22 @@ def tsne_embedding(records: pd.DataFrame, layout: ObsLayout, seed: int = 0, poin
         if len(d) < 5 or not cols:
             continue
         d = d.iloc[np.sort(rng.choice(len(d), size=min(points, len(d)), replace=False))]
-        emb = TSNE(n_components=2, perplexity=min(perplexity, (len(d) - 1) / 3), random_state=seed,
-                   init="pca").fit_transform(d[cols].to_numpy(np.float64))
+        emb = TSNE(
+            n_components=2, perplexity=min(perplexity, (len(d) - 1) / 3), random_state=seed, init="pca"
+        ).fit_transform(d[cols].to_numpy(np.float64))
         labels = tactical_labels(d, layout)
-        out.append(pd.DataFrame({"contender": contender, "group": d["group"].iat[0], "role": rl,
-                                 "episode": d["episode"].to_numpy(),
-                                 "tsne_x": emb[:, 0], "tsne_y": emb[:, 1]}).join(labels.reset_index(drop=True)))
+        out.append(
+            pd.DataFrame(
+                {
+                    "contender": contender,
+                    "group": d["group"].iat[0],
+                    "role": rl,
+                    "episode": d["episode"].to_numpy(),
+                    "tsne_x": emb[:, 0],
+                    "tsne_y": emb[:, 1],
+                }
+            ).join(labels.reset_index(drop=True))
+        )
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
@@ -117,8 +132,15 @@ def selective_neurons(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
 
     rows = []
     for group, label, rl, part, cols, y in _labelled(records, layout):
-        row = group | {"label": label, "role": rl, "n": len(y), "positives": int(y.sum()),
-               "neuron": -1, "auc": np.nan, "selectivity": np.nan}
+        row = group | {
+            "label": label,
+            "role": rl,
+            "n": len(y),
+            "positives": int(y.sum()),
+            "neuron": -1,
+            "auc": np.nan,
+            "selectivity": np.nan,
+        }
         if 0 < y.sum() < len(y) and cols:
             aucs = np.array([roc_auc_score(y, part[c].to_numpy()) for c in cols])
             k = int(np.argmax(np.abs(aucs - 0.5)))
@@ -147,15 +169,23 @@ def probe_accuracies(records: pd.DataFrame, layout: ObsLayout, seed: int = 0) ->
     for group, label, _rl, part, zcols, y in _labelled(records, layout):
         base = group | {"label": label, "n": len(y), "positives": int(y.sum())}
         if part["episode"].nunique() < 2 or not 0 < y.sum() < len(y) or not zcols:
-            rows += [base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan} for p in ("lr_obs", "lr_latent", "mlp_latent")]
+            rows += [
+                base | {"probe": p, "accuracy": np.nan, "base_rate": np.nan}
+                for p in ("lr_obs", "lr_latent", "mlp_latent")
+            ]
             continue
         split = GroupShuffleSplit(n_splits=1, test_size=PROBE_TEST_SHARE, random_state=seed)
         train, test = next(split.split(part, y, groups=part["episode"]))
         probes = {
             "lr_obs": (ocols, make_pipeline(StandardScaler(), LogisticRegression(max_iter=PROBE_ITERATIONS))),
             "lr_latent": (zcols, make_pipeline(StandardScaler(), LogisticRegression(max_iter=PROBE_ITERATIONS))),
-            "mlp_latent": (zcols, make_pipeline(StandardScaler(), MLPClassifier(
-                hidden_layer_sizes=(PROBE_HIDDEN,), max_iter=PROBE_ITERATIONS, random_state=seed))),
+            "mlp_latent": (
+                zcols,
+                make_pipeline(
+                    StandardScaler(),
+                    MLPClassifier(hidden_layer_sizes=(PROBE_HIDDEN,), max_iter=PROBE_ITERATIONS, random_state=seed),
+                ),
+            ),
         }
         y_test = y[test]
         base_rate = max(y_test.mean(), 1 - y_test.mean()) if len(np.unique(y_test)) == 2 else np.nan

@@ -60,8 +60,15 @@ def dominant_actions(records: pd.DataFrame, threshold: float = ONE_ACTION_SHARE)
         share = counts.iloc[0] / len(d)
         if share >= threshold:
             action = counts.index[0]
-            rows.append({"contender": contender, "checkpoint_step": int(step), "role": rl,
-                         "action": action[0] if len(action) == 1 else list(action), "share": float(share)})
+            rows.append(
+                {
+                    "contender": contender,
+                    "checkpoint_step": int(step),
+                    "role": rl,
+                    "action": action[0] if len(action) == 1 else list(action),
+                    "share": float(share),
+                }
+            )
     return pd.DataFrame(rows, columns=["contender", "checkpoint_step", "role", "action", "share"])
 
 

@@ -31,8 +31,16 @@ def clipped_summary(values: np.ndarray, percentiles: tuple[float, float] = CLIP_
     v = clip_outliers(values, percentiles)
     mean, std = float(v.mean()), float(v.std(ddof=1)) if n > 1 else np.nan
     half = stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1) * std / np.sqrt(n) if n > 1 else np.nan
-    return {"n": n, "mean": mean, "std": std, "min": float(v.min()), "max": float(v.max()),
-            "range": float(v.max() - v.min()), "ci_low": mean - half, "ci_high": mean + half}
+    return {
+        "n": n,
+        "mean": mean,
+        "std": std,
+        "min": float(v.min()),
+        "max": float(v.max()),
+        "range": float(v.max() - v.min()),
+        "ci_low": mean - half,
+        "ci_high": mean + half,
+    }
 
 
 def win_rate(wins: int, n: int) -> dict[str, float]:
@@ -50,8 +58,12 @@ def trend(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
         return {"slope": np.nan, "ci_low": np.nan, "ci_high": np.nan, "p_value": np.nan}
     fit = stats.linregress(x, y)
     half = stats.t.ppf(0.5 + CONFIDENCE / 2, len(x) - 2) * fit.stderr
-    return {"slope": float(fit.slope), "ci_low": float(fit.slope - half), "ci_high": float(fit.slope + half),
-            "p_value": float(fit.pvalue)}
+    return {
+        "slope": float(fit.slope),
+        "ci_low": float(fit.slope - half),
+        "ci_high": float(fit.slope + half),
+        "p_value": float(fit.pvalue),
+    }
 
 
 def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
@@ -81,10 +93,21 @@ def compare_groups(table: pd.DataFrame, metrics: list[str], by: str = "session",
                 t, p = (np.nan, np.nan)
                 if len(a) >= 2 and len(b) >= 2 and (a.std() > 0 or b.std() > 0):
                     t, p = stats.ttest_ind(a, b, equal_var=False)
-                rows.append({by: key, "metric": metric, "group_a": ga, "group_b": gb,
-                             "mean_a": a.mean() if len(a) else np.nan, "mean_b": b.mean() if len(b) else np.nan,
-                             "n_a": len(a), "n_b": len(b), "cohens_d": cohens_d(a, b),
-                             "welch_t": float(t), "p_value": float(p)})
+                rows.append(
+                    {
+                        by: key,
+                        "metric": metric,
+                        "group_a": ga,
+                        "group_b": gb,
+                        "mean_a": a.mean() if len(a) else np.nan,
+                        "mean_b": b.mean() if len(b) else np.nan,
+                        "n_a": len(a),
+                        "n_b": len(b),
+                        "cohens_d": cohens_d(a, b),
+                        "welch_t": float(t),
+                        "p_value": float(p),
+                    }
+                )
     return pd.DataFrame(rows)
 
 
@@ -120,8 +143,16 @@ def fit_curves(x: np.ndarray, y: np.ndarray) -> pd.DataFrame:
     tss = float(((y - y.mean()) ** 2).sum())
     rows = []
     for name, (f, k, guess) in _models().items():
-        row = {"model": name, "params": None, "r2": np.nan, "aic": np.nan, "rss": np.nan, "n": len(x), "k": k,
-               "x_scale": scale}
+        row = {
+            "model": name,
+            "params": None,
+            "r2": np.nan,
+            "aic": np.nan,
+            "rss": np.nan,
+            "n": len(x),
+            "k": k,
+            "x_scale": scale,
+        }
         if len(x) >= k:
             try:
                 with warnings.catch_warnings():
@@ -130,9 +161,12 @@ def fit_curves(x: np.ndarray, y: np.ndarray) -> pd.DataFrame:
                 rss = float(((f(xs, *params) - y) ** 2).sum())
                 if np.isfinite(rss):
                     n = len(x)
-                    row |= {"params": [float(p) for p in params], "rss": rss,
-                            "r2": 1 - rss / tss if tss > 0 else np.nan,
-                            "aic": n * np.log(max(rss, 1e-300) / n) + 2 * k if n > k else np.nan}
+                    row |= {
+                        "params": [float(p) for p in params],
+                        "rss": rss,
+                        "r2": 1 - rss / tss if tss > 0 else np.nan,
+                        "aic": n * np.log(max(rss, 1e-300) / n) + 2 * k if n > k else np.nan,
+                    }
             except (RuntimeError, ValueError, optimize.OptimizeWarning):
                 pass
         rows.append(row)

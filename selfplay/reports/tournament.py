@@ -69,9 +69,14 @@ def paradigm_ratings(ratings: pd.DataFrame, players: list[str] | None = None) ->
         keep = r["player"].isin(players)
     r = r[keep | (r["paradigm"] == "scripted")]
     r["paradigm"] = np.where(r["paradigm"] == "scripted", r["player"], r["paradigm"])
-    out = r.groupby("paradigm").agg(players=("player", "size"), elo=("elo", "mean"), bt=("bt", "mean"),
-                                    ci_low=("ci_low", "min"), ci_high=("ci_high", "max"),
-                                    win_rate=("win_rate", "mean"))
+    out = r.groupby("paradigm").agg(
+        players=("player", "size"),
+        elo=("elo", "mean"),
+        bt=("bt", "mean"),
+        ci_low=("ci_low", "min"),
+        ci_high=("ci_high", "max"),
+        win_rate=("win_rate", "mean"),
+    )
     key = "bt" if out["bt"].notna().any() else "elo"
     return out.sort_values(key, ascending=False).reset_index()
 
@@ -79,8 +84,11 @@ def paradigm_ratings(ratings: pd.DataFrame, players: list[str] | None = None) ->
 def elo_table(data: TournamentData, ranking: pd.DataFrame | None = None) -> pd.DataFrame:
     """Seed 002's Table 1: the Elo parameters, then one Elo rating per paradigm (Metric, Value)."""
     ranking = paradigm_ratings(data.ratings) if ranking is None else ranking
-    rows = [("Evaluation Rounds", data.meta.get("rounds")), ("Update Rate (k)", data.meta.get("k")),
-            ("Episode Length (steps)", round(float(data.matches["steps"].mean()), 1))]
+    rows = [
+        ("Evaluation Rounds", data.meta.get("rounds")),
+        ("Update Rate (k)", data.meta.get("k")),
+        ("Episode Length (steps)", round(float(data.matches["steps"].mean()), 1)),
+    ]
     for _, r in ranking.iterrows():
         rows.append((f"{r['paradigm']} Elo Rating", round(float(r["elo"]))))
     return pd.DataFrame(rows, columns=["Metric", "Value"])

@@ -28,8 +28,8 @@ def smooth(values: np.ndarray, weight: float = SMOOTHING) -> np.ndarray:
 def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: list[str] | None = None) -> pd.DataFrame:
     """Tidy curves of every policy of every run: one row per (run, policy, logged update, metric).
 
-    ``run`` is the folder name unless ``labels`` names the runs. Columns: run, paradigm, policy, env_steps, phase, phase_name, metric
-    (episode_reward, approx_kl), value and smoothed. Policies that never
+    ``run`` is the folder name unless ``labels`` names the runs. Columns: run, paradigm, policy, env_steps, phase,
+    phase_name, metric (episode_reward, approx_kl), value and smoothed. Policies that never
     updated (frozen) have no rows.
     """
     frames = []
@@ -46,12 +46,21 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: lis
                 if column not in log:
                     continue
                 values = pd.to_numeric(log[column], errors="coerce").to_numpy()
-                frames.append(pd.DataFrame({
-                    "run": label, "paradigm": info.paradigm, "policy": policy,
-                    "env_steps": log[ENV_STEPS_KEY].to_numpy(), "phase": log.get("run/phase", 0),
-                    "phase_name": log.get("run/phase_name", info.paradigm), "metric": metric,
-                    "value": values, "smoothed": smooth(values, weight),
-                }))
+                frames.append(
+                    pd.DataFrame(
+                        {
+                            "run": label,
+                            "paradigm": info.paradigm,
+                            "policy": policy,
+                            "env_steps": log[ENV_STEPS_KEY].to_numpy(),
+                            "phase": log.get("run/phase", 0),
+                            "phase_name": log.get("run/phase_name", info.paradigm),
+                            "metric": metric,
+                            "value": values,
+                            "smoothed": smooth(values, weight),
+                        }
+                    )
+                )
     columns = ["run", "paradigm", "policy", "env_steps", "phase", "phase_name", "metric", "value", "smoothed"]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
 

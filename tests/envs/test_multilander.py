@@ -114,7 +114,10 @@ def test_observations_stay_in_box_under_random_play_and_fights():
                 assert space.contains(obs[a]), (seed, a, obs[a])
     entry = get_env("lander")
     rng = np.random.default_rng(0)
-    ctrl = {a: entry.scripted["heuristic" if a.startswith("red") else "random"](a, space, env.action_space(a), rng) for a in AGENTS}
+    ctrl = {
+        a: entry.scripted["heuristic" if a.startswith("red") else "random"](a, space, env.action_space(a), rng)
+        for a in AGENTS
+    }
     hits = 0
     for seed in range(3):
         obs, _ = env.reset(seed=seed)
@@ -129,11 +132,13 @@ def test_observations_stay_in_box_under_random_play_and_fights():
 def team_rewards(info, shape):
     """R_T per team from the agents' infos: the descender's own reward plus the attacker's crash and bounds
     terms ("task"), or the sum of the team's own rewards ("paper")."""
+
     def share(a):
         i = info[a]
         if shape == "paper" or a.endswith("descender"):
             return i["reward_own"]
         return i["reward_crash"] + i["reward_bounds"]
+
     return {t: share(f"{t}_descender") + share(f"{t}_attacker") for t in ("red", "blue")}
 
 
@@ -190,8 +195,13 @@ def test_paper_descender_reward_formula_on_state():
 def task_potential(block):
     x, y, vx, vy, angle, _, cl, cr = np.clip(block, ml.OBS_LOW, ml.OBS_HIGH)
     out = abs(x) > ml.X_BOUND or y > ml.Y_BOUND
-    return (-ml.DISTANCE_WEIGHT * math.hypot(x, y) - ml.SPEED_WEIGHT * math.hypot(vx, vy)
-            - ml.ANGLE_WEIGHT * abs(angle) + ml.LEG_WEIGHT * (cl + cr) - ml.OUT_OF_BOUNDS_COST * out)
+    return (
+        -ml.DISTANCE_WEIGHT * math.hypot(x, y)
+        - ml.SPEED_WEIGHT * math.hypot(vx, vy)
+        - ml.ANGLE_WEIGHT * abs(angle)
+        + ml.LEG_WEIGHT * (cl + cr)
+        - ml.OUT_OF_BOUNDS_COST * out
+    )
 
 
 def test_task_reward_is_the_change_of_potential_plus_events():
@@ -320,10 +330,17 @@ def test_numpy_actions_accepted():
     env.step({a: np.array(2) for a in AGENTS})
 
 
-@pytest.mark.parametrize("options, match", [
-    ({"rewards": "net"}, "rewards"), ({"reward": "sum"}, "sum"), ({"max_cycles": -1}, "max_cycles"),
-    ({"reward_shape": "literal"}, "literal"), ({"frame_skip": 0}, "frame_skip"), ({"frame_skip": 2.0}, "frame_skip"),
-])
+@pytest.mark.parametrize(
+    "options, match",
+    [
+        ({"rewards": "net"}, "rewards"),
+        ({"reward": "sum"}, "sum"),
+        ({"max_cycles": -1}, "max_cycles"),
+        ({"reward_shape": "literal"}, "literal"),
+        ({"frame_skip": 0}, "frame_skip"),
+        ({"frame_skip": 2.0}, "frame_skip"),
+    ],
+)
 def test_bad_options_raise(options, match):
     with pytest.raises(ValueError, match=match):
         multilander_v0.parallel_env(**options)

@@ -15,7 +15,11 @@ MARGIN = 10.0  # reward units: each rank is ahead by at least this on every seed
 @pytest.fixture(scope="module")
 def alone():
     """Own returns of a descender flying alone, per (controller, seat), on SEEDS, under the default shape."""
-    return {(kind, seat): descender_alone(kind, seat, SEEDS) for kind in ("pad", "hover", "noop", "random") for seat in SEATS}
+    return {
+        (kind, seat): descender_alone(kind, seat, SEEDS)
+        for kind in ("pad", "hover", "noop", "random")
+        for seat in SEATS
+    }
 
 
 @pytest.mark.parametrize("seat", SEATS)

@@ -51,8 +51,15 @@ def test_spaces():
     assert pix.shape == (64, 64, 3) and pix.dtype == np.uint8
 
 
-@pytest.mark.parametrize("kwargs, match", [({"num_cars": 5}, "num_cars"), ({"num_cars": 0}, "num_cars"),
-                                           ({"obs_type": "rgb"}, "obs_type"), ({"laps": 2}, "laps")])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"num_cars": 5}, "num_cars"),
+        ({"num_cars": 0}, "num_cars"),
+        ({"obs_type": "rgb"}, "obs_type"),
+        ({"laps": 2}, "laps"),
+    ],
+)
 def test_bad_construction(kwargs, match):
     with pytest.raises(ValueError, match=match):
         multiracing_v0.parallel_env(**kwargs)
@@ -317,8 +324,9 @@ def scripted_progress(name, seeds):
     entry, progress = get_env("racing"), []
     for seed in seeds:
         env = multiracing_v0.parallel_env(num_cars=1)
-        driver = entry.scripted[name]("car_0", env.observation_space("car_0"), env.action_space("car_0"),
-                                      np.random.default_rng(seed))
+        driver = entry.scripted[name](
+            "car_0", env.observation_space("car_0"), env.action_space("car_0"), np.random.default_rng(seed)
+        )
         obs, _ = env.reset(seed=seed)
         while env.agents:
             obs, _, _, _, info = env.step({"car_0": driver.predict(obs["car_0"])[0]})
@@ -334,7 +342,9 @@ def test_registry_noop_does_nothing_random_drives_heuristic_laps():
     with pytest.raises(ValueError, match="not in the action space"):
         NoopController(env.observation_space("car_0"), env.action_space("car_0"), (0.0, -2.0, 0.0))
     lander, seat = get_env("lander").make(), "red_descender"
-    lander_noop = get_env("lander").scripted["noop"](seat, lander.observation_space(seat), lander.action_space(seat), None)
+    lander_noop = get_env("lander").scripted["noop"](
+        seat, lander.observation_space(seat), lander.action_space(seat), None
+    )
     assert lander_noop.act(None) == 0  # the lander's noop is still Discrete action 0
     seeds = range(6)
     noop_p, random_p, heuristic_p = (scripted_progress(n, seeds) for n in ("noop", "random", "heuristic"))

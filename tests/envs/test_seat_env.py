@@ -49,7 +49,9 @@ def test_other_seats_follow_their_controllers_and_reset_is_seeded():
     env = multilander_v0.parallel_env()
     rng = np.random.default_rng(0)
     ctrl = {a: RandomController(env.observation_space(a), env.action_space(a), rng) for a in env.possible_agents}
-    seat = SeatEnv(multilander_v0.parallel_env, "red_descender", {a: c for a, c in ctrl.items() if a != "red_descender"})
+    seat = SeatEnv(
+        multilander_v0.parallel_env, "red_descender", {a: c for a, c in ctrl.items() if a != "red_descender"}
+    )
     a, _ = seat.reset(seed=3)
     b, _ = seat.reset(seed=3)
     np.testing.assert_array_equal(a, b)

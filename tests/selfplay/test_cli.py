@@ -16,7 +16,9 @@ def test_help_and_version(capsys):
 
 def test_play_writes_gif_and_prints_returns(tmp_path, capsys):
     out = tmp_path / "match.gif"
-    assert main(["play", "--env", "lander", "--players", "heuristic", "random", "--episodes", "2", "--out", str(out)]) == 0
+    assert (
+        main(["play", "--env", "lander", "--players", "heuristic", "random", "--episodes", "2", "--out", str(out)]) == 0
+    )
     text = capsys.readouterr().out
     assert "red return" in text and "blue return" in text
     from PIL import Image
@@ -92,27 +94,44 @@ def test_runs_of_two_envs_say_how_to_split_them(lander_runs, tmp_path, capsys):
     info = json.loads((runs / "racing_single_s0" / "run.json").read_text())
     (runs / "racing_single_s0" / "run.json").write_text(json.dumps(info | {"env": "racing"}))
     for command in ("tournament", "report"):
-        assert main([command, str(runs / "lander_sct_s0"), str(runs / "racing_single_s0"),
-                     "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+        assert (
+            main(
+                [
+                    command,
+                    str(runs / "lander_sct_s0"),
+                    str(runs / "racing_single_s0"),
+                    "--out",
+                    str(tmp_path / "out"),
+                    "--no-progress",
+                ]
+            )
+            == 2
+        )
         err = capsys.readouterr().err
-        assert err == (f"selfplay: error: runs of lander and racing: run one {command} per env, "
-                       f"e.g. selfplay {command} {runs / 'lander_*'}\n")
+        assert err == (
+            f"selfplay: error: runs of lander and racing: run one {command} per env, "
+            f"e.g. selfplay {command} {runs / 'lander_*'}\n"
+        )
     assert not (tmp_path / "out").exists()
 
 
 def test_importing_the_cli_imports_nothing_heavy():
-    code = "import sys, selfplay.cli; print(sorted(m for m in ('torch', 'stable_baselines3', 'pandas', 'numpy', " \
-           "'rich', 'matplotlib', 'envs', 'tournaments') if m in sys.modules))"
+    code = (
+        "import sys, selfplay.cli; print(sorted(m for m in ('torch', 'stable_baselines3', 'pandas', 'numpy', "
+        "'rich', 'matplotlib', 'envs', 'tournaments') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
 
 
 def test_help_answers_without_heavy_imports():
     """--help of every subcommand and a usage error, in a fresh interpreter: no torch."""
-    code = ("import sys\nfrom selfplay.cli import main\n"
-            "codes = [main([*c, '--help']) for c in ([], ['play'], ['train'], ['tournament'], ['report'])]\n"
-            "codes += [main(['train', '--timesteps', 'many']), main(['train', '--set', 'bogus=1'])]\n"
-            "print(codes, 'torch' in sys.modules, 'pandas' in sys.modules, file=sys.stderr)")
+    code = (
+        "import sys\nfrom selfplay.cli import main\n"
+        "codes = [main([*c, '--help']) for c in ([], ['play'], ['train'], ['tournament'], ['report'])]\n"
+        "codes += [main(['train', '--timesteps', 'many']), main(['train', '--set', 'bogus=1'])]\n"
+        "print(codes, 'torch' in sys.modules, 'pandas' in sys.modules, file=sys.stderr)"
+    )
     err = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stderr
     assert err.strip().splitlines()[-1] == "[0, 0, 0, 0, 0, 2, 2] False False"
 
@@ -146,9 +165,11 @@ def test_every_option_has_help_and_papers_are_named():
     helps = _helps()
     for paradigm in ALL_PARADIGMS:
         assert paradigm in " ".join(helps[""].split()) and paradigm in " ".join(helps["train"].split())
-    titles = {"seed 002": "Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization",
-              "seed 004": "From Static to Adaptive: A Performance and Representational Analysis of "
-                          "Competitive MARL Training Paradigms"}
+    titles = {
+        "seed 002": "Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization",
+        "seed 004": "From Static to Adaptive: A Performance and Representational Analysis of "
+        "Competitive MARL Training Paradigms",
+    }
     for name, text in helps.items():
         text = " ".join(text.split())
         for seed, title in titles.items():
@@ -200,12 +221,34 @@ def test_omitted_flags_keep_the_configs_defaults_and_given_ones_reach_it(tmp_pat
     assert _train_config(parse(["train"])) == TrainConfig()
     assert _tournament_config(parse(["tournament", run])) == TournamentConfig(runs=(Path(run),))
     assert _report_config(parse(["report", run])) == ReportConfig(runs=(run,), out=Path("runs") / "report")
-    cfg = _train_config(parse(["train", "--timesteps", "7", "--n-envs", "2", "--checkpoints", "2,6", "--algo", "ppo_klpen"]))
+    cfg = _train_config(
+        parse(["train", "--timesteps", "7", "--n-envs", "2", "--checkpoints", "2,6", "--algo", "ppo_klpen"])
+    )
     assert (cfg.timesteps, cfg.n_envs, cfg.checkpoints, cfg.ppo.algo) == (7, 2, (2, 6), "ppo_klpen")
-    cfg = _tournament_config(parse(["tournament", run, "--seed", "3", "--stochastic", "--k", "16",
-                                    "--anchors", "random,noop", "--anchor", "random=0"]))
-    assert (cfg.base_seed, cfg.stochastic, cfg.k, cfg.anchors, cfg.anchor) == (3, True, 16.0, ("random", "noop"),
-                                                                               ("random", 0.0))
+    cfg = _tournament_config(
+        parse(
+            [
+                "tournament",
+                run,
+                "--seed",
+                "3",
+                "--stochastic",
+                "--k",
+                "16",
+                "--anchors",
+                "random,noop",
+                "--anchor",
+                "random=0",
+            ]
+        )
+    )
+    assert (cfg.base_seed, cfg.stochastic, cfg.k, cfg.anchors, cfg.anchor) == (
+        3,
+        True,
+        16.0,
+        ("random", "noop"),
+        ("random", 0.0),
+    )
     assert _report_config(parse(["report", run, "--episodes", "3", "--seed", "1"])).episodes == 3
 
 
@@ -249,8 +292,12 @@ def test_training_summary_says_frozen_not_nan(lander_runs, capsys):
 
 
 def test_progress_without_a_terminal_prints_plain_lines(tmp_path, tiny, capsys):
-    assert main(["train", "--timesteps", "320", "--out", str(tmp_path / "run"),
-                 *[a for a in tiny if a != "--no-progress"]]) == 0
+    assert (
+        main(
+            ["train", "--timesteps", "320", "--out", str(tmp_path / "run"), *[a for a in tiny if a != "--no-progress"]]
+        )
+        == 0
+    )
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("train ")]
     assert 3 <= len(lines) <= 11 and lines[-1].startswith("train 320/320 env steps (100%)")
     assert all("\x1b" not in line and "\r" not in line for line in lines)

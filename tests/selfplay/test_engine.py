@@ -123,10 +123,18 @@ def test_recurrent_snapshot_is_a_frozen_deep_copy_with_its_lstm():
 
 
 def test_drivers_round_trip_through_their_text():
-    for driver in (PolicyDriver("red_descender"), SnapshotDriver("car"), ScriptedDriver("noop"), ScriptedDriver("heuristic")):
+    for driver in (
+        PolicyDriver("red_descender"),
+        SnapshotDriver("car"),
+        ScriptedDriver("noop"),
+        ScriptedDriver("heuristic"),
+    ):
         assert parse_driver(str(driver)) == driver
     assert (str(PolicyDriver("car")), str(SnapshotDriver("car")), str(ScriptedDriver("random"))) == (
-        "policy:car", "snapshot:car", "random")
+        "policy:car",
+        "snapshot:car",
+        "random",
+    )
     for text in ("", "policy:", "snapshot:", "league:car"):
         with pytest.raises(ValueError, match="unknown driver"):
             parse_driver(text)
@@ -147,10 +155,15 @@ def test_a_stored_schedule_loads_and_is_written_back_the_same():
     assert json.loads(json.dumps(paradigm.to_dict())) == STORED_SCHEDULE
 
 
-@pytest.mark.parametrize("env, name", [("lander", p) for p in ("single", "sct", "fot", "selfplay", "foundation")]
-                         + [("racing", p) for p in ("single", "sct", "fot", "selfplay", "alternating")])
+@pytest.mark.parametrize(
+    "env, name",
+    [("lander", p) for p in ("single", "sct", "fot", "selfplay", "foundation")]
+    + [("racing", p) for p in ("single", "sct", "fot", "selfplay", "alternating")],
+)
 def test_every_paradigm_round_trips_through_run_json(env, name):
-    cfg = TrainConfig.from_dict({"env": env, "paradigm": name, "pool": "history" if name in ("fot", "selfplay") else "latest"})
+    cfg = TrainConfig.from_dict(
+        {"env": env, "paradigm": name, "pool": "history" if name in ("fot", "selfplay") else "latest"}
+    )
     paradigm = build_paradigm(cfg, get_env(env), get_env(env).make())
     stored = json.loads(json.dumps(paradigm.to_dict()))
     drivers = [d for phase in stored["phases"] for slot in phase["slots"] for d in slot["drivers"].values()]

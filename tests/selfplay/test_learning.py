@@ -41,7 +41,9 @@ def share_of_episodes_leaving(model, options: dict, episodes: int = 20) -> float
     return left / episodes
 
 
-@pytest.mark.parametrize("steps, options, most", [(50_000, {}, 0.1), (25_000, {"reward_shape": "paper", "frame_skip": 1}, None)])
+@pytest.mark.parametrize(
+    "steps, options, most", [(50_000, {}, 0.1), (25_000, {"reward_shape": "paper", "frame_skip": 1}, None)]
+)
 def test_a_fresh_descender_does_not_learn_to_leave_the_arena(steps, options, most):
     """Default game after 50k steps: (almost) never out (seed 0 left in 45% of games at 25k, 0% at 50k).
     Seed 004's literal reward at 100 Hz: by 25k it has learned to fly out (the cause)."""

@@ -45,7 +45,10 @@ def test_checkpoint_defaults_to_the_last_step_and_the_learning_side(lander_runs,
 def test_bad_checkpoint_players(lander_runs, tmp_path, capsys, player, message):
     racing = tmp_path / "racing"
     if "{racing}" in player:
-        assert main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "64", "--out", str(racing), *TINY]) == 0
+        assert (
+            main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "64", "--out", str(racing), *TINY])
+            == 0
+        )
         capsys.readouterr()
     name = player.format(runs=lander_runs, racing=racing)
     assert main(["play", "--players", name, "heuristic", "--out", str(tmp_path / "x.gif")]) == 2
@@ -63,8 +66,27 @@ def test_replay_format_is_checked(capsys, tmp_path):
 def pixel_run(tmp_path_factory):
     """A tiny racing run with frame-stacked CNN policies on pixel observations."""
     run = tmp_path_factory.mktemp("pixels") / "cnn"
-    assert main(["train", "--env", "racing", "--timesteps", "64", "--out", str(run), "--set", "env_options.obs_type=pixels",
-                 "--set", "ppo.policy=CnnPolicy", "--set", "ppo.frame_stack=2", *TINY]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "racing",
+                "--timesteps",
+                "64",
+                "--out",
+                str(run),
+                "--set",
+                "env_options.obs_type=pixels",
+                "--set",
+                "ppo.policy=CnnPolicy",
+                "--set",
+                "ppo.frame_stack=2",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     return run
 
 

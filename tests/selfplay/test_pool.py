@@ -11,8 +11,15 @@ from tests.conftest import run_json
 
 
 def make_pool(kind, tmp_path, n=6, **kw):
-    pool = OpponentPool(kind, tmp_path, save_steps=1, swap_steps=1, window=kw.get("window", 0),
-                        latest_ratio=kw.get("latest_ratio", 0.5), recent_fraction=kw.get("recent_fraction", 0.5))
+    pool = OpponentPool(
+        kind,
+        tmp_path,
+        save_steps=1,
+        swap_steps=1,
+        window=kw.get("window", 0),
+        latest_ratio=kw.get("latest_ratio", 0.5),
+        recent_fraction=kw.get("recent_fraction", 0.5),
+    )
     pool.snapshots = [Snapshot(i, i * 10) for i in range(n)]
     return pool
 
@@ -88,10 +95,34 @@ def test_pool_and_elo_survive_resume(tmp_path):
     from selfplay.train import train
 
     out = tmp_path / "sp"
-    argv = ["train", "--paradigm", "selfplay", "--timesteps", "640", "--checkpoint-every", "320", "--out", str(out),
-            "--set", "pool=pfsp", "--set", "pool_save_steps=64", "--set", "pool_swap_steps=64", "--set", "env_options.max_cycles=50",
-            "--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16",
-            "--no-progress"]
+    argv = [
+        "train",
+        "--paradigm",
+        "selfplay",
+        "--timesteps",
+        "640",
+        "--checkpoint-every",
+        "320",
+        "--out",
+        str(out),
+        "--set",
+        "pool=pfsp",
+        "--set",
+        "pool_save_steps=64",
+        "--set",
+        "pool_swap_steps=64",
+        "--set",
+        "env_options.max_cycles=50",
+        "--set",
+        "ppo.n_steps=32",
+        "--set",
+        "ppo.batch_size=32",
+        "--set",
+        "ppo.n_epochs=1",
+        "--set",
+        "ppo.net_arch=16",
+        "--no-progress",
+    ]
     assert main(argv) == 0
     mid = json.loads((out / "checkpoints" / "320" / "state.json").read_text())["pool"]
     assert mid["snapshots"] and mid["learner_elo"] != 0.0
@@ -114,8 +145,11 @@ def test_pool_and_elo_survive_resume(tmp_path):
 def test_bad_pool_settings(tmp_path, capsys):
     from selfplay.cli import main
 
-    for sets, message in ((["pool=league"], "pool must be one of"), (["pool_latest_ratio=1.5"], "pool_latest_ratio"),
-                          (["pool_recent_fraction=0"], "pool_recent_fraction")):
+    for sets, message in (
+        (["pool=league"], "pool must be one of"),
+        (["pool_latest_ratio=1.5"], "pool_latest_ratio"),
+        (["pool_recent_fraction=0"], "pool_recent_fraction"),
+    ):
         args = ["train", "--paradigm", "selfplay", "--out", str(tmp_path / "x"), "--no-progress"]
         for s in sets:
             args += ["--set", s]

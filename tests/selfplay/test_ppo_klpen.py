@@ -40,14 +40,55 @@ def test_learns_cartpole_and_saves_beta(tmp_path):
 
 def test_engine_trains_ppo_klpen_and_tournament_loads_it(tmp_path):
     out = tmp_path / "kl"
-    tiny = ["--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16"]
-    assert main(["train", "--paradigm", "fot", "--algo", "ppo_klpen", "--timesteps", "64", "--out", str(out), *tiny,
-                 "--no-progress"]) == 0
+    tiny = [
+        "--set",
+        "ppo.n_steps=32",
+        "--set",
+        "ppo.batch_size=32",
+        "--set",
+        "ppo.n_epochs=1",
+        "--set",
+        "ppo.net_arch=16",
+    ]
+    assert (
+        main(
+            [
+                "train",
+                "--paradigm",
+                "fot",
+                "--algo",
+                "ppo_klpen",
+                "--timesteps",
+                "64",
+                "--out",
+                str(out),
+                *tiny,
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     info = run_json(out)
     assert {r["algo"] for r in info["policies"].values()} == {"ppo_klpen"}
     import pandas as pd
 
     df = pd.read_csv(out / "logs" / "red_descender" / "progress.csv")
     assert "train/kl_beta" in df and np.isfinite(df["train/approx_kl"]).all()
-    assert main(["tournament", str(out), "--anchors", "random", "--seeds", "1", "--bootstrap", "10",
-                 "--out", str(tmp_path / "t"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "tournament",
+                str(out),
+                "--anchors",
+                "random",
+                "--seeds",
+                "1",
+                "--bootstrap",
+                "10",
+                "--out",
+                str(tmp_path / "t"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )

@@ -7,8 +7,14 @@ from selfplay.run import PolicyRecord, RunRecord
 from tests.conftest import run_json
 
 OLD_POLICY = {  # a policy record of a run written before pixel policies: no policy_class, no frame_stack
-    "seat": "red_descender", "role": "descender", "frozen": False, "algo": "ppo", "net_arch": [64, 64],
-    "activation": "tanh", "observation_space": {"type": "Box", "shape": [32]}, "action_space": {"type": "Discrete"},
+    "seat": "red_descender",
+    "role": "descender",
+    "frozen": False,
+    "algo": "ppo",
+    "net_arch": [64, 64],
+    "activation": "tanh",
+    "observation_space": {"type": "Box", "shape": [32]},
+    "action_space": {"type": "Discrete"},
 }
 
 

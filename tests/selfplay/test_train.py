@@ -31,7 +31,9 @@ def same(a: dict, b: dict) -> bool:
 @pytest.mark.parametrize("paradigm", LANDER_PARADIGMS)
 def test_every_lander_paradigm_runs_end_to_end(paradigm, tmp_path, tiny):
     out = tmp_path / paradigm
-    assert main(["train", "--env", "lander", "--paradigm", paradigm, "--timesteps", "128", "--out", str(out), *tiny]) == 0
+    assert (
+        main(["train", "--env", "lander", "--paradigm", paradigm, "--timesteps", "128", "--out", str(out), *tiny]) == 0
+    )
     info = run_json(out)
     assert info["status"] == "finished" and info["paradigm"] == paradigm
     assert checkpoint_steps(out) == info["checkpoints"] and info["checkpoints"][-1] == 128
@@ -93,27 +95,55 @@ def test_fot_from_init_freezes_the_init_runs_other_team(tmp_path, tiny):
     out = tmp_path / "fot"
     assert main(["train", "--paradigm", "fot", "--init", str(base), "--timesteps", "64", "--out", str(out), *tiny]) == 0
     for name in ("blue_descender", "red_descender"):
-        assert same(params(base / "checkpoints" / "64" / f"{name}.zip"), params(out / "checkpoints" / "0" / f"{name}.zip"))
-    assert same(params(base / "checkpoints" / "64" / "blue_attacker.zip"), params(out / "checkpoints" / "64" / "blue_attacker.zip"))
+        assert same(
+            params(base / "checkpoints" / "64" / f"{name}.zip"), params(out / "checkpoints" / "0" / f"{name}.zip")
+        )
+    assert same(
+        params(base / "checkpoints" / "64" / "blue_attacker.zip"),
+        params(out / "checkpoints" / "64" / "blue_attacker.zip"),
+    )
     assert run_json(out)["init"]["step"] == 64
 
 
 def test_same_seed_twice_identical_parameters(tmp_path, tiny):
     for name in ("a", "b"):
-        assert main(["train", "--paradigm", "sct", "--timesteps", "96", "--seed", "3", "--out", str(tmp_path / name), *tiny]) == 0
+        assert (
+            main(
+                ["train", "--paradigm", "sct", "--timesteps", "96", "--seed", "3", "--out", str(tmp_path / name), *tiny]
+            )
+            == 0
+        )
     for policy in ("red_descender", "blue_attacker"):
         pa = params(tmp_path / "a" / "checkpoints" / "96" / f"{policy}.zip")
         pb = params(tmp_path / "b" / "checkpoints" / "96" / f"{policy}.zip")
         assert same(pa, pb)
-    assert main(["train", "--paradigm", "sct", "--timesteps", "96", "--seed", "4", "--out", str(tmp_path / "c"), *tiny]) == 0
-    assert not same(params(tmp_path / "a" / "checkpoints" / "96" / "red_descender.zip"),
-                    params(tmp_path / "c" / "checkpoints" / "96" / "red_descender.zip"))
+    assert (
+        main(["train", "--paradigm", "sct", "--timesteps", "96", "--seed", "4", "--out", str(tmp_path / "c"), *tiny])
+        == 0
+    )
+    assert not same(
+        params(tmp_path / "a" / "checkpoints" / "96" / "red_descender.zip"),
+        params(tmp_path / "c" / "checkpoints" / "96" / "red_descender.zip"),
+    )
 
 
 def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "selfplay.cli", "train", "--paradigm", "sct", "--timesteps", "4000",
-           "--checkpoint-every", "200", "--out", str(out), *tiny]
+    cmd = [
+        sys.executable,
+        "-m",
+        "selfplay.cli",
+        "train",
+        "--paradigm",
+        "sct",
+        "--timesteps",
+        "4000",
+        "--checkpoint-every",
+        "200",
+        "--out",
+        str(out),
+        *tiny,
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 120
     while time.time() < deadline and not any(s >= 400 for s in checkpoint_steps(out)):
@@ -248,7 +278,9 @@ def test_run_killed_after_its_final_checkpoint_is_recognised_finished(tmp_path, 
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     assert "repaired" in capsys.readouterr().err
     info = run_json(out)
-    assert info["status"] == "finished" and info["checkpoints"] == checkpoint_steps(out) and info["checkpoints"][-1] == 64
+    assert (
+        info["status"] == "finished" and info["checkpoints"] == checkpoint_steps(out) and info["checkpoints"][-1] == 64
+    )
     assert final.stat().st_mtime_ns == written  # nothing trained again
     pd.testing.assert_frame_equal(pd.read_csv(out / "logs" / "red_descender" / "progress.csv"), log)
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
@@ -295,7 +327,9 @@ def test_init_from_another_env_is_refused(tmp_path, tiny, capsys):
 @pytest.mark.parametrize("paradigm", ["single", "sct", "fot", "selfplay", "alternating"])
 def test_every_racing_paradigm_runs_end_to_end(paradigm, tmp_path, tiny):
     out = tmp_path / paradigm
-    assert main(["train", "--env", "racing", "--paradigm", paradigm, "--timesteps", "96", "--out", str(out), *tiny]) == 0
+    assert (
+        main(["train", "--env", "racing", "--paradigm", paradigm, "--timesteps", "96", "--out", str(out), *tiny]) == 0
+    )
     info = run_json(out)
     assert info["status"] == "finished" and info["env_id"] == "multiracing_v0"
     shapes = {r["observation_space"]["shape"][0] for r in info["policies"].values()}
@@ -310,8 +344,9 @@ def test_alternating_ego_switches_every_rollout(tmp_path, tiny):
     from selfplay.train import train
 
     log: list = []
-    cfg = TrainConfig.from_dict(apply_sets({"env": "racing", "paradigm": "alternating", "timesteps": 128},
-                                           [s for s in tiny if "=" in s]))
+    cfg = TrainConfig.from_dict(
+        apply_sets({"env": "racing", "paradigm": "alternating", "timesteps": 128}, [s for s in tiny if "=" in s])
+    )
     train(cfg, out=tmp_path / "r", progress=False, hooks={"on_step": [lambda e: _sample_counts(e, log)]})
     log.insert(0, dict.fromkeys(log[0], 0))
     growing = [tuple(k for k in a if b[k] > a[k]) for a, b in zip(log, log[1:])]
@@ -323,8 +358,27 @@ def test_alternating_ego_switches_every_rollout(tmp_path, tiny):
 def test_subproc_copies_train_like_in_process_copies(tmp_path, tiny):
     for vec in ("dummy", "subproc"):
         out = tmp_path / vec
-        assert main(["train", "--paradigm", "sct", "--timesteps", "128", "--n-envs", "2", "--vec", vec, "--seed", "1",
-                     "--out", str(out), *tiny]) == 0
+        assert (
+            main(
+                [
+                    "train",
+                    "--paradigm",
+                    "sct",
+                    "--timesteps",
+                    "128",
+                    "--n-envs",
+                    "2",
+                    "--vec",
+                    vec,
+                    "--seed",
+                    "1",
+                    "--out",
+                    str(out),
+                    *tiny,
+                ]
+            )
+            == 0
+        )
     a = params(tmp_path / "dummy" / "checkpoints" / "128" / "red_attacker.zip")
     b = params(tmp_path / "subproc" / "checkpoints" / "128" / "red_attacker.zip")
     assert same(a, b)  # the same games, only run elsewhere
@@ -333,18 +387,40 @@ def test_subproc_copies_train_like_in_process_copies(tmp_path, tiny):
 def test_foundation_phases_then_sct_and_fot_start_from_identical_weights(tmp_path, tiny):
     base = tmp_path / "foundation"
     # isolation and opponents: 4 turns of one 32-step rollout each; then each team 64 steps
-    assert main(["train", "--paradigm", "foundation", "--timesteps", "384", "--set", "foundation_steps=128,128,64,64",
-                 "--out", str(base), *tiny]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--paradigm",
+                "foundation",
+                "--timesteps",
+                "384",
+                "--set",
+                "foundation_steps=128,128,64,64",
+                "--out",
+                str(base),
+                *tiny,
+            ]
+        )
+        == 0
+    )
     info = run_json(base)
     assert [p["name"] for p in info["schedule"]["phases"]] == [
-        "foundation_isolation", "foundation_opponents", "foundation_red_team", "foundation_blue_team"]
+        "foundation_isolation",
+        "foundation_opponents",
+        "foundation_red_team",
+        "foundation_blue_team",
+    ]
     df = pd.read_csv(base / "logs" / "red_descender" / "progress.csv")
     assert sorted(df["run/phase"].unique()) == [0, 1, 2]  # red learns in phases 0-2; blue in 0, 1 and 3
     blue = pd.read_csv(base / "logs" / "blue_attacker" / "progress.csv")
     assert sorted(blue["run/phase"].unique()) == [0, 1, 3]
     for paradigm in ("sct", "fot"):
         out = tmp_path / paradigm
-        assert main(["train", "--paradigm", paradigm, "--init", str(base), "--timesteps", "32", "--out", str(out), *tiny]) == 0
+        assert (
+            main(["train", "--paradigm", paradigm, "--init", str(base), "--timesteps", "32", "--out", str(out), *tiny])
+            == 0
+        )
     for name in ("red_descender", "red_attacker", "blue_descender", "blue_attacker"):
         found = params(base / "checkpoints" / "384" / f"{name}.zip")
         assert same(found, params(tmp_path / "sct" / "checkpoints" / "0" / f"{name}.zip"))
@@ -353,11 +429,41 @@ def test_foundation_phases_then_sct_and_fot_start_from_identical_weights(tmp_pat
 
 def test_foundation_phase_lengths_must_add_up(tmp_path, capsys):
     out = tmp_path / "f"
-    assert main(["train", "--paradigm", "foundation", "--timesteps", "256", "--set", "foundation_steps=64,64,64",
-                 "--out", str(out), "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--paradigm",
+                "foundation",
+                "--timesteps",
+                "256",
+                "--set",
+                "foundation_steps=64,64,64",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "4 positive phase lengths" in capsys.readouterr().err
-    assert main(["train", "--paradigm", "foundation", "--timesteps", "300", "--set", "foundation_steps=64,64,64,64",
-                 "--out", str(out), "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "train",
+                "--paradigm",
+                "foundation",
+                "--timesteps",
+                "300",
+                "--set",
+                "foundation_steps=64,64,64,64",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "add up to 256, not the budget" in capsys.readouterr().err
     assert not out.exists()
     assert main(["train", "--env", "racing", "--paradigm", "foundation", "--out", str(out), "--no-progress"]) == 2
@@ -371,7 +477,7 @@ def test_toml_config_overrides_and_init_at_step(tmp_path, tiny):
     config = tmp_path / "cfg.toml"
     config.write_text(
         'paradigm = "fot"\ntimesteps = 32\n[ppo]\nn_steps = 32\nbatch_size = 32\nn_epochs = 1\nnet_arch = [16]\n'
-        '[policies.red_attacker]\nlearning_rate = 0.001\n'
+        "[policies.red_attacker]\nlearning_rate = 0.001\n"
     )
     out = tmp_path / "fot"
     assert main(["train", "--config", str(config), "--init", f"{base}@32", "--out", str(out), "--no-progress"]) == 0
@@ -379,7 +485,10 @@ def test_toml_config_overrides_and_init_at_step(tmp_path, tiny):
     assert info["config"]["policy_overrides"] == {"red_attacker": {"learning_rate": 0.001}}
     assert PPO.load(out / "checkpoints" / "32" / "red_attacker.zip", device="cpu").learning_rate == 0.001
     assert info["init"]["step"] == 32
-    assert same(params(base / "checkpoints" / "32" / "blue_descender.zip"), params(out / "checkpoints" / "0" / "blue_descender.zip"))
+    assert same(
+        params(base / "checkpoints" / "32" / "blue_descender.zip"),
+        params(out / "checkpoints" / "0" / "blue_descender.zip"),
+    )
     assert main(["train", "--init", f"{base}@31", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
 
 
@@ -414,9 +523,31 @@ def test_pixel_policies_train_under_sct_and_save_checkpoints(policy, extra, rota
     from sb3_contrib import RecurrentPPO
 
     out = tmp_path / "run"
-    assert main(["train", *PIXELS, "--paradigm", "sct", "--rotation", rotation, "--rotation-steps", "32",
-                 "--timesteps", "128", "--checkpoints", "0,128", "--set", f"ppo.policy={policy}", *extra,
-                 "--out", str(out), *tiny]) == 0
+    assert (
+        main(
+            [
+                "train",
+                *PIXELS,
+                "--paradigm",
+                "sct",
+                "--rotation",
+                rotation,
+                "--rotation-steps",
+                "32",
+                "--timesteps",
+                "128",
+                "--checkpoints",
+                "0,128",
+                "--set",
+                f"ppo.policy={policy}",
+                *extra,
+                "--out",
+                str(out),
+                *tiny,
+            ]
+        )
+        == 0
+    )
     info = run_json(out)
     assert info["status"] == "finished" and info["checkpoints"] == [0, 128]
     frames = 2 if policy == "CnnPolicy" else 1
@@ -433,9 +564,15 @@ def test_pixel_policies_train_under_sct_and_save_checkpoints(policy, extra, rota
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--set", "ppo.policy=CnnPolicy"], "CnnPolicy needs pixel observations (HxWxC uint8), the seat observes Box(32,)"),
+        (
+            ["--set", "ppo.policy=CnnPolicy"],
+            "CnnPolicy needs pixel observations (HxWxC uint8), the seat observes Box(32,)",
+        ),
         (["--set", "ppo.policy=CnnLstmPolicy"], "CnnLstmPolicy needs pixel observations"),
-        (["--env", "racing", "--set", "red_attacker.policy=CnnPolicy"], "overrides for unknown policies ['red_attacker']"),
+        (
+            ["--env", "racing", "--set", "red_attacker.policy=CnnPolicy"],
+            "overrides for unknown policies ['red_attacker']",
+        ),
         (["--env", "racing", "--set", "car_1.policy=CnnPolicy"], "policy car_1: CnnPolicy needs pixel observations"),
         (["--set", "ppo.frame_stack=4"], "frame_stack 4 needs pixel observations"),
         (["--set", "ppo.frame_stack=0"], "frame_stack must be at least 1"),
@@ -456,8 +593,13 @@ def test_fot_with_a_pool_plays_past_learners_in_the_frozen_seats(tmp_path, tiny)
     from selfplay.config import TrainConfig, apply_sets
     from selfplay.train import train
 
-    sets = [s for s in tiny if "=" in s] + ["pool=history", "pool_latest_ratio=0", "pool_save_steps=32",
-                                            "pool_swap_steps=32", "env_options.max_cycles=40"]
+    sets = [s for s in tiny if "=" in s] + [
+        "pool=history",
+        "pool_latest_ratio=0",
+        "pool_save_steps=32",
+        "pool_swap_steps=32",
+        "env_options.max_cycles=40",
+    ]
     cfg = TrainConfig.from_dict(apply_sets({"env": "racing", "paradigm": "fot", "timesteps": 192}, sets))
     seen: list = []
 
@@ -475,7 +617,9 @@ def test_fot_with_a_pool_plays_past_learners_in_the_frozen_seats(tmp_path, tiny)
     assert seen[0] is None and {s for s in seen if s is not None} >= {0, 1}  # frozen car first, then past learners
     assert set(run_json(out)["schedule"]["phases"][0]["slots"][0]["pool_drivers"]) == {"car_1"}
     ckpt = out / "checkpoints"
-    assert same(params(ckpt / "0" / "car_1.zip"), params(ckpt / "192" / "car_1.zip"))  # never trained, never overwritten
+    assert same(
+        params(ckpt / "0" / "car_1.zip"), params(ckpt / "192" / "car_1.zip")
+    )  # never trained, never overwritten
     assert not same(params(ckpt / "0" / "car_0.zip"), params(ckpt / "192" / "car_0.zip"))
     pool = json.loads((ckpt / "192" / "state.json").read_text())["pool"]
     assert pool["snapshots"] and pool["anchor"]["id"] == -1

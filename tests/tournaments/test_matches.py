@@ -15,10 +15,33 @@ from tournaments import matches
 from tournaments.matches import plan_matches
 from tournaments.players import expand_runs
 
-TINY = ["--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16",
-        "--no-progress"]
-PIXELS = ["--env", "racing", "--set", "env_options.obs_type=pixels", "--set", "env_options.max_cycles=120",
-          "--paradigm", "sct", "--rotation", "round_robin", "--rotation-steps", "32", "--timesteps", "64"]
+TINY = [
+    "--set",
+    "ppo.n_steps=32",
+    "--set",
+    "ppo.batch_size=32",
+    "--set",
+    "ppo.n_epochs=1",
+    "--set",
+    "ppo.net_arch=16",
+    "--no-progress",
+]
+PIXELS = [
+    "--env",
+    "racing",
+    "--set",
+    "env_options.obs_type=pixels",
+    "--set",
+    "env_options.max_cycles=120",
+    "--paradigm",
+    "sct",
+    "--rotation",
+    "round_robin",
+    "--rotation-steps",
+    "32",
+    "--timesteps",
+    "64",
+]
 
 
 def drive_forward(zip_path: Path) -> None:
@@ -40,8 +63,10 @@ def drive_forward(zip_path: Path) -> None:
 def pixel_runs(tmp_path_factory) -> list[Path]:
     """A frame-stacked CnnPolicy run and a CnnLstmPolicy run on racing pixels, trained once."""
     root = tmp_path_factory.mktemp("pixel_runs")
-    runs = {"cnn": ["--set", "ppo.policy=CnnPolicy", "--set", "ppo.frame_stack=3"],
-            "lstm": ["--set", "ppo.policy=CnnLstmPolicy", "--set", "ppo.lstm_hidden_size=16"]}
+    runs = {
+        "cnn": ["--set", "ppo.policy=CnnPolicy", "--set", "ppo.frame_stack=3"],
+        "lstm": ["--set", "ppo.policy=CnnLstmPolicy", "--set", "ppo.lstm_hidden_size=16"],
+    }
     for name, extra in runs.items():
         assert main(["train", *PIXELS, *extra, "--checkpoints", "64", "--out", str(root / name), *TINY]) == 0
         for zip_path in (root / name / "checkpoints" / "64").glob("*.zip"):
@@ -51,8 +76,22 @@ def pixel_runs(tmp_path_factory) -> list[Path]:
 
 def test_tournament_between_pixel_runs_end_to_end(pixel_runs, tmp_path, capsys):
     out = tmp_path / "t"
-    assert main(["tournament", *map(str, pixel_runs), "--seeds", "1", "--bootstrap", "10", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "tournament",
+                *map(str, pixel_runs),
+                "--seeds",
+                "1",
+                "--bootstrap",
+                "10",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     games = pd.read_csv(out / "matches.csv")
     assert len(games) == 12  # 4 cars (2 per run): 6 pairings, each with the grid swapped
     assert (games["steps"] <= 120).all()

@@ -20,7 +20,19 @@ def test_tournament_end_to_end(runs, tmp_path, capsys):
     out = tmp_path / "t"
     assert main(["tournament", str(runs / "*"), "--anchors", "heuristic,random", "--out", str(out), *QUICK]) == 0
     ratings = pd.read_csv(out / "ratings.csv")
-    expected = {"player", "run", "paradigm", "checkpoint_step", "elo", "bt", "ci_low", "ci_high", "nash_skill", "games", "win_rate"}
+    expected = {
+        "player",
+        "run",
+        "paradigm",
+        "checkpoint_step",
+        "elo",
+        "bt",
+        "ci_low",
+        "ci_high",
+        "nash_skill",
+        "games",
+        "win_rate",
+    }
     assert expected <= set(ratings.columns)
     assert len(ratings) == 6  # sct red + blue, fot red + blue, two anchors
     assert (out / "crossplay.png").stat().st_size > 1000
@@ -29,7 +41,18 @@ def test_tournament_end_to_end(runs, tmp_path, capsys):
     matches = pd.read_csv(out / "matches.csv")
     assert len(matches) == 15 * 2  # 15 pairings, 1 seed, both legs
     assert set(matches["leg"]) == {0, 1}
-    assert {"player_a", "player_b", "run_a", "step_a", "paradigm_a", "side_a", "seed", "return_a", "score_a", "steps"} <= set(matches.columns)
+    assert {
+        "player_a",
+        "player_b",
+        "run_a",
+        "step_a",
+        "paradigm_a",
+        "side_a",
+        "seed",
+        "return_a",
+        "score_a",
+        "steps",
+    } <= set(matches.columns)
     assert "ratings.csv" in capsys.readouterr().out
 
 
@@ -40,7 +63,10 @@ def test_rerun_plays_nothing_and_new_run_plays_only_new_pairings(runs, tmp_path)
     assert len(lines) == 3 * 2
     assert main(["tournament", str(runs / "sct"), "--anchors", "random", "--out", str(out), *QUICK]) == 0
     assert len(next(out.glob("matches_*.jsonl")).read_text().splitlines()) == 6
-    assert main(["tournament", str(runs / "sct"), str(runs / "fot"), "--anchors", "random", "--out", str(out), *QUICK]) == 0
+    assert (
+        main(["tournament", str(runs / "sct"), str(runs / "fot"), "--anchors", "random", "--out", str(out), *QUICK])
+        == 0
+    )
     rows = [json.loads(x) for x in next(out.glob("matches_*.jsonl")).read_text().splitlines()]
     assert len(rows) == 10 * 2  # 5 players: 10 pairings; the first 3 were reused
     assert len({r["game"] for r in rows}) == len(rows)
@@ -48,8 +74,21 @@ def test_rerun_plays_nothing_and_new_run_plays_only_new_pairings(runs, tmp_path)
 
 def test_killed_tournament_resumes_without_losing_or_duplicating(runs, tmp_path):
     out = tmp_path / "t"
-    cmd = [sys.executable, "-m", "selfplay.cli", "tournament", str(runs / "sct"), str(runs / "fot"),
-           "--anchors", "heuristic,random,noop", "--seeds", "3", "--out", str(out), "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "selfplay.cli",
+        "tournament",
+        str(runs / "sct"),
+        str(runs / "fot"),
+        "--anchors",
+        "heuristic,random,noop",
+        "--seeds",
+        "3",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     table = None
@@ -67,8 +106,25 @@ def test_killed_tournament_resumes_without_losing_or_duplicating(runs, tmp_path)
     assert before < total
     with open(table, "a") as f:  # a write torn by the kill
         f.write('{"game": "torn')
-    assert main(["tournament", str(runs / "sct"), str(runs / "fot"), "--anchors", "heuristic,random,noop",
-                 "--seeds", "3", "--out", str(out), "--bootstrap", "20", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "tournament",
+                str(runs / "sct"),
+                str(runs / "fot"),
+                "--anchors",
+                "heuristic,random,noop",
+                "--seeds",
+                "3",
+                "--out",
+                str(out),
+                "--bootstrap",
+                "20",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     rows = [json.loads(x) for x in table.read_text().splitlines()]
     assert len(rows) == total and len({r["game"] for r in rows}) == total
 
@@ -76,8 +132,23 @@ def test_killed_tournament_resumes_without_losing_or_duplicating(runs, tmp_path)
 def test_identical_checkpoints_score_about_half(runs, tmp_path):
     shutil.copytree(runs / "sct", runs / "sct_copy")
     out = tmp_path / "t"
-    assert main(["tournament", str(runs / "sct"), str(runs / "sct_copy"), "--seeds", "3", "--out", str(out),
-                 "--bootstrap", "20", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "tournament",
+                str(runs / "sct"),
+                str(runs / "sct_copy"),
+                "--seeds",
+                "3",
+                "--out",
+                str(out),
+                "--bootstrap",
+                "20",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     cross = pd.read_csv(out / "crossplay.csv", index_col=0)
     a = [c for c in cross.columns if c.startswith("sct@") and c.endswith(":red")][0]
     b = a.replace("sct@", "sct_copy@")
@@ -138,8 +209,11 @@ def test_bad_input(runs, tmp_path, capsys):
 
 def test_a_run_given_twice_is_refused_before_any_game(runs, tmp_path, capsys):
     out = tmp_path / "t"
-    for argv in ([str(runs / "sct"), str(runs / "sct")], [str(runs / "sct"), str(runs / "sct") + "/"],
-                 [str(runs / "sct"), "--anchors", "random,random"]):
+    for argv in (
+        [str(runs / "sct"), str(runs / "sct")],
+        [str(runs / "sct"), str(runs / "sct") + "/"],
+        [str(runs / "sct"), "--anchors", "random,random"],
+    ):
         assert main(["tournament", *argv, "--out", str(out), *QUICK]) == 2, argv
         err = capsys.readouterr().err
         assert "twice" in err and len(err.strip().splitlines()) == 1
@@ -148,8 +222,19 @@ def test_a_run_given_twice_is_refused_before_any_game(runs, tmp_path, capsys):
 
 def test_ratings_are_a_function_of_the_set_of_games(runs, tmp_path):
     out = tmp_path / "t"
-    argv = ["tournament", str(runs / "sct"), "--anchors", "heuristic,random,noop", "--seeds", "2", "--out", str(out),
-            "--bootstrap", "50", "--no-progress"]
+    argv = [
+        "tournament",
+        str(runs / "sct"),
+        "--anchors",
+        "heuristic,random,noop",
+        "--seeds",
+        "2",
+        "--out",
+        str(out),
+        "--bootstrap",
+        "50",
+        "--no-progress",
+    ]
     assert main(argv) == 0
     ratings = (out / "ratings.csv").read_bytes()
     table = next(out.glob("matches_*.jsonl"))
@@ -162,20 +247,57 @@ def test_ratings_are_a_function_of_the_set_of_games(runs, tmp_path):
 
 def test_incompatible_runs_are_refused(runs, tmp_path, capsys):
     racing = tmp_path / "racing"
-    assert main(["train", "--env", "racing", "--timesteps", "32", "--out", str(racing), "--set", "ppo.n_steps=32",
-                 "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "racing",
+                "--timesteps",
+                "32",
+                "--out",
+                str(racing),
+                "--set",
+                "ppo.n_steps=32",
+                "--set",
+                "ppo.batch_size=32",
+                "--set",
+                "ppo.n_epochs=1",
+                "--set",
+                "ppo.net_arch=16",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert main(["tournament", str(runs / "sct"), str(racing), "--out", str(tmp_path / "t"), *QUICK]) == 2
     err = capsys.readouterr().err  # two envs: the error says how to split them
-    assert err == (f"selfplay: error: runs of lander and racing: run one tournament per env, "
-                   f"e.g. selfplay tournament {runs / 'sct'}\n")
+    assert err == (
+        f"selfplay: error: runs of lander and racing: run one tournament per env, "
+        f"e.g. selfplay tournament {runs / 'sct'}\n"
+    )
 
 
 def test_workers_play_the_same_games(runs, tmp_path):
     results = {}
     for workers in ("0", "2"):
         out = tmp_path / f"w{workers}"
-        assert main(["tournament", str(runs / "sct"), "--anchors", "heuristic,random", "--workers", workers,
-                     "--out", str(out), *QUICK]) == 0
+        assert (
+            main(
+                [
+                    "tournament",
+                    str(runs / "sct"),
+                    "--anchors",
+                    "heuristic,random",
+                    "--workers",
+                    workers,
+                    "--out",
+                    str(out),
+                    *QUICK,
+                ]
+            )
+            == 0
+        )
         rows = [json.loads(x) for x in next(out.glob("matches_*.jsonl")).read_text().splitlines()]
         results[workers] = {r["game"]: (r["score_a"], round(r["return_a"], 6)) for r in rows}
     assert results["0"] == results["2"]
@@ -183,9 +305,33 @@ def test_workers_play_the_same_games(runs, tmp_path):
 
 def test_three_car_races_record_the_order_and_rate_with_plackett_luce(tmp_path, capsys):
     run = tmp_path / "racing3"
-    assert main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "32", "--out", str(run),
-                 "--set", "env_options.num_cars=3", "--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32",
-                 "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "racing",
+                "--paradigm",
+                "sct",
+                "--timesteps",
+                "32",
+                "--out",
+                str(run),
+                "--set",
+                "env_options.num_cars=3",
+                "--set",
+                "ppo.n_steps=32",
+                "--set",
+                "ppo.batch_size=32",
+                "--set",
+                "ppo.n_epochs=1",
+                "--set",
+                "ppo.net_arch=16",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     out = tmp_path / "t"
     assert main(["tournament", str(run), "--anchors", "heuristic,noop", "--cars", "3", "--out", str(out), *QUICK]) == 0
     rows = [json.loads(x) for x in next(out.glob("matches_*.jsonl")).read_text().splitlines()]
@@ -203,15 +349,33 @@ def test_three_car_races_record_the_order_and_rate_with_plackett_luce(tmp_path, 
 
 
 def _lander_row(a, b, seed, leg, score_a, return_a, steps=100):
-    return {"game": f"{a}|{b}|{seed}|{leg}", "seed": seed, "leg": leg, "steps": steps, "player_a": a, "player_b": b,
-            "score_a": score_a, "return_a": return_a, "return_b": -return_a}
+    return {
+        "game": f"{a}|{b}|{seed}|{leg}",
+        "seed": seed,
+        "leg": leg,
+        "steps": steps,
+        "player_a": a,
+        "player_b": b,
+        "score_a": score_a,
+        "return_a": return_a,
+        "return_b": -return_a,
+    }
 
 
 def _race_row(players, seed, leg, places, progress, returns, steps=1000):
     n = len(players)
-    return {"game": "|".join(players) + f"|{seed}|{leg}", "seed": seed, "leg": leg, "steps": steps,
-            "players": players, "places": places, "finish": [-1] * n, "progress": progress, "returns": returns,
-            "grid": [(i + leg) % n for i in range(n)]}
+    return {
+        "game": "|".join(players) + f"|{seed}|{leg}",
+        "seed": seed,
+        "leg": leg,
+        "steps": steps,
+        "players": players,
+        "places": places,
+        "finish": [-1] * n,
+        "progress": progress,
+        "returns": returns,
+        "grid": [(i + leg) % n for i in range(n)],
+    }
 
 
 def _checkpoints(*steps, run="r", side="red"):
@@ -244,8 +408,9 @@ def test_identical_players_needs_every_shared_game_to_end_the_same():
     blue = pd.DataFrame([_lander_row(p.id, "random", 1, 0, 0.5, 0.0) for p in other_side])
     assert identical_players(blue, [*other_side, *players]) == [(["r@0:blue", "r@10:blue"], 1)]
     # no shared game, no claim
-    apart = pd.DataFrame([_lander_row("r@0:red", "random", 1, 0, 0.5, 0.0),
-                          _lander_row("r@10:red", "random", 2, 0, 0.5, 0.0)])
+    apart = pd.DataFrame(
+        [_lander_row("r@0:red", "random", 1, 0, 0.5, 0.0), _lander_row("r@10:red", "random", 2, 0, 0.5, 0.0)]
+    )
     assert identical_players(apart, players) == []
 
 
@@ -281,8 +446,29 @@ def test_tournament_warns_when_checkpoints_play_identically(runs, tmp_path, caps
 
 def test_policies_of_an_older_action_layout_are_refused(tmp_path, capsys):
     run = tmp_path / "racing"
-    assert main(["train", "--env", "racing", "--timesteps", "32", "--out", str(run), "--set", "ppo.n_steps=32",
-                 "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1", "--set", "ppo.net_arch=16", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "racing",
+                "--timesteps",
+                "32",
+                "--out",
+                str(run),
+                "--set",
+                "ppo.n_steps=32",
+                "--set",
+                "ppo.batch_size=32",
+                "--set",
+                "ppo.n_epochs=1",
+                "--set",
+                "ppo.net_arch=16",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert main(["tournament", str(run), "--anchors", "noop", "--out", str(tmp_path / "ok"), *QUICK]) == 0
     info = json.loads((run / "run.json").read_text())
     for record in info["policies"].values():  # as trained before the symmetric layout: gas and brake in [0, 1]

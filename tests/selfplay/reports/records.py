@@ -14,8 +14,20 @@ def lander_records(blocks: np.ndarray, role: str = "descender", episode: int = 0
     steps = len(blocks)
     obs = blocks.reshape(steps, 32)
     own = blocks[:, 0 if role == "descender" else 1]
-    cols = {"episode": episode, "contender": group, "session": 0, "checkpoint_step": 0, "paradigm": group,
-            "group": group, "t": np.arange(steps), "seat": f"red_{role}", "role": role, "action": 0, "reward": 0.0, "place": 1}
+    cols = {
+        "episode": episode,
+        "contender": group,
+        "session": 0,
+        "checkpoint_step": 0,
+        "paradigm": group,
+        "group": group,
+        "t": np.arange(steps),
+        "seat": f"red_{role}",
+        "role": role,
+        "action": 0,
+        "reward": 0.0,
+        "place": 1,
+    }
     cols |= {f"obs_{k}": obs[:, k] for k in range(32)}
     cols |= {name: own[:, k] for k, name in enumerate(LAYOUT.fields)}
     return pd.DataFrame(cols)

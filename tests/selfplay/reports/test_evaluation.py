@@ -40,10 +40,23 @@ def test_episode_scores_follow_the_tournament_draw_rule():
     for episode, net in enumerate([5.0, -5.0, band / 2]):
         places = get_env("lander").result(env, [net, -net], [{}, {}])["places"]  # the tournament's rule
         for k, (contender, sign, seat) in enumerate((("a", 1, "red_descender"), ("b", -1, "blue_descender"))):
-            rows.append({"episode": episode, "contender": contender, "session": 0, "checkpoint_step": 0,
-                         "paradigm": contender, "group": contender, "opponent": "b" if contender == "a" else "a",
-                         "seed": 0, "side": seat.split("_")[0], "seat": seat, "t": 0, "reward": sign * net,
-                         "place": places[k]})
+            rows.append(
+                {
+                    "episode": episode,
+                    "contender": contender,
+                    "session": 0,
+                    "checkpoint_step": 0,
+                    "paradigm": contender,
+                    "group": contender,
+                    "opponent": "b" if contender == "a" else "a",
+                    "seed": 0,
+                    "side": seat.split("_")[0],
+                    "seat": seat,
+                    "t": 0,
+                    "reward": sign * net,
+                    "place": places[k],
+                }
+            )
     table = episodes_table(pd.DataFrame(rows)).set_index(["episode", "contender"])
     assert table.loc[(0, "a"), "score"] == 1.0 and table.loc[(0, "b"), "score"] == 0.0
     assert table.loc[(1, "a"), "score"] == 0.0

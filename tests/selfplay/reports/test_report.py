@@ -21,8 +21,23 @@ def compared(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("compared")
     for paradigm in ("sct", "fot"):
         assert main(["train", "--paradigm", paradigm, "--out", str(root / paradigm), *TRAIN]) == 0
-    assert main(["tournament", str(root / "sct"), str(root / "fot"), "--seeds", "1", "--bootstrap", "20",
-                 "--out", str(root / "tournament"), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "tournament",
+                str(root / "sct"),
+                str(root / "fot"),
+                "--seeds",
+                "1",
+                "--bootstrap",
+                "20",
+                "--out",
+                str(root / "tournament"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return root
 
 
@@ -31,8 +46,20 @@ def report(compared) -> Path:
     out = compared / "report"
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(representations, "TSNE_POINTS", 80)  # keep t-SNE quick
-        code = main(["report", str(compared / "sct"), str(compared / "fot"), "--tournament",
-                     str(compared / "tournament"), "--episodes", "2", "--out", str(out), "--no-progress"])
+        code = main(
+            [
+                "report",
+                str(compared / "sct"),
+                str(compared / "fot"),
+                "--tournament",
+                str(compared / "tournament"),
+                "--episodes",
+                "2",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
     assert code == 0
     return out
 
@@ -40,8 +67,18 @@ def report(compared) -> Path:
 def test_report_end_to_end_with_every_image_embedded(report):
     pngs = sorted((report / "figures").glob("*.png"))
     names = {p.stem for p in pngs}
-    assert {"inference_rewards", "head_to_head", "behaviour", "actions", "positions", "tsne", "cpd", "training",
-            "ratings", "crossplay"} <= names
+    assert {
+        "inference_rewards",
+        "head_to_head",
+        "behaviour",
+        "actions",
+        "positions",
+        "tsne",
+        "cpd",
+        "training",
+        "ratings",
+        "crossplay",
+    } <= names
     page = (report / "report.html").read_text()
     embedded = re.findall(r"<img src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
     assert len(embedded) == len(pngs)
@@ -62,19 +99,40 @@ def test_report_end_to_end_with_every_image_embedded(report):
 
 def test_report_tables_are_csv_and_records_reload(report):
     tables = {p.stem for p in (report / "tables").glob("*.csv")}
-    assert {"anchor_win_rates", "trends", "inference_rewards", "head_to_head", "reward_trend_fits", "behaviour",
-            "behaviour_comparison", "cpd", "probes", "selective_neurons", "ratings", "paradigm_ratings", "elo_table",
-            "training_curves"} <= tables
+    assert {
+        "anchor_win_rates",
+        "trends",
+        "inference_rewards",
+        "head_to_head",
+        "reward_trend_fits",
+        "behaviour",
+        "behaviour_comparison",
+        "cpd",
+        "probes",
+        "selective_neurons",
+        "ratings",
+        "paradigm_ratings",
+        "elo_table",
+        "training_curves",
+    } <= tables
     rewards = pd.read_csv(report / "tables" / "inference_rewards.csv")  # against the heuristic, every session
     assert set(rewards["group"]) == {"sct", "fot"} and set(rewards["session"]) == {0, 1}
-    assert rewards.set_index(["group", "session"])["n"].to_dict() == {("sct", 0): 4, ("sct", 1): 4, ("fot", 0): 2,
-                                                                       ("fot", 1): 2}  # sct: both teams judged
+    assert rewards.set_index(["group", "session"])["n"].to_dict() == {
+        ("sct", 0): 4,
+        ("sct", 1): 4,
+        ("fot", 0): 2,
+        ("fot", 1): 2,
+    }  # sct: both teams judged
     anchors = pd.read_csv(report / "tables" / "anchor_win_rates.csv")
     assert len(anchors) == 3 * 3 and set(anchors["anchor"]) == {"noop", "random", "heuristic"}
     assert (anchors["wins"] + anchors["draws"] + anchors["losses"] == anchors["games"]).all()
     assert ((anchors["ci_low"] <= anchors["win_rate"]) & (anchors["win_rate"] <= anchors["ci_high"])).all()
     records = load_records(report / "records.parquet")
-    heads, yardstick, anchor_games = 2 * 2 * 2, 2 * 3 * 2, 3 * 2 * 2  # sct:red, sct:blue vs fot; 3 vs heuristic; noop, random
+    heads, yardstick, anchor_games = (
+        2 * 2 * 2,
+        2 * 3 * 2,
+        3 * 2 * 2,
+    )  # sct:red, sct:blue vs fot; 3 vs heuristic; noop, random
     assert records["episode"].nunique() == heads + yardstick + anchor_games
     assert len(records) == (heads + yardstick + anchor_games) * ml.MAX_CYCLES * 4  # games x steps x agents
     # latents: last session, games against the heuristic, the trained team's two seats
@@ -90,8 +148,21 @@ def test_report_tables_are_csv_and_records_reload(report):
 def test_report_is_reproducible(compared, report, tmp_path, monkeypatch):
     monkeypatch.setattr(representations, "TSNE_POINTS", 80)
     again = tmp_path / "again"
-    assert main(["report", str(compared / "sct"), str(compared / "fot"), "--episodes", "2", "--out", str(again),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "report",
+                str(compared / "sct"),
+                str(compared / "fot"),
+                "--episodes",
+                "2",
+                "--out",
+                str(again),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     a = load_records(report / "records.parquet")
     b = load_records(again / "records.parquet")
     pd.testing.assert_frame_equal(a, b)
@@ -114,7 +185,9 @@ def _error(capsys, argv) -> str:
 def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, capsys):
     out = tmp_path / "bad"
     racing = tmp_path / "racing"
-    assert main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "64", "--out", str(racing), *TINY]) == 0
+    assert (
+        main(["train", "--env", "racing", "--paradigm", "sct", "--timesteps", "64", "--out", str(racing), *TINY]) == 0
+    )
     capsys.readouterr()
     assert "run one report per env" in _error(capsys, ["report", str(compared / "sct"), str(racing), "--out", str(out)])
     other = tmp_path / "other_tournament"
@@ -123,17 +196,20 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, ca
     ratings = ratings[~ratings["run"].astype(str).str.endswith("fot")]
     ratings.to_csv(other / "ratings.csv", index=False)
     assert "does not match the runs" in _error(
-        capsys, ["report", str(compared / "sct"), str(compared / "fot"), "--tournament", str(other), "--out", str(out)])
+        capsys, ["report", str(compared / "sct"), str(compared / "fot"), "--tournament", str(other), "--out", str(out)]
+    )
     assert "not a tournament folder" in _error(
-        capsys, ["report", str(compared / "sct"), "--tournament", str(compared / "sct"), "--out", str(out)])
+        capsys, ["report", str(compared / "sct"), "--tournament", str(compared / "sct"), "--out", str(out)]
+    )
     empty = tmp_path / "empty"
     shutil.copytree(compared / "sct", empty)
     shutil.rmtree(empty / "checkpoints")
     assert "has no checkpoints" in _error(capsys, ["report", str(empty), "--out", str(out)])
     assert "is not a selfplay run" in _error(capsys, ["report", str(tmp_path), "--out", str(out)])
     assert "no runs match" in _error(capsys, ["report", str(tmp_path / "nothing*"), "--out", str(out)])
-    assert "--episodes must be positive" in _error(capsys, ["report", str(compared / "sct"), "--episodes", "0",
-                                                            "--out", str(out)])
+    assert "--episodes must be positive" in _error(
+        capsys, ["report", str(compared / "sct"), "--episodes", "0", "--out", str(out)]
+    )
     assert "given twice" in _error(capsys, ["report", str(compared / "sct"), str(compared / "sct"), "--out", str(out)])
     assert not out.exists()
     assert not list(tmp_path.glob(".tmp-bad-*"))
@@ -141,11 +217,41 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, ca
 
 def test_racing_report_has_race_statistics(tmp_path):
     for paradigm in ("sct", "single"):
-        assert main(["train", "--env", "racing", "--paradigm", paradigm, "--out", str(tmp_path / paradigm),
-                     "--timesteps", "64", "--checkpoints", "64", *TINY]) == 0
+        assert (
+            main(
+                [
+                    "train",
+                    "--env",
+                    "racing",
+                    "--paradigm",
+                    paradigm,
+                    "--out",
+                    str(tmp_path / paradigm),
+                    "--timesteps",
+                    "64",
+                    "--checkpoints",
+                    "64",
+                    *TINY,
+                ]
+            )
+            == 0
+        )
     out = tmp_path / "report"
-    assert main(["report", str(tmp_path / "sct"), str(tmp_path / "single"), "--episodes", "2", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "report",
+                str(tmp_path / "sct"),
+                str(tmp_path / "single"),
+                "--episodes",
+                "2",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     races = pd.read_csv(out / "tables" / "races.csv")
     assert races.set_index("group")["races"].to_dict() == {"sct": 4, "single": 2}  # sct: both cars judged
     assert {"lap_completion", "lap_time_s", "mean_place", "overtakes_per_race", "place_1_share"} <= set(races.columns)
@@ -155,11 +261,33 @@ def test_racing_report_has_race_statistics(tmp_path):
 def test_report_over_a_pixel_run_without_observation_columns(tmp_path, monkeypatch):
     monkeypatch.setattr(representations, "TSNE_POINTS", 80)
     run = tmp_path / "cnn"
-    assert main(["train", "--env", "racing", "--timesteps", "64", "--checkpoints", "64", "--out", str(run),
-                 "--set", "env_options.obs_type=pixels", "--set", "ppo.policy=CnnPolicy", "--set", "ppo.frame_stack=2",
-                 *TINY]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--env",
+                "racing",
+                "--timesteps",
+                "64",
+                "--checkpoints",
+                "64",
+                "--out",
+                str(run),
+                "--set",
+                "env_options.obs_type=pixels",
+                "--set",
+                "ppo.policy=CnnPolicy",
+                "--set",
+                "ppo.frame_stack=2",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     out = tmp_path / "report"
-    assert main(["report", str(run), "--opponent", "random", "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(["report", str(run), "--opponent", "random", "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    )
     records = load_records(out / "records.parquet")
     assert records.filter(like="obs_").shape[1] == 0  # pixels are not recorded
     assert records.filter(like="z_").shape[1] == 16  # the actor's last layer (TINY: net_arch 16) after the CNN
@@ -189,8 +317,23 @@ def test_tournament_warnings_reach_the_report(compared, tmp_path, monkeypatch):
     warning = "checkpoints sct@0:red and sct@128:red play identically in every game they have in common"
     (tournament / "tournament.json").write_text(json.dumps(meta | {"warnings": [warning]}))
     out = tmp_path / "report"
-    assert main(["report", str(compared / "sct"), str(compared / "fot"), "--tournament", str(tournament),
-                 "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "report",
+                str(compared / "sct"),
+                str(compared / "fot"),
+                "--tournament",
+                str(tournament),
+                "--episodes",
+                "2",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert f"- Tournament: {warning}" in (out / "report.md").read_text()
 
 

@@ -54,8 +54,9 @@ def test_probe_split_keeps_episodes_whole():
     from sklearn.model_selection import GroupShuffleSplit
 
     data = _episodes(n_episodes=10)
-    train, test = next(GroupShuffleSplit(1, test_size=rep.PROBE_TEST_SHARE, random_state=0).split(
-        data, groups=data["episode"]))
+    train, test = next(
+        GroupShuffleSplit(1, test_size=rep.PROBE_TEST_SHARE, random_state=0).split(data, groups=data["episode"])
+    )
     assert not set(data["episode"].iloc[train]) & set(data["episode"].iloc[test])
 
 

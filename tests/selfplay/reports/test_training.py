@@ -23,8 +23,7 @@ def test_curves_and_phase_boundaries_of_a_foundation_run(tmp_path):
     curves = training_curves([run])
     assert "approx_kl" in set(curves["metric"])
     assert set(curves["policy"]) == {"red_descender", "red_attacker", "blue_descender", "blue_attacker"}
-    assert curves.groupby(["policy", "metric"])["env_steps"].apply(
-        lambda s: s.is_monotonic_increasing).all()
+    assert curves.groupby(["policy", "metric"])["env_steps"].apply(lambda s: s.is_monotonic_increasing).all()
     bounds = phase_boundaries([run])
     assert bounds["env_steps"].tolist() == [128, 256, 384]
     assert bounds["phase_name"].tolist() == ["foundation_opponents", "foundation_red_team", "foundation_blue_team"]
