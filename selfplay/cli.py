@@ -252,7 +252,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"selfplay {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_play(sub)
+    _add_train(sub)
+    _add_tournament(sub)
+    _add_report(sub)
+    return parser
 
+
+def _add_play(sub) -> None:
     play = sub.add_parser("play", help="play scripted players or checkpoints against each other and record a replay")
     play.add_argument("--env", default="lander", help="game: lander (default) or racing")
     play.add_argument(
@@ -268,6 +275,8 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--no-gif", action="store_true", help="play without rendering a replay")
     play.set_defaults(func=_play)
 
+
+def _add_train(sub) -> None:
     tr = sub.add_parser("train", help=f"train policies under a paradigm ({', '.join(ALL_PARADIGMS)})", epilog=PAPERS)
     train = _Fields(tr, "selfplay.config", "TrainConfig", dataclasses.asdict(TrainConfig()))
     train.add("--env")
@@ -306,6 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     tr.set_defaults(func=_train)
 
+
+def _add_tournament(sub) -> None:
     to = sub.add_parser("tournament", help="play saved checkpoints against each other and rate them", epilog=PAPERS)
     to.add_argument(
         "runs", nargs="+", metavar="RUN", help="run folders of one env (runs/*: folders that are not runs are skipped)"
@@ -327,6 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     to.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     to.set_defaults(func=_tournament)
 
+
+def _add_report(sub) -> None:
     rp = sub.add_parser(
         "report", help="evaluate runs head to head and write tables, figures, report.md/html", epilog=PAPERS
     )
@@ -345,7 +358,6 @@ def build_parser() -> argparse.ArgumentParser:
     report.add("--out", type=Path, default=Path("runs") / "report")  # the config has no default folder
     rp.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     rp.set_defaults(func=_report)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import shutil
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
@@ -29,6 +31,9 @@ from selfplay.run import (
     write_checkpoint,
 )
 from selfplay.space_signatures import space_signature
+
+if TYPE_CHECKING:
+    from selfplay.pool import OpponentPool
 
 
 def default_out(cfg: TrainConfig) -> Path:
@@ -105,6 +110,19 @@ class Plan:
         return {"run": str(ref.run_dir), "step": step, "policies": sources}
 
 
+@dataclass
+class _Start:
+    """A run ready to train: its plan and folder, run.json, and the models and state it starts from."""
+
+    plan: Plan
+    run_dir: Path
+    info: RunRecord
+    models: dict
+    state: EngineState
+    scalers: dict
+    pool_state: dict | None
+
+
 def train(
     cfg: TrainConfig | None = None,
     out: Path | None = None,
@@ -115,25 +133,9 @@ def train(
 ) -> Path:
     """Train a new run into ``out``, or continue the run folder ``resume``. Returns the run folder."""
     if resume is not None:
-        info = RunRecord.load(resume)
-        cfg = info.train_config()
-        run_dir = Path(resume)
-        if info.status == "finished":
-            print(f"{run_dir} already finished at {cfg.timesteps} env steps; nothing to do")
-            return run_dir
-        plan = Plan(cfg)
-        for tmp in remove_stale_temp(run_dir):
-            print(f"removed {tmp}, the temp folder of a killed writer", file=sys.stderr)
-        models, state, scalers, pool_state = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
-        info.checkpoints = checkpoint_steps(run_dir)
-        if state.env_steps >= cfg.timesteps:  # killed after the final checkpoint, before run.json said so
-            info.status = "finished"
-            info.save(run_dir)
-            print(
-                f"{run_dir}: its final checkpoint {state.env_steps} is on disk; run.json repaired to finished",
-                file=sys.stderr,
-            )
-            return run_dir
+        start = _resumed(Path(resume))
+        if start is None:  # nothing left to train
+            return Path(resume)
     else:
         assert cfg is not None
         plan = Plan(cfg)
@@ -147,74 +149,13 @@ def train(
                 return run_dir
             print(f"{run_dir} holds this run, unfinished; resuming it", file=sys.stderr)
             return train(resume=run_dir, progress=progress, hooks=hooks)
-        _check_out(run_dir, force)
-        models, state, scalers, pool_state = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
+        start = _fresh(plan, run_dir, force)
+    cfg, plan, models = start.plan.cfg, start.plan, start.models
     torch.set_num_threads(cfg.torch_threads)
-    if resume is None:
-        if force and (run_dir / RUN_FILE).exists():
-            shutil.rmtree(run_dir)
-        try:
-            run_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise UsageError(f"cannot create --out {run_dir}: {e.strerror}") from None
-        info = RunRecord.new(
-            env=cfg.env,
-            env_id=plan.entry.env_id,
-            paradigm=cfg.paradigm,
-            config=cfg.to_dict(),
-            schedule=plan.paradigm.to_dict(),
-            policies=plan.policy_records,
-            players=plan.paradigm.players,
-            init=plan.init,
-        )
-        info.save(run_dir)
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
-            model.set_logger(policy_logger(run_dir / "logs" / name))
-
-    def save(engine: Engine) -> None:
-        files = {f"{name}.zip": (lambda path, m=m: save_model(m, path)) for name, m in engine.models.items()}
-        write_checkpoint(run_dir, engine.state.env_steps, files, engine.snapshot_state())
-        info.checkpoints = checkpoint_steps(run_dir)
-        if engine.state.env_steps >= cfg.timesteps:
-            info.status = "finished"
-        info.save(run_dir)
-
-    pool = None
-    slots = [sl for ph in plan.paradigm.phases for sl in ph.slots]
-    uses_snapshots = any(sl.snapshot_seats() for sl in slots)
-    anchored = any(sl.pool_drivers for sl in slots)  # fot: the frozen team stays a candidate
-    if (uses_snapshots or anchored) and cfg.pool != "latest":
-        from selfplay.pool import OpponentPool
-
-        pool = OpponentPool(
-            cfg.pool,
-            run_dir / "pool",
-            cfg.pool_save_steps,
-            cfg.pool_swap_steps,
-            cfg.pool_window,
-            cfg.pool_latest_ratio,
-            cfg.pool_recent_fraction,
-            anchor=anchored,
-        )
-        if pool_state:
-            pool.restore(pool_state)
-    engine = Engine(
-        env_name=cfg.env,
-        paradigm=plan.paradigm,
-        models=models,
-        n_envs=cfg.n_envs,
-        seed=cfg.seed,
-        env_options=dict(cfg.env_options),
-        vec=cfg.vec,
-        state=state,
-        normalize_reward={name: cfg.ppo_for(name).normalize_reward for name in models},
-        scaler_states=scalers,
-        pool=pool,
-        frame_stacks={name: cfg.ppo_for(name).frame_stack for name in models},
-        checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
-        save_checkpoint=save,
-    )
+            model.set_logger(policy_logger(start.run_dir / "logs" / name))
+    engine = _engine(start, _opponent_pool(start), _checkpoint_saver(start))
     for key, fns in (hooks or {}).items():
         getattr(engine, key).extend(fns)
     from selfplay.progress import TrainingProgress
@@ -225,7 +166,114 @@ def train(
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
             model.logger.close()
-    return run_dir
+    return start.run_dir
+
+
+def _resumed(run_dir: Path) -> _Start | None:
+    """The run at ``run_dir`` from its newest intact checkpoint; None if it is finished (run.json repaired if so)."""
+    info = RunRecord.load(run_dir)
+    cfg = info.train_config()
+    if info.status == "finished":
+        print(f"{run_dir} already finished at {cfg.timesteps} env steps; nothing to do")
+        return None
+    plan = Plan(cfg)
+    for tmp in remove_stale_temp(run_dir):
+        print(f"removed {tmp}, the temp folder of a killed writer", file=sys.stderr)
+    models, state, scalers, pool_state = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
+    info.checkpoints = checkpoint_steps(run_dir)
+    if state.env_steps >= cfg.timesteps:  # killed after the final checkpoint, before run.json said so
+        info.status = "finished"
+        info.save(run_dir)
+        print(
+            f"{run_dir}: its final checkpoint {state.env_steps} is on disk; run.json repaired to finished",
+            file=sys.stderr,
+        )
+        return None
+    return _Start(plan, run_dir, info, models, state, scalers, pool_state)
+
+
+def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
+    """A new run: its models first (which may refuse, before anything is written), then its folder and run.json."""
+    cfg = plan.cfg
+    _check_out(run_dir, force)
+    models, state, scalers, pool_state = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
+    if force and (run_dir / RUN_FILE).exists():
+        shutil.rmtree(run_dir)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"cannot create --out {run_dir}: {e.strerror}") from None
+    info = RunRecord.new(
+        env=cfg.env,
+        env_id=plan.entry.env_id,
+        paradigm=cfg.paradigm,
+        config=cfg.to_dict(),
+        schedule=plan.paradigm.to_dict(),
+        policies=plan.policy_records,
+        players=plan.paradigm.players,
+        init=plan.init,
+    )
+    info.save(run_dir)
+    return _Start(plan, run_dir, info, models, state, scalers, pool_state)
+
+
+def _checkpoint_saver(start: _Start) -> Callable[[Engine], None]:
+    """The engine's ``save_checkpoint``: the models and engine state, then run.json's checkpoints and status."""
+    run_dir, info, timesteps = start.run_dir, start.info, start.plan.cfg.timesteps
+
+    def save(engine: Engine) -> None:
+        files = {f"{name}.zip": (lambda path, m=m: save_model(m, path)) for name, m in engine.models.items()}
+        write_checkpoint(run_dir, engine.state.env_steps, files, engine.snapshot_state())
+        info.checkpoints = checkpoint_steps(run_dir)
+        if engine.state.env_steps >= timesteps:
+            info.status = "finished"
+        info.save(run_dir)
+
+    return save
+
+
+def _opponent_pool(start: _Start) -> OpponentPool | None:
+    """The pool of past opponents, for paradigms that play snapshots or keep an anchor (none for ``latest``)."""
+    cfg, slots = start.plan.cfg, [sl for ph in start.plan.paradigm.phases for sl in ph.slots]
+    uses_snapshots = any(sl.snapshot_seats() for sl in slots)
+    anchored = any(sl.pool_drivers for sl in slots)  # fot: the frozen team stays a candidate
+    if not (uses_snapshots or anchored) or cfg.pool == "latest":
+        return None
+    from selfplay.pool import OpponentPool
+
+    pool = OpponentPool(
+        cfg.pool,
+        start.run_dir / "pool",
+        cfg.pool_save_steps,
+        cfg.pool_swap_steps,
+        cfg.pool_window,
+        cfg.pool_latest_ratio,
+        cfg.pool_recent_fraction,
+        anchor=anchored,
+    )
+    if start.pool_state:
+        pool.restore(start.pool_state)
+    return pool
+
+
+def _engine(start: _Start, pool: OpponentPool | None, save: Callable[[Engine], None]) -> Engine:
+    cfg, models, state = start.plan.cfg, start.models, start.state
+    return Engine(
+        env_name=cfg.env,
+        paradigm=start.plan.paradigm,
+        models=models,
+        n_envs=cfg.n_envs,
+        seed=cfg.seed,
+        env_options=dict(cfg.env_options),
+        vec=cfg.vec,
+        state=state,
+        normalize_reward={name: cfg.ppo_for(name).normalize_reward for name in models},
+        scaler_states=start.scalers,
+        pool=pool,
+        frame_stacks={name: cfg.ppo_for(name).frame_stack for name in models},
+        checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
+        save_checkpoint=save,
+    )
 
 
 def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from envs.registry import get_env
+from envs.registry import EnvEntry, get_env
 from selfplay.atomic import write_atomic
 from selfplay.errors import UsageError
 from selfplay.run import write_json
@@ -80,17 +80,7 @@ class TournamentResult:
 
 def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentResult:
     cfg.validate()
-    players, facts = expand_runs(list(cfg.runs), cfg.checkpoints)
-    if len(set(cfg.anchors)) < len(cfg.anchors):
-        raise UsageError(f"--anchors names a player twice: {' '.join(cfg.anchors)}")
-    players += [scripted_player(name) for name in cfg.anchors]
-    if len(players) < 2:
-        raise UsageError("a tournament needs at least two players (add runs, --checkpoints all, or --anchors)")
-    entry = get_env(facts["env"])
-    if cfg.cars != 2 and not entry.players_option:
-        raise UsageError(f"--cars is for racing; {facts['env']} games have two sides")
-    if cfg.cars > len(players):
-        raise UsageError(f"--cars {cfg.cars} needs at least {cfg.cars} players, got {len(players)}")
+    players, facts, entry = _checked_players(cfg)
     env_options = game_options(entry, facts, cfg.cars, cfg.anchors)
     out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{facts['env']}"
     tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed, cfg.cars)
@@ -122,6 +112,28 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     result = rate(games, players, cfg, orders=bool(entry.players_option))
     result.out, result.played, result.reused = out, len(specs), reused
     write_outputs(result, entry.name)
+    _write_meta(out, tid, facts, cfg, len(games), result.warnings)
+    return result
+
+
+def _checked_players(cfg: TournamentConfig) -> tuple[list[Player], dict[str, Any], EnvEntry]:
+    """The tournament's players (every checkpoint asked for, then the anchors), its runs' facts and its game."""
+    players, facts = expand_runs(list(cfg.runs), cfg.checkpoints)
+    if len(set(cfg.anchors)) < len(cfg.anchors):
+        raise UsageError(f"--anchors names a player twice: {' '.join(cfg.anchors)}")
+    players += [scripted_player(name) for name in cfg.anchors]
+    if len(players) < 2:
+        raise UsageError("a tournament needs at least two players (add runs, --checkpoints all, or --anchors)")
+    entry = get_env(facts["env"])
+    if cfg.cars != 2 and not entry.players_option:
+        raise UsageError(f"--cars is for racing; {facts['env']} games have two sides")
+    if cfg.cars > len(players):
+        raise UsageError(f"--cars {cfg.cars} needs at least {cfg.cars} players, got {len(players)}")
+    return players, facts, entry
+
+
+def _write_meta(out: Path, tid: str, facts: dict[str, Any], cfg: TournamentConfig, games: int, warnings) -> None:
+    """tournament.json: the tournament's id, settings, game count and warnings."""
     write_json(
         out / "tournament.json",
         {
@@ -140,11 +152,10 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
             "initial": cfg.initial,
             "anchor": cfg.anchor,
             "bootstrap": cfg.bootstrap,
-            "games": len(games),
-            "warnings": result.warnings,
+            "games": games,
+            "warnings": warnings,
         },
     )
-    return result
 
 
 def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[str, ...] = ()) -> dict[str, Any]:

@@ -129,6 +129,20 @@ class _Recorder:
         self.latents: dict[str, list[np.ndarray]] = {s: [] for s in seats}
         self.extras: list[dict[str, np.ndarray]] = []
 
+    @classmethod
+    def start(cls, game: EvalGame, env) -> _Recorder:
+        """A recorder for ``game`` played in ``env``: it keeps the observations unless they are pixels or too long."""
+        space = env.observation_space(env.possible_agents[0])
+        keep = space.dtype != np.uint8 and int(np.prod(space.shape)) <= MAX_OBS_COLUMNS
+        return cls(game, list(env.possible_agents), keep)
+
+    def step(self, before: dict, actions: dict, rewards: dict) -> None:
+        """Every seat's observation (if kept), action and reward of one step."""
+        if self.keep_obs:
+            self.obs.append(np.stack([before[s] for s in self.seats]))
+        self.actions.append(np.stack([np.atleast_1d(np.asarray(actions[s], dtype=np.float32)) for s in self.seats]))
+        self.rewards.append(np.array([rewards.get(s, 0.0) for s in self.seats], dtype=np.float32))
+
 
 def evaluate(
     games: list[EvalGame],
@@ -164,13 +178,8 @@ def evaluate(
     def on_step(slot: int, play: Game, before: dict, actions: dict, rewards: dict) -> None:
         rec = recorders.get(slot)
         if rec is None:
-            space = play.env.observation_space(play.env.possible_agents[0])
-            keep = space.dtype != np.uint8 and int(np.prod(space.shape)) <= MAX_OBS_COLUMNS
-            rec = recorders[slot] = _Recorder(by_spec[id(play.spec)], list(play.env.possible_agents), keep)
-        if rec.keep_obs:
-            rec.obs.append(np.stack([before[s] for s in rec.seats]))
-        rec.actions.append(np.stack([np.atleast_1d(np.asarray(actions[s], dtype=np.float32)) for s in rec.seats]))
-        rec.rewards.append(np.array([rewards.get(s, 0.0) for s in rec.seats], dtype=np.float32))
+            rec = recorders[slot] = _Recorder.start(by_spec[id(play.spec)], play.env)
+        rec.step(before, actions, rewards)
         for seat in rec.seats:
             z = pending.pop((slot, seat), None)
             if z is not None and latents(rec.game):

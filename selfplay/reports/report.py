@@ -164,18 +164,39 @@ def _document(
     cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: TournamentData | None, cache, folder
 ) -> Document:
     fig = folder / "figures"
-    env_name = entry.name
     groups = sorted({c.group for c in cands})
-    doc = Document(f"selfplay report: {env_name}, " + " vs ".join(groups))
+    doc = Document(f"selfplay report: {entry.name}, " + " vs ".join(groups))
     episodes = evaluation.episodes_table(records)
     mine = episodes[episodes["group"].isin(groups)]
     yardstick = mine[mine["opponent_group"] == cfg.opponent]
     heads = mine[mine["opponent_group"].isin(groups)]
     reward = entry.return_name
 
-    # --- the anchors, and the trend against the fixed opponent (seed 004 Table 2, Fig. 3) ------------
+    # the anchors, and the trend against the fixed opponent (seed 004 Table 2, Fig. 3)
     anchors = anchor_table(mine[mine["session"] == sessions - 1])
     trends = trend_table(yardstick)
+    doc.sections.append(_inference_section(cfg, sessions, reward, anchors, trends, yardstick, heads, fig))
+    if behaviour.supports(entry.obs_layout) and "obs_0" in records:  # the lander's seed 004 analyses
+        doc.sections += _lander_sections(
+            records[records["opponent_group"] == cfg.opponent], entry, cands, cache, folder, cfg.seed
+        )
+    if "tiles" in records:  # races: laps, places, overtakes
+        doc.sections.append(_race_section(cfg, episodes, records, yardstick, groups, step_seconds, fig))
+    doc.sections.append(_training_section(run_dirs, fig))
+    ranking = None
+    if tourney is not None:
+        ranking = paradigm_ratings(tourney.ratings, contender_players(tourney.ratings, cands))
+        doc.sections.append(_ratings_section(tourney, ranking, entry.name, fig))
+
+    doc.summary = _answers(anchors, trends, heads, cands, sessions, cfg, ranking, reward)
+    doc.warnings = _warnings(mine, records[records["group"].isin(groups)], entry, sessions, cands, cfg)
+    if tourney is not None:  # e.g. checkpoints that play identically: their ratings say nothing about learning
+        doc.warnings += [f"Tournament: {w}" for w in tourney.meta.get("warnings", [])]
+    return doc
+
+
+def _inference_section(cfg, sessions: int, reward: str, anchors, trends, yardstick, heads, fig: Path) -> Section:
+    """Every judged side against the opponent at each checkpoint, the anchors at the last, and head-to-head games."""
     inf = Section(
         "Inference evaluations",
         [
@@ -224,38 +245,38 @@ def _document(
                 figures.inference_rewards(h2h, fits.iloc[0:0], fig / "head_to_head.png"),
             )
         )
-    doc.sections.append(inf)
+    return inf
 
-    if behaviour.supports(entry.obs_layout) and "obs_0" in records:  # the lander's seed 004 analyses
-        doc.sections += _lander_sections(
-            records[records["opponent_group"] == cfg.opponent], entry, cands, cache, folder, cfg.seed
-        )
-    if "tiles" in records:  # races: laps, places, overtakes
-        table = racing.race_table(
-            episodes[episodes["opponent_group"] == cfg.opponent],
-            records[records["opponent_group"] == cfg.opponent],
-            step_seconds,
-        )
-        table = table[table["group"].isin(groups)]
-        rc = Section(
-            "Races",
-            [f"Lap completion, lap time (finishers), finishing places and overtakes per race against {cfg.opponent}."],
-        )
-        rc.tables.append(Table("races", table, "Race statistics per session and paradigm"))
-        if not table.empty:
-            rc.figures.append(
-                (
-                    f"Lap completion rate and mean place per session against {cfg.opponent}",
-                    figures.metric_by_session(
-                        yardstick.assign(lap_completed=yardstick["finished"].astype(float)),
-                        ["lap_completed", "place"],
-                        fig / "races.png",
-                    ),
-                )
+
+def _race_section(cfg, episodes, records, yardstick, groups: list[str], step_seconds: float, fig: Path) -> Section:
+    """Laps, lap times, places and overtakes against the opponent."""
+    table = racing.race_table(
+        episodes[episodes["opponent_group"] == cfg.opponent],
+        records[records["opponent_group"] == cfg.opponent],
+        step_seconds,
+    )
+    table = table[table["group"].isin(groups)]
+    rc = Section(
+        "Races",
+        [f"Lap completion, lap time (finishers), finishing places and overtakes per race against {cfg.opponent}."],
+    )
+    rc.tables.append(Table("races", table, "Race statistics per session and paradigm"))
+    if not table.empty:
+        rc.figures.append(
+            (
+                f"Lap completion rate and mean place per session against {cfg.opponent}",
+                figures.metric_by_session(
+                    yardstick.assign(lap_completed=yardstick["finished"].astype(float)),
+                    ["lap_completed", "place"],
+                    fig / "races.png",
+                ),
             )
-        doc.sections.append(rc)
+        )
+    return rc
 
-    # --- training curves ----------------------------------------------------------------------
+
+def _training_section(run_dirs: list[Path], fig: Path) -> Section:
+    """Every policy's smoothed training curves, with the phase starts."""
     labels = run_labels(run_dirs)
     curves = training.training_curves(run_dirs, labels=labels)
     bounds = training.phase_boundaries(run_dirs, labels)
@@ -273,42 +294,35 @@ def _document(
     ]
     if not curves.empty:
         tr.figures.append(("Training curves", figures.training_curves(curves, bounds, fig / "training.png")))
-    doc.sections.append(tr)
+    return tr
 
-    # --- tournament ratings ---------------------------------------------------------------------
-    ranking = None
-    if tourney is not None:
-        ranking = paradigm_ratings(tourney.ratings, contender_players(tourney.ratings, cands))
-        rt = Section(
-            "Ratings",
-            [
-                f"From tournament {tourney.folder}: Elo (seed 002, Algorithm 2), Bradley-Terry with "
-                "bootstrap 95% intervals, and Nash averaging. Per paradigm: every judged side of each "
-                "run at its last rated checkpoint (sct: both teams; not, e.g., fot's frozen team), "
-                "and the scripted anchors."
-            ],
-        )
-        rt.tables += [
-            Table("ratings", tourney.ratings, "Ratings of every player"),
-            Table("paradigm_ratings", ranking, "Ratings per paradigm (last checkpoints)"),
-            Table("elo_table", elo_table(tourney, ranking), "Seed 002 Table 1 layout"),
-        ]
-        rt.figures.append(
-            (
-                "Bradley-Terry ratings with 95% intervals",
-                figures.ratings_intervals(tourney.ratings, fig / "ratings.png"),
-            )
-        )
-        path = fig / "crossplay.png"
-        plot_crossplay(tourney.crossplay, str(path), env_name)
-        rt.figures.append(("Cross-play: mean score of row vs column", path))
-        doc.sections.append(rt)
 
-    doc.summary = _answers(anchors, trends, heads, cands, sessions, cfg, ranking, reward)
-    doc.warnings = _warnings(mine, records[records["group"].isin(groups)], entry, sessions, cands, cfg)
-    if tourney is not None:  # e.g. checkpoints that play identically: their ratings say nothing about learning
-        doc.warnings += [f"Tournament: {w}" for w in tourney.meta.get("warnings", [])]
-    return doc
+def _ratings_section(tourney: TournamentData, ranking: pd.DataFrame, env_name: str, fig: Path) -> Section:
+    """The tournament's ratings of every player and per paradigm, and its cross-play matrix."""
+    rt = Section(
+        "Ratings",
+        [
+            f"From tournament {tourney.folder}: Elo (seed 002, Algorithm 2), Bradley-Terry with "
+            "bootstrap 95% intervals, and Nash averaging. Per paradigm: every judged side of each "
+            "run at its last rated checkpoint (sct: both teams; not, e.g., fot's frozen team), "
+            "and the scripted anchors."
+        ],
+    )
+    rt.tables += [
+        Table("ratings", tourney.ratings, "Ratings of every player"),
+        Table("paradigm_ratings", ranking, "Ratings per paradigm (last checkpoints)"),
+        Table("elo_table", elo_table(tourney, ranking), "Seed 002 Table 1 layout"),
+    ]
+    rt.figures.append(
+        (
+            "Bradley-Terry ratings with 95% intervals",
+            figures.ratings_intervals(tourney.ratings, fig / "ratings.png"),
+        )
+    )
+    path = fig / "crossplay.png"
+    plot_crossplay(tourney.crossplay, str(path), env_name)
+    rt.figures.append(("Cross-play: mean score of row vs column", path))
+    return rt
 
 
 def _session_summary(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -418,6 +432,18 @@ def _answers(
     reward: str,
 ) -> list[str]:
     """The summary's first lines: the questions a user asks of a comparison, each answered with its interval."""
+    lines = _anchor_answers(anchors) + _trend_answers(trends, cfg.opponent, reward)
+    paradigms = sorted({c.paradigm for c in cands})
+    if len(paradigms) == 1:
+        lines.append(f"Only one paradigm ({paradigms[0]}) is compared, so no paradigm is ranked.")
+    lines += _head_to_head_answer(heads[heads["session"] == sessions - 1], paradigms, reward)
+    if ranking is not None and len(ranking) and len(paradigms) > 1:
+        lines.append(_rating_answer(ranking, paradigms))
+    return lines
+
+
+def _anchor_answers(anchors: pd.DataFrame) -> list[str]:
+    """Per contender: its win rate against each anchor at its last checkpoint."""
     lines = []
     for contender, d in anchors.groupby("contender", sort=False):
         parts = [
@@ -430,45 +456,53 @@ def _answers(
             + "; ".join(parts)
             + "."
         )
+    return lines
+
+
+def _trend_answers(trends: pd.DataFrame, opponent: str, reward: str) -> list[str]:
+    """Per contender: whether it improves against ``opponent`` over training."""
+    lines = []
     for _, t in trends.iterrows():
         if not np.isfinite(t["slope"]):
             lines.append(f"{t['contender']}: too few checkpoints ({t['checkpoints']}) to tell a trend.")
             continue
         lines.append(
-            f"Over training, {t['contender']} is {t['verdict']} against {cfg.opponent}: {t['slope']:+.1f} "
+            f"Over training, {t['contender']} is {t['verdict']} against {opponent}: {t['slope']:+.1f} "
             f"{reward} per {TREND_UNIT:,} env steps (95% CI [{t['ci_low']:+.1f}, {t['ci_high']:+.1f}]); mean "
             f"{t['first_mean']:.1f} at step {t['first_step']} -> {t['last_mean']:.1f} at step {t['last_step']}."
         )
-    paradigms = sorted({c.paradigm for c in cands})
-    final = heads[heads["session"] == sessions - 1]
-    if len(paradigms) == 1:
-        lines.append(f"Only one paradigm ({paradigms[0]}) is compared, so no paradigm is ranked.")
-    groups = sorted(final["group"].unique())
-    if len(groups) >= 2:
-        a, b = final.groupby("group")["net_return"].mean().reindex(groups).sort_values(ascending=False).index[:2]
-        pairs = paired_returns(final, a, b)
-        diff = stats.clipped_summary(pairs[a] - pairs[b])
-        score = final.loc[final["episode"].isin(pairs.index) & (final["group"] == a), "score"]
-        sure = diff["ci_low"] > 0
-        what = "paradigm" if len(paradigms) > 1 else "side"
-        verdict = (
-            f"{a} beats {b}" if sure else f"no detectable difference between the {what}s {a} and {b} at this budget"
-        )
-        lines.append(
-            f"Head-to-head at the last checkpoint, {verdict}: "
-            f"{a} scores {diff['mean']:+.1f} {reward} per game against {b} (95% CI [{diff['ci_low']:+.1f}, "
-            f"{diff['ci_high']:+.1f}], clipped 5-95%), a mean game score of {score.mean():.2f} over {len(pairs)} games."
-        )
-    if ranking is not None and len(ranking) and len(paradigms) > 1:
-        key = "bt" if ranking["bt"].notna().any() else "elo"
-        compared = ranking[ranking["paradigm"].isin(paradigms)]
-        top, second = compared.iloc[0], compared.iloc[1]
-        apart = key == "bt" and top["ci_low"] > second["ci_high"]
-        lines.append(
-            f"The tournament rates {top['paradigm']} {top[key] - second[key]:.0f} {key} above "
-            f"{second['paradigm']} ({'intervals apart' if apart else 'intervals overlap: not certain'})."
-        )
     return lines
+
+
+def _head_to_head_answer(final: pd.DataFrame, paradigms: list[str], reward: str) -> list[str]:
+    """The best two groups' paired head-to-head games at the last checkpoint (none with fewer than two groups)."""
+    groups = sorted(final["group"].unique())
+    if len(groups) < 2:
+        return []
+    a, b = final.groupby("group")["net_return"].mean().reindex(groups).sort_values(ascending=False).index[:2]
+    pairs = paired_returns(final, a, b)
+    diff = stats.clipped_summary(pairs[a] - pairs[b])
+    score = final.loc[final["episode"].isin(pairs.index) & (final["group"] == a), "score"]
+    sure = diff["ci_low"] > 0
+    what = "paradigm" if len(paradigms) > 1 else "side"
+    verdict = f"{a} beats {b}" if sure else f"no detectable difference between the {what}s {a} and {b} at this budget"
+    return [
+        f"Head-to-head at the last checkpoint, {verdict}: "
+        f"{a} scores {diff['mean']:+.1f} {reward} per game against {b} (95% CI [{diff['ci_low']:+.1f}, "
+        f"{diff['ci_high']:+.1f}], clipped 5-95%), a mean game score of {score.mean():.2f} over {len(pairs)} games."
+    ]
+
+
+def _rating_answer(ranking: pd.DataFrame, paradigms: list[str]) -> str:
+    """How far apart the tournament rates the top two paradigms."""
+    key = "bt" if ranking["bt"].notna().any() else "elo"
+    compared = ranking[ranking["paradigm"].isin(paradigms)]
+    top, second = compared.iloc[0], compared.iloc[1]
+    apart = key == "bt" and top["ci_low"] > second["ci_high"]
+    return (
+        f"The tournament rates {top['paradigm']} {top[key] - second[key]:.0f} {key} above "
+        f"{second['paradigm']} ({'intervals apart' if apart else 'intervals overlap: not certain'})."
+    )
 
 
 def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, cands, cfg: ReportConfig) -> list[str]:
@@ -522,9 +556,21 @@ def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, c
 
 
 def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, seed: int) -> list[Section]:
+    """Seed 004's analyses of the judged sides against the opponent: behaviour, representations, CPD."""
     fig = folder / "figures"
     groups = sorted({c.group for c in cands})
     own = records[records["group"].isin(groups)]
+    last = own["session"].max()
+    final = own[own["session"] == last]
+    return [
+        _behaviour_section(own, entry, fig),
+        _representations_section(final, entry.obs_layout, seed, fig),
+        _cpd_section(final, cands, cache, last, entry.obs_layout, seed, fig),
+    ]
+
+
+def _behaviour_section(own: pd.DataFrame, entry, fig: Path) -> Section:
+    """Behaviour metrics compared between groups, action shares and positional heatmaps."""
     layout = entry.obs_layout
     table = behaviour.behaviour_table(own, layout)
     comparison = stats.compare_groups(table, list(behaviour.METRICS))
@@ -568,8 +614,11 @@ def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, s
             figures.position_heatmaps(pos, fig / "positions.png"),
         )
     )
+    return sec
 
-    final = own[own["session"] == own["session"].max()]
+
+def _representations_section(final: pd.DataFrame, layout, seed: int, fig: Path) -> Section:
+    """What the actors' latent features encode at the last checkpoint: t-SNE maps, selective neurons, probes."""
     rep = Section(
         "Representations",
         [
@@ -580,61 +629,73 @@ def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, s
     )
     latents = representations.with_latents(final)
     if representations.latent_columns(final) and not latents.empty:
-        tsne = representations.tsne_embedding(latents, layout, seed=seed)
-        neurons = representations.selective_neurons(latents, layout)
-        probes = representations.probe_accuracies(latents, layout, seed=seed)
-        labels = representations.tactical_labels(latents, layout)
-        constant = neurons[(neurons["positives"] == 0) | (neurons["positives"] == neurons["n"])]
-        rep.text += [
-            f"{r['label'].replace('_', ' ')} is {'never' if r['positives'] == 0 else 'always'} true in "
-            f"{r['contender']}'s {r['n']} {r['role']} steps: no neuron or probe can separate it, so it has no panel."
-            for _, r in constant.iterrows()
-        ]
-        rep.text.append(
-            f"Each network (contender and role) is analysed on its own. The t-SNE maps embed up to "
-            f"{representations.TSNE_POINTS} sampled steps per network; "
-            "the neuron and probe tables use every step (n, positives)."
-        )
-        rep.tables += [
-            Table("tsne", tsne, "t-SNE coordinates", show=False),
-            Table("selective_neurons", neurons, "Most selective neuron per label (ranked by |AUC - 0.5|)"),
-            Table("probes", probes, "Probe accuracies"),
-        ]
-        if not tsne.empty:
-            rep.figures.append(
-                (
-                    "t-SNE of latents, label-true points in red",
-                    figures.tsne_maps(tsne, representations.LABELS, fig / "tsne.png"),
-                )
-            )
-        if (neurons["neuron"] >= 0).any():
-            rep.figures.append(
-                (
-                    "Activation of each label's most selective neuron",
-                    figures.neuron_densities(latents, neurons, labels, fig / "neurons.png"),
-                )
-            )
-        measured = probes[probes["accuracy"].notna()]
-        if len(measured):
-            rep.figures.append(
-                (
-                    "Probe test accuracies; black lines: the base rate (majority-class accuracy)",
-                    figures.grouped_bars(
-                        measured,
-                        "probe",
-                        "contender",
-                        "accuracy",
-                        "label",
-                        fig / "probes.png",
-                        "test accuracy",
-                        reference="base_rate",
-                    ),
-                )
-            )
+        _add_representations(rep, latents, layout, seed, fig)
+    return rep
 
+
+def _add_representations(rep: Section, latents: pd.DataFrame, layout, seed: int, fig: Path) -> None:
+    tsne = representations.tsne_embedding(latents, layout, seed=seed)
+    neurons = representations.selective_neurons(latents, layout)
+    probes = representations.probe_accuracies(latents, layout, seed=seed)
+    labels = representations.tactical_labels(latents, layout)
+    constant = neurons[(neurons["positives"] == 0) | (neurons["positives"] == neurons["n"])]
+    rep.text += [
+        f"{r['label'].replace('_', ' ')} is {'never' if r['positives'] == 0 else 'always'} true in "
+        f"{r['contender']}'s {r['n']} {r['role']} steps: no neuron or probe can separate it, so it has no panel."
+        for _, r in constant.iterrows()
+    ]
+    rep.text.append(
+        f"Each network (contender and role) is analysed on its own. The t-SNE maps embed up to "
+        f"{representations.TSNE_POINTS} sampled steps per network; "
+        "the neuron and probe tables use every step (n, positives)."
+    )
+    rep.tables += [
+        Table("tsne", tsne, "t-SNE coordinates", show=False),
+        Table("selective_neurons", neurons, "Most selective neuron per label (ranked by |AUC - 0.5|)"),
+        Table("probes", probes, "Probe accuracies"),
+    ]
+    _add_representation_figures(rep, latents, tsne, neurons, probes, labels, fig)
+
+
+def _add_representation_figures(rep: Section, latents, tsne, neurons, probes, labels, fig: Path) -> None:
+    if not tsne.empty:
+        rep.figures.append(
+            (
+                "t-SNE of latents, label-true points in red",
+                figures.tsne_maps(tsne, representations.LABELS, fig / "tsne.png"),
+            )
+        )
+    if (neurons["neuron"] >= 0).any():
+        rep.figures.append(
+            (
+                "Activation of each label's most selective neuron",
+                figures.neuron_densities(latents, neurons, labels, fig / "neurons.png"),
+            )
+        )
+    measured = probes[probes["accuracy"].notna()]
+    if len(measured):
+        rep.figures.append(
+            (
+                "Probe test accuracies; black lines: the base rate (majority-class accuracy)",
+                figures.grouped_bars(
+                    measured,
+                    "probe",
+                    "contender",
+                    "accuracy",
+                    "label",
+                    fig / "probes.png",
+                    "test accuracy",
+                    reference="base_rate",
+                ),
+            )
+        )
+
+
+def _cpd_section(final: pd.DataFrame, cands, cache, session: int, layout, seed: int, fig: Path) -> Section:
+    """How much each policy's actions depend on each other agent's position (recurrent policies skipped)."""
     networks, skipped = {}, []
     for c in cands:
-        player = c.players[own["session"].max()]
+        player = c.players[session]
         for rl in player.policies:
             policy = cache.get(player, rl)
             if PolicyNetwork.supports(policy):
@@ -663,7 +724,7 @@ def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, s
                 figures.grouped_bars(cpd, "agent", "contender", "cpd", "role", fig / "cpd.png", "KL (nats)"),
             )
         )
-    return [sec, rep, cp]
+    return cp
 
 
 def paired_returns(episodes: pd.DataFrame, a: str, b: str) -> pd.DataFrame:

@@ -1,0 +1,44 @@
+"""House rules the linters do not check: short functions outside the games and the tests."""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+MAX_LINES = 60
+CHECKED = ("selfplay", "tournaments", "benchmarks")  # every package and script but envs/ and tests/
+
+
+def _lengths(node: ast.AST, prefix: str, out: dict[str, int]) -> None:
+    """Every function under ``node``, nested ones and methods too: ``prefix + qualified.name`` -> lines."""
+    for child in ast.iter_child_nodes(node):
+        name = prefix
+        if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            name = f"{prefix}{child.name}" if prefix.endswith(":") else f"{prefix}.{child.name}"
+        if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            assert child.end_lineno is not None
+            out[name] = child.end_lineno - child.lineno + 1  # the def line through the last line, no decorators
+        _lengths(child, name, out)
+
+
+def function_lengths() -> dict[str, int]:
+    """``path:qualified.name`` -> lines from the ``def`` line through the function's last line."""
+    lengths: dict[str, int] = {}
+    for folder in CHECKED:
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            _lengths(ast.parse(path.read_text()), f"{path.relative_to(ROOT)}:", lengths)
+    return lengths
+
+
+def test_the_walk_finds_functions_methods_and_nested_functions():
+    lengths = function_lengths()
+    assert {
+        "selfplay/train.py:train",
+        "selfplay/engine.py:Engine.run",
+        "selfplay/train.py:_checkpoint_saver.save",
+    } <= set(lengths)
+    assert not any(name.startswith(("envs/", "tests/")) for name in lengths)
+
+
+def test_no_function_outside_envs_and_tests_is_longer_than_60_lines():
+    long = {name: n for name, n in function_lengths().items() if n > MAX_LINES}
+    assert long == {}, f"functions over {MAX_LINES} lines: split them into named steps"
