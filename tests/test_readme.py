@@ -64,6 +64,14 @@ def test_readme_commands_are_found():
     assert [c[0] for c in commands_block()] == ["--help", "train", "train", "tournament", "report", "play", "play"]
 
 
+def test_ci_runs_the_readmes_test_command_verbatim():
+    ci = (README.parent / ".ci" / "run").read_text().strip().splitlines()[-1]
+    blocks = [b.split("```", 1)[0].strip() for b in README.read_text().split("```bash\n")[1:]]
+    assert ci in blocks
+    steps = ["ruff check .", "ruff format --check .", "mypy", "python -m pytest"]  # lint and types before the tests
+    assert [ci.index(step) for step in steps] == sorted(ci.index(step) for step in steps)
+
+
 def test_readme_commands_run_in_order_and_the_main_job_reruns(tmp_path, monkeypatch, capsys, tiny):
     monkeypatch.chdir(tmp_path)
     for attempt in ("first", "again"):

@@ -1,6 +1,8 @@
-"""House rules the linters do not check: short functions outside the games and the tests."""
+"""House rules the linters do not check: short functions outside the games and the tests, exact pins."""
 
 import ast
+import re
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,3 +44,18 @@ def test_the_walk_finds_functions_methods_and_nested_functions():
 def test_no_function_outside_envs_and_tests_is_longer_than_60_lines():
     long = {name: n for name, n in function_lengths().items() if n > MAX_LINES}
     assert long == {}, f"functions over {MAX_LINES} lines: split them into named steps"
+
+
+def _name(requirement: str) -> str:
+    """The distribution name of a requirement or pin, normalised (PEP 503)."""
+    name = re.split(r"[<>=!~\[; ]", requirement.strip(), maxsplit=1)[0]
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def test_constraints_pin_every_direct_dependency():
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    direct = {_name(r) for r in project["dependencies"] + project["optional-dependencies"]["test"]}
+    lines = [line.split("#")[0].strip() for line in (ROOT / "constraints.txt").read_text().splitlines()]
+    pins = {_name(line): line.split("==")[1] for line in lines if line}
+    assert all("==" in line for line in lines if line), "constraints.txt holds exact pins only"
+    assert direct == set(pins)
