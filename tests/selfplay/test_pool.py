@@ -7,7 +7,7 @@ import torch
 
 from selfplay.pool import OpponentPool, Snapshot
 from selfplay.run import checkpoint_steps, write_json
-from tests.conftest import run_json
+from tests.conftest import TINY, run_json
 
 
 def make_pool(kind, tmp_path, n=6, **kw):
@@ -113,15 +113,7 @@ def test_pool_and_elo_survive_resume(tmp_path):
         "pool_swap_steps=64",
         "--set",
         "env_options.max_cycles=50",
-        "--set",
-        "ppo.n_steps=32",
-        "--set",
-        "ppo.batch_size=32",
-        "--set",
-        "ppo.n_epochs=1",
-        "--set",
-        "ppo.net_arch=16",
-        "--no-progress",
+        *TINY,
     ]
     assert main(argv) == 0
     mid = json.loads((out / "checkpoints" / "320" / "state.json").read_text())["pool"]

@@ -11,21 +11,11 @@ import torch
 
 from envs.registry import get_env
 from selfplay.cli import main
+from tests.conftest import TINY
 from tournaments import matches
 from tournaments.matches import plan_matches
 from tournaments.players import expand_runs
 
-TINY = [
-    "--set",
-    "ppo.n_steps=32",
-    "--set",
-    "ppo.batch_size=32",
-    "--set",
-    "ppo.n_epochs=1",
-    "--set",
-    "ppo.net_arch=16",
-    "--no-progress",
-]
 PIXELS = [
     "--env",
     "racing",

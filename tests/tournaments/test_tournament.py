@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from selfplay.cli import main
+from tests.conftest import TINY
 
 QUICK = ["--seeds", "1", "--bootstrap", "20", "--no-progress"]
 
@@ -257,15 +258,7 @@ def test_incompatible_runs_are_refused(runs, tmp_path, capsys):
                 "32",
                 "--out",
                 str(racing),
-                "--set",
-                "ppo.n_steps=32",
-                "--set",
-                "ppo.batch_size=32",
-                "--set",
-                "ppo.n_epochs=1",
-                "--set",
-                "ppo.net_arch=16",
-                "--no-progress",
+                *TINY,
             ]
         )
         == 0
@@ -319,15 +312,7 @@ def test_three_car_races_record_the_order_and_rate_with_plackett_luce(tmp_path, 
                 str(run),
                 "--set",
                 "env_options.num_cars=3",
-                "--set",
-                "ppo.n_steps=32",
-                "--set",
-                "ppo.batch_size=32",
-                "--set",
-                "ppo.n_epochs=1",
-                "--set",
-                "ppo.net_arch=16",
-                "--no-progress",
+                *TINY,
             ]
         )
         == 0
@@ -456,15 +441,7 @@ def test_policies_of_an_older_action_layout_are_refused(tmp_path, capsys):
                 "32",
                 "--out",
                 str(run),
-                "--set",
-                "ppo.n_steps=32",
-                "--set",
-                "ppo.batch_size=32",
-                "--set",
-                "ppo.n_epochs=1",
-                "--set",
-                "ppo.net_arch=16",
-                "--no-progress",
+                *TINY,
             ]
         )
         == 0
