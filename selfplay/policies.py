@@ -24,6 +24,7 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from selfplay import sb3_internals
 from selfplay.atomic import write_atomic
 from selfplay.config import RECURRENT_POLICIES, PPOConfig
 from selfplay.observations import policy_observation_space
@@ -132,7 +133,7 @@ def snapshot(policy: BasePolicy) -> BasePolicy:
     Rebuilt from the constructor arguments and a copied state dict (``deepcopy``
     of a policy that has trained trips over non-leaf tensors it caches).
     """
-    params = policy._get_constructor_parameters()
+    params = sb3_internals.constructor_parameters(policy)
     if isinstance(policy, RecurrentActorCriticPolicy):  # sb3-contrib leaves its LSTM arguments out of these
         lstm = policy.lstm_actor
         params |= {

@@ -75,3 +75,17 @@ class ResumableCSVOutputFormat(CSVOutputFormat):
         self.keys = header.split(",") if header else []
         self.separator, self.quotechar = ",", '"'
         self.file.seek(0, 2)
+
+
+def constructor_parameters(policy) -> dict:
+    """The arguments that rebuild ``policy`` (SB3 saves them in a checkpoint's ``data`` for the same purpose)."""
+    # Private: _get_constructor_parameters is how SB3 itself rebuilds a policy on load; a frozen snapshot needs
+    # a fresh network of the same architecture without a save and load round trip.
+    return policy._get_constructor_parameters()
+
+
+def action_distribution_from_latent(policy, latent: torch.Tensor):
+    """The action distribution the policy's head makes of its last hidden layer (the report reads both)."""
+    # Private: _get_action_dist_from_latent is the half of forward() after the MLP extractor; the report
+    # needs the latent itself, so it runs the two halves separately.
+    return policy._get_action_dist_from_latent(latent)

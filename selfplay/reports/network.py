@@ -13,6 +13,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from selfplay import sb3_internals
 from selfplay.errors import UsageError
 
 
@@ -46,7 +47,7 @@ class PolicyNetwork:
         """(actions, latents) for a batch ``obs`` (N, *obs_shape); latents are (N, latent_size) float32."""
         with torch.no_grad():
             latent = self._latent(obs)
-            dist = self.policy._get_action_dist_from_latent(latent)
+            dist = sb3_internals.action_distribution_from_latent(self.policy, latent)
             actions = dist.get_actions(deterministic=deterministic).cpu().numpy()
         if self.low is not None:
             actions = np.clip(actions, self.low, self.high)
@@ -55,8 +56,7 @@ class PolicyNetwork:
     def distribution(self, obs: np.ndarray) -> torch.distributions.Distribution:
         """The torch action distribution for a batch ``obs`` (Categorical or a diagonal Normal)."""
         with torch.no_grad():
-            # a list only for MultiDiscrete actions, which no game has
-            return self.policy._get_action_dist_from_latent(self._latent(obs)).distribution  # type: ignore[return-value]
+            return sb3_internals.action_distribution_from_latent(self.policy, self._latent(obs)).distribution
 
 
 def kl_divergence(p: torch.distributions.Distribution, q: torch.distributions.Distribution) -> np.ndarray:
