@@ -16,20 +16,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from envs.registry import get_env
 from selfplay.atomic import write_folder_atomic
 from selfplay.errors import UsageError
 from selfplay.reports import (
+    answers,
     behaviour,
     divergence,
     evaluation,
     figures,
     racing,
     representations,
-    sanity,
     stats,
     training,
 )
@@ -40,9 +39,6 @@ from selfplay.run import RunRecord, RunRef
 from tournaments.matches import PolicyCache
 from tournaments.players import Player, check_scripted, checkpoint_player, expand_runs, scripted_player, split_side
 from tournaments.tournament import game_options, plot_crossplay
-
-MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
-ANCHORS = ("noop", "random", "heuristic")  # every contender meets each at the last checkpoint
 
 
 @dataclass(frozen=True)
@@ -130,7 +126,7 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
 def playable_anchors(entry, env_options: dict, opponent: str) -> tuple[tuple[str, ...], list[str]]:
     """The scripted anchors that can play these games (``opponent`` first), and what the others said."""
     probe, anchors, unplayable = entry.make(**env_options), [opponent], []
-    for name in (a for a in ANCHORS if a != opponent):
+    for name in (a for a in answers.ANCHORS if a != opponent):
         try:
             check_scripted(entry, probe, name)
             anchors.append(name)
@@ -173,8 +169,8 @@ def _document(
     reward = entry.return_name
 
     # the anchors, and the trend against the fixed opponent (seed 004 Table 2, Fig. 3)
-    anchors = anchor_table(mine[mine["session"] == sessions - 1])
-    trends = trend_table(yardstick)
+    anchors = answers.anchor_table(mine[mine["session"] == sessions - 1])
+    trends = answers.trend_table(yardstick)
     doc.sections.append(_inference_section(cfg, sessions, reward, anchors, trends, yardstick, heads, fig))
     if behaviour.supports(entry.obs_layout) and "obs_0" in records:  # the lander's seed 004 analyses
         doc.sections += _lander_sections(
@@ -188,8 +184,8 @@ def _document(
         ranking = paradigm_ratings(tourney.ratings, contender_players(tourney.ratings, cands))
         doc.sections.append(_ratings_section(tourney, ranking, entry.name, fig))
 
-    doc.summary = _answers(anchors, trends, heads, cands, sessions, cfg, ranking, reward)
-    doc.warnings = _warnings(mine, records[records["group"].isin(groups)], entry, sessions, cands, cfg)
+    doc.summary = answers.answers(anchors, trends, heads, cands, sessions, cfg.opponent, ranking, reward)
+    doc.warnings = answers.warnings(mine, records[records["group"].isin(groups)], entry, sessions, cands, cfg.opponent)
     if tourney is not None:  # e.g. checkpoints that play identically: their ratings say nothing about learning
         doc.warnings += [f"Tournament: {w}" for w in tourney.meta.get("warnings", [])]
     return doc
@@ -334,225 +330,6 @@ def _session_summary(episodes: pd.DataFrame) -> pd.DataFrame:
             for (s, g), d in episodes.groupby(["session", "group"])
         ]
     )
-
-
-def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
-    """Per (contender, anchor) at the last checkpoint: games, wins, draws, losses, win rate with its 95% CI."""
-    rows = []
-    scripted = last[~last["opponent_group"].isin(set(last["group"]))]
-    for (contender, anchor), d in scripted.groupby(["contender", "opponent"]):
-        wins, losses = int((d["score"] == 1).sum()), int((d["score"] == 0).sum())
-        rate = stats.win_rate(wins, len(d))
-        rows.append(
-            {
-                "contender": contender,
-                "anchor": anchor,
-                "checkpoint_step": int(d["checkpoint_step"].iat[0]),
-                "games": len(d),
-                "wins": wins,
-                "draws": len(d) - wins - losses,
-                "losses": losses,
-                "win_rate": rate["rate"],
-                "ci_low": rate["ci_low"],
-                "ci_high": rate["ci_high"],
-                "mean_return": float(d["net_return"].mean()),
-            }
-        )
-    order = {a: k for k, a in enumerate(ANCHORS)}
-    out = pd.DataFrame(
-        rows,
-        columns=[
-            "contender",
-            "anchor",
-            "checkpoint_step",
-            "games",
-            "wins",
-            "draws",
-            "losses",
-            "win_rate",
-            "ci_low",
-            "ci_high",
-            "mean_return",
-        ],
-    )
-    return out.sort_values(
-        ["contender", "anchor"], key=lambda c: c.map(order) if c.name == "anchor" else c, ignore_index=True
-    )
-
-
-TREND_UNIT = 10_000  # env steps: trend slopes are per this many
-
-
-def trend_table(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per contender: the least-squares slope of its episode returns over checkpoint steps (per TREND_UNIT env
-    steps) with its 95% CI, the first and last checkpoints' means, and a verdict from the interval's sign."""
-    rows = []
-    for contender, d in episodes.groupby("contender"):
-        t = stats.trend(d["checkpoint_step"] / TREND_UNIT, d["net_return"])
-        means = d.groupby("checkpoint_step")["net_return"].mean()
-        verdict = (
-            "improving"
-            if t["ci_low"] > 0
-            else "worsening"
-            if t["ci_high"] < 0
-            else "no detectable trend"
-            if np.isfinite(t["slope"])
-            else "too few checkpoints"
-        )
-        rows.append(
-            {
-                "contender": contender,
-                "checkpoints": len(means),
-                "first_step": int(means.index[0]),
-                "first_mean": float(means.iloc[0]),
-                "last_step": int(means.index[-1]),
-                "last_mean": float(means.iloc[-1]),
-            }
-            | t
-            | {"verdict": verdict}
-        )
-    return pd.DataFrame(rows)
-
-
-def _verdict(row) -> str:
-    if row["ci_low"] > 0.5:
-        return "beats"
-    loss = stats.win_rate(int(row["losses"]), int(row["games"]))
-    return "loses to" if loss["ci_low"] > 0.5 else "is not clearly better than"
-
-
-def _answers(
-    anchors: pd.DataFrame,
-    trends: pd.DataFrame,
-    heads: pd.DataFrame,
-    cands,
-    sessions: int,
-    cfg: ReportConfig,
-    ranking,
-    reward: str,
-) -> list[str]:
-    """The summary's first lines: the questions a user asks of a comparison, each answered with its interval."""
-    lines = _anchor_answers(anchors) + _trend_answers(trends, cfg.opponent, reward)
-    paradigms = sorted({c.paradigm for c in cands})
-    if len(paradigms) == 1:
-        lines.append(f"Only one paradigm ({paradigms[0]}) is compared, so no paradigm is ranked.")
-    lines += _head_to_head_answer(heads[heads["session"] == sessions - 1], paradigms, reward)
-    if ranking is not None and len(ranking) and len(paradigms) > 1:
-        lines.append(_rating_answer(ranking, paradigms))
-    return lines
-
-
-def _anchor_answers(anchors: pd.DataFrame) -> list[str]:
-    """Per contender: its win rate against each anchor at its last checkpoint."""
-    lines = []
-    for contender, d in anchors.groupby("contender", sort=False):
-        parts = [
-            f"{_verdict(r)} {r['anchor']} ({r['wins']}/{r['games']} won, {r['win_rate']:.0%}, 95% CI "
-            f"{r['ci_low']:.0%}-{r['ci_high']:.0%})"
-            for _, r in d.iterrows()
-        ]
-        lines.append(
-            f"Against the anchors at its last checkpoint (step {d['checkpoint_step'].iat[0]}), {contender} "
-            + "; ".join(parts)
-            + "."
-        )
-    return lines
-
-
-def _trend_answers(trends: pd.DataFrame, opponent: str, reward: str) -> list[str]:
-    """Per contender: whether it improves against ``opponent`` over training."""
-    lines = []
-    for _, t in trends.iterrows():
-        if not np.isfinite(t["slope"]):
-            lines.append(f"{t['contender']}: too few checkpoints ({t['checkpoints']}) to tell a trend.")
-            continue
-        lines.append(
-            f"Over training, {t['contender']} is {t['verdict']} against {opponent}: {t['slope']:+.1f} "
-            f"{reward} per {TREND_UNIT:,} env steps (95% CI [{t['ci_low']:+.1f}, {t['ci_high']:+.1f}]); mean "
-            f"{t['first_mean']:.1f} at step {t['first_step']} -> {t['last_mean']:.1f} at step {t['last_step']}."
-        )
-    return lines
-
-
-def _head_to_head_answer(final: pd.DataFrame, paradigms: list[str], reward: str) -> list[str]:
-    """The best two groups' paired head-to-head games at the last checkpoint (none with fewer than two groups)."""
-    groups = sorted(final["group"].unique())
-    if len(groups) < 2:
-        return []
-    a, b = final.groupby("group")["net_return"].mean().reindex(groups).sort_values(ascending=False).index[:2]
-    pairs = paired_returns(final, a, b)
-    diff = stats.clipped_summary(pairs[a] - pairs[b])
-    score = final.loc[final["episode"].isin(pairs.index) & (final["group"] == a), "score"]
-    sure = diff["ci_low"] > 0
-    what = "paradigm" if len(paradigms) > 1 else "side"
-    verdict = f"{a} beats {b}" if sure else f"no detectable difference between the {what}s {a} and {b} at this budget"
-    return [
-        f"Head-to-head at the last checkpoint, {verdict}: "
-        f"{a} scores {diff['mean']:+.1f} {reward} per game against {b} (95% CI [{diff['ci_low']:+.1f}, "
-        f"{diff['ci_high']:+.1f}], clipped 5-95%), a mean game score of {score.mean():.2f} over {len(pairs)} games."
-    ]
-
-
-def _rating_answer(ranking: pd.DataFrame, paradigms: list[str]) -> str:
-    """How far apart the tournament rates the top two paradigms."""
-    key = "bt" if ranking["bt"].notna().any() else "elo"
-    compared = ranking[ranking["paradigm"].isin(paradigms)]
-    top, second = compared.iloc[0], compared.iloc[1]
-    apart = key == "bt" and top["ci_low"] > second["ci_high"]
-    return (
-        f"The tournament rates {top['paradigm']} {top[key] - second[key]:.0f} {key} above "
-        f"{second['paradigm']} ({'intervals apart' if apart else 'intervals overlap: not certain'})."
-    )
-
-
-def _warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, cands, cfg: ReportConfig) -> list[str]:
-    """Thin data and degenerate results: what a reader must know before trusting the figures."""
-    warns = []
-    steps = ", ".join(f"{c.label} at step {c.players[sessions - 1].step}" for c in cands)
-    counts = [len(c.players) for c in cands]
-    if len(set(counts)) > 1:
-        warns.append(
-            f"The runs have {', '.join(map(str, counts))} checkpoints: session i pairs each run's i-th, and "
-            f"only the first {sessions} are evaluated (the last one is {steps})."
-        )
-    per_group = mine[mine["session"] == sessions - 1].groupby(["group", "opponent_group"]).size()
-    if len(per_group) and per_group.min() < MIN_EPISODES:
-        warns.append(
-            f"Only {per_group.min()} evaluation games per pairing and checkpoint (seed 004 used 2,000); "
-            f"use --episodes {MIN_EPISODES} or more for firmer statistics."
-        )
-    per_paradigm = pd.Series([c.paradigm for c in cands]).value_counts()
-    if len({c.paradigm for c in cands}) > 1 and per_paradigm.max() < 2:
-        warns.append("One run (seed) per paradigm: a difference may be seed noise; train more seeds to be sure.")
-    if sessions < 3:
-        warns.append(f"Only {sessions} checkpoints in common: the trends are not meaningful.")
-    yard = records[records["opponent_group"] == cfg.opponent]
-    for _, r in sanity.identical_checkpoints(yard).iterrows():
-        warns.append(
-            f"{r['contender']}'s checkpoints at steps {', '.join(map(str, r['steps']))} play identically in "
-            f"all {r['games']} games against {cfg.opponent}: training changed nothing they do."
-        )
-    names = entry.action_names
-    last = records[records["session"] == sessions - 1]
-    for _, r in sanity.dominant_actions(last).iterrows():
-        action = r["action"]
-        if not isinstance(action, list) and r["role"] in names and 0 <= action < len(names[r["role"]]):
-            action = names[r["role"]][action]
-        warns.append(
-            f"{r['contender']}'s {r['role']} takes the action {action} on {r['share']:.0%} of its steps at "
-            f"step {r['checkpoint_step']}: a collapsed policy."
-        )
-    for _, r in sanity.flag_rates(last, list(entry.failures)).iterrows():
-        if r["games"] > r["total"] / 2:
-            warns.append(
-                f"{r['contender']} {entry.failures[r['flag']]} in {r['games']} of its {r['total']} games "
-                "at the last checkpoint."
-            )
-    for flag, meaning in entry.goals.items():
-        rates = sanity.flag_rates(records, [flag])
-        if len(rates) and rates["games"].sum() == 0:
-            warns.append(f"No judged player {meaning} in any evaluation game (a rate of 0 everywhere).")
-    return warns
 
 
 def _lander_sections(records: pd.DataFrame, entry, cands, cache, folder: Path, seed: int) -> list[Section]:
@@ -725,10 +502,3 @@ def _cpd_section(final: pd.DataFrame, cands, cache, session: int, layout, seed: 
             )
         )
     return cp
-
-
-def paired_returns(episodes: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
-    """Games between groups ``a`` and ``b``: one row per episode, the two sides' returns as columns a, b."""
-    both = episodes[episodes["group"].isin([a, b])]
-    wide = both.pivot_table(index="episode", columns="group", values="net_return", aggfunc="first")
-    return wide.dropna(subset=[c for c in (a, b) if c in wide]).reindex(columns=[a, b])
