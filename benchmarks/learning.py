@@ -164,9 +164,9 @@ def team_drivers(env, side: str, team: dict | str, rng) -> dict:
     return {s: team[s.split("_", 1)[1]] for s in seats}
 
 
-def lander_games(a, b, games: int) -> list[float]:
+def lander_games(a, b, games: int, options: dict | None = None) -> list[float]:
     """Net rewards of team ``a`` over ``games`` games against ``b``, colours swapped every other game."""
-    env = get_env("lander").make()
+    env = get_env("lander").make(**(options or {}))  # the game the run trained in, scored on its net reward
     nets = []
     for k in range(games):
         rng = np.random.default_rng(k)
@@ -192,14 +192,15 @@ def bench_lander_sct(args, base: dict) -> None:
                 )
                 sct |= {"init": str(alone)}
             run_dir = trained_run(folder / f"s{seed}", sct)
-            models, _ = run_models(run_dir)
+            models, info = run_models(run_dir)
+            options = {k: v for k, v in info.env_options.items() if k != "reward"}
             teams = {side: {r: models[f"{side}_{r}"] for r in ("descender", "attacker")} for side in ("red", "blue")}
             out = {"train_s": time.perf_counter() - start}
             for side, team in teams.items():
                 for anchor in ("noop", "random", "heuristic"):
-                    nets = lander_games(team, anchor, args.games)
+                    nets = lander_games(team, anchor, args.games, options)
                     out[f"{side}_vs_{anchor}"] = float(np.mean([n > band for n in nets]))
-            nets = lander_games(teams["red"], teams["blue"], args.games)
+            nets = lander_games(teams["red"], teams["blue"], args.games, options)
             out["red_over_blue"] = int(sum(n > band for n in nets))
             out["blue_over_red"] = int(sum(n < -band for n in nets))
             return out

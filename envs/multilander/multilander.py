@@ -236,8 +236,10 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     ``"human"``. Options: ``reward`` (``"net"``, ``"team"``, ``"own"``),
     ``reward_shape`` (``"task"``, ``"paper"``), ``frame_skip`` (physics steps
     per env step, int > 0, default 4: each action is held for them, as in
-    Atari; seed 004 decided every physics step, ``frame_skip=1``), and
-    ``max_cycles`` (env steps, int > 0; default 5 s of physics).
+    Atari; seed 004 decided every physics step, ``frame_skip=1``),
+    ``max_cycles`` (env steps, int > 0; default 5 s of physics) and
+    ``out_of_bounds_cost`` (the task shape's cost of being out of bounds,
+    default ``OUT_OF_BOUNDS_COST``).
     ``reset(options=...)`` takes no options. A pickled env unpickles as a
     fresh one built from the same options, with its own generator (PettingZoo's
     ``EzPickle``; SuperSuit's vector copies); ``copy.deepcopy`` is a snapshot of
@@ -260,7 +262,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             raise ValueError(
                 f"multilander: unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}"
             )
-        valid = ["frame_skip", "max_cycles", "reward", "reward_shape"]
+        valid = ["frame_skip", "max_cycles", "out_of_bounds_cost", "reward", "reward_shape"]
         unknown = set(options) - set(valid)
         if unknown:
             raise ValueError(f"multilander: unknown option(s) {sorted(unknown)}; valid: {valid}")
@@ -276,6 +278,13 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         self.max_cycles = options.get("max_cycles", max(1, int(FPS * EPISODE_SECONDS) // self.frame_skip))
         if not isinstance(self.max_cycles, int) or self.max_cycles <= 0:
             raise ValueError(f"multilander: max_cycles must be a positive int, got {self.max_cycles!r}")
+        self.out_of_bounds_cost = options.get("out_of_bounds_cost", OUT_OF_BOUNDS_COST)
+        if (
+            isinstance(self.out_of_bounds_cost, bool)
+            or not isinstance(self.out_of_bounds_cost, (int, float))
+            or not (self.out_of_bounds_cost >= 0)
+        ):
+            raise ValueError(f"multilander: out_of_bounds_cost must be a number >= 0, got {self.out_of_bounds_cost!r}")
         self.draw_band = DRAW_BAND if self.reward_shape == "task" else PAPER_DRAW_BAND
         self.metadata = {**self.metadata, "render_fps": FPS / self.frame_skip}  # one frame per env step is real time
         self.render_mode = render_mode
@@ -601,7 +610,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         for i in range(4):
             b = i * BLOCK
             x, y, vx, vy, angle = s[b], s[b + 1], s[b + 2], s[b + 3], s[b + 4]
-            bounds = -OUT_OF_BOUNDS_COST if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
+            bounds = -self.out_of_bounds_cost if x > X_BOUND or x < -X_BOUND or y > Y_BOUND else 0.0
             if _DESCENDER[i]:
                 out.append(
                     (

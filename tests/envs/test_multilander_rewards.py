@@ -113,3 +113,22 @@ def test_neither_colour_is_favoured_in_mirror_games():
         net = team_game("heuristic", "heuristic", seed)["red_descender"]
         red, blue = red + (net > ml.DRAW_BAND), blue + (net < -ml.DRAW_BAND)
     assert red + blue >= 20 and min(red, blue) / max(red, blue) > 0.6, (red, blue)
+
+
+@pytest.mark.parametrize("cost", [None, 250.0])
+def test_leaving_the_arena_costs_the_out_of_bounds_cost_once(cost):
+    options = {} if cost is None else {"out_of_bounds_cost": cost}
+    env = multilander_v0.parallel_env(reward="own", **options)
+    env.reset(seed=0)
+    paid, left = 0.0, False
+    while env.agents:  # the red attacker burns its main engine until the episode ends: it flies out of the top
+        _, _, _, _, infos = env.step(dict.fromkeys(ml.AGENTS, 0) | {"red_attacker": ml.MAIN})
+        paid += infos["red_attacker"]["reward_bounds"]
+        left = left or env.unwrapped.out_of_bounds()[ml.AGENTS.index("red_attacker")]
+    assert left and paid == pytest.approx(-(ml.OUT_OF_BOUNDS_COST if cost is None else cost))
+
+
+@pytest.mark.parametrize("bad", [-1.0, "high", True])
+def test_a_bad_out_of_bounds_cost_is_refused(bad):
+    with pytest.raises(ValueError, match="out_of_bounds_cost"):
+        multilander_v0.parallel_env(out_of_bounds_cost=bad)
