@@ -67,8 +67,6 @@ class EnvEntry:
     1 is best, equal places are a draw; other keys are recorded with the game."""
     players_option: str | None = None
     """Constructor option set to the number of players (racing: num_cars), if the game has one."""
-    draw_band: Callable[[ParallelEnv], float] = lambda env: 0.0
-    """A game of this env is a draw when its first side's episode return is within +-this (lander: net)."""
     state: Callable[[ParallelEnv, dict], dict[str, np.ndarray]] = lambda env, infos: {}
     """The state a report records after every step: column -> one value per seat, in ``possible_agents`` order."""
     failures: dict[str, str] = field(default_factory=dict)
@@ -126,7 +124,6 @@ def _lander() -> EnvEntry:
         side=ml.seat_side,
         seating=ml.seating,
         result=ml.result,
-        draw_band=lambda env: env.unwrapped.draw_band,
         state=lambda env, infos: {
             "out_of_bounds": np.array(env.unwrapped.out_of_bounds()),
             "crashed": np.array(env.unwrapped.crashed),

@@ -6,7 +6,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from selfplay.cli import main
 from selfplay.ppo_klpen import PPOKLPenalty, update_beta
-from tests.conftest import run_json
+from tests.conftest import TINY, run_json
 
 
 @pytest.mark.parametrize(
@@ -40,16 +40,6 @@ def test_learns_cartpole_and_saves_beta(tmp_path):
 
 def test_engine_trains_ppo_klpen_and_tournament_loads_it(tmp_path):
     out = tmp_path / "kl"
-    tiny = [
-        "--set",
-        "ppo.n_steps=32",
-        "--set",
-        "ppo.batch_size=32",
-        "--set",
-        "ppo.n_epochs=1",
-        "--set",
-        "ppo.net_arch=16",
-    ]
     assert (
         main(
             [
@@ -62,8 +52,7 @@ def test_engine_trains_ppo_klpen_and_tournament_loads_it(tmp_path):
                 "64",
                 "--out",
                 str(out),
-                *tiny,
-                "--no-progress",
+                *TINY,
             ]
         )
         == 0
