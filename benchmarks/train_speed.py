@@ -1,11 +1,15 @@
 """Training throughput: our lander SCT (4 learners on one game) against SB3 PPO on LunarLander-v3.
 
-    python benchmarks/train_speed.py [--timesteps 16384] [--n-envs 4]
+    python benchmarks/train_speed.py [--timesteps 49152] [--n-envs 4]
 
 Both use the same PPO hyperparameters (SB3's defaults, seed 004's Table 1),
-the same n_envs and one torch thread, measured in one run. Agent-samples
-learned per second: SB3 learns one sample per env step; SCT learns four (one
-per lander). Prints ``RATIO sct_vs_sb3_ppo=<ours / SB3's>``.
+the same n_envs and one torch thread per process, measured in one run.
+Agent-samples learned per second: SB3 learns one sample per env step; SCT
+learns four (one per lander). SCT runs twice: with its updates in this
+process (``--workers 1``) and on the default path (one update process per
+core, :mod:`selfplay.updates`). Prints each run's time per agent-sample of
+the loop's phases (acting, env, PPO update), then
+``RATIO sct_in_process_vs_sb3_ppo`` and ``RATIO sct_vs_sb3_ppo`` (ours / SB3's).
 """
 
 from __future__ import annotations
@@ -30,28 +34,43 @@ def sb3_samples_per_second(timesteps: int, n_envs: int) -> float:
     return model.num_timesteps / (time.perf_counter() - start)
 
 
-def sct_samples_per_second(timesteps: int, n_envs: int) -> float:
+def sct_samples_per_second(timesteps: int, n_envs: int, workers: int | None) -> tuple[float, dict[str, float]]:
+    """Agent-samples learned per second, and the seconds per agent-sample of each phase of the loop."""
     from selfplay.config import TrainConfig
     from selfplay.train import train
 
     cfg = TrainConfig(paradigm="sct", timesteps=timesteps, n_envs=n_envs)
+    engines: list = []
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        train(cfg, out=Path(tmp) / "run", progress=False)
+        hooks = {"on_step": [lambda engine: engines.append(engine) if not engines else None]}
+        train(cfg, out=Path(tmp) / "run", progress=False, hooks=hooks, device="cpu", workers=workers)
         elapsed = time.perf_counter() - start
-    return 4 * timesteps / elapsed
+    samples = 4 * timesteps
+    times = engines[0].timings
+    phases = {"act": times.act, "env": times.env, "update": times.update, "(here": engines[0].updates.seconds_here}
+    phases["rest"] = elapsed - phases["act"] - phases["env"] - phases["update"]
+    return samples / elapsed, {k: v / samples for k, v in phases.items()}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--timesteps", type=int, default=16384, help="env steps for each side")
+    parser.add_argument(
+        "--timesteps", type=int, default=49152, help="env steps of each run (SCT: of the game, 4 agent-samples each)"
+    )
     parser.add_argument("--n-envs", type=int, default=4)
     args = parser.parse_args()
     torch.set_num_threads(1)
     sb3 = sb3_samples_per_second(args.timesteps, args.n_envs)
-    ours = sct_samples_per_second(args.timesteps, args.n_envs)
-    print(f"SB3 PPO on LunarLander-v3: {sb3:,.0f} samples/s; lander SCT, 4 learners: {ours:,.0f} agent-samples/s")
-    print(f"RATIO sct_vs_sb3_ppo={ours / sb3:.2f}")
+    print(f"SB3 PPO on LunarLander-v3: {sb3:,.0f} samples/s ({1e6 / sb3:.0f} us per sample)")
+    ratios = {}
+    for label, workers in (("in_process", 1), ("default", None)):
+        ours, phases = sct_samples_per_second(args.timesteps, args.n_envs, workers)
+        split = "  ".join(f"{k} {v * 1e6:.0f}" for k, v in phases.items())
+        print(f"lander SCT, 4 learners, {label} updates: {ours:,.0f} agent-samples/s; us per agent-sample: {split}")
+        ratios[label] = ours / sb3
+    print(f"RATIO sct_in_process_vs_sb3_ppo={ratios['in_process']:.2f}")
+    print(f"RATIO sct_vs_sb3_ppo={ratios['default']:.2f}")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from typing import Any
 
 from selfplay import __version__
 from selfplay.config import PPOConfig, TrainConfig, apply_preset, apply_sets, field_docs, load_toml
+from selfplay.devices import DEVICE_HELP
 from selfplay.errors import UsageError
 from selfplay.paradigms import ALL_PARADIGMS
 
@@ -100,10 +101,11 @@ def _train(args: argparse.Namespace) -> int:
     from selfplay.summary import print_run_summary  # torch and pandas: after the config's cheap checks
     from selfplay.train import train
 
+    runtime = {"progress": not args.no_progress, "device": args.device, "workers": args.workers}
     if cfg is None:
-        run_dir = train(resume=args.resume, progress=not args.no_progress)
+        run_dir = train(resume=args.resume, **runtime)
     else:
-        run_dir = train(cfg, out=args.out, force=args.force, progress=not args.no_progress)
+        run_dir = train(cfg, out=args.out, force=args.force, **runtime)
     print_run_summary(run_dir)
     return 0
 
@@ -312,6 +314,14 @@ def _add_train(sub) -> None:
     )
     tr.add_argument("--resume", type=Path, metavar="RUN", help="continue RUN from its last checkpoint")
     tr.add_argument("--force", action="store_true", help="replace a run already in --out")
+    tr.add_argument("--device", default="auto", help=DEVICE_HELP)
+    tr.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="processes that train the PPO updates side by side (default: one per core, up to the learning "
+        "policies; 1 on a GPU); the results are the same for any N",
+    )
     tr.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     tr.set_defaults(func=_train)
 

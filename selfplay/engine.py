@@ -19,19 +19,23 @@ in round robin, a new opponent drawn from the pool).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
+import torch
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
-from selfplay.learners import Learner, RewardScaler, make_learner
+from selfplay.learners import Learner, RecurrentLearner, RewardScaler, make_learner, unchecked_distributions
 from selfplay.observations import FrameHistory, is_pixels
 from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
 from selfplay.policies import RecurrentActor, snapshot
+from selfplay.updates import UpdatePool
 
 
 @dataclass
@@ -50,6 +54,22 @@ class EngineState:
 
 
 StepHook = Callable[["Engine"], None]
+
+
+@dataclass
+class PhaseTimes:
+    """Wall seconds of the loop's phases: acting (every seat's actions), env (the games' step), update (PPO)."""
+
+    act: float = 0.0
+    env: float = 0.0
+    update: float = 0.0
+
+    def timed(self, phase: str, fn: Callable[..., Any], *args: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            setattr(self, phase, getattr(self, phase) + time.perf_counter() - start)
 
 
 class Acting(NamedTuple):
@@ -88,6 +108,9 @@ class Engine:
     """Called after every env step (tests, progress bars)."""
     on_update: list[Callable[[Engine, Learner], None]] = field(default_factory=list)
     """Called after every PPO update, before the model's logs are written."""
+    workers: int = 1
+    """Processes that train the learners' updates (:class:`~selfplay.updates.UpdatePool`; the results do not
+    depend on it)."""
 
     def __post_init__(self) -> None:
         self._last_saved = -1 if self.state.env_steps == 0 else self.state.env_steps  # resumed: saved already
@@ -113,6 +136,13 @@ class Engine:
         self.deterministic = False
         self.slot_start_rollouts: dict[str, int] = {}
         """Each active learner's rollouts when the slot became active (rotation counts from there)."""
+        self.acting_groups: list[list[Learner]] = []
+        """The active learners in groups of one network shape, which act in one stacked pass."""
+        self.fused_actor = FusedActor()
+        self.updates = UpdatePool([])
+        """Trains the learners' complete rollouts (its worker processes live while :meth:`run` runs)."""
+        self.timings = PhaseTimes()
+        """Seconds spent in each phase of the loop so far."""
 
     def _make_learners(self) -> dict[str, Learner]:
         """A learner for every policy the paradigm does not freeze, scaling rewards where ``normalize_reward`` says."""
@@ -124,7 +154,8 @@ class Engine:
             scaler = None
             if self.normalize_reward.get(name):
                 scaler = RewardScaler(self.n_envs, model.gamma, self.scaler_states.get(name))
-            learners[name] = make_learner(name, model, self.n_envs, total, scaler)
+            seed = np.random.SeedSequence([self.seed, self.state.env_steps, *name.encode()]).generate_state(1)[0]
+            learners[name] = make_learner(name, model, self.n_envs, total, scaler, seed=int(seed))
         return learners
 
     def snapshot_state(self) -> dict[str, Any]:
@@ -136,12 +167,14 @@ class Engine:
     # --- the loop ---------------------------------------------------------------
     def run(self) -> None:
         self._checkpoint_if_due()
-        while self.state.phase < len(self.paradigm.phases):
-            phase = self.paradigm.phases[self.state.phase]
-            self._run_phase(phase)
-            self.state.phase += 1
-            self.state.phase_steps = 0
-            self.state.slot = 0
+        pool = UpdatePool(list(self.learners.values()), self.workers, torch.get_num_threads())
+        with unchecked_distributions(), pool as self.updates:
+            while self.state.phase < len(self.paradigm.phases):
+                phase = self.paradigm.phases[self.state.phase]
+                self._run_phase(phase)
+                self.state.phase += 1
+                self.state.phase_steps = 0
+                self.state.slot = 0
         self._checkpoint_if_due(final=True)
 
     def _run_phase(self, phase: Phase) -> None:
@@ -221,6 +254,11 @@ class Engine:
             self.drivers[seat] = Acting(self._scripted(NOOP, seat, rng), 0)
         self.deterministic = phase.deterministic_opponents
         self.slot_start_rollouts = {lrn.name: lrn.rollouts for lrn in self.active}
+        groups: dict[Any, list[Learner]] = {}
+        for i, lrn in enumerate(self.active):
+            key = network_key(lrn.model.policy) if not isinstance(lrn, RecurrentLearner) else None
+            groups.setdefault(key if key is not None else ("alone", i), []).append(lrn)
+        self.acting_groups = list(groups.values())
         for lrn in self.active:
             lrn.begin(self._view(self.learner_seat[lrn.name], self._frames(lrn.name)))
 
@@ -266,7 +304,8 @@ class Engine:
     # --- one step ---------------------------------------------------------------------------
     def _step(self, phase: Phase, games: Games) -> None:
         """One env step of the K copies: act, step the games, count, learn, then what is due between steps."""
-        self.obs, rewards, ended, truncated, infos = games.step(self._actions())
+        actions = self.timings.timed("act", self._actions)
+        self.obs, rewards, ended, truncated, infos = self.timings.timed("env", games.step, actions)
         ended_mask = np.asarray(ended, dtype=bool)
         terminal_views = self._advance_frames(ended_mask, infos)
         self._restart_actors(ended_mask)
@@ -283,15 +322,26 @@ class Engine:
     def _actions(self) -> list[dict[str, Any]]:
         """Every copy's actions by seat: the learners' samples, then the other drivers' predictions."""
         actions: list[dict[str, Any]] = [{} for _ in range(self.n_envs)]
-        for lrn in self.active:
+        for lrn, chosen in self._learner_actions():
             seat = self.learner_seat[lrn.name]
-            for k, a in enumerate(lrn.act()):
+            for k, a in enumerate(chosen):
                 actions[k][seat] = a
         for seat, (predictor, frames) in self.drivers.items():
             batch_actions, _ = predictor.predict(self._view(seat, frames), deterministic=self.deterministic)
             for k, a in enumerate(batch_actions):
                 actions[k][seat] = a
         return actions
+
+    def _learner_actions(self) -> list[tuple[Learner, np.ndarray]]:
+        """Each active learner's sampled actions; learners of one network shape act in one stacked pass."""
+        chosen = []
+        for group in self.acting_groups:
+            if len(group) == 1:
+                chosen.append((group[0], group[0].act()))
+                continue
+            steps = self.fused_actor([lrn.model.policy for lrn in group], [lrn.obs for lrn in group])
+            chosen.extend((lrn, lrn.take(*step)) for lrn, step in zip(group, steps))
+        return chosen
 
     def _restart_actors(self, ended: np.ndarray) -> None:
         """Zero the LSTM state of every recurrent acting policy in the copies whose episode ended."""
@@ -331,8 +381,9 @@ class Engine:
         infos: list[dict],
         terminal_views: dict[str, dict[int, np.ndarray]],
     ) -> bool:
-        """Every active learner records the step from its seat; True when one of them updated (hooks and logs ran)."""
-        updated = False
+        """Every active learner records the step from its seat; those whose rollout is complete train (together),
+        then their hooks and logs run. True when one of them updated."""
+        ready = []
         for lrn in self.active:
             seat = self.learner_seat[lrn.name]
             if seat in terminal_views:
@@ -341,11 +392,14 @@ class Engine:
                 terminal = [info.get("terminal_observation", {}).get(seat) for info in infos]
             r = [rw[seat] for rw in rewards]
             if lrn.record(self._view(seat, self._frames(lrn.name)), r, ended, truncated, terminal):
-                updated = True
-                for hook in self.on_update:
-                    hook(self, lrn)
-                self._dump_logs(lrn)
-        return updated
+                ready.append(lrn)
+        if ready:
+            self.timings.timed("update", self.updates.update, ready)
+        for lrn in ready:
+            for hook in self.on_update:
+                hook(self, lrn)
+            self._dump_logs(lrn)
+        return bool(ready)
 
     def _feed_pool(self, updated: bool) -> None:
         """Let the pool snapshot the learners when due; in fot, after an update, rebind the seats of a new draw."""

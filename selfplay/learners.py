@@ -3,15 +3,22 @@
 SB3's ``collect_rollouts`` steps its own env. A :class:`Learner` does the same
 work one step at a time for one seat of K game copies the engine steps:
 ``policy(obs)`` for actions, values and log-probs, ``rollout_buffer.add``,
-timeout bootstrapping, GAE, then the model's own ``train()``. Given the same
-data it leaves the same parameters as the model's own ``learn`` (test_engine
-checks it). :class:`RecurrentLearner` does sb3-contrib's recurrent version,
-carrying the LSTM states; :class:`RewardScaler` is VecNormalize's reward
-scaling for one seat.
+timeout bootstrapping, GAE, then the model's own ``train()`` (here or in a
+worker process: :mod:`selfplay.updates`). Given the same data it leaves the
+same parameters as the model's own ``learn`` (test_engine checks it).
+:class:`RecurrentLearner` does sb3-contrib's recurrent version, carrying the
+LSTM states; :class:`RewardScaler` is VecNormalize's reward scaling for one seat.
+
+SB3's ``train()`` shuffles its minibatches with NumPy's global generator. Each
+learner keeps its own stream of it (``rng_state``), swapped in around its
+``train()``, so a learner's updates never depend on which other learners
+updated before it, or in which process.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import cast
 
 import numpy as np
@@ -59,10 +66,19 @@ class Learner:
     """
 
     def __init__(
-        self, name: str, model: OnPolicyAlgorithm, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None
+        self,
+        name: str,
+        model: OnPolicyAlgorithm,
+        n_envs: int,
+        total_timesteps: int,
+        scaler: RewardScaler | None = None,
+        seed: int | None = None,
     ):
         self.name, self.model, self.n_envs = name, model, n_envs
         self.scaler = scaler
+        self.rng_state = np.random.RandomState(seed).get_state(legacy=False) if seed is not None else _global_state()
+        """This learner's stream of NumPy's global generator, which SB3's ``train()`` shuffles with (``seed``
+        None: the global generator's current state, where SB3's own ``learn`` would continue from)."""
         self.buffer = model.rollout_buffer
         self.discrete = isinstance(model.action_space, spaces.Discrete)
         self.low = getattr(model.action_space, "low", None)
@@ -89,13 +105,21 @@ class Learner:
         """The policy's actions for the current observations, clipped to a Box action space."""
         with torch.no_grad():
             actions = self._forward(obs_as_tensor(self.obs, self.model.device))
+        return self.take(actions)
+
+    def take(self, actions: torch.Tensor, values: torch.Tensor | None = None, log_probs: torch.Tensor | None = None):
+        """Keep actions (and their values and log-probs) computed for this learner elsewhere, as :meth:`act` does
+        (:func:`selfplay.fused_ppo.act_fused`); returns them as the game takes them."""
+        if values is not None and log_probs is not None:
+            self.values, self.log_probs = values, log_probs
         self.actions = actions.cpu().numpy()
         if self.low is not None:
             return np.clip(self.actions, self.low, self.high)
         return self.actions
 
     def record(self, obs, rewards, ended, truncated, terminal_obs) -> bool:
-        """Store one step; train when the buffer is full. Returns True after an update."""
+        """Store one step. Returns True when the rollout is complete: then :meth:`update` (or an
+        :class:`~selfplay.updates.UpdatePool`) must train on it before the next :meth:`act`."""
         rewards = np.asarray(rewards, dtype=np.float32)
         if self.scaler is not None:
             rewards = self.scaler(rewards, ended)
@@ -107,10 +131,7 @@ class Learner:
         self._add(actions, rewards)
         self.model.num_timesteps += self.n_envs
         self.obs, self.episode_starts = obs, np.asarray(ended, dtype=bool)
-        if not self.buffer.full:
-            return False
-        self._train(obs)
-        return True
+        return self.buffer.full
 
     def add_episode(self, reward: float, length: int) -> None:
         """Count a finished episode of the seat in the model's statistics (rollout/ep_rew_mean, ep_len_mean)."""
@@ -122,13 +143,25 @@ class Learner:
         buf = self.model.ep_info_buffer
         return float(np.mean([e["r"] for e in buf])) if buf else None
 
-    def _train(self, obs: np.ndarray) -> None:
-        """GAE from the values of ``obs`` (the step after the rollout), then one ``train()`` as SB3's learn does."""
+    def update(self) -> None:
+        """Train on the complete rollout here: :meth:`prepare_update`, ``train()``, :meth:`finish_update`."""
+        self.prepare_update()
+        self.train()
+        self.finish_update()
+
+    def prepare_update(self) -> None:
+        """GAE from the values of the observations after the rollout; the schedules move on, as SB3's learn does."""
         with torch.no_grad():
-            last_values = self._values(obs_as_tensor(obs, self.model.device))
+            last_values = self._values(obs_as_tensor(self.obs, self.model.device))
         self.buffer.compute_returns_and_advantage(last_values=last_values, dones=self.episode_starts)
         sb3_internals.update_progress_remaining(self.model)
-        self.model.train()
+
+    def train(self) -> None:
+        """The model's own ``train()`` on the prepared buffer, shuffling with this learner's stream."""
+        self.rng_state = train_with_rng(self.model, self.rng_state)
+
+    def finish_update(self) -> None:
+        """Count the update and start the next rollout."""
         self.rollouts += 1
         self.iteration += 1
         self.buffer.reset()
@@ -157,8 +190,16 @@ class RecurrentLearner(Learner):
     ``next_states`` are the states after it, from the last :meth:`act`.
     """
 
-    def __init__(self, name: str, model, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None):
-        super().__init__(name, model, n_envs, total_timesteps, scaler)
+    def __init__(
+        self,
+        name: str,
+        model,
+        n_envs: int,
+        total_timesteps: int,
+        scaler: RewardScaler | None = None,
+        seed: int | None = None,
+    ):
+        super().__init__(name, model, n_envs, total_timesteps, scaler, seed)
         self.lstm_states = self._zero_states()
         self.next_states = self.lstm_states
 
@@ -205,7 +246,42 @@ class RecurrentLearner(Learner):
         return self.policy.predict_values(obs, self.lstm_states.vf, self._starts())  # type: ignore[arg-type]
 
 
-def make_learner(name: str, model, n_envs: int, total_timesteps: int, scaler: RewardScaler | None = None) -> Learner:
+@contextlib.contextmanager
+def unchecked_distributions() -> Iterator[None]:
+    """Skip torch.distributions' argument checks (support and sample validation) inside: the same numbers, about
+    a sixth less time per action and per minibatch for SB3's small policies."""
+    before = torch.distributions.Distribution._validate_args
+    torch.distributions.Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        torch.distributions.Distribution.set_default_validate_args(before)
+
+
+def _global_state() -> dict:
+    return np.random.get_state(legacy=False)
+
+
+def train_with_rng(model: OnPolicyAlgorithm, rng_state: dict) -> dict:
+    """``model.train()`` with NumPy's global generator at ``rng_state``; returns the generator's state after it
+    (the global state itself is left as it was)."""
+    outer = _global_state()
+    np.random.set_state(rng_state)
+    try:
+        model.train()
+        return _global_state()
+    finally:
+        np.random.set_state(outer)
+
+
+def make_learner(
+    name: str,
+    model,
+    n_envs: int,
+    total_timesteps: int,
+    scaler: RewardScaler | None = None,
+    seed: int | None = None,
+) -> Learner:
     """The learner for ``model``: a :class:`RecurrentLearner` for sb3-contrib's recurrent policies, else a plain one."""
     kind = RecurrentLearner if isinstance(model.policy, RecurrentActorCriticPolicy) else Learner
-    return kind(name, model, n_envs, total_timesteps, scaler)
+    return kind(name, model, n_envs, total_timesteps, scaler, seed)

@@ -31,6 +31,9 @@ from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
+FUSED_ADAM = {"fused": True}
+"""SB3's Adam (its policies' default optimizer) as one fused kernel per step: the same update, fewer tensor ops
+(test_engine compares it with SB3's default Adam)."""
 ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {
     "ppo": PPO,
     "ppo_klpen": PPOKLPenalty,
@@ -86,8 +89,9 @@ def placeholder_vec_env(obs_space: spaces.Space, act_space: spaces.Space, n_envs
     return DummyVecEnv([lambda: SpacesEnv(obs_space, act_space)] * n_envs)
 
 
-def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> OnPolicyAlgorithm:
-    """A fresh PPO, PPOKLPenalty or RecurrentPPO for one policy, sized for ``n_envs`` learning seats per step.
+def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, device: str = "cpu") -> OnPolicyAlgorithm:
+    """A fresh PPO, PPOKLPenalty or RecurrentPPO for one policy, sized for ``n_envs`` learning seats per step,
+    on torch ``device``.
 
     ``obs_space`` is the seat's own space; pixel seats get the channel-first,
     ``ppo.frame_stack``-deep space the engine feeds.
@@ -108,9 +112,10 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int) -> 
         ent_coef=ppo.ent_coef,
         vf_coef=ppo.vf_coef,
         max_grad_norm=ppo.max_grad_norm,
-        policy_kwargs=network_kwargs(ppo.policy, list(ppo.net_arch), ppo.activation, ppo.lstm_hidden_size),
+        policy_kwargs=network_kwargs(ppo.policy, list(ppo.net_arch), ppo.activation, ppo.lstm_hidden_size)
+        | {"optimizer_kwargs": FUSED_ADAM},
         seed=seed,
-        device="cpu",
+        device=device,
         verbose=0,
         **extra,
     )
@@ -121,10 +126,10 @@ def save_model(model: BaseAlgorithm, path: Path) -> None:
     write_atomic(path, lambda tmp: model.save(tmp))
 
 
-def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int) -> OnPolicyAlgorithm:
+def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int, device: str = "cpu") -> OnPolicyAlgorithm:
     """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``); ``obs_space`` is the seat's."""
     env = placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs)
-    return ALGOS[algo_key(ppo)].load(path, env=env, device="cpu")
+    return ALGOS[algo_key(ppo)].load(path, env=env, device=device)
 
 
 def snapshot(policy: BasePolicy) -> BasePolicy:

@@ -39,6 +39,9 @@ class PPOKLPenalty(PPO):
     :param kl_clip: also clip the ratio as standard PPO does ("besides clipping").
     """
 
+    TRAIN_STATE = ("kl_beta",)
+    """What ``train()`` changes besides the weights (:mod:`selfplay.updates` carries it between processes)."""
+
     def __init__(
         self, *args, kl_target: float = KL_TARGET, kl_beta: float = INITIAL_BETA, kl_clip: bool = False, **kwargs
     ):

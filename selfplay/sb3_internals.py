@@ -42,6 +42,12 @@ def progress_remaining(model: BaseAlgorithm) -> float:
     return model._current_progress_remaining
 
 
+def set_progress_remaining(model: BaseAlgorithm, progress: float) -> None:
+    """Put ``model``'s schedules where another copy's are (a worker's replica, before its ``train()``)."""
+    # Private: the attribute SB3's train() reads its learning rate and clip range from.
+    model._current_progress_remaining = progress
+
+
 def update_learning_rate(model: BaseAlgorithm, optimizer: torch.optim.Optimizer) -> None:
     """Set ``optimizer``'s learning rate from ``model``'s schedule and log it, as SB3's ``train()`` does first."""
     # Private: BaseAlgorithm._update_learning_rate, the step SB3's PPO.train() starts with.

@@ -14,6 +14,7 @@ import torch
 
 from envs.registry import get_env
 from selfplay.config import TrainConfig
+from selfplay.devices import resolve_device
 from selfplay.engine import Engine, EngineState
 from selfplay.errors import UsageError
 from selfplay.logs import policy_logger, truncate_progress
@@ -31,6 +32,7 @@ from selfplay.run import (
     write_checkpoint,
 )
 from selfplay.space_signatures import space_signature
+from selfplay.updates import default_workers
 
 if TYPE_CHECKING:
     from selfplay.pool import OpponentPool
@@ -43,8 +45,10 @@ def default_out(cfg: TrainConfig) -> Path:
 class Plan:
     """Everything a run needs, checked before anything is written."""
 
-    def __init__(self, cfg: TrainConfig):
+    def __init__(self, cfg: TrainConfig, device: str = "cpu"):
         cfg.validate()
+        self.device = device
+        """The torch device the models live on (resolved: cpu or cuda)."""
         try:
             self.entry = get_env(cfg.env)
         except ValueError as e:
@@ -130,15 +134,24 @@ def train(
     force: bool = False,
     progress: bool = True,
     hooks: dict[str, list] | None = None,
+    device: str = "auto",
+    workers: int | None = None,
 ) -> Path:
-    """Train a new run into ``out``, or continue the run folder ``resume``. Returns the run folder."""
+    """Train a new run into ``out``, or continue the run folder ``resume``. Returns the run folder.
+
+    ``device``: see :func:`~selfplay.devices.resolve_device`. ``workers``: processes that train the PPO
+    updates (None: :func:`~selfplay.updates.default_workers`); neither changes what a run learns.
+    """
+    device = resolve_device(device)
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}")
     if resume is not None:
-        start = _resumed(Path(resume))
+        start = _resumed(Path(resume), device)
         if start is None:  # nothing left to train
             return Path(resume)
     else:
         assert cfg is not None
-        plan = Plan(cfg)
+        plan = Plan(cfg, device)
         run_dir = Path(out) if out is not None else default_out(cfg)
         if not force and _holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
             if RunRecord.load(run_dir).status == "finished":
@@ -148,7 +161,7 @@ def train(
                 )
                 return run_dir
             print(f"{run_dir} holds this run, unfinished; resuming it", file=sys.stderr)
-            return train(resume=run_dir, progress=progress, hooks=hooks)
+            return train(resume=run_dir, progress=progress, hooks=hooks, device=device, workers=workers)
         start = _fresh(plan, run_dir, force)
     cfg, plan, models = start.plan.cfg, start.plan, start.models
     torch.set_num_threads(cfg.torch_threads)
@@ -156,6 +169,8 @@ def train(
         if name not in plan.paradigm.frozen:
             model.set_logger(policy_logger(start.run_dir / "logs" / name))
     engine = _engine(start, _opponent_pool(start), _checkpoint_saver(start))
+    learning = len(models) - len(plan.paradigm.frozen)
+    engine.workers = workers if workers is not None else default_workers(learning, device)
     for key, fns in (hooks or {}).items():
         getattr(engine, key).extend(fns)
     from selfplay.progress import TrainingProgress
@@ -169,14 +184,14 @@ def train(
     return start.run_dir
 
 
-def _resumed(run_dir: Path) -> _Start | None:
+def _resumed(run_dir: Path, device: str) -> _Start | None:
     """The run at ``run_dir`` from its newest intact checkpoint; None if it is finished (run.json repaired if so)."""
     info = RunRecord.load(run_dir)
     cfg = info.train_config()
     if info.status == "finished":
         print(f"{run_dir} already finished at {cfg.timesteps} env steps; nothing to do")
         return None
-    plan = Plan(cfg)
+    plan = Plan(cfg, device)
     for tmp in remove_stale_temp(run_dir):
         print(f"removed {tmp}, the temp folder of a killed writer", file=sys.stderr)
     models, state, scalers, pool_state = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
@@ -313,7 +328,7 @@ def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
     if not isinstance(saved, dict) or "env_steps" not in saved:
         raise ValueError("state.json holds no engine state")
     models = {
-        name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs)
+        name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs, plan.device)
         for name in plan.paradigm.policies
     }
     return models, saved
@@ -347,14 +362,15 @@ def _fresh_models(plan: Plan) -> dict:
     cfg = plan.cfg
     models = {}
     for i, (name, (obs_space, act_space)) in enumerate(plan.spaces.items()):
-        models[name] = make_model(cfg.ppo_for(name), obs_space, act_space, cfg.n_envs, seed=cfg.seed * 1000 + i)
+        seed = cfg.seed * 1000 + i
+        models[name] = make_model(cfg.ppo_for(name), obs_space, act_space, cfg.n_envs, seed, plan.device)
     if plan.init:
         src = Path(plan.init["run"])
         folder = checkpoint_dir(src, plan.init["step"])
         for name, source in plan.init["policies"].items():
             path = folder / f"{source}.zip"
             try:
-                models[name].set_parameters(str(path), exact_match=True, device="cpu")
+                models[name].set_parameters(str(path), exact_match=True, device=plan.device)
             except Exception as e:  # noqa: BLE001 - any load failure is the checkpoint's fault
                 raise UsageError(f"--init: cannot load {path}: {type(e).__name__}: {e}") from None
     return models

@@ -16,9 +16,12 @@ TINY = [
     "ppo.n_epochs=1",
     "--set",
     "ppo.net_arch=16",
+    "--workers",
+    "1",
     "--no-progress",
 ]
-"""Tiny PPO settings so a whole run takes a second or two."""
+"""Tiny PPO settings so a whole run takes a second or two (its updates in the test's own process: worker
+processes have tests of their own)."""
 
 
 @pytest.fixture

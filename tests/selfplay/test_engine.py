@@ -27,6 +27,7 @@ from selfplay.paradigms import (
     seat_alone,
 )
 from selfplay.policies import make_model, snapshot
+from selfplay.updates import UpdatePool
 
 SEAT = "red_descender"
 PPO_TINY = PPOConfig(n_steps=64, batch_size=32, n_epochs=2, net_arch=(16,))
@@ -38,8 +39,11 @@ def seat_env():
     return SeatEnv(lambda render_mode=None: multilander_v0.parallel_env(reward="own", max_cycles=100), SEAT, ctrl)
 
 
-def train_params(use_learner: bool, steps: int = 256, ppo: PPOConfig = PPO_TINY) -> dict[str, torch.Tensor]:
-    """Parameters after ``steps`` of our learner (``make_learner``) or of the SB3 model's own ``learn``."""
+def train_params(
+    use_learner: bool, steps: int = 256, ppo: PPOConfig = PPO_TINY, workers: int = 1
+) -> dict[str, torch.Tensor]:
+    """Parameters after ``steps`` of our learner (``make_learner``; its updates in a worker process when
+    ``workers`` > 1) or of the SB3 model's own ``learn``."""
     from selfplay.engine import make_learner
 
     vec = DummyVecEnv([seat_env])
@@ -52,18 +56,21 @@ def train_params(use_learner: bool, steps: int = 256, ppo: PPOConfig = PPO_TINY)
         learner = make_learner("d", model, 1, steps)
         obs = vec.reset()
         learner.begin(obs)
-        for _ in range(steps):
-            obs, r, dones, infos = vec.step(learner.act())
-            truncated = [bool(i.get("TimeLimit.truncated")) for i in infos]
-            learner.record(obs, r, dones, truncated, [i.get("terminal_observation") for i in infos])
+        with UpdatePool([learner], workers) as pool:
+            for _ in range(steps):
+                obs, r, dones, infos = vec.step(learner.act())
+                truncated = [bool(i.get("TimeLimit.truncated")) for i in infos]
+                if learner.record(obs, r, dones, truncated, [i.get("terminal_observation") for i in infos]):
+                    pool.update([learner])
     else:
         model.set_env(vec)
         model.learn(steps)
     return {k: v.clone() for k, v in model.policy.state_dict().items()}
 
 
-def test_learner_reproduces_sb3_learn():
-    ours, sb3 = train_params(True), train_params(False)
+@pytest.mark.parametrize("workers", [1, 2], ids=["updates here", "updates in a worker process"])
+def test_learner_reproduces_sb3_learn(workers):
+    ours, sb3 = train_params(True, workers=workers), train_params(False)
     initial = train_params(True, steps=0)
     for key in sb3:
         torch.testing.assert_close(ours[key], sb3[key], atol=1e-6, rtol=1e-5)
@@ -101,8 +108,9 @@ def test_snapshot_is_a_frozen_deep_copy():
 PPO_LSTM = PPOConfig(policy="MlpLstmPolicy", lstm_hidden_size=8, n_steps=64, batch_size=32, n_epochs=2, net_arch=(16,))
 
 
-def test_recurrent_learner_reproduces_recurrent_ppo_learn():
-    ours, contrib = train_params(True, 192, PPO_LSTM), train_params(False, 192, PPO_LSTM)
+@pytest.mark.parametrize("workers", [1, 2], ids=["updates here", "updates in a worker process"])
+def test_recurrent_learner_reproduces_recurrent_ppo_learn(workers):
+    ours, contrib = train_params(True, 192, PPO_LSTM, workers), train_params(False, 192, PPO_LSTM)
     initial = train_params(True, 0, PPO_LSTM)
     for key in contrib:
         torch.testing.assert_close(ours[key], contrib[key], atol=1e-6, rtol=1e-5)
@@ -185,3 +193,85 @@ def test_engine_sets_every_attribute_in_init_and_refuses_what_is_not_a_driver():
     bad = Paradigm("single", "simultaneous", {"d": SEAT}, (), (text_driver,), {})
     with pytest.raises(TypeError, match="not a driver"):
         Engine("lander", bad, {"d": model}, 1, seed=0).run()
+
+
+def _filled_learners(seeds, ppo: PPOConfig, n_envs: int = 2):
+    """Learners of one network shape with a complete rollout each, of the same random data."""
+    from selfplay.engine import make_learner
+
+    probe = multilander_v0.parallel_env()
+    learners = []
+    for s in seeds:
+        model = make_model(ppo, probe.observation_space(SEAT), probe.action_space(SEAT), n_envs, seed=s)
+        model.set_logger(configure(None, []))
+        learners.append(make_learner(f"p{s}", model, n_envs, 10**5, seed=s))
+    rng = np.random.default_rng(0)
+    for lrn in learners:
+        lrn.begin(rng.normal(size=(n_envs, 32)).astype(np.float32))
+    while True:
+        full = []
+        obs, r, ended = rng.normal(size=(n_envs, 32)).astype(np.float32), rng.normal(size=n_envs), rng.random(n_envs)
+        for lrn in learners:
+            lrn.act()
+            full.append(lrn.record(obs, r, ended < 0.02, [False] * n_envs, [None] * n_envs))
+        if all(full):
+            return learners
+
+
+def test_fused_updates_reproduce_each_models_own_train():
+    """Three same-shaped policies trained as one stacked computation end where SB3's train() of each leaves them:
+    parameters, Adam states, minibatch streams and the logged losses."""
+    from selfplay.fused_ppo import fusion_key
+    from selfplay.updates import train_unit
+
+    ppo = PPOConfig(n_steps=128, batch_size=32, n_epochs=3, net_arch=(16, 16))
+    if True:
+        torch.manual_seed(0)
+        own = _filled_learners((0, 1, 2), ppo)
+        torch.manual_seed(0)
+        fused = _filled_learners((0, 1, 2), ppo)
+        assert len({fusion_key(lrn.model) for lrn in fused}) == 1 and fusion_key(fused[0].model) is not None
+        for lrn in own:
+            lrn.update()
+        for lrn in fused:
+            lrn.prepare_update()
+        states = train_unit([lrn.model for lrn in fused], [lrn.rng_state for lrn in fused])
+        for a, b, state in zip(own, fused, states):
+            b.rng_state = state
+            b.finish_update()
+            for key, value in a.model.policy.state_dict().items():
+                torch.testing.assert_close(b.model.policy.state_dict()[key], value, atol=1e-6, rtol=1e-5)
+            adam_a, adam_b = a.model.policy.optimizer.state_dict(), b.model.policy.optimizer.state_dict()
+            for i, st in adam_a["state"].items():
+                torch.testing.assert_close(adam_b["state"][i]["exp_avg_sq"], st["exp_avg_sq"], atol=1e-8, rtol=1e-4)
+                assert float(adam_b["state"][i]["step"]) == float(st["step"]) == ppo.n_epochs * 128 * 2 // 32
+            assert np.array_equal(a.rng_state["state"]["key"], b.rng_state["state"]["key"])
+            logs_a, logs_b = a.model.logger.name_to_value, b.model.logger.name_to_value
+            assert logs_a.keys() == logs_b.keys()
+            for key in logs_a:
+                assert logs_b[key] == pytest.approx(logs_a[key], rel=1e-4, abs=1e-6), key
+
+
+def test_stacked_acting_draws_what_each_policy_draws():
+    from selfplay.fused_ppo import FusedActor
+
+    probe = multilander_v0.parallel_env()
+    policies = [
+        make_model(PPO_TINY, probe.observation_space(SEAT), probe.action_space(SEAT), 4, s).policy for s in (0, 1)
+    ]
+    obs = [np.random.default_rng(s).normal(size=(4, 32)).astype(np.float32) for s in (0, 1)]
+    actor = FusedActor()
+    torch.manual_seed(3)
+    stacked = actor(policies, obs)
+    torch.manual_seed(3)
+    with torch.no_grad():
+        own = [p(torch.as_tensor(o)) for p, o in zip(policies, obs)]
+    for (a, v, lp), (a2, v2, lp2) in zip(stacked, own):
+        assert torch.equal(a, a2)
+        torch.testing.assert_close(v, v2)
+        torch.testing.assert_close(lp, lp2)
+    with torch.no_grad():  # a changed policy is seen at once: the stacked weights follow its parameters
+        policies[1].action_net.bias.add_(torch.arange(6.0)[: policies[1].action_net.bias.numel()])
+    torch.manual_seed(3)
+    after = actor(policies, obs)
+    assert torch.equal(after[0][2], stacked[0][2]) and not torch.equal(after[1][2], stacked[1][2])

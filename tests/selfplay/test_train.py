@@ -127,6 +127,23 @@ def test_same_seed_twice_identical_parameters(tmp_path, tiny):
     )
 
 
+@pytest.mark.parametrize("algo", ["ppo", "ppo_klpen"])
+def test_updates_in_worker_processes_give_the_same_parameters(tmp_path, tiny, algo):
+    """The parallel update path is the in-process one, bit for bit, whatever the number of workers."""
+    for workers in ("1", "2", "3"):
+        argv = ["train", "--paradigm", "sct", "--timesteps", "128", "--algo", algo, *tiny, "--workers", workers]
+        assert main([*argv, "--out", str(tmp_path / workers)]) == 0
+    for policy in ("red_descender", "red_attacker", "blue_descender", "blue_attacker"):
+        here = params(tmp_path / "1" / "checkpoints" / "128" / f"{policy}.zip")
+        for workers in ("2", "3"):
+            assert same(here, params(tmp_path / workers / "checkpoints" / "128" / f"{policy}.zip"))
+    logs = [pd.read_csv(tmp_path / w / "logs" / "blue_attacker" / "progress.csv") for w in ("1", "2")]
+    assert len(logs[0]) == 4 and logs[0]["train/value_loss"].equals(logs[1]["train/value_loss"])
+    if algo == "ppo_klpen":  # the adapted penalty weight comes back from the workers too
+        betas = [PPO.load(tmp_path / w / "checkpoints" / "128" / "blue_attacker.zip").kl_beta for w in ("1", "2")]
+        assert betas[0] == betas[1] != 1.0
+
+
 def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
     out = tmp_path / "run"
     cmd = [
