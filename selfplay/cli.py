@@ -14,7 +14,7 @@ from typing import Any
 
 from selfplay import __version__
 from selfplay.config import PPOConfig, TrainConfig, apply_preset, apply_sets, field_docs, load_toml
-from selfplay.devices import DEVICE_HELP
+from selfplay.devices import DEVICE_HELP, resolve_device
 from selfplay.errors import UsageError
 from selfplay.paradigms import ALL_PARADIGMS
 
@@ -73,7 +73,7 @@ def _play(args: argparse.Namespace) -> int:
         players.append(player)
         if policies:
             records[player.run] = policies
-    cache = PolicyCache(records)
+    cache = PolicyCache(records, resolve_device(args.device))
 
     console = Console()
     table = Table(title=f"{entry.name}: " + " vs ".join(f"{n} ({s})" for n, s in zip(args.players, sides)))
@@ -123,7 +123,8 @@ def _train_config(args: argparse.Namespace) -> TrainConfig:
 def _tournament(args: argparse.Namespace) -> int:
     from tournaments.tournament import print_ratings, run_tournament
 
-    result = run_tournament(_tournament_config(args), progress=not args.no_progress)
+    cfg = _tournament_config(args)
+    result = run_tournament(cfg, progress=not args.no_progress, device=resolve_device(args.device))
     print_ratings(result)
     print(f"wrote {result.out}/ratings.csv, crossplay.csv, crossplay.png, matches.csv")
     return 0
@@ -149,7 +150,8 @@ def _tournament_config(args: argparse.Namespace):
 def _report(args: argparse.Namespace) -> int:
     from selfplay.reports.report import build_report
 
-    out = build_report(_report_config(args), progress=not args.no_progress)
+    cfg = _report_config(args)
+    out = build_report(cfg, progress=not args.no_progress, device=resolve_device(args.device))
     print(f"wrote {out}/report.md, {out}/report.html, records.parquet, tables/*.csv, figures/*.png")
     return 0
 
@@ -275,6 +277,7 @@ def _add_play(sub) -> None:
     play.add_argument("--seed", type=int, default=0, help="seed of the first episode; episode i uses seed + i")
     play.add_argument("--out", type=Path, default=None, help="replay .gif or .mp4 (default runs/play/ENV.gif)")
     play.add_argument("--no-gif", action="store_true", help="play without rendering a replay")
+    play.add_argument("--device", default="auto", help=DEVICE_HELP)
     play.set_defaults(func=_play)
 
 
@@ -345,6 +348,7 @@ def _add_tournament(sub) -> None:
     tournament.add("--anchor", metavar="PLAYER=RATING", note=" On the command line: random=0.")
     tournament.add("--bootstrap", type=int)
     tournament.add("--out", type=Path)
+    to.add_argument("--device", default="auto", help=DEVICE_HELP)
     to.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     to.set_defaults(func=_tournament)
 
@@ -366,6 +370,7 @@ def _add_report(sub) -> None:
     report.add("--opponent")
     report.add("--seed", type=int)
     report.add("--out", type=Path, default=Path("runs") / "report")  # the config has no default folder
+    rp.add_argument("--device", default="auto", help=DEVICE_HELP)
     rp.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     rp.set_defaults(func=_report)
 

@@ -76,14 +76,16 @@ class PolicyCache:
     state per game seat); :meth:`frames` says how many frames a policy stacks.
     """
 
-    def __init__(self, records: dict[str, dict[str, PolicyRecord]]):
+    def __init__(self, records: dict[str, dict[str, PolicyRecord]], device: str = "cpu"):
         self.records = records
+        self.device = device
+        """The torch device the policies act on (resolved: cpu or cuda)."""
         self._cache: dict[tuple[str, int, str], Any] = {}
 
     def get(self, player: Player, role: str):
         key = (player.run, player.step, player.policies[role])
         if key not in self._cache:
-            policy = load_policy(player.zip_for(role), self._record(player, role))
+            policy = load_policy(player.zip_for(role), self._record(player, role)).to(self.device)
             self._cache[key] = RecurrentActor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else policy
         return self._cache[key]
 

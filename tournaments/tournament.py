@@ -78,7 +78,8 @@ class TournamentResult:
     warnings: list[str] = field(default_factory=list)
 
 
-def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentResult:
+def run_tournament(cfg: TournamentConfig, progress: bool = True, device: str = "cpu") -> TournamentResult:
+    """Play ``cfg``'s missing games (policies on torch ``device``), then rate every player from the match table."""
     cfg.validate()
     players, facts, entry = _checked_players(cfg)
     env_options = game_options(entry, facts, cfg.cars, cfg.anchors)
@@ -89,7 +90,7 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True) -> TournamentRe
     planned = plan_matches(players, cfg.seeds, cfg.base_seed, cfg.cars)
     specs = [s for s in planned if s.key not in done]
     reused = len(planned) - len(specs)
-    cache = PolicyCache(facts["records"])
+    cache = PolicyCache(facts["records"], device)
     for p in players:  # load (and so validate) every checkpoint before any game
         for role in p.policies:
             cache.get(p, role)

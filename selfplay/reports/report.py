@@ -63,7 +63,7 @@ class ReportConfig:
             raise UsageError(f"--episodes must be positive, got {self.episodes}")
 
 
-def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
+def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") -> Path:
     import torch
 
     cfg.validate()
@@ -95,7 +95,7 @@ def build_report(cfg: ReportConfig, progress: bool = True) -> Path:
         scripted_player(cfg.opponent),
         tuple(scripted_player(a) for a in anchors),
     )
-    cache = PolicyCache(facts["records"])
+    cache = PolicyCache(facts["records"], device)
     last = sessions - 1
 
     from selfplay.progress import Counter

@@ -319,3 +319,47 @@ def test_plain_lines_every_tenth_or_every_interval(capsys, monkeypatch):
     lines.update(2)  # 31 s: a line although under a tenth
     lines.update(3)
     assert capsys.readouterr().out == "train 2/1000 env steps (0%)\n"
+
+
+def test_device_auto_is_cuda_only_where_torch_sees_a_gpu(monkeypatch):
+    import torch
+
+    from selfplay.devices import resolve_device
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert resolve_device("auto") == "cpu" and resolve_device("cpu") == "cpu"
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert resolve_device("auto") == "cuda"
+
+
+@pytest.mark.parametrize("command", ["train", "tournament", "report", "play"])
+def test_device_cuda_without_a_gpu_is_one_line_and_writes_nothing(command, lander_runs, tmp_path, monkeypatch, capsys):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    out = tmp_path / "out"
+    argv = {
+        "train": ["train", "--timesteps", "64", "--out", str(out)],
+        "tournament": ["tournament", str(lander_runs / "sct"), "--out", str(out)],
+        "report": ["report", str(lander_runs / "sct"), "--out", str(out)],
+        "play": ["play", "--out", str(out / "replay.gif")],
+    }[command]
+    assert main([*argv, "--device", "cuda", "--no-progress"] if command != "play" else [*argv, "--device", "cuda"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "torch sees no CUDA GPU" in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists()
+    assert main(["play", "--device", "tpu", "--no-gif"]) == 2
+    assert "choose one of auto, cpu, cuda" in capsys.readouterr().err
+
+
+def test_device_cpu_trains_and_plays_on_the_cpu(lander_runs, tmp_path, tiny):
+    from stable_baselines3 import PPO
+
+    out = tmp_path / "run"
+    assert main(["train", "--timesteps", "64", "--out", str(out), "--device", "cpu", *tiny]) == 0
+    model = PPO.load(out / "checkpoints" / "64" / "red_descender.zip", device="cpu")
+    assert model.device.type == "cpu"
+    games = tmp_path / "tournament"
+    argv = ["tournament", str(lander_runs / "sct"), str(out), "--seeds", "1", "--out", str(games), "--device", "cpu"]
+    assert main([*argv, "--no-progress"]) == 0
+    assert (games / "ratings.csv").exists()
