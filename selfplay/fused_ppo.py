@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.utils import explained_variance
 
@@ -116,8 +116,18 @@ class FusedActor:
 
     def __init__(self) -> None:
         self.cache: dict[tuple, tuple[tuple, list]] = {}
+        self.shapes: dict[int, tuple[Any, tuple | None]] = {}
+
+    def shape_of(self, driver) -> tuple | None:
+        """:func:`network_key` of a driver that is an SB3 policy (None for anything else), remembered."""
+        known = self.shapes.get(id(driver))
+        if known is None or known[0] is not driver:  # ids of freed objects are reused
+            shape = network_key(driver) if isinstance(driver, BasePolicy) else None
+            known = self.shapes[id(driver)] = (driver, shape)
+        return known[1]
 
     def __call__(self, policies: list, obs: list[np.ndarray]) -> list[tuple[torch.Tensor, ...]]:
+        """What ``policy(obs)`` returns for each policy: sampled actions, values, log-probs."""
         with torch.no_grad():
             blocks = self._blocks(policies)
             x = torch.as_tensor(np.stack(obs), device=policies[0].device).float().flatten(2)
@@ -125,6 +135,21 @@ class FusedActor:
             values = _forward(blocks[3], _forward(blocks[1], x))
             log_prob, actions, _ = _categorical(logits)
         return [(actions[k], values[k], log_prob[k]) for k in range(len(policies))]
+
+    def greedy(self, policies: list, obs: list[np.ndarray]) -> list[np.ndarray]:
+        """What ``policy.predict(obs, deterministic=True)`` returns for each policy (the mode of its Categorical:
+        the argmax of its probabilities); the policies' batches may differ in size."""
+        rows = max(len(o) for o in obs)
+        padded = np.zeros((len(obs), rows, *obs[0].shape[1:]), dtype=np.float32)
+        for k, o in enumerate(obs):
+            padded[k, : len(o)] = o
+        with torch.no_grad():
+            blocks = self._blocks(policies)
+            x = torch.as_tensor(padded, device=policies[0].device).flatten(2)
+            logits = _forward(blocks[2], _forward(blocks[0], x))
+            logits = logits - logits.logsumexp(dim=-1, keepdim=True)
+            actions = torch.softmax(logits, dim=-1).argmax(dim=-1).cpu().numpy()
+        return [actions[k, : len(o)] for k, o in enumerate(obs)]
 
     def _blocks(self, policies: list) -> list:
         key = tuple(id(p) for p in policies)

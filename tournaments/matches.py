@@ -24,6 +24,8 @@ import numpy as np
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from envs.registry import EnvEntry
+from selfplay.fused_ppo import FusedActor
+from selfplay.learners import unchecked_distributions
 from selfplay.observations import FrameHistory, is_pixels
 from selfplay.policies import RecurrentActor
 from selfplay.run import PolicyRecord
@@ -185,8 +187,14 @@ Forward = Callable[[Any, np.ndarray, list[tuple[int, str]]], "np.ndarray | None"
 """``forward(driver, obs, members)``: actions for a batch, or None to let the driver ``predict``."""
 
 
-def batch_actions(games: list[Game | None], deterministic: bool = True, forward: Forward | None = None) -> list[dict]:
-    """Actions of every live seat of ``games``: one forward pass per driver for all the seats it plays."""
+def batch_actions(
+    games: list[Game | None],
+    deterministic: bool = True,
+    forward: Forward | None = None,
+    stacked: FusedActor | None = None,
+) -> list[dict]:
+    """Actions of every live seat of ``games``: one forward pass per driver for all the seats it plays; with
+    ``stacked`` (greedy play, no ``forward``), one stacked pass for all MLP policies of one network shape."""
     live = {i: g for i, g in enumerate(games) if g is not None}
     groups: dict[int, tuple[Any, list[tuple[int, str]]]] = {}
     for i, g in live.items():
@@ -194,19 +202,38 @@ def batch_actions(games: list[Game | None], deterministic: bool = True, forward:
             driver = g.drivers[seat]
             groups.setdefault(id(driver), (driver, []))[1].append((i, seat))
     actions: list[dict] = [{} for _ in games]
-    for driver, members in groups.values():
-        obs = np.stack([live[i].view(seat) for i, seat in members])
-        batch = None
+    views = {key: np.stack([live[i].view(seat) for i, seat in members]) for key, (_, members) in groups.items()}
+    chosen: dict[int, np.ndarray] = {}
+    if stacked is not None and deterministic and forward is None:
+        chosen = _stacked_greedy(stacked, groups, views)
+    for key, (driver, members) in groups.items():
+        obs = views[key]
+        batch = chosen.get(key)
         if isinstance(driver, RecurrentActor):  # each game seat is its own stream
             streams = [live[i].streams[seat] for i, seat in members]
             batch, _ = driver.predict(obs, deterministic=deterministic, streams=streams)
-        elif forward is not None:
+        elif forward is not None and batch is None:
             batch = forward(driver, obs, members)
         if batch is None:
             batch, _ = driver.predict(obs, deterministic=deterministic)
         for (i, seat), action in zip(members, batch):
             actions[i][seat] = action
     return actions
+
+
+def _stacked_greedy(stacked: FusedActor, groups: dict, views: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """Greedy actions of the drivers that are MLP policies, one stacked pass per network shape."""
+    shapes: dict[Any, list[int]] = {}
+    for key, (driver, _) in groups.items():
+        shape = stacked.shape_of(driver)
+        if shape is not None:
+            shapes.setdefault(shape, []).append(key)
+    chosen: dict[int, np.ndarray] = {}
+    for keys in shapes.values():
+        if len(keys) > 1:
+            batches = stacked.greedy([groups[k][0] for k in keys], [views[k] for k in keys])
+            chosen.update(zip(keys, batches))
+    return chosen
 
 
 StepHook = Callable[[int, Game, dict, dict, dict], None]
@@ -231,6 +258,7 @@ def play_batched(
     latents and record every step (``selfplay.reports.evaluation``).
     """
     queue = deque(specs)
+    stacked = FusedActor()
     envs = [entry.make(**env_options) for _ in range(min(batch, len(specs)))]
     games: list[Game | None] = [None] * len(envs)
 
@@ -240,20 +268,21 @@ def play_batched(
     for i in range(len(envs)):
         refill(i)
     try:
-        while any(g is not None for g in games):
-            actions = batch_actions(games, not stochastic, forward)
-            for i, g in enumerate(games):
-                if g is None:
-                    continue
-                before = g.obs
-                rewards = g.step(actions[i])
-                if on_step is not None:
-                    on_step(i, g, before, actions[i], rewards)
-                if not g.env.agents:
-                    on_result(g.record())
-                    if on_end is not None:
-                        on_end(i, g)
-                    refill(i)
+        with unchecked_distributions():  # the same numbers, less time per predict
+            while any(g is not None for g in games):
+                actions = batch_actions(games, not stochastic, forward, stacked)
+                for i, g in enumerate(games):
+                    if g is None:
+                        continue
+                    before = g.obs
+                    rewards = g.step(actions[i])
+                    if on_step is not None:
+                        on_step(i, g, before, actions[i], rewards)
+                    if not g.env.agents:
+                        on_result(g.record())
+                        if on_end is not None:
+                            on_end(i, g)
+                        refill(i)
     finally:
         for env in envs:
             env.close()
@@ -274,27 +303,41 @@ def play_naive(specs, entry, env_options, cache, on_result, stochastic: bool = F
         on_result(g.record())
 
 
+_INHERITED: PolicyCache | None = None
+"""The parent's loaded policies, which forked workers inherit instead of loading them again."""
+
+
 def _worker(args) -> list[dict[str, Any]]:
-    specs, env_name, env_options, records, stochastic = args
+    specs, env_name, env_options, records, stochastic, device = args
     import torch
 
     from envs.registry import get_env
 
     torch.set_num_threads(1)
+    cache = _INHERITED if _INHERITED is not None else PolicyCache(records, device)
     rows: list[dict[str, Any]] = []
-    play_batched(specs, get_env(env_name), env_options, PolicyCache(records), rows.append, stochastic)
+    play_batched(specs, get_env(env_name), env_options, cache, rows.append, stochastic)
     return rows
 
 
-def play_in_workers(specs, entry, env_options, records, on_result, stochastic: bool, workers: int) -> None:
-    """Split the games over ``workers`` processes; rows come back a chunk at a time."""
+def play_in_workers(specs, entry, env_options, cache: PolicyCache, on_result, stochastic: bool, workers: int) -> None:
+    """Split the games over ``workers`` processes, ``BATCH`` games a chunk; this process writes the rows as each
+    chunk comes back (one writer). Workers are forked where the OS can (Linux), so they start at once with the
+    policies already loaded; elsewhere they start fresh (forkserver) and load them from the checkpoints."""
     import multiprocessing as mp
 
+    global _INHERITED
+    forking = "fork" in mp.get_all_start_methods() and cache.device == "cpu"  # never fork a CUDA context
     chunks = [specs[i : i + BATCH] for i in range(0, len(specs), BATCH)]
-    with mp.get_context("forkserver").Pool(workers) as pool:
-        for rows in pool.imap_unordered(_worker, [(c, entry.name, env_options, records, stochastic) for c in chunks]):
-            for row in rows:
-                on_result(row)
+    args = [(c, entry.name, env_options, cache.records, stochastic, cache.device) for c in chunks]
+    _INHERITED = cache if forking else None
+    try:
+        with mp.get_context("fork" if forking else "forkserver").Pool(min(workers, len(chunks))) as pool:
+            for rows in pool.imap_unordered(_worker, args):
+                for row in rows:
+                    on_result(row)
+    finally:
+        _INHERITED = None
 
 
 def tournament_id(env_id: str, stochastic: bool, seeds: int, base_seed: int, size: int = 2) -> str:

@@ -41,7 +41,8 @@ class TournamentConfig:
     stochastic: bool = False
     """Sample actions instead of the greedy ones."""
     workers: int = 0
-    """Worker processes (0: this process)."""
+    """Worker processes that play the games, 32 a chunk (0: this process; on 2 cores, 2 play 60 lander games
+    about 1.5x faster than one process: see benchmarks/tournament_speed.py)."""
     rounds: int = R.ELO_ROUNDS
     """Elo rounds (seed 002: 200)."""
     k: float = R.ELO_K
@@ -104,7 +105,7 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True, device: str = "
             bar.advance()
 
         if cfg.workers > 0 and specs:
-            play_in_workers(specs, entry, env_options, facts["records"], on_result, cfg.stochastic, cfg.workers)
+            play_in_workers(specs, entry, env_options, cache, on_result, cfg.stochastic, cfg.workers)
         elif specs:
             play_batched(specs, entry, env_options, cache, on_result, cfg.stochastic)
     planned_keys = {s.key for s in planned}

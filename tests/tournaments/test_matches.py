@@ -113,3 +113,22 @@ def test_batched_games_play_exactly_like_one_at_a_time(pixel_runs, monkeypatch):
         np.testing.assert_allclose(batched, played["naive"][key], atol=1e-4, err_msg=str(key))
     pd.testing.assert_frame_equal(results["batched"], results["naive"])
     assert results["naive"]["return_a"].nunique() > 1  # the cars drove differently: the test compares something
+
+
+def test_stacked_and_forked_engines_play_the_naive_loops_games(lander_runs):
+    """The greedy stacked forward pass (MLP policies of one shape together) and forked workers change nothing."""
+    players, facts = expand_runs([lander_runs / "sct", lander_runs / "fot"])
+    specs = plan_matches(players, 1)
+    entry = get_env("lander")
+    results = {}
+    for name in ("batched", "workers", "naive"):
+        rows: list = []
+        cache = matches.PolicyCache(facts["records"])
+        if name == "workers":
+            matches.play_in_workers(specs, entry, {}, cache, rows.append, False, 2)
+        else:
+            getattr(matches, f"play_{name}")(specs, entry, {}, cache, rows.append)
+        results[name] = pd.DataFrame(rows).set_index("game").sort_index()[["return_a", "return_b", "steps", "places"]]
+    pd.testing.assert_frame_equal(results["batched"], results["naive"])
+    pd.testing.assert_frame_equal(results["workers"], results["naive"])
+    assert len(results["naive"]) == len(specs) == 12 and results["naive"]["return_a"].nunique() > 1
