@@ -395,6 +395,7 @@ class Engine:
                 ready.append(lrn)
         if ready:
             self.timings.timed("update", self.updates.update, ready)
+            self.fused_actor.clear()
         for lrn in ready:
             for hook in self.on_update:
                 hook(self, lrn)

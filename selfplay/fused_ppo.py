@@ -111,11 +111,12 @@ def _categorical(logits: torch.Tensor, actions: torch.Tensor | None = None):
 class FusedActor:
     """SB3's ``policy(obs)`` (sampled actions, values, log-probs) for policies of one :func:`network_key`, as one
     stacked pass; their actions are drawn by one ``torch.multinomial`` over their rows in policy order, which
-    draws what their own calls one after another would. The stacked weights are rebuilt only when a policy's
-    parameters have changed (their tensors' version counters moved)."""
+    draws what their own calls one after another would. The stacked weights are kept until :meth:`clear`,
+    which whoever changes a policy's parameters must call (tensor version counters cannot tell: the fused
+    Adam step leaves them as they were)."""
 
     def __init__(self) -> None:
-        self.cache: dict[tuple, tuple[tuple, list]] = {}
+        self.cache: dict[tuple, list] = {}
         self.shapes: dict[int, tuple[Any, tuple | None]] = {}
 
     def shape_of(self, driver) -> tuple | None:
@@ -151,16 +152,18 @@ class FusedActor:
             actions = torch.softmax(logits, dim=-1).argmax(dim=-1).cpu().numpy()
         return [actions[k, : len(o)] for k, o in enumerate(obs)]
 
+    def clear(self) -> None:
+        """Forget the stacked weights: the policies' parameters have changed."""
+        self.cache.clear()
+
     def _blocks(self, policies: list) -> list:
         key = tuple(id(p) for p in policies)
-        versions = tuple(t._version for p in policies for t in p.parameters())
-        cached = self.cache.get(key)
-        if cached is None or cached[0] != versions:
+        if key not in self.cache:
             names = [n for n, _ in policies[0].named_parameters()]
             owned = [dict(p.named_parameters()) for p in policies]
             stacked = {n: torch.stack([own[n] for own in owned]) for n in names}
-            cached = self.cache[key] = (versions, _stacked_blocks(policies[0], stacked))
-        return cached[1]
+            self.cache[key] = _stacked_blocks(policies[0], stacked)
+        return self.cache[key]
 
 
 def _forward(blocks: list, x: torch.Tensor) -> torch.Tensor:

@@ -270,8 +270,9 @@ def test_stacked_acting_draws_what_each_policy_draws():
         assert torch.equal(a, a2)
         torch.testing.assert_close(v, v2)
         torch.testing.assert_close(lp, lp2)
-    with torch.no_grad():  # a changed policy is seen at once: the stacked weights follow its parameters
+    with torch.no_grad():  # a changed policy is seen after clear(): the stacked weights follow its parameters
         policies[1].action_net.bias.add_(torch.arange(6.0)[: policies[1].action_net.bias.numel()])
+    actor.clear()
     torch.manual_seed(3)
     after = actor(policies, obs)
     assert torch.equal(after[0][2], stacked[0][2]) and not torch.equal(after[1][2], stacked[1][2])
