@@ -29,7 +29,7 @@ TOURNAMENT_DEFAULTS = {
     "cars": 2,
     "seeds": 4,
     "base_seed": 0,
-    "workers": 0,
+    "workers": None,
     "rounds": 200,
     "k": 32.0,
     "initial": 0.0,

@@ -320,24 +320,44 @@ def _worker(args) -> list[dict[str, Any]]:
     return rows
 
 
-def play_in_workers(specs, entry, env_options, cache: PolicyCache, on_result, stochastic: bool, workers: int) -> None:
-    """Split the games over ``workers`` processes, ``BATCH`` games a chunk; this process writes the rows as each
-    chunk comes back (one writer). Workers are forked where the OS can (Linux), so they start at once with the
-    policies already loaded; elsewhere they start fresh (forkserver) and load them from the checkpoints."""
-    import multiprocessing as mp
+class WorkerPool:
+    """Worker processes that play games, at most ``BATCH`` a chunk; the caller writes the rows as each chunk comes
+    back (one writer). Workers are forked where the OS can (Linux) when the pool opens, before any progress
+    display starts a thread, so they start at once with the cache's policies loaded; elsewhere (or on a GPU) they
+    start fresh (forkserver) and load the policies from the checkpoints."""
 
-    global _INHERITED
-    forking = "fork" in mp.get_all_start_methods() and cache.device == "cpu"  # never fork a CUDA context
-    chunks = [specs[i : i + BATCH] for i in range(0, len(specs), BATCH)]
-    args = [(c, entry.name, env_options, cache.records, stochastic, cache.device) for c in chunks]
-    _INHERITED = cache if forking else None
-    try:
-        with mp.get_context("fork" if forking else "forkserver").Pool(min(workers, len(chunks))) as pool:
-            for rows in pool.imap_unordered(_worker, args):
-                for row in rows:
-                    on_result(row)
-    finally:
-        _INHERITED = None
+    def __init__(self, cache: PolicyCache, workers: int):
+        import multiprocessing as mp
+
+        global _INHERITED
+        self.cache, self.workers = cache, workers
+        forking = "fork" in mp.get_all_start_methods() and cache.device == "cpu"  # never fork a CUDA context
+        _INHERITED = cache if forking else None
+        try:
+            self.pool = mp.get_context("fork" if forking else "forkserver").Pool(workers)
+        finally:
+            _INHERITED = None
+
+    def play(self, specs, entry, env_options, on_result, stochastic: bool = False) -> None:
+        size = min(BATCH, -(-len(specs) // self.workers))  # a share each when few games, else BATCH-game chunks
+        chunks = [specs[i : i + size] for i in range(0, len(specs), size)]
+        args = [(c, entry.name, env_options, self.cache.records, stochastic, self.cache.device) for c in chunks]
+        for rows in self.pool.imap_unordered(_worker, args):
+            for row in rows:
+                on_result(row)
+
+    def __enter__(self) -> WorkerPool:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.pool.close()
+        self.pool.join()
+
+
+def play_in_workers(specs, entry, env_options, cache: PolicyCache, on_result, stochastic: bool, workers: int) -> None:
+    """:meth:`WorkerPool.play` in a pool of ``workers`` opened for these games."""
+    with WorkerPool(cache, workers) as pool:
+        pool.play(specs, entry, env_options, on_result, stochastic)
 
 
 def tournament_id(env_id: str, stochastic: bool, seeds: int, base_seed: int, size: int = 2) -> str:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +20,7 @@ from selfplay.errors import UsageError
 from selfplay.run import write_json
 from selfplay.space_signatures import space_signature
 from tournaments import ratings as R
-from tournaments.matches import PolicyCache, plan_matches, play_batched, play_in_workers, tournament_id
+from tournaments.matches import BATCH, PolicyCache, WorkerPool, plan_matches, play_batched, tournament_id
 from tournaments.players import Player, check_scripted, expand_runs, scripted_player
 from tournaments.store import MatchTable
 
@@ -40,9 +42,9 @@ class TournamentConfig:
     """Base seed of the games and the ratings."""
     stochastic: bool = False
     """Sample actions instead of the greedy ones."""
-    workers: int = 0
-    """Worker processes that play the games, 32 a chunk (0: this process; on 2 cores, 2 play 60 lander games
-    about 1.5x faster than one process: see benchmarks/tournament_speed.py)."""
+    workers: int | None = None
+    """Worker processes that play the games, at most 32 a chunk (0: this process; unset: one per core when
+    there are more than 32 games to play, else this process)."""
     rounds: int = R.ELO_ROUNDS
     """Elo rounds (seed 002: 200)."""
     k: float = R.ELO_K
@@ -62,7 +64,7 @@ class TournamentConfig:
                 raise UsageError(f"{name} must be positive, got {value}")
         if not 2 <= self.cars <= 4:
             raise UsageError(f"--cars must be 2..4, got {self.cars}")
-        if self.workers < 0:
+        if self.workers is not None and self.workers < 0:
             raise UsageError(f"--workers must be >= 0, got {self.workers}")
         if self.k <= 0:
             raise UsageError(f"--k must be positive, got {self.k}")
@@ -98,14 +100,16 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True, device: str = "
 
     from selfplay.progress import Counter
 
-    with Counter("tournament", len(specs), "games", enabled=progress) as bar:
+    workers = cfg.workers if cfg.workers is not None else default_workers(len(specs))
+    pool = WorkerPool(cache, workers) if workers > 0 and specs else contextlib.nullcontext()
+    with pool, Counter("tournament", len(specs), "games", enabled=progress) as bar:
 
         def on_result(row: dict[str, Any]) -> None:
             table.append(row | {"tournament": tid})
             bar.advance()
 
-        if cfg.workers > 0 and specs:
-            play_in_workers(specs, entry, env_options, cache, on_result, cfg.stochastic, cfg.workers)
+        if isinstance(pool, WorkerPool):
+            pool.play(specs, entry, env_options, on_result, cfg.stochastic)
         elif specs:
             play_batched(specs, entry, env_options, cache, on_result, cfg.stochastic)
     planned_keys = {s.key for s in planned}
@@ -116,6 +120,11 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True, device: str = "
     write_outputs(result, entry.name)
     _write_meta(out, tid, facts, cfg, len(games), result.warnings)
     return result
+
+
+def default_workers(games: int) -> int:
+    """One worker per core for more games than one batch, else none (a worker pays off only with games to split)."""
+    return len(os.sched_getaffinity(0)) if games > BATCH and len(os.sched_getaffinity(0)) > 1 else 0
 
 
 def _checked_players(cfg: TournamentConfig) -> tuple[list[Player], dict[str, Any], EnvEntry]:
