@@ -2,16 +2,17 @@
 
 In SCT every policy's rollout fills on the same env step, and their updates
 (SB3's ``train()``: epochs of minibatch gradient steps) are most of a run's
-time. An :class:`UpdatePool` with ``workers`` > 1 trains them side by side:
-this process trains its share while worker processes train theirs. Each
-worker holds a replica of its learners' models (built from the same config,
-then loaded with the same weights and optimizer state), receives the
-prepared rollout buffer, runs the model's own ``train()`` on it with the
-learner's NumPy stream (:func:`selfplay.learners.train_with_rng`), and sends
-back the new weights, optimizer state, counters and logged values, which are
-loaded into the learner's model here. The maths is SB3's own ``train()`` on
-the same data, so the parameters equal those of an in-process update
-(tested, bit for bit) and do not depend on the number of workers.
+time. An :class:`UpdatePool` groups them into units (same-shaped MLP
+policies with equal settings train fused, :mod:`selfplay.fused_ppo`; the
+others alone) and, with ``workers`` > 1, trains the units side by side: this
+process trains its share while worker processes train theirs. A worker gets
+a replica of a learner's model (its SB3 zip) with the first rollout it
+trains for it, and its weights again only when the replica is behind; it
+trains with the learner's NumPy stream
+(:func:`selfplay.learners.train_with_rng`) and sends back the new weights,
+optimizer state, counters and logged values, which are loaded into the
+learner's model here. The maths is the same wherever a unit trains, so the
+parameters do not depend on the number of workers (tested, bit for bit).
 
 Written by hand: SB3's ``SubprocVecEnv`` parallelises envs, not updates, and
 no maintained library runs several SB3 models' ``train()`` in parallel.
