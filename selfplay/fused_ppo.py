@@ -98,13 +98,16 @@ def _blocks(policy) -> list[torch.nn.Module]:
 
 def _categorical(logits: torch.Tensor, actions: torch.Tensor | None = None):
     """evaluate_actions' and forward()'s ``Categorical`` over the last dim: (log-probs of ``actions`` or of
-    fresh samples, the samples, the entropy), its sampling the same ``torch.multinomial`` call."""
+    fresh samples, the samples, the entropy: only for given ``actions``, as evaluate_actions needs it), its
+    sampling the same ``torch.multinomial`` call."""
     logits = logits - logits.logsumexp(dim=-1, keepdim=True)
     probs = torch.softmax(logits, dim=-1)
+    entropy = None
     if actions is None:
         actions = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).T.reshape(probs.shape[:-1])
+    else:
+        entropy = -(torch.clamp(logits, min=torch.finfo(logits.dtype).min) * probs).sum(-1)
     log_prob = logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-    entropy = -(torch.clamp(logits, min=torch.finfo(logits.dtype).min) * probs).sum(-1)
     return log_prob, actions, entropy
 
 
@@ -276,8 +279,9 @@ def _stacked_adam(policies, names: list[str], stacked: dict[str, torch.Tensor]) 
     optimizer = torch.optim.Adam(
         list(stacked.values()), lr=group["lr"], betas=group["betas"], eps=group["eps"], fused=group.get("fused")
     )
+    owned = [dict(p.named_parameters()) for p in policies]
     for n in names:
-        states = [p.optimizer.state.get(dict(p.named_parameters())[n]) for p in policies]
+        states = [p.optimizer.state.get(own[n]) for p, own in zip(policies, owned)]
         if states[0]:
             optimizer.state[stacked[n]] = {
                 "step": states[0]["step"].clone(),
