@@ -112,8 +112,8 @@ def _train(args: argparse.Namespace) -> int:
 
 def _train_config(args: argparse.Namespace) -> TrainConfig:
     data = load_toml(args.config) if args.config else {}
-    if args.ppo_preset:
-        data = apply_preset(data, args.ppo_preset)
+    if args.preset:
+        data = apply_preset(data, args.preset)
     data |= _given(args, TrainConfig)
     if args.algo:
         data.setdefault("ppo", {})["algo"] = args.algo
@@ -298,9 +298,11 @@ def _add_train(sub) -> None:
     _Fields(tr, "selfplay.config", "PPOConfig", dataclasses.asdict(PPOConfig())).add("--algo")
     tr.add_argument("--config", type=Path, help="TOML file: config keys, [ppo] and [policies.NAME] tables")
     tr.add_argument(
-        "--ppo-preset",
+        "--preset",
         metavar="NAME",
-        help=f"named PPO settings under --config and --set: seed004 (Table 1 of {SEED_004}: SB3's defaults)",
+        help=f"named settings under --config and --set: seed004 (Table 1 of {SEED_004}: SB3's defaults, "
+        "checkpoints at 0/4/9/15/21 of 21 parts), seed002 (seed 002's adaptive-KL PPO, Monte Carlo returns), "
+        "seed002_pixels (that PPO on a CNN-LSTM over pixels)",
     )
     tr.add_argument(
         "--set",

@@ -26,7 +26,7 @@ class PPOConfig:
     """PPO hyperparameters; defaults are seed 004's Table 1 (= SB3's defaults) but ``gamma`` 0.995.
 
     0.995 learned the lander's task where 0.99 did not (benchmarks/learning.py; README,
-    "Learning"); ``--ppo-preset seed004`` restores Table 1 exactly."""
+    "Learning"); ``--preset seed004`` restores Table 1 exactly."""
 
     algo: str = "ppo"
     """ppo (SB3's clipped PPO) or ppo_klpen (adaptive KL penalty, seed 002's Algorithm 1)."""
@@ -42,9 +42,13 @@ class PPOConfig:
     kl_target: float = 0.01
     """ppo_klpen: the KL per update the penalty steers towards."""
     kl_beta: float = 1.0
-    """ppo_klpen: initial penalty weight (halved or doubled after each update)."""
+    """ppo_klpen: initial penalty weight (adapted after each update)."""
     kl_clip: bool = False
     """ppo_klpen: clip the ratio as well ("besides clipping")."""
+    kl_tolerance: float = 0.0
+    """ppo_klpen: 0 adapts the penalty by Algorithm 1's rule; above 0, by TF-Agents' rule with this
+    tolerance, which seed 002's runs used (0.1): beta / 1.5 below kl_target * (1 - tolerance), beta * 1.5
+    above kl_target * (1 + tolerance)."""
     learning_rate: float = 3e-4
     """Adam step size."""
     n_steps: int = 2048
@@ -87,16 +91,14 @@ class PPOConfig:
             raise UsageError(f"{who}.algo must be ppo or ppo_klpen, got {self.algo!r}")
         if self.policy not in POLICY_TYPES:
             raise UsageError(f"{who}.policy must be one of {', '.join(POLICY_TYPES)}, got {self.policy!r}")
-        if self.recurrent and self.algo != "ppo":
-            raise UsageError(
-                f"{who}: {self.policy} trains with RecurrentPPO (clipped PPO); algo {self.algo} is not available for it"
-            )
         if self.frame_stack < 1:
             raise UsageError(f"{who}.frame_stack must be at least 1, got {self.frame_stack}")
         if self.lstm_hidden_size < 1:
             raise UsageError(f"{who}.lstm_hidden_size must be positive, got {self.lstm_hidden_size}")
         if not self.kl_target > 0 or not self.kl_beta > 0:
             raise UsageError(f"{who}: kl_target and kl_beta must be positive")
+        if not 0 <= self.kl_tolerance < 1:
+            raise UsageError(f"{who}.kl_tolerance must be in [0, 1), got {self.kl_tolerance}")
         if self.activation not in ("tanh", "relu"):
             raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
@@ -182,7 +184,9 @@ class TrainConfig:
     pool_recent_fraction: float = 0.5
     """recent_fraction: share of the history (newest first) to draw from."""
     checkpoints: tuple[int, ...] = ()
-    """Env steps at which to save every policy; empty = 0/20/45/70/100% of the budget."""
+    """Env steps at which to save every policy; empty = checkpoint_fractions of the budget."""
+    checkpoint_fractions: tuple[float, ...] = DEFAULT_CHECKPOINT_FRACTIONS
+    """Where the checkpoints fall when ``checkpoints`` is empty, as fractions of the budget."""
     checkpoint_every: int = 0
     """If > 0, also save every this many env steps."""
     init: str = ""
@@ -204,7 +208,7 @@ class TrainConfig:
         steps = (
             set(self.checkpoints)
             if self.checkpoints
-            else {int(round(f * self.timesteps)) for f in DEFAULT_CHECKPOINT_FRACTIONS}
+            else {int(round(f * self.timesteps)) for f in self.checkpoint_fractions}
         )
         if self.checkpoint_every > 0:
             steps |= set(range(0, self.timesteps + 1, self.checkpoint_every))
@@ -246,6 +250,8 @@ class TrainConfig:
             raise UsageError(f"pool_recent_fraction must be in (0, 1], got {self.pool_recent_fraction}")
         if any(s < 0 for s in self.checkpoints) or self.checkpoint_every < 0:
             raise UsageError("checkpoint steps must be non-negative")
+        if not all(0 <= f <= 1 for f in self.checkpoint_fractions):
+            raise UsageError(f"checkpoint_fractions must lie in [0, 1], got {list(self.checkpoint_fractions)}")
         if self.torch_threads <= 0:
             raise UsageError(f"torch_threads must be positive, got {self.torch_threads}")
         self.ppo.validate()
@@ -261,7 +267,7 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
         ppo = _replace_checked(PPOConfig(), data.pop("ppo", {}), "ppo")
-        for key in ("checkpoints", "foundation_steps"):
+        for key in ("checkpoints", "checkpoint_fractions", "foundation_steps"):
             if key in data and not isinstance(data[key], str):
                 data[key] = tuple(data[key])
         return _replace_checked(cls(), data | {"ppo": ppo}, "config")
@@ -307,28 +313,51 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
         raise UsageError(f"{where}: cannot read {value!r} as {type(default).__name__}") from None
 
 
-PPO_PRESETS: dict[str, dict[str, Any]] = {
-    "seed004": {  # seed 004's Table 1, which is SB3's PPO defaults
-        "learning_rate": 3e-4,
-        "n_steps": 2048,
-        "batch_size": 64,
-        "n_epochs": 10,
-        "gamma": 0.99,
-        "gae_lambda": 0.95,
-        "clip_range": 0.2,
-        "ent_coef": 0.0,
-        "vf_coef": 0.5,
-        "max_grad_norm": 0.5,
+SEED004_TABLE1 = {  # seed 004's Table 1, which is SB3's PPO defaults
+    "learning_rate": 3e-4,
+    "n_steps": 2048,
+    "batch_size": 64,
+    "n_epochs": 10,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "ent_coef": 0.0,
+    "vf_coef": 0.5,
+    "max_grad_norm": 0.5,
+}
+SEED002_APPENDIX = {  # seed 002's appendix 9.1 (TF-Agents' PPO), in SB3's terms
+    "algo": "ppo_klpen",
+    "kl_beta": 1.0,  # initial KL beta
+    "kl_target": 1.0,  # adaptive KL target
+    "kl_tolerance": 0.1,  # adaptive KL tolerance
+    "kl_clip": False,  # importance ratio clipping 0
+    "gae_lambda": 1.0,  # no GAE and no TD-lambda: Monte Carlo returns
+    "n_steps": 1000,  # a replay buffer of 1000 steps, one episode
+    "learning_rate": 8e-5,
+    "vf_coef": 0.5,  # value prediction loss coefficient c1
+}
+PRESETS: dict[str, dict[str, Any]] = {
+    "seed004": {"ppo": SEED004_TABLE1, "checkpoint_fractions": (0.0, 4 / 21, 9 / 21, 15 / 21, 1.0)},
+    "seed002": {"ppo": SEED002_APPENDIX},
+    "seed002_pixels": {
+        "ppo": SEED002_APPENDIX | {"policy": "CnnLstmPolicy", "lstm_hidden_size": 256},  # appendix 9.2: 256 units
+        "env_options": {"obs_type": "pixels"},
     },
 }
-"""Named PPO settings (``--ppo-preset``), applied under a config file's and ``--set``'s values."""
+"""Named settings (``--preset``, an experiment's ``preset``) under a config file's and ``--set``'s values:
+seed004 is Table 1 with its checkpoints at 0, 4, 9, 15 and 21 of 21 parts of the budget; seed002 its
+adaptive-KL PPO; seed002_pixels that PPO on a CNN-LSTM over 64x64 pixels."""
 
 
-def apply_preset(data: dict[str, Any], name: str) -> dict[str, Any]:
-    """``data`` with the PPO preset ``name`` under its own ``ppo`` values."""
-    if name not in PPO_PRESETS:
-        raise UsageError(f"unknown --ppo-preset {name!r}; valid: {', '.join(sorted(PPO_PRESETS))}")
-    return data | {"ppo": PPO_PRESETS[name] | dict(data.get("ppo", {}))}
+def apply_preset(data: dict[str, Any], name: str, flag: str = "--preset") -> dict[str, Any]:
+    """``data`` with the preset ``name`` under its own values (``ppo`` and ``env_options`` merged key by key)."""
+    if name not in PRESETS:
+        raise UsageError(f"unknown {flag} {name!r}; valid: {', '.join(sorted(PRESETS))}")
+    merged = PRESETS[name] | data
+    for table in ("ppo", "env_options"):
+        if table in PRESETS[name]:
+            merged[table] = PRESETS[name][table] | dict(data.get(table, {}))
+    return merged
 
 
 def load_toml(path: Path) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 
 A policy is SB3's ``MlpPolicy`` or ``CnnPolicy`` trained by PPO (or
 PPOKLPenalty), or sb3-contrib's ``MlpLstmPolicy`` / ``CnnLstmPolicy`` trained
-by RecurrentPPO. Pixel policies are built on the channel-first, frame-stacked
+by RecurrentPPO (or its KL-penalty variant). Pixel policies are built on the channel-first, frame-stacked
 space of :func:`selfplay.observations.policy_observation_space`.
 """
 
@@ -28,16 +28,17 @@ from selfplay import sb3_internals
 from selfplay.atomic import write_atomic
 from selfplay.config import RECURRENT_POLICIES, PPOConfig
 from selfplay.observations import policy_observation_space
-from selfplay.ppo_klpen import PPOKLPenalty
+from selfplay.ppo_klpen import PPOKLPenalty, RecurrentPPOKLPenalty
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
 FUSED_ADAM = {"fused": True}
 """SB3's Adam (its policies' default optimizer) as one fused kernel per step: the same update, fewer tensor ops
 (test_engine compares it with SB3's default Adam)."""
-ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {
+ALGOS: dict[str, type[OnPolicyAlgorithm]] = {
     "ppo": PPO,
     "ppo_klpen": PPOKLPenalty,
     "recurrent_ppo": RecurrentPPO,
+    "recurrent_ppo_klpen": RecurrentPPOKLPenalty,
 }
 """Algorithm key -> the class; run.json records the key (:func:`algo_key`)."""
 POLICY_CLASSES = {
@@ -50,8 +51,8 @@ POLICY_CLASSES = {
 
 
 def algo_key(ppo: PPOConfig) -> str:
-    """The algorithm a policy trains with: recurrent_ppo for *LstmPolicy, else ``ppo.algo``."""
-    return "recurrent_ppo" if ppo.recurrent else ppo.algo
+    """The algorithm a policy trains with: ``ppo.algo``, prefixed recurrent_ for *LstmPolicy."""
+    return f"recurrent_{ppo.algo}" if ppo.recurrent else ppo.algo
 
 
 def network_kwargs(
@@ -96,9 +97,10 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
     ``obs_space`` is the seat's own space; pixel seats get the channel-first,
     ``ppo.frame_stack``-deep space the engine feeds.
     """
-    extra: dict[str, Any] = (
-        {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip} if ppo.algo == "ppo_klpen" else {}
-    )
+    extra: dict[str, Any] = {}
+    if ppo.algo == "ppo_klpen":
+        extra = {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip}
+        extra["kl_tolerance"] = ppo.kl_tolerance
     return ALGOS[algo_key(ppo)](
         ppo.policy,
         placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs),

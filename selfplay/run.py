@@ -53,7 +53,7 @@ class PolicyRecord:
     role: str
     frozen: bool
     algo: str
-    """ppo, ppo_klpen or recurrent_ppo."""
+    """ppo, ppo_klpen, recurrent_ppo or recurrent_ppo_klpen."""
     observation_space: dict[str, Any]
     """The seat's observation space as a :func:`selfplay.space_signatures.space_signature`."""
     action_space: dict[str, Any]

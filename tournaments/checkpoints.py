@@ -25,7 +25,8 @@ from selfplay.run import PolicyRecord
 from selfplay.space_signatures import space_from_signature
 
 ALGOS_OF = {
-    policy: ("recurrent_ppo",) if policy in RECURRENT_POLICIES else ("ppo", "ppo_klpen") for policy in POLICY_TYPES
+    policy: ("recurrent_ppo", "recurrent_ppo_klpen") if policy in RECURRENT_POLICIES else ("ppo", "ppo_klpen")
+    for policy in POLICY_TYPES
 }
 """policy_class -> the algorithms (run.json ``algo``) whose checkpoints hold it."""
 

@@ -17,6 +17,12 @@ def test_beta_rule_on_synthetic_kl(kl, expected):
     assert update_beta(1.0, kl, kl_target=0.01) == pytest.approx(expected)
 
 
+@pytest.mark.parametrize("kl, expected", [(0.5, 1 / 1.5), (0.89, 1 / 1.5), (0.9, 1.0), (1.1, 1.0), (1.11, 1.5)])
+def test_tf_agents_beta_rule_with_a_tolerance(kl, expected):
+    """Seed 002's runs: target 1.0, tolerance 0.1, beta moved by a factor 1.5 outside [0.9, 1.1]."""
+    assert update_beta(1.0, kl, kl_target=1.0, tolerance=0.1) == pytest.approx(expected)
+
+
 def test_beta_stays_within_bounds():
     beta = 1.0
     for _ in range(100):

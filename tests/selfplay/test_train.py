@@ -509,19 +509,35 @@ def test_toml_config_overrides_and_init_at_step(tmp_path, tiny):
     assert main(["train", "--init", f"{base}@31", "--out", str(tmp_path / "x"), "--no-progress"]) == 2
 
 
-def test_ppo_preset_sits_under_set_and_unknown_presets_are_refused(tmp_path, tiny, capsys):
-    from selfplay.config import PPO_PRESETS, PPOConfig
+def test_preset_sits_under_set_and_unknown_presets_are_refused(tmp_path, tiny, capsys):
+    from selfplay.config import PRESETS, PPOConfig
 
-    assert PPOConfig().gamma == 0.995 and PPO_PRESETS["seed004"]["gamma"] == 0.99
+    assert PPOConfig().gamma == 0.995 and PRESETS["seed004"]["ppo"]["gamma"] == 0.99
     out = tmp_path / "table1"
-    assert main(["train", "--timesteps", "32", "--ppo-preset", "seed004", "--out", str(out), *tiny]) == 0
+    assert main(["train", "--timesteps", "42", "--preset", "seed004", "--out", str(out), *tiny]) == 0
     ppo = run_json(out)["config"]["ppo"]
     assert ppo["gamma"] == 0.99 and ppo["n_steps"] == 32  # the preset's gamma, --set's n_steps
-    assert PPO.load(out / "checkpoints" / "32" / "red_descender.zip", device="cpu").gamma == 0.99
+    assert PPO.load(out / "checkpoints" / "42" / "red_descender.zip", device="cpu").gamma == 0.99
+    assert sorted(int(p.name) for p in (out / "checkpoints").iterdir()) == [0, 8, 18, 30, 42]  # 0/4/9/15/21 of 21
     capsys.readouterr()
-    assert main(["train", "--ppo-preset", "zoo", "--out", str(tmp_path / "x"), *tiny]) == 2
+    assert main(["train", "--preset", "zoo", "--out", str(tmp_path / "x"), *tiny]) == 2
     err = capsys.readouterr().err
-    assert "unknown --ppo-preset 'zoo'; valid: seed004" in err and not (tmp_path / "x").exists()
+    assert "unknown --preset 'zoo'; valid: seed002, seed002_pixels, seed004" in err and not (tmp_path / "x").exists()
+
+
+def test_seed002_pixels_preset_trains_a_kl_penalised_cnn_lstm(tmp_path):
+    """Seed 002's network and PPO together: RecurrentPPO's rollouts, the KL-penalised update, a plain zip."""
+    from selfplay.ppo_klpen import RecurrentPPOKLPenalty
+
+    out = tmp_path / "pixels"
+    sets = ["ppo.n_steps=16", "ppo.batch_size=16", "ppo.n_epochs=1", "ppo.lstm_hidden_size=8", "env_options.max_cycles=16"]
+    argv = ["train", "--env", "racing", "--paradigm", "single", "--preset", "seed002_pixels", "--timesteps", "32"]
+    assert main([*argv, "--out", str(out), "--no-progress", "--workers", "1", *(f"--set={s}" for s in sets)]) == 0
+    info = run_json(out)
+    assert {r["algo"] for r in info["policies"].values()} == {"recurrent_ppo_klpen"}
+    model = RecurrentPPOKLPenalty.load(out / "checkpoints" / "32" / "car.zip", device="cpu")
+    assert (model.kl_target, model.kl_tolerance, model.gae_lambda) == (1.0, 0.1, 1.0)
+    assert model.kl_beta != 1.0  # the update measured the KL and moved the penalty by TF-Agents' rule
 
 
 PIXELS = ["--env", "racing", "--set", "env_options.obs_type=pixels", "--set", "env_options.max_cycles=40"]
@@ -594,7 +610,7 @@ def test_pixel_policies_train_under_sct_and_save_checkpoints(policy, extra, rota
         (["--set", "ppo.frame_stack=4"], "frame_stack 4 needs pixel observations"),
         (["--set", "ppo.frame_stack=0"], "frame_stack must be at least 1"),
         (["--set", "ppo.policy=TransformerPolicy"], "ppo.policy must be one of"),
-        ([*PIXELS, "--algo", "ppo_klpen", "--set", "ppo.policy=CnnLstmPolicy"], "trains with RecurrentPPO"),
+        (["--set", "ppo.kl_tolerance=1.5"], "ppo.kl_tolerance must be in [0, 1)"),
         (["--set", "pool=history"], "pool history is for paradigms selfplay and fot, not sct"),
     ],
 )
