@@ -530,7 +530,8 @@ def test_seed002_pixels_preset_trains_a_kl_penalised_cnn_lstm(tmp_path):
     from selfplay.ppo_klpen import RecurrentPPOKLPenalty
 
     out = tmp_path / "pixels"
-    sets = ["ppo.n_steps=16", "ppo.batch_size=16", "ppo.n_epochs=1", "ppo.lstm_hidden_size=8", "env_options.max_cycles=16"]
+    sets = ["ppo.n_steps=16", "ppo.batch_size=16", "ppo.n_epochs=1", "ppo.lstm_hidden_size=8"]
+    sets.append("env_options.max_cycles=16")
     argv = ["train", "--env", "racing", "--paradigm", "single", "--preset", "seed002_pixels", "--timesteps", "32"]
     assert main([*argv, "--out", str(out), "--no-progress", "--workers", "1", *(f"--set={s}" for s in sets)]) == 0
     info = run_json(out)
