@@ -34,7 +34,7 @@ ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
 FUSED_ADAM = {"fused": True}
 """SB3's Adam (its policies' default optimizer) as one fused kernel per step: the same update, fewer tensor ops
 (test_engine compares it with SB3's default Adam)."""
-ALGOS: dict[str, type[OnPolicyAlgorithm]] = {
+ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {
     "ppo": PPO,
     "ppo_klpen": PPOKLPenalty,
     "recurrent_ppo": RecurrentPPO,
