@@ -30,6 +30,7 @@ TOURNAMENT_DEFAULTS = {
     "seeds": 4,
     "base_seed": 0,
     "workers": None,
+    "learning_only": False,
     "rounds": 200,
     "k": 32.0,
     "initial": 0.0,
@@ -118,6 +119,15 @@ def _train_config(args: argparse.Namespace) -> TrainConfig:
     if args.algo:
         data.setdefault("ppo", {})["algo"] = args.algo
     return TrainConfig.from_dict(apply_sets(data, args.set))
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from selfplay.experiment import load_experiment, run_experiment
+
+    cfg = load_experiment(args.file)  # every key checked before anything starts
+    out = run_experiment(cfg, jobs=args.jobs, progress=not args.no_progress, device=resolve_device(args.device))
+    print(f"wrote {out}/report.md, {out}/report.html, tables/*.csv, figures/*.png")
+    return 0
 
 
 def _tournament(args: argparse.Namespace) -> int:
@@ -260,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_tournament(sub)
     _add_report(sub)
+    _add_experiment(sub)
     return parser
 
 
@@ -339,6 +350,7 @@ def _add_tournament(sub) -> None:
     tournament = _Fields(to, "tournaments.tournament", "TournamentConfig", TOURNAMENT_DEFAULTS)
     tournament.add("--checkpoints")
     tournament.add("--anchors", note=" Comma-separated, e.g. heuristic,random.")
+    tournament.add("--learning-only", action="store_true")
     tournament.add("--cars", type=int, note=" 2 to 4.")
     tournament.add("--seeds", type=int)
     tournament.add("--seed", "base_seed", type=int, metavar="SEED")
@@ -375,6 +387,25 @@ def _add_report(sub) -> None:
     rp.add_argument("--device", default="auto", help=DEVICE_HELP)
     rp.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     rp.set_defaults(func=_report)
+
+
+def _add_experiment(sub) -> None:
+    ex = sub.add_parser(
+        "experiment",
+        help="compare training configs over seeds: train every run, one tournament, one report",
+        description="Train every (arm, seed) run of FILE (skipping finished runs, resuming unfinished ones), "
+        "rate every checkpoint in one tournament and write a report that compares the arms over seeds. "
+        "Killed and run again, it finishes the work without redoing finished runs or played games. "
+        "See experiments/quickstart.toml and selfplay/experiment.py for the file's keys.",
+        epilog=PAPERS,
+    )
+    ex.add_argument("file", type=Path, metavar="FILE.toml", help="the experiment file")
+    ex.add_argument(
+        "--jobs", type=int, metavar="N", help="trainings at once (default: one per core, one torch thread each)"
+    )
+    ex.add_argument("--device", default="auto", help=DEVICE_HELP)
+    ex.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
+    ex.set_defaults(func=_experiment)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -128,3 +128,45 @@ class TrainingProgress:
     def __exit__(self, *exc) -> None:
         if self.bar is not None:
             self.bar.stop()
+
+
+class RunsProgress:
+    """Env steps of several trainings at once (an experiment's ``--jobs``): one bar per run on a terminal,
+    else a plain line per tenth of all their steps and one per finished run."""
+
+    def __init__(self, runs: list[tuple[str, int]], enabled: bool = True):
+        self.totals = dict(runs)
+        self.steps = dict.fromkeys(self.totals, 0)
+        self.enabled = enabled
+        self.bar: Progress | None = None
+        self.lines: PlainLines | None = None
+        self.tasks: dict[str, TaskID] = {}
+
+    def __enter__(self) -> RunsProgress:
+        if self.enabled and on_terminal():
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.bar = Progress(
+                TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()
+            )
+            self.bar.start()
+            self.tasks = {name: self.bar.add_task(name, total=total) for name, total in self.totals.items()}
+        elif self.enabled:
+            self.lines = PlainLines("experiment", sum(self.totals.values()), "env steps")
+        return self
+
+    def update(self, name: str, steps: int) -> None:
+        self.steps[name] = min(steps, self.totals[name])
+        if self.bar is not None:
+            self.bar.update(self.tasks[name], completed=self.steps[name])
+        elif self.lines is not None:
+            self.lines.update(sum(self.steps.values()))
+
+    def finish(self, name: str) -> None:
+        self.update(name, self.totals[name])
+        if self.lines is not None:
+            print(f"finished {name}", flush=True)
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.stop()

@@ -95,23 +95,25 @@ class Plan:
         info, step = ref.resolve()
         if info.env_id != self.entry.env_id:
             raise UsageError(f"--init {ref.run_dir} is from env {info.env_id}, this run is {self.entry.env_id}")
-        sources: dict[str, str] = {}
-        for name, record in self.policy_records.items():
-            source = name if name in info.policies else None
-            if source is None:  # same role under another name, e.g. sct's red_descender -> selfplay's descender
-                source = next((p for p, r in info.policies.items() if r.role == record.role), None)
-            if source is None:
-                raise UsageError(f"--init {ref.run_dir} has no policy for {name} (role {record.role})")
-            theirs = info.policies[source]
-            for key in ("observation_space", "action_space"):
-                if getattr(theirs, key) != getattr(record, key):
-                    raise UsageError(
-                        f"--init {ref.run_dir}: policy {source} has another {key.replace('_', ' ')} than {name}"
-                    )
-            if theirs.network() != record.network():
-                raise UsageError(f"--init {ref.run_dir}: policy {source} has another network than {name}")
-            sources[name] = source
+        sources = init_sources(info.policies, self.policy_records, f"--init {ref.run_dir}")
         return {"run": str(ref.run_dir), "step": step, "policies": sources}
+
+
+def init_sources(theirs: dict[str, PolicyRecord], mine: dict[str, PolicyRecord], where: str) -> dict[str, str]:
+    """Which of ``theirs`` starts each of ``mine``: the same name, else the same role (sct's red_descender ->
+    selfplay's descender); UsageError (starting with ``where``) unless spaces and network match."""
+    sources: dict[str, str] = {}
+    for name, record in mine.items():
+        source = name if name in theirs else next((p for p, r in theirs.items() if r.role == record.role), None)
+        if source is None:
+            raise UsageError(f"{where} has no policy for {name} (role {record.role})")
+        for key in ("observation_space", "action_space"):
+            if getattr(theirs[source], key) != getattr(record, key):
+                raise UsageError(f"{where}: policy {source} has another {key.replace('_', ' ')} than {name}")
+        if theirs[source].network() != record.network():
+            raise UsageError(f"{where}: policy {source} has another network than {name}")
+        sources[name] = source
+    return sources
 
 
 @dataclass
@@ -153,7 +155,7 @@ def train(
         assert cfg is not None
         plan = Plan(cfg, device)
         run_dir = Path(out) if out is not None else default_out(cfg)
-        if not force and _holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
+        if not force and holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
             if RunRecord.load(run_dir).status == "finished":
                 print(
                     f"{run_dir} already holds this run, finished at {cfg.timesteps} env steps; reusing it "
@@ -334,8 +336,8 @@ def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
     return models, saved
 
 
-def _holds_config(run_dir: Path, cfg: TrainConfig) -> bool:
-    """Whether ``run_dir`` holds a run of exactly this config."""
+def holds_config(run_dir: Path, cfg: TrainConfig) -> bool:
+    """Whether ``run_dir`` holds a run of exactly this config (finished or not)."""
     if not (run_dir / RUN_FILE).is_file():
         return False
     try:

@@ -7,6 +7,7 @@ ROOT = Path(__file__).resolve().parents[1]
 COMMANDS = (
     "selfplay.cli",
     "selfplay.train",
+    "selfplay.experiment",
     "selfplay.play",
     "selfplay.players",
     "selfplay.reports",

@@ -50,8 +50,11 @@ def check_scripted(entry, env, name: str) -> None:
             raise UsageError(f"player {name!r} cannot play this game: {e}") from None
 
 
-def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[Player], dict[str, Any]]:
-    """Players of every run (``checkpoints``: last, all or STEP,STEP,...) and the runs' shared env facts.
+def expand_runs(
+    run_dirs: list[Path], checkpoints: str = "last", learning_only: bool = False
+) -> tuple[list[Player], dict[str, Any]]:
+    """Players of every run (``checkpoints``: last, all or STEP,STEP,...; ``learning_only``: only the sides
+    that learned, not a frozen opponent) and the runs' shared env facts.
 
     Runs must share env id and, role by role, observation and action spaces.
     """
@@ -82,8 +85,9 @@ def expand_runs(run_dirs: list[Path], checkpoints: str = "last") -> tuple[list[P
             reference = facts | {"first_run": str(run_dir)}
         else:
             _check_compatible(reference, facts, run_dir)
+        sides = info.learning_sides() if learning_only else list(info.players)
         for step in chosen:
-            for side, roles in info.players.items():
+            for side, roles in ((side, info.players[side]) for side in sides):
                 players.append(
                     Player(
                         id=f"{Path(run_dir).name}@{step}:{side}",

@@ -34,6 +34,8 @@ class TournamentConfig:
     """last, all, or STEP,STEP,..."""
     anchors: tuple[str, ...] = ()
     """Scripted players that join as fixed anchors: heuristic, random, noop."""
+    learning_only: bool = False
+    """Only the runs' sides that learned play (FOT's frozen team stays out)."""
     cars: int = 2
     """Racing: cars per race; above 2 every group of that many players races and the full order is kept."""
     seeds: int = DEFAULT_SEEDS
@@ -129,7 +131,7 @@ def default_workers(games: int) -> int:
 
 def _checked_players(cfg: TournamentConfig) -> tuple[list[Player], dict[str, Any], EnvEntry]:
     """The tournament's players (every checkpoint asked for, then the anchors), its runs' facts and its game."""
-    players, facts = expand_runs(list(cfg.runs), cfg.checkpoints)
+    players, facts = expand_runs(list(cfg.runs), cfg.checkpoints, cfg.learning_only)
     if len(set(cfg.anchors)) < len(cfg.anchors):
         raise UsageError(f"--anchors names a player twice: {' '.join(cfg.anchors)}")
     players += [scripted_player(name) for name in cfg.anchors]

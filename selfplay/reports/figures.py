@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -291,4 +292,58 @@ def ratings_intervals(ratings: pd.DataFrame, path: Path) -> Path:
     ax.set_yticks(y, r["player"], fontsize=7)
     ax.set_xlabel("Bradley-Terry rating (Elo scale, 95% bootstrap CI)" if key == "bt" else "Elo")
     ax.grid(alpha=0.3, axis="x")
+    return _save(fig, path)
+
+
+def seed_curves(curves: pd.DataFrame, path: Path, ylabel: str) -> Path:
+    """Per arm, the median over seeds at each checkpoint with the interquartile range shaded."""
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    colours = _colours(curves["arm"])
+    for arm, d in curves.groupby("arm"):
+        d = d.sort_values("step")
+        ax.plot(d["step"], d["median"], marker="o", color=colours[arm], label=f"{arm} ({int(d['seeds'].max())} seeds)")
+        ax.fill_between(d["step"], d["q25"], d["q75"], color=colours[arm], alpha=0.2)
+    ax.set_xlabel("env steps of training (checkpoint; a run started from another counts that run's)")
+    ax.set_ylabel(ylabel)
+    ax.set_title("median over seeds, interquartile range shaded", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def arm_intervals(summary: pd.DataFrame, final: pd.DataFrame, metric: str, path: Path, xlabel: str) -> Path:
+    """Per arm, each seed's final score (dots) and the IQM with its 95% bootstrap interval (bar)."""
+    s = summary.iloc[::-1].reset_index(drop=True)
+    fig, ax = plt.subplots(figsize=(6.4, 0.55 * len(s) + 1.4))
+    colours = _colours(s["arm"])
+    for y, row in s.iterrows():
+        c = colours[row["arm"]]
+        if np.isfinite(row["ci_low"]):
+            ax.plot([row["ci_low"], row["ci_high"]], [y, y], color=c, lw=6, alpha=0.35, solid_capstyle="butt")
+        ax.plot([row["iqm"]], [y], marker="|", color=c, ms=18, mew=2.5)
+        seeds = final[final["arm"] == row["arm"]][metric]
+        ax.scatter(seeds, np.full(len(seeds), y), color=c, s=18, zorder=3, edgecolor="black", linewidth=0.4)
+    ax.set_yticks(range(len(s)), s["arm"])
+    ax.set_xlabel(xlabel)
+    ax.set_title("IQM over seeds (|), its 95% stratified bootstrap CI (bar), each seed (dots)", fontsize=9)
+    ax.grid(alpha=0.3, axis="x")
+    return _save(fig, path)
+
+
+def win_matrix(h2h: pd.DataFrame, path: Path) -> Path:
+    """Head-to-head win rate of the row arm over the column arm (the mean over seed pairs)."""
+    arms = list(dict.fromkeys([*h2h["arm_a"], *h2h["arm_b"]]))
+    m = pd.DataFrame(np.nan, index=arms, columns=arms)
+    for row in h2h.itertuples(index=False):
+        m.loc[row.arm_a, row.arm_b], m.loc[row.arm_b, row.arm_a] = row.win_rate_a, 1 - row.win_rate_a
+    fig, ax = plt.subplots(figsize=(1.1 * len(arms) + 2.2, 0.9 * len(arms) + 1.2))
+    im = ax.imshow(m.to_numpy(float), cmap="RdBu", vmin=0, vmax=1)
+    for i, j in itertools.product(range(len(arms)), repeat=2):
+        if np.isfinite(m.iat[i, j]):
+            ax.text(j, i, f"{m.iat[i, j]:.2f}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(len(arms)), arms, rotation=20, ha="right")
+    ax.set_yticks(range(len(arms)), arms)
+    ax.set_xlabel("opponent arm")
+    ax.set_title("win rate of the row arm, final checkpoints", fontsize=9)
+    fig.colorbar(im, ax=ax, fraction=0.046)
     return _save(fig, path)

@@ -1,0 +1,433 @@
+"""``selfplay experiment FILE.toml``: a paradigm comparison over seeds, in one command.
+
+The file names the game, the seeds, the per-run budget and one *arm* per
+compared training config (``experiments/quickstart.toml`` is a small example)::
+
+    env = "lander"
+    seeds = [0, 1, 2]
+    timesteps = 50000        # each run's budget, unless its arm sets its own
+    preset = "seed004"       # optional: selfplay.config.PRESETS, under every table below
+    out = "runs/experiments/NAME"    # optional; default runs/experiments/FILE_STEM
+
+    [train]                  # TrainConfig keys for every arm ([train.ppo], [train.env_options], ...)
+    [arms.foundation]        # an arm: paradigm = ..., any TrainConfig key, its own preset
+    paradigm = "foundation"
+    [arms.sct]
+    paradigm = "sct"
+    init = "foundation"      # each seed starts from the foundation run of the same seed (ARM or ARM@STEP)
+    [tournament]             # TournamentConfig keys: checkpoints (default all), anchors, seeds, ...
+    [report]                 # bootstrap = 2000 (resamples of the seeds for every interval)
+
+Every (arm, seed) run trains into ``OUT/ARM_sSEED`` (``--jobs`` at a time,
+an arm after the arm it starts from); a finished run is skipped and an
+unfinished one resumes from its last checkpoint, so a killed experiment run
+again finishes the work without redoing any. Then one tournament rates every
+checkpoint of every run (``OUT/tournament``, reusing its played games), and
+``OUT/report`` compares the arms with the seed as the unit
+(:mod:`selfplay.reports.seeds`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from selfplay.config import TrainConfig, apply_preset
+from selfplay.errors import UsageError
+
+EXPERIMENT_KEYS = {"env", "seeds", "timesteps", "preset", "out", "train", "arms", "tournament", "report"}
+ARM_KEYS = {"init", "preset"}
+"""Keys of an arm that are not TrainConfig keys (``compare`` is gone: every arm is compared)."""
+TOURNAMENT_DEFAULTS: dict[str, Any] = {"checkpoints": "all", "seeds": 2, "learning_only": True}
+"""An experiment's tournament rates every checkpoint (its curves over training) of the sides that learned,
+2 seeds per pairing."""
+DEFAULT_BOOTSTRAP = 2000
+LOG_FILE = "experiment.jsonl"
+"""One line per run started, resumed, finished or found finished: the experiment's own history."""
+WATCH_PARENT_S = 1.0
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One compared training config; its run for each seed is ``OUT/NAME_sSEED``."""
+
+    name: str
+    train: TrainConfig
+    """The arm's config at seed 0 and without ``init`` (set per run)."""
+    init: str = ""
+    """Another arm, ``ARM`` or ``ARM@STEP``: each of this arm's runs starts from that arm's run of its seed."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    arm: str
+    seed: int
+    out: Path
+    cfg: TrainConfig
+    after: Path | None = None
+    """The run this one starts from (it trains first)."""
+    offset: int = 0
+    """Env steps trained before this run's step 0: those of the runs it starts from, down the init chain."""
+
+    @property
+    def name(self) -> str:
+        return self.out.name
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    file: Path
+    env: str
+    seeds: tuple[int, ...]
+    arms: tuple[Arm, ...]
+    out: Path
+    tournament: dict[str, Any] = field(default_factory=dict)
+    """TournamentConfig fields (not runs and out, which the experiment sets)."""
+    bootstrap: int = DEFAULT_BOOTSTRAP
+
+    def runs(self) -> list[RunSpec]:
+        """Every (arm, seed) run, each after the run it starts from."""
+        specs: dict[tuple[str, int], RunSpec] = {}
+        for arm in _dependency_order(self.arms):
+            for seed in self.seeds:
+                after, init, offset = None, "", 0
+                if arm.init:
+                    source, sep, step = arm.init.partition("@")
+                    parent = specs[(source, seed)]
+                    after, init = parent.out, str(parent.out) + sep + step
+                    offset = parent.offset + (int(step) if step else parent.cfg.timesteps)
+                cfg = dataclasses.replace(arm.train, seed=seed, init=init)
+                specs[(arm.name, seed)] = RunSpec(arm.name, seed, self.out / f"{arm.name}_s{seed}", cfg, after, offset)
+        return list(specs.values())
+
+
+def _dependency_order(arms: tuple[Arm, ...]) -> list[Arm]:
+    """``arms`` with every arm after the arm it starts from (load_experiment refused cycles)."""
+    by_name, ordered, placed = {a.name: a for a in arms}, [], set()
+
+    def place(arm: Arm) -> None:
+        if arm.name in placed:
+            return
+        if arm.init:
+            place(by_name[arm.init.partition("@")[0]])
+        placed.add(arm.name)
+        ordered.append(arm)
+
+    for arm in arms:
+        place(arm)
+    return ordered
+
+
+# --- the file -------------------------------------------------------------------------------------------------
+
+
+def load_experiment(path: Path) -> ExperimentConfig:
+    """The experiment in ``path``, every key checked; UsageError naming the file and the key."""
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"experiment file not found: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"{path} is not a TOML file: {e}") from None
+    except OSError as e:
+        raise UsageError(f"cannot read {path}: {e.strerror}") from None
+
+    def fail(key: str, why: str) -> UsageError:
+        return UsageError(f"{path}: {key}: {why}")
+
+    unknown = sorted(set(data) - EXPERIMENT_KEYS)
+    if unknown:
+        raise fail(unknown[0], f"unknown key; valid: {', '.join(sorted(EXPERIMENT_KEYS))}")
+    env = data.get("env", "lander")
+    from envs.registry import get_env
+
+    try:
+        get_env(env)
+    except ValueError as e:
+        raise fail("env", str(e)) from None
+    seeds = data.get("seeds")
+    if not isinstance(seeds, list) or not seeds:
+        raise fail("seeds", "needs a non-empty list of seeds, e.g. seeds = [0, 1, 2]")
+    if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds) or len(set(seeds)) < len(seeds):
+        raise fail("seeds", f"needs distinct integers, got {seeds}")
+    arms_data = data.get("arms")
+    if not isinstance(arms_data, dict) or not arms_data:
+        raise fail("arms", "needs at least one [arms.NAME] table with a paradigm")
+    out = Path(data.get("out", Path("runs") / "experiments" / path.stem))
+    arms = tuple(_arm(path, name, table, data, env) for name, table in arms_data.items())
+    _check_inits(path, arms)
+    return ExperimentConfig(
+        file=path,
+        env=env,
+        seeds=tuple(seeds),
+        arms=arms,
+        out=out,
+        tournament=_tournament_table(path, data.get("tournament", {}), env),
+        bootstrap=_report_table(path, data.get("report", {})),
+    )
+
+
+def _arm(path: Path, name: str, table: Any, data: dict[str, Any], env: str) -> Arm:
+    from selfplay.train import Plan
+
+    key = f"arms.{name}"
+    if not isinstance(table, dict):
+        raise UsageError(f"{path}: {key}: must be a table ([{key}])")
+    if not name.replace("-", "").replace("_", "").isalnum():
+        raise UsageError(f"{path}: {key}: an arm's name names its run folders: letters, digits, - and _ only")
+    own = {k: v for k, v in table.items() if k not in ARM_KEYS}
+    for where in ("seed", "init", "env"):
+        if where in own:
+            raise UsageError(f"{path}: {key}.{where}: set by the experiment (seeds, init = ARM, env), not per arm")
+    merged = _merge(dict(data.get("train", {})), own)
+    merged |= {"env": env, "timesteps": own.get("timesteps", data.get("timesteps", merged.get("timesteps", 50_000)))}
+    preset = table.get("preset", data.get("preset"))
+    if "policies" in merged:
+        merged["policy_overrides"] = merged.pop("policies")
+    try:
+        if preset:
+            merged = apply_preset(merged, preset, flag="preset")
+        cfg = TrainConfig.from_dict(merged)
+        Plan(cfg)  # every check a training makes before it writes anything
+    except UsageError as e:
+        raise UsageError(f"{path}: {key}: {e}") from None
+    return Arm(name, cfg, str(table.get("init", "")))
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on ``base``, tables (ppo, env_options, policies) merged key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _check_inits(path: Path, arms: tuple[Arm, ...]) -> None:
+    """Every ``init`` names another arm of the file, no chain loops, and the networks fit."""
+    from selfplay.train import Plan, init_sources
+
+    by_name = {a.name: a for a in arms}
+    for arm in arms:
+        if not arm.init:
+            continue
+        source, _, step = arm.init.partition("@")
+        key = f"{path}: arms.{arm.name}.init"
+        if source not in by_name:
+            raise UsageError(f"{key}: no arm {source!r} in the file (arms: {', '.join(by_name)})")
+        if step and not step.isdigit():
+            raise UsageError(f"{key}: expected ARM or ARM@STEP, got {arm.init!r}")
+        seen, at = {arm.name}, source
+        while by_name[at].init:
+            at = by_name[at].init.partition("@")[0]
+            if at in seen:
+                raise UsageError(f"{key}: the init chain loops back to {at!r}")
+            seen.add(at)
+        theirs, mine = Plan(by_name[source].train).policy_records, Plan(arm.train).policy_records
+        init_sources(theirs, mine, f"{key}: arm {source!r}")
+
+
+def _tournament_table(path: Path, table: Any, env: str) -> dict[str, Any]:
+    from tournaments.players import scripted_player
+    from tournaments.tournament import TournamentConfig
+
+    if not isinstance(table, dict):
+        raise UsageError(f"{path}: tournament: must be a table ([tournament])")
+    names = {f.name for f in dataclasses.fields(TournamentConfig)} - {"runs", "out"}
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise UsageError(f"{path}: tournament.{unknown[0]}: unknown key; valid: {', '.join(sorted(names))}")
+    from envs.registry import get_env
+
+    values = TOURNAMENT_DEFAULTS | {"anchors": tuple(get_env(env).scripted)} | dict(table)
+    values["anchors"] = tuple(values["anchors"])
+    if values.get("anchor") is not None:
+        values["anchor"] = tuple(values["anchor"])
+    try:
+        for name in values["anchors"]:
+            scripted_player(name)
+        TournamentConfig(runs=(), **values).validate()
+    except (UsageError, TypeError) as e:
+        raise UsageError(f"{path}: tournament: {e}") from None
+    return values
+
+
+def _report_table(path: Path, table: Any) -> int:
+    if not isinstance(table, dict) or set(table) - {"bootstrap"}:
+        raise UsageError(f"{path}: report: the only key is bootstrap (resamples of the seeds)")
+    n = table.get("bootstrap", DEFAULT_BOOTSTRAP)
+    if not isinstance(n, int) or n < 100:
+        raise UsageError(f"{path}: report.bootstrap: needs an integer of at least 100, got {n!r}")
+    return n
+
+
+# --- running it -----------------------------------------------------------------------------------------------
+
+
+def default_jobs() -> int:
+    """One training per core (each with one torch thread)."""
+    return max(1, len(os.sched_getaffinity(0)))
+
+
+def run_experiment(cfg: ExperimentConfig, jobs: int | None = None, progress: bool = True, device: str = "cpu") -> Path:
+    """Train what is missing, rate every checkpoint, write the report; returns the report folder."""
+    from selfplay.train import holds_config
+
+    jobs = default_jobs() if jobs is None else jobs
+    if jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {jobs}")
+    specs = cfg.runs()
+    for spec in specs:
+        if (spec.out / "run.json").exists() and not holds_config(spec.out, spec.cfg):
+            raise UsageError(
+                f"{spec.out} holds a run of another config than {cfg.file} arms.{spec.arm}; "
+                "move it away, or give the experiment another out"
+            )
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(cfg.out):
+        done = {s.out for s in specs if _finished(s)}
+        todo = [s for s in specs if s.out not in done]
+        print(f"experiment {cfg.file}: {len(specs)} runs in {cfg.out}, {len(done)} finished, {len(todo)} to train")
+        for spec in specs:
+            if spec.out in done:
+                _log(cfg.out, spec, "found finished")
+        if todo:
+            _train_all(cfg.out, todo, done, jobs, progress, device)
+        return _rate_and_report(cfg, specs, progress, device)
+
+
+def _finished(spec: RunSpec) -> bool:
+    from selfplay.run import RunRecord
+
+    return (spec.out / "run.json").exists() and RunRecord.load(spec.out).status == "finished"
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path):
+    """Hold ``OUT/.lock`` while the experiment runs: a second one at the same time is refused."""
+    import fcntl
+
+    with open(out / ".lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UsageError(f"another selfplay experiment is running in {out}") from None
+        yield
+
+
+def _log(out: Path, spec: RunSpec, event: str) -> None:
+    line = json.dumps({"time": round(time.time(), 3), "run": spec.name, "arm": spec.arm, "event": event})
+    with open(out / LOG_FILE, "a") as f:  # one short append per line: lines never interleave
+        f.write(line + "\n")
+
+
+def _train_all(out: Path, todo: list[RunSpec], done: set[Path], jobs: int, progress: bool, device: str) -> None:
+    """Train ``todo``, ``jobs`` at a time in worker processes (or here, one by one, when ``jobs`` is 1)."""
+    if jobs == 1:
+        from selfplay.train import train
+
+        for i, spec in enumerate(todo, 1):
+            print(f"run {i}/{len(todo)}: {spec.out}", flush=True)
+            _log(out, spec, "resumed" if (spec.out / "run.json").exists() else "started")
+            train(spec.cfg, out=spec.out, progress=progress, device=device)
+            _log(out, spec, "finished")
+        return
+    from selfplay.progress import RunsProgress
+
+    with RunsProgress([(s.name, s.cfg.timesteps) for s in todo], enabled=progress) as bar:
+        _schedule(out, todo, set(done), jobs, device, bar)
+
+
+def _schedule(out: Path, todo: list[RunSpec], done: set[Path], jobs: int, device: str, bar) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    queue = ctx.Queue()
+    pending: list[RunSpec] = list(todo)
+    running: dict[Any, RunSpec] = {}
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_job_started, initargs=(queue,)) as pool:
+        try:
+            while pending or running:
+                for spec in [s for s in pending if s.after is None or s.after in done][: jobs - len(running)]:
+                    pending.remove(spec)
+                    _log(out, spec, "resumed" if (spec.out / "run.json").exists() else "started")
+                    running[pool.submit(_train_job, spec.cfg.to_dict(), str(spec.out), device)] = spec
+                finished, _ = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
+                _drain(queue, bar)
+                for future in finished:
+                    spec = running.pop(future)
+                    future.result()  # a failed training stops the experiment with its error
+                    done.add(spec.out)
+                    _log(out, spec, "finished")
+                    bar.finish(spec.name)
+        except BaseException:
+            for future in running:
+                future.cancel()
+            raise
+
+
+def _drain(queue, bar) -> None:
+    import queue as queues
+
+    with contextlib.suppress(queues.Empty):
+        while True:
+            name, steps = queue.get_nowait()
+            bar.update(name, steps)
+
+
+_PROGRESS_QUEUE = None
+
+
+def _job_started(queue) -> None:
+    """A worker's start: keep the progress queue, and end this process if the experiment's process dies.
+
+    A worker orphaned by a killed experiment would go on training a run that the next invocation resumes
+    too, two writers on one folder; so it watches its parent and exits when the parent changes.
+    """
+    global _PROGRESS_QUEUE
+    _PROGRESS_QUEUE = queue
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(WATCH_PARENT_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _train_job(cfg_data: dict[str, Any], out: str, device: str) -> str:
+    from selfplay.progress import UPDATE_EVERY
+    from selfplay.train import train
+
+    name, calls = Path(out).name, [0]
+
+    def report(engine) -> None:
+        calls[0] += 1
+        if calls[0] % UPDATE_EVERY == 0 and _PROGRESS_QUEUE is not None:
+            _PROGRESS_QUEUE.put((name, engine.state.env_steps))
+
+    with contextlib.redirect_stdout(sys.stderr):  # keep the experiment's own output readable
+        cfg = TrainConfig.from_dict(cfg_data)
+        train(cfg, out=Path(out), progress=False, device=device, workers=1, hooks={"on_step": [report]})
+    return out
+
+
+def _rate_and_report(cfg: ExperimentConfig, specs: list[RunSpec], progress: bool, device: str) -> Path:
+    from selfplay.reports.experiment import build_experiment_report
+    from tournaments.tournament import TournamentConfig, run_tournament
+
+    tcfg = TournamentConfig(runs=tuple(s.out for s in specs), out=cfg.out / "tournament", **cfg.tournament)
+    result = run_tournament(tcfg, progress=progress, device=device)
+    print(f"tournament: {result.played} games played, {result.reused} reused, in {result.out}")
+    return build_experiment_report(cfg, specs, result)

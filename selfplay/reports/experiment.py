@@ -1,0 +1,199 @@
+"""An experiment's report: the arms compared over training seeds, from the experiment's tournament.
+
+``OUT/report/report.md`` and ``report.html``, ``tables/*.csv`` and
+``figures/*.png``. The statistics are :mod:`selfplay.reports.seeds`'.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from selfplay.atomic import write_folder_atomic
+from selfplay.reports import figures, seeds
+from selfplay.reports.document import Document, Section, Table
+from selfplay.run import RunRecord
+
+if TYPE_CHECKING:
+    from selfplay.experiment import ExperimentConfig, RunSpec
+    from tournaments.tournament import TournamentResult
+
+METRIC_NAMES = {"bt": "Bradley-Terry rating (Elo scale)", "elo": "Elo rating"}
+
+
+def judged_runs(specs: list[RunSpec]) -> pd.DataFrame:
+    """One row per (arm, seed, run, side): every side of every run that learned, with the run's step offset."""
+    rows = [
+        {"arm": s.arm, "seed": s.seed, "run": str(s.out), "side": side, "offset": s.offset}
+        for s in specs
+        for side in RunRecord.load(s.out).learning_sides()
+    ]
+    return pd.DataFrame(rows)
+
+
+def anchor_results(results: pd.DataFrame, players: pd.DataFrame, anchors: tuple[str, ...], reps: int) -> pd.DataFrame:
+    """Per arm and anchor: the final checkpoints' mean score against it, over seeds, with a 95% CI over seeds."""
+    last = players["session"] == players.groupby(["arm", "seed"])["session"].transform("max")
+    who = players[last].set_index("player")[["arm", "seed"]]
+    games = results[results["opponent"].isin(anchors)].join(who, on="player", how="inner")
+    rows = []
+    for (arm, anchor), part in games.groupby(["arm", "opponent"], sort=False):
+        per_seed = part.groupby("seed")["score"].mean().to_numpy(float)
+        low, high = seeds.bootstrap_interval([per_seed], np.mean, reps, 0)
+        rows.append(
+            {"arm": arm, "anchor": anchor, "games": len(part), "seeds": len(per_seed)}
+            | {"win_rate": per_seed.mean(), "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
+            | {"beats_it": bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)}
+        )
+    return pd.DataFrame(rows)
+
+
+def elo_table(final: pd.DataFrame, matches: pd.DataFrame, rounds: int, k: float) -> pd.DataFrame:
+    """Seed 002's Table 1 layout: the Elo parameters, then each arm's final Elo (mean over seeds)."""
+    rows = [
+        {"metric": "Evaluation rounds", "value": rounds},
+        {"metric": "Update rate (k)", "value": k},
+        {"metric": "Episode length (steps)", "value": float(matches["steps"].median())},
+    ]
+    for arm, part in final.groupby("arm", sort=False):
+        elo = part["elo"].to_numpy(float)
+        rows.append({"metric": f"{arm} Elo rating", "value": float(elo.mean())})
+        rows.append({"metric": f"{arm} Elo, seeds min..max", "value": f"{elo.min():.0f}..{elo.max():.0f}"})
+    return pd.DataFrame(rows)
+
+
+def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result: TournamentResult) -> Path:
+    runs = judged_runs(specs)
+    players = seeds.learning_players(result.ratings, runs)
+    scores = seeds.run_scores(players)
+    final = seeds.final_scores(scores)
+    metric = "bt" if final["bt"].notna().all() else "elo"
+    summary = seeds.arm_summary(final, metric, cfg.bootstrap)
+    results = seeds.pair_results(result.matches)
+    h2h = seeds.head_to_head(results, players, cfg.bootstrap)
+    anchors = anchor_results(results, players, cfg.tournament["anchors"], cfg.bootstrap)
+    curves = seeds.curves(scores, metric)
+    sessions = {
+        (row.arm_a, row.arm_b): seeds.sessions_table(results, players, row.arm_a, row.arm_b)
+        for row in h2h.itertuples(index=False)
+    }
+    elo = elo_table(final, result.matches, cfg.tournament.get("rounds", 200), cfg.tournament.get("k", 32.0))
+
+    def fill(folder: Path) -> None:
+        fig = folder / "figures"
+        fig.mkdir()
+        arms = ", ".join(a.name for a in cfg.arms)
+        doc = Document(f"Experiment {cfg.file.stem}: {arms} over seeds {list(cfg.seeds)}")
+        doc.summary = _summary(summary, h2h, anchors, metric)
+        doc.warnings = list(result.warnings)
+        doc.sections = [
+            _setup_section(cfg, specs),
+            _ratings_section(summary, final, curves, metric, fig),
+            _head_to_head_section(h2h, sessions, fig),
+            Section(
+                "Against the anchors",
+                [
+                    "Each arm's final checkpoints against the scripted players: the mean score over seeds "
+                    "(draws count half) with a 95% CI over seeds; beats_it: the whole interval above 0.5."
+                ],
+                [Table("anchors", anchors, "final checkpoints against the anchors")],
+            ),
+            Section(
+                "Seed 002's Table 1 layout",
+                ["Elo after the tournament's rounds over every game (seed 002: 200 rounds, k = 32)."],
+                [Table("elo_table1", elo, "Elo ratings, mean over seeds")],
+            ),
+        ]
+        doc.write(folder)
+
+    return write_folder_atomic(cfg.out / "report", fill, replace=True)
+
+
+def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, metric: str) -> list[str]:
+    ranked = [
+        f"{r.arm} {r.iqm:.0f}" + (f" [{r.ci_low:.0f}, {r.ci_high:.0f}]" if np.isfinite(r.ci_low) else "")
+        for r in summary.itertuples(index=False)
+    ]
+    lines = [
+        f"Ranked by the IQM over seeds of the final {METRIC_NAMES[metric]}: {', '.join(ranked)} (95% CI over seeds)."
+    ]
+    for r in h2h.itertuples(index=False):
+        lines.append(
+            f"{r.arm_a} vs {r.arm_b}: {r.verdict} (win rate of {r.arm_a} {r.win_rate_a:.2f}, "
+            f"95% CI [{r.ci_low:.2f}, {r.ci_high:.2f}] over {r.seed_pairs} seed pairs; "
+            f"P({r.arm_a} rates above {r.arm_b}) = {r.p_improvement:.2f})."
+        )
+    for arm, part in anchors.groupby("arm", sort=False):
+        beaten = [f"{a} ({w:.2f})" for a, w, b in zip(part["anchor"], part["win_rate"], part["beats_it"]) if b]
+        missed = [f"{a} ({w:.2f})" for a, w, b in zip(part["anchor"], part["win_rate"], part["beats_it"]) if not b]
+        lines.append(
+            f"{arm} beats {', '.join(beaten) or 'no anchor'}"
+            + (f"; not {', '.join(missed)}" if missed else "")
+            + " (mean win rate over seeds)."
+        )
+    return lines
+
+
+def _setup_section(cfg: ExperimentConfig, specs: list[RunSpec]) -> Section:
+    rows = [
+        {
+            "arm": s.arm,
+            "seed": s.seed,
+            "run": str(s.out),
+            "paradigm": s.cfg.paradigm,
+            "timesteps": s.cfg.timesteps,
+            "init": s.cfg.init or "-",
+            "checkpoints": ", ".join(map(str, s.cfg.checkpoint_steps())),
+        }
+        for s in specs
+    ]
+    text = [
+        f"From {cfg.file}: env {cfg.env}, seeds {list(cfg.seeds)}. Every checkpoint of every run played one "
+        f"tournament with the anchors {', '.join(cfg.tournament['anchors'])} ({cfg.tournament.get('seeds')} seeds "
+        "per pairing, each with sides swapped, greedy actions). The seed is the unit: every interval resamples "
+        f"the seeds of each arm ({cfg.bootstrap} resamples)."
+    ]
+    return Section("Setup", text, [Table("runs", pd.DataFrame(rows), "the runs")])
+
+
+def _ratings_section(summary, final, curves, metric: str, fig: Path) -> Section:
+    name = METRIC_NAMES[metric]
+    text = [
+        f"A run's score is the mean {name} of its learning sides (sct: red and blue) in the tournament. "
+        "Per arm: the interquartile mean (IQM) over seeds with its 95% stratified bootstrap CI, the median and "
+        "the interquartile range (rliable's metrics; Agarwal et al. 2021)."
+    ]
+    section = Section("Ratings over seeds", text, [Table("arm_ratings", summary, f"final {name} per arm")])
+    section.tables.append(Table("run_scores", final, "each run's final score", show=len(final) <= 24))
+    section.tables.append(Table("curves", curves, "median and IQR over seeds at each checkpoint", show=False))
+    section.figures.append(
+        ("final score per arm", figures.arm_intervals(summary, final, metric, fig / "arm_ratings.png", name))
+    )
+    section.figures.append(("score over training", figures.seed_curves(curves, fig / "curves.png", name)))
+    return section
+
+
+def _head_to_head_section(h2h: pd.DataFrame, sessions: dict, fig: Path) -> Section:
+    text = [
+        "Final checkpoints against each other. win_rate_a: the mean over every pair of seeds (one of A, one of B) "
+        "of A's mean score in their games; its 95% CI resamples the seeds of both arms. return_a: A's mean return "
+        "in those games. p_improvement: the probability that a seed of A ends with a higher rating than a seed "
+        f"of B. The verdict says A beats B only when the whole interval lies above 0.5, else '{seeds.NO_DIFFERENCE}'."
+    ]
+    section = Section("Head to head", text, [Table("head_to_head", h2h, "every pair of arms", empty="one arm only")])
+    if not h2h.empty:
+        section.figures.append(("head-to-head win rates", figures.win_matrix(h2h, fig / "head_to_head.png")))
+    for (a, b), table in sessions.items():
+        section.tables.append(
+            Table(
+                f"sessions_{a}_vs_{b}",
+                table,
+                f"seed 004's Table 2 layout: {a}'s return against {b} at each checkpoint (session), both at the "
+                "same checkpoint, outliers clipped to the 5th-95th percentile",
+                empty="the arms have no checkpoints in common",
+            )
+        )
+    return section
