@@ -351,7 +351,7 @@ def _schedule(out: Path, todo: list[RunSpec], done: set[Path], jobs: int, device
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+    ctx = mp.get_context("spawn")  # workers are this process's children: _job_started watches for its death
     queue = ctx.Queue()
     pending: list[RunSpec] = list(todo)
     running: dict[Any, RunSpec] = {}

@@ -1,0 +1,181 @@
+"""``selfplay experiment``: a tiny comparison end to end, no retraining, kill and resume, bad files refused."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from selfplay.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY_TRAIN = """
+[train]
+n_envs = 1
+[train.ppo]
+n_steps = 32
+batch_size = 32
+n_epochs = 1
+net_arch = [16]
+"""
+
+
+def experiment_file(tmp_path: Path, body: str, name: str = "tiny.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(f'out = "{tmp_path / "exp"}"\n' + body)
+    return path
+
+
+TWO_ARMS = (
+    """
+env = "lander"
+seeds = [0, 1]
+timesteps = 96
+"""
+    + TINY_TRAIN
+    + """
+[arms.alone]
+paradigm = "single"
+[arms.sct]
+paradigm = "sct"
+init = "alone"
+[tournament]
+anchors = ["random"]
+seeds = 1
+[report]
+bootstrap = 200
+"""
+)
+
+
+def checkpoint_times(exp: Path) -> dict[str, float]:
+    return {str(p.relative_to(exp)): p.stat().st_mtime_ns for p in exp.glob("*_s*/checkpoints/*/*.zip")}
+
+
+def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys):
+    path = experiment_file(tmp_path, TWO_ARMS)
+    assert main(["experiment", str(path), "--jobs", "1", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "4 runs" in out and "0 finished, 4 to train" in out
+    exp = tmp_path / "exp"
+    for run in ("alone_s0", "alone_s1", "sct_s0", "sct_s1"):
+        assert json.loads((exp / run / "run.json").read_text())["status"] == "finished"
+    sct = json.loads((exp / "sct_s1" / "run.json").read_text())["config"]
+    assert sct["seed"] == 1 and sct["init"] == str(exp / "alone_s1")  # each seed starts from its own seed's run
+    report = exp / "report"
+    h2h = pd.read_csv(report / "tables" / "head_to_head.csv")
+    assert list(h2h[["arm_a", "arm_b"]].iloc[0]) == ["alone", "sct"] and h2h["seed_pairs"].iloc[0] == 4
+    assert h2h["verdict"].iloc[0] in ("alone beats sct", "sct beats alone", "no detectable difference at this budget")
+    ratings = pd.read_csv(report / "tables" / "arm_ratings.csv")
+    assert set(ratings["arm"]) == {"alone", "sct"} and (ratings["seeds"] == 2).all()
+    curves = pd.read_csv(report / "tables" / "curves.csv")
+    assert curves[curves["arm"] == "sct"]["step"].min() == 96  # sct's step 0 is alone's 96 steps of training
+    assert set(pd.read_csv(report / "tables" / "anchors.csv")["anchor"]) == {"random"}
+    for figure in ("arm_ratings", "curves", "head_to_head"):
+        assert (report / "figures" / f"{figure}.png").stat().st_size > 0
+    assert "Ranked by the IQM over seeds" in (report / "report.md").read_text()
+
+    before = checkpoint_times(exp)
+    assert main(["experiment", str(path), "--jobs", "1", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "4 finished, 0 to train" in out and "0 games played" in out
+    assert checkpoint_times(exp) == before
+    events = [json.loads(line)["event"] for line in (exp / "experiment.jsonl").read_text().splitlines()]
+    assert events.count("finished") == 4 and events.count("found finished") == 4
+
+
+def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
+    body = TWO_ARMS.replace("timesteps = 96", "timesteps = 320").replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
+    path = experiment_file(tmp_path, body)
+    exp = tmp_path / "exp"
+    command = [sys.executable, "-m", "selfplay", "experiment", str(path), "--jobs", "2", "--no-progress"]
+    proc = subprocess.Popen(command, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)
+    log = exp / "experiment.jsonl"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:  # kill once a run is finished and others are not
+        if log.exists() and '"finished"' in log.read_text():
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the experiment ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:  # its workers notice the parent is gone and exit
+        try:
+            os.killpg(proc.pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("the killed experiment's workers kept running")
+    finished_before = {
+        run.name: checkpoint_times(exp)
+        for run in exp.glob("*_s*")
+        if json.loads((run / "run.json").read_text())["status"] == "finished"
+    }
+    assert 0 < len(finished_before) < 6
+
+    assert main(["experiment", str(path), "--jobs", "2", "--no-progress"]) == 0
+    after = checkpoint_times(exp)
+    for run in finished_before:  # a run finished before the kill was not trained again
+        assert {k: v for k, v in after.items() if k.startswith(run)} == {
+            k: v for k, v in finished_before[run].items() if k.startswith(run)
+        }
+    for run in exp.glob("*_s*"):
+        assert json.loads((run / "run.json").read_text())["status"] == "finished"
+        for progress in run.glob("logs/*/progress.csv"):  # every update logged once: no step trained twice
+            steps = pd.read_csv(progress)["time/total_timesteps"]
+            assert steps.is_monotonic_increasing and steps.is_unique
+    assert (exp / "report" / "report.html").exists()
+
+
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        ('env = "chess"\nseeds = [0]\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: env: unknown env 'chess'"),
+        ('seeds = [0]\n[arms.a]\nparadigm = "sctt"\n', "tiny.toml: arms.a: "),
+        ('seeds = []\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: seeds: needs a non-empty list"),
+        ('seeds = [0]\n[arms.a]\nparadigm = "sct"\ninit = "base"\n', "tiny.toml: arms.a.init: no arm 'base'"),
+        ('seeds = [0]\n[arms.a]\nparadigm = "sct"\ninit = "b"\n[arms.b]\nparadigm = "sct"\ninit = "a"\n', "loops"),
+        ('seeds = [0]\n[arms.a]\nparadigm = "sct"\n[tournament]\nanchors = ["rook"]\n', "tiny.toml: tournament:"),
+        ('seeds = [0]\nbudget = 3\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: budget: unknown key"),
+        ("seeds = [0\n", "tiny.toml is not a TOML file"),
+    ],
+)
+def test_bad_experiment_files_are_refused_in_one_line_before_anything_starts(tmp_path, capsys, body, message):
+    path = experiment_file(tmp_path, body)
+    assert main(["experiment", str(path), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "exp").exists()
+
+
+def test_a_run_folder_of_another_config_is_refused_before_training(tmp_path, capsys):
+    path = experiment_file(tmp_path, TWO_ARMS)
+    other = TWO_ARMS.replace("timesteps = 96", "timesteps = 64")
+    assert (
+        main(
+            [
+                "train",
+                "--paradigm",
+                "single",
+                "--timesteps",
+                "32",
+                "--out",
+                str(tmp_path / "exp" / "alone_s0"),
+                "--no-progress",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    assert main(["experiment", str(experiment_file(tmp_path, other, "other.toml")), "--no-progress"]) == 2
+    assert "holds a run of another config" in capsys.readouterr().err
+    assert not (tmp_path / "exp" / "sct_s0").exists() and path.exists()
