@@ -331,14 +331,15 @@ def _log(out: Path, spec: RunSpec, event: str) -> None:
 
 
 def _train_all(out: Path, todo: list[RunSpec], done: set[Path], jobs: int, progress: bool, device: str) -> None:
-    """Train ``todo``, ``jobs`` at a time in worker processes (or here, one by one, when ``jobs`` is 1)."""
+    """Train ``todo``, ``jobs`` at a time in worker processes (or here, one by one, when ``jobs`` is 1). The cores
+    go to the runs: each trains its PPO updates in its own process (``--workers 1``)."""
     if jobs == 1:
         from selfplay.train import train
 
         for i, spec in enumerate(todo, 1):
             print(f"run {i}/{len(todo)}: {spec.out}", flush=True)
             _log(out, spec, "resumed" if (spec.out / "run.json").exists() else "started")
-            train(spec.cfg, out=spec.out, progress=progress, device=device)
+            train(spec.cfg, out=spec.out, progress=progress, device=device, workers=1)
             _log(out, spec, "finished")
         return
     from selfplay.progress import RunsProgress

@@ -16,7 +16,9 @@ from selfplay.cli import main
 ROOT = Path(__file__).resolve().parents[2]
 TINY_TRAIN = """
 [train]
-n_envs = 1
+checkpoint_fractions = [0, 0.5, 1]
+[train.env_options]
+max_cycles = 40
 [train.ppo]
 n_steps = 32
 batch_size = 32
@@ -74,7 +76,11 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
     ratings = pd.read_csv(report / "tables" / "arm_ratings.csv")
     assert set(ratings["arm"]) == {"alone", "sct"} and (ratings["seeds"] == 2).all()
     curves = pd.read_csv(report / "tables" / "curves.csv")
-    assert curves[curves["arm"] == "sct"]["step"].min() == 96  # sct's step 0 is alone's 96 steps of training
+    assert sorted(curves[curves["arm"] == "sct"]["step"]) == [
+        96,
+        144,
+        192,
+    ]  # sct's step 0 is alone's 96 steps of training
     assert set(pd.read_csv(report / "tables" / "anchors.csv")["anchor"]) == {"random"}
     for figure in ("arm_ratings", "curves", "head_to_head"):
         assert (report / "figures" / f"{figure}.png").stat().st_size > 0
