@@ -1,6 +1,7 @@
 """The README's command lines run as written, in order: the quickstart's main job twice, then "## Commands".
 
-Budgets are cut to tiny ones (flags appended or overridden), nothing else is changed.
+Budgets are cut to tiny ones (flags appended or overridden; an experiment file is copied with its budget
+lines cut), nothing else is changed.
 """
 
 import glob
@@ -38,6 +39,25 @@ def _put(argv: list[str], flag: str, value: str) -> None:
         argv += [flag, value]
 
 
+TINY_EXPERIMENT = {
+    "timesteps = 8192": f"timesteps = {TIMESTEPS}",
+    "n_steps = 512": "n_steps = 32\nbatch_size = 32\nn_epochs = 1\nnet_arch = [16]",
+    'checkpoints = "all"': 'checkpoints = "last"',
+}
+"""Budget lines of experiments/quickstart.toml and their tiny versions."""
+
+
+def tiny_experiment(path: str, folder: Path) -> str:
+    """A copy of the experiment file ``path`` in ``folder`` (same name, so the same run folders) on a tiny budget."""
+    text = (README.parent / path).read_text()
+    for line, tiny in TINY_EXPERIMENT.items():
+        assert line in text, f"{path} no longer has the line {line!r}: update TINY_EXPERIMENT"
+        text = text.replace(line, tiny)
+    folder.mkdir(exist_ok=True)
+    (folder / Path(path).name).write_text(text)
+    return str(folder / Path(path).name)
+
+
 def tiny_budget(argv: list[str], tiny_ppo: list[str]) -> list[str]:
     """``argv`` with the shell's globbing and tiny budgets: what the README runs, in seconds."""
     argv = [m for a in argv for m in (sorted(glob.glob(a)) or [a] if any(c in a for c in "*?[") else [a])]
@@ -56,12 +76,23 @@ def tiny_budget(argv: list[str], tiny_ppo: list[str]) -> list[str]:
     elif command == "report":
         _put(argv, "--episodes", "2")
         argv.append("--no-progress")
+    elif command == "experiment":
+        argv = [argv[0], tiny_experiment(argv[1], Path("tiny")), *argv[2:], "--no-progress"]
     return argv
 
 
 def test_readme_commands_are_found():
-    assert [c[0] for c in quickstart_commands()] == ["train", "tournament", "report"]
-    assert [c[0] for c in commands_block()] == ["--help", "train", "train", "tournament", "report", "play", "play"]
+    assert [c[0] for c in quickstart_commands()] == ["experiment"]
+    assert [c[0] for c in commands_block()] == [
+        "--help",
+        "train",
+        "train",
+        "train",
+        "tournament",
+        "report",
+        "play",
+        "play",
+    ]
 
 
 def test_ci_runs_the_readmes_test_command_verbatim():
@@ -78,15 +109,16 @@ def test_readme_commands_run_in_order_and_the_main_job_reruns(tmp_path, monkeypa
         for argv in quickstart_commands():
             assert main(tiny_budget(argv, tiny)) == 0, (attempt, argv)
         out = capsys.readouterr().out
-        if attempt == "again":  # the finished run is reused and no game is played twice
-            assert "runs/lander_sct_s0 already holds this run, finished at 64 env steps; reusing it" in out
-            assert ": 0 games played" in out
+        if attempt == "again":  # the finished runs are skipped and no game is played twice
+            assert "6 runs in runs/experiments/quickstart, 6 finished, 0 to train" in out
+            assert "tournament: 0 games played" in out
     for argv in commands_block():
         assert main(tiny_budget(argv, tiny)) == 0, argv
         out, err = capsys.readouterr()
         if argv[0] == "tournament":
-            assert "skipping runs/report, runs/tournament_lander: not a run" in err
+            assert "skipping runs/experiments: not a run" in err
     for path in (
+        "runs/experiments/quickstart/report/report.html",
         "runs/lander_fot_s0/run.json",
         "runs/report_sct_fot/report.html",
         "runs/play/race.gif",
