@@ -172,7 +172,7 @@ def load_experiment(path: Path) -> ExperimentConfig:
         seeds=tuple(seeds),
         arms=arms,
         out=out,
-        tournament=_tournament_table(path, data.get("tournament", {}), env),
+        tournament=_tournament_table(path, data.get("tournament", {}), env, arms[0].train.env_options),
         bootstrap=_report_table(path, data.get("report", {})),
     )
 
@@ -236,8 +236,10 @@ def _check_inits(path: Path, arms: tuple[Arm, ...]) -> None:
         init_sources(theirs, mine, f"{key}: arm {source!r}")
 
 
-def _tournament_table(path: Path, table: Any, env: str) -> dict[str, Any]:
-    from tournaments.players import scripted_player
+def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, Any]) -> dict[str, Any]:
+    """The tournament's settings; the anchors (default: every scripted player that can play these games) are
+    checked against the first arm's game."""
+    from tournaments.players import check_scripted, scripted_player
     from tournaments.tournament import TournamentConfig
 
     if not isinstance(table, dict):
@@ -248,17 +250,34 @@ def _tournament_table(path: Path, table: Any, env: str) -> dict[str, Any]:
         raise UsageError(f"{path}: tournament.{unknown[0]}: unknown key; valid: {', '.join(sorted(names))}")
     from envs.registry import get_env
 
-    values = TOURNAMENT_DEFAULTS | {"anchors": tuple(get_env(env).scripted)} | dict(table)
+    entry = get_env(env)
+    game = entry.make(**env_options)
+    values = TOURNAMENT_DEFAULTS | {"anchors": tuple(_playable(entry, game, entry.scripted))} | dict(table)
     values["anchors"] = tuple(values["anchors"])
+    for name in values["anchors"]:
+        try:
+            scripted_player(name)
+            check_scripted(entry, game, name)
+        except UsageError as e:
+            raise UsageError(f"{path}: tournament.anchors: {e}") from None
     if values.get("anchor") is not None:
         values["anchor"] = tuple(values["anchor"])
     try:
-        for name in values["anchors"]:
-            scripted_player(name)
         TournamentConfig(runs=(), **values).validate()
     except (UsageError, TypeError) as e:
         raise UsageError(f"{path}: tournament: {e}") from None
     return values
+
+
+def _playable(entry, game, names) -> list[str]:
+    from tournaments.players import check_scripted
+
+    playable = []
+    for name in names:
+        with contextlib.suppress(UsageError):
+            check_scripted(entry, game, name)
+            playable.append(name)
+    return playable
 
 
 def _report_table(path: Path, table: Any) -> int:

@@ -148,7 +148,10 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
         ('seeds = []\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: seeds: needs a non-empty list"),
         ('seeds = [0]\n[arms.a]\nparadigm = "sct"\ninit = "base"\n', "tiny.toml: arms.a.init: no arm 'base'"),
         ('seeds = [0]\n[arms.a]\nparadigm = "sct"\ninit = "b"\n[arms.b]\nparadigm = "sct"\ninit = "a"\n', "loops"),
-        ('seeds = [0]\n[arms.a]\nparadigm = "sct"\n[tournament]\nanchors = ["rook"]\n', "tiny.toml: tournament:"),
+        (
+            'seeds = [0]\n[arms.a]\nparadigm = "sct"\n[tournament]\nanchors = ["rook"]\n',
+            "tiny.toml: tournament.anchors: unknown scripted player 'rook'",
+        ),
         ('seeds = [0]\nbudget = 3\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: budget: unknown key"),
         ("seeds = [0\n", "tiny.toml is not a TOML file"),
     ],
@@ -185,3 +188,37 @@ def test_a_run_folder_of_another_config_is_refused_before_training(tmp_path, cap
     assert main(["experiment", str(experiment_file(tmp_path, other, "other.toml")), "--no-progress"]) == 2
     assert "holds a run of another config" in capsys.readouterr().err
     assert not (tmp_path / "exp" / "sct_s0").exists() and path.exists()
+
+
+def test_every_experiment_file_in_the_repo_loads():
+    from selfplay.experiment import load_experiment
+
+    files = sorted((ROOT / "experiments").glob("*.toml"))
+    assert {f.stem for f in files} >= {"quickstart", "lander_sct_vs_fot", "racing_paradigms", "racing_pixels"}
+    for path in files:
+        assert load_experiment(path).runs()
+
+
+def test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu(tmp_path, capsys):
+    """The GPU study's file, its budget cut to seconds: seed 002's CNN-LSTM and KL-penalty PPO end to end."""
+    text = (ROOT / "experiments" / "racing_pixels.toml").read_text()
+    for line, tiny in {
+        "seeds = [0, 1, 2]": "seeds = [0]",
+        "timesteps = 150000": "timesteps = 32",
+        'obs_type = "pixels"': 'obs_type = "pixels"\nmax_cycles = 16',
+    }.items():
+        assert line in text
+        text = text.replace(line, tiny)
+    text += "\n[train.ppo]\nn_steps = 16\nbatch_size = 16\nn_epochs = 1\nlstm_hidden_size = 8\n"
+    path = experiment_file(tmp_path, text, "racing_pixels.toml")
+    assert main(["experiment", str(path), "--jobs", "1", "--no-progress", "--device", "cpu"]) == 0
+    runs = sorted(p.name for p in (tmp_path / "exp").glob("*_s0"))
+    assert runs == ["alternating_s0", "sct_s0", "selfplay_s0", "single_s0"]
+    algos = {r["algo"] for r in json.loads((tmp_path / "exp" / "sct_s0" / "run.json").read_text())["policies"].values()}
+    assert algos == {"recurrent_ppo_klpen"}
+    assert set(pd.read_csv(tmp_path / "exp" / "report" / "tables" / "arm_ratings.csv")["arm"]) == {
+        "single",
+        "alternating",
+        "selfplay",
+        "sct",
+    }
