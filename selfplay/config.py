@@ -360,15 +360,22 @@ def apply_preset(data: dict[str, Any], name: str, flag: str = "--preset") -> dic
     return merged
 
 
-def load_toml(path: Path) -> dict[str, Any]:
-    """A TOML config: top-level TrainConfig keys, a [ppo] table and [policies.NAME] tables."""
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """The TOML file ``path``; UsageError in one line (``what``: "config file", "experiment file") otherwise."""
     try:
         with open(path, "rb") as f:
-            data = tomllib.load(f)
+            return tomllib.load(f)
     except FileNotFoundError:
-        raise UsageError(f"config file not found: {path}") from None
+        raise UsageError(f"{what} not found: {path}") from None
     except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"config file {path} is not valid TOML: {e}") from None
+        raise UsageError(f"{what} {path} is not valid TOML: {e}") from None
+    except OSError as e:
+        raise UsageError(f"cannot read {what} {path}: {e.strerror}") from None
+
+
+def load_toml(path: Path) -> dict[str, Any]:
+    """A TOML config: top-level TrainConfig keys, a [ppo] table and [policies.NAME] tables."""
+    data = read_toml(path, "config file")
     if "policies" in data:
         data["policy_overrides"] = data.pop("policies")
     return data

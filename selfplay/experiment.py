@@ -36,12 +36,11 @@ import os
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from selfplay.config import TrainConfig, apply_preset
+from selfplay.config import TrainConfig, apply_preset, read_toml
 from selfplay.errors import UsageError
 
 EXPERIMENT_KEYS = {"env", "seeds", "timesteps", "preset", "out", "train", "arms", "tournament", "report"}
@@ -132,15 +131,7 @@ def _dependency_order(arms: tuple[Arm, ...]) -> list[Arm]:
 
 def load_experiment(path: Path) -> ExperimentConfig:
     """The experiment in ``path``, every key checked; UsageError naming the file and the key."""
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise UsageError(f"experiment file not found: {path}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"{path} is not a TOML file: {e}") from None
-    except OSError as e:
-        raise UsageError(f"cannot read {path}: {e.strerror}") from None
+    data = read_toml(path, "experiment file")
 
     def fail(key: str, why: str) -> UsageError:
         return UsageError(f"{path}: {key}: {why}")

@@ -153,7 +153,7 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
             "tiny.toml: tournament.anchors: unknown scripted player 'rook'",
         ),
         ('seeds = [0]\nbudget = 3\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: budget: unknown key"),
-        ("seeds = [0\n", "tiny.toml is not a TOML file"),
+        ("seeds = [0\n", "tiny.toml is not valid TOML"),
     ],
 )
 def test_bad_experiment_files_are_refused_in_one_line_before_anything_starts(tmp_path, capsys, body, message):
