@@ -94,6 +94,17 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
     events = [json.loads(line)["event"] for line in (exp / "experiment.jsonl").read_text().splitlines()]
     assert events.count("finished") == 4 and events.count("found finished") == 4
 
+    # the same file again elsewhere, two trainings at a time: the same numbers, whatever finished first
+    twin = tmp_path / "twin"
+    twin.mkdir()
+    again = experiment_file(twin, TWO_ARMS)
+    assert main(["experiment", str(again), "--jobs", "2", "--no-progress"]) == 0
+    for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
+        pd.testing.assert_frame_equal(
+            pd.read_csv(report / "tables" / f"{table}.csv"),
+            pd.read_csv(twin / "exp" / "report" / "tables" / f"{table}.csv"),
+        )
+
 
 def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
     body = TWO_ARMS.replace("timesteps = 96", "timesteps = 320").replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
