@@ -76,9 +76,11 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
     h2h = seeds.head_to_head(results, players, cfg.bootstrap)
     anchors = anchor_results(results, players, cfg.tournament["anchors"], cfg.bootstrap)
     curves = seeds.curves(scores, metric)
-    sessions = {
+    starts = {a.name: a.init.partition("@")[0] for a in cfg.arms}
+    sessions = {  # seed 004's Table 2 compares arms that start from the same runs (sct and fot from a foundation)
         (row.arm_a, row.arm_b): seeds.sessions_table(results, players, row.arm_a, row.arm_b)
         for row in h2h.itertuples(index=False)
+        if starts[row.arm_a] == starts[row.arm_b]
     }
     elo = elo_table(final, result.matches, cfg.tournament.get("rounds", 200), cfg.tournament.get("k", 32.0))
 
