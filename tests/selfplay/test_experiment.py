@@ -215,7 +215,7 @@ def test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu(tmp_path, capsys):
     text = (ROOT / "experiments" / "racing_pixels.toml").read_text()
     for line, tiny in {
         "seeds = [0, 1, 2]": "seeds = [0]",
-        "timesteps = 150000": "timesteps = 32",
+        "timesteps = 100000": "timesteps = 32",
         'obs_type = "pixels"': 'obs_type = "pixels"\nmax_cycles = 16',
     }.items():
         assert line in text
