@@ -217,6 +217,7 @@ def test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu(tmp_path, capsys):
         "seeds = [0, 1, 2]": "seeds = [0]",
         "timesteps = 100000": "timesteps = 32",
         'obs_type = "pixels"': 'obs_type = "pixels"\nmax_cycles = 16',
+        'checkpoints = "all"': 'checkpoints = "last"',
     }.items():
         assert line in text
         text = text.replace(line, tiny)
