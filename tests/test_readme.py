@@ -41,7 +41,8 @@ def _put(argv: list[str], flag: str, value: str) -> None:
 
 TINY_EXPERIMENT = {
     "timesteps = 8192": f"timesteps = {TIMESTEPS}",
-    "n_steps = 512": "n_steps = 32\nbatch_size = 32\nn_epochs = 1\nnet_arch = [16]",
+    "[train.ppo]\nn_steps = 512": "[train.env_options]\nmax_cycles = 40\n\n[train.ppo]\nn_steps = 32\nbatch_size = 32\n"
+    "n_epochs = 1\nnet_arch = [16]",
     'checkpoints = "all"': 'checkpoints = "last"',
 }
 """Budget lines of experiments/quickstart.toml and their tiny versions."""

@@ -107,7 +107,7 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
 
 
 def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
-    body = TWO_ARMS.replace("timesteps = 96", "timesteps = 320").replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
+    body = TWO_ARMS.replace("timesteps = 96", "timesteps = 192").replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
     path = experiment_file(tmp_path, body)
     exp = tmp_path / "exp"
     command = [sys.executable, "-m", "selfplay", "experiment", str(path), "--jobs", "2", "--no-progress"]
