@@ -353,11 +353,15 @@ def apply_preset(data: dict[str, Any], name: str, flag: str = "--preset") -> dic
     """``data`` with the preset ``name`` under its own values (``ppo`` and ``env_options`` merged key by key)."""
     if name not in PRESETS:
         raise UsageError(f"unknown {flag} {name!r}; valid: {', '.join(sorted(PRESETS))}")
-    merged = PRESETS[name] | data
-    for table in ("ppo", "env_options"):
-        if table in PRESETS[name]:
-            merged[table] = PRESETS[name][table] | dict(data.get(table, {}))
-    return merged
+    return merge_tables(PRESETS[name], data)
+
+
+def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on ``base``, tables (ppo, env_options, policies) merged key by key."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def read_toml(path: Path, what: str) -> dict[str, Any]:

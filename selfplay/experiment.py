@@ -40,12 +40,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from selfplay.config import TrainConfig, apply_preset, read_toml
+from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
 
 EXPERIMENT_KEYS = {"env", "seeds", "timesteps", "preset", "out", "train", "arms", "tournament", "report"}
 ARM_KEYS = {"init", "preset"}
-"""Keys of an arm that are not TrainConfig keys (``compare`` is gone: every arm is compared)."""
+"""Keys of an arm that are not TrainConfig keys."""
 TOURNAMENT_DEFAULTS: dict[str, Any] = {"checkpoints": "all", "seeds": 2, "learning_only": True}
 """An experiment's tournament rates every checkpoint (its curves over training) of the sides that learned,
 2 seeds per pairing."""
@@ -180,7 +180,7 @@ def _arm(path: Path, name: str, table: Any, data: dict[str, Any], env: str) -> A
     for where in ("seed", "init", "env"):
         if where in own:
             raise UsageError(f"{path}: {key}.{where}: set by the experiment (seeds, init = ARM, env), not per arm")
-    merged = _merge(dict(data.get("train", {})), own)
+    merged = merge_tables(dict(data.get("train", {})), own)
     merged |= {"env": env, "timesteps": own.get("timesteps", data.get("timesteps", merged.get("timesteps", 50_000)))}
     preset = table.get("preset", data.get("preset"))
     if "policies" in merged:
@@ -193,14 +193,6 @@ def _arm(path: Path, name: str, table: Any, data: dict[str, Any], env: str) -> A
     except UsageError as e:
         raise UsageError(f"{path}: {key}: {e}") from None
     return Arm(name, cfg, str(table.get("init", "")))
-
-
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``over`` on ``base``, tables (ppo, env_options, policies) merged key by key."""
-    out = dict(base)
-    for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def _check_inits(path: Path, arms: tuple[Arm, ...]) -> None:
