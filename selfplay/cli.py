@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from selfplay import __version__
+from selfplay.cluster import BACKENDS
 from selfplay.config import PPOConfig, TrainConfig, apply_preset, apply_sets, field_docs, load_toml
 from selfplay.devices import DEVICE_HELP, resolve_device
 from selfplay.errors import UsageError
@@ -125,7 +126,14 @@ def _experiment(args: argparse.Namespace) -> int:
     from selfplay.experiment import load_experiment, run_experiment
 
     cfg = load_experiment(args.file)  # every key checked before anything starts
-    out = run_experiment(cfg, jobs=args.jobs, progress=not args.no_progress, device=resolve_device(args.device))
+    out = run_experiment(
+        cfg,
+        jobs=args.jobs,
+        progress=not args.no_progress,
+        device=resolve_device(args.device),
+        backend=args.backend,
+        address=args.address,
+    )
     print(f"wrote {out}/report.md, {out}/report.html, tables/*.csv, figures/*.png")
     return 0
 
@@ -134,7 +142,8 @@ def _tournament(args: argparse.Namespace) -> int:
     from tournaments.tournament import print_ratings, run_tournament
 
     cfg = _tournament_config(args)
-    result = run_tournament(cfg, progress=not args.no_progress, device=resolve_device(args.device))
+    device, backend = resolve_device(args.device), args.backend
+    result = run_tournament(cfg, progress=not args.no_progress, device=device, backend=backend, address=args.address)
     print_ratings(result)
     print(f"wrote {result.out}/ratings.csv, crossplay.csv, crossplay.png, matches.csv")
     return 0
@@ -363,8 +372,24 @@ def _add_tournament(sub) -> None:
     tournament.add("--bootstrap", type=int)
     tournament.add("--out", type=Path)
     to.add_argument("--device", default="auto", help=DEVICE_HELP)
+    _add_backend(to, "chunks of games")
     to.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     to.set_defaults(func=_tournament)
+
+
+def _add_backend(parser: argparse.ArgumentParser, tasks: str) -> None:
+    parser.add_argument(
+        "--backend",
+        default="local",
+        choices=BACKENDS,
+        help=f"local: processes on this machine (default); ray: {tasks} as Ray tasks (pip install 'selfplay[ray]'; "
+        "every node must see the run folders at the same path)",
+    )
+    parser.add_argument(
+        "--address",
+        help="the Ray cluster to use with --backend ray, e.g. 10.0.0.5:6379 (default: the one `ray start` runs "
+        "on this machine, else a new local one)",
+    )
 
 
 def _add_report(sub) -> None:
@@ -401,9 +426,14 @@ def _add_experiment(sub) -> None:
     )
     ex.add_argument("file", type=Path, metavar="FILE.toml", help="the experiment file")
     ex.add_argument(
-        "--jobs", type=int, metavar="N", help="trainings at once (default: one per core, one torch thread each)"
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="trainings at once (default: one per core, one torch thread each; with --backend ray, as many as the "
+        "cluster has CPUs for)",
     )
     ex.add_argument("--device", default="auto", help=DEVICE_HELP)
+    _add_backend(ex, "every training (1 CPU, and 1 GPU with --device cuda) and chunk of tournament games")
     ex.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     ex.set_defaults(func=_experiment)
 

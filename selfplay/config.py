@@ -333,6 +333,7 @@ SEED002_APPENDIX = {  # seed 002's appendix 9.1 (TF-Agents' PPO), in SB3's terms
     "kl_clip": False,  # importance ratio clipping 0
     "gae_lambda": 1.0,  # no GAE and no TD-lambda: Monte Carlo returns
     "n_steps": 1000,  # a replay buffer of 1000 steps, one episode
+    "batch_size": 100,  # unstated; a divisor of the buffer, so no truncated mini-batch
     "learning_rate": 8e-5,
     "vf_coef": 0.5,  # value prediction loss coefficient c1
 }

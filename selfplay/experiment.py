@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from selfplay.cluster import check_backend, connected
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
 
@@ -280,12 +281,23 @@ def default_jobs() -> int:
     return max(1, len(os.sched_getaffinity(0)))
 
 
-def run_experiment(cfg: ExperimentConfig, jobs: int | None = None, progress: bool = True, device: str = "cpu") -> Path:
-    """Train what is missing, rate every checkpoint, write the report; returns the report folder."""
+def run_experiment(
+    cfg: ExperimentConfig,
+    jobs: int | None = None,
+    progress: bool = True,
+    device: str = "cpu",
+    backend: str = "local",
+    address: str | None = None,
+) -> Path:
+    """Train what is missing, rate every checkpoint, write the report; returns the report folder.
+
+    ``backend`` ray: every training and every chunk of tournament games is a Ray task on the cluster at
+    ``address`` (:mod:`selfplay.cluster`), ``jobs`` (default: no limit) trainings at once.
+    """
     from selfplay.train import holds_config
 
-    jobs = default_jobs() if jobs is None else jobs
-    if jobs < 1:
+    check_backend(backend, address)
+    if jobs is not None and jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {jobs}")
     specs = cfg.runs()
     for spec in specs:
@@ -295,7 +307,7 @@ def run_experiment(cfg: ExperimentConfig, jobs: int | None = None, progress: boo
                 "move it away, or give the experiment another out"
             )
     cfg.out.mkdir(parents=True, exist_ok=True)
-    with _exclusive(cfg.out):
+    with _exclusive(cfg.out), connected(address) if backend == "ray" else contextlib.nullcontext():
         done = {s.out for s in specs if _finished(s)}
         todo = [s for s in specs if s.out not in done]
         print(f"experiment {cfg.file}: {len(specs)} runs in {cfg.out}, {len(done)} finished, {len(todo)} to train")
@@ -303,8 +315,8 @@ def run_experiment(cfg: ExperimentConfig, jobs: int | None = None, progress: boo
             if spec.out in done:
                 _log(cfg.out, spec, "found finished")
         if todo:
-            _train_all(cfg.out, todo, done, jobs, progress, device)
-        return _rate_and_report(cfg, specs, progress, device)
+            _train_all(cfg.out, todo, done, jobs, progress, device, backend)
+        return _rate_and_report(cfg, specs, progress, device, backend)
 
 
 def _finished(spec: RunSpec) -> bool:
@@ -332,10 +344,15 @@ def _log(out: Path, spec: RunSpec, event: str) -> None:
         f.write(line + "\n")
 
 
-def _train_all(out: Path, todo: list[RunSpec], done: set[Path], jobs: int, progress: bool, device: str) -> None:
-    """Train ``todo``, ``jobs`` at a time in worker processes (or here, one by one, when ``jobs`` is 1). The cores
-    go to the runs: each trains its PPO updates in its own process (``--workers 1``)."""
-    if jobs == 1:
+def _train_all(
+    out: Path, todo: list[RunSpec], done: set[Path], jobs: int | None, progress: bool, device: str, backend: str
+) -> None:
+    """Train ``todo``, ``jobs`` at a time in worker processes or Ray tasks (or here, one by one, when ``jobs`` is 1
+    and the backend local). The cores go to the runs: each trains its PPO updates in its own process
+    (``--workers 1``)."""
+    if backend == "local":
+        jobs = default_jobs() if jobs is None else jobs
+    if jobs == 1 and backend == "local":
         from selfplay.train import train
 
         for i, spec in enumerate(todo, 1):
@@ -346,37 +363,61 @@ def _train_all(out: Path, todo: list[RunSpec], done: set[Path], jobs: int, progr
         return
     from selfplay.progress import RunsProgress
 
-    with RunsProgress([(s.name, s.cfg.timesteps) for s in todo], enabled=progress) as bar:
-        _schedule(out, todo, set(done), jobs, device, bar)
+    with (
+        RunsProgress([(s.name, s.cfg.timesteps) for s in todo], enabled=progress) as bar,
+        _executor(backend, jobs or len(todo), device) as (pool, queue, shipped),
+    ):
+        _schedule(out, todo, set(done), jobs or len(todo), device, bar, pool, queue, shipped)
 
 
-def _schedule(out: Path, todo: list[RunSpec], done: set[Path], jobs: int, device: str, bar) -> None:
+@contextlib.contextmanager
+def _executor(backend: str, jobs: int, device: str):
+    """``(pool, progress queue, whether jobs get the queue as an argument)``: ``jobs`` spawned processes that
+    watch this one, or Ray tasks of one CPU (and one GPU on cuda) each."""
+    if backend == "ray":
+        from ray.util.queue import Queue
+
+        from selfplay.cluster import RayExecutor, require_ray
+
+        gpus = 1 if device.startswith("cuda") else 0
+        with RayExecutor(require_ray(), num_cpus=1, num_gpus=gpus) as tasks:
+            yield tasks, Queue(actor_options={"num_cpus": 0}), True
+        return
     import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import ProcessPoolExecutor
 
     ctx = mp.get_context("spawn")  # workers are this process's children: _job_started watches for its death
-    queue = ctx.Queue()
+    progress = ctx.Queue()
+    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_job_started, initargs=(progress,)) as pool:
+        yield pool, progress, False
+
+
+def _schedule(
+    out: Path, todo: list[RunSpec], done: set[Path], jobs: int, device: str, bar, pool, queue, shipped: bool
+) -> None:
+    from concurrent.futures import FIRST_COMPLETED, wait
+
     pending: list[RunSpec] = list(todo)
     running: dict[Any, RunSpec] = {}
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_job_started, initargs=(queue,)) as pool:
-        try:
-            while pending or running:
-                for spec in [s for s in pending if s.after is None or s.after in done][: jobs - len(running)]:
-                    pending.remove(spec)
-                    _log(out, spec, "resumed" if (spec.out / "run.json").exists() else "started")
-                    running[pool.submit(_train_job, spec.cfg.to_dict(), str(spec.out), device)] = spec
-                finished, _ = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
-                _drain(queue, bar)
-                for future in finished:
-                    spec = running.pop(future)
-                    future.result()  # a failed training stops the experiment with its error
-                    done.add(spec.out)
-                    _log(out, spec, "finished")
-                    bar.finish(spec.name)
-        except BaseException:
-            for future in running:
-                future.cancel()
-            raise
+    try:
+        while pending or running:
+            for spec in [s for s in pending if s.after is None or s.after in done][: jobs - len(running)]:
+                pending.remove(spec)
+                _log(out, spec, "resumed" if (spec.out / "run.json").exists() else "started")
+                args = (spec.cfg.to_dict(), str(spec.out), device, queue if shipped else None)
+                running[pool.submit(_train_job, *args)] = spec
+            finished, _ = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
+            _drain(queue, bar)
+            for future in finished:
+                spec = running.pop(future)
+                future.result()  # a failed training stops the experiment with its error
+                done.add(spec.out)
+                _log(out, spec, "finished")
+                bar.finish(spec.name)
+    except BaseException:
+        for future in running:
+            future.cancel()
+        raise
 
 
 def _drain(queue, bar) -> None:
@@ -409,16 +450,18 @@ def _job_started(queue) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _train_job(cfg_data: dict[str, Any], out: str, device: str) -> str:
+def _train_job(cfg_data: dict[str, Any], out: str, device: str, queue=None) -> str:
+    """One training in a worker process or Ray task; its progress goes to ``queue`` (Ray) or to the queue the
+    process pool gave the worker (local)."""
     from selfplay.progress import UPDATE_EVERY
     from selfplay.train import train
 
-    name, calls = Path(out).name, [0]
+    name, calls, queue = Path(out).name, [0], queue if queue is not None else _PROGRESS_QUEUE
 
     def report(engine) -> None:
         calls[0] += 1
-        if calls[0] % UPDATE_EVERY == 0 and _PROGRESS_QUEUE is not None:
-            _PROGRESS_QUEUE.put((name, engine.state.env_steps))
+        if calls[0] % UPDATE_EVERY == 0 and queue is not None:
+            queue.put((name, engine.state.env_steps))
 
     with contextlib.redirect_stdout(sys.stderr):  # keep the experiment's own output readable
         cfg = TrainConfig.from_dict(cfg_data)
@@ -426,11 +469,11 @@ def _train_job(cfg_data: dict[str, Any], out: str, device: str) -> str:
     return out
 
 
-def _rate_and_report(cfg: ExperimentConfig, specs: list[RunSpec], progress: bool, device: str) -> Path:
+def _rate_and_report(cfg: ExperimentConfig, specs: list[RunSpec], progress: bool, device: str, backend: str) -> Path:
     from selfplay.reports.experiment import build_experiment_report
     from tournaments.tournament import TournamentConfig, run_tournament
 
     tcfg = TournamentConfig(runs=tuple(s.out for s in specs), out=cfg.out / "tournament", **cfg.tournament)
-    result = run_tournament(tcfg, progress=progress, device=device)
+    result = run_tournament(tcfg, progress=progress, device=device, backend=backend)  # on the connection made above
     print(f"tournament: {result.played} games played, {result.reused} reused, in {result.out}")
     return build_experiment_report(cfg, specs, result)

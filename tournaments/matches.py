@@ -339,9 +339,7 @@ class WorkerPool:
             _INHERITED = None
 
     def play(self, specs, entry, env_options, on_result, stochastic: bool = False) -> None:
-        size = min(BATCH, -(-len(specs) // self.workers))  # a share each when few games, else BATCH-game chunks
-        chunks = [specs[i : i + size] for i in range(0, len(specs), size)]
-        args = [(c, entry.name, env_options, self.cache.records, stochastic, self.cache.device) for c in chunks]
+        args = _chunks(specs, self.workers, entry, env_options, self.cache, stochastic)
         for rows in self.pool.imap_unordered(_worker, args):
             for row in rows:
                 on_result(row)
@@ -352,6 +350,49 @@ class WorkerPool:
     def __exit__(self, *exc) -> None:
         self.pool.close()
         self.pool.join()
+
+
+def _chunks(specs, workers: int, entry, env_options, cache: PolicyCache, stochastic: bool) -> list[tuple]:
+    """``_worker``'s arguments for ``specs`` in chunks: a share each of ``workers`` when few games, else
+    ``BATCH`` games a chunk."""
+    size = min(BATCH, -(-len(specs) // workers))
+    return [
+        (specs[i : i + size], entry.name, env_options, cache.records, stochastic, cache.device)
+        for i in range(0, len(specs), size)
+    ]
+
+
+class RayPool:
+    """Chunks of games as Ray tasks (:mod:`selfplay.cluster`), each loading its policies from the checkpoints (a
+    run root every node sees). The caller writes a chunk's rows when the chunk returns (one writer), so a chunk
+    that Ray plays again after its worker died is written once."""
+
+    def __init__(self, cache: PolicyCache, address: str | None = None):
+        from selfplay.cluster import connected
+
+        self.cache = cache
+        self._connection = connected(address)
+
+    def play(self, specs, entry, env_options, on_result, stochastic: bool = False) -> None:
+        from concurrent.futures import as_completed
+
+        from selfplay.cluster import RayExecutor
+
+        cpus = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
+        gpus = 1 if self.cache.device.startswith("cuda") else 0
+        with RayExecutor(self.ray, num_cpus=1, num_gpus=gpus) as tasks:
+            chunks = _chunks(specs, cpus, entry, env_options, self.cache, stochastic)
+            futures = [tasks.submit(_worker, args) for args in chunks]
+            for future in as_completed(futures):
+                for row in future.result():
+                    on_result(row)
+
+    def __enter__(self) -> RayPool:
+        self.ray = self._connection.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._connection.__exit__(*exc)
 
 
 def play_in_workers(specs, entry, env_options, cache: PolicyCache, on_result, stochastic: bool, workers: int) -> None:

@@ -16,11 +16,12 @@ import pandas as pd
 
 from envs.registry import EnvEntry, get_env
 from selfplay.atomic import write_atomic
+from selfplay.cluster import check_backend
 from selfplay.errors import UsageError
 from selfplay.run import write_json
 from selfplay.space_signatures import space_signature
 from tournaments import ratings as R
-from tournaments.matches import BATCH, PolicyCache, WorkerPool, plan_matches, play_batched, tournament_id
+from tournaments.matches import BATCH, PolicyCache, RayPool, WorkerPool, plan_matches, play_batched, tournament_id
 from tournaments.players import Player, check_scripted, expand_runs, scripted_player
 from tournaments.store import MatchTable
 
@@ -83,9 +84,17 @@ class TournamentResult:
     warnings: list[str] = field(default_factory=list)
 
 
-def run_tournament(cfg: TournamentConfig, progress: bool = True, device: str = "cpu") -> TournamentResult:
-    """Play ``cfg``'s missing games (policies on torch ``device``), then rate every player from the match table."""
+def run_tournament(
+    cfg: TournamentConfig,
+    progress: bool = True,
+    device: str = "cpu",
+    backend: str = "local",
+    address: str | None = None,
+) -> TournamentResult:
+    """Play ``cfg``'s missing games (policies on torch ``device``; ``backend`` ray: as Ray tasks on the cluster at
+    ``address``, see :mod:`selfplay.cluster`), then rate every player from the match table."""
     cfg.validate()
+    check_backend(backend, address)
     players, facts, entry = _checked_players(cfg)
     env_options = game_options(entry, facts, cfg.cars, cfg.anchors)
     out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{facts['env']}"
@@ -103,14 +112,18 @@ def run_tournament(cfg: TournamentConfig, progress: bool = True, device: str = "
     from selfplay.progress import Counter
 
     workers = cfg.workers if cfg.workers is not None else default_workers(len(specs))
-    pool = WorkerPool(cache, workers) if workers > 0 and specs else contextlib.nullcontext()
+    pool: WorkerPool | RayPool | contextlib.nullcontext = contextlib.nullcontext()
+    if backend == "ray" and specs:
+        pool = RayPool(cache, address)
+    elif workers > 0 and specs:
+        pool = WorkerPool(cache, workers)
     with pool, Counter("tournament", len(specs), "games", enabled=progress) as bar:
 
         def on_result(row: dict[str, Any]) -> None:
             table.append(row | {"tournament": tid})
             bar.advance()
 
-        if isinstance(pool, WorkerPool):
+        if isinstance(pool, WorkerPool | RayPool):
             pool.play(specs, entry, env_options, on_result, cfg.stochastic)
         elif specs:
             play_batched(specs, entry, env_options, cache, on_result, cfg.stochastic)

@@ -1,0 +1,94 @@
+"""Ray as the engine behind ``--backend ray``: trainings and batches of tournament games as Ray tasks.
+
+Ray is the optional extra ``selfplay[ray]``. The driver (the ``selfplay``
+process) submits tasks and is the only writer of the experiment's log and of
+the match table; the tasks read and write run folders, so every node must see
+the run root at the same path (shared storage) and have the same selfplay
+installed. A task whose worker or node dies is retried by Ray
+(``TASK_RETRIES``): a training resumes from its run's last checkpoint, a batch
+of games is played again and its rows are written once, when it returns.
+Tasks belong to the driver: a killed driver takes them down with it, and a rerun
+resumes as it does locally.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future
+from typing import Any
+
+from selfplay.errors import UsageError
+
+BACKENDS = ("local", "ray")
+TASK_RETRIES = 3
+"""Times Ray runs a task again after its worker process or node died."""
+INSTALL_HINT = "--backend ray needs Ray: pip install 'selfplay[ray]'"
+
+
+def require_ray():
+    """The ``ray`` module; UsageError with the install line where it is missing."""
+    try:
+        import ray
+    except ImportError:
+        raise UsageError(INSTALL_HINT) from None
+    return ray
+
+
+def check_backend(backend: str, address: str | None) -> None:
+    """UsageError in one line for an unknown backend, an address without Ray, or Ray not installed."""
+    if backend not in BACKENDS:
+        raise UsageError(f"unknown --backend {backend!r}; valid: {', '.join(BACKENDS)}")
+    if address is not None and backend != "ray":
+        raise UsageError("--address is the Ray cluster's address: use it with --backend ray")
+    if backend == "ray":
+        require_ray()
+
+
+@contextlib.contextmanager
+def connected(address: str | None = None) -> Iterator[Any]:
+    """Ray, connected to the cluster at ``address`` (None: the one ``ray start`` runs on this machine, else a new
+    local one that ends with the block). A connection made before (``ray.init`` by the caller) is used as is."""
+    ray = require_ray()
+    if ray.is_initialized():
+        yield ray
+        return
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    except (ConnectionError, ValueError, RuntimeError) as e:
+        raise UsageError(f"cannot connect to the Ray cluster at {address or 'this machine'}: {e}") from None
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+class RayExecutor:
+    """``submit(fn, *args)`` as a Ray task with a resource request, returning a :class:`concurrent.futures.Future`,
+    so local process pools and Ray share one scheduling loop (``concurrent.futures.wait``)."""
+
+    def __init__(self, ray, num_cpus: float = 1, num_gpus: float = 0):
+        self.ray = ray
+        self.options = {"num_cpus": num_cpus, "num_gpus": num_gpus, "max_retries": TASK_RETRIES}
+        self._remotes: dict[Callable, Any] = {}
+        self._refs: dict[Future, Any] = {}
+
+    def submit(self, fn: Callable, *args: Any) -> Future:
+        if fn not in self._remotes:
+            self._remotes[fn] = self.ray.remote(fn).options(**self.options)
+        ref = self._remotes[fn].remote(*args)
+        future = ref.future()
+        self._refs[future] = ref
+        return future
+
+    def cancel_all(self) -> None:
+        for ref in self._refs.values():
+            with contextlib.suppress(Exception):
+                self.ray.cancel(ref, force=True)
+
+    def __enter__(self) -> RayExecutor:
+        return self
+
+    def __exit__(self, exc_type, *rest) -> None:
+        if exc_type is not None:
+            self.cancel_all()

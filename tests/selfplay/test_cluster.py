@@ -1,0 +1,150 @@
+"""``--backend ray`` on a local Ray cluster: the same weights and games as the local backend, and a killed Ray
+worker's task retried with nothing lost or written twice."""
+
+import json
+import os
+import signal
+import sys
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from selfplay.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY_RAY = ROOT / "experiments" / "tiny_ray.toml"
+RAY_CPUS = 2
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """A Ray cluster on this machine for the module's tests; the commands use the connection as is."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=RAY_CPUS, include_dashboard=False, log_to_driver=False, object_store_memory=200 * 2**20)
+    yield ray
+    ray.shutdown()
+
+
+def tiny_experiment(folder: Path, replace: tuple[str, str] = ("", "")) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "tiny_ray.toml"
+    path.write_text(f'out = "{folder / "exp"}"\n' + TINY_RAY.read_text().replace(*replace))
+    return path
+
+
+def weights(run: Path) -> dict[str, bytes]:
+    """Every checkpoint's network parameters, by checkpoint and policy."""
+    found = {}
+    for policy in sorted(run.glob("checkpoints/*/*.zip")):
+        with zipfile.ZipFile(policy) as z:
+            found[str(policy.relative_to(run))] = z.read("policy.pth")
+    return found
+
+
+def games(folder: Path) -> pd.DataFrame:
+    """The match table, one row per game by key, without the wall clock and the run folders' paths."""
+    rows = [json.loads(line) for line in next(folder.glob("matches_*.jsonl")).read_text().splitlines()]
+    return pd.DataFrame(rows).drop(columns=["seconds", "run_a", "run_b"]).set_index("game").sort_index()
+
+
+def kill_first(title: str, ready=lambda: True, timeout: float = 240) -> threading.Thread:
+    """A thread that SIGKILLs the first process whose title is ``title`` (a Ray worker running that task) once
+    ``ready()``; its ``killed`` attribute holds the pid."""
+
+    def hunt() -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if ready():
+                for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+                    try:
+                        with open(f"/proc/{pid}/cmdline", "rb") as f:
+                            name = f.read().split(b"\0")[0].decode(errors="replace")
+                    except OSError:
+                        continue
+                    if name == title:
+                        os.kill(pid, signal.SIGKILL)
+                        thread.killed = pid  # type: ignore[attr-defined]
+                        return
+            time.sleep(0.02)
+
+    thread = threading.Thread(target=hunt, daemon=True)
+    thread.killed = None  # type: ignore[attr-defined]
+    thread.start()
+    return thread
+
+
+def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys):
+    local, remote = tiny_experiment(tmp_path / "local"), tiny_experiment(tmp_path / "ray")
+    assert main(["experiment", str(local), "--jobs", "1", "--no-progress"]) == 0
+    assert main(["experiment", str(remote), "--backend", "ray", "--no-progress"]) == 0
+    runs = sorted(p.name for p in (tmp_path / "local" / "exp").glob("*_s*"))
+    assert runs == ["alone_s0", "alone_s1", "sct_s0", "sct_s1"]
+    for run in runs:
+        mine, theirs = weights(tmp_path / "local" / "exp" / run), weights(tmp_path / "ray" / "exp" / run)
+        assert len(mine) >= 3 and mine == theirs, run
+    tournaments = [games(tmp_path / name / "exp" / "tournament") for name in ("local", "ray")]
+    pd.testing.assert_frame_equal(*tournaments)
+    for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
+        pd.testing.assert_frame_equal(
+            *(pd.read_csv(tmp_path / name / "exp" / "report" / "tables" / f"{table}.csv") for name in ("local", "ray"))
+        )
+
+    # the tournament command on its own, on the same runs, through Ray
+    capsys.readouterr()
+    runs_root = tmp_path / "ray" / "exp"
+    out = tmp_path / "ray_tournament"
+    argv = ["tournament", str(runs_root / "alone_s0"), str(runs_root / "sct_s1"), "--anchors", "noop,random"]
+    assert main([*argv, "--seeds", "2", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
+    assert main([*argv, "--seeds", "2", "--workers", "0", "--out", str(tmp_path / "local_t"), "--no-progress"]) == 0
+    pd.testing.assert_frame_equal(games(out), games(tmp_path / "local_t"))
+    assert "games played" in capsys.readouterr().out
+
+
+def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp_path, ray_cluster, lander_runs):
+    # a training: killed after its first checkpoint past 0, resumed from it by Ray's retry
+    path = tiny_experiment(tmp_path, ("timesteps = 96", "timesteps = 960"))
+    run = tmp_path / "exp" / "alone_s0"
+    hunter = kill_first("ray::_train_job", ready=lambda: (run / "checkpoints" / "480").exists())
+    assert main(["experiment", str(path), "--backend", "ray", "--jobs", "1", "--no-progress"]) == 0
+    hunter.join(1)
+    assert hunter.killed is not None, "no training was running to be killed"
+    for folder in (tmp_path / "exp").glob("*_s*"):
+        assert json.loads((folder / "run.json").read_text())["status"] == "finished"
+        for progress in folder.glob("logs/*/progress.csv"):  # every update logged once: no step trained twice
+            steps = pd.read_csv(progress)["time/total_timesteps"]
+            assert steps.is_monotonic_increasing and steps.is_unique
+    events = [json.loads(line) for line in (tmp_path / "exp" / "experiment.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in events if e["run"] == "alone_s0"] == ["started", "finished"]
+
+    # a chunk of tournament games: killed while it plays, played again, its rows written once
+    out = tmp_path / "tournament"
+    argv = ["tournament", str(lander_runs / "sct"), str(lander_runs / "fot"), "--anchors", "heuristic,random,noop"]
+    hunter = kill_first("ray::_worker")
+    assert main([*argv, "--seeds", "3", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
+    hunter.join(1)
+    assert hunter.killed is not None, "no chunk of games was being played to be killed"
+    played = games(out)
+    total = 21 * 3 * 2  # 7 players: every pairing on 3 seeds, both sides
+    assert len(played) == total and played.index.is_unique
+    assert main([*argv, "--seeds", "3", "--workers", "0", "--out", str(tmp_path / "local"), "--no-progress"]) == 0
+    pd.testing.assert_frame_equal(played, games(tmp_path / "local"))
+
+
+@pytest.mark.parametrize("command", ["experiment", "tournament"])
+def test_without_ray_the_backend_says_how_to_install_it(tmp_path, monkeypatch, capsys, command, lander_runs):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails as if it were not installed
+    target = str(tiny_experiment(tmp_path)) if command == "experiment" else str(lander_runs / "sct")
+    assert main([command, target, "--backend", "ray", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err == "selfplay: error: --backend ray needs Ray: pip install 'selfplay[ray]'\n"
+    assert not (tmp_path / "exp").exists()  # nothing written
+
+
+def test_an_address_without_the_ray_backend_is_refused(tmp_path, capsys):
+    assert main(["experiment", str(tiny_experiment(tmp_path)), "--address", "10.0.0.5:6379"]) == 2
+    assert "--address is the Ray cluster's address: use it with --backend ray" in capsys.readouterr().err
+    assert not (tmp_path / "exp").exists()
