@@ -14,6 +14,7 @@ resumes as it does locally.
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from typing import Any
@@ -53,6 +54,9 @@ def connected(address: str | None = None) -> Iterator[Any]:
     if ray.is_initialized():
         yield ray
         return
+    # A new local instance would start its workers at niceness 15, as background work; the tasks are this command's
+    # main work (Ray's own job submission sets 0 too), and a cluster that is already running keeps its setting.
+    os.environ.setdefault("RAY_worker_niceness", "0")
     try:
         ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
     except (ConnectionError, ValueError, RuntimeError) as e:

@@ -23,7 +23,9 @@ RAY_CPUS = 2
 @pytest.fixture(scope="module")
 def ray_cluster():
     """A Ray cluster on this machine for the module's tests; the commands use the connection as is."""
-    ray = pytest.importorskip("ray")
+    import ray  # the test extra installs it: these tests run in CI, never skipped
+
+    os.environ.setdefault("RAY_worker_niceness", "0")  # as selfplay.cluster.connected starts one
     ray.init(num_cpus=RAY_CPUS, include_dashboard=False, log_to_driver=False, object_store_memory=200 * 2**20)
     yield ray
     ray.shutdown()
