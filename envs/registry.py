@@ -111,6 +111,16 @@ def _lander_heuristic(agent, obs_space, act_space, rng):
     return cls(obs_space, act_space)
 
 
+def _lander_strategy(name: str) -> ControllerFactory:
+    def factory(agent, obs_space, act_space, rng):
+        from envs.multilander.strategies import STRATEGIES
+
+        descender, attacker = STRATEGIES[name]
+        return (attacker if agent.endswith("attacker") else descender)(obs_space, act_space)
+
+    return factory
+
+
 def _lander() -> EnvEntry:
     from envs import multilander_v0
     from envs.multilander import multilander as ml
@@ -119,7 +129,12 @@ def _lander() -> EnvEntry:
         name="lander",
         env_id="multilander_v0",
         make=multilander_v0.parallel_env,
-        scripted={"heuristic": _lander_heuristic, "random": _random, "noop": _noop},
+        scripted={
+            "heuristic": _lander_heuristic,
+            **{name: _lander_strategy(name) for name in ("rammer", "sniper", "camper")},  # multilander/strategies.py
+            "random": _random,
+            "noop": _noop,
+        },
         role=ml.seat_role,
         side=ml.seat_side,
         seating=ml.seating,
@@ -143,10 +158,13 @@ def _racing_noop(agent, obs_space, act_space, rng):
     return NoopController(obs_space, act_space, NOOP_ACTION)  # no gas, no brake: not the zero action
 
 
-def _racing_heuristic(agent, obs_space, act_space, rng):
-    from envs.multiracing.heuristic import HeuristicDriver
+def _racing_driver(style: str) -> ControllerFactory:
+    def factory(agent, obs_space, act_space, rng):
+        from envs.multiracing.heuristic import STYLES, HeuristicDriver
 
-    return HeuristicDriver(obs_space, act_space)
+        return HeuristicDriver(obs_space, act_space, STYLES[style])
+
+    return factory
 
 
 def _racing() -> EnvEntry:
@@ -157,7 +175,11 @@ def _racing() -> EnvEntry:
         name="racing",
         env_id="multiracing_v0",
         make=multiracing_v0.parallel_env,
-        scripted={"heuristic": _racing_heuristic, "random": _random, "noop": _racing_noop},
+        scripted={
+            **{name: _racing_driver(name) for name in ("heuristic", "cautious", "aggressive", "blocker")},  # STYLES
+            "random": _random,
+            "noop": _racing_noop,
+        },
         role=mr.seat_role,
         side=mr.seat_side,
         seating=mr.seating,

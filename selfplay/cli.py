@@ -290,7 +290,8 @@ def _add_play(sub) -> None:
         "--players",
         nargs="+",
         default=["heuristic", "heuristic"],
-        help="one player per side (lander: red then blue; racing: one per car): heuristic, random, noop, "
+        help="one player per side (lander: red then blue; racing: one per car): a scripted player (lander: "
+        "heuristic, rammer, sniper, camper; racing: heuristic, cautious, aggressive, blocker; both: random, noop) "
         "or a checkpoint RUN[@STEP][:SIDE]",
     )
     play.add_argument("--episodes", type=int, default=1, help="episodes to play (default 1)")

@@ -56,7 +56,7 @@ class ScriptedDriver:
     """A scripted player of the game's registry entry (``EnvEntry.scripted``) drives the seat."""
 
     kind: str
-    """noop, random or heuristic."""
+    """A name of the game's scripted players: noop, random, heuristic, or one of its strategies."""
 
     def __str__(self) -> str:
         return self.kind

@@ -11,8 +11,6 @@ import numpy as np
 from selfplay.errors import UsageError
 from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps
 
-SCRIPTED = ("heuristic", "random", "noop")
-
 
 @dataclass(frozen=True)
 class Player:
@@ -36,13 +34,15 @@ class Player:
 
 
 def scripted_player(name: str) -> Player:
-    if name not in SCRIPTED:
-        raise UsageError(f"unknown scripted player {name!r}; valid: {', '.join(SCRIPTED)}")
+    """The scripted anchor ``name``: one of the game's ``EnvEntry.scripted`` (:func:`check_scripted` checks it)."""
     return Player(id=name, scripted=name)
 
 
 def check_scripted(entry, env, name: str) -> None:
-    """UsageError unless the scripted player ``name`` can drive every seat of ``env`` (e.g. pixel games)."""
+    """UsageError unless the game has a scripted player ``name`` that can drive every seat of ``env`` (e.g. pixel
+    games)."""
+    if name not in entry.scripted:
+        raise UsageError(f"unknown scripted player {name!r} for {entry.name}; valid: {', '.join(entry.scripted)}")
     for seat in env.possible_agents:
         try:
             entry.scripted[name](seat, env.observation_space(seat), env.action_space(seat), np.random.default_rng(0))

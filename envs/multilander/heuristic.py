@@ -41,7 +41,7 @@ def _planned_speed(distance: float, brake: float, vmax: float) -> float:
     return math.copysign(min(vmax, math.sqrt(2.0 * brake * d), APPROACH_GAIN * d), distance)
 
 
-def _physical(block: np.ndarray) -> tuple[float, ...]:
+def physical(block: np.ndarray) -> tuple[float, ...]:
     """One normalized lander block -> (x m, y m above landed-on-pad, vx m/s, vy m/s, angle, omega rad/s)."""
     x, y, vx, vy, angle, omega = (float(v) for v in block[:6])
     return (x * ml.X_SCALE, y * ml.Y_SCALE, vx / ml.VX_SCALE, vy / ml.VY_SCALE, angle, omega / ml.OMEGA_SCALE)
@@ -58,7 +58,7 @@ def fly_to(block: np.ndarray, target: tuple[float, float], hover: bool, speed: f
     above the target and aims slightly below it, for landing. ``speed``
     scales the speed plan (the attacker's stronger engine affords more).
     """
-    x, y, vx, vy, angle, omega = _physical(block)
+    x, y, vx, vy, angle, omega = physical(block)
     dx = target[0] - x
     dy = target[1] - y
     if hover:
@@ -94,17 +94,32 @@ class HeuristicAttacker(ScriptedController):
     """
 
     def act(self, observation):
-        own = observation[ml.BLOCK : 2 * ml.BLOCK]
-        target = observation[2 * ml.BLOCK : 3 * ml.BLOCK]
-        x, y, vx, vy, angle, omega = _physical(own)
-        tx, ty, *_ = _physical(target)
-        dx, dy = tx - x, ty - y
-        bearing = math.atan2(dx, dy)  # of the target, from straight up, clockwise positive
-        if math.hypot(dx, dy) < AIM_RANGE and abs(bearing) < MAX_AIM_BEARING and vy > -MAX_AIM_FALL:
-            error = (bearing + angle + math.pi) % (2 * math.pi) - math.pi  # nose bearing is -angle
-            if abs(error) < FIRE_CONE:
-                return ml.FIRE
-            turn = ANGLE_GAIN * (-bearing - angle) - SPIN_GAIN * omega
-            return ml.LEFT if turn > 0 else ml.RIGHT
-        station = (tx - math.copysign(STANDOFF, dx), ty + 0.5)
+        own, target = attacker_blocks(observation)
+        shot = aim(own, target, AIM_RANGE)
+        if shot is not None:
+            return shot
+        x, _, *_ = physical(own)
+        tx, ty, *_ = physical(target)
+        station = (tx - math.copysign(STANDOFF, tx - x), ty + 0.5)
         return fly_to(own, station, hover=False, speed=ATTACKER_SPEED)
+
+
+def attacker_blocks(observation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """An attacker's own block and its target's (the opposing descender) in its side-canonical observation."""
+    return observation[ml.BLOCK : 2 * ml.BLOCK], observation[2 * ml.BLOCK : 3 * ml.BLOCK]
+
+
+def aim(own: np.ndarray, target: np.ndarray, max_range: float, min_range: float = 0.0) -> int | None:
+    """Swing the nose onto ``target`` with the side engines and fire when aligned, if it is between ``min_range``
+    and ``max_range`` m away, not too far below the horizon, and the attacker is not falling fast; else None."""
+    x, y, vx, vy, angle, omega = physical(own)
+    tx, ty, *_ = physical(target)
+    dx, dy = tx - x, ty - y
+    bearing = math.atan2(dx, dy)  # of the target, from straight up, clockwise positive
+    if not (min_range <= math.hypot(dx, dy) < max_range and abs(bearing) < MAX_AIM_BEARING and vy > -MAX_AIM_FALL):
+        return None
+    error = (bearing + angle + math.pi) % (2 * math.pi) - math.pi  # nose bearing is -angle
+    if abs(error) < FIRE_CONE:
+        return ml.FIRE
+    turn = ANGLE_GAIN * (-bearing - angle) - SPIN_GAIN * omega
+    return ml.LEFT if turn > 0 else ml.RIGHT

@@ -7,7 +7,7 @@ import numpy as np
 from envs import multilander_v0
 from envs.controllers import NoopController, RandomController
 from envs.multilander import multilander as ml
-from envs.multilander.heuristic import HeuristicAttacker, HeuristicDescender, _physical, fly_to
+from envs.multilander.heuristic import HeuristicAttacker, HeuristicDescender, fly_to, physical
 
 
 class HoverAtSpawn:
@@ -19,7 +19,7 @@ class HoverAtSpawn:
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         own = observation[: ml.BLOCK]
         if self.target is None:
-            self.target = _physical(own)[:2]
+            self.target = physical(own)[:2]
         return np.asarray(fly_to(own, self.target, hover=False)), state
 
 
