@@ -51,6 +51,8 @@ def connected(address: str | None = None) -> Iterator[Any]:
     """Ray, connected to the cluster at ``address`` (None: the one ``ray start`` runs on this machine, else a new
     local one that ends with the block). A connection made before (``ray.init`` by the caller) is used as is."""
     ray = require_ray()
+    if address is not None:
+        _check_reachable(address)
     if ray.is_initialized():
         yield ray
         return
@@ -65,6 +67,32 @@ def connected(address: str | None = None) -> Iterator[Any]:
         yield ray
     finally:
         ray.shutdown()
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """UsageError at once if nothing listens at ``HOST:PORT`` (Ray itself would wait minutes for it); other
+    address forms (``auto``, ``ray://``) are left to Ray."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "/" in address:
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise UsageError(f"cannot reach the Ray cluster at {address}: {e.strerror or e}") from None
+
+
+def task_result(future: Future) -> Any:
+    """``future.result()``, with a task's own UsageError raised as itself (Ray wraps it in a RayTaskError that
+    carries the remote traceback)."""
+    try:
+        return future.result()
+    except Exception as e:
+        cause = getattr(e, "cause", None)
+        if isinstance(cause, UsageError):
+            raise cause from None
+        raise
 
 
 class RayExecutor:

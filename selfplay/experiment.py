@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from selfplay.cluster import check_backend, connected
+from selfplay.cluster import check_backend, connected, task_result
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
 
@@ -306,8 +306,7 @@ def run_experiment(
                 f"{spec.out} holds a run of another config than {cfg.file} arms.{spec.arm}; "
                 "move it away, or give the experiment another out"
             )
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    with _exclusive(cfg.out), connected(address) if backend == "ray" else contextlib.nullcontext():
+    with connected(address) if backend == "ray" else contextlib.nullcontext(), _exclusive(cfg.out):
         done = {s.out for s in specs if _finished(s)}
         todo = [s for s in specs if s.out not in done]
         print(f"experiment {cfg.file}: {len(specs)} runs in {cfg.out}, {len(done)} finished, {len(todo)} to train")
@@ -330,6 +329,7 @@ def _exclusive(out: Path):
     """Hold ``OUT/.lock`` while the experiment runs: a second one at the same time is refused."""
     import fcntl
 
+    out.mkdir(parents=True, exist_ok=True)
     with open(out / ".lock", "w") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -410,7 +410,7 @@ def _schedule(
             _drain(queue, bar)
             for future in finished:
                 spec = running.pop(future)
-                future.result()  # a failed training stops the experiment with its error
+                task_result(future)  # a failed training stops the experiment with its error
                 done.add(spec.out)
                 _log(out, spec, "finished")
                 bar.finish(spec.name)

@@ -376,7 +376,7 @@ class RayPool:
     def play(self, specs, entry, env_options, on_result, stochastic: bool = False) -> None:
         from concurrent.futures import as_completed
 
-        from selfplay.cluster import RayExecutor
+        from selfplay.cluster import RayExecutor, task_result
 
         cpus = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
         gpus = 1 if self.cache.device.startswith("cuda") else 0
@@ -384,7 +384,7 @@ class RayPool:
             chunks = _chunks(specs, cpus, entry, env_options, self.cache, stochastic)
             futures = [tasks.submit(_worker, args) for args in chunks]
             for future in as_completed(futures):
-                for row in future.result():
+                for row in task_result(future):
                     on_result(row)
 
     def __enter__(self) -> RayPool:

@@ -150,3 +150,9 @@ def test_an_address_without_the_ray_backend_is_refused(tmp_path, capsys):
     assert main(["experiment", str(tiny_experiment(tmp_path)), "--address", "10.0.0.5:6379"]) == 2
     assert "--address is the Ray cluster's address: use it with --backend ray" in capsys.readouterr().err
     assert not (tmp_path / "exp").exists()
+
+
+def test_an_unreachable_cluster_is_refused_at_once(tmp_path, capsys):
+    assert main(["experiment", str(tiny_experiment(tmp_path)), "--backend", "ray", "--address", "127.0.0.1:1"]) == 2
+    assert "cannot reach the Ray cluster at 127.0.0.1:1" in capsys.readouterr().err
+    assert not (tmp_path / "exp").exists()
