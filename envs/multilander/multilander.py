@@ -435,8 +435,11 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         self._crashes = []
         space = self.space
         assert space is not None  # _validate raised unless reset() built the world
+        engines = self._engines(physical)
         for sub in range(self.frame_skip):  # each action is held for frame_skip physics steps
-            self._apply(physical, fire=sub == 0)
+            for push, force, point in engines:  # pymunk clears forces after every physics step
+                push(force, point)
+            self._count_down(physical, fire=sub == 0)
             space.step(1.0 / FPS)
             self.physics_steps += 1
             while self.projectiles and self.projectiles[0][1] <= self.physics_steps:
@@ -472,20 +475,28 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             self.render()
         return obs, rewards, terminations, truncations, infos
 
-    def _apply(self, physical: list[int], fire: bool) -> None:
-        """One physics step of engine forces (pymunk clears forces after each step); shots only if ``fire``."""
+    def _engines(self, physical: list[int]) -> list[tuple[Any, tuple[float, float], tuple[float, float]]]:
+        """The engine forces of this env step's actions: ``(apply_force_at_local_point, force, point)`` per firing
+        engine, applied again at every physics step (one lookup per env step, not per physics step)."""
+        engines = []
         for i, hull in enumerate(self.hulls):
             a = physical[i]
             if a == MAIN:
-                hull.apply_force_at_local_point(_MAIN_THRUST[i], (0.0, 0.0))
+                engines.append((hull.apply_force_at_local_point, _MAIN_THRUST[i], (0.0, 0.0)))
             elif a == LEFT:  # exhaust right of the hull's top: turns CCW, pushes left
-                hull.apply_force_at_local_point((-SIDE_FORCE, 0.0), SIDE_ARM)
+                engines.append((hull.apply_force_at_local_point, (-SIDE_FORCE, 0.0), SIDE_ARM))
             elif a == RIGHT:
-                hull.apply_force_at_local_point((SIDE_FORCE, 0.0), (-SIDE_ARM[0], SIDE_ARM[1]))
-            elif a == FIRE and fire and self.cooldown[i] == 0:
-                self._fire(i)
+                engines.append((hull.apply_force_at_local_point, (SIDE_FORCE, 0.0), (-SIDE_ARM[0], SIDE_ARM[1])))
+        return engines
+
+    def _count_down(self, physical: list[int], fire: bool) -> None:
+        """One physics step of the attackers' guns: shots only if ``fire`` (an env step's first physics step)."""
         cooldown = self.cooldown
-        for i in (1, 3):  # only attackers fire
+        if fire:
+            for i in (1, 3):  # only attackers fire
+                if physical[i] == FIRE and cooldown[i] == 0:
+                    self._fire(i)
+        for i in (1, 3):
             if cooldown[i]:
                 cooldown[i] -= 1
 
@@ -628,39 +639,45 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         return out
 
     def _task_reward(self) -> tuple[list[float], list[float], dict[str, dict]]:
-        """Own rewards, team shares (what each agent adds to its team's reward) and infos, for this env step."""
+        """Own rewards, team shares (what each agent adds to its team's reward) and infos, for this env step.
+
+        Plain tuples in a fixed order (distance, speed, angle, legs, hold, approach, crash, bounds) on the
+        hot path; every info dict is built once, in ``INFO_KEYS``'s order.
+        """
         now = self._potential()
         before, self._potentials = self._potentials, now
-        s = self._state
+        s, crashes = self._state, self._crashes
         hold_step = HOLD_REWARD * self.frame_skip / FPS
         parts = []
         for i in range(4):
-            d = [n - p for n, p in zip(now[i], before[i])]
-            b = i * BLOCK
+            n, p, b = now[i], before[i], i * BLOCK
             on_pad = _DESCENDER[i] and s[b + 6] and s[b + 7] and abs(s[b]) * X_SCALE < HELIPAD_HALF_W
-            crash = -CRASH_PENALTY if i in self._crashes else 0.0
-            parts.append(
-                {
-                    "reward_distance": d[0],
-                    "reward_speed": d[1],
-                    "reward_angle": d[2],
-                    "reward_legs": d[3],
-                    "reward_hold": hold_step if on_pad else 0.0,
-                    "reward_approach": d[4],
-                    "reward_crash": crash,
-                    "reward_bounds": d[5],
-                }
-            )
-        own, team, infos = [0.0] * 4, [0.0] * 4, {}
+            crash = -CRASH_PENALTY if i in crashes else 0.0
+            hold = hold_step if on_pad else 0.0
+            parts.append((n[0] - p[0], n[1] - p[1], n[2] - p[2], n[3] - p[3], hold, n[4] - p[4], crash, n[5] - p[5]))
+        own, team, disruption = [0.0] * 4, [0.0] * 4, [0.0] * 4
         for i in (0, 2):  # descenders first: an attacker's disruption is the opposing descender's loss
-            own[i] = team[i] = sum(parts[i].values())
+            own[i] = team[i] = sum(parts[i])
         for i in (1, 3):
-            p = parts[i]
-            team[i] = p["reward_crash"] + p["reward_bounds"]
-            p["reward_disruption"] = -own[(i + 1) % 4]
-            own[i] = team[i] + p["reward_approach"] + p["reward_disruption"]
+            attacker = parts[i]
+            team[i] = attacker[6] + attacker[7]
+            disruption[i] = -own[(i + 1) % 4]
+            own[i] = team[i] + attacker[5] + disruption[i]
+        infos = {}
         for i, agent in enumerate(AGENTS):
-            infos[agent] = {"reward_own": own[i], "reward_disruption": 0.0, **parts[i]}
+            distance, speed, angle, legs, hold, approach, crash, bounds = parts[i]
+            infos[agent] = {
+                "reward_own": own[i],
+                "reward_disruption": disruption[i],
+                "reward_distance": distance,
+                "reward_speed": speed,
+                "reward_angle": angle,
+                "reward_legs": legs,
+                "reward_hold": hold,
+                "reward_approach": approach,
+                "reward_crash": crash,
+                "reward_bounds": bounds,
+            }
         return own, team, infos
 
     def _paper_reward(self) -> list[tuple[float, float, float, float]]:
