@@ -23,11 +23,12 @@ def episode(strategy: str, seed: int, opponent: str = "heuristic") -> dict[str, 
         )
         for seat in env.possible_agents
     }
-    actions, distance, altitude = [], [], []
+    actions, distance, altitude, net = [], [], [], 0.0
     while env.agents:
         act = {seat: int(np.asarray(drivers[seat].predict(obs[seat])[0])) for seat in env.agents}
         actions.append(act["red_attacker"])
-        obs, *_ = env.step(act)
+        obs, rewards, *_ = env.step(act)
+        net += rewards["red_descender"]
         s = env.unwrapped.lander_states  # world frame, red on the left: red's canonical frame
         distance.append(np.hypot((s[1, 0] - s[2, 0]) * ml.X_SCALE, (s[1, 1] - s[2, 1]) * ml.Y_SCALE))
         altitude.append(s[1, 1] * ml.Y_SCALE)
@@ -41,6 +42,7 @@ def episode(strategy: str, seed: int, opponent: str = "heuristic") -> dict[str, 
         "altitude": float(np.mean(altitude[half:])),
         "attacker_x": float(s[1, 0] * ml.X_SCALE),
         "descender_x": float(s[0, 0] * ml.X_SCALE),
+        "net": net,
     }
 
 
@@ -50,7 +52,7 @@ def played() -> dict[str, list[dict[str, float]]]:
 
 
 def test_every_strategy_is_recognised_from_how_it_plays(played):
-    features = {name: np.array([list(e.values()) for e in eps]) for name, eps in played.items()}
+    features = {name: np.array([[v for k, v in e.items() if k != "net"] for e in eps]) for name, eps in played.items()}
     accuracy, per_strategy = leave_one_out_accuracy(features)
     assert accuracy >= 0.8 and min(per_strategy.values()) >= 0.5, per_strategy  # chance: 0.25
 
@@ -66,23 +68,7 @@ def test_each_strategy_has_its_signature(played):
 
 
 @pytest.mark.parametrize("strategy", ["rammer", "sniper", "camper"])
-def test_every_strategy_beats_noop_and_random(strategy):
-    entry = get_env("lander")
-    for opponent in ("noop", "random"):
-        env = entry.make()
-        wins = 0
-        for seed in range(4):
-            obs, _ = env.reset(seed=seed)
-            rng = np.random.default_rng(seed)
-            drivers = {
-                seat: entry.scripted[strategy if seat.startswith("red") else opponent](
-                    seat, env.observation_space(seat), env.action_space(seat), rng
-                )
-                for seat in env.possible_agents
-            }
-            net = 0.0
-            while env.agents:
-                obs, rewards, *_ = env.step({s: int(np.asarray(drivers[s].predict(obs[s])[0])) for s in env.agents})
-                net += rewards["red_descender"]
-            wins += net > ml.DRAW_BAND
-        assert wins >= 3, (strategy, opponent)
+@pytest.mark.parametrize("opponent", ["noop", "random"])
+def test_every_strategy_beats_noop_and_random(strategy, opponent):
+    wins = sum(episode(strategy, seed, opponent)["net"] > ml.DRAW_BAND for seed in range(4))
+    assert wins >= 3
