@@ -104,18 +104,8 @@ def _random(agent, obs_space, act_space, rng):
     return RandomController(obs_space, act_space, rng)
 
 
-def _lander_heuristic(agent, obs_space, act_space, rng):
-    from envs.multilander.heuristic import HeuristicAttacker, HeuristicDescender
-
-    cls = HeuristicAttacker if agent.endswith("attacker") else HeuristicDescender
-    return cls(obs_space, act_space)
-
-
-def _lander_strategy(name: str) -> ControllerFactory:
+def _lander_team(descender: type, attacker: type) -> ControllerFactory:
     def factory(agent, obs_space, act_space, rng):
-        from envs.multilander.strategies import STRATEGIES
-
-        descender, attacker = STRATEGIES[name]
         return (attacker if agent.endswith("attacker") else descender)(obs_space, act_space)
 
     return factory
@@ -124,17 +114,13 @@ def _lander_strategy(name: str) -> ControllerFactory:
 def _lander() -> EnvEntry:
     from envs import multilander_v0
     from envs.multilander import multilander as ml
+    from envs.multilander.strategies import STRATEGIES
 
     return EnvEntry(
         name="lander",
         env_id="multilander_v0",
         make=multilander_v0.parallel_env,
-        scripted={
-            "heuristic": _lander_heuristic,
-            **{name: _lander_strategy(name) for name in ("rammer", "sniper", "camper")},  # multilander/strategies.py
-            "random": _random,
-            "noop": _noop,
-        },
+        scripted={**{name: _lander_team(*team) for name, team in STRATEGIES.items()}, "random": _random, "noop": _noop},
         role=ml.seat_role,
         side=ml.seat_side,
         seating=ml.seating,
@@ -158,11 +144,11 @@ def _racing_noop(agent, obs_space, act_space, rng):
     return NoopController(obs_space, act_space, NOOP_ACTION)  # no gas, no brake: not the zero action
 
 
-def _racing_driver(style: str) -> ControllerFactory:
+def _racing_driver(style) -> ControllerFactory:
     def factory(agent, obs_space, act_space, rng):
-        from envs.multiracing.heuristic import STYLES, HeuristicDriver
+        from envs.multiracing.heuristic import HeuristicDriver
 
-        return HeuristicDriver(obs_space, act_space, STYLES[style])
+        return HeuristicDriver(obs_space, act_space, style)
 
     return factory
 
@@ -170,13 +156,14 @@ def _racing_driver(style: str) -> ControllerFactory:
 def _racing() -> EnvEntry:
     from envs import multiracing_v0
     from envs.multiracing import multiracing as mr
+    from envs.multiracing.heuristic import STYLES
 
     return EnvEntry(
         name="racing",
         env_id="multiracing_v0",
         make=multiracing_v0.parallel_env,
         scripted={
-            **{name: _racing_driver(name) for name in ("heuristic", "cautious", "aggressive", "blocker")},  # STYLES
+            **{name: _racing_driver(style) for name, style in STYLES.items()},
             "random": _random,
             "noop": _racing_noop,
         },

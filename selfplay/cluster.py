@@ -96,12 +96,14 @@ def task_result(future: Future) -> Any:
 
 
 class RayExecutor:
-    """``submit(fn, *args)`` as a Ray task with a resource request, returning a :class:`concurrent.futures.Future`,
-    so local process pools and Ray share one scheduling loop (``concurrent.futures.wait``)."""
+    """``submit(fn, *args)`` as a Ray task of 1 CPU (and 1 GPU when ``device`` is cuda), returning a
+    :class:`concurrent.futures.Future`, so local process pools and Ray share one scheduling loop
+    (``concurrent.futures.wait``)."""
 
-    def __init__(self, ray, num_cpus: float = 1, num_gpus: float = 0):
+    def __init__(self, ray, device: str = "cpu"):
         self.ray = ray
-        self.options = {"num_cpus": num_cpus, "num_gpus": num_gpus, "max_retries": TASK_RETRIES}
+        gpus = 1 if device.startswith("cuda") else 0
+        self.options = {"num_cpus": 1, "num_gpus": gpus, "max_retries": TASK_RETRIES}
         self._remotes: dict[Callable, Any] = {}
         self._refs: dict[Future, Any] = {}
 

@@ -350,8 +350,7 @@ def _train_all(
     """Train ``todo``, ``jobs`` at a time in worker processes or Ray tasks (or here, one by one, when ``jobs`` is 1
     and the backend local). The cores go to the runs: each trains its PPO updates in its own process
     (``--workers 1``)."""
-    if backend == "local":
-        jobs = default_jobs() if jobs is None else jobs
+    jobs = jobs or (default_jobs() if backend == "local" else len(todo))  # Ray: the cluster's room decides
     if jobs == 1 and backend == "local":
         from selfplay.train import train
 
@@ -365,9 +364,9 @@ def _train_all(
 
     with (
         RunsProgress([(s.name, s.cfg.timesteps) for s in todo], enabled=progress) as bar,
-        _executor(backend, jobs or len(todo), device) as (pool, queue, shipped),
+        _executor(backend, jobs, device) as (pool, queue, shipped),
     ):
-        _schedule(out, todo, set(done), jobs or len(todo), device, bar, pool, queue, shipped)
+        _schedule(out, todo, set(done), jobs, device, bar, pool, queue, shipped)
 
 
 @contextlib.contextmanager
@@ -379,8 +378,7 @@ def _executor(backend: str, jobs: int, device: str):
 
         from selfplay.cluster import RayExecutor, require_ray
 
-        gpus = 1 if device.startswith("cuda") else 0
-        with RayExecutor(require_ray(), num_cpus=1, num_gpus=gpus) as tasks:
+        with RayExecutor(require_ray(), device) as tasks:
             yield tasks, Queue(actor_options={"num_cpus": 0}), True
         return
     import multiprocessing as mp

@@ -379,8 +379,7 @@ class RayPool:
         from selfplay.cluster import RayExecutor, task_result
 
         cpus = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
-        gpus = 1 if self.cache.device.startswith("cuda") else 0
-        with RayExecutor(self.ray, num_cpus=1, num_gpus=gpus) as tasks:
+        with RayExecutor(self.ray, self.cache.device) as tasks:
             chunks = _chunks(specs, cpus, entry, env_options, self.cache, stochastic)
             futures = [tasks.submit(_worker, args) for args in chunks]
             for future in as_completed(futures):

@@ -79,10 +79,14 @@ class HeuristicDescender(ScriptedController):
     """Flies to the pad along a glide slope and settles with its legs down."""
 
     def act(self, observation):
-        own = observation[: ml.BLOCK]
-        if own[6] and own[7] and abs(own[0]) * ml.X_SCALE < ml.HELIPAD_HALF_W:
-            return ml.NOOP  # both legs on the pad: engines off
-        return fly_to(own, (0.0, 0.0), hover=True)
+        return land_at(observation[: ml.BLOCK], 0.0)
+
+
+def land_at(block: np.ndarray, x: float) -> int:
+    """Land at ``x`` m from the pad centre along the glide slope; once both legs are on the pad, engines off."""
+    if block[6] and block[7] and abs(block[0]) * ml.X_SCALE < ml.HELIPAD_HALF_W:
+        return ml.NOOP
+    return fly_to(block, (x, 0.0), hover=True)
 
 
 class HeuristicAttacker(ScriptedController):

@@ -9,8 +9,8 @@ side-canonical observation, so it plays either colour.
 - ``rammer``: the heuristic descender; the attacker flies at the opposing
   descender's predicted position at full thrust and never fires: it wins by
   collisions (a hull hit is a crash).
-- ``sniper``: the heuristic descender; the attacker holds a station high above
-  and far from its target and fires only from range, never closing in.
+- ``sniper``: the heuristic descender; the attacker holds a station 6 m beside
+  its target, about level with it, and fires only from range, never closing in.
 - ``camper``: the team takes the pad. The attacker (faster, it arrives first)
   lands on the pad's far half and sits there, engines off, never firing; the
   descender lands beside it. An opposing descender finds little room to land.
@@ -23,11 +23,17 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from envs.controllers import ScriptedController
 from envs.multilander import multilander as ml
-from envs.multilander.heuristic import HeuristicDescender, aim, attacker_blocks, fly_to, physical
+from envs.multilander.heuristic import (
+    HeuristicAttacker,
+    HeuristicDescender,
+    aim,
+    attacker_blocks,
+    fly_to,
+    land_at,
+    physical,
+)
 
 RAM_LEAD = 0.3  # s, the rammer aims where the target will be this far ahead
 RAM_SPEED = 1.6  # the rammer's speed plan relative to the descender's
@@ -61,31 +67,26 @@ class SniperAttacker(ScriptedController):
         return fly_to(own, (tx + side, ty + SNIPER_HEIGHT), hover=False)
 
 
-def _land_at(block: np.ndarray, x: float) -> int:
-    """Land at ``x`` m from the pad centre and stay there with the engines off."""
-    if block[6] and block[7] and abs(block[0]) * ml.X_SCALE < ml.HELIPAD_HALF_W:
-        return ml.NOOP
-    return fly_to(block, (x, 0.0), hover=True)
-
-
 class CamperAttacker(ScriptedController):
     """Lands on the opponent's half of the pad (``CAMP_X`` m right of its centre, canonically) and sits there."""
 
     def act(self, observation):
         own, _ = attacker_blocks(observation)
-        return _land_at(own, CAMP_X)
+        return land_at(own, CAMP_X)
 
 
 class CamperDescender(ScriptedController):
     """Lands on its own half of the pad (``CAMP_X`` m left of its centre), beside its team's attacker."""
 
     def act(self, observation):
-        return _land_at(observation[: ml.BLOCK], -CAMP_X)
+        return land_at(observation[: ml.BLOCK], -CAMP_X)
 
 
 STRATEGIES: dict[str, tuple[type[ScriptedController], type[ScriptedController]]] = {
+    "heuristic": (HeuristicDescender, HeuristicAttacker),
     "rammer": (HeuristicDescender, RammerAttacker),
     "sniper": (HeuristicDescender, SniperAttacker),
     "camper": (CamperDescender, CamperAttacker),
 }
-"""Strategy name -> (descender controller, attacker controller)."""
+"""Team strategy name -> (descender controller, attacker controller); the game's scripted teams besides random
+and noop."""

@@ -33,8 +33,6 @@ LATERAL_ACCEL = 0.8 * mr.GRIP * mr.GRAVITY  # m/s^2 the driver dares in bends
 MIN_SPEED, MAX_SPEED = 7.0, 26.0  # m/s
 CROSS_TRACK_GAIN = 1.0  # 1/s, how hard the driver pulls back towards the centre line
 SPEED_GAIN = 0.25  # gas per m/s below the wanted speed
-
-
 BLOCK_RANGE = 25.0  # m, a rival closer than this behind is blocked
 BLOCK_MARGIN = 1.5  # m, the blocker stays this far inside the road edge
 
