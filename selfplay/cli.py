@@ -196,8 +196,7 @@ def _expand_runs(patterns: list[str], command: str) -> list[str]:
     """
     import glob
 
-    from selfplay.run import RUN_FILE, RunRecord, RunRef
-    from tournaments.players import split_side
+    from selfplay.run import RUN_FILE, RunRecord, RunRef, split_side
 
     refs: list[str] = []
     skipped: list[str] = []

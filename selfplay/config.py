@@ -172,7 +172,12 @@ class TrainConfig:
     selfplay gives the latest weights) or a past snapshot of the learning team, by the
     same rules (history: the frozen team with probability pool_latest_ratio; recent_fraction:
     uniform over the frozen team and the newest share; pfsp: by the learner's loss rate).
-    The frozen team's own weights never change. Other paradigms refuse a pool."""
+    The frozen team's own weights never change. mixture: every episode of every game copy
+    draws one of pool_mixture to drive the seats the learners do not drive (see
+    selfplay.mixture). Other paradigms refuse a pool."""
+    pool_mixture: tuple[str, ...] = ()
+    """pool = "mixture": its members: default (the paradigm's own opponent), scripted players of the game
+    (e.g. rammer, sniper, camper; cautious, aggressive, blocker) or checkpoints RUN[@STEP][:SIDE]."""
     pool_save_steps: int = 10_000
     """Env steps between two snapshots of the learning side."""
     pool_swap_steps: int = 5_000
@@ -242,6 +247,10 @@ class TrainConfig:
             raise UsageError(f"pool must be one of {', '.join(POOL_KINDS)}, got {self.pool!r}")
         if self.pool != "latest" and self.paradigm not in POOL_PARADIGMS:
             raise UsageError(f"pool {self.pool} is for paradigms {' and '.join(POOL_PARADIGMS)}, not {self.paradigm}")
+        if (self.pool == "mixture") != bool(self.pool_mixture):
+            raise UsageError("pool mixture needs its members in pool_mixture, and pool_mixture needs pool mixture")
+        if len(set(self.pool_mixture)) != len(self.pool_mixture):
+            raise UsageError(f"pool_mixture names a member twice: {list(self.pool_mixture)}")
         if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
             raise UsageError("pool_save_steps and pool_swap_steps must be positive and pool_window >= 0")
         if not 0.0 <= self.pool_latest_ratio <= 1.0:
@@ -267,7 +276,7 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
         ppo = _replace_checked(PPOConfig(), data.pop("ppo", {}), "ppo")
-        for key in ("checkpoints", "checkpoint_fractions", "foundation_steps"):
+        for key in ("checkpoints", "checkpoint_fractions", "foundation_steps", "pool_mixture"):
             if key in data and not isinstance(data[key], str):
                 data[key] = tuple(data[key])
         return _replace_checked(cls(), data | {"ppo": ppo}, "config")
@@ -282,11 +291,12 @@ def _replace_checked(obj, changes: dict[str, Any], where: str):
     coerced = {}
     for name, value in changes.items():
         default = getattr(obj, name)
-        coerced[name] = _coerce(value, default, f"{where}.{name}")
+        text_items = str(fields[name].type).startswith("tuple[str")  # an empty default says nothing of its items
+        coerced[name] = _coerce(value, default, f"{where}.{name}", str if text_items else None)
     return dataclasses.replace(obj, **coerced)
 
 
-def _coerce(value: Any, default: Any, where: str) -> Any:
+def _coerce(value: Any, default: Any, where: str, item: type | None = None) -> Any:
     if isinstance(default, (PPOConfig, dict)):
         return value
     try:
@@ -299,8 +309,8 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
         if isinstance(default, tuple):
             if isinstance(value, str):
                 value = [v for v in value.strip("[]() ").split(",") if v.strip()]
-            kind = type(default[0]) if default else int
-            return tuple(kind(v) for v in value)
+            kind = item or (type(default[0]) if default else int)
+            return tuple(kind(v).strip() if kind is str else kind(v) for v in value)
         if isinstance(default, int):
             number = float(value)
             if number != int(number):

@@ -19,6 +19,7 @@ in round robin, a new opponent drawn from the pool).
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -32,6 +33,7 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
 from selfplay.learners import Learner, RecurrentLearner, RewardScaler, make_learner, unchecked_distributions
+from selfplay.mixture import Mixture, MixtureActor
 from selfplay.observations import FrameHistory, is_pixels
 from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
 from selfplay.policies import RecurrentActor, snapshot
@@ -100,6 +102,10 @@ class Engine:
     pool: Any = None
     """An :class:`~selfplay.pool.OpponentPool` drawing the snapshot drivers' weights and the slots'
     ``pool_drivers`` (None: latest weights, plain FOT)."""
+    mixture: Mixture | None = None
+    """Opponent strategies drawn per episode for the seats the learners do not drive (fot, selfplay)."""
+    mixture_policies: dict[tuple[str, str], Acting] = field(default_factory=dict)
+    """(checkpoint member, role) -> its loaded policy and the frames it sees."""
     frame_stacks: dict[str, int] = field(default_factory=dict)
     """Per policy: frames it sees of a pixel seat (``PPOConfig.frame_stack``); missing = 1."""
     checkpoint_steps: list[int] = field(default_factory=list)
@@ -162,7 +168,8 @@ class Engine:
         """What a checkpoint stores besides the models (``state.json``)."""
         scalers = {n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None}
         pool = {"pool": self.pool.state()} if self.pool is not None else {}
-        return self.state.to_dict() | {"reward_scalers": scalers} | pool
+        mixture = {"mixture": self.mixture.state()} if self.mixture is not None else {}
+        return self.state.to_dict() | {"reward_scalers": scalers} | pool | mixture
 
     # --- the loop ---------------------------------------------------------------
     def run(self) -> None:
@@ -204,6 +211,8 @@ class Engine:
             history.start(range(self.n_envs), self._raw(seat))
         self.episode_returns = [{} for _ in range(self.n_envs)]
         self.episode_lengths = [0] * self.n_envs
+        if self.mixture is not None:
+            self.mixture.draw(range(self.n_envs), self.state.env_steps)
 
     # --- observations -----------------------------------------------------------------
     def _raw(self, seat: str) -> np.ndarray:
@@ -250,6 +259,8 @@ class Engine:
             self.pool.maybe_swap(self.state.env_steps, rng)
         self._bind(slot, list(slot.drivers), rng)
         assert self.games is not None
+        if self.mixture is not None:
+            self._mix(slot, rng)
         for seat in sorted(set(self.games.seats) - set(slot.drivers)):  # seats the paradigm leaves out idle
             self.drivers[seat] = Acting(self._scripted(NOOP, seat, rng), 0)
         self.deterministic = phase.deterministic_opponents
@@ -291,6 +302,26 @@ class Engine:
                 case other:
                     raise TypeError(f"seat {seat}: {other!r} is not a driver (see selfplay.paradigms)")
 
+    def _mix(self, slot: Slot, rng: np.random.Generator) -> None:
+        """Every seat the slot's learners do not drive plays the mixture: the member each copy drew."""
+        assert self.mixture is not None
+        from envs.registry import get_env
+
+        role = get_env(self.env_name).role
+        self.opponent_seats = [s for s in slot.drivers if s in self.drivers]
+        for seat in self.opponent_seats:
+            chosen = []
+            for member in self.mixture.members:
+                if member.is_default:
+                    chosen.append(self.drivers[seat])
+                elif member.scripted:
+                    chosen.append(Acting(self._scripted(ScriptedDriver(member.scripted), seat, rng), 0))
+                else:
+                    policy, frames = self.mixture_policies[member.name, role(seat)]
+                    chosen.append(Acting(self._acting(policy), frames))
+            actor = MixtureActor(self.mixture, [a.predictor for a in chosen], [a.frames for a in chosen])
+            self.drivers[seat] = Acting(actor, 0)
+
     def _acting(self, policy):
         return RecurrentActor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else policy
 
@@ -327,7 +358,10 @@ class Engine:
             for k, a in enumerate(chosen):
                 actions[k][seat] = a
         for seat, (predictor, frames) in self.drivers.items():
-            batch_actions, _ = predictor.predict(self._view(seat, frames), deterministic=self.deterministic)
+            if isinstance(predictor, MixtureActor):
+                batch_actions = predictor.act(functools.partial(self._view, seat), self.deterministic)
+            else:
+                batch_actions, _ = predictor.predict(self._view(seat, frames), deterministic=self.deterministic)
             for k, a in enumerate(batch_actions):
                 actions[k][seat] = a
         return actions
@@ -346,7 +380,7 @@ class Engine:
     def _restart_actors(self, ended: np.ndarray) -> None:
         """Zero the LSTM state of every recurrent acting policy in the copies whose episode ended."""
         for predictor, _ in self.drivers.values():
-            if isinstance(predictor, RecurrentActor):
+            if isinstance(predictor, (RecurrentActor, MixtureActor)):
                 predictor.start(np.flatnonzero(ended).tolist())
 
     def _count(self, rewards: list[dict[str, float]], ended: np.ndarray) -> None:
@@ -367,10 +401,16 @@ class Engine:
         returns = self.episode_returns[k]
         for lrn in self.active:
             lrn.add_episode(returns.get(self.learner_seat[lrn.name], 0.0), self.episode_lengths[k])
-        if self.pool is not None and self.opponent_seats and self.active:
+        if (self.pool is not None or self.mixture is not None) and self.opponent_seats and self.active:
             mine = returns.get(self.learner_seat[self.active[0].name], 0.0)
             theirs = returns.get(self.opponent_seats[0], 0.0)
-            self.pool.record(1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5)
+            score = 1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5
+            if self.pool is not None:
+                self.pool.record(score)
+            if self.mixture is not None:
+                self.mixture.record(k, score)
+        if self.mixture is not None:
+            self.mixture.draw([k], self.state.env_steps)
         self.episode_returns[k], self.episode_lengths[k] = {}, 0
 
     def _learn(
@@ -431,6 +471,9 @@ class Engine:
             logger.record("selfplay/elo", self.pool.learner_elo)
             logger.record("selfplay/pool_size", len(self.pool.snapshots))
             logger.record("selfplay/opponent", -1 if self.pool.current is None else self.pool.current)
+        if self.mixture is not None:
+            for member, rate in self.mixture.recent_win_rates().items():
+                logger.record(f"mixture/win_rate/{member}", rate)
         lrn.model.dump_logs(lrn.iteration)
 
     def _checkpoint_if_due(self, final: bool = False) -> None:

@@ -223,7 +223,8 @@ def _check_inits(path: Path, arms: tuple[Arm, ...]) -> None:
 def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, Any]) -> dict[str, Any]:
     """The tournament's settings; the anchors (default: every scripted player that can play these games) are
     checked against the first arm's game."""
-    from tournaments.players import check_scripted, scripted_player
+    from selfplay.paradigms import check_scripted
+    from tournaments.players import scripted_player
     from tournaments.tournament import TournamentConfig
 
     if not isinstance(table, dict):
@@ -254,7 +255,7 @@ def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, A
 
 
 def _playable(entry, game, names) -> list[str]:
-    from tournaments.players import check_scripted
+    from selfplay.paradigms import check_scripted
 
     playable = []
     for name in names:

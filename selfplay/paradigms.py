@@ -24,6 +24,8 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from selfplay.config import TrainConfig
 from selfplay.errors import UsageError
 
@@ -60,6 +62,18 @@ class ScriptedDriver:
 
     def __str__(self) -> str:
         return self.kind
+
+
+def check_scripted(entry, env, name: str) -> None:
+    """UsageError unless the game has a scripted player ``name`` that can drive every seat of ``env`` (e.g. pixel
+    games)."""
+    if name not in entry.scripted:
+        raise UsageError(f"unknown scripted player {name!r} for {entry.name}; valid: {', '.join(entry.scripted)}")
+    for seat in env.possible_agents:
+        try:
+            entry.scripted[name](seat, env.observation_space(seat), env.action_space(seat), np.random.default_rng(0))
+        except ValueError as e:
+            raise UsageError(f"player {name!r} cannot play this game: {e}") from None
 
 
 Driver = PolicyDriver | SnapshotDriver | ScriptedDriver
@@ -235,12 +249,14 @@ def _sct(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
 
 
 def _fot(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
-    """The first side learns against the others, frozen (with a pool, past snapshots of the learner of the same
-    role may take their seats)."""
+    """The first side learns against the others, frozen (with a snapshot pool, past snapshots of the learner of
+    the same role may take their seats)."""
+    from selfplay.pool import SNAPSHOT_POOLS
+
     first, seats = sides[0], [s for side in sides for s in side]
     others = [s for s in seats if s not in first]
     by_role = {entry.role(s): s for s in first}
-    pooled = {s: by_role[entry.role(s)] for s in others} if cfg.pool != "latest" else {}
+    pooled = {s: by_role[entry.role(s)] for s in others} if cfg.pool in SNAPSHOT_POOLS else {}
     every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
     phase = Phase("fot", cfg.timesteps, (Slot(every, tuple(first), pooled),))
     return Paradigm("fot", "simultaneous", {s: s for s in seats}, tuple(others), (phase,), _players(entry, sides))

@@ -14,8 +14,9 @@ from pettingzoo import ParallelEnv
 
 from envs.registry import EnvEntry
 from selfplay.errors import UsageError
-from selfplay.run import PolicyRecord, RunRecord
-from tournaments.players import Player, check_scripted, checkpoint_player, split_side
+from selfplay.paradigms import check_scripted
+from selfplay.run import PolicyRecord, RunRecord, split_side
+from tournaments.players import Player, checkpoint_player
 
 
 def is_checkpoint(name: str) -> bool:

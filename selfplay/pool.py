@@ -1,6 +1,6 @@
 """Self-play opponent pools: the learning side's past snapshots, who to play next, and an online Elo.
 
-Kinds (``TrainConfig.pool``):
+Kinds (``TrainConfig.pool``; ``mixture``, opponent strategies drawn per episode, is :mod:`selfplay.mixture`):
 
 - ``latest``: the learner's current weights, copied at each rollout (seed 002);
 - ``history``: Unity ML-Agents' ghost trainer: a snapshot every ``save_steps``,
@@ -32,7 +32,10 @@ import torch
 
 from selfplay.atomic import write_atomic
 
-POOL_KINDS = ("latest", "history", "recent_fraction", "pfsp")
+SNAPSHOT_POOLS = ("history", "recent_fraction", "pfsp")
+"""The kinds that keep snapshots of the learners."""
+POOL_KINDS = ("latest", *SNAPSHOT_POOLS, "mixture")
+"""``TrainConfig.pool``: ``mixture`` draws opponent strategies per episode instead (see selfplay.mixture)."""
 POOL_PARADIGMS = ("selfplay", "fot")
 ELO_K = 16.0  # online Elo step for learner-vs-snapshot results
 PFSP_POWER = 2.0  # AlphaStar's f_hard(x) = (1 - x)^p

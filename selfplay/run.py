@@ -149,6 +149,12 @@ class RunRecord:
         return sides or [next(iter(self.players))]
 
 
+def split_side(text: str) -> tuple[str, str]:
+    """``RUN[@STEP][:SIDE]`` -> (``RUN[@STEP]``, SIDE or ""); a ':' inside the path is not a side."""
+    head, sep, side = text.rpartition(":")
+    return (head, side) if sep and "/" not in side else (text, "")
+
+
 def checkpoint_steps(run_dir: Path) -> list[int]:
     """Steps of the complete checkpoints of a run (incomplete ones never get their final name)."""
     folder = Path(run_dir) / "checkpoints"

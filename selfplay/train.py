@@ -15,11 +15,12 @@ import torch
 from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
-from selfplay.engine import Engine, EngineState
+from selfplay.engine import Acting, Engine, EngineState
 from selfplay.errors import UsageError
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.paradigms import Paradigm, build_paradigm
 from selfplay.policies import algo_key, load_model, make_model, save_model
+from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
 from selfplay.run import (
     RUN_FILE,
     PolicyRecord,
@@ -35,7 +36,7 @@ from selfplay.space_signatures import space_signature
 from selfplay.updates import default_workers
 
 if TYPE_CHECKING:
-    from selfplay.pool import OpponentPool
+    from selfplay.mixture import Member, Mixture
 
 
 def default_out(cfg: TrainConfig) -> Path:
@@ -73,6 +74,12 @@ class Plan:
             cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
         self.init = self._check_init(cfg.init) if cfg.init else None
+        self.mixture: tuple[Member, ...] = ()
+        """The opponent strategies of ``pool = "mixture"``, checked against the game."""
+        if cfg.pool == "mixture":
+            from selfplay.mixture import parse_members
+
+            self.mixture = parse_members(cfg.pool_mixture, self.entry, probe)
 
     def _record(self, name: str, seat: str) -> PolicyRecord:
         ppo = self.cfg.ppo_for(name)
@@ -126,7 +133,8 @@ class _Start:
     models: dict
     state: EngineState
     scalers: dict
-    pool_state: dict | None
+    opponents: dict[str, Any]
+    """The opponent pool's and the mixture's saved state (``state.json``'s "pool", "mixture")."""
 
 
 def train(
@@ -170,7 +178,7 @@ def train(
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
             model.set_logger(policy_logger(start.run_dir / "logs" / name))
-    engine = _engine(start, _opponent_pool(start), _checkpoint_saver(start))
+    engine = _engine(start, _opponent_pool(start), _mixture(start), _checkpoint_saver(start))
     learning = len(models) - len(plan.paradigm.frozen)
     engine.workers = workers if workers is not None else default_workers(learning, device)
     for key, fns in (hooks or {}).items():
@@ -196,7 +204,7 @@ def _resumed(run_dir: Path, device: str) -> _Start | None:
     plan = Plan(cfg, device)
     for tmp in remove_stale_temp(run_dir):
         print(f"removed {tmp}, the temp folder of a killed writer", file=sys.stderr)
-    models, state, scalers, pool_state = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
+    models, state, scalers, opponents = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
     info.checkpoints = checkpoint_steps(run_dir)
     if state.env_steps >= cfg.timesteps:  # killed after the final checkpoint, before run.json said so
         info.status = "finished"
@@ -206,14 +214,14 @@ def _resumed(run_dir: Path, device: str) -> _Start | None:
             file=sys.stderr,
         )
         return None
-    return _Start(plan, run_dir, info, models, state, scalers, pool_state)
+    return _Start(plan, run_dir, info, models, state, scalers, opponents)
 
 
 def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
     """A new run: its models first (which may refuse, before anything is written), then its folder and run.json."""
     cfg = plan.cfg
     _check_out(run_dir, force)
-    models, state, scalers, pool_state = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
+    models, state, scalers, opponents = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
     if force and (run_dir / RUN_FILE).exists():
         shutil.rmtree(run_dir)
     try:
@@ -231,7 +239,7 @@ def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
         init=plan.init,
     )
     info.save(run_dir)
-    return _Start(plan, run_dir, info, models, state, scalers, pool_state)
+    return _Start(plan, run_dir, info, models, state, scalers, opponents)
 
 
 def _checkpoint_saver(start: _Start) -> Callable[[Engine], None]:
@@ -254,10 +262,8 @@ def _opponent_pool(start: _Start) -> OpponentPool | None:
     cfg, slots = start.plan.cfg, [sl for ph in start.plan.paradigm.phases for sl in ph.slots]
     uses_snapshots = any(sl.snapshot_seats() for sl in slots)
     anchored = any(sl.pool_drivers for sl in slots)  # fot: the frozen team stays a candidate
-    if not (uses_snapshots or anchored) or cfg.pool == "latest":
+    if not (uses_snapshots or anchored) or cfg.pool not in SNAPSHOT_POOLS:
         return None
-    from selfplay.pool import OpponentPool
-
     pool = OpponentPool(
         cfg.pool,
         start.run_dir / "pool",
@@ -268,12 +274,41 @@ def _opponent_pool(start: _Start) -> OpponentPool | None:
         cfg.pool_recent_fraction,
         anchor=anchored,
     )
-    if start.pool_state:
-        pool.restore(start.pool_state)
+    if "pool" in start.opponents:
+        pool.restore(start.opponents["pool"])
     return pool
 
 
-def _engine(start: _Start, pool: OpponentPool | None, save: Callable[[Engine], None]) -> Engine:
+def _mixture(start: _Start) -> Mixture | None:
+    """The mixture of opponent strategies (``pool = "mixture"``), with its scores from the checkpoint resumed."""
+    if not start.plan.mixture:
+        return None
+    from selfplay.mixture import Mixture
+
+    mixture = Mixture(start.plan.mixture, start.plan.cfg.n_envs, start.plan.cfg.seed)
+    mixture.restore(start.opponents.get("mixture", {}))
+    return mixture
+
+
+def _mixture_policies(plan: Plan, device: str) -> dict[tuple[str, str], Acting]:
+    """Every checkpoint member's policy for each role, loaded once (safely) for every seat and slot."""
+    from selfplay.checkpoints import load_policy
+
+    loaded = {}
+    for member in plan.mixture:
+        if member.is_default or member.scripted:
+            continue
+        info = RunRecord.load(member.run)
+        for role, name in member.policies.items():
+            path = checkpoint_dir(Path(member.run), member.step) / f"{name}.zip"
+            record = info.policies[name]
+            loaded[member.name, role] = Acting(load_policy(path, record).to(device), record.frame_stack)
+    return loaded
+
+
+def _engine(
+    start: _Start, pool: OpponentPool | None, mixture: Mixture | None, save: Callable[[Engine], None]
+) -> Engine:
     cfg, models, state = start.plan.cfg, start.models, start.state
     return Engine(
         env_name=cfg.env,
@@ -287,6 +322,8 @@ def _engine(start: _Start, pool: OpponentPool | None, save: Callable[[Engine], N
         normalize_reward={name: cfg.ppo_for(name).normalize_reward for name in models},
         scaler_states=start.scalers,
         pool=pool,
+        mixture=mixture,
+        mixture_policies=_mixture_policies(start.plan, device=start.plan.device) if mixture is not None else {},
         frame_stacks={name: cfg.ppo_for(name).frame_stack for name in models},
         checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
         save_checkpoint=save,
@@ -297,7 +334,7 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
     if resuming:
         steps = checkpoint_steps(run_dir)
         if not steps:  # killed before the step-0 checkpoint: start over
-            return _fresh_models(plan), EngineState(), {}, None
+            return _fresh_models(plan), EngineState(), {}, {}
         damaged: dict[int, str] = {}
         for step in reversed(steps):
             try:
@@ -315,12 +352,12 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         if damaged:
             print(f"resuming {run_dir} from checkpoint {step}, the newest intact one", file=sys.stderr)
         scalers = saved.pop("reward_scalers", {})
-        pool_state = saved.pop("pool", None)
+        opponents = {key: saved.pop(key) for key in ("pool", "mixture") if key in saved}
         state = EngineState(**saved)
         for name in models:
             truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
-        return models, state, scalers, pool_state
-    return _fresh_models(plan), EngineState(), {}, None
+        return models, state, scalers, opponents
+    return _fresh_models(plan), EngineState(), {}, {}
 
 
 def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:

@@ -24,12 +24,12 @@ import numpy as np
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from envs.registry import EnvEntry
+from selfplay.checkpoints import load_policy
 from selfplay.fused_ppo import FusedActor
 from selfplay.learners import unchecked_distributions
 from selfplay.observations import FrameHistory, is_pixels
 from selfplay.policies import RecurrentActor
 from selfplay.run import PolicyRecord
-from tournaments.checkpoints import load_policy
 from tournaments.players import Player
 from tournaments.ratings import pair_score
 

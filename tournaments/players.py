@@ -6,10 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from selfplay.errors import UsageError
-from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps
+from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps, split_side
 
 
 @dataclass(frozen=True)
@@ -34,20 +32,9 @@ class Player:
 
 
 def scripted_player(name: str) -> Player:
-    """The scripted anchor ``name``: one of the game's ``EnvEntry.scripted`` (:func:`check_scripted` checks it)."""
+    """The scripted anchor ``name``: one of the game's ``EnvEntry.scripted`` (checked by
+    :func:`selfplay.paradigms.check_scripted`)."""
     return Player(id=name, scripted=name)
-
-
-def check_scripted(entry, env, name: str) -> None:
-    """UsageError unless the game has a scripted player ``name`` that can drive every seat of ``env`` (e.g. pixel
-    games)."""
-    if name not in entry.scripted:
-        raise UsageError(f"unknown scripted player {name!r} for {entry.name}; valid: {', '.join(entry.scripted)}")
-    for seat in env.possible_agents:
-        try:
-            entry.scripted[name](seat, env.observation_space(seat), env.action_space(seat), np.random.default_rng(0))
-        except ValueError as e:
-            raise UsageError(f"player {name!r} cannot play this game: {e}") from None
 
 
 def expand_runs(
@@ -137,12 +124,6 @@ def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path)
     for role, sig in facts["roles"].items():
         if role in ref["roles"] and ref["roles"][role] != sig:
             raise UsageError(f"{run_dir}: its {role} spaces differ from {ref['first_run']}'s")
-
-
-def split_side(text: str) -> tuple[str, str]:
-    """``RUN[@STEP][:SIDE]`` -> (``RUN[@STEP]``, SIDE or ""); a ':' inside the path is not a side."""
-    head, sep, side = text.rpartition(":")
-    return (head, side) if sep and "/" not in side else (text, "")
 
 
 def checkpoint_player(text: str, steps: str = "last") -> list[Player]:

@@ -56,6 +56,30 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
     )
 
 
+def mixture_table(anchors: pd.DataFrame, seen: dict[str, tuple[str, ...]]) -> pd.DataFrame:
+    """Per contender trained against a mixture (``seen``: contender -> the scripted members it trained against):
+    the win rate against each scripted anchor, marked seen or held-out, and pooled over the seen members (the
+    whole mixture: every member gets the same games) and over the held-out ones, with Wilson 95% intervals."""
+    rows = []
+    for contender, members in seen.items():
+        mine = anchors[anchors["contender"] == contender]
+        mine = mine.assign(strategies=np.where(mine["anchor"].isin(members), "seen", "held-out"))
+        for _, row in mine.iterrows():
+            rows.append(row[["contender", "anchor", "strategies", "games", "wins", "win_rate", "ci_low", "ci_high"]])
+        for kind, pooled in mine.groupby("strategies"):
+            wins, games = int(pooled["wins"].sum()), int(pooled["games"].sum())
+            rate = stats.win_rate(wins, games)
+            name = "the mixture (seen)" if kind == "seen" else "held-out strategies"
+            rows.append(
+                pd.Series(
+                    {"contender": contender, "anchor": name, "strategies": f"{kind}, pooled", "games": games}
+                    | {"wins": wins, "win_rate": rate["rate"], "ci_low": rate["ci_low"], "ci_high": rate["ci_high"]}
+                )
+            )
+    columns = ["contender", "anchor", "strategies", "games", "wins", "win_rate", "ci_low", "ci_high"]
+    return pd.DataFrame(rows, columns=columns).reset_index(drop=True)
+
+
 TREND_UNIT = 10_000  # env steps: trend slopes are per this many
 
 

@@ -21,6 +21,7 @@ import pandas as pd
 from envs.registry import get_env
 from selfplay.atomic import write_folder_atomic
 from selfplay.errors import UsageError
+from selfplay.paradigms import check_scripted
 from selfplay.reports import (
     answers,
     behaviour,
@@ -35,9 +36,9 @@ from selfplay.reports import (
 from selfplay.reports.document import Document, Section, Table
 from selfplay.reports.network import PolicyNetwork
 from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
-from selfplay.run import RunRecord, RunRef
+from selfplay.run import RunRecord, RunRef, split_side
 from tournaments.matches import PolicyCache
-from tournaments.players import Player, check_scripted, checkpoint_player, expand_runs, scripted_player, split_side
+from tournaments.players import Player, checkpoint_player, expand_runs, scripted_player
 from tournaments.tournament import game_options, plot_crossplay
 
 
@@ -73,7 +74,9 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
     _, facts = expand_runs(run_dirs, "all")  # same env and spaces for all, distinct runs, else a one-line error
     entry = get_env(facts["env"])
     env_options = game_options(entry, facts, scripted=(cfg.opponent,))
-    anchors, unplayable = playable_anchors(entry, env_options, cfg.opponent)
+    seen = trained_mixtures(judged, run_labels(run_dirs), entry)
+    strategies = tuple(entry.scripted) if seen else ()  # held-out strategies are the game's others
+    anchors, unplayable = playable_anchors(entry, env_options, cfg.opponent, strategies)
     tourney = load_tournament(cfg.tournament, run_dirs) if cfg.tournament else None
 
     by_paradigm = len({sides[0][0].paradigm for sides in judged}) > 1  # compare paradigms (seeds pooled)
@@ -114,7 +117,7 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
         (staging / "figures").mkdir()
         probe = entry.make(**env_options)
         doc = _document(
-            cfg, cands, sessions, records, entry, entry.step_seconds(probe), run_dirs, tourney, cache, staging
+            cfg, cands, sessions, records, entry, entry.step_seconds(probe), run_dirs, tourney, cache, staging, seen
         )
         doc.warnings += [f"Not an anchor here: {why}." for why in unplayable]
         evaluation.save_records(records, staging / "records.parquet")
@@ -123,16 +126,32 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
     return write_folder_atomic(cfg.out, fill, replace=True)
 
 
-def playable_anchors(entry, env_options: dict, opponent: str) -> tuple[tuple[str, ...], list[str]]:
-    """The scripted anchors that can play these games (``opponent`` first), and what the others said."""
+def playable_anchors(
+    entry, env_options: dict, opponent: str, extra: tuple[str, ...] = ()
+) -> tuple[tuple[str, ...], list[str]]:
+    """The scripted anchors (and ``extra`` scripted players) that can play these games (``opponent`` first), and
+    what the others said."""
     probe, anchors, unplayable = entry.make(**env_options), [opponent], []
-    for name in (a for a in answers.ANCHORS if a != opponent):
+    for name in dict.fromkeys(a for a in (*answers.ANCHORS, *extra) if a != opponent):
         try:
             check_scripted(entry, probe, name)
             anchors.append(name)
         except UsageError as e:
             unplayable.append(str(e))
     return tuple(anchors), unplayable
+
+
+def trained_mixtures(judged: list[list[list[Player]]], labels: list[str], entry) -> dict[str, tuple[str, ...]]:
+    """Contender -> the scripted members of the mixture its run trained against (runs with a mixture only)."""
+    seen = {}
+    for label, sides in zip(labels, judged):
+        cfg = RunRecord.load(sides[0][0].run).train_config()
+        if cfg.pool != "mixture":
+            continue
+        for players in sides:
+            name = f"{label}:{players[0].side}" if len(sides) > 1 else label
+            seen[name] = tuple(m for m in cfg.pool_mixture if m in entry.scripted)
+    return seen
 
 
 def judged_sides(ref: str) -> list[list[Player]]:
@@ -157,7 +176,7 @@ def run_labels(run_dirs: list[Path]) -> list[str]:
 
 
 def _document(
-    cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: TournamentData | None, cache, folder
+    cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: TournamentData | None, cache, folder, seen
 ) -> Document:
     fig = folder / "figures"
     groups = sorted({c.group for c in cands})
@@ -172,6 +191,8 @@ def _document(
     anchors = answers.anchor_table(mine[mine["session"] == sessions - 1])
     trends = answers.trend_table(yardstick)
     doc.sections.append(_inference_section(cfg, sessions, reward, anchors, trends, yardstick, heads, fig))
+    if seen:
+        doc.sections.append(_mixture_section(answers.mixture_table(anchors, seen)))
     if behaviour.supports(entry.obs_layout) and "obs_0" in records:  # the lander's seed 004 analyses
         doc.sections += _lander_sections(
             records[records["opponent_group"] == cfg.opponent], entry, cands, cache, folder, cfg.seed
@@ -242,6 +263,21 @@ def _inference_section(cfg, sessions: int, reward: str, anchors, trends, yardsti
             )
         )
     return inf
+
+
+def _mixture_section(table: pd.DataFrame) -> Section:
+    """Runs trained against a mixture: the strategies they met in training against those held out."""
+    return Section(
+        "Against the mixture",
+        [
+            "Runs that trained against a mixture of opponent strategies (pool mixture: one drawn per episode, its "
+            "identity hidden) at their last checkpoint against every scripted strategy of the game: those in their "
+            "mixture (seen) and the others (held-out). The pooled rows add the games up: every strategy gets the "
+            "same number, so the seen row is the win rate against the whole mixture. Checkpoint members and the "
+            "paradigm's default opponent are not scripted anchors and have no row here."
+        ],
+        [Table("mixture_win_rates", table, "Win rate against seen and held-out strategies, Wilson 95% intervals")],
+    )
 
 
 def _race_section(cfg, episodes, records, yardstick, groups: list[str], step_seconds: float, fig: Path) -> Section:

@@ -358,3 +358,30 @@ def test_checkpoints_that_play_identically_are_flagged(compared, tmp_path, monke
     assert main(["report", str(run), "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
     warnings = (out / "report.md").read_text().split("**Warnings**")[1].split("## ")[0]
     assert "checkpoints at steps 0, 128 play identically in all 2 games against heuristic" in warnings
+
+
+def test_a_mixture_run_is_judged_on_seen_and_held_out_strategies(tmp_path, monkeypatch):
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+    run = tmp_path / "mixed"
+    sets = ["--set", "pool=mixture", "--set", "pool_mixture=rammer,camper,default"]
+    assert main(["train", "--paradigm", "fot", "--timesteps", "64", "--out", str(run), *sets, *TINY]) == 0
+    out = tmp_path / "report"
+    assert main(["report", str(run), "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
+    table = pd.read_csv(out / "tables" / "mixture_win_rates.csv")
+    strategies = dict(zip(table["anchor"], table["strategies"]))
+    assert strategies == {
+        "heuristic": "held-out",
+        "noop": "held-out",
+        "random": "held-out",
+        "rammer": "seen",
+        "sniper": "held-out",
+        "camper": "seen",
+        "the mixture (seen)": "seen, pooled",
+        "held-out strategies": "held-out, pooled",
+    }
+    pooled = table.set_index("anchor")
+    assert pooled.at["the mixture (seen)", "games"] == pooled.loc[["rammer", "camper"], "games"].sum()
+    assert (
+        pooled.at["held-out strategies", "wins"] == pooled.loc[["heuristic", "noop", "random", "sniper"], "wins"].sum()
+    )
+    assert "Against the mixture" in (out / "report.md").read_text()

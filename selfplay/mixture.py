@@ -1,0 +1,186 @@
+"""Mixtures of opponent strategies: one member drawn per episode, its identity hidden from the learner.
+
+A mixture (``TrainConfig.pool = "mixture"``, members in ``pool_mixture``) is
+a named set of opponents for fot and selfplay. A member is
+
+- ``default``: the paradigm's own opponent (fot: the frozen side; selfplay:
+  the learner's latest snapshot);
+- a scripted player of the game (``EnvEntry.scripted``: a lander team
+  strategy, a racing style, random, noop);
+- a checkpoint ``RUN[@STEP][:SIDE]`` (its last checkpoint and first learning
+  side by default), loaded without unpickling (:mod:`selfplay.checkpoints`).
+
+Each game copy draws its member when its episode starts, from a generator
+seeded by (run seed, env step, copy), so a resumed run draws the same way.
+The member drives every opponent seat of that copy (a lander team's two
+roles alike). The observations carry nothing of the draw; the learner's
+score against each member is logged (``mixture/win_rate/LABEL``) and kept
+in every checkpoint's ``state.json``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from selfplay.errors import UsageError
+
+DEFAULT = "default"
+DRAW_STREAM = 0x4D49  # keeps the mixture's draws apart from the engine's other seeded streams
+
+
+@dataclass(frozen=True)
+class Member:
+    """One strategy of a mixture: the paradigm's default opponent, a scripted player or a checkpoint side."""
+
+    name: str
+    """As written in ``pool_mixture``."""
+    scripted: str = ""
+    run: str = ""
+    step: int = -1
+    side: str = ""
+    policies: dict[str, str] = field(default_factory=dict)
+    """Checkpoints: role -> the run's policy playing it."""
+
+    @property
+    def is_default(self) -> bool:
+        return self.name == DEFAULT
+
+    @property
+    def label(self) -> str:
+        """What logs and scores call it: the name, or for a checkpoint its tournament player id RUN@STEP:SIDE."""
+        return f"{Path(self.run).name}@{self.step}:{self.side}" if self.run else self.name
+
+
+def parse_members(names: tuple[str, ...], entry, env) -> tuple[Member, ...]:
+    """The members ``names`` stand for, each checked against the game ``entry`` (``env`` a probe of it)."""
+    from selfplay.paradigms import check_scripted
+
+    members = []
+    for name in names:
+        if name == DEFAULT:
+            members.append(Member(name))
+        elif name in entry.scripted:
+            check_scripted(entry, env, name)
+            members.append(Member(name, scripted=name))
+        else:
+            members.append(_checkpoint_member(name, entry, env))
+    return tuple(members)
+
+
+def _checkpoint_member(name: str, entry, env) -> Member:
+    from selfplay.run import RunRef, split_side
+    from selfplay.space_signatures import space_signature
+
+    head, side = split_side(name)
+    if "/" not in head and "@" not in head:
+        raise UsageError(
+            f"mixture member {name!r} is neither default, a scripted player of {entry.name} "
+            f"({', '.join(entry.scripted)}) nor a checkpoint RUN[@STEP][:SIDE]"
+        )
+    ref = RunRef.parse(head)
+    info, step = ref.resolve()
+    if info.env_id != entry.env_id:
+        raise UsageError(f"mixture member {name}: a run of {info.env_id}, this game is {entry.env_id}")
+    side = side or info.learning_sides()[0]
+    if side not in info.players:
+        players = ", ".join(info.players)
+        raise UsageError(f"mixture member {name}: {ref.run_dir} has no player {side!r}; it has {players}")
+    roles = dict(info.players[side])
+    for seat in env.possible_agents:
+        role = entry.role(seat)
+        record = info.policies.get(roles.get(role, ""))
+        if record is None:
+            raise UsageError(f"mixture member {name}: side {side} has no policy for the role {role}")
+        if record.observation_space != space_signature(env.observation_space(seat)):
+            raise UsageError(f"mixture member {name}: {record.seat}'s observations do not fit seat {seat}")
+    return Member(name, run=str(ref.run_dir), step=step, side=side, policies=roles)
+
+
+@dataclass
+class MemberScore:
+    wins: float = 0.0
+    """The learner's score against the member (1 win, 0.5 draw), summed over episodes."""
+    games: int = 0
+
+
+class Mixture:
+    """Which member each of ``n_envs`` game copies plays now, and the learner's score against each member."""
+
+    def __init__(self, members: tuple[Member, ...], n_envs: int, seed: int):
+        if not members:
+            raise UsageError("a mixture needs at least one member")
+        self.members = members
+        self.seed = seed
+        self.drawn = np.zeros(n_envs, dtype=np.int64)
+        """copy -> index of the member it plays in its current episode."""
+        self.scores = {m.label: MemberScore() for m in members}
+        """member label -> the learner's score against it so far."""
+        self._recent: dict[str, list[float]] = {m.label: [] for m in members}
+
+    def draw(self, copies, env_steps: int) -> None:
+        """New episodes in ``copies``: each draws its member, uniformly, from (seed, ``env_steps``, copy)."""
+        for k in copies:
+            rng = np.random.default_rng([self.seed, env_steps, int(k), DRAW_STREAM])
+            self.drawn[k] = int(rng.integers(len(self.members)))
+
+    def member_of(self, copy: int) -> Member:
+        return self.members[int(self.drawn[copy])]
+
+    def record(self, copy: int, score: float) -> None:
+        """The learner scored ``score`` (1 / 0.5 / 0) in the episode copy ``copy`` just finished."""
+        name = self.member_of(copy).label
+        self.scores[name].wins += score
+        self.scores[name].games += 1
+        self._recent[name].append(score)
+
+    def recent_win_rates(self) -> dict[str, float]:
+        """Per member, the mean score over the episodes recorded since the last call (then cleared)."""
+        rates = {name: float(np.mean(scores)) for name, scores in self._recent.items() if scores}
+        for scores in self._recent.values():
+            scores.clear()
+        return rates
+
+    def state(self) -> dict[str, Any]:
+        return {name: {"wins": s.wins, "games": s.games} for name, s in self.scores.items()}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        for name, s in state.items():
+            if name in self.scores:
+                self.scores[name] = MemberScore(float(s["wins"]), int(s["games"]))
+
+
+class MixtureActor:
+    """Drives one seat of every copy with the member that copy drew: each member's predictor acts on its copies.
+
+    ``predictors[i]`` is member i's predictor for this seat and ``frames[i]`` the frames it sees (0: raw). A
+    recurrent one (``start``/``streams``, :class:`~selfplay.policies.RecurrentActor`) keeps one state per copy.
+    """
+
+    def __init__(self, mixture: Mixture, predictors: list[Any], frames: list[int]):
+        self.mixture, self.predictors, self.frames = mixture, predictors, frames
+
+    def start(self, copies) -> None:
+        for predictor in self.predictors:
+            if hasattr(predictor, "start"):
+                predictor.start(copies)
+
+    def act(self, view: Callable[[int], np.ndarray], deterministic: bool) -> list[Any]:
+        """Every copy's action; ``view(frames)`` gives the K copies' observations as ``frames`` frames."""
+        actions: list[Any] = [None] * len(self.mixture.drawn)
+        for i, predictor in enumerate(self.predictors):
+            copies = np.flatnonzero(self.mixture.drawn == i)
+            if not len(copies):
+                continue
+            obs = view(self.frames[i])[copies]
+            if hasattr(predictor, "start"):
+                chosen, _ = predictor.predict(obs, deterministic=deterministic, streams=copies.tolist())
+            else:
+                chosen, _ = predictor.predict(obs, deterministic=deterministic)
+            for k, a in zip(copies, chosen):
+                actions[k] = a
+        return actions

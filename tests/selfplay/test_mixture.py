@@ -1,0 +1,176 @@
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.stats
+import torch
+
+from selfplay.cli import main
+from selfplay.mixture import Member, Mixture, MixtureActor
+from selfplay.run import checkpoint_steps, write_json
+from tests.conftest import TINY, run_json
+
+SHORT = ["--set", "env_options.max_cycles=40"]  # lander episodes of 40 steps: many draws in a tiny run
+
+
+def mixture_run(tmp_path, name, paradigm, members, steps=960, extra=()):
+    out = tmp_path / name
+    argv = ["train", "--paradigm", paradigm, "--timesteps", str(steps), "--n-envs", "2", "--out", str(out)]
+    argv += ["--set", "pool=mixture", "--set", f"pool_mixture={','.join(members)}", *SHORT, *extra, *TINY]
+    assert main(argv) == 0
+    return out
+
+
+def final_state(out):
+    return json.loads((out / "checkpoints" / str(checkpoint_steps(out)[-1]) / "state.json").read_text())
+
+
+def test_draws_are_uniform_per_copy_and_reproducible():
+    members = tuple(Member(n, scripted=n) for n in ("a", "b", "c"))
+    draws = []
+    for seed in (0, 0, 1):
+        mixture = Mixture(members, 4, seed)
+        seen = []
+        for step in range(0, 3000, 4):
+            mixture.draw(range(4), step)
+            seen.append(mixture.drawn.copy())
+        draws.append(np.stack(seen))
+    assert (draws[0] == draws[1]).all() and not (draws[0] == draws[2]).all()
+    counts = np.bincount(draws[0].ravel(), minlength=3)
+    assert scipy.stats.chisquare(counts).pvalue > 0.001, counts
+    assert len({tuple(row) for row in draws[0]}) > 10  # copies draw independently of each other
+
+
+class Constant:
+    def __init__(self, value):
+        self.value, self.seen = value, []
+
+    def predict(self, obs, deterministic=False):
+        self.seen.append(obs)
+        return np.full(len(obs), self.value), None
+
+
+class Streams(Constant):
+    def __init__(self, value):
+        super().__init__(value)
+        self.started, self.streams = [], []
+
+    def start(self, copies):
+        self.started.append(list(copies))
+
+    def predict(self, obs, deterministic=False, streams=None):
+        self.streams.append(streams)
+        return super().predict(obs, deterministic)
+
+
+def test_each_copy_is_driven_by_the_member_it_drew():
+    mixture = Mixture(tuple(Member(n, scripted=n) for n in ("a", "b", "c")), 5, 0)
+    mixture.drawn[:] = [2, 0, 2, 1, 0]
+    plain, recurrent, stacked = Constant(10), Streams(11), Constant(12)
+    actor = MixtureActor(mixture, [plain, recurrent, stacked], [0, 0, 4])
+    obs = {0: np.arange(5)[:, None], 4: np.arange(5)[:, None] + 100}
+    assert actor.act(lambda frames: obs[frames], deterministic=True) == [12, 10, 12, 11, 10]
+    assert plain.seen[0].ravel().tolist() == [1, 4] and stacked.seen[0].ravel().tolist() == [100, 102]
+    assert recurrent.streams == [[3]]  # a recurrent member keeps one state per copy
+    actor.start([1, 3])
+    assert recurrent.started == [[1, 3]]
+
+
+@pytest.mark.parametrize("paradigm", ["fot", "selfplay"])
+def test_training_faces_every_member_and_scores_each(tmp_path, paradigm):
+    out = mixture_run(tmp_path, paradigm, paradigm, ["default", "rammer", "camper", "noop"])
+    scores = final_state(out)["mixture"]
+    assert set(scores) == {"default", "rammer", "camper", "noop"}
+    assert all(s["games"] > 0 for s in scores.values()), scores
+    assert sum(s["games"] for s in scores.values()) == final_state(out)["episodes"]
+    learner = "red_descender" if paradigm == "fot" else "descender"
+    logs = pd.read_csv(out / "logs" / learner / "progress.csv")
+    assert {f"mixture/win_rate/{m}" for m in scores} <= set(logs.columns)
+    plain = tmp_path / f"plain_{paradigm}"
+    assert main(["train", "--paradigm", paradigm, "--timesteps", "64", "--out", str(plain), *SHORT, *TINY]) == 0
+    # the draw is hidden: the learners observe exactly what they observe without a mixture
+    assert (
+        run_json(out)["policies"][learner]["observation_space"]
+        == (run_json(plain)["policies"][learner]["observation_space"])
+    )
+
+
+def test_checkpoint_members_play_frozen(tmp_path):
+    from selfplay.checkpoints import load_policy
+    from selfplay.config import TrainConfig
+    from selfplay.run import RunRecord
+    from selfplay.train import train
+
+    member = tmp_path / "member"
+    assert main(["train", "--paradigm", "fot", "--timesteps", "64", "--out", str(member), *TINY]) == 0
+    folder = member / "checkpoints" / "64"
+    zips = {p.name: p.read_bytes() for p in folder.glob("*.zip")}
+    cfg = TrainConfig.from_dict(
+        {
+            "paradigm": "fot",
+            "timesteps": 640,
+            "n_envs": 2,
+            "pool": "mixture",
+            "pool_mixture": [f"{member}:red", "heuristic"],
+            "env_options": {"max_cycles": 40},
+            "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "net_arch": [16]},
+        }
+    )
+    played = []
+
+    def weights(engine, _learner):
+        played.append({key: acting.predictor.state_dict() for key, acting in engine.mixture_policies.items()})
+
+    out = train(cfg, tmp_path / "vs_member", progress=False, hooks={"on_update": [weights]}, workers=1)
+    assert final_state(out)["mixture"]["member@64:red"]["games"] > 0
+    assert {p.name: p.read_bytes() for p in folder.glob("*.zip")} == zips
+    records = RunRecord.load(member).policies
+    assert len(played) > 5
+    for (name, role), state in played[-1].items():
+        stored = load_policy(folder / f"red_{role}.zip", records[f"red_{role}"]).state_dict()
+        assert name == f"{member}:red" and all(torch.equal(state[k], stored[k]) for k in stored)
+
+
+def test_resume_keeps_the_mixture_scores(tmp_path):
+    out = mixture_run(tmp_path, "mx", "fot", ["rammer", "sniper"], steps=1280, extra=["--checkpoint-every", "640"])
+    mid = json.loads((out / "checkpoints" / "640" / "state.json").read_text())["mixture"]
+    for step in checkpoint_steps(out):
+        if step > 640:
+            shutil.rmtree(out / "checkpoints" / str(step))
+    info = run_json(out)
+    info["status"] = "running"
+    write_json(out / "run.json", info)
+    from selfplay.train import train
+
+    seen = []
+    train(
+        resume=out, progress=False, hooks={"on_step": [lambda e: seen.append(e.mixture.state()) if not seen else None]}
+    )
+    assert all(seen[0][m]["games"] >= mid[m]["games"] for m in mid) and run_json(out)["status"] == "finished"
+    final = final_state(out)["mixture"]
+    assert sum(s["games"] for s in final.values()) > sum(s["games"] for s in mid.values())
+
+
+def test_bad_mixtures_are_refused_with_nothing_written(tmp_path, capsys):
+    racing = tmp_path / "racing"
+    assert (
+        main(["train", "--env", "racing", "--paradigm", "fot", "--timesteps", "64", "--out", str(racing), *TINY]) == 0
+    )
+    for paradigm, sets, message in (
+        ("fot", ["pool=mixture"], "needs its members in pool_mixture"),
+        ("fot", ["pool_mixture=rammer"], "pool_mixture needs pool mixture"),
+        ("fot", ["pool=mixture", "pool_mixture=rammer,rammer"], "names a member twice"),
+        ("fot", ["pool=mixture", "pool_mixture=rammer,bogus"], "'bogus' is neither default, a scripted player"),
+        ("sct", ["pool=mixture", "pool_mixture=rammer"], "is for paradigms selfplay and fot"),
+        ("fot", ["pool=mixture", f"pool_mixture={racing}"], "a run of multiracing_v0"),
+        ("fot", ["pool=mixture", f"pool_mixture={tmp_path}/nothing@5"], "not a selfplay run"),
+    ):
+        args = ["train", "--paradigm", paradigm, "--out", str(tmp_path / "x"), "--no-progress"]
+        for s in sets:
+            args += ["--set", s]
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "x").exists()
