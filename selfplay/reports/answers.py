@@ -10,6 +10,8 @@ from selfplay.reports import sanity, stats
 
 MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
 ANCHORS = ("noop", "random", "heuristic")  # every contender meets each at the last checkpoint
+BASELINES = ("noop", "random")
+"""Reference players, not strategies: the pooled seen / held-out win rates of a mixture leave them out."""
 
 
 def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
@@ -59,14 +61,15 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
 def mixture_table(anchors: pd.DataFrame, seen: dict[str, tuple[str, ...]]) -> pd.DataFrame:
     """Per contender trained against a mixture (``seen``: contender -> the scripted members it trained against):
     the win rate against each scripted anchor, marked seen or held-out, and pooled over the seen members (the
-    whole mixture: every member gets the same games) and over the held-out ones, with Wilson 95% intervals."""
+    whole mixture: every member gets the same games) and over the held-out strategies (:data:`BASELINES` left
+    out), with Wilson 95% intervals."""
     rows = []
     for contender, members in seen.items():
         mine = anchors[anchors["contender"] == contender]
         mine = mine.assign(strategies=np.where(mine["anchor"].isin(members), "seen", "held-out"))
         for _, row in mine.iterrows():
             rows.append(row[["contender", "anchor", "strategies", "games", "wins", "win_rate", "ci_low", "ci_high"]])
-        for kind, pooled in mine.groupby("strategies"):
+        for kind, pooled in mine[~mine["anchor"].isin(BASELINES) | mine["anchor"].isin(members)].groupby("strategies"):
             wins, games = int(pooled["wins"].sum()), int(pooled["games"].sum())
             rate = stats.win_rate(wins, games)
             name = "the mixture (seen)" if kind == "seen" else "held-out strategies"

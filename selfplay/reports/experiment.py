@@ -14,6 +14,7 @@ import pandas as pd
 
 from selfplay.atomic import write_folder_atomic
 from selfplay.reports import figures, seeds
+from selfplay.reports.answers import BASELINES
 from selfplay.reports.document import Document, Section, Table
 from selfplay.run import RunRecord
 
@@ -21,6 +22,8 @@ if TYPE_CHECKING:
     from selfplay.experiment import ExperimentConfig, RunSpec
     from tournaments.tournament import TournamentResult
 
+POOLED = " (pooled)"
+"""The anchor name of a mixture arm's pooled rows ends so: ``seen (pooled)``, ``held-out (pooled)``."""
 METRIC_NAMES = {"bt": "Bradley-Terry rating (Elo scale)", "elo": "Elo rating"}
 
 
@@ -34,21 +37,44 @@ def judged_runs(specs: list[RunSpec]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def anchor_results(results: pd.DataFrame, players: pd.DataFrame, anchors: tuple[str, ...], reps: int) -> pd.DataFrame:
-    """Per arm and anchor: the final checkpoints' mean score against it, over seeds, with a 95% CI over seeds."""
+def anchor_results(
+    results: pd.DataFrame, players: pd.DataFrame, anchors: tuple[str, ...], reps: int, seen: dict | None = None
+) -> pd.DataFrame:
+    """Per arm and anchor: the final checkpoints' mean score against it, over seeds, with a 95% CI over seeds.
+
+    ``seen``: arm -> the members of the mixture it trained against; those arms' anchors are marked seen or
+    held-out, and each gets two pooled rows, ``seen`` and ``held-out``: the mean score over those anchors'
+    games (noop and random, the reference players, left out unless seen)."""
     last = players["session"] == players.groupby(["arm", "seed"])["session"].transform("max")
     who = players[last].set_index("player")[["arm", "seed"]]
     games = results[results["opponent"].isin(anchors)].join(who, on="player", how="inner")
+    seen = seen or {}
+    games["strategies"] = [
+        ("seen" if anchor in seen[arm] else "held-out") if arm in seen else ""
+        for arm, anchor in zip(games["arm"], games["opponent"])
+    ]
+    pooled = games[(games["strategies"] != "") & (~games["opponent"].isin(BASELINES) | (games["strategies"] == "seen"))]
+    parts = [
+        *(
+            ((arm, anchor, kind), part)
+            for (arm, anchor, kind), part in games.groupby(["arm", "opponent", "strategies"], sort=False)
+        ),
+        *(
+            ((arm, f"{kind}{POOLED}", kind), part)
+            for (arm, kind), part in pooled.groupby(["arm", "strategies"], sort=False)
+        ),
+    ]
     rows = []
-    for (arm, anchor), part in games.groupby(["arm", "opponent"], sort=False):
+    for (arm, anchor, kind), part in parts:
         per_seed = part.groupby("seed")["score"].mean().to_numpy(float)
         low, high = seeds.bootstrap_interval([per_seed], np.mean, reps, 0)
         rows.append(
-            {"arm": arm, "anchor": anchor, "games": len(part), "seeds": len(per_seed)}
+            {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "seeds": len(per_seed)}
             | {"win_rate": per_seed.mean(), "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
             | {"beats_it": bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)}
         )
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    return table if seen else table.drop(columns="strategies")
 
 
 def elo_table(final: pd.DataFrame, matches: pd.DataFrame, rounds: int, k: float) -> pd.DataFrame:
@@ -74,7 +100,8 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
     summary = seeds.arm_summary(final, metric, cfg.bootstrap)
     results = seeds.pair_results(result.matches)
     h2h = seeds.head_to_head(results, players, cfg.bootstrap)
-    anchors = anchor_results(results, players, cfg.tournament["anchors"], cfg.bootstrap)
+    seen = {a.name: a.train.pool_mixture for a in cfg.arms if a.train.pool == "mixture"}
+    anchors = anchor_results(results, players, cfg.tournament["anchors"], cfg.bootstrap, seen)
     curves = seeds.curves(scores, metric)
     starts = {a.name: a.init.partition("@")[0] for a in cfg.arms}
     sessions = {  # seed 004's Table 2 compares arms that start from the same runs (sct and fot from a foundation)
@@ -128,7 +155,17 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
             f"95% CI [{r.ci_low:.2f}, {r.ci_high:.2f}] over {r.seed_pairs} seed pairs; "
             f"P({r.arm_a} rates above {r.arm_b}) = {r.p_improvement:.2f})."
         )
-    for arm, part in anchors.groupby("arm", sort=False):
+    pooled = anchors["anchor"].str.endswith(POOLED)
+    for arm, part in anchors[pooled].groupby("arm", sort=False):
+        lines.append(
+            f"{arm}, trained against a mixture: "
+            + ", ".join(
+                f"{r.strategies} strategies {r.win_rate:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]"
+                for r in part.itertuples(index=False)
+            )
+            + " (mean win rate over seeds, 95% CI)."
+        )
+    for arm, part in anchors[~pooled].groupby("arm", sort=False):
         beaten = [f"{a} ({w:.2f})" for a, w, b in zip(part["anchor"], part["win_rate"], part["beats_it"]) if b]
         missed = [f"{a} ({w:.2f})" for a, w, b in zip(part["anchor"], part["win_rate"], part["beats_it"]) if not b]
         lines.append(

@@ -273,7 +273,8 @@ def _mixture_section(table: pd.DataFrame) -> Section:
             "Runs that trained against a mixture of opponent strategies (pool mixture: one drawn per episode, its "
             "identity hidden) at their last checkpoint against every scripted strategy of the game: those in their "
             "mixture (seen) and the others (held-out). The pooled rows add the games up: every strategy gets the "
-            "same number, so the seen row is the win rate against the whole mixture. Checkpoint members and the "
+            "same number, so the seen row is the win rate against the whole mixture. noop and random, unless in "
+            "the mixture, are reference players and stay out of the pooled rows. Checkpoint members and the "
             "paradigm's default opponent are not scripted anchors and have no row here."
         ],
         [Table("mixture_win_rates", table, "Win rate against seen and held-out strategies, Wilson 95% intervals")],

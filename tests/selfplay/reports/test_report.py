@@ -381,7 +381,5 @@ def test_a_mixture_run_is_judged_on_seen_and_held_out_strategies(tmp_path, monke
     }
     pooled = table.set_index("anchor")
     assert pooled.at["the mixture (seen)", "games"] == pooled.loc[["rammer", "camper"], "games"].sum()
-    assert (
-        pooled.at["held-out strategies", "wins"] == pooled.loc[["heuristic", "noop", "random", "sniper"], "wins"].sum()
-    )
+    assert pooled.at["held-out strategies", "wins"] == pooled.loc[["heuristic", "sniper"], "wins"].sum()
     assert "Against the mixture" in (out / "report.md").read_text()

@@ -1,0 +1,39 @@
+import pandas as pd
+import pytest
+
+from selfplay.reports.experiment import anchor_results
+
+
+def test_mixture_arms_are_scored_on_seen_and_held_out_strategies():
+    players = pd.DataFrame(
+        [
+            {"player": f"{arm}{seed}@{session}", "arm": arm, "seed": seed, "session": session}
+            for arm in ("single", "mixed")
+            for seed in (0, 1)
+            for session in (0, 1)
+        ]
+    )
+    wins = {"cautious": 1.0, "aggressive": 0.0, "heuristic": 0.0, "noop": 1.0}
+    results = pd.DataFrame(
+        [
+            {"player": f"{arm}{seed}@1", "opponent": anchor, "score": score}
+            for arm in ("single", "mixed")
+            for seed in (0, 1)
+            for anchor, score in wins.items()
+            for _ in range(3)
+        ]
+        + [{"player": "mixed0@0", "opponent": "cautious", "score": 0.0}]  # not the last checkpoint: left out
+    )
+    seen = {"single": ("cautious",), "mixed": ("cautious", "aggressive")}
+    table = anchor_results(results, players, ("cautious", "aggressive", "heuristic", "noop"), 50, seen)
+    rows = table.set_index(["arm", "anchor"])
+    assert rows.at[("single", "aggressive"), "strategies"] == "held-out"
+    assert rows.at[("mixed", "aggressive"), "strategies"] == "seen"
+    assert rows.at[("single", "seen (pooled)"), "win_rate"] == 1.0
+    # held out of single: aggressive and heuristic (noop is a reference player, not a strategy)
+    assert rows.at[("single", "held-out (pooled)"), "win_rate"] == 0.0
+    assert rows.at[("single", "held-out (pooled)"), "games"] == 12
+    assert rows.at[("mixed", "seen (pooled)"), "win_rate"] == pytest.approx(0.5)
+    assert rows.at[("mixed", "cautious"), "games"] == 6
+    plain = anchor_results(results, players, ("cautious", "noop"), 50)
+    assert "strategies" not in plain and len(plain) == 4
