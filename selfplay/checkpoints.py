@@ -4,7 +4,7 @@ SB3's ``PPO.load`` unpickles (cloudpickle) the ``:serialized:`` entries of the
 zip's ``data`` file, so a downloaded checkpoint could run code. Here the
 weights come from ``policy.pth`` through ``torch.load(weights_only=True)``
 and the architecture from the run's ``run.json`` (plain JSON) and our own
-code; ``data`` is never read. MlpPolicy and CnnPolicy (PPO, PPOKLPenalty)
+code; ``data`` is never read. MlpPolicy, CnnPolicy and LosiPolicy (PPO, PPOKLPenalty, their LOSI variants)
 and sb3-contrib's MlpLstmPolicy and CnnLstmPolicy (RecurrentPPO) load this way.
 """
 
@@ -17,17 +17,14 @@ from pathlib import Path
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from selfplay.config import POLICY_TYPES, RECURRENT_POLICIES
+from selfplay.config import POLICY_TYPES, PPOConfig
 from selfplay.errors import UsageError
 from selfplay.observations import policy_observation_space
-from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, network_kwargs
+from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, algo_key, losi_sizes, network_kwargs
 from selfplay.run import PolicyRecord
 from selfplay.space_signatures import space_from_signature
 
-ALGOS_OF = {
-    policy: ("recurrent_ppo", "recurrent_ppo_klpen") if policy in RECURRENT_POLICIES else ("ppo", "ppo_klpen")
-    for policy in POLICY_TYPES
-}
+ALGOS_OF = {p: tuple(algo_key(PPOConfig(algo=a, policy=p)) for a in ("ppo", "ppo_klpen")) for p in POLICY_TYPES}
 """policy_class -> the algorithms (run.json ``algo``) whose checkpoints hold it."""
 
 
@@ -57,9 +54,16 @@ def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
         raise UsageError(f"{path}: refusing policy.pth that is not plain weights ({type(e).__name__})") from None
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise UsageError(f"{path}: policy.pth does not hold a state dict of tensors")
-    obs_space = policy_observation_space(space_from_signature(record.observation_space), frame_stack)
-    kwargs = network_kwargs(policy_class, list(record.net_arch), record.activation, record.lstm_hidden_size)
-    policy = POLICY_CLASSES[policy_class](obs_space, space_from_signature(record.action_space), lambda _: 0.0, **kwargs)
+    seat_space, action_space = space_from_signature(record.observation_space), space_from_signature(record.action_space)
+    losi = None
+    if policy_class == "LosiPolicy":
+        window, prototypes = record.context_window, record.losi_prototypes
+        if not isinstance(window, int) or window < 2 or not isinstance(prototypes, int) or prototypes < 2:
+            raise UsageError(f"{path}: bad LOSI sizes {window!r}, {prototypes!r} in run.json")
+        losi = losi_sizes(seat_space, window, prototypes)
+    obs_space = policy_observation_space(seat_space, frame_stack, (losi["window"], action_space) if losi else None)
+    kwargs = network_kwargs(policy_class, list(record.net_arch), record.activation, record.lstm_hidden_size, losi)
+    policy = POLICY_CLASSES[policy_class](obs_space, action_space, lambda _: 0.0, **kwargs)
     try:
         policy.load_state_dict(state, strict=True)
     except RuntimeError as e:

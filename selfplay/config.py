@@ -15,8 +15,9 @@ from selfplay.errors import UsageError
 
 # Seed 004's 0/4/9/15/21 M checkpoints of a 21 M budget, as fractions.
 DEFAULT_CHECKPOINT_FRACTIONS = (0.0, 0.2, 0.45, 0.7, 1.0)
-POLICY_TYPES = ("MlpPolicy", "CnnPolicy", "MlpLstmPolicy", "CnnLstmPolicy")
-"""``PPOConfig.policy`` values; the *Lstm* ones train with sb3-contrib's RecurrentPPO."""
+POLICY_TYPES = ("MlpPolicy", "CnnPolicy", "MlpLstmPolicy", "CnnLstmPolicy", "LosiPolicy")
+"""``PPOConfig.policy`` values; the *Lstm* ones train with sb3-contrib's RecurrentPPO, LosiPolicy with
+LOSI's contrastive term (selfplay.losi)."""
 IMAGE_POLICIES = ("CnnPolicy", "CnnLstmPolicy")
 RECURRENT_POLICIES = ("MlpLstmPolicy", "CnnLstmPolicy")
 
@@ -33,12 +34,22 @@ class PPOConfig:
     policy: str = "MlpPolicy"
     """Network: MlpPolicy (any observation), CnnPolicy (NatureCNN + MLP, pixel observations),
     CnnLstmPolicy (NatureCNN + LSTM + MLP, seed 002's pixel network, trained by sb3-contrib's
-    RecurrentPPO) or MlpLstmPolicy (LSTM + MLP)."""
+    RecurrentPPO), MlpLstmPolicy (LSTM + MLP) or LosiPolicy (seed 000's opponent-strategy encoder:
+    a GRU over the last context_window transitions, its embedding beside the observation; vector
+    observations)."""
     frame_stack: int = 1
     """Pixel observations: the policy sees its seat's last this many frames, stacked on the channel
     axis (the cheap alternative to an LSTM; seed 002 section 4.2). Must be 1 for vector observations."""
     lstm_hidden_size: int = 256
     """*LstmPolicy: units of the actor's and the critic's LSTM (sb3-contrib's default)."""
+    context_window: int = 10
+    """LosiPolicy: transitions [o_t, a_{t-1}, r_{t-1}] the encoder reads (seed 000's ctx_window)."""
+    losi_prototypes: int = 8
+    """LosiPolicy: K, the prototypes of the InfoNCE loss."""
+    losi_lambda_max: float = 0.1
+    """LosiPolicy: lambda_max of the InfoNCE weight lambda(t) = lambda_max (1 - exp(-beta t))."""
+    losi_beta: float = 0.01
+    """LosiPolicy: beta of lambda(t), per PPO update (t counts updates)."""
     kl_target: float = 0.01
     """ppo_klpen: the KL per update the penalty steers towards."""
     kl_beta: float = 1.0
@@ -99,6 +110,10 @@ class PPOConfig:
             raise UsageError(f"{who}: kl_target and kl_beta must be positive")
         if not 0 <= self.kl_tolerance < 1:
             raise UsageError(f"{who}.kl_tolerance must be in [0, 1), got {self.kl_tolerance}")
+        if self.context_window < 2 or self.losi_prototypes < 2:
+            raise UsageError(f"{who}: context_window and losi_prototypes must be at least 2")
+        if self.losi_lambda_max < 0 or not self.losi_beta > 0:
+            raise UsageError(f"{who}: losi_lambda_max must be >= 0 and losi_beta positive")
         if self.activation not in ("tanh", "relu"):
             raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
@@ -120,6 +135,15 @@ class PPOConfig:
     def recurrent(self) -> bool:
         return self.policy in RECURRENT_POLICIES
 
+    @property
+    def losi(self) -> bool:
+        return self.policy == "LosiPolicy"
+
+    @property
+    def steps_seen(self) -> int:
+        """Past steps of its seat the policy sees: stacked frames, or LOSI's context window."""
+        return self.context_window if self.losi else self.frame_stack
+
     def check_fits(self, space: Any, who: str) -> None:
         """UsageError unless this network can read observations of ``space`` (a seat's own space)."""
         from selfplay.observations import NATURE_CNN_MIN_SIDE, is_pixels
@@ -136,6 +160,8 @@ class PPOConfig:
                 f"{who}: {self.policy}'s NatureCNN needs frames of at least {NATURE_CNN_MIN_SIDE}x"
                 f"{NATURE_CNN_MIN_SIDE} pixels, the seat observes {seen}"
             )
+        if self.losi and pixels:
+            raise UsageError(f"{who}: LosiPolicy reads vector observations, the seat observes {seen}")
         if self.frame_stack > 1 and not pixels:
             raise UsageError(f"{who}.frame_stack {self.frame_stack} needs pixel observations, the seat observes {seen}")
 

@@ -6,7 +6,9 @@ and hands every learning policy's seat to its :class:`~selfplay.learners.Learner
 which does what SB3's ``collect_rollouts`` does with that policy's own SB3
 objects, then the model's own ``train()`` and ``dump_logs()``. Everything else
 (drivers, slot rotation, checkpoints) is read from the
-:class:`~selfplay.paradigms.Paradigm`.
+:class:`~selfplay.paradigms.Paradigm`. With a :class:`~selfplay.mixture.Mixture`,
+every seat the learners do not drive is played, copy by copy, by the member
+that copy drew for its episode.
 
 Pixel seats reach every policy channel-first and frame-stacked through one
 :class:`~selfplay.observations.FrameHistory` per seat. Recurrent policies
@@ -34,7 +36,7 @@ from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
 from selfplay.learners import Learner, RecurrentLearner, RewardScaler, make_learner, unchecked_distributions
 from selfplay.mixture import Mixture, MixtureActor
-from selfplay.observations import FrameHistory, is_pixels
+from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
 from selfplay.policies import RecurrentActor, snapshot
 from selfplay.updates import UpdatePool
@@ -127,6 +129,8 @@ class Engine:
         """Each copy's current observations, by seat."""
         self.histories: dict[str, FrameHistory] = {}
         """The pixel seats' frame histories (none for vector observations)."""
+        self.contexts: dict[str, TransitionHistory] = {}
+        """The vector seats' last transitions, when a LOSI policy plays (none otherwise)."""
         self.episode_returns: list[dict[str, float]] = []
         """Each copy's return so far in its current episode, by seat."""
         self.episode_lengths: list[int] = []
@@ -201,14 +205,18 @@ class Engine:
     def _start_games(self, games: Games) -> None:
         """Reset the copies; start the pixel seats' frame histories and every copy's episode."""
         self.obs = games.reset()
-        depth = max([1, *self.frame_stacks.values()])
-        self.histories = {
-            seat: FrameHistory(self.n_envs, depth, space)
-            for seat, space in games.observation_spaces.items()
-            if is_pixels(space)
-        }
+        depth = max([1, *self.frame_stacks.values(), *(a.frames for a in self.mixture_policies.values())])
+        spaces = games.observation_spaces
+        self.histories = {seat: FrameHistory(self.n_envs, depth, sp) for seat, sp in spaces.items() if is_pixels(sp)}
         for seat, history in self.histories.items():
             history.start(range(self.n_envs), self._raw(seat))
+        self.contexts = {
+            seat: TransitionHistory(self.n_envs, depth, sp, games.action_spaces[seat])
+            for seat, sp in spaces.items()
+            if depth > 1 and not is_pixels(sp)
+        }
+        for seat, context in self.contexts.items():
+            context.start(range(self.n_envs), self._raw(seat))
         self.episode_returns = [{} for _ in range(self.n_envs)]
         self.episode_lengths = [0] * self.n_envs
         if self.mixture is not None:
@@ -219,22 +227,37 @@ class Engine:
         return np.stack([o[seat] for o in self.obs])
 
     def _view(self, seat: str, frames: int) -> np.ndarray:
-        """The K copies' observations of ``seat`` as a policy seeing ``frames`` frames gets them (0: raw, scripted)."""
+        """The K copies' observations of ``seat`` as a policy seeing ``frames`` past steps gets them: stacked frames
+        of a pixel seat, a LOSI window of a vector one (0: raw, scripted players)."""
         if frames and seat in self.histories:
             return self.histories[seat].view(frames)
+        if frames > 1 and seat in self.contexts:
+            return self.contexts[seat].view(frames)
         return self._raw(seat)
 
     def _frames(self, policy: str) -> int:
         return self.frame_stacks.get(policy, 1)
 
-    def _advance_frames(self, ended: np.ndarray, infos: list[dict]) -> dict[str, dict[int, np.ndarray]]:
-        """Move the pixel seats' histories on to ``self.obs``; returns the learners' views of their terminal frames."""
-        if not self.histories:  # vector observations: nothing to stack
-            return {}
+    def _advance_frames(
+        self, ended: np.ndarray, infos: list[dict], actions: list[dict], rewards: list[dict]
+    ) -> dict[str, dict[int, np.ndarray]]:
+        """Move the seats' frame histories and transition windows on to ``self.obs``; returns the learners' views
+        of their terminal observations."""
         done = np.flatnonzero(ended)
         live = np.flatnonzero(~ended)
         terminal: dict[str, dict[int, np.ndarray]] = {}
         learner_frames = {seat: self._frames(name) for name, seat in self.learner_seat.items()}
+        for seat, context in self.contexts.items():
+            new = self._raw(seat)
+            acted = [a[seat] for a in actions]
+            got = np.array([r.get(seat, 0.0) for r in rewards], dtype=np.float32)
+            context.push(live, new[live], [acted[k] for k in live], got[live])
+            if len(done):
+                ends = np.stack([infos[k]["terminal_observation"][seat] for k in done])
+                context.push(done, ends, [acted[k] for k in done], got[done])
+                if learner_frames.get(seat, 0) > 1:
+                    terminal[seat] = dict(zip(done.tolist(), context.view(learner_frames[seat], done)))
+                context.start(done, new[done])
         for seat, history in self.histories.items():
             new = self._raw(seat)
             history.push(live, new[live])
@@ -338,7 +361,7 @@ class Engine:
         actions = self.timings.timed("act", self._actions)
         self.obs, rewards, ended, truncated, infos = self.timings.timed("env", games.step, actions)
         ended_mask = np.asarray(ended, dtype=bool)
-        terminal_views = self._advance_frames(ended_mask, infos)
+        terminal_views = self._advance_frames(ended_mask, infos, actions, rewards)
         self._restart_actors(ended_mask)
         self._count(rewards, ended_mask)
         updated = self._learn(rewards, ended_mask, truncated, infos, terminal_views)

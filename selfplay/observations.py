@@ -9,6 +9,12 @@ stream (a game copy, a tournament game), and each policy views as many of
 them as its ``frame_stack`` says, oldest first along the channel axis (the
 layout ``VecFrameStack`` + ``VecTransposeImage`` give). Frames before an
 episode's first are zeros, as in ``VecFrameStack``.
+
+A LOSI policy (:mod:`selfplay.losi`) on a vector seat sees its seat's last
+transitions instead: a :class:`TransitionHistory` keeps ``[o_t, a_{t-1},
+r_{t-1}]`` per stream, and the policy views ``[o_t | the last n of them]``.
+Either way a policy's *steps seen* (``PolicyRecord.steps_seen``) says how
+many: frames of a pixel seat, transitions of a vector one.
 """
 
 from __future__ import annotations
@@ -28,8 +34,15 @@ def is_pixels(space: spaces.Space) -> TypeGuard[spaces.Box]:
     return isinstance(space, spaces.Box) and is_image_space(space, check_channels=True) and space.shape[-1] in (1, 3, 4)
 
 
-def policy_observation_space(space: spaces.Space, frame_stack: int = 1) -> spaces.Space:
-    """The space a policy of this seat is built on: pixels as ``(C * frame_stack, H, W)`` uint8, vectors unchanged."""
+def policy_observation_space(
+    space: spaces.Space, frame_stack: int = 1, context: tuple[int, spaces.Space] | None = None
+) -> spaces.Space:
+    """The space a policy of this seat is built on: pixels as ``(C * frame_stack, H, W)`` uint8; vectors
+    unchanged, or with a LOSI ``context`` (window, the seat's action space) as ``[o_t | window]`` float32."""
+    if context is not None:
+        window, action_space = context
+        width = transition_width(space, action_space)
+        return spaces.Box(-np.inf, np.inf, (_dim(space) + window * width,), dtype=np.float32)
     if not is_pixels(space):
         return space
     h, w, c = space.shape
@@ -69,3 +82,57 @@ class FrameHistory:
         frames = self.frames if streams is None else self.frames[list(streams)]
         recent = frames[:, self.depth - n_frames :]
         return recent.reshape(len(frames), -1, *frames.shape[-2:])
+
+
+def _dim(space: spaces.Space) -> int:
+    return int(np.prod(space.shape or ()))
+
+
+def transition_width(obs_space: spaces.Space, action_space: spaces.Space) -> int:
+    """Numbers one transition ``[o_t, a_{t-1}, r_{t-1}]`` takes in a :class:`TransitionHistory`."""
+    from selfplay.losi import action_width
+
+    return _dim(obs_space) + action_width(action_space) + 1
+
+
+class TransitionHistory:
+    """The last ``depth`` transitions ``[o_t, a_{t-1}, r_{t-1}]`` of one vector seat in each of ``n_streams``
+    streams (zeros before an episode's first step, whose own entry has no action or reward yet)."""
+
+    def __init__(self, n_streams: int, depth: int, obs_space: spaces.Space, action_space: spaces.Space):
+        self.depth, self.action_space = depth, action_space
+        self.obs_dim = _dim(obs_space)
+        self.steps = np.zeros((n_streams, depth, transition_width(obs_space, action_space)), dtype=np.float32)
+        self.current = np.zeros((n_streams, self.obs_dim), dtype=np.float32)
+
+    def start(self, streams: Iterable[int], obs: np.ndarray) -> None:
+        """New episodes in ``streams`` with first observations ``obs`` (B, ...)."""
+        streams = list(streams)
+        if not streams:
+            return
+        flat = np.asarray(obs, dtype=np.float32).reshape(len(streams), -1)
+        self.steps[streams] = 0.0
+        self.steps[streams, -1, : self.obs_dim] = flat
+        self.current[streams] = flat
+
+    def push(self, streams: Iterable[int], obs: np.ndarray, actions, rewards) -> None:
+        """The next observations of ``streams``, after they took ``actions`` and got ``rewards``."""
+        from selfplay.losi import encode_actions
+
+        streams = list(streams)
+        if not streams:
+            return
+        flat = np.asarray(obs, dtype=np.float32).reshape(len(streams), -1)
+        entry = np.concatenate(
+            [flat, encode_actions(actions, self.action_space), np.asarray(rewards, np.float32).reshape(-1, 1)], axis=1
+        )
+        if self.depth > 1:
+            self.steps[streams, :-1] = self.steps[streams, 1:]
+        self.steps[streams, -1] = entry
+        self.current[streams] = flat
+
+    def view(self, n_steps: int, streams: Iterable[int] | None = None) -> np.ndarray:
+        """``[o_t | the last n_steps transitions]`` of ``streams`` (default all), (B, D + n_steps * width)."""
+        index = slice(None) if streams is None else list(streams)
+        recent = self.steps[index, self.depth - n_steps :]
+        return np.concatenate([self.current[index], recent.reshape(len(recent), -1)], axis=1)

@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from selfplay import sb3_internals
 from selfplay.atomic import write_atomic
 from selfplay.config import RECURRENT_POLICIES, PPOConfig
+from selfplay.losi import LOSI_ALGOS, LosiExtractor
 from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty, RecurrentPPOKLPenalty
 
@@ -39,6 +40,7 @@ ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {
     "ppo_klpen": PPOKLPenalty,
     "recurrent_ppo": RecurrentPPO,
     "recurrent_ppo_klpen": RecurrentPPOKLPenalty,
+    **{f"losi_{algo}": cls for algo, cls in LOSI_ALGOS.items()},
 }
 """Algorithm key -> the class; run.json records the key (:func:`algo_key`)."""
 POLICY_CLASSES = {
@@ -46,24 +48,45 @@ POLICY_CLASSES = {
     "CnnPolicy": ActorCriticCnnPolicy,
     "MlpLstmPolicy": RecurrentActorCriticPolicy,
     "CnnLstmPolicy": RecurrentActorCriticCnnPolicy,
+    "LosiPolicy": ActorCriticPolicy,  # with LosiExtractor as its features extractor (network_kwargs)
 }
 """``PPOConfig.policy`` -> the policy class (what ``PPO("MlpPolicy", ...)`` and friends resolve to)."""
 
 
 def algo_key(ppo: PPOConfig) -> str:
-    """The algorithm a policy trains with: ``ppo.algo``, prefixed recurrent_ for *LstmPolicy."""
-    return f"recurrent_{ppo.algo}" if ppo.recurrent else ppo.algo
+    """The algorithm a policy trains with: ``ppo.algo``, prefixed recurrent_ for *LstmPolicy and losi_ for
+    LosiPolicy."""
+    return f"recurrent_{ppo.algo}" if ppo.recurrent else f"losi_{ppo.algo}" if ppo.losi else ppo.algo
 
 
 def network_kwargs(
-    policy: str, net_arch: list[int], activation: str, lstm_hidden_size: int | None = None
+    policy: str,
+    net_arch: list[int],
+    activation: str,
+    lstm_hidden_size: int | None = None,
+    losi: dict[str, int] | None = None,
 ) -> dict[str, Any]:
     """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it
-    (``lstm_hidden_size``: recurrent policies only; None leaves sb3-contrib's default)."""
+    (``lstm_hidden_size``: recurrent policies only; None leaves sb3-contrib's default; ``losi``: LosiPolicy's
+    encoder, :func:`losi_sizes`)."""
     kwargs: dict[str, Any] = {"net_arch": list(net_arch), "activation_fn": ACTIVATIONS[activation]}
     if policy in RECURRENT_POLICIES and lstm_hidden_size is not None:
         kwargs["lstm_hidden_size"] = int(lstm_hidden_size)
+    if policy == "LosiPolicy" and losi is not None:
+        kwargs |= {"features_extractor_class": LosiExtractor, "features_extractor_kwargs": dict(losi)}
     return kwargs
+
+
+def losi_sizes(obs_space: spaces.Space, window: int, prototypes: int) -> dict[str, int]:
+    """LosiExtractor's arguments for a seat observing ``obs_space``."""
+    return {"obs_dim": int(np.prod(obs_space.shape or ())), "window": int(window), "prototypes": int(prototypes)}
+
+
+def model_observation_space(ppo: PPOConfig, obs_space: spaces.Space, act_space: spaces.Space) -> spaces.Space:
+    """What the policy observes of a seat with spaces ``obs_space``, ``act_space``: stacked frames, a LOSI
+    window, or the observation itself."""
+    context = (ppo.context_window, act_space) if ppo.losi else None
+    return policy_observation_space(obs_space, ppo.frame_stack, context)
 
 
 class SpacesEnv(gym.Env):
@@ -101,9 +124,13 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
     if ppo.algo == "ppo_klpen":
         extra = {"kl_target": ppo.kl_target, "kl_beta": ppo.kl_beta, "kl_clip": ppo.kl_clip}
         extra["kl_tolerance"] = ppo.kl_tolerance
+    losi = None
+    if ppo.losi:
+        extra |= {"nce_lambda_max": ppo.losi_lambda_max, "nce_beta": ppo.losi_beta}
+        losi = losi_sizes(obs_space, ppo.context_window, ppo.losi_prototypes)
     return ALGOS[algo_key(ppo)](
-        ppo.policy,
-        placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs),
+        "MlpPolicy" if ppo.losi else ppo.policy,
+        placeholder_vec_env(model_observation_space(ppo, obs_space, act_space), act_space, n_envs),
         learning_rate=ppo.learning_rate,
         n_steps=ppo.n_steps,
         batch_size=ppo.batch_size,
@@ -114,7 +141,7 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
         ent_coef=ppo.ent_coef,
         vf_coef=ppo.vf_coef,
         max_grad_norm=ppo.max_grad_norm,
-        policy_kwargs=network_kwargs(ppo.policy, list(ppo.net_arch), ppo.activation, ppo.lstm_hidden_size)
+        policy_kwargs=network_kwargs(ppo.policy, list(ppo.net_arch), ppo.activation, ppo.lstm_hidden_size, losi)
         | {"optimizer_kwargs": FUSED_ADAM},
         seed=seed,
         device=device,
@@ -130,7 +157,7 @@ def save_model(model: BaseAlgorithm, path: Path) -> None:
 
 def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int, device: str = "cpu") -> OnPolicyAlgorithm:
     """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``); ``obs_space`` is the seat's."""
-    env = placeholder_vec_env(policy_observation_space(obs_space, ppo.frame_stack), act_space, n_envs)
+    env = placeholder_vec_env(model_observation_space(ppo, obs_space, act_space), act_space, n_envs)
     return ALGOS[algo_key(ppo)].load(path, env=env, device=device)
 
 

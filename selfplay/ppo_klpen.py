@@ -59,6 +59,8 @@ class _KLPenaltyTrain(_Algorithm):
 
     TRAIN_STATE = ("kl_beta",)
     """What ``train()`` changes besides the weights (:mod:`selfplay.updates` carries it between processes)."""
+    ADAPTS_BETA = True
+    """False: the penalty stays at ``kl_beta`` (0 with ``kl_clip``: SB3's clipped PPO loss)."""
 
     def __init__(
         self,
@@ -120,7 +122,8 @@ class _KLPenaltyTrain(_Algorithm):
         n_updates = sb3_internals.add_updates(self, self.n_epochs)
         measured = float(np.mean(kls))
         self.logger.record("train/kl_beta", self.kl_beta)
-        self.kl_beta = update_beta(self.kl_beta, measured, self.kl_target, self.kl_tolerance)
+        if self.ADAPTS_BETA:
+            self.kl_beta = update_beta(self.kl_beta, measured, self.kl_target, self.kl_tolerance)
         for key, values in logs.items():
             self.logger.record(f"train/{key}", np.mean(values))
         self.logger.record("train/approx_kl", measured)

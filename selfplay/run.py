@@ -44,6 +44,10 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
+OPTIONAL_RECORD_FIELDS = ("lstm_hidden_size", "context_window", "losi_prototypes")
+"""PolicyRecord fields written to run.json only when set (one kind of network each)."""
+
+
 @dataclass
 class PolicyRecord:
     """What run.json says about one policy: enough to rebuild its network without unpickling anything."""
@@ -63,6 +67,10 @@ class PolicyRecord:
     frame_stack: int = PPOConfig.frame_stack
     lstm_hidden_size: int | None = None
     """Recurrent policies only."""
+    context_window: int | None = None
+    """LosiPolicy only: transitions its encoder reads."""
+    losi_prototypes: int | None = None
+    """LosiPolicy only: prototypes of its InfoNCE loss (a buffer of its weights)."""
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PolicyRecord:
@@ -70,14 +78,24 @@ class PolicyRecord:
         return cls(**{k: v for k, v in data.items() if k in known})
 
     def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        if out["lstm_hidden_size"] is None:
-            del out["lstm_hidden_size"]
-        return out
+        return {k: v for k, v in asdict(self).items() if v is not None or k not in OPTIONAL_RECORD_FIELDS}
 
     def network(self) -> tuple:
         """What must match for one policy's weights to load into another's network."""
-        return (self.policy_class, list(self.net_arch), self.activation, self.frame_stack, self.lstm_hidden_size)
+        return (
+            self.policy_class,
+            list(self.net_arch),
+            self.activation,
+            self.frame_stack,
+            self.lstm_hidden_size,
+            self.context_window,
+            self.losi_prototypes,
+        )
+
+    @property
+    def steps_seen(self) -> int:
+        """Past steps of its seat the policy sees: stacked frames, or LOSI's context window."""
+        return self.context_window or self.frame_stack
 
 
 @dataclass

@@ -61,6 +61,12 @@ def add_updates(model: BaseAlgorithm, n: int) -> int:
     return model._n_updates
 
 
+def updates(model: BaseAlgorithm) -> int:
+    """The gradient epochs ``model`` has trained so far (see :func:`add_updates`)."""
+    # Private: the same counter as add_updates.
+    return model._n_updates
+
+
 class ResumableCSVOutputFormat(CSVOutputFormat):
     """SB3's CSV writer, but continuing an existing file instead of truncating it.
 

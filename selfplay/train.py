@@ -95,6 +95,8 @@ class Plan:
             policy_class=ppo.policy,
             frame_stack=ppo.frame_stack,
             lstm_hidden_size=ppo.lstm_hidden_size if ppo.recurrent else None,
+            context_window=ppo.context_window if ppo.losi else None,
+            losi_prototypes=ppo.losi_prototypes if ppo.losi else None,
         )
 
     def _check_init(self, text: str) -> dict[str, Any]:
@@ -302,7 +304,7 @@ def _mixture_policies(plan: Plan, device: str) -> dict[tuple[str, str], Acting]:
         for role, name in member.policies.items():
             path = checkpoint_dir(Path(member.run), member.step) / f"{name}.zip"
             record = info.policies[name]
-            loaded[member.name, role] = Acting(load_policy(path, record).to(device), record.frame_stack)
+            loaded[member.name, role] = Acting(load_policy(path, record).to(device), record.steps_seen)
     return loaded
 
 
@@ -324,7 +326,7 @@ def _engine(
         pool=pool,
         mixture=mixture,
         mixture_policies=_mixture_policies(start.plan, device=start.plan.device) if mixture is not None else {},
-        frame_stacks={name: cfg.ppo_for(name).frame_stack for name in models},
+        frame_stacks={name: cfg.ppo_for(name).steps_seen for name in models},
         checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
         save_checkpoint=save,
     )

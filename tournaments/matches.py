@@ -4,7 +4,8 @@ A match is a pairing on a seed, played twice with the sides swapped (lander
 colours, racing grid slots). Every game becomes one row of the match table.
 
 Each game keeps, per pixel seat, the frames its drivers stack
-(:class:`~selfplay.observations.FrameHistory`, as in training), and each seat
+(:class:`~selfplay.observations.FrameHistory`, as in training), per vector seat
+the transitions a LOSI policy reads (:class:`~selfplay.observations.TransitionHistory`), and each seat
 of each game is one stream of a recurrent policy's
 :class:`~selfplay.policies.RecurrentActor`, so one forward pass still serves
 every game a policy plays in.
@@ -27,7 +28,7 @@ from envs.registry import EnvEntry
 from selfplay.checkpoints import load_policy
 from selfplay.fused_ppo import FusedActor
 from selfplay.learners import unchecked_distributions
-from selfplay.observations import FrameHistory, is_pixels
+from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.policies import RecurrentActor
 from selfplay.run import PolicyRecord
 from tournaments.players import Player
@@ -92,7 +93,8 @@ class PolicyCache:
         return self._cache[key]
 
     def frames(self, player: Player, role: str) -> int:
-        return self._record(player, role).frame_stack
+        """Past steps the policy sees: stacked frames, or a LOSI policy's window of transitions."""
+        return self._record(player, role).steps_seen
 
     def _record(self, player: Player, role: str) -> PolicyRecord:
         return self.records[player.run][player.policies[role]]
@@ -128,14 +130,23 @@ class Game:
         }
         for seat, history in self.histories.items():
             history.start([0], self.obs[seat][None])
+        self.contexts = {
+            s: TransitionHistory(1, depth, env.observation_space(s), env.action_space(s))
+            for s in agents
+            if depth > 1 and not is_pixels(env.observation_space(s))
+        }
+        for seat, context in self.contexts.items():
+            context.start([0], self.obs[seat][None])
         self.returns = dict.fromkeys(env.possible_agents, 0.0)
         self.steps = 0
         self.infos: dict = {}
 
     def view(self, seat: str) -> np.ndarray:
-        """``seat``'s observation as its driver sees it: raw, or its last frames channel-first."""
+        """``seat``'s observation as its driver sees it: raw, its last frames channel-first, or a LOSI window."""
         if self.frames[seat] and seat in self.histories:
             return self.histories[seat].view(self.frames[seat])[0]
+        if self.frames[seat] > 1 and seat in self.contexts:
+            return self.contexts[seat].view(self.frames[seat])[0]
         return self.obs[seat]
 
     def act(self, deterministic: bool = True) -> dict[str, Any]:
@@ -151,6 +162,9 @@ class Game:
         for seat, history in self.histories.items():
             if seat in self.obs:
                 history.push([0], self.obs[seat][None])
+        for seat, context in self.contexts.items():
+            if seat in self.obs:
+                context.push([0], self.obs[seat][None], [actions[seat]], [rewards.get(seat, 0.0)])
         return rewards
 
     def record(self) -> dict[str, Any]:

@@ -22,8 +22,15 @@ class PolicyNetwork:
 
     @staticmethod
     def supports(policy) -> bool:
-        """Feed-forward SB3 actor-critics only: an LSTM policy's output also depends on its state."""
-        return isinstance(policy, ActorCriticPolicy) and getattr(policy, "lstm_actor", None) is None
+        """Feed-forward SB3 actor-critics of the observation only: an LSTM policy's output also depends on its state,
+        a LOSI policy's on its window of past transitions, which the records' observations do not hold."""
+        from selfplay.losi import LosiExtractor
+
+        return (
+            isinstance(policy, ActorCriticPolicy)
+            and getattr(policy, "lstm_actor", None) is None
+            and not isinstance(policy.features_extractor, LosiExtractor)
+        )
 
     def __init__(self, policy: ActorCriticPolicy):
         if not self.supports(policy):

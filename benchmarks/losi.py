@@ -1,0 +1,253 @@
+"""Seed 000's LOSI against plain PPO, and seed 004's strategy brittleness, on the 2v2 lander.
+
+    python benchmarks/losi.py                    # 3 seeds, 150k env steps per run (about an hour on 2 cores)
+    python benchmarks/losi.py --timesteps 20000 --seeds 0 --games 4    # a quick look
+
+Three arms train the red team with ``fot`` for the same budget, 3 seeds each:
+
+- ``ppo``: MlpPolicy against the mixture of the *seen* strategies (rammer, sniper),
+  one drawn per episode, its identity hidden (``pool=mixture``);
+- ``losi``: LosiPolicy (selfplay.losi) against the same mixture, with the same PPO;
+- ``single``: MlpPolicy against the rammer alone: FOT against one frozen opponent.
+
+Every final team then plays every scripted strategy of the lander, seen and
+held out (camper, heuristic), plus noop and random, ``--games`` games each
+(colours swapped), greedy actions. A game's score is 1 / 0.5 / 0 (draws
+within the lander's draw band count half); a run's score against a strategy
+is its mean, and each arm's is the mean over seeds with a bootstrap 95%
+interval over seeds. Printed:
+
+- per arm, the score against each strategy and pooled over the seen and the
+  held-out ones; ``RATIO losi_vs_ppo_heldout`` (LOSI's held-out score over
+  PPO's);
+- how well LOSI's embedding ``z`` names the strategy a team plays: the NMI of
+  k-means clusters of ``z`` against the true strategy (``RATIO
+  losi_identification_nmi``, the median over seeds and roles) and a linear
+  probe's accuracy on held-out games (chance: one over the strategies);
+- brittleness: ``single``'s score on the strategies it never met against the
+  one it trained on, beside ``ppo``'s (trained against two).
+
+The runs are ordinary run folders under ``--out`` (a killed benchmark resumes
+them; finished ones are reused); ``--out``/report.md holds the tables and a
+t-SNE of ``z`` coloured by strategy.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+
+from envs.registry import get_env
+from selfplay.config import TrainConfig
+from selfplay.reports.seeds import bootstrap_interval
+from selfplay.run import RunRecord
+from selfplay.train import train
+from tournaments.matches import MatchSpec, PolicyCache, play_batched
+from tournaments.players import checkpoint_player, scripted_player
+
+SEEN = ("rammer", "sniper")
+HELD_OUT = ("camper", "heuristic")
+BASELINES = ("noop", "random")
+ARMS: dict[str, dict[str, Any]] = {
+    "ppo": {"ppo": {"policy": "MlpPolicy"}, "pool_mixture": list(SEEN)},
+    "losi": {"ppo": {"policy": "LosiPolicy"}, "pool_mixture": list(SEEN)},
+    "single": {"ppo": {"policy": "MlpPolicy"}, "pool_mixture": [SEEN[0]]},
+}
+EVAL_SEED = 20_000  # evaluation games' seeds start here (training draws its own from the run seed)
+Z_FROM_STEP = 10  # embeddings once the window holds real transitions only
+TSNE_POINTS = 1500
+
+
+def run_config(arm: str, seed: int, timesteps: int) -> TrainConfig:
+    settings = ARMS[arm]
+    return TrainConfig.from_dict(
+        {
+            "env": "lander",
+            "paradigm": "fot",
+            "timesteps": timesteps,
+            "seed": seed,
+            "n_envs": 4,
+            "pool": "mixture",
+            "pool_mixture": settings["pool_mixture"],
+            "checkpoint_fractions": [0.0, 1.0],
+            "ppo": settings["ppo"],
+        }
+    )
+
+
+def evaluate(run_dir: Path, games: int, on_z=None) -> pd.DataFrame:
+    """The run's final red team against every strategy: one row per game (strategy, score)."""
+    entry = get_env("lander")
+    (team,) = checkpoint_player(f"{run_dir}:red")
+    cache = PolicyCache({str(run_dir): RunRecord.load(run_dir).policies})
+    strategies = (*SEEN, *HELD_OUT, *BASELINES)
+    specs = [
+        MatchSpec((team, scripted_player(name)), seed=EVAL_SEED + g // 2, leg=g % 2)
+        for name in strategies
+        for g in range(games)
+    ]
+    rows: list[dict] = []
+
+    def result(row: dict) -> None:
+        rows.append({"strategy": row["player_b"], "score": row["score_a"], "net": row["return_a"]})
+
+    play_batched(specs, entry, {}, cache, result, on_step=on_z)
+    return pd.DataFrame(rows)
+
+
+def embeddings(run_dir: Path, games: int) -> pd.DataFrame:
+    """LOSI's ``z`` of each red policy at every step from ``Z_FROM_STEP`` on, in games against every strategy."""
+    records, rows = RunRecord.load(run_dir).policies, []
+
+    def on_step(slot, game, before, actions, rewards) -> None:
+        if game.steps < Z_FROM_STEP:
+            return
+        for seat in game.seats[0]:
+            policy = game.drivers[seat]
+            with torch.no_grad():
+                view = torch.as_tensor(game.view(seat)[None], device=policy.device)
+                z = policy.features_extractor.embed(view)[0].cpu().numpy()
+            rows.append({"strategy": game.spec.b.id, "game": game.spec.key, "role": records[seat].role, "z": z})
+
+    evaluate(run_dir, games, on_step)
+    return pd.DataFrame(rows)
+
+
+def identification(z: pd.DataFrame, seed: int) -> dict[str, float]:
+    """NMI of k-means clusters against the strategy, and a linear probe's accuracy on held-out games."""
+    from sklearn.cluster import KMeans
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.metrics import normalized_mutual_info_score
+
+    x, labels = np.stack(z["z"].to_numpy()), z["strategy"].to_numpy()
+    clusters = KMeans(n_clusters=len(set(labels)), n_init=10, random_state=seed).fit_predict(x)
+    games = np.array(sorted(set(z["game"])))
+    test = set(np.random.default_rng(seed).permutation(games)[: len(games) // 4])
+    held = z["game"].isin(test).to_numpy()
+    probe = LogisticRegression(max_iter=2000).fit(x[~held], labels[~held])
+    return {
+        "nmi": float(normalized_mutual_info_score(labels, clusters)),
+        "probe_accuracy": float(probe.score(x[held], labels[held])),
+    }
+
+
+def kind(arm: str, strategy: str) -> str:
+    """seen (in the arm's training mixture), held-out, or "" for the reference players noop and random."""
+    return "" if strategy in BASELINES else "seen" if strategy in ARMS[arm]["pool_mixture"] else "held-out"
+
+
+def arm_scores(scores: pd.DataFrame, reps: int = 2000) -> pd.DataFrame:
+    """Per arm and strategy (and pooled over its seen and its held-out ones): mean over seeds with a 95% CI."""
+    scores = scores.assign(kind=[kind(a, s) for a, s in zip(scores["arm"], scores["strategy"])])
+    parts = [((arm, name), d) for (arm, name), d in scores.groupby(["arm", "strategy"], sort=False)]
+    for (arm, kind), d in scores[scores["kind"] != ""].groupby(["arm", "kind"], sort=False):
+        parts.append(((arm, f"{kind} (pooled)"), d))
+    rows = []
+    for (arm, name), d in parts:
+        per_seed = d.groupby("seed")["score"].mean().to_numpy(float)
+        low, high = bootstrap_interval([per_seed], np.mean, reps, 0)
+        rows.append(
+            {"arm": arm, "strategy": name, "kind": kind(arm, name) if "(" not in name else name.split(" ")[0]}
+            | {"games": len(d), "score": per_seed.mean(), "ci_low": low, "ci_high": high}
+        )
+    return pd.DataFrame(rows)
+
+
+def tsne_figure(z: pd.DataFrame, path: Path, seed: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from sklearn.manifold import TSNE
+
+    sample = z.sample(min(TSNE_POINTS, len(z)), random_state=seed)
+    xy = TSNE(perplexity=30.0, random_state=seed, init="pca").fit_transform(np.stack(sample["z"].to_numpy()))
+    fig, ax = plt.subplots(figsize=(6, 5))
+    for name in (*SEEN, *HELD_OUT, *BASELINES):
+        mask = (sample["strategy"] == name).to_numpy()
+        ax.scatter(xy[mask, 0], xy[mask, 1], s=6, label=f"{name} ({'seen' if name in SEEN else 'held out'})")
+    ax.set_title("t-SNE of LOSI's z (red attacker), coloured by the opposing strategy")
+    ax.legend(markerscale=3, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--timesteps", type=int, default=150_000)
+    parser.add_argument("--games", type=int, default=20, help="evaluation games per run and strategy")
+    parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/losi"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)
+    scores, ident = train_and_play(args)
+    table = arm_scores(scores)
+    pooled = table.set_index(["arm", "strategy"])["score"]
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print(ident.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    for arm in ("single", "ppo"):
+        seen, held = pooled[(arm, "seen (pooled)")], pooled[(arm, "held-out (pooled)")]
+        against = ", ".join(ARMS[arm]["pool_mixture"])
+        print(f"brittleness {arm} (trained against {against}): seen {seen:.3f}, held-out {held:.3f}")
+    ratio = pooled[("losi", "held-out (pooled)")] / max(pooled[("ppo", "held-out (pooled)")], 1e-9)
+    chance = 1 / (len(SEEN) + len(HELD_OUT) + len(BASELINES))
+    print(f"RATIO losi_vs_ppo_heldout={ratio:.2f}")
+    print(f"RATIO losi_identification_nmi={ident['nmi'].median():.3f}")
+    print(f"linear probe accuracy (median of seeds, roles) {ident['probe_accuracy'].median():.3f}, chance {chance:.3f}")
+    scores.to_csv(args.out / "games.csv", index=False)
+    table.to_csv(args.out / "scores.csv", index=False)
+    ident.to_csv(args.out / "identification.csv", index=False)
+    write_report(args, table, ident, ratio)
+
+
+def train_and_play(args) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Every (arm, seed) run trained (or reused), its games against every strategy, and LOSI's identification."""
+    rows, ids = [], []
+    for arm in ARMS:
+        for seed in args.seeds:
+            run_dir = train(run_config(arm, seed, args.timesteps), args.out / f"{arm}_s{seed}", progress=False)
+            games = evaluate(run_dir, args.games).assign(arm=arm, seed=seed)
+            rows.append(games)
+            means = games.groupby("strategy")["score"].mean()
+            print(f"{arm} seed {seed}: " + ", ".join(f"{k} {v:.2f}" for k, v in means.items()), flush=True)
+            if arm == "losi":
+                z = embeddings(run_dir, max(2, args.games // 4))
+                for role, part in z.groupby("role"):
+                    ids.append({"seed": seed, "role": role} | identification(part, seed))
+                if seed == args.seeds[0]:
+                    tsne_figure(z[z["role"] == "attacker"], args.out / "losi_tsne.png", seed)
+    return pd.concat(rows, ignore_index=True), pd.DataFrame(ids)
+
+
+def write_report(args, table: pd.DataFrame, ident: pd.DataFrame, ratio: float) -> None:
+    """``--out``/report.md: the scores, the identification figures and the t-SNE."""
+    lines = [
+        f"# LOSI vs PPO against a mixture of lander strategies (seeds {args.seeds}, {args.timesteps} env steps)",
+        "",
+        f"Seen in training: {', '.join(SEEN)} (the single arm: {ARMS['single']['pool_mixture'][0]} only). "
+        f"Held out: {', '.join(HELD_OUT)}. {args.games} games per run and strategy; score 1 / 0.5 / 0, "
+        "the mean over seeds with a bootstrap 95% interval over seeds.",
+        "",
+        table.to_markdown(index=False, floatfmt=".3f"),
+        "",
+        f"RATIO losi_vs_ppo_heldout={ratio:.2f}",
+        "",
+        "Identification: NMI of k-means clusters of z against the strategy, and a linear probe on held-out games.",
+        "",
+        ident.to_markdown(index=False, floatfmt=".3f"),
+        "",
+        "![t-SNE of z](losi_tsne.png)",
+        "",
+    ]
+    (args.out / "report.md").write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

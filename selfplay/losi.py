@@ -1,0 +1,154 @@
+"""LOSI (seed 000): a trajectory encoder whose embedding of the opponent's strategy conditions a PPO policy.
+
+Seed 000 builds LOSI on QMIX; here it is an SB3 policy and a PPO loss term:
+
+- **What the encoder reads.** A GRU runs over the seat's last ``context_window``
+  transitions ``[o_t, a_{t-1}, r_{t-1}]`` (zeros before the episode's first
+  step): :class:`~selfplay.observations.TransitionHistory` keeps them per game
+  stream in training and in tournaments, and the policy observes
+  ``[o_t | the window]`` flat. The window is the encoder's recurrent state:
+  because every sample carries its own, PPO's shuffled minibatches train it
+  exactly, which an LSTM state carried across steps (sb3-contrib's
+  RecurrentPPO) needs whole sequences for.
+- **What it conditions.** The GRU's last state becomes ``z`` (``Z_DIM``), and
+  the features both the actor and the critic read are ``[o_t, z]``
+  (:class:`LosiExtractor`, SB3's shared features extractor).
+- **How it learns.** Jointly with PPO, ``L = L_PPO + lambda(t) L_NCE``: the
+  prototype InfoNCE of eq. 5 (cosine similarity of ``z`` to ``K`` prototypes,
+  temperature ``NCE_TEMPERATURE``, the nearest prototype the positive), the
+  prototypes moved by an EMA (eq. 6, momentum ``NCE_MOMENTUM``), and
+  ``lambda(t) = lambda_max (1 - exp(-beta t))`` over PPO updates ``t`` (eq. 10).
+
+Checkpoints stay SB3 zips: the prototypes are a buffer of the policy's
+``state_dict``, and :func:`selfplay.checkpoints.load_policy` rebuilds the
+network from run.json. Hand-written because no maintained library offers a
+contrastive auxiliary loss inside SB3's PPO.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+from selfplay import sb3_internals
+from selfplay.ppo_klpen import PPOKLPenalty
+
+CONTEXT_HIDDEN = 64  # GRU units (seed 000's ctx_hid)
+Z_DIM = 16  # embedding size (seed 000's z_dim)
+NCE_TEMPERATURE = 0.07  # tau of eq. 5 (seed 000's nce_temperature)
+NCE_MOMENTUM = 0.9  # alpha of eq. 6 (seed 000's nce_momentum)
+
+
+def action_width(action_space: spaces.Space) -> int:
+    """Numbers one action takes in the encoder's input: one-hot for Discrete, the vector for Box."""
+    if isinstance(action_space, spaces.Discrete):
+        return int(action_space.n)
+    if isinstance(action_space, spaces.Box):
+        return int(np.prod(action_space.shape))
+    raise ValueError(f"LOSI encodes Discrete or Box actions, not {type(action_space).__name__}")
+
+
+def encode_actions(actions, action_space: spaces.Space) -> np.ndarray:
+    """A batch of actions as (B, :func:`action_width`) float32 rows."""
+    if isinstance(action_space, spaces.Discrete):
+        index = np.asarray(actions, dtype=np.int64).reshape(-1) - int(action_space.start)
+        return np.eye(int(action_space.n), dtype=np.float32)[index]
+    return np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
+
+
+class LosiExtractor(BaseFeaturesExtractor):
+    """``[o_t | window]`` -> ``[o_t, z]``: the GRU encoder over the window, its embedding beside the observation.
+
+    The prototypes live here too (a buffer: saved with the weights, not trained by gradients), and
+    :attr:`last_z` keeps the embedding of the last forward pass for the loss.
+    """
+
+    prototypes: torch.Tensor
+
+    def __init__(self, observation_space: spaces.Box, obs_dim: int, window: int, prototypes: int):
+        super().__init__(observation_space, obs_dim + Z_DIM)
+        self.obs_dim, self.window = obs_dim, window
+        step = (int(observation_space.shape[0]) - obs_dim) // window
+        if obs_dim + window * step != observation_space.shape[0]:
+            raise ValueError(f"an observation of {observation_space.shape[0]} is not {obs_dim} + {window} steps")
+        self.gru = torch.nn.GRU(step, CONTEXT_HIDDEN, batch_first=True)
+        self.head = torch.nn.Linear(CONTEXT_HIDDEN, Z_DIM)
+        self.register_buffer("prototypes", torch.nn.functional.normalize(torch.randn(prototypes, Z_DIM), dim=1))
+        self.last_z: torch.Tensor | None = None
+
+    def embed(self, observations: torch.Tensor) -> torch.Tensor:
+        """``z`` of a batch of flat observations."""
+        context = observations[:, self.obs_dim :].reshape(len(observations), self.window, -1)
+        _, hidden = self.gru(context)
+        return self.head(hidden[-1])
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        z = self.embed(observations)
+        self.last_z = z
+        return torch.cat([observations[:, : self.obs_dim], z], dim=1)
+
+
+def prototype_nce(z: torch.Tensor, prototypes: torch.Tensor, temperature: float = NCE_TEMPERATURE):
+    """Eq. 5 over a batch: (mean loss, each row's nearest prototype by squared distance, eq. 4)."""
+    nearest = torch.cdist(z.detach(), prototypes).argmin(dim=1)
+    logits = torch.nn.functional.normalize(z, dim=1) @ torch.nn.functional.normalize(prototypes, dim=1).T
+    return torch.nn.functional.cross_entropy(logits / temperature, nearest), nearest
+
+
+@torch.no_grad()
+def update_prototypes(prototypes: torch.Tensor, z: torch.Tensor, nearest: torch.Tensor, momentum: float) -> None:
+    """Eq. 6 for a batch, in place: each prototype some rows chose moves to ``momentum * p + (1 - momentum) *``
+    the mean of those rows' ``z`` (one step per batch, where seed 000's Algorithm 1 loops over episodes)."""
+    for k in nearest.unique():
+        prototypes[k] = momentum * prototypes[k] + (1 - momentum) * z[nearest == k].mean(dim=0)
+
+
+def nce_weight(updates: int, lambda_max: float, beta: float) -> float:
+    """Eq. 10: ``lambda(t) = lambda_max (1 - exp(-beta t))`` after ``updates`` PPO updates."""
+    return lambda_max * (1.0 - math.exp(-beta * updates))
+
+
+class _ContrastiveLoss(PPOKLPenalty):
+    """Adds ``lambda(t) L_NCE`` to every minibatch's loss of :class:`~selfplay.ppo_klpen.PPOKLPenalty`'s train.
+
+    :param nce_lambda_max: lambda_max of eq. 10.
+    :param nce_beta: beta of eq. 10, per PPO update.
+    """
+
+    def __init__(self, *args, nce_lambda_max: float = 0.1, nce_beta: float = 0.01, **kwargs):
+        self.nce_lambda_max, self.nce_beta = nce_lambda_max, nce_beta
+        super().__init__(*args, **kwargs)
+
+    def _loss(self, batch, clip_range: float):
+        loss, parts, kl = super()._loss(batch, clip_range)
+        extractor = self.policy.features_extractor
+        assert isinstance(extractor, LosiExtractor) and extractor.last_z is not None
+        z = extractor.last_z
+        nce, nearest = prototype_nce(z, extractor.prototypes)
+        weight = nce_weight(sb3_internals.updates(self) // self.n_epochs, self.nce_lambda_max, self.nce_beta)
+        update_prototypes(extractor.prototypes, z.detach(), nearest, NCE_MOMENTUM)
+        parts = parts | {"nce_loss": nce.detach(), "nce_lambda": torch.tensor(weight)}
+        return loss + weight * nce, parts, kl
+
+
+class LosiPPOKLPenalty(_ContrastiveLoss):
+    """Seed 002's adaptive-KL PPO with LOSI's contrastive term."""
+
+
+class LosiPPO(_ContrastiveLoss):
+    """SB3's clipped PPO loss with LOSI's contrastive term: the penalised train with the ratio clipped and the
+    penalty held at 0 (SB3's own ``PPO.train`` has no place for another loss term)."""
+
+    ADAPTS_BETA = False
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, kl_beta=0.0, kl_clip=True, **kwargs)
+
+
+LOSI_ALGOS: dict[str, type[PPO]] = {"ppo": LosiPPO, "ppo_klpen": LosiPPOKLPenalty}
+"""``PPOConfig.algo`` -> the LOSI algorithm built on it."""
