@@ -1,6 +1,6 @@
 """Seed 000's LOSI against plain PPO, and seed 004's strategy brittleness, on the 2v2 lander.
 
-    python benchmarks/losi.py                    # 3 seeds, 150k env steps per run (about an hour on 2 cores)
+    python benchmarks/losi.py                    # 3 seeds, 100k env steps per run (about an hour on 2 cores)
     python benchmarks/losi.py --timesteps 20000 --seeds 0 --games 4    # a quick look
 
 Three arms train the red team with ``fot`` for the same budget, 3 seeds each:
@@ -112,38 +112,44 @@ def embeddings(run_dir: Path, games: int) -> pd.DataFrame:
             with torch.no_grad():
                 view = torch.as_tensor(game.view(seat)[None], device=policy.device)
                 z = policy.features_extractor.embed(view)[0].cpu().numpy()
-            rows.append({"strategy": game.spec.b.id, "game": game.spec.key, "role": records[seat].role, "z": z})
+            obs = game.obs[seat].astype(np.float32)
+            rows.append(
+                {"strategy": game.spec.b.id, "game": game.spec.key, "role": records[seat].role, "z": z, "obs": obs}
+            )
 
     evaluate(run_dir, games, on_step)
     return pd.DataFrame(rows)
 
 
 def identification(z: pd.DataFrame, seed: int) -> dict[str, float]:
-    """NMI of k-means clusters against the strategy, and a linear probe's accuracy on held-out games."""
+    """NMI of k-means clusters of ``z`` against the strategy, and linear probes' accuracy on held-out games: on
+    ``z``, and on the observation alone (what the policy knows without the encoder)."""
     from sklearn.cluster import KMeans
     from sklearn.linear_model import LogisticRegression
     from sklearn.metrics import normalized_mutual_info_score
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
 
     x, labels = np.stack(z["z"].to_numpy()), z["strategy"].to_numpy()
     clusters = KMeans(n_clusters=len(set(labels)), n_init=10, random_state=seed).fit_predict(x)
     games = np.array(sorted(set(z["game"])))
-    test = set(np.random.default_rng(seed).permutation(games)[: len(games) // 4])
+    test = set(np.random.default_rng(seed).permutation(games)[: max(1, len(games) // 4)])
     held = z["game"].isin(test).to_numpy()
-    probe = LogisticRegression(max_iter=2000).fit(x[~held], labels[~held])
-    return {
-        "nmi": float(normalized_mutual_info_score(labels, clusters)),
-        "probe_accuracy": float(probe.score(x[held], labels[held])),
-    }
+    accuracy = {}
+    for name, features in (("probe_accuracy", x), ("probe_obs_accuracy", np.stack(z["obs"].to_numpy()))):
+        probe = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000))
+        accuracy[name] = float(probe.fit(features[~held], labels[~held]).score(features[held], labels[held]))
+    return {"nmi": float(normalized_mutual_info_score(labels, clusters))} | accuracy
 
 
-def kind(arm: str, strategy: str) -> str:
+def strategy_kind(arm: str, strategy: str) -> str:
     """seen (in the arm's training mixture), held-out, or "" for the reference players noop and random."""
     return "" if strategy in BASELINES else "seen" if strategy in ARMS[arm]["pool_mixture"] else "held-out"
 
 
 def arm_scores(scores: pd.DataFrame, reps: int = 2000) -> pd.DataFrame:
     """Per arm and strategy (and pooled over its seen and its held-out ones): mean over seeds with a 95% CI."""
-    scores = scores.assign(kind=[kind(a, s) for a, s in zip(scores["arm"], scores["strategy"])])
+    scores = scores.assign(kind=[strategy_kind(a, s) for a, s in zip(scores["arm"], scores["strategy"])])
     parts = [((arm, name), d) for (arm, name), d in scores.groupby(["arm", "strategy"], sort=False)]
     for (arm, kind), d in scores[scores["kind"] != ""].groupby(["arm", "kind"], sort=False):
         parts.append(((arm, f"{kind} (pooled)"), d))
@@ -152,7 +158,7 @@ def arm_scores(scores: pd.DataFrame, reps: int = 2000) -> pd.DataFrame:
         per_seed = d.groupby("seed")["score"].mean().to_numpy(float)
         low, high = bootstrap_interval([per_seed], np.mean, reps, 0)
         rows.append(
-            {"arm": arm, "strategy": name, "kind": kind(arm, name) if "(" not in name else name.split(" ")[0]}
+            {"arm": arm, "strategy": name, "kind": strategy_kind(arm, name) if "(" not in name else name.split(" ")[0]}
             | {"games": len(d), "score": per_seed.mean(), "ci_low": low, "ci_high": high}
         )
     return pd.DataFrame(rows)
@@ -181,7 +187,7 @@ def tsne_figure(z: pd.DataFrame, path: Path, seed: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--timesteps", type=int, default=150_000)
+    parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--games", type=int, default=20, help="evaluation games per run and strategy")
     parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/losi"))
     args = parser.parse_args()
@@ -196,11 +202,13 @@ def main() -> None:
         seen, held = pooled[(arm, "seen (pooled)")], pooled[(arm, "held-out (pooled)")]
         against = ", ".join(ARMS[arm]["pool_mixture"])
         print(f"brittleness {arm} (trained against {against}): seen {seen:.3f}, held-out {held:.3f}")
-    ratio = pooled[("losi", "held-out (pooled)")] / max(pooled[("ppo", "held-out (pooled)")], 1e-9)
+    ppo_held = pooled[("ppo", "held-out (pooled)")]
+    ratio = pooled[("losi", "held-out (pooled)")] / ppo_held if ppo_held > 0 else float("nan")  # nan: PPO scored 0
     chance = 1 / (len(SEEN) + len(HELD_OUT) + len(BASELINES))
     print(f"RATIO losi_vs_ppo_heldout={ratio:.2f}")
     print(f"RATIO losi_identification_nmi={ident['nmi'].median():.3f}")
-    print(f"linear probe accuracy (median of seeds, roles) {ident['probe_accuracy'].median():.3f}, chance {chance:.3f}")
+    probe, obs_probe = ident["probe_accuracy"].median(), ident["probe_obs_accuracy"].median()
+    print(f"linear probe accuracy (median): z {probe:.3f}, the observation {obs_probe:.3f}, chance {chance:.3f}")
     scores.to_csv(args.out / "games.csv", index=False)
     table.to_csv(args.out / "scores.csv", index=False)
     ident.to_csv(args.out / "identification.csv", index=False)
