@@ -58,18 +58,23 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
     )
 
 
+def strategy_kind(anchor: str, members: tuple[str, ...]) -> str:
+    """What ``anchor`` was to a side trained against the mixture ``members``: seen, held-out, or reference
+    (noop and random, unless in the mixture: :data:`BASELINES`)."""
+    return "seen" if anchor in members else "reference" if anchor in BASELINES else "held-out"
+
+
 def mixture_table(anchors: pd.DataFrame, seen: dict[str, tuple[str, ...]]) -> pd.DataFrame:
     """Per contender trained against a mixture (``seen``: contender -> the scripted members it trained against):
-    the win rate against each scripted anchor, marked seen or held-out, and pooled over the seen members (the
-    whole mixture: every member gets the same games) and over the held-out strategies (:data:`BASELINES` left
-    out), with Wilson 95% intervals."""
+    the win rate against each scripted anchor, marked by :func:`strategy_kind`, and pooled over the seen members
+    (the whole mixture: every member gets the same games) and over the held-out ones, with Wilson 95% intervals."""
     rows = []
     for contender, members in seen.items():
         mine = anchors[anchors["contender"] == contender]
-        mine = mine.assign(strategies=np.where(mine["anchor"].isin(members), "seen", "held-out"))
+        mine = mine.assign(strategies=[strategy_kind(a, members) for a in mine["anchor"]])
         for _, row in mine.iterrows():
             rows.append(row[["contender", "anchor", "strategies", "games", "wins", "win_rate", "ci_low", "ci_high"]])
-        for kind, pooled in mine[~mine["anchor"].isin(BASELINES) | mine["anchor"].isin(members)].groupby("strategies"):
+        for kind, pooled in mine[mine["strategies"] != "reference"].groupby("strategies"):
             wins, games = int(pooled["wins"].sum()), int(pooled["games"].sum())
             rate = stats.win_rate(wins, games)
             name = "the mixture (seen)" if kind == "seen" else "held-out strategies"

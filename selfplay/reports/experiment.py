@@ -14,7 +14,7 @@ import pandas as pd
 
 from selfplay.atomic import write_folder_atomic
 from selfplay.reports import figures, seeds
-from selfplay.reports.answers import BASELINES
+from selfplay.reports.answers import strategy_kind
 from selfplay.reports.document import Document, Section, Table
 from selfplay.run import RunRecord
 
@@ -42,18 +42,17 @@ def anchor_results(
 ) -> pd.DataFrame:
     """Per arm and anchor: the final checkpoints' mean score against it, over seeds, with a 95% CI over seeds.
 
-    ``seen``: arm -> the members of the mixture it trained against; those arms' anchors are marked seen or
-    held-out, and each gets two pooled rows, ``seen`` and ``held-out``: the mean score over those anchors'
-    games (noop and random, the reference players, left out unless seen)."""
+    ``seen``: arm -> the members of the mixture it trained against; those arms' anchors are marked by
+    :func:`~selfplay.reports.answers.strategy_kind`, and each gets two pooled rows, ``seen`` and
+    ``held-out``: the mean score over those anchors' games. Rows come arm by arm, in ``anchors`` order."""
     last = players["session"] == players.groupby(["arm", "seed"])["session"].transform("max")
     who = players[last].set_index("player")[["arm", "seed"]]
     games = results[results["opponent"].isin(anchors)].join(who, on="player", how="inner")
     seen = seen or {}
     games["strategies"] = [
-        ("seen" if anchor in seen[arm] else "held-out") if arm in seen else ""
-        for arm, anchor in zip(games["arm"], games["opponent"])
+        strategy_kind(anchor, seen[arm]) if arm in seen else "" for arm, anchor in zip(games["arm"], games["opponent"])
     ]
-    pooled = games[(games["strategies"] != "") & (~games["opponent"].isin(BASELINES) | (games["strategies"] == "seen"))]
+    pooled = games[games["strategies"].isin(["seen", "held-out"])]
     parts = [
         *(
             ((arm, anchor, kind), part)
@@ -74,6 +73,11 @@ def anchor_results(
             | {"beats_it": bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)}
         )
     table = pd.DataFrame(rows)
+    arms = list(dict.fromkeys(players["arm"]))
+    order = {name: k for k, name in enumerate([*anchors, f"seen{POOLED}", f"held-out{POOLED}"])}
+    table = table.sort_values(
+        ["arm", "anchor"], key=lambda c: c.map(arms.index if c.name == "arm" else order.get), ignore_index=True
+    )
     return table if seen else table.drop(columns="strategies")
 
 

@@ -35,5 +35,15 @@ def test_mixture_arms_are_scored_on_seen_and_held_out_strategies():
     assert rows.at[("single", "held-out (pooled)"), "games"] == 12
     assert rows.at[("mixed", "seen (pooled)"), "win_rate"] == pytest.approx(0.5)
     assert rows.at[("mixed", "cautious"), "games"] == 6
+    assert rows.at[("mixed", "noop"), "strategies"] == "reference"
+    assert table["arm"].tolist()[:6] == ["single"] * 6  # arm by arm (players' order), anchors in their order
+    assert table["anchor"].tolist()[:6] == [
+        "cautious",
+        "aggressive",
+        "heuristic",
+        "noop",
+        "seen (pooled)",
+        "held-out (pooled)",
+    ]
     plain = anchor_results(results, players, ("cautious", "noop"), 50)
     assert "strategies" not in plain and len(plain) == 4

@@ -371,8 +371,8 @@ def test_a_mixture_run_is_judged_on_seen_and_held_out_strategies(tmp_path, monke
     strategies = dict(zip(table["anchor"], table["strategies"]))
     assert strategies == {
         "heuristic": "held-out",
-        "noop": "held-out",
-        "random": "held-out",
+        "noop": "reference",
+        "random": "reference",
         "rammer": "seen",
         "sniper": "held-out",
         "camper": "seen",
