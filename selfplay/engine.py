@@ -11,7 +11,9 @@ every seat the learners do not drive is played, copy by copy, by the member
 that copy drew for its episode.
 
 Pixel seats reach every policy channel-first and frame-stacked through one
-:class:`~selfplay.observations.FrameHistory` per seat. Recurrent policies
+:class:`~selfplay.observations.FrameHistory` per seat, and LOSI policies
+(:mod:`selfplay.losi`) their window of past transitions through one
+:class:`~selfplay.observations.TransitionHistory` per vector seat. Recurrent policies
 (RecurrentPPO) carry one LSTM state per game copy: a learner's lives in its
 :class:`~selfplay.learners.RecurrentLearner`, an acting one's in a
 :class:`~selfplay.policies.RecurrentActor`. Both start from zeros at every
