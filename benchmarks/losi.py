@@ -45,10 +45,9 @@ import torch
 from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.reports.seeds import bootstrap_interval
-from selfplay.run import RunRecord
+from selfplay.run import RunRecord, checkpoint_player, scripted_player
 from selfplay.train import train
 from tournaments.matches import MatchSpec, PolicyCache, play_batched
-from tournaments.players import checkpoint_player, scripted_player
 
 SEEN = ("rammer", "sniper")
 HELD_OUT = ("camper", "heuristic")

@@ -37,7 +37,7 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
 from selfplay.learners import Learner, RecurrentLearner, RewardScaler, make_learner, unchecked_distributions
-from selfplay.mixture import Mixture, MixtureActor
+from selfplay.mixture import DEFAULT, Mixture, MixtureActor
 from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
 from selfplay.policies import RecurrentActor, snapshot
@@ -109,7 +109,7 @@ class Engine:
     mixture: Mixture | None = None
     """Opponent strategies drawn per episode for the seats the learners do not drive (fot, selfplay)."""
     mixture_policies: dict[tuple[str, str], Acting] = field(default_factory=dict)
-    """(checkpoint member, role) -> its loaded policy and the frames it sees."""
+    """(checkpoint member's player id, role) -> its loaded policy and the frames it sees."""
     frame_stacks: dict[str, int] = field(default_factory=dict)
     """Per policy: frames it sees of a pixel seat (``PPOConfig.frame_stack``); missing = 1."""
     checkpoint_steps: list[int] = field(default_factory=list)
@@ -337,12 +337,12 @@ class Engine:
         for seat in self.opponent_seats:
             chosen = []
             for member in self.mixture.members:
-                if member.is_default:
+                if member.id == DEFAULT:
                     chosen.append(self.drivers[seat])
-                elif member.scripted:
+                elif member.is_scripted:
                     chosen.append(Acting(self._scripted(ScriptedDriver(member.scripted), seat, rng), 0))
                 else:
-                    policy, frames = self.mixture_policies[member.name, role(seat)]
+                    policy, frames = self.mixture_policies[member.id, role(seat)]
                     chosen.append(Acting(self._acting(policy), frames))
             actor = MixtureActor(self.mixture, [a.predictor for a in chosen], [a.frames for a in chosen])
             self.drivers[seat] = Acting(actor, 0)

@@ -224,7 +224,7 @@ def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, A
     """The tournament's settings; the anchors (default: every scripted player that can play these games) are
     checked against the first arm's game."""
     from selfplay.paradigms import check_scripted
-    from tournaments.players import scripted_player
+    from selfplay.run import scripted_player
     from tournaments.tournament import TournamentConfig
 
     if not isinstance(table, dict):

@@ -14,91 +14,62 @@ Each game copy draws its member when its episode starts, from a generator
 seeded by (run seed, env step, copy), so a resumed run draws the same way.
 The member drives every opponent seat of that copy (a lander team's two
 roles alike). The observations carry nothing of the draw; the learner's
-score against each member is logged (``mixture/win_rate/LABEL``) and kept
+score against each member is logged (``mixture/win_rate/ID``, its player id) and kept
 in every checkpoint's ``state.json``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from selfplay.errors import UsageError
+from selfplay.run import Player, RunRecord, checkpoint_player, scripted_player, split_side
 
 DEFAULT = "default"
 DRAW_STREAM = 0x4D49  # keeps the mixture's draws apart from the engine's other seeded streams
 
 
-@dataclass(frozen=True)
-class Member:
-    """One strategy of a mixture: the paradigm's default opponent, a scripted player or a checkpoint side."""
-
-    name: str
-    """As written in ``pool_mixture``."""
-    scripted: str = ""
-    run: str = ""
-    step: int = -1
-    side: str = ""
-    policies: dict[str, str] = field(default_factory=dict)
-    """Checkpoints: role -> the run's policy playing it."""
-
-    @property
-    def is_default(self) -> bool:
-        return self.name == DEFAULT
-
-    @property
-    def label(self) -> str:
-        """What logs and scores call it: the name, or for a checkpoint its tournament player id RUN@STEP:SIDE."""
-        return f"{Path(self.run).name}@{self.step}:{self.side}" if self.run else self.name
-
-
-def parse_members(names: tuple[str, ...], entry, env) -> tuple[Member, ...]:
-    """The members ``names`` stand for, each checked against the game ``entry`` (``env`` a probe of it)."""
+def parse_members(names: tuple[str, ...], entry, env) -> tuple[Player, ...]:
+    """The players ``names`` stand for (``default`` as a player of that id), each checked against the game
+    ``entry`` (``env`` a probe of it)."""
     from selfplay.paradigms import check_scripted
 
     members = []
     for name in names:
         if name == DEFAULT:
-            members.append(Member(name))
+            members.append(Player(DEFAULT, paradigm=""))
         elif name in entry.scripted:
             check_scripted(entry, env, name)
-            members.append(Member(name, scripted=name))
+            members.append(scripted_player(name))
         else:
             members.append(_checkpoint_member(name, entry, env))
     return tuple(members)
 
 
-def _checkpoint_member(name: str, entry, env) -> Member:
-    from selfplay.run import RunRef, split_side
+def _checkpoint_member(name: str, entry, env) -> Player:
     from selfplay.space_signatures import space_signature
 
-    head, side = split_side(name)
-    if "/" not in head and "@" not in head:
+    if "/" not in split_side(name)[0] and "@" not in name:
         raise UsageError(
             f"mixture member {name!r} is neither default, a scripted player of {entry.name} "
             f"({', '.join(entry.scripted)}) nor a checkpoint RUN[@STEP][:SIDE]"
         )
-    ref = RunRef.parse(head)
-    info, step = ref.resolve()
+    (player,) = checkpoint_player(name)
+    info = RunRecord.load(player.run)
     if info.env_id != entry.env_id:
         raise UsageError(f"mixture member {name}: a run of {info.env_id}, this game is {entry.env_id}")
-    side = side or info.learning_sides()[0]
-    if side not in info.players:
-        players = ", ".join(info.players)
-        raise UsageError(f"mixture member {name}: {ref.run_dir} has no player {side!r}; it has {players}")
-    roles = dict(info.players[side])
     for seat in env.possible_agents:
         role = entry.role(seat)
-        record = info.policies.get(roles.get(role, ""))
+        record = info.policies.get(player.policies.get(role, ""))
         if record is None:
-            raise UsageError(f"mixture member {name}: side {side} has no policy for the role {role}")
+            raise UsageError(f"mixture member {name}: side {player.side} has no policy for the role {role}")
         if record.observation_space != space_signature(env.observation_space(seat)):
             raise UsageError(f"mixture member {name}: {record.seat}'s observations do not fit seat {seat}")
-    return Member(name, run=str(ref.run_dir), step=step, side=side, policies=roles)
+    return player
 
 
 @dataclass
@@ -111,16 +82,16 @@ class MemberScore:
 class Mixture:
     """Which member each of ``n_envs`` game copies plays now, and the learner's score against each member."""
 
-    def __init__(self, members: tuple[Member, ...], n_envs: int, seed: int):
+    def __init__(self, members: tuple[Player, ...], n_envs: int, seed: int):
         if not members:
             raise UsageError("a mixture needs at least one member")
         self.members = members
         self.seed = seed
         self.drawn = np.zeros(n_envs, dtype=np.int64)
         """copy -> index of the member it plays in its current episode."""
-        self.scores = {m.label: MemberScore() for m in members}
-        """member label -> the learner's score against it so far."""
-        self._recent: dict[str, list[float]] = {m.label: [] for m in members}
+        self.scores = {m.id: MemberScore() for m in members}
+        """member (its player id) -> the learner's score against it so far."""
+        self._recent: dict[str, list[float]] = {m.id: [] for m in members}
 
     def draw(self, copies, env_steps: int) -> None:
         """New episodes in ``copies``: each draws its member, uniformly, from (seed, ``env_steps``, copy)."""
@@ -128,12 +99,12 @@ class Mixture:
             rng = np.random.default_rng([self.seed, env_steps, int(k), DRAW_STREAM])
             self.drawn[k] = int(rng.integers(len(self.members)))
 
-    def member_of(self, copy: int) -> Member:
+    def member_of(self, copy: int) -> Player:
         return self.members[int(self.drawn[copy])]
 
     def record(self, copy: int, score: float) -> None:
         """The learner scored ``score`` (1 / 0.5 / 0) in the episode copy ``copy`` just finished."""
-        name = self.member_of(copy).label
+        name = self.member_of(copy).id
         self.scores[name].wins += score
         self.scores[name].games += 1
         self._recent[name].append(score)

@@ -10,8 +10,8 @@ from pettingzoo import ParallelEnv
 
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
+from selfplay.run import Player
 from tournaments.matches import Game, MatchSpec, PolicyCache
-from tournaments.players import Player
 
 GIF_FPS = 25  # frames per second of recorded replays
 

@@ -15,8 +15,7 @@ from pettingzoo import ParallelEnv
 from envs.registry import EnvEntry
 from selfplay.errors import UsageError
 from selfplay.paradigms import check_scripted
-from selfplay.run import PolicyRecord, RunRecord, split_side
-from tournaments.players import Player, checkpoint_player
+from selfplay.run import Player, PolicyRecord, RunRecord, checkpoint_player, split_side
 
 
 def is_checkpoint(name: str) -> bool:

@@ -173,6 +173,59 @@ def split_side(text: str) -> tuple[str, str]:
     return (head, side) if sep and "/" not in side else (text, "")
 
 
+@dataclass(frozen=True)
+class Player:
+    id: str
+    """Unique name: ``RUN@STEP:SIDE`` for checkpoints, the player name for scripted anchors."""
+    run: str = ""
+    paradigm: str = "scripted"
+    step: int = -1
+    side: str = ""
+    """Which of the run's players (lander: red/blue/team; racing: the car policy)."""
+    policies: dict[str, str] = field(default_factory=dict)
+    """role -> policy name in the run (lander: descender, attacker; racing: car)."""
+    scripted: str = ""
+
+    @property
+    def is_scripted(self) -> bool:
+        return bool(self.scripted)
+
+    def zip_for(self, role: str) -> Path:
+        return checkpoint_dir(Path(self.run), self.step) / f"{self.policies[role]}.zip"
+
+
+def scripted_player(name: str) -> Player:
+    """The scripted anchor ``name``: one of the game's ``EnvEntry.scripted`` (checked by
+    :func:`selfplay.paradigms.check_scripted`)."""
+    return Player(id=name, scripted=name)
+
+
+def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
+    """Players named ``RUN[@STEP][:SIDE]`` (``steps`` = last or all when no @STEP is given).
+
+    SIDE is one of the run's players (lander: red or blue; racing: a car policy);
+    without it the run's first learning side (:meth:`RunRecord.learning_sides`) plays.
+    """
+    head, side = split_side(text)
+    ref = RunRef.parse(head)
+    info, last = ref.resolve()
+    side = side or info.learning_sides()[0]
+    if side not in info.players:
+        raise UsageError(f"{ref.run_dir} has no player {side!r}; it has {', '.join(info.players)}")
+    chosen = [ref.step] if ref.step is not None else checkpoint_steps(ref.run_dir) if steps == "all" else [last]
+    return [
+        Player(
+            id=f"{Path(ref.run_dir).name}@{step}:{side}",
+            run=str(ref.run_dir),
+            paradigm=info.paradigm,
+            step=step,
+            side=side,
+            policies=dict(info.players[side]),
+        )
+        for step in chosen
+    ]
+
+
 def checkpoint_steps(run_dir: Path) -> list[int]:
     """Steps of the complete checkpoints of a run (incomplete ones never get their final name)."""
     folder = Path(run_dir) / "checkpoints"

@@ -23,6 +23,7 @@ from selfplay.policies import algo_key, load_model, make_model, save_model
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
 from selfplay.run import (
     RUN_FILE,
+    Player,
     PolicyRecord,
     RunRecord,
     RunRef,
@@ -36,7 +37,7 @@ from selfplay.space_signatures import space_signature
 from selfplay.updates import default_workers
 
 if TYPE_CHECKING:
-    from selfplay.mixture import Member, Mixture
+    from selfplay.mixture import Mixture
 
 
 def default_out(cfg: TrainConfig) -> Path:
@@ -74,7 +75,7 @@ class Plan:
             cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
         self.init = self._check_init(cfg.init) if cfg.init else None
-        self.mixture: tuple[Member, ...] = ()
+        self.mixture: tuple[Player, ...] = ()
         """The opponent strategies of ``pool = "mixture"``, checked against the game."""
         if cfg.pool == "mixture":
             from selfplay.mixture import parse_members
@@ -298,13 +299,12 @@ def _mixture_policies(plan: Plan, device: str) -> dict[tuple[str, str], Acting]:
 
     loaded = {}
     for member in plan.mixture:
-        if member.is_default or member.scripted:
+        if not member.run:  # default or scripted
             continue
         info = RunRecord.load(member.run)
         for role, name in member.policies.items():
-            path = checkpoint_dir(Path(member.run), member.step) / f"{name}.zip"
             record = info.policies[name]
-            loaded[member.name, role] = Acting(load_policy(path, record).to(device), record.steps_seen)
+            loaded[member.id, role] = Acting(load_policy(member.zip_for(role), record).to(device), record.steps_seen)
     return loaded
 
 

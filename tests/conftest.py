@@ -45,3 +45,16 @@ def run_json(run_dir) -> dict:
     import json
 
     return json.loads((Path(run_dir) / "run.json").read_text())
+
+
+def killed_after(run_dir: Path, step: int) -> None:
+    """Make ``run_dir`` look like a run killed right after its checkpoint ``step``: later checkpoints gone,
+    run.json still running."""
+    import shutil
+
+    from selfplay.run import checkpoint_steps, write_json
+
+    for later in checkpoint_steps(run_dir):
+        if later > step:
+            shutil.rmtree(run_dir / "checkpoints" / str(later))
+    write_json(run_dir / "run.json", run_json(run_dir) | {"status": "running"})

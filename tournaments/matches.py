@@ -30,8 +30,7 @@ from selfplay.fused_ppo import FusedActor
 from selfplay.learners import unchecked_distributions
 from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.policies import RecurrentActor
-from selfplay.run import PolicyRecord
-from tournaments.players import Player
+from selfplay.run import Player, PolicyRecord
 from tournaments.ratings import pair_score
 
 BATCH = 32  # games stepped together by one process

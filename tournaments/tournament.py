@@ -19,11 +19,11 @@ from selfplay.atomic import write_atomic
 from selfplay.cluster import check_backend
 from selfplay.errors import UsageError
 from selfplay.paradigms import check_scripted
-from selfplay.run import write_json
+from selfplay.run import Player, scripted_player, write_json
 from selfplay.space_signatures import space_signature
 from tournaments import ratings as R
 from tournaments.matches import BATCH, PolicyCache, RayPool, WorkerPool, plan_matches, play_batched, tournament_id
-from tournaments.players import Player, expand_runs, scripted_player
+from tournaments.players import expand_runs
 from tournaments.store import MatchTable
 
 DEFAULT_SEEDS = 4  # seeds per pairing; each is played twice (sides swapped)

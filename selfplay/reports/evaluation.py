@@ -51,8 +51,8 @@ from gymnasium import spaces
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.reports.network import PolicyNetwork
+from selfplay.run import Player
 from tournaments.matches import Game, MatchSpec, PolicyCache, game_seed, play_batched
-from tournaments.players import Player
 
 DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
 BATCH = 16  # games stepped together

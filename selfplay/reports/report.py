@@ -36,9 +36,9 @@ from selfplay.reports import (
 from selfplay.reports.document import Document, Section, Table
 from selfplay.reports.network import PolicyNetwork
 from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
-from selfplay.run import RunRecord, RunRef, split_side
+from selfplay.run import Player, RunRecord, RunRef, checkpoint_player, scripted_player, split_side
 from tournaments.matches import PolicyCache
-from tournaments.players import Player, checkpoint_player, expand_runs, scripted_player
+from tournaments.players import expand_runs
 from tournaments.tournament import game_options, plot_crossplay
 
 

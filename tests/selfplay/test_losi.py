@@ -94,9 +94,8 @@ def test_losi_trains_saves_and_loads_without_unpickling(tmp_path):
 
 def test_tournaments_feed_a_losi_checkpoint_its_window(tmp_path):
     from envs.registry import get_env
-    from selfplay.run import RunRecord
+    from selfplay.run import RunRecord, checkpoint_player, scripted_player
     from tournaments.matches import Game, MatchSpec, PolicyCache
-    from tournaments.players import checkpoint_player, scripted_player
 
     out = tmp_path / "losi"
     assert main(["train", "--paradigm", "selfplay", "--timesteps", "64", "--out", str(out), *LOSI, *TINY]) == 0

@@ -1,5 +1,4 @@
 import json
-import shutil
 
 import numpy as np
 import pandas as pd
@@ -8,9 +7,9 @@ import scipy.stats
 import torch
 
 from selfplay.cli import main
-from selfplay.mixture import Member, Mixture, MixtureActor
-from selfplay.run import checkpoint_steps, write_json
-from tests.conftest import TINY, run_json
+from selfplay.mixture import Mixture, MixtureActor
+from selfplay.run import checkpoint_steps, scripted_player
+from tests.conftest import TINY, killed_after, run_json
 
 SHORT = ["--set", "env_options.max_cycles=40"]  # lander episodes of 40 steps: many draws in a tiny run
 
@@ -28,7 +27,7 @@ def final_state(out):
 
 
 def test_draws_are_uniform_per_copy_and_reproducible():
-    members = tuple(Member(n, scripted=n) for n in ("a", "b", "c"))
+    members = tuple(scripted_player(n) for n in ("a", "b", "c"))
     draws = []
     for seed in (0, 0, 1):
         mixture = Mixture(members, 4, seed)
@@ -66,7 +65,7 @@ class Streams(Constant):
 
 
 def test_each_copy_is_driven_by_the_member_it_drew():
-    mixture = Mixture(tuple(Member(n, scripted=n) for n in ("a", "b", "c")), 5, 0)
+    mixture = Mixture(tuple(scripted_player(n) for n in ("a", "b", "c")), 5, 0)
     mixture.drawn[:] = [2, 0, 2, 1, 0]
     plain, recurrent, stacked = Constant(10), Streams(11), Constant(12)
     actor = MixtureActor(mixture, [plain, recurrent, stacked], [0, 0, 4])
@@ -130,18 +129,13 @@ def test_checkpoint_members_play_frozen(tmp_path):
     assert len(played) > 5
     for (name, role), state in played[-1].items():
         stored = load_policy(folder / f"red_{role}.zip", records[f"red_{role}"]).state_dict()
-        assert name == f"{member}:red" and all(torch.equal(state[k], stored[k]) for k in stored)
+        assert name == "member@64:red" and all(torch.equal(state[k], stored[k]) for k in stored)
 
 
 def test_resume_keeps_the_mixture_scores(tmp_path):
     out = mixture_run(tmp_path, "mx", "fot", ["rammer", "sniper"], steps=1280, extra=["--checkpoint-every", "640"])
     mid = json.loads((out / "checkpoints" / "640" / "state.json").read_text())["mixture"]
-    for step in checkpoint_steps(out):
-        if step > 640:
-            shutil.rmtree(out / "checkpoints" / str(step))
-    info = run_json(out)
-    info["status"] = "running"
-    write_json(out / "run.json", info)
+    killed_after(out, 640)
     from selfplay.train import train
 
     seen = []

@@ -1,13 +1,11 @@
 import json
-import shutil
 
 import numpy as np
 import scipy.stats
 import torch
 
 from selfplay.pool import OpponentPool, Snapshot
-from selfplay.run import checkpoint_steps, write_json
-from tests.conftest import TINY, run_json
+from tests.conftest import TINY, killed_after, run_json
 
 
 def make_pool(kind, tmp_path, n=6, **kw):
@@ -118,13 +116,7 @@ def test_pool_and_elo_survive_resume(tmp_path):
     assert main(argv) == 0
     mid = json.loads((out / "checkpoints" / "320" / "state.json").read_text())["pool"]
     assert mid["snapshots"] and mid["learner_elo"] != 0.0
-    # pretend the run was killed right after its 320-step checkpoint
-    for step in checkpoint_steps(out):
-        if step > 320:
-            shutil.rmtree(out / "checkpoints" / str(step))
-    info = run_json(out)
-    info["status"] = "running"
-    write_json(out / "run.json", info)
+    killed_after(out, 320)
     seen = []
     train(resume=out, progress=False, hooks={"on_step": [lambda e: seen.append(e.pool.state()) if not seen else None]})
     first = seen[0]

@@ -364,13 +364,13 @@ def _race_row(players, seed, leg, places, progress, returns, steps=1000):
 
 
 def _checkpoints(*steps, run="r", side="red"):
-    from tournaments.players import Player
+    from selfplay.run import Player
 
     return [Player(id=f"{run}@{s}:{side}", run=run, paradigm="sct", step=s, side=side) for s in steps]
 
 
 def test_identical_players_needs_every_shared_game_to_end_the_same():
-    from tournaments.players import scripted_player
+    from selfplay.run import scripted_player
     from tournaments.tournament import identical_players
 
     players = [*_checkpoints(0, 10, 20), scripted_player("random"), scripted_player("heuristic")]
@@ -400,7 +400,7 @@ def test_identical_players_needs_every_shared_game_to_end_the_same():
 
 
 def test_identical_racers_are_matched_by_seed_grid_slot_and_opponents():
-    from tournaments.players import scripted_player
+    from selfplay.run import scripted_player
     from tournaments.tournament import identical_players
 
     players = [*_checkpoints(0, 10, side="car"), scripted_player("heuristic"), scripted_player("noop")]

@@ -2,7 +2,7 @@ import numpy as np
 import pandas as pd
 
 from selfplay.reports.evaluation import Contender, episodes_table, plan_games
-from tournaments.players import Player
+from selfplay.run import Player
 
 
 def _contender(label, paradigm, steps=(0, 100)):
@@ -23,7 +23,7 @@ def test_seeds_of_one_paradigm_pool_and_only_meet_the_other_paradigm():
 
 
 def test_single_contender_plays_the_opponent():
-    from tournaments.players import scripted_player
+    from selfplay.run import scripted_player
 
     games = plan_games([_contender("a", "sct")], sessions=1, episodes=2, opponent=scripted_player("heuristic"))
     assert [g.labels for g in games] == [("a", "heuristic")] * 2
@@ -65,7 +65,7 @@ def test_episode_scores_follow_the_tournament_draw_rule():
 
 
 def test_every_contender_meets_the_opponent_every_session_and_the_anchors_at_the_last():
-    from tournaments.players import scripted_player
+    from selfplay.run import scripted_player
 
     cands = [_contender("sct_s0:red", "sct"), _contender("sct_s0:blue", "sct"), _contender("fot_s0", "fot")]
     anchors = tuple(scripted_player(a) for a in ("heuristic", "noop", "random"))
