@@ -48,8 +48,9 @@ class PPOConfig:
     """LosiPolicy: K, the prototypes of the InfoNCE loss."""
     losi_lambda_max: float = 0.1
     """LosiPolicy: lambda_max of the InfoNCE weight lambda(t) = lambda_max (1 - exp(-beta t))."""
-    losi_beta: float = 0.01
-    """LosiPolicy: beta of lambda(t), per PPO update (t counts updates)."""
+    losi_beta: float = 0.2
+    """LosiPolicy: beta of lambda(t), per PPO update (t counts updates): lambda reaches 63% of its
+    maximum after 5 updates, 91% after 12 (100k env steps of 4 copies with the default n_steps)."""
     kl_target: float = 0.01
     """ppo_klpen: the KL per update the penalty steers towards."""
     kl_beta: float = 1.0

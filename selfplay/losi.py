@@ -120,7 +120,7 @@ class _ContrastiveLoss(PPOKLPenalty):
     :param nce_beta: beta of eq. 10, per PPO update.
     """
 
-    def __init__(self, *args, nce_lambda_max: float = 0.1, nce_beta: float = 0.01, **kwargs):
+    def __init__(self, *args, nce_lambda_max: float = 0.1, nce_beta: float = 0.2, **kwargs):
         self.nce_lambda_max, self.nce_beta = nce_lambda_max, nce_beta
         super().__init__(*args, **kwargs)
 
