@@ -24,8 +24,6 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from selfplay.config import TrainConfig
 from selfplay.errors import UsageError
 
@@ -67,6 +65,8 @@ class ScriptedDriver:
 def check_scripted(entry, env, name: str) -> None:
     """UsageError unless the game has a scripted player ``name`` that can drive every seat of ``env`` (e.g. pixel
     games)."""
+    import numpy as np  # the CLI lists the paradigms without loading numpy
+
     if name not in entry.scripted:
         raise UsageError(f"unknown scripted player {name!r} for {entry.name}; valid: {', '.join(entry.scripted)}")
     for seat in env.possible_agents:
