@@ -44,6 +44,7 @@ import torch
 
 from envs.registry import get_env
 from selfplay.config import TrainConfig
+from selfplay.reports import answers
 from selfplay.reports.seeds import bootstrap_interval
 from selfplay.run import RunRecord, checkpoint_player, scripted_player
 from selfplay.train import train
@@ -51,7 +52,7 @@ from tournaments.matches import MatchSpec, PolicyCache, play_batched
 
 SEEN = ("rammer", "sniper")
 HELD_OUT = ("camper", "heuristic")
-BASELINES = ("noop", "random")
+BASELINES = answers.BASELINES
 ARMS: dict[str, dict[str, Any]] = {
     "ppo": {"ppo": {"policy": "MlpPolicy"}, "pool_mixture": list(SEEN)},
     "losi": {"ppo": {"policy": "LosiPolicy"}, "pool_mixture": list(SEEN)},
@@ -142,15 +143,15 @@ def identification(z: pd.DataFrame, seed: int) -> dict[str, float]:
 
 
 def strategy_kind(arm: str, strategy: str) -> str:
-    """seen (in the arm's training mixture), held-out, or "" for the reference players noop and random."""
-    return "" if strategy in BASELINES else "seen" if strategy in ARMS[arm]["pool_mixture"] else "held-out"
+    """seen (in the arm's training mixture), held-out, or reference (noop, random), as the reports say."""
+    return answers.strategy_kind(strategy, tuple(ARMS[arm]["pool_mixture"]))
 
 
 def arm_scores(scores: pd.DataFrame, reps: int = 2000) -> pd.DataFrame:
     """Per arm and strategy (and pooled over its seen and its held-out ones): mean over seeds with a 95% CI."""
     scores = scores.assign(kind=[strategy_kind(a, s) for a, s in zip(scores["arm"], scores["strategy"])])
     parts = [((arm, name), d) for (arm, name), d in scores.groupby(["arm", "strategy"], sort=False)]
-    for (arm, kind), d in scores[scores["kind"] != ""].groupby(["arm", "kind"], sort=False):
+    for (arm, kind), d in scores[scores["kind"] != "reference"].groupby(["arm", "kind"], sort=False):
         parts.append(((arm, f"{kind} (pooled)"), d))
     rows = []
     for (arm, name), d in parts:
@@ -175,8 +176,8 @@ def tsne_figure(z: pd.DataFrame, path: Path, seed: int) -> None:
     fig, ax = plt.subplots(figsize=(6, 5))
     for name in (*SEEN, *HELD_OUT, *BASELINES):
         mask = (sample["strategy"] == name).to_numpy()
-        ax.scatter(xy[mask, 0], xy[mask, 1], s=6, label=f"{name} ({'seen' if name in SEEN else 'held out'})")
-    ax.set_title("t-SNE of LOSI's z (red attacker), coloured by the opposing strategy")
+        ax.scatter(xy[mask, 0], xy[mask, 1], s=6, label=f"{name} ({strategy_kind('losi', name)})")
+    ax.set_title(f"t-SNE of LOSI's z (red attacker, seed {seed}),\ncoloured by the opposing strategy", fontsize=10)
     ax.legend(markerscale=3, fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
