@@ -14,14 +14,15 @@ Each game copy draws its member when its episode starts, from a generator
 seeded by (run seed, env step, copy), so a resumed run draws the same way.
 The member drives every opponent seat of that copy (a lander team's two
 roles alike). The observations carry nothing of the draw; the learner's
-score against each member is logged (``mixture/win_rate/ID``, its player id) and kept
-in every checkpoint's ``state.json``.
+score against each member is logged (``mixture/win_rate/ID``, its player id)
+and kept in every checkpoint's ``state.json``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,8 @@ def parse_members(names: tuple[str, ...], entry, env) -> tuple[Player, ...]:
 def _checkpoint_member(name: str, entry, env) -> Player:
     from selfplay.space_signatures import space_signature
 
-    if "/" not in split_side(name)[0] and "@" not in name:
+    head = split_side(name)[0]
+    if "/" not in head and "@" not in head and not Path(head).is_dir():
         raise UsageError(
             f"mixture member {name!r} is neither default, a scripted player of {entry.name} "
             f"({', '.join(entry.scripted)}) nor a checkpoint RUN[@STEP][:SIDE]"
