@@ -111,7 +111,8 @@ class Engine:
     mixture_policies: dict[tuple[str, str], Acting] = field(default_factory=dict)
     """(checkpoint member's player id, role) -> its loaded policy and the frames it sees."""
     frame_stacks: dict[str, int] = field(default_factory=dict)
-    """Per policy: frames it sees of a pixel seat (``PPOConfig.frame_stack``); missing = 1."""
+    """Per policy: past steps of its seat it sees (``PPOConfig.steps_seen``: frames of a pixel seat, LOSI's
+    window of transitions on a vector one); missing = 1."""
     checkpoint_steps: list[int] = field(default_factory=list)
     save_checkpoint: Callable[[Engine], None] | None = None
     on_step: list[StepHook] = field(default_factory=list)
@@ -245,6 +246,8 @@ class Engine:
     ) -> dict[str, dict[int, np.ndarray]]:
         """Move the seats' frame histories and transition windows on to ``self.obs``; returns the learners' views
         of their terminal observations."""
+        if not self.histories and not self.contexts:  # plain vector observations: nothing to keep
+            return {}
         done = np.flatnonzero(ended)
         live = np.flatnonzero(~ended)
         terminal: dict[str, dict[int, np.ndarray]] = {}

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
@@ -42,23 +41,6 @@ CONTEXT_HIDDEN = 64  # GRU units (seed 000's ctx_hid)
 Z_DIM = 16  # embedding size (seed 000's z_dim)
 NCE_TEMPERATURE = 0.07  # tau of eq. 5 (seed 000's nce_temperature)
 NCE_MOMENTUM = 0.9  # alpha of eq. 6 (seed 000's nce_momentum)
-
-
-def action_width(action_space: spaces.Space) -> int:
-    """Numbers one action takes in the encoder's input: one-hot for Discrete, the vector for Box."""
-    if isinstance(action_space, spaces.Discrete):
-        return int(action_space.n)
-    if isinstance(action_space, spaces.Box):
-        return int(np.prod(action_space.shape))
-    raise ValueError(f"LOSI encodes Discrete or Box actions, not {type(action_space).__name__}")
-
-
-def encode_actions(actions, action_space: spaces.Space) -> np.ndarray:
-    """A batch of actions as (B, :func:`action_width`) float32 rows."""
-    if isinstance(action_space, spaces.Discrete):
-        index = np.asarray(actions, dtype=np.int64).reshape(-1) - int(action_space.start)
-        return np.eye(int(action_space.n), dtype=np.float32)[index]
-    return np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
 
 
 class LosiExtractor(BaseFeaturesExtractor):

@@ -145,11 +145,14 @@ class MixtureActor:
     def act(self, view: Callable[[int], np.ndarray], deterministic: bool) -> list[Any]:
         """Every copy's action; ``view(frames)`` gives the K copies' observations as ``frames`` frames."""
         actions: list[Any] = [None] * len(self.mixture.drawn)
+        views: dict[int, np.ndarray] = {}
         for i, predictor in enumerate(self.predictors):
             copies = np.flatnonzero(self.mixture.drawn == i)
             if not len(copies):
                 continue
-            obs = view(self.frames[i])[copies]
+            if self.frames[i] not in views:
+                views[self.frames[i]] = view(self.frames[i])
+            obs = views[self.frames[i]][copies]
             if hasattr(predictor, "start"):
                 chosen, _ = predictor.predict(obs, deterministic=deterministic, streams=copies.tolist())
             else:

@@ -88,10 +88,25 @@ def _dim(space: spaces.Space) -> int:
     return int(np.prod(space.shape or ()))
 
 
+def action_width(action_space: spaces.Space) -> int:
+    """Numbers one action takes in the encoder's input: one-hot for Discrete, the vector for Box."""
+    if isinstance(action_space, spaces.Discrete):
+        return int(action_space.n)
+    if isinstance(action_space, spaces.Box):
+        return int(np.prod(action_space.shape))
+    raise ValueError(f"LOSI encodes Discrete or Box actions, not {type(action_space).__name__}")
+
+
+def encode_actions(actions, action_space: spaces.Space) -> np.ndarray:
+    """A batch of actions as (B, :func:`action_width`) float32 rows."""
+    if isinstance(action_space, spaces.Discrete):
+        index = np.asarray(actions, dtype=np.int64).reshape(-1) - int(action_space.start)
+        return np.eye(int(action_space.n), dtype=np.float32)[index]
+    return np.asarray(actions, dtype=np.float32).reshape(len(actions), -1)
+
+
 def transition_width(obs_space: spaces.Space, action_space: spaces.Space) -> int:
     """Numbers one transition ``[o_t, a_{t-1}, r_{t-1}]`` takes in a :class:`TransitionHistory`."""
-    from selfplay.losi import action_width
-
     return _dim(obs_space) + action_width(action_space) + 1
 
 
@@ -117,8 +132,6 @@ class TransitionHistory:
 
     def push(self, streams: Iterable[int], obs: np.ndarray, actions, rewards) -> None:
         """The next observations of ``streams``, after they took ``actions`` and got ``rewards``."""
-        from selfplay.losi import encode_actions
-
         streams = list(streams)
         if not streams:
             return

@@ -74,9 +74,6 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
     _, facts = expand_runs(run_dirs, "all")  # same env and spaces for all, distinct runs, else a one-line error
     entry = get_env(facts["env"])
     env_options = game_options(entry, facts, scripted=(cfg.opponent,))
-    seen = trained_mixtures(judged, run_labels(run_dirs), entry)
-    strategies = tuple(entry.scripted) if seen else ()  # held-out strategies are the game's others
-    anchors, unplayable = playable_anchors(entry, env_options, cfg.opponent, strategies)
     tourney = load_tournament(cfg.tournament, run_dirs) if cfg.tournament else None
 
     by_paradigm = len({sides[0][0].paradigm for sides in judged}) > 1  # compare paradigms (seeds pooled)
@@ -89,6 +86,9 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
                     name, players[0].paradigm, players[0].paradigm if by_paradigm else name, tuple(players)
                 )
             )
+    seen = trained_mixtures(cands, entry)
+    strategies = tuple(entry.scripted) if seen else ()  # held-out strategies are the game's others
+    anchors, unplayable = playable_anchors(entry, env_options, cfg.opponent, strategies)
     sessions = min(len(c.players) for c in cands)
     games = evaluation.plan_games(
         cands,
@@ -141,16 +141,13 @@ def playable_anchors(
     return tuple(anchors), unplayable
 
 
-def trained_mixtures(judged: list[list[list[Player]]], labels: list[str], entry) -> dict[str, tuple[str, ...]]:
+def trained_mixtures(cands: list[evaluation.Contender], entry) -> dict[str, tuple[str, ...]]:
     """Contender -> the scripted members of the mixture its run trained against (runs with a mixture only)."""
     seen = {}
-    for label, sides in zip(labels, judged):
-        cfg = RunRecord.load(sides[0][0].run).train_config()
-        if cfg.pool != "mixture":
-            continue
-        for players in sides:
-            name = f"{label}:{players[0].side}" if len(sides) > 1 else label
-            seen[name] = tuple(m for m in cfg.pool_mixture if m in entry.scripted)
+    for cand in cands:
+        cfg = RunRecord.load(cand.players[0].run).train_config()
+        if cfg.pool == "mixture":
+            seen[cand.label] = tuple(m for m in cfg.pool_mixture if m in entry.scripted)
     return seen
 
 

@@ -7,8 +7,8 @@ import torch
 from gymnasium import spaces
 
 from selfplay.cli import main
-from selfplay.losi import LosiExtractor, LosiPPO, encode_actions, nce_weight, prototype_nce, update_prototypes
-from selfplay.observations import TransitionHistory, policy_observation_space
+from selfplay.losi import LosiExtractor, LosiPPO, nce_weight, prototype_nce, update_prototypes
+from selfplay.observations import TransitionHistory, encode_actions, policy_observation_space
 from tests.conftest import TINY, run_json
 
 LOSI = ["--set", "ppo.policy=LosiPolicy", "--set", "ppo.context_window=4"]
