@@ -73,7 +73,9 @@ class EnvEntry:
     """Boolean state columns that mark a failed game when true at any step, with what they mean
     (a report warns when a player's games mostly fail this way)."""
     goals: dict[str, str] = field(default_factory=dict)
-    """Boolean state columns that mark the task done, with what they mean (a report warns when never reached)."""
+    """Boolean state columns that mark the task done, with what they mean (a report warns when never reached).
+    The first is the game's competence yardstick, read at a game's end (:mod:`selfplay.competence`): the
+    lander's descender resting on the pad, racing's completed lap."""
     obs_layout: ObsLayout | None = None
     """The observation's named blocks, for the analyses that read positions from it (lander)."""
     action_names: dict[str, tuple[str, ...]] = field(default_factory=dict)
@@ -128,8 +130,10 @@ def _lander() -> EnvEntry:
         state=lambda env, infos: {
             "out_of_bounds": np.array(env.unwrapped.out_of_bounds()),
             "crashed": np.array(env.unwrapped.crashed),
+            "landed": np.array(env.unwrapped.landed()),
         },
         failures={"out_of_bounds": "left the arena"},  # not crashes: attacked, even the heuristic crashes in 9 of 10
+        goals={"landed": "landed on the pad"},
         obs_layout=ObsLayout(ml.OBS_BLOCKS, ml.BLOCK_FIELDS, (ml.X_SCALE, ml.Y_SCALE)),
         action_names=ml.ACTION_NAMES,
         return_name="net reward",

@@ -85,6 +85,15 @@ class PPOConfig:
     """Hidden layer sizes of the policy and value networks."""
     activation: str = "tanh"
     """Hidden activation: tanh or relu."""
+    clone_kl: float = 0.05
+    """Runs whose --init is an imitation run (``imitate``): weight of the KL penalty towards that clone at the
+    start, paid in the reward (per step, in scaled-reward units: ``-w (log pi(a|s) - log pi_clone(a|s))``, as
+    RLHF's PPO pays its KL to the reference policy), so the first updates keep the clone's skills; 0 turns it
+    off. Other runs ignore it."""
+    clone_kl_end: float = 0.01
+    """The clone KL weight after ``clone_kl_steps`` of the policy's own env steps (linear in between)."""
+    clone_kl_steps: int = 200_000
+    """Env steps of the seat over which the clone KL weight moves from clone_kl to clone_kl_end."""
     normalize_reward: bool = True
     """Scale rewards by a running std of the discounted return (SB3 VecNormalize's norm_reward).
 
@@ -119,6 +128,8 @@ class PPOConfig:
             raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
             raise UsageError(f"{who}.net_arch must be a list of positive layer sizes, got {list(self.net_arch)}")
+        if self.clone_kl < 0 or self.clone_kl_end < 0 or self.clone_kl_steps < 0:
+            raise UsageError(f"{who}: clone_kl, clone_kl_end and clone_kl_steps must be >= 0")
         if self.batch_size < 2:  # SB3 asserts it: a minibatch of 1 has no advantage spread to normalise by
             raise UsageError(
                 f"{who}.batch_size must be at least 2 (SB3 normalises advantages per minibatch), got {self.batch_size}"
@@ -222,7 +233,23 @@ class TrainConfig:
     checkpoint_every: int = 0
     """If > 0, also save every this many env steps."""
     init: str = ""
-    """RUN or RUN@STEP whose checkpoint gives the starting weights (e.g. a foundation run)."""
+    """RUN or RUN@STEP whose checkpoint gives the starting weights (e.g. a foundation or an imitate run)."""
+    imitate_teacher: tuple[str, ...] = ("heuristic",)
+    """imitate only: the scripted players that teach, NAME for every role or ROLE=NAME for one
+    (e.g. heuristic,attacker=rammer): any scripted player of the game."""
+    imitate_rounds: int = 8
+    """imitate only: rounds the budget is split into: behaviour cloning (the teachers drive), then DAgger
+    rounds (the clones drive, the teachers label the states they visit); a checkpoint after each."""
+    imitate_opponents: tuple[str, ...] = ()
+    """imitate only: who drives the opposing side of a game copy, drawn per episode: clone (the clones
+    themselves) or scripted players of the game; empty = clone and every scripted player."""
+    imitate_epochs: int = 20
+    """imitate only: passes over the aggregated dataset (and over the round's returns, for the value head)
+    after each round."""
+    imitate_learning_rate: float = 1e-3
+    """imitate only: Adam step size of behaviour cloning and of the value fit."""
+    imitate_batch_size: int = 256
+    """imitate only: minibatch size of behaviour cloning and of the value fit."""
     env_options: dict[str, Any] = field(default_factory=dict)
     """Options passed to the game, e.g. {"num_cars": 2} for racing."""
     ppo: PPOConfig = PPOConfig()
@@ -288,6 +315,15 @@ class TrainConfig:
             raise UsageError("checkpoint steps must be non-negative")
         if not all(0 <= f <= 1 for f in self.checkpoint_fractions):
             raise UsageError(f"checkpoint_fractions must lie in [0, 1], got {list(self.checkpoint_fractions)}")
+        if self.imitate_rounds < 1 or self.imitate_epochs < 1 or self.imitate_batch_size < 2:
+            raise UsageError("imitate_rounds and imitate_epochs must be at least 1, imitate_batch_size at least 2")
+        if not self.imitate_learning_rate > 0:
+            raise UsageError(f"imitate_learning_rate must be positive, got {self.imitate_learning_rate}")
+        if self.paradigm == "imitate" and self.timesteps < self.imitate_rounds * self.n_envs:
+            raise UsageError(
+                f"--timesteps {self.timesteps} is too small for {self.imitate_rounds} imitate rounds of "
+                f"{self.n_envs} copies"
+            )
         if self.torch_threads <= 0:
             raise UsageError(f"torch_threads must be positive, got {self.torch_threads}")
         self.ppo.validate()
@@ -303,7 +339,14 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
         ppo = _replace_checked(PPOConfig(), data.pop("ppo", {}), "ppo")
-        for key in ("checkpoints", "checkpoint_fractions", "foundation_steps", "pool_mixture"):
+        for key in (
+            "checkpoints",
+            "checkpoint_fractions",
+            "foundation_steps",
+            "pool_mixture",
+            "imitate_teacher",
+            "imitate_opponents",
+        ):
             if key in data and not isinstance(data[key], str):
                 data[key] = tuple(data[key])
         return _replace_checked(cls(), data | {"ppo": ppo}, "config")

@@ -113,6 +113,8 @@ class Engine:
     frame_stacks: dict[str, int] = field(default_factory=dict)
     """Per policy: past steps of its seat it sees (``PPOConfig.steps_seen``: frames of a pixel seat, LOSI's
     window of transitions on a vector one); missing = 1."""
+    anchors: dict[str, Any] = field(default_factory=dict)
+    """Per learning policy: the :class:`~selfplay.learners.CloneAnchor` whose KL it pays (runs from a clone)."""
     checkpoint_steps: list[int] = field(default_factory=list)
     save_checkpoint: Callable[[Engine], None] | None = None
     on_step: list[StepHook] = field(default_factory=list)
@@ -168,7 +170,9 @@ class Engine:
             if self.normalize_reward.get(name):
                 scaler = RewardScaler(self.n_envs, model.gamma, self.scaler_states.get(name))
             seed = np.random.SeedSequence([self.seed, self.state.env_steps, *name.encode()]).generate_state(1)[0]
-            learners[name] = make_learner(name, model, self.n_envs, total, scaler, seed=int(seed))
+            learners[name] = make_learner(
+                name, model, self.n_envs, total, scaler, seed=int(seed), anchor=self.anchors.get(name)
+            )
         return learners
 
     def snapshot_state(self) -> dict[str, Any]:

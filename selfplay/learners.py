@@ -58,6 +58,39 @@ class RewardScaler:
         return {"mean": float(self.rms.mean), "var": float(self.rms.var), "count": float(self.rms.count)}
 
 
+class CloneAnchor:
+    """The KL a learner pays towards the clone it started from, in its reward (RLHF's KL penalty, Ziegler et al.
+    2019): each step's scaled reward less ``w (log pi(a|s) - log pi_clone(a|s))`` for the action taken, whose
+    expectation is ``w KL(pi || pi_clone)``. The weight moves linearly from ``start`` to ``end`` over the
+    learner's first ``steps`` samples per copy (the model's ``num_timesteps``, which a checkpoint keeps)."""
+
+    def __init__(self, policy, start: float, end: float, steps: int):
+        self.policy, self.start, self.end, self.steps = policy, start, end, steps
+        self.kl: list[float] = []
+        """This rollout's per-step log-ratios (logged as clone/kl at the update)."""
+
+    def weight(self, samples: int) -> float:
+        if self.steps <= 0 or samples >= self.steps:
+            return self.end if self.steps > 0 else self.start
+        return self.start + (self.end - self.start) * samples / self.steps
+
+    def penalty(self, obs: np.ndarray, actions: np.ndarray, log_probs: torch.Tensor, samples: int) -> np.ndarray:
+        """Per copy: the weight times the log-ratio of the taken actions (the learner's own log-probs)."""
+        with torch.no_grad():
+            x = obs_as_tensor(obs, self.policy.device)
+            taken = torch.as_tensor(actions, device=self.policy.device)
+            clone = self.policy.get_distribution(x).log_prob(taken)
+            ratio = (log_probs.flatten() - clone.flatten()).cpu().numpy()
+        self.kl.append(float(ratio.mean()))
+        return (self.weight(samples) * ratio).astype(np.float32)
+
+    def log(self, logger, samples: int) -> None:
+        if self.kl:
+            logger.record("clone/kl", float(np.mean(self.kl)))
+        logger.record("clone/kl_weight", self.weight(samples))
+        self.kl = []
+
+
 class Learner:
     """A policy learning from one seat in each of K game copies through its SB3 model.
 
@@ -73,9 +106,11 @@ class Learner:
         total_timesteps: int,
         scaler: RewardScaler | None = None,
         seed: int | None = None,
+        anchor: CloneAnchor | None = None,
     ):
         self.name, self.model, self.n_envs = name, model, n_envs
         self.scaler = scaler
+        self.anchor = anchor
         self.rng_state = np.random.RandomState(seed).get_state(legacy=False) if seed is not None else _global_state()
         """This learner's stream of NumPy's global generator, which SB3's ``train()`` shuffles with (``seed``
         None: the global generator's current state, where SB3's own ``learn`` would continue from)."""
@@ -123,6 +158,8 @@ class Learner:
         rewards = np.asarray(rewards, dtype=np.float32)
         if self.scaler is not None:
             rewards = self.scaler(rewards, ended)
+        if self.anchor is not None:
+            rewards = rewards - self.anchor.penalty(self.obs, self.actions, self.log_probs, self.model.num_timesteps)
         for k in np.flatnonzero(truncated).tolist():  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
             t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
             with torch.no_grad():
@@ -155,6 +192,8 @@ class Learner:
             last_values = self._values(obs_as_tensor(self.obs, self.model.device))
         self.buffer.compute_returns_and_advantage(last_values=last_values, dones=self.episode_starts)
         sb3_internals.update_progress_remaining(self.model)
+        if self.anchor is not None:
+            self.anchor.log(self.model.logger, self.model.num_timesteps)
 
     def train(self) -> None:
         """The model's own ``train()`` on the prepared buffer, shuffling with this learner's stream."""
@@ -198,8 +237,9 @@ class RecurrentLearner(Learner):
         total_timesteps: int,
         scaler: RewardScaler | None = None,
         seed: int | None = None,
+        anchor: CloneAnchor | None = None,
     ):
-        super().__init__(name, model, n_envs, total_timesteps, scaler, seed)
+        super().__init__(name, model, n_envs, total_timesteps, scaler, seed, anchor)
         self.lstm_states = self._zero_states()
         self.next_states = self.lstm_states
 
@@ -281,7 +321,8 @@ def make_learner(
     total_timesteps: int,
     scaler: RewardScaler | None = None,
     seed: int | None = None,
+    anchor: CloneAnchor | None = None,
 ) -> Learner:
     """The learner for ``model``: a :class:`RecurrentLearner` for sb3-contrib's recurrent policies, else a plain one."""
     kind = RecurrentLearner if isinstance(model.policy, RecurrentActorCriticPolicy) else Learner
-    return kind(name, model, n_envs, total_timesteps, scaler, seed)
+    return kind(name, model, n_envs, total_timesteps, scaler, seed, anchor)

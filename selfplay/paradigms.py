@@ -179,7 +179,7 @@ def build_paradigm(cfg: TrainConfig, entry: EnvEntry, env) -> Paradigm:
         raise UsageError(
             f"paradigm {cfg.paradigm!r} does not fit env {entry.name}; valid for {entry.name}: {', '.join(valid)}"
         )
-    if cfg.paradigm != "single" and len(sides) < 2:
+    if cfg.paradigm not in ("single", "imitate") and len(sides) < 2:
         raise UsageError(
             f"paradigm {cfg.paradigm} needs at least 2 players, this game has {len(sides)}"
             + (f" ({entry.players_option})" if entry.players_option else "")
@@ -317,6 +317,32 @@ def _foundation(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Pa
     return Paradigm("foundation", "round_robin", {s: s for s in seats}, (), phases, _players(entry, sides))
 
 
+def _imitate(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
+    """An imitation foundation (:mod:`selfplay.imitation`): one policy per role, cloned from the teachers.
+
+    Round 0 is behaviour cloning (the teachers drive the learning side); each later round is a DAgger round
+    (the clones drive and the teachers label). In every round the opposing side of each game copy is drawn
+    per episode from ``imitate_opponents``, which the slots do not show.
+    """
+    seats = [s for side in sides for s in side]
+    policies = {entry.role(s): s for s in sides[0]}
+    cloning = Slot({s: ScriptedDriver(teacher_of(cfg, entry.role(s))) for s in seats}, tuple(policies))
+    dagger = Slot({s: PolicyDriver(entry.role(s)) for s in seats}, tuple(policies))
+    phases = tuple(
+        Phase("behaviour_cloning" if r == 0 else f"dagger_{r}", n, (cloning if r == 0 else dagger,))
+        for r, n in enumerate(_split(cfg.timesteps, cfg.imitate_rounds, cfg))
+    )
+    return Paradigm("imitate", "simultaneous", policies, (), phases, _shared_player(entry, sides[0]))
+
+
+def teacher_of(cfg: TrainConfig, role: str) -> str:
+    """The scripted player that teaches ``role``: its ``ROLE=NAME`` entry of ``imitate_teacher``, else the entry
+    without a role (default ``heuristic``)."""
+    named = dict(item.split("=", 1) for item in cfg.imitate_teacher if "=" in item)
+    plain = [item for item in cfg.imitate_teacher if "=" not in item]
+    return named.get(role, plain[0] if plain else "heuristic")
+
+
 def seat_alone(seats: list[str], seat: str, policy: str, steps: int, env_options: dict[str, Any]) -> Paradigm:
     """``policy`` learns ``seat`` for ``steps`` env steps while every other seat noops, under ``env_options``
     (a game's ``alone_options``: the lander's own reward)."""
@@ -325,7 +351,7 @@ def seat_alone(seats: list[str], seat: str, policy: str, steps: int, env_options
     return Paradigm("single", "simultaneous", {policy: seat}, (), (phase,), {})
 
 
-ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation")
+ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation", "imitate")
 _BUILDERS = {
     "single": _single,
     "sct": _sct,
@@ -333,6 +359,7 @@ _BUILDERS = {
     "selfplay": _selfplay,
     "alternating": _alternating,
     "foundation": _foundation,
+    "imitate": _imitate,
 }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 import sys
@@ -17,6 +18,7 @@ from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
 from selfplay.engine import Acting, Engine, EngineState
 from selfplay.errors import UsageError
+from selfplay.imitation import Imitation
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.paradigms import Paradigm, build_paradigm
 from selfplay.policies import algo_key, load_model, make_model, save_model
@@ -74,6 +76,10 @@ class Plan:
         for name in self.spaces:
             cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
+        if self.paradigm.name == "imitate":
+            from selfplay.imitation import check_imitation
+
+            check_imitation(cfg, self.entry, probe, {name: cfg.ppo_for(name) for name in self.spaces})
         self.init = self._check_init(cfg.init) if cfg.init else None
         self.mixture: tuple[Player, ...] = ()
         """The opponent strategies of ``pool = "mixture"``, checked against the game."""
@@ -106,7 +112,13 @@ class Plan:
         if info.env_id != self.entry.env_id:
             raise UsageError(f"--init {ref.run_dir} is from env {info.env_id}, this run is {self.entry.env_id}")
         sources = init_sources(info.policies, self.policy_records, f"--init {ref.run_dir}")
-        return {"run": str(ref.run_dir), "step": step, "policies": sources}
+        return {"run": str(ref.run_dir), "step": step, "policies": sources, "paradigm": info.paradigm}
+
+    @property
+    def from_clone(self) -> bool:
+        """Whether the run starts from an imitation run (a clone): then it keeps the clone's reward scaling and
+        pays the KL towards it (``ppo.clone_kl``)."""
+        return self.init is not None and self.init.get("paradigm") == "imitate"
 
 
 def init_sources(theirs: dict[str, PolicyRecord], mine: dict[str, PolicyRecord], where: str) -> dict[str, str]:
@@ -181,9 +193,13 @@ def train(
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
             model.set_logger(policy_logger(start.run_dir / "logs" / name))
-    engine = _engine(start, _opponent_pool(start), _mixture(start), _checkpoint_saver(start))
-    learning = len(models) - len(plan.paradigm.frozen)
-    engine.workers = workers if workers is not None else default_workers(learning, device)
+    engine: Engine | Imitation
+    if plan.paradigm.name == "imitate":
+        engine = Imitation(plan, models, start.state, start.run_dir, _checkpoint_saver(start), start.scalers)
+    else:
+        engine = _engine(start, _opponent_pool(start), _mixture(start), _checkpoint_saver(start))
+        learning = len(models) - len(plan.paradigm.frozen)
+        engine.workers = workers if workers is not None else default_workers(learning, device)
     for key, fns in (hooks or {}).items():
         getattr(engine, key).extend(fns)
     from selfplay.progress import TrainingProgress
@@ -225,6 +241,8 @@ def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
     cfg = plan.cfg
     _check_out(run_dir, force)
     models, state, scalers, opponents = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
+    if plan.from_clone:
+        scalers = clone_scalers(plan)
     if force and (run_dir / RUN_FILE).exists():
         shutil.rmtree(run_dir)
     try:
@@ -245,12 +263,17 @@ def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
     return _Start(plan, run_dir, info, models, state, scalers, opponents)
 
 
-def _checkpoint_saver(start: _Start) -> Callable[[Engine], None]:
-    """The engine's ``save_checkpoint``: the models and engine state, then run.json's checkpoints and status."""
+def _checkpoint_saver(start: _Start) -> Callable[[Any], None]:
+    """The engine's ``save_checkpoint``: the models and engine state (and an imitation run's dataset), then
+    run.json's checkpoints and status."""
     run_dir, info, timesteps = start.run_dir, start.info, start.plan.cfg.timesteps
 
-    def save(engine: Engine) -> None:
-        files = {f"{name}.zip": (lambda path, m=m: save_model(m, path)) for name, m in engine.models.items()}
+    def save(engine: Engine | Imitation) -> None:
+        files: dict[str, Callable[[Path], None]] = {
+            f"{name}.zip": functools.partial(save_model, m) for name, m in engine.models.items()
+        }
+        if isinstance(engine, Imitation):
+            files |= engine.checkpoint_files()
         write_checkpoint(run_dir, engine.state.env_steps, files, engine.snapshot_state())
         info.checkpoints = checkpoint_steps(run_dir)
         if engine.state.env_steps >= timesteps:
@@ -258,6 +281,37 @@ def _checkpoint_saver(start: _Start) -> Callable[[Engine], None]:
         info.save(run_dir)
 
     return save
+
+
+def clone_scalers(plan: Plan) -> dict[str, dict]:
+    """The reward scaler statistics the clones' value heads were fitted under, for the policies they start."""
+    assert plan.init is not None
+    saved = json.loads((checkpoint_dir(Path(plan.init["run"]), plan.init["step"]) / "state.json").read_text())
+    theirs = saved.get("reward_scalers", {})
+    return {name: theirs[source] for name, source in plan.init["policies"].items() if source in theirs}
+
+
+def clone_anchors(plan: Plan, device: str) -> dict[str, Any]:
+    """Each learner's clone (a frozen copy of the --init policy it starts from, loaded safely) with its KL weight
+    schedule (``ppo.clone_kl``), for runs that start from an imitation run."""
+    from selfplay.checkpoints import load_policy
+    from selfplay.learners import CloneAnchor
+
+    if not plan.from_clone:
+        return {}
+    assert plan.init is not None
+    info = RunRecord.load(plan.init["run"])
+    folder = checkpoint_dir(Path(plan.init["run"]), plan.init["step"])
+    anchors = {}
+    for name, source in plan.init["policies"].items():
+        ppo = plan.cfg.ppo_for(name)
+        if name in plan.paradigm.frozen or not (ppo.clone_kl or ppo.clone_kl_end):
+            continue
+        policy = load_policy(folder / f"{source}.zip", info.policies[source]).to(device)
+        for p in policy.parameters():
+            p.requires_grad_(False)
+        anchors[name] = CloneAnchor(policy, ppo.clone_kl, ppo.clone_kl_end, ppo.clone_kl_steps)
+    return anchors
 
 
 def _opponent_pool(start: _Start) -> OpponentPool | None:
@@ -327,6 +381,7 @@ def _engine(
         mixture=mixture,
         mixture_policies=_mixture_policies(start.plan, device=start.plan.device) if mixture is not None else {},
         frame_stacks={name: cfg.ppo_for(name).steps_seen for name in models},
+        anchors=clone_anchors(start.plan, start.plan.device),
         checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
         save_checkpoint=save,
     )

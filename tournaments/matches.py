@@ -181,6 +181,10 @@ class Game:
             "players": [p.id for p in players],
         }
         row |= self.entry.result(self.env, returns, [self.infos.get(s, {}) for s in first_seats]) | (self.options or {})
+        if self.entry.goals:  # the game's task done at the end, per player: any of its seats (lander: landed)
+            reached = self.entry.state(self.env, self.infos)[next(iter(self.entry.goals))]
+            agents = list(self.env.possible_agents)
+            row["goals"] = [bool(any(reached[agents.index(s)] for s in seats)) for seats in self.seats]
         if len(players) == 2:
             for tag, p, seat in (("a", players[0], first_seats[0]), ("b", players[1], first_seats[1])):
                 row |= {

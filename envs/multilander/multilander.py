@@ -717,6 +717,15 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         ``AGENTS`` order."""
         return np.array(self._state).reshape(4, BLOCK)
 
+    def landed(self) -> list[bool]:
+        """Which landers are descenders resting on the pad now: both legs down and the hull over the pad
+        (attackers never land)."""
+        s = self._state
+        return [
+            _DESCENDER[i] and bool(s[b + 6] and s[b + 7]) and abs(s[b]) * X_SCALE < HELIPAD_HALF_W
+            for i, b in enumerate(range(0, 4 * BLOCK, BLOCK))
+        ]
+
     def out_of_bounds(self) -> list[bool]:
         """Which landers are outside the arena now (from the unclipped state)."""
         s = self._state

@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from selfplay.atomic import write_folder_atomic
+from selfplay.competence import YARDSTICK
 from selfplay.reports import figures, seeds
 from selfplay.reports.answers import strategy_kind
 from selfplay.reports.document import Document, Section, Table
@@ -71,6 +72,7 @@ def anchor_results(
             {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "seeds": len(per_seed)}
             | {"win_rate": per_seed.mean(), "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
             | {"beats_it": bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)}
+            | {"goal": part["goal"].mean(), "anchor_goal": part["opponent_goal"].mean()}
         )
     table = pd.DataFrame(rows)
     arms = list(dict.fromkeys(players["arm"]))
@@ -130,7 +132,9 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
                 "Against the anchors",
                 [
                     "Each arm's final checkpoints against the scripted players: the mean score over seeds "
-                    "(draws count half) with a 95% CI over seeds; beats_it: the whole interval above 0.5."
+                    "(draws count half) with a 95% CI over seeds; beats_it: the whole interval above 0.5; goal "
+                    "and anchor_goal: the share of those games in which the arm and the anchor did the game's "
+                    "task by the end (lander: the descender resting on the pad; racing: a completed lap)."
                 ],
                 [Table("anchors", anchors, "final checkpoints against the anchors")],
             ),
@@ -176,6 +180,17 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
             f"{arm} beats {', '.join(beaten) or 'no anchor'}"
             + (f"; not {', '.join(missed)}" if missed else "")
             + " (mean win rate over seeds)."
+        )
+    for r in anchors[anchors["anchor"] == YARDSTICK].itertuples(index=False):
+        stand = "above" if r.ci_low > 0.5 else "below" if r.ci_high < 0.5 else "not distinguishable from"
+        goal = (
+            f"; it reaches the goal in {r.goal:.0%} of those games, the heuristic in {r.anchor_goal:.0%}"
+            if np.isfinite(r.goal)
+            else ""
+        )
+        lines.append(
+            f"Against the {YARDSTICK} (the competence yardstick): {r.arm} scores {r.win_rate:.2f} "
+            f"[{r.ci_low:.2f}, {r.ci_high:.2f}] over {r.games} games, {stand} parity{goal}."
         )
     return lines
 

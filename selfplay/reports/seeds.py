@@ -123,13 +123,17 @@ def curves(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
 
 def pair_results(matches: pd.DataFrame) -> pd.DataFrame:
     """Every game from each player's side against each other player: game, player, opponent, score (1 / 0.5 /
-    0) and the player's return. A race of N cars gives N * (N - 1) rows."""
+    0), the player's return, and whether the player and the opponent reached the game's goal at the end
+    (``EnvEntry.goals``; NaN without one). A race of N cars gives N * (N - 1) rows."""
     rows = []
     for game in matches.itertuples(index=False):
         players, places = finishes(game)
         returns = getattr(game, "returns", None)
         if not isinstance(returns, list):
             returns = [getattr(game, "return_a", np.nan), getattr(game, "return_b", np.nan)]
+        goals = getattr(game, "goals", None)
+        if not isinstance(goals, list | np.ndarray):  # a game without a goal, or a table from before goals
+            goals = [np.nan] * len(players)
         for i, j in itertools.permutations(range(len(players)), 2):
             rows.append(
                 {
@@ -138,9 +142,11 @@ def pair_results(matches: pd.DataFrame) -> pd.DataFrame:
                     "opponent": players[j],
                     "score": pair_score(places[i], places[j]),
                     "return": returns[i],
+                    "goal": float(goals[i]),
+                    "opponent_goal": float(goals[j]),
                 }
             )
-    return pd.DataFrame(rows, columns=["game", "player", "opponent", "score", "return"])
+    return pd.DataFrame(rows, columns=["game", "player", "opponent", "score", "return", "goal", "opponent_goal"])
 
 
 def _between(results: pd.DataFrame, players: pd.DataFrame) -> pd.DataFrame:

@@ -1,0 +1,283 @@
+"""How competent do trained agents get, and at what budget? Judged against each game's scripted heuristic.
+
+    python benchmarks/competence.py clone               # lander clones of the heuristic team, seeds 0 1 2
+    python benchmarks/competence.py sct --until 100000  # lander SCT from each clone, 1M env steps (resumable)
+    python benchmarks/competence.py racer               # racing SCT (2 cars) from a cloned heuristic driver
+    python benchmarks/competence.py scratch             # lander SCT from scratch, up to 5M env steps
+    python benchmarks/competence.py figure              # win rate against the heuristic over wall-clock minutes
+
+Every run is an ordinary run folder under ``--out`` (``selfplay train``
+resumes it), trained with the defaults plus the case's settings below.
+``--until STEPS`` stops each run at that many env steps this time (a later
+call continues it), so a long budget can be spread over sessions. Every
+checkpoint is judged greedily on ``--games`` held-out seeds, each played with
+the sides swapped (lander colours, grid slots), by
+:func:`selfplay.competence.standing`; each judgement is cached as JSON next to
+the runs, and so is each run's training wall time per checkpoint. Prints
+per-seed tables, the mean over seeds with a t-interval (3 seeds: 4.3 standard
+errors each side), and the ``RATIO`` lines of the competence issue:
+
+- clone: ``clone_vs_teacher`` (the clone team's score against the heuristic
+  team, median over seeds) and ``clone_landing_rate`` (the clone's descender's
+  landing rate over the heuristic's in the same pairings, the worst of
+  against the heuristic team, noop and random; median over seeds);
+- sct: ``sct_from_clone_vs_heuristic`` (both final teams' mean score; median
+  over seeds) with the curve over checkpoints; also the score and landing
+  ratio at 100k env steps (``sct_from_clone_100k_*``);
+- racer: ``racer_from_clone_vs_heuristic`` (both cars, both grid slots);
+- scratch: ``scratch_budget_to_competence``: the first checkpoint whose teams
+  score 0.5 against the heuristic team (median over seeds), or "not reached".
+
+Budgets, seeds and the metric of each case are fixed here, before any run:
+clone 100k env steps in 8 rounds of 20 epochs; SCT from the clone and racing
+SCT 1M env steps; scratch 5M; seeds 0, 1 and 2 (the clone settings were tried
+on seed 100, which is not reported); 20 game seeds x 2 sides per judgement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from envs.registry import get_env
+from selfplay.competence import YARDSTICK, standing, summary
+from selfplay.config import TrainConfig
+from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
+from selfplay.train import train
+
+EVAL_SEED = 10_000  # judged game seeds start here; training draws its own from the run seed
+CLONE = {"paradigm": "imitate", "timesteps": 100_000, "imitate_rounds": 8, "imitate_epochs": 20}
+RACING = {"env": "racing", "env_options": {"num_cars": 2}}
+MILLION = 1_000_000
+SCT_CHECKPOINTS = (0, 20_000, 50_000, 100_000, 200_000, 400_000, 600_000, 800_000, MILLION)
+SCRATCH_CHECKPOINTS = tuple(range(0, 5 * MILLION + 1, 250_000))
+
+
+class _Pause(Exception):
+    """Raised by the --until hook once the run's checkpoint at the limit is on disk."""
+
+
+def _timed(run_dir: Path, until: int | None):
+    """An on_step hook that keeps the run's training seconds per checkpoint (``wall.json``, over restarts) and
+    stops the run after its checkpoint at ``until``."""
+    path = run_dir.parent / f"{run_dir.name}.wall.json"
+    wall = {int(k): v for k, v in json.loads(path.read_text()).items()} if path.exists() else {}
+    base = max(wall.values(), default=0.0)
+    start = time.perf_counter()
+
+    def hook(engine) -> None:
+        steps = engine.state.env_steps
+        done = checkpoint_steps(run_dir)
+        for step in done:
+            if step not in wall:
+                wall[step] = base + time.perf_counter() - start
+                write_json(path, {str(k): v for k, v in sorted(wall.items())})
+        if until is not None and steps > until and until in done:
+            raise _Pause
+
+    return hook
+
+
+def trained(out: Path, settings: dict[str, Any], until: int | None = None) -> Path:
+    """The run folder ``out`` trained (or resumed) on ``settings``, up to ``until`` env steps this time."""
+    cfg = TrainConfig.from_dict(settings)
+    if out.exists() and RunRecord.load(out).status == "finished":
+        return out
+    try:
+        train(cfg, out=out, progress=True, hooks={"on_step": [_timed(out, until)]})
+    except _Pause:
+        print(f"{out}: paused at {until} env steps (run it again to continue)", flush=True)
+    return out
+
+
+def judged(run: Path, step: int, side: str, opponent: str, games: int) -> dict[str, float]:
+    """The side's standing at checkpoint ``step`` against the scripted ``opponent`` (cached next to the run)."""
+    path = run.parent / "judged" / f"{run.name}@{step}:{side}-vs-{opponent}-{games}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    info = RunRecord.load(run)
+    me = checkpoint_player(f"{run}@{step}:{side}")[0]
+    rows = standing(me, scripted_player(opponent), get_env(info.env), info.env_options, games, EVAL_SEED)
+    result = summary(rows)
+    write_json(path, result)
+    return result
+
+
+def yardstick(env: str, env_options: dict, opponent: str, games: int, folder: Path) -> dict[str, float]:
+    """The heuristic's own standing against ``opponent`` on the same seeds (what a clone's goal rate is held to)."""
+    path = folder / "judged" / f"{YARDSTICK}-vs-{opponent}-{env}-{games}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    rows = standing(scripted_player(YARDSTICK), scripted_player(opponent), get_env(env), env_options, games, EVAL_SEED)
+    result = summary(rows)
+    write_json(path, result)
+    return result
+
+
+def interval(values: list[float]) -> str:
+    """Mean over seeds with its t 95% interval."""
+    a = np.asarray(values, dtype=float)
+    if len(a) < 2:
+        return f"{a.mean():.2f} (one seed)"
+    half = stats.t.ppf(0.975, len(a) - 1) * a.std(ddof=1) / np.sqrt(len(a))
+    return f"{a.mean():.2f} [{a.mean() - half:.2f}, {a.mean() + half:.2f}] over {len(a)} seeds"
+
+
+# --- the cases -----------------------------------------------------------------------
+def case_clone(args) -> None:
+    scores, ratios = [], []
+    for seed in args.seeds:
+        run = trained(args.out / f"clone_s{seed}", CLONE | {"seed": seed})
+        last = checkpoint_steps(run)[-1]
+        line, worst = [], np.inf
+        for opponent in (YARDSTICK, "noop", "random"):
+            mine = judged(run, last, "team", opponent, args.games)
+            if opponent == YARDSTICK:
+                theirs, score = mine["opponent_goal"], mine["score"]
+                scores.append(score)
+            else:
+                theirs = yardstick("lander", {}, opponent, args.games, args.out)["goal"]
+            ratio = mine["goal"] / theirs if theirs else float("nan")
+            worst = min(worst, ratio)
+            line.append(f"vs {opponent}: score {mine['score']:.2f} landed {mine['goal']:.2f} (heuristic {theirs:.2f})")
+        ratios.append(worst)
+        print(f"clone seed {seed} ({mine['games']} games each): " + "; ".join(line), flush=True)
+    print(f"clone score vs heuristic team: {interval(scores)}")
+    print(f"RATIO clone_vs_teacher={np.median(scores):.2f}")
+    print(f"RATIO clone_landing_rate={np.median(ratios):.2f}")
+
+
+def _curve(runs: list[Path], sides: list[str], label: str, args) -> dict[int, list[float]]:
+    """Per checkpoint step: each seed's mean score of ``sides`` against the heuristic; prints the table."""
+    by_step: dict[int, list[float]] = {}
+    for run in runs:
+        cells = []
+        for step in checkpoint_steps(run):
+            results = [judged(run, step, side, YARDSTICK, args.games) for side in sides]
+            score = float(np.mean([r["score"] for r in results]))
+            goal, theirs = np.mean([r["goal"] for r in results]), np.mean([r["opponent_goal"] for r in results])
+            by_step.setdefault(step, []).append(score)
+            cells.append(f"{step // 1000}k {score:.2f} (goal {goal:.2f} vs {theirs:.2f})")
+        print(f"{label} {run.name}: " + "  ".join(cells), flush=True)
+    return by_step
+
+
+def case_sct(args) -> None:
+    runs = []
+    for seed in args.seeds:
+        clone = trained(args.out / f"clone_s{seed}", CLONE | {"seed": seed})
+        settings = {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
+        runs.append(trained(args.out / f"sct_from_clone_s{seed}", settings | {"init": str(clone)}, args.until))
+    by_step = _curve(runs, ["red", "blue"], "sct from clone", args)
+    early = [
+        judged(r, 100_000, s, YARDSTICK, args.games)
+        for r in runs
+        if 100_000 in checkpoint_steps(r)
+        for s in ("red", "blue")
+    ]
+    if early:
+        score = np.median([r["score"] for r in early])
+        landing = np.median([r["goal"] / r["opponent_goal"] if r["opponent_goal"] else np.nan for r in early])
+        print(f"RATIO sct_from_clone_100k_vs_heuristic={score:.2f}")
+        print(f"RATIO sct_from_clone_100k_landing_rate={landing:.2f}")
+    last = max(by_step)
+    print(f"sct from clone at {last} env steps: {interval(by_step[last])}")
+    print(f"RATIO sct_from_clone_vs_heuristic={np.median(by_step[last]):.2f}  (at {last} env steps)")
+
+
+def case_racer(args) -> None:
+    runs = []
+    for seed in args.seeds:
+        clone = trained(args.out / f"racing_clone_s{seed}", RACING | CLONE | {"seed": seed})
+        settings = RACING | {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
+        runs.append(trained(args.out / f"racing_sct_from_clone_s{seed}", settings | {"init": str(clone)}, args.until))
+    by_step = _curve(runs, ["car_0", "car_1"], "racing sct from clone", args)
+    last = max(by_step)
+    print(f"racing sct from clone at {last} env steps: {interval(by_step[last])}")
+    print(f"RATIO racer_from_clone_vs_heuristic={np.median(by_step[last]):.2f}  (at {last} env steps)")
+
+
+def case_scratch(args) -> None:
+    runs = []
+    for seed in args.seeds:
+        settings = {"paradigm": "sct", "seed": seed, "timesteps": 5 * MILLION, "checkpoints": SCRATCH_CHECKPOINTS}
+        runs.append(trained(args.out / f"sct_scratch_s{seed}", settings, args.until))
+    by_step = _curve(runs, ["red", "blue"], "sct from scratch", args)
+    reached = [next((s for s in sorted(by_step) if by_step[s][i] >= 0.5), None) for i in range(len(runs)) if True]
+    trained_to = min(checkpoint_steps(r)[-1] for r in runs)
+    text = [f"{s}" if s is not None else f"not reached by {trained_to}" for s in reached]
+    print(f"scratch budget to competence per seed: {', '.join(text)}")
+    value = np.median([s if s is not None else np.inf for s in reached])
+    print(
+        f"RATIO scratch_budget_to_competence={'not reached by ' + str(trained_to) if np.isinf(value) else int(value)}"
+    )
+
+
+def case_figure(args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for pattern, clone_of, label, colour in (
+        ("sct_scratch_s{}", None, "SCT from scratch", "tab:grey"),
+        ("sct_from_clone_s{}", "clone_s{}", "SCT from a clone (clone time included)", "tab:blue"),
+    ):
+        for seed in args.seeds:
+            run = args.out / pattern.format(seed)
+            if not run.exists():
+                continue
+            wall = {int(k): v for k, v in json.loads((args.out / f"{run.name}.wall.json").read_text()).items()}
+            offset = 0.0
+            if clone_of is not None:
+                clone_wall = json.loads((args.out / f"{clone_of.format(seed)}.wall.json").read_text())
+                offset = max(clone_wall.values())
+            steps = [s for s in checkpoint_steps(run) if s in wall]
+            scores = [
+                np.mean([judged(run, s, side, YARDSTICK, args.games)["score"] for side in ("red", "blue")])
+                for s in steps
+            ]
+            ax.plot(
+                [(offset + wall[s]) / 60 for s in steps],
+                scores,
+                "o-",
+                color=colour,
+                alpha=0.7,
+                label=label if seed == args.seeds[0] else None,
+            )
+    ax.axhline(0.5, color="black", lw=0.8, ls="--")
+    ax.set_xlabel("training wall-clock minutes (2 cores)")
+    ax.set_ylabel("score against the heuristic team")
+    ax.set_ylim(0, 1)
+    ax.legend()
+    ax.set_title(f"Lander: score against the heuristic team ({args.games} seeds x 2 colours per point)")
+    path = args.out / "competence_curve.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+
+
+CASES = {"clone": case_clone, "sct": case_sct, "racer": case_racer, "scratch": case_scratch, "figure": case_figure}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("case", choices=sorted(CASES))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--games", type=int, default=20, help="held-out seeds per judgement, each played twice")
+    parser.add_argument("--until", type=int, default=None, help="stop each run at this many env steps this time")
+    parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/competence"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    CASES[args.case](args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,92 @@
+"""Where a player stands against a game's scripted yardstick: its score against it and how often it does the task.
+
+Beating ``noop`` and ``random`` is not competence. Every game ships a scripted
+``heuristic`` (:data:`YARDSTICK`), and its registry entry names the goal that
+means the task was done (``EnvEntry.goals``: the lander's descender resting on
+the pad at the end, racing's completed lap). :func:`standing` plays a player
+against an opponent on ``games`` seeds, each seed once per rotation of the
+sides (lander colours, grid slots), greedily, and returns one row per game:
+the player's score (1 win, 0.5 draw, 0 loss) and whether each side reached the
+goal at the game's end. :func:`summary` reduces such rows to rates with
+Wilson intervals over games.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from envs.registry import EnvEntry
+from selfplay.run import Player, RunRecord
+from tournaments.matches import PolicyCache, plan_matches, play_batched
+
+YARDSTICK = "heuristic"
+"""The scripted player every game's competence is judged against."""
+
+
+def standing(
+    player: Player,
+    opponent: Player,
+    entry: EnvEntry,
+    env_options: dict[str, Any],
+    games: int,
+    base_seed: int = 0,
+    device: str = "cpu",
+) -> pd.DataFrame:
+    """``games`` seeds of ``player`` against ``opponent``, each played once per side rotation: one row per game
+    with ``score`` (the player's), ``goal`` and ``opponent_goal`` (the game's goal reached by any seat of each
+    side at the end; NaN if the game has none), ``seed``, ``leg``, ``return`` and ``opponent_return``."""
+    records = {p.run: RunRecord.load(p.run).policies for p in (player, opponent) if p.run}
+    cache = PolicyCache(records, device)
+    specs = plan_matches([player, opponent], games, base_seed)
+    rows: list[dict[str, Any]] = []
+
+    def ended(row: dict[str, Any]) -> None:
+        mine = 0 if row["player_a"] == player.id else 1
+        goals = row.get("goals", [np.nan, np.nan])
+        returns = (row["return_a"], row["return_b"])
+        rows.append(
+            {
+                "seed": row["seed"],
+                "leg": row["leg"],
+                "score": row["score_a"] if mine == 0 else 1.0 - row["score_a"],
+                "goal": float(goals[mine]),
+                "opponent_goal": float(goals[1 - mine]),
+                "return": returns[mine],
+                "opponent_return": returns[1 - mine],
+            }
+        )
+
+    play_batched(specs, entry, env_options, cache, ended)
+    return pd.DataFrame(rows).sort_values(["seed", "leg"], ignore_index=True)
+
+
+def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson's 95% score interval for a rate of ``successes`` in ``n`` trials (draws count half a success)."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (float(centre - half), float(centre + half))
+
+
+def summary(games: pd.DataFrame) -> dict[str, float]:
+    """Score, goal rates and their ratio from :func:`standing`'s rows, with Wilson 95% intervals over games."""
+    n = len(games)
+    score_low, score_high = wilson(float(games["score"].sum()), n)
+    goal_rate, their_rate = float(games["goal"].mean()), float(games["opponent_goal"].mean())
+    goal_low, goal_high = wilson(float(games["goal"].sum()), n) if goal_rate == goal_rate else (np.nan, np.nan)
+    return {
+        "games": n,
+        "score": float(games["score"].mean()),
+        "score_low": score_low,
+        "score_high": score_high,
+        "goal": goal_rate,
+        "goal_low": goal_low,
+        "goal_high": goal_high,
+        "opponent_goal": their_rate,
+        "goal_ratio": goal_rate / their_rate if their_rate > 0 else float("nan"),
+    }

@@ -1,0 +1,395 @@
+"""Imitation foundations: behaviour cloning plus DAgger of a game's scripted players into PPO's own policies.
+
+``--paradigm imitate`` trains one policy per role (the same SB3 ``MlpPolicy``
+PPO trains) to act as its teacher, a scripted player of the game
+(``imitate_teacher``, default ``heuristic``). The budget is split into
+``imitate_rounds`` rounds of env steps over K game copies:
+
+- round 0, behaviour cloning: the teachers drive the learning side;
+- every later round, DAgger (Ross et al. 2011): the clones drive and the
+  teachers label every state the clones visit, so the clone learns to recover
+  from its own mistakes. A copy's episodes alternate between sampled actions
+  (as PPO will act from the clone) and greedy ones (as tournaments judge it).
+
+In every round each copy's opposing side is drawn per episode from
+``imitate_opponents`` (``clone``: the clones themselves, whose seats are
+labelled too; or any scripted player of the game, noop and random included),
+and the learning side alternates colours. A clone whose data held only
+clone-driven opponents reads opponents it never saw behave otherwise: tried
+on the lander, its descender landed in 5% of games against a noop team where
+the heuristic lands in 75%.
+
+After each round the policies are fitted to the aggregated dataset: the
+teacher's action's negative log-likelihood through SB3's own
+``evaluate_actions`` (cross-entropy for discrete seats, Gaussian
+log-likelihood for Box seats). The value head is fitted too, to the
+discounted returns the seats drew in that round (bootstrapped with the value
+of the last state where an episode was truncated), scaled as the PPO run that
+starts from the clone will scale them (:class:`~selfplay.learners.RewardScaler`'s
+statistics, saved with the checkpoint and restored by an ``--init`` run), so
+PPO's first updates do not start from a random critic.
+
+A checkpoint after every round holds the plain SB3 zips, the reward scalers'
+statistics and the aggregated dataset (``dataset.npz``), so a killed run
+resumes at its last round boundary and ends as an uninterrupted one does.
+
+Written by hand: the maintained ``imitation`` package (1.0.1) pins
+stable-baselines3 ~=2.2.1 and gymnasium ~=0.29, so it cannot be installed
+beside this project's SB3 2.9 and Gymnasium 1.x; the loop is small, on SB3's
+policy API.
+"""
+
+from __future__ import annotations
+
+import io
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.utils import explained_variance
+
+from selfplay.atomic import write_atomic
+from selfplay.engine import EngineState
+from selfplay.errors import UsageError
+from selfplay.games import GameFactory, make_games
+from selfplay.learners import unchecked_distributions
+from selfplay.paradigms import Paradigm, check_scripted, teacher_of
+
+CLONE = "clone"
+"""The opponent that is the clones themselves (and the learning side's driver in DAgger rounds)."""
+TEACHER = "teacher"
+"""The learning side's driver in the behaviour-cloning round."""
+DATASET_FILE = "dataset.npz"
+RETURNS_KEPT = 100  # episodes behind the progress bar's mean return per role
+
+
+def opponents_of(cfg, entry) -> tuple[str, ...]:
+    """The opponents drawn per episode: ``imitate_opponents``, or the clones and every scripted player."""
+    return tuple(cfg.imitate_opponents) or (CLONE, *entry.scripted)
+
+
+def check_imitation(cfg, entry, env, policies: dict[str, Any]) -> None:
+    """UsageError in one line unless every role has a teacher that can drive it, every opponent is the clone or a
+    scripted player of the game, and every policy is an MlpPolicy (``policies``: name -> its PPOConfig)."""
+    roles = {entry.role(s) for s in env.possible_agents}
+    for item in cfg.imitate_teacher:
+        role, sep, name = item.rpartition("=")
+        if sep and role not in roles:
+            raise UsageError(f"imitate_teacher {item!r}: {entry.name} has no role {role!r}; roles: {', '.join(roles)}")
+        if name not in entry.scripted:
+            raise UsageError(
+                f"imitate_teacher {item!r}: {name!r} is not a scripted player of {entry.name}; "
+                f"valid: {', '.join(entry.scripted)}"
+            )
+    for role in sorted(roles):
+        check_scripted(entry, env, teacher_of(cfg, role))
+    for name in cfg.imitate_opponents:
+        if name != CLONE:
+            if name not in entry.scripted:
+                raise UsageError(
+                    f"imitate_opponents: {name!r} is neither clone nor a scripted player of {entry.name}; "
+                    f"valid: clone, {', '.join(entry.scripted)}"
+                )
+            check_scripted(entry, env, name)
+    for name, ppo in policies.items():
+        if ppo.policy != "MlpPolicy":
+            raise UsageError(f"imitate clones into MlpPolicy; policy {name} is {ppo.policy}")
+    if cfg.checkpoints or cfg.checkpoint_every:
+        raise UsageError("imitate checkpoints after every round (imitate_rounds); drop checkpoints/checkpoint_every")
+
+
+@dataclass
+class Samples:
+    """One role's states with the teacher's actions (and, for one round, the value targets)."""
+
+    obs: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.stack(self.obs), np.stack(self.actions)
+
+
+@dataclass
+class _Stream:
+    """One labelled seat of one copy in its current episode: where its samples went and what it earned."""
+
+    rows: list[int] = field(default_factory=list)
+    rewards: list[float] = field(default_factory=list)
+
+
+@dataclass
+class _RoundData:
+    """What one round added for one role: where its states start in the dataset, and its finished episodes
+    (each with the value of its last state when truncated)."""
+
+    first: int
+    episodes: list[tuple[_Stream, float]] = field(default_factory=list)
+
+
+@dataclass
+class RoleReturns:
+    """A role's recent episode returns, for the progress bar (the engine's learners show the same)."""
+
+    returns: deque = field(default_factory=lambda: deque(maxlen=RETURNS_KEPT))
+
+    def mean_reward(self) -> float | None:
+        return float(np.mean(self.returns)) if self.returns else None
+
+
+class Imitation:
+    """Runs an ``imitate`` paradigm's rounds: collect with teachers or clones, label, fit, checkpoint.
+
+    It offers what :func:`selfplay.train.train` and the progress bar use of an
+    :class:`~selfplay.engine.Engine`: ``models``, ``state``, ``paradigm``,
+    ``learners`` (recent returns), ``on_step`` hooks and ``run()``.
+    """
+
+    def __init__(
+        self,
+        plan,
+        models: dict,
+        state: EngineState,
+        run_dir: Path,
+        save_checkpoint: Callable[[Any], None],
+        scalers: dict[str, dict[str, float]] | None = None,
+    ):
+        self.cfg, self.entry = plan.cfg, plan.entry
+        self.paradigm: Paradigm = plan.paradigm
+        self.models, self.state, self.run_dir = models, state, run_dir
+        self.save_checkpoint = save_checkpoint
+        self.on_step: list[Callable[[Imitation], None]] = []
+        self.learners = {role: RoleReturns() for role in models}
+        probe = self.entry.make(**self.cfg.env_options)
+        self.seats = list(probe.possible_agents)
+        self.sides = [list(seats) for seats in self.entry.teams(probe).values()]
+        self.role = {seat: self.entry.role(seat) for seat in self.seats}
+        self.spaces = {seat: (probe.observation_space(seat), probe.action_space(seat)) for seat in self.seats}
+        self.opponents = opponents_of(self.cfg, self.entry) if len(self.sides) > 1 else ()
+        self.dataset = {role: Samples() for role in models}
+        self.scalers: dict[str, dict[str, float]] = dict(scalers or {})
+        """role -> the reward scaler statistics its value head was fitted under (state.json's reward_scalers)."""
+        if state.env_steps:
+            self._load_dataset(run_dir / "checkpoints" / str(state.env_steps) / DATASET_FILE)
+
+    # --- what a checkpoint holds --------------------------------------------------------
+    def snapshot_state(self) -> dict[str, Any]:
+        return self.state.to_dict() | {"reward_scalers": self.scalers}
+
+    def checkpoint_files(self) -> dict[str, Callable[[Path], None]]:
+        return {DATASET_FILE: self._save_dataset}
+
+    def _save_dataset(self, path: Path) -> None:
+        arrays = {}
+        for role, samples in self.dataset.items():
+            if samples.obs:
+                arrays[f"{role}/obs"], arrays[f"{role}/actions"] = samples.arrays()
+        buffer = io.BytesIO()
+        np.savez(buffer, allow_pickle=False, **arrays)
+        write_atomic(path, lambda tmp: Path(tmp).write_bytes(buffer.getvalue()))
+
+    def _load_dataset(self, path: Path) -> None:
+        with np.load(path) as data:
+            for role, samples in self.dataset.items():
+                if f"{role}/obs" in data:
+                    samples.obs = list(data[f"{role}/obs"])
+                    samples.actions = list(data[f"{role}/actions"])
+
+    # --- the rounds ---------------------------------------------------------------------
+    def run(self) -> None:
+        if self.state.env_steps == 0:
+            self.save_checkpoint(self)  # the untrained policies, as every run's step 0
+        with unchecked_distributions():
+            while self.state.phase < len(self.paradigm.phases):
+                r = self.state.phase
+                torch.manual_seed(int(np.random.SeedSequence([self.cfg.seed, r, 0x494D]).generate_state(1)[0]))
+                data = self._collect(r, self.paradigm.phases[r].steps)
+                for role, model in self.models.items():
+                    self._fit(role, model.policy, data[role])
+                    model.logger.record("time/env_steps", self.state.env_steps)
+                    model.logger.record("imitate/round", r)
+                    model.logger.dump(step=self.state.env_steps)
+                self.state.phase += 1
+                self.state.phase_steps = 0
+                self.save_checkpoint(self)
+
+    def _collect(self, r: int, steps: int) -> dict[str, _RoundData]:
+        """Play ``steps`` env steps of round ``r`` and add the labelled states to the dataset. Returns, per role,
+        how many states the round added and their value targets (finished episodes only)."""
+        cfg, n = self.cfg, self.cfg.n_envs
+        base = int(np.random.SeedSequence([cfg.seed, r, 0x4441]).generate_state(1)[0])
+        games = make_games(GameFactory(cfg.env, cfg.env_options), n, base, cfg.vec)
+        rng = np.random.default_rng([cfg.seed, r, 0x4F50])
+        teachers = {s: self._scripted(teacher_of(cfg, self.role[s]), s, rng) for s in self.seats}
+        scripted = {(o, s): self._scripted(o, s, rng) for o in self.opponents if o != CLONE for s in self.seats}
+        learner = CLONE if r > 0 else TEACHER
+        data = {role: _RoundData(len(self.dataset[role].obs)) for role in self.models}
+        streams: dict[tuple[int, str], _Stream] = {}
+        episodes = [0] * n
+        drawn = [self._draw(r, k, 0) for k in range(n)]
+        obs = games.reset()
+        try:
+            for _ in range(0, steps, n):
+                driver = {  # (copy, seat) -> TEACHER, CLONE or an opponent's name
+                    (k, s): learner if s in self.sides[side] else opponent
+                    for k, (side, opponent) in enumerate(drawn)
+                    for s in self.seats
+                }
+                actions: list[dict[str, Any]] = [{} for _ in range(n)]
+                for s in self.seats:
+                    rows = [k for k in range(n) if driver[k, s] in (CLONE, TEACHER)]
+                    if not rows:
+                        continue
+                    labels = teachers[s].predict(np.stack([obs[k][s] for k in rows]))[0]
+                    samples = self.dataset[self.role[s]]
+                    for k, label in zip(rows, labels):
+                        streams.setdefault((k, s), _Stream()).rows.append(len(samples.obs))
+                        samples.obs.append(np.asarray(obs[k][s], dtype=np.float32))
+                        samples.actions.append(np.asarray(label))
+                        if driver[k, s] == TEACHER:
+                            actions[k][s] = label
+                for role, model in self.models.items():
+                    for greedy in (False, True):  # odd episodes of a copy greedy (as judged), even ones sampled
+                        who = [
+                            (k, s)
+                            for (k, s), d in driver.items()
+                            if d == CLONE and self.role[s] == role and episodes[k] % 2 == greedy
+                        ]
+                        if who:
+                            seen = np.stack([obs[k][s] for k, s in who])
+                            chosen, _ = model.policy.predict(seen, deterministic=greedy)
+                            for (k, s), a in zip(who, chosen):
+                                actions[k][s] = a
+                for (k, s), d in driver.items():
+                    if d not in (CLONE, TEACHER):
+                        actions[k][s] = scripted[d, s].predict(obs[k][s])[0]
+                obs, rewards, ended, truncated, infos = games.step(actions)
+                self.state.env_steps += n
+                self.state.phase_steps += n
+                for (k, s), stream in streams.items():
+                    stream.rewards.append(float(rewards[k].get(s, 0.0)))
+                for k in np.flatnonzero(ended).tolist():
+                    for s in self.seats:
+                        if (k, s) in streams:
+                            stream = streams.pop((k, s))
+                            tail = self._value(s, infos[k]["terminal_observation"][s]) if truncated[k] else 0.0
+                            data[self.role[s]].episodes.append((stream, tail))
+                            self.learners[self.role[s]].returns.append(sum(stream.rewards))
+                    episodes[k] += 1
+                    drawn[k] = self._draw(r, k, episodes[k])
+                for hook in self.on_step:
+                    hook(self)
+        finally:
+            games.close()
+        return data
+
+    def _draw(self, r: int, k: int, episode: int) -> tuple[int, str]:
+        """Copy ``k``'s episode: which side learns (alternating) and who plays the others (drawn)."""
+        side = (k + episode) % len(self.sides)
+        if not self.opponents:
+            return side, CLONE
+        rng = np.random.default_rng([self.cfg.seed, r, k, episode, 0x4452])
+        return side, self.opponents[int(rng.integers(len(self.opponents)))]
+
+    def _scripted(self, name: str, seat: str, rng: np.random.Generator):
+        return self.entry.scripted[name](seat, *self.spaces[seat], rng)
+
+    def _value(self, seat: str, obs: np.ndarray) -> float:
+        """The clone's value of one state (scaled units): what a truncated episode's returns are bootstrapped by."""
+        policy = self.models[self.role[seat]].policy
+        with torch.no_grad():
+            return float(policy.predict_values(policy.obs_to_tensor(obs)[0])[0, 0])
+
+    def _value_targets(self, role: str, data: _RoundData) -> tuple[np.ndarray, np.ndarray] | None:
+        """The round's states of ``role`` with their discounted returns, scaled as a
+        :class:`~selfplay.learners.RewardScaler` with the round's statistics scales them (kept in
+        ``self.scalers``), plus gamma^(steps left) times the value of a truncated episode's last state."""
+        if not data.episodes:
+            return None
+        gamma = self.cfg.ppo_for(role).gamma
+        rms = RunningMeanStd(shape=())
+        rms.update(np.concatenate([_running(stream.rewards, gamma) for stream, _ in data.episodes]))
+        self.scalers[role] = {"mean": float(rms.mean), "var": float(rms.var), "count": float(rms.count)}
+        scale = float(np.sqrt(rms.var + 1e-8))
+        rows, targets = [], []
+        for stream, tail in data.episodes:
+            left = len(stream.rows) - np.arange(len(stream.rows))
+            rows.extend(stream.rows)
+            targets.append(np.asarray(_discounted(stream.rewards, gamma)) / scale + tail * gamma**left)
+        obs = np.stack([self.dataset[role].obs[i] for i in rows])
+        return obs, np.concatenate(targets).astype(np.float32)
+
+    def _fit(self, role: str, policy, data: _RoundData) -> None:
+        """Behaviour cloning on the aggregated dataset, then the value head on the round's returns; logs both."""
+        cfg, logger = self.cfg, self.models[role].logger
+        obs, actions = self.dataset[role].arrays()
+        values = self._value_targets(role, data)  # before the fit: tails use the critic that played the round
+        rng = np.random.default_rng([cfg.seed, self.state.phase, *role.encode()])
+        if data.first > 0:  # the round's states are new to the policy: a held-out agreement
+            logger.record("imitate/agreement_new_states", _agreement(policy, obs[data.first :], actions[data.first :]))
+        policy.set_training_mode(True)
+        x, a = torch.as_tensor(obs, device=policy.device), torch.as_tensor(actions, device=policy.device)
+        optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.imitate_learning_rate)
+        losses = []
+        for _ in range(cfg.imitate_epochs):
+            for batch in _batches(len(obs), cfg.imitate_batch_size, rng):
+                _, log_prob, _ = policy.evaluate_actions(x[batch], a[batch])
+                loss = -log_prob.mean()
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                losses.append(loss.item())
+        logger.record("imitate/bc_loss", float(np.mean(losses[-(len(losses) // cfg.imitate_epochs or 1) :])))
+        logger.record("imitate/samples", len(obs))
+        if values is not None:
+            v_x = torch.as_tensor(values[0], device=policy.device)
+            v_y = torch.as_tensor(values[1], device=policy.device)
+            optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.imitate_learning_rate)
+            for _ in range(cfg.imitate_epochs):
+                for batch in _batches(len(v_x), cfg.imitate_batch_size, rng):
+                    loss = torch.nn.functional.mse_loss(policy.predict_values(v_x[batch]).flatten(), v_y[batch])
+                    optimizer.zero_grad()
+                    loss.backward()
+                    optimizer.step()
+            with torch.no_grad():
+                predicted = policy.predict_values(v_x).flatten().cpu().numpy()
+            logger.record("imitate/value_explained_variance", float(explained_variance(predicted, values[1])))
+        policy.set_training_mode(False)
+        logger.record("imitate/agreement", _agreement(policy, obs, actions))
+
+
+def _agreement(policy, obs: np.ndarray, actions: np.ndarray) -> float:
+    """Share of ``obs`` where the policy's greedy action is the teacher's (discrete seats), or 1 - half the mean
+    absolute action difference (Box seats in [-1, 1])."""
+    chosen, _ = policy.predict(obs, deterministic=True)
+    if np.issubdtype(actions.dtype, np.integer):
+        return float(np.mean(chosen.reshape(actions.shape) == actions))
+    return float(1.0 - np.mean(np.abs(chosen - actions)) / 2.0)
+
+
+def _batches(n: int, size: int, rng: np.random.Generator):
+    order = rng.permutation(n)
+    for i in range(0, n, size):
+        yield torch.as_tensor(order[i : i + size])
+
+
+def _discounted(rewards: list[float], gamma: float) -> list[float]:
+    """Discounted return from every step of one episode."""
+    out, g = [0.0] * len(rewards), 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        g = rewards[t] + gamma * g
+        out[t] = g
+    return out
+
+
+def _running(rewards: list[float], gamma: float) -> list[float]:
+    """The discounted sums a :class:`~selfplay.learners.RewardScaler` tracks, after every step of one episode."""
+    out, g = [], 0.0
+    for r in rewards:
+        g = g * gamma + r
+        out.append(g)
+    return out
