@@ -12,7 +12,7 @@ resumes it), trained with the defaults plus the case's settings below.
 call continues it), so a long budget can be spread over sessions. Every
 checkpoint is judged greedily on ``--games`` held-out seeds, each played with
 the sides swapped (lander colours, grid slots), by
-:func:`selfplay.competence.standing`; each judgement is cached as JSON next to
+:func:`tournaments.competence.standing`; each judgement is cached as JSON next to
 the runs, and so is each run's training wall time per checkpoint. Prints
 per-seed tables, the mean over seeds with a t-interval (3 seeds: 4.3 standard
 errors each side), and the ``RATIO`` lines of the competence issue:
@@ -46,10 +46,10 @@ import numpy as np
 from scipy import stats
 
 from envs.registry import get_env
-from selfplay.competence import YARDSTICK, standing, summary
 from selfplay.config import TrainConfig
 from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
 from selfplay.train import train
+from tournaments.competence import YARDSTICK, standing, summary
 
 EVAL_SEED = 10_000  # judged game seeds start here; training draws its own from the run seed
 CLONE = {"paradigm": "imitate", "timesteps": 100_000, "imitate_rounds": 8, "imitate_epochs": 20}

@@ -74,7 +74,7 @@ class EnvEntry:
     (a report warns when a player's games mostly fail this way)."""
     goals: dict[str, str] = field(default_factory=dict)
     """Boolean state columns that mark the task done, with what they mean (a report warns when never reached).
-    The first is the game's competence yardstick, read at a game's end (:mod:`selfplay.competence`): the
+    The first is the game's competence yardstick, read at a game's end (:mod:`tournaments.competence`): the
     lander's descender resting on the pad, racing's completed lap."""
     obs_layout: ObsLayout | None = None
     """The observation's named blocks, for the analyses that read positions from it (lander)."""

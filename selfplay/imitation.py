@@ -239,31 +239,8 @@ class Imitation:
                     for k, (side, opponent) in enumerate(drawn)
                     for s in self.seats
                 }
-                actions: list[dict[str, Any]] = [{} for _ in range(n)]
-                for s in self.seats:
-                    rows = [k for k in range(n) if driver[k, s] in (CLONE, TEACHER)]
-                    if not rows:
-                        continue
-                    labels = teachers[s].predict(np.stack([obs[k][s] for k in rows]))[0]
-                    samples = self.dataset[self.role[s]]
-                    for k, label in zip(rows, labels):
-                        streams.setdefault((k, s), _Stream()).rows.append(len(samples.obs))
-                        samples.obs.append(np.asarray(obs[k][s], dtype=np.float32))
-                        samples.actions.append(np.asarray(label))
-                        if driver[k, s] == TEACHER:
-                            actions[k][s] = label
-                for role, model in self.models.items():
-                    for greedy in (False, True):  # odd episodes of a copy greedy (as judged), even ones sampled
-                        who = [
-                            (k, s)
-                            for (k, s), d in driver.items()
-                            if d == CLONE and self.role[s] == role and episodes[k] % 2 == greedy
-                        ]
-                        if who:
-                            seen = np.stack([obs[k][s] for k, s in who])
-                            chosen, _ = model.policy.predict(seen, deterministic=greedy)
-                            for (k, s), a in zip(who, chosen):
-                                actions[k][s] = a
+                actions = self._label(obs, driver, teachers, streams)
+                self._clone_actions(obs, driver, episodes, actions)
                 for (k, s), d in driver.items():
                     if d not in (CLONE, TEACHER):
                         actions[k][s] = scripted[d, s].predict(obs[k][s])[0]
@@ -286,6 +263,39 @@ class Imitation:
         finally:
             games.close()
         return data
+
+    def _label(self, obs, driver, teachers, streams) -> list[dict[str, Any]]:
+        """Add every clone- or teacher-driven seat's state with its teacher's action to the dataset; returns the
+        copies' actions so far: the teacher's, where it drives."""
+        actions: list[dict[str, Any]] = [{} for _ in obs]
+        for s in self.seats:
+            rows = [k for k in range(len(obs)) if driver[k, s] in (CLONE, TEACHER)]
+            if not rows:
+                continue
+            labels = teachers[s].predict(np.stack([obs[k][s] for k in rows]))[0]
+            samples = self.dataset[self.role[s]]
+            for k, label in zip(rows, labels):
+                streams.setdefault((k, s), _Stream()).rows.append(len(samples.obs))
+                samples.obs.append(np.asarray(obs[k][s], dtype=np.float32))
+                samples.actions.append(np.asarray(label))
+                if driver[k, s] == TEACHER:
+                    actions[k][s] = label
+        return actions
+
+    def _clone_actions(self, obs, driver, episodes: list[int], actions: list[dict[str, Any]]) -> None:
+        """The clones' actions where they drive, one pass per role: sampled in a copy's even episodes (as PPO
+        will act), greedy in its odd ones (as tournaments judge)."""
+        for role, model in self.models.items():
+            for greedy in (False, True):
+                who = [
+                    (k, s)
+                    for (k, s), d in driver.items()
+                    if d == CLONE and self.role[s] == role and episodes[k] % 2 == greedy
+                ]
+                if who:
+                    chosen, _ = model.policy.predict(np.stack([obs[k][s] for k, s in who]), deterministic=greedy)
+                    for (k, s), a in zip(who, chosen):
+                        actions[k][s] = a
 
     def _draw(self, r: int, k: int, episode: int) -> tuple[int, str]:
         """Copy ``k``'s episode: which side learns (alternating) and who plays the others (drawn)."""

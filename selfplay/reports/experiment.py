@@ -13,11 +13,11 @@ import numpy as np
 import pandas as pd
 
 from selfplay.atomic import write_folder_atomic
-from selfplay.competence import YARDSTICK
 from selfplay.reports import figures, seeds
 from selfplay.reports.answers import strategy_kind
 from selfplay.reports.document import Document, Section, Table
 from selfplay.run import RunRecord
+from tournaments.competence import YARDSTICK
 
 if TYPE_CHECKING:
     from selfplay.experiment import ExperimentConfig, RunSpec
@@ -36,6 +36,10 @@ def judged_runs(specs: list[RunSpec]) -> pd.DataFrame:
         for side in RunRecord.load(s.out).learning_sides()
     ]
     return pd.DataFrame(rows)
+
+
+GOAL_COLUMNS = {"goal": "goal", "anchor_goal": "opponent_goal"}
+"""anchor_results' goal columns -> the pair results' columns they average (absent in tables without goals)."""
 
 
 def anchor_results(
@@ -72,7 +76,7 @@ def anchor_results(
             {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "seeds": len(per_seed)}
             | {"win_rate": per_seed.mean(), "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
             | {"beats_it": bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)}
-            | {"goal": part["goal"].mean(), "anchor_goal": part["opponent_goal"].mean()}
+            | {name: part[column].mean() if column in part else np.nan for name, column in GOAL_COLUMNS.items()}
         )
     table = pd.DataFrame(rows)
     arms = list(dict.fromkeys(players["arm"]))

@@ -9,9 +9,9 @@ from stable_baselines3 import PPO
 
 from envs.registry import get_env
 from selfplay.cli import main
-from selfplay.competence import standing, summary
 from selfplay.run import checkpoint_dir, checkpoint_player, checkpoint_steps, scripted_player
 from tests.conftest import killed_after
+from tournaments.competence import standing, summary
 
 QUIET = ["--no-progress", "--workers", "1"]
 
