@@ -29,7 +29,7 @@ errors each side), and the ``RATIO`` lines of the competence issue:
   score 0.5 against the heuristic team (median over seeds), or "not reached".
 
 Budgets, seeds and the metric of each case are fixed here, before any run:
-clone 100k env steps in 8 rounds of 20 epochs; SCT from the clone and racing
+clone 100k env steps over 8 copies in 8 rounds of 20 epochs; SCT from the clone and racing
 SCT 1M env steps; scratch 5M; seeds 0, 1 and 2 (the clone settings were tried
 on seed 100, which is not reported); 20 game seeds x 2 sides per judgement.
 """
@@ -52,7 +52,7 @@ from selfplay.train import train
 from tournaments.competence import YARDSTICK, standing, summary
 
 EVAL_SEED = 10_000  # judged game seeds start here; training draws its own from the run seed
-CLONE = {"paradigm": "imitate", "timesteps": 100_000, "imitate_rounds": 8, "imitate_epochs": 20}
+CLONE = {"paradigm": "imitate", "timesteps": 100_000, "n_envs": 8, "imitate_rounds": 8, "imitate_epochs": 20}
 RACING = {"env": "racing", "env_options": {"num_cars": 2}}
 MILLION = 1_000_000
 SCT_CHECKPOINTS = (0, 20_000, 50_000, 100_000, 200_000, 400_000, 600_000, 800_000, MILLION)
