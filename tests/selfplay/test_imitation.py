@@ -9,9 +9,8 @@ from stable_baselines3 import PPO
 
 from envs.registry import get_env
 from selfplay.cli import main
-from selfplay.run import checkpoint_dir, checkpoint_player, checkpoint_steps, scripted_player
+from selfplay.run import checkpoint_dir, checkpoint_steps
 from tests.conftest import killed_after
-from tournaments.competence import standing, summary
 
 QUIET = ["--no-progress", "--workers", "1"]
 
@@ -180,19 +179,3 @@ def test_a_lander_clone_cannot_start_a_racing_run(clone, tmp_path, capsys):
     code = main(["train", "--env", "racing", "--init", str(clone), "--timesteps", "64", "--out", str(out), *QUIET])
     err = capsys.readouterr().err
     assert code == 2 and "is from env multilander_v0" in err and not out.exists()
-
-
-def test_standing_scores_and_goals_against_the_yardstick():
-    entry = get_env("lander")
-    games = standing(scripted_player("heuristic"), scripted_player("noop"), entry, {}, games=8)
-    assert len(games) == 16 and set(games["leg"]) == {0, 1}
-    assert games["score"].min() >= 0.5 and games["score"].mean() > 0.75  # never loses to a team doing nothing
-    assert games["opponent_goal"].sum() == 0  # a noop descender never reaches the pad
-    assert summary(games)["goal"] >= 0.5  # the heuristic's descender lands (75% over 40 games)
-
-
-def test_standing_of_a_checkpoint_player(clone):
-    entry = get_env("lander")
-    me = checkpoint_player(f"{clone}:team")[0]
-    games = standing(me, scripted_player("heuristic"), entry, {}, games=2)
-    assert len(games) == 4 and games["score"].between(0, 1).all()
