@@ -7,15 +7,17 @@ import numpy as np
 import pandas as pd
 
 from selfplay.reports import sanity, stats
+from tournaments.competence import YARDSTICK
 
 MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
-ANCHORS = ("noop", "random", "heuristic")  # every contender meets each at the last checkpoint
+ANCHORS = ("noop", "random", YARDSTICK)  # every contender meets each at the last checkpoint
 BASELINES = ("noop", "random")
 """Reference players, not strategies: the pooled seen / held-out win rates of a mixture leave them out."""
 
 
 def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
-    """Per (contender, anchor) at the last checkpoint: games, wins, draws, losses, win rate with its 95% CI."""
+    """Per (contender, anchor) at the last checkpoint: games, wins, draws, losses, win rate with its 95% CI, and
+    (games with a goal) the share of those games in which the contender and the anchor had done the task."""
     rows = []
     scripted = last[~last["opponent_group"].isin(set(last["group"]))]
     for (contender, anchor), d in scripted.groupby(["contender", "opponent"]):
@@ -34,6 +36,8 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
                 "ci_low": rate["ci_low"],
                 "ci_high": rate["ci_high"],
                 "mean_return": float(d["net_return"].mean()),
+                "goal": float(d["goal"].mean()) if "goal" in d else np.nan,
+                "anchor_goal": float(d["opponent_goal"].mean()) if "opponent_goal" in d else np.nan,
             }
         )
     order = {a: k for k, a in enumerate(ANCHORS)}
@@ -51,6 +55,8 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
             "ci_low",
             "ci_high",
             "mean_return",
+            "goal",
+            "anchor_goal",
         ],
     )
     return out.sort_values(
@@ -138,9 +144,11 @@ def answers(
     opponent: str,
     ranking,
     reward: str,
+    task: str = "did the game's task",
 ) -> list[str]:
-    """The summary's first lines: the questions a user asks of a comparison, each answered with its interval."""
-    lines = _anchor_answers(anchors) + _trend_answers(trends, opponent, reward)
+    """The summary's first lines: the questions a user asks of a comparison, each answered with its interval
+    (``task``: what the game's goal means, e.g. "landed on the pad")."""
+    lines = _anchor_answers(anchors, task) + _trend_answers(trends, opponent, reward)
     paradigms = sorted({c.paradigm for c in cands})
     if len(paradigms) == 1:
         lines.append(f"Only one paradigm ({paradigms[0]}) is compared, so no paradigm is ranked.")
@@ -150,8 +158,9 @@ def answers(
     return lines
 
 
-def _anchor_answers(anchors: pd.DataFrame) -> list[str]:
-    """Per contender: its win rate against each anchor at its last checkpoint."""
+def _anchor_answers(anchors: pd.DataFrame, task: str) -> list[str]:
+    """Per contender: its win rate against each anchor at its last checkpoint, and where it stands against the
+    yardstick: parity or not, and how often each side did the game's ``task`` in those games."""
     lines = []
     for contender, d in anchors.groupby("contender", sort=False):
         parts = [
@@ -164,6 +173,14 @@ def _anchor_answers(anchors: pd.DataFrame) -> list[str]:
             + "; ".join(parts)
             + "."
         )
+        for _, r in d[d["anchor"] == YARDSTICK].iterrows():
+            stand = "above" if r["ci_low"] > 0.5 else "below" if r["ci_high"] < 0.5 else "not distinguishable from"
+            goal = (
+                f"; it {task} in {r['goal']:.0%} of those games, the {YARDSTICK} in {r['anchor_goal']:.0%}"
+                if np.isfinite(r["goal"])
+                else ""
+            )
+            lines.append(f"Against the {YARDSTICK}, the competence yardstick, {contender} is {stand} parity{goal}.")
     return lines
 
 

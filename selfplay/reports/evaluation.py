@@ -252,13 +252,16 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry, places: list[int]) -> pd.
     return pd.concat(frames, ignore_index=True)
 
 
-def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
+def episodes_table(records: pd.DataFrame, goal: str | None = None) -> pd.DataFrame:
     """One row per (episode, contender): session, group, steps, the episode return, its place and score.
 
     ``place`` is the game's own result (``EnvEntry.result``, the tournament's rule: 1 = best, shared
     in a draw); ``score`` is 1 for the best place, split when shared, else 0. Lander returns are net
     (zero-sum): one agent's return is its team's net reward. Games with a ``finished`` state column
-    (racing) add ``finished`` and ``finish_t`` (steps to complete the lap, NaN if it did not).
+    (racing) add ``finished`` and ``finish_t`` (steps to complete the lap, NaN if it did not). With ``goal``
+    (the game's first ``EnvEntry.goals`` column), ``goal`` says whether any of the contender's seats had done
+    the task at the episode's last step (the lander: its descender resting on the pad), and ``opponent_goal``
+    the same of the other side in that episode.
     """
     first_seat = records.groupby(["episode", "contender"])["seat"].transform("min")
     own = records[records["seat"] == first_seat]
@@ -285,6 +288,12 @@ def episodes_table(records: pd.DataFrame) -> pd.DataFrame:
         done = own[own["finished"]].groupby(["episode", "contender"])["t"].min().rename("finish_t")
         table = table.join(done, on=["episode", "contender"])
         table["finished"] = table["finish_t"].notna()
+    if goal is not None and goal in records:
+        last = records[records["t"] == records.groupby("episode")["t"].transform("max")]
+        reached = last.groupby(["episode", "contender"])[goal].any().rename("goal").astype(float)
+        table = table.join(reached, on=["episode", "contender"])
+        total = table.groupby("episode")["goal"].transform("sum")
+        table["opponent_goal"] = total - table["goal"]  # two sides per episode
     best = table.groupby("episode")["place"].transform("min")
     shared = table.groupby(["episode", "place"])["place"].transform("size")
     table["score"] = np.where(table["place"] == best, 1.0 / shared, 0.0)

@@ -12,12 +12,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from envs.registry import get_env
 from selfplay.atomic import write_folder_atomic
 from selfplay.reports import figures, seeds
 from selfplay.reports.answers import strategy_kind
 from selfplay.reports.document import Document, Section, Table
 from selfplay.run import RunRecord
-from tournaments.competence import YARDSTICK
+from tournaments.competence import YARDSTICK, wilson
 
 if TYPE_CHECKING:
     from selfplay.experiment import ExperimentConfig, RunSpec
@@ -76,6 +77,7 @@ def anchor_results(
             {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "seeds": len(per_seed)}
             | {"win_rate": per_seed.mean(), "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
             | {"beats_it": bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)}
+            | dict(zip(("games_low", "games_high"), wilson(float(part["score"].sum()), len(part))))
             | {name: part[column].mean() if column in part else np.nan for name, column in GOAL_COLUMNS.items()}
         )
     table = pd.DataFrame(rows)
@@ -126,7 +128,8 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
         fig.mkdir()
         arms = ", ".join(a.name for a in cfg.arms)
         doc = Document(f"Experiment {cfg.file.stem}: {arms} over seeds {list(cfg.seeds)}")
-        doc.summary = _summary(summary, h2h, anchors, metric)
+        goals = get_env(cfg.env).goals
+        doc.summary = _summary(summary, h2h, anchors, metric, next(iter(goals.values()), "did the game's task"))
         doc.warnings = list(result.warnings)
         doc.sections = [
             _setup_section(cfg, specs),
@@ -136,7 +139,8 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
                 "Against the anchors",
                 [
                     "Each arm's final checkpoints against the scripted players: the mean score over seeds "
-                    "(draws count half) with a 95% CI over seeds; beats_it: the whole interval above 0.5; goal "
+                    "(draws count half) with a 95% CI over seeds; beats_it: the whole interval above 0.5; "
+                    "games_low, games_high: Wilson's 95% interval over the games themselves; goal "
                     "and anchor_goal: the share of those games in which the arm and the anchor did the game's "
                     "task by the end (lander: the descender resting on the pad; racing: a completed lap)."
                 ],
@@ -153,7 +157,7 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
     return write_folder_atomic(cfg.out / "report", fill, replace=True)
 
 
-def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, metric: str) -> list[str]:
+def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, metric: str, task: str) -> list[str]:
     ranked = [
         f"{r.arm} {r.iqm:.0f}" + (f" [{r.ci_low:.0f}, {r.ci_high:.0f}]" if np.isfinite(r.ci_low) else "")
         for r in summary.itertuples(index=False)
@@ -186,15 +190,17 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
             + " (mean win rate over seeds)."
         )
     for r in anchors[anchors["anchor"] == YARDSTICK].itertuples(index=False):
-        stand = "above" if r.ci_low > 0.5 else "below" if r.ci_high < 0.5 else "not distinguishable from"
+        low, high = min(r.ci_low, r.games_low), max(r.ci_high, r.games_high)  # both intervals must clear 0.5
+        stand = "above" if low > 0.5 else "below" if high < 0.5 else "not distinguishable from"
         goal = (
-            f"; it reaches the goal in {r.goal:.0%} of those games, the heuristic in {r.anchor_goal:.0%}"
+            f"; it {task} in {r.goal:.0%} of those games, the {YARDSTICK} in {r.anchor_goal:.0%}"
             if np.isfinite(r.goal)
             else ""
         )
         lines.append(
             f"Against the {YARDSTICK} (the competence yardstick): {r.arm} scores {r.win_rate:.2f} "
-            f"[{r.ci_low:.2f}, {r.ci_high:.2f}] over {r.games} games, {stand} parity{goal}."
+            f"(95% CI over seeds [{r.ci_low:.2f}, {r.ci_high:.2f}], Wilson over its {r.games} games "
+            f"[{r.games_low:.2f}, {r.games_high:.2f}]): {stand} parity{goal}."
         )
     return lines
 

@@ -178,7 +178,7 @@ def _document(
     fig = folder / "figures"
     groups = sorted({c.group for c in cands})
     doc = Document(f"selfplay report: {entry.name}, " + " vs ".join(groups))
-    episodes = evaluation.episodes_table(records)
+    episodes = evaluation.episodes_table(records, next(iter(entry.goals), None))
     mine = episodes[episodes["group"].isin(groups)]
     yardstick = mine[mine["opponent_group"] == cfg.opponent]
     heads = mine[mine["opponent_group"].isin(groups)]
@@ -202,7 +202,8 @@ def _document(
         ranking = paradigm_ratings(tourney.ratings, contender_players(tourney.ratings, cands))
         doc.sections.append(_ratings_section(tourney, ranking, entry.name, fig))
 
-    doc.summary = answers.answers(anchors, trends, heads, cands, sessions, cfg.opponent, ranking, reward)
+    task = next(iter(entry.goals.values()), "did the game's task")
+    doc.summary = answers.answers(anchors, trends, heads, cands, sessions, cfg.opponent, ranking, reward, task)
     doc.warnings = answers.warnings(mine, records[records["group"].isin(groups)], entry, sessions, cands, cfg.opponent)
     if tourney is not None:  # e.g. checkpoints that play identically: their ratings say nothing about learning
         doc.warnings += [f"Tournament: {w}" for w in tourney.meta.get("warnings", [])]
