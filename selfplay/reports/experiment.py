@@ -73,11 +73,12 @@ def anchor_results(
     for (arm, anchor, kind), part in parts:
         per_seed = part.groupby("seed")["score"].mean().to_numpy(float)
         low, high = seeds.bootstrap_interval([per_seed], np.mean, reps, 0)
+        games_low, games_high = wilson(float(part["score"].sum()), len(part))
+        seeds_clear = bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)
         rows.append(
             {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "seeds": len(per_seed)}
             | {"win_rate": per_seed.mean(), "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
-            | {"beats_it": bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)}
-            | dict(zip(("games_low", "games_high"), wilson(float(part["score"].sum()), len(part))))
+            | {"games_low": games_low, "games_high": games_high, "beats_it": seeds_clear and games_low > 0.5}
             | {name: part[column].mean() if column in part else np.nan for name, column in GOAL_COLUMNS.items()}
         )
     table = pd.DataFrame(rows)
@@ -139,8 +140,8 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
                 "Against the anchors",
                 [
                     "Each arm's final checkpoints against the scripted players: the mean score over seeds "
-                    "(draws count half) with a 95% CI over seeds; beats_it: the whole interval above 0.5; "
-                    "games_low, games_high: Wilson's 95% interval over the games themselves; goal "
+                    "(draws count half) with a 95% CI over seeds, and Wilson's 95% interval over the games themselves "
+                    "(games_low, games_high); beats_it: both intervals above 0.5; goal "
                     "and anchor_goal: the share of those games in which the arm and the anchor did the game's "
                     "task by the end (lander: the descender resting on the pad; racing: a completed lap)."
                 ],
