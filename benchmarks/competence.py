@@ -22,9 +22,11 @@ errors each side), and the ``RATIO`` lines of the competence issue:
   landing rate over the heuristic's in the same pairings, the worst of
   against the heuristic team, noop and random; median over seeds);
 - sct: ``sct_from_clone_vs_heuristic`` (both final teams' mean score; median
-  over seeds) with the curve over checkpoints; also the score and landing
-  ratio at 100k env steps (``sct_from_clone_100k_*``);
-- racer: ``racer_from_clone_vs_heuristic`` (both cars, both grid slots);
+  over seeds) with the curve over checkpoints; also, at 100k env steps, the
+  score and the descenders' landing rate over the heuristic's in the same
+  games (``..._100k``, ``..._100k_goal_rate``; medians over every team);
+- racer: ``racer_from_clone_vs_heuristic`` (both cars, both grid slots; lap
+  completion is its goal rate);
 - scratch: ``scratch_budget_to_competence``: the first checkpoint whose teams
   score 0.5 against the heuristic team (median over seeds), or "not reached".
 
@@ -153,54 +155,54 @@ def case_clone(args) -> None:
     print(f"RATIO clone_landing_rate={np.median(ratios):.2f}")
 
 
-def _curve(runs: list[Path], sides: list[str], label: str, args) -> dict[int, list[float]]:
-    """Per checkpoint step: each seed's mean score of ``sides`` against the heuristic; prints the table."""
-    by_step: dict[int, list[float]] = {}
+def _curve(runs: list[Path], sides: list[str], label: str, args) -> dict[str, dict[int, float]]:
+    """Per run, per checkpoint step: the mean score of ``sides`` against the heuristic; prints each run's row
+    (with each side's goal rate against the heuristic's in the same games)."""
+    curves: dict[str, dict[int, float]] = {}
     for run in runs:
-        cells = []
+        cells, curves[run.name] = [], {}
         for step in checkpoint_steps(run):
             results = [judged(run, step, side, YARDSTICK, args.games) for side in sides]
             score = float(np.mean([r["score"] for r in results]))
             goal, theirs = np.mean([r["goal"] for r in results]), np.mean([r["opponent_goal"] for r in results])
-            by_step.setdefault(step, []).append(score)
+            curves[run.name][step] = score
             cells.append(f"{step // 1000}k {score:.2f} (goal {goal:.2f} vs {theirs:.2f})")
         print(f"{label} {run.name}: " + "  ".join(cells), flush=True)
-    return by_step
+    return curves
+
+
+def _at(curves: dict[str, dict[int, float]], step: int) -> list[float]:
+    """Every run's score at checkpoint ``step`` (runs that reached it)."""
+    return [c[step] for c in curves.values() if step in c]
+
+
+def _sct_from_clone(args, game: dict[str, Any], prefix: str, sides: list[str], ratio: str) -> None:
+    """SCT for 1M env steps from each seed's clone: the curve, the 100k figures and the final RATIO line."""
+    runs = []
+    for seed in args.seeds:
+        clone = trained(args.out / f"{prefix}clone_s{seed}", game | CLONE | {"seed": seed})
+        settings = game | {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
+        runs.append(trained(args.out / f"{prefix}sct_from_clone_s{seed}", settings | {"init": str(clone)}, args.until))
+    curves = _curve(runs, sides, f"{prefix}sct from clone", args)
+    early = [
+        judged(r, 100_000, s, YARDSTICK, args.games) for r in runs if 100_000 in checkpoint_steps(r) for s in sides
+    ]
+    if early:
+        rates = [r["goal"] / r["opponent_goal"] if r["opponent_goal"] else np.nan for r in early]
+        print(f"at 100k env steps, per side: scores {[round(r['score'], 2) for r in early]}, goal ratios {rates}")
+        print(f"RATIO {ratio}_100k={np.median([r['score'] for r in early]):.2f}")
+        print(f"RATIO {ratio}_100k_goal_rate={np.nanmedian(rates):.2f}")
+    last = min(max(c) for c in curves.values())  # the furthest step every seed reached
+    print(f"{prefix}sct from clone at {last} env steps: {interval(_at(curves, last))}")
+    print(f"RATIO {ratio}={np.median(_at(curves, last)):.2f}  (at {last} env steps)")
 
 
 def case_sct(args) -> None:
-    runs = []
-    for seed in args.seeds:
-        clone = trained(args.out / f"clone_s{seed}", CLONE | {"seed": seed})
-        settings = {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
-        runs.append(trained(args.out / f"sct_from_clone_s{seed}", settings | {"init": str(clone)}, args.until))
-    by_step = _curve(runs, ["red", "blue"], "sct from clone", args)
-    early = [
-        judged(r, 100_000, s, YARDSTICK, args.games)
-        for r in runs
-        if 100_000 in checkpoint_steps(r)
-        for s in ("red", "blue")
-    ]
-    if early:
-        score = np.median([r["score"] for r in early])
-        landing = np.median([r["goal"] / r["opponent_goal"] if r["opponent_goal"] else np.nan for r in early])
-        print(f"RATIO sct_from_clone_100k_vs_heuristic={score:.2f}")
-        print(f"RATIO sct_from_clone_100k_landing_rate={landing:.2f}")
-    last = max(by_step)
-    print(f"sct from clone at {last} env steps: {interval(by_step[last])}")
-    print(f"RATIO sct_from_clone_vs_heuristic={np.median(by_step[last]):.2f}  (at {last} env steps)")
+    _sct_from_clone(args, {}, "", ["red", "blue"], "sct_from_clone_vs_heuristic")
 
 
 def case_racer(args) -> None:
-    runs = []
-    for seed in args.seeds:
-        clone = trained(args.out / f"racing_clone_s{seed}", RACING | CLONE | {"seed": seed})
-        settings = RACING | {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
-        runs.append(trained(args.out / f"racing_sct_from_clone_s{seed}", settings | {"init": str(clone)}, args.until))
-    by_step = _curve(runs, ["car_0", "car_1"], "racing sct from clone", args)
-    last = max(by_step)
-    print(f"racing sct from clone at {last} env steps: {interval(by_step[last])}")
-    print(f"RATIO racer_from_clone_vs_heuristic={np.median(by_step[last]):.2f}  (at {last} env steps)")
+    _sct_from_clone(args, RACING, "racing_", ["car_0", "car_1"], "racer_from_clone_vs_heuristic")
 
 
 def case_scratch(args) -> None:
@@ -208,15 +210,14 @@ def case_scratch(args) -> None:
     for seed in args.seeds:
         settings = {"paradigm": "sct", "seed": seed, "timesteps": 5 * MILLION, "checkpoints": SCRATCH_CHECKPOINTS}
         runs.append(trained(args.out / f"sct_scratch_s{seed}", settings, args.until))
-    by_step = _curve(runs, ["red", "blue"], "sct from scratch", args)
-    reached = [next((s for s in sorted(by_step) if by_step[s][i] >= 0.5), None) for i in range(len(runs)) if True]
-    trained_to = min(checkpoint_steps(r)[-1] for r in runs)
-    text = [f"{s}" if s is not None else f"not reached by {trained_to}" for s in reached]
-    print(f"scratch budget to competence per seed: {', '.join(text)}")
-    value = np.median([s if s is not None else np.inf for s in reached])
-    print(
-        f"RATIO scratch_budget_to_competence={'not reached by ' + str(trained_to) if np.isinf(value) else int(value)}"
-    )
+    curves = _curve(runs, ["red", "blue"], "sct from scratch", args)
+    reached = {name: next((s for s in sorted(c) if c[s] >= 0.5), None) for name, c in curves.items()}
+    text = [f"{name}: {s if s is not None else f'not reached by {max(curves[name])}'}" for name, s in reached.items()]
+    print(f"scratch budget to competence per seed: {'; '.join(text)}")
+    steps = [s for s in reached.values() if s is not None]
+    trained_to = min(max(c) for c in curves.values())
+    verdict = str(int(np.median(steps))) if len(steps) * 2 > len(runs) else f"not reached by {trained_to}"
+    print(f"RATIO scratch_budget_to_competence={verdict}")
 
 
 def case_figure(args) -> None:
