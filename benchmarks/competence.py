@@ -65,25 +65,28 @@ class _Pause(Exception):
     """Raised by the --until hook once the run's checkpoint at the limit is on disk."""
 
 
-def _timed(run_dir: Path, until: int | None):
-    """An on_step hook that keeps the run's training seconds per checkpoint (``wall.json``, over restarts) and
-    stops the run after its checkpoint at ``until``."""
-    path = run_dir.parent / f"{run_dir.name}.wall.json"
-    wall = {int(k): v for k, v in json.loads(path.read_text()).items()} if path.exists() else {}
-    base = max(wall.values(), default=0.0)
-    start = time.perf_counter()
+class _Timed:
+    """The run's training seconds per checkpoint (``RUN.wall.json``, kept over restarts), as an on_step hook that
+    also stops the run after its checkpoint at ``until``."""
 
-    def hook(engine) -> None:
-        steps = engine.state.env_steps
-        done = checkpoint_steps(run_dir)
-        for step in done:
-            if step not in wall:
-                wall[step] = base + time.perf_counter() - start
-                write_json(path, {str(k): v for k, v in sorted(wall.items())})
-        if until is not None and steps > until and until in done:
+    def __init__(self, run_dir: Path, until: int | None):
+        self.run_dir, self.until = run_dir, until
+        self.path = run_dir.parent / f"{run_dir.name}.wall.json"
+        saved = json.loads(self.path.read_text()) if self.path.exists() else {}
+        self.wall = {int(k): v for k, v in saved.items()}
+        self.base, self.start = max(self.wall.values(), default=0.0), time.perf_counter()
+
+    def note(self) -> None:
+        """Record the time of every checkpoint on disk not yet timed."""
+        for step in checkpoint_steps(self.run_dir):
+            if step not in self.wall:
+                self.wall[step] = self.base + time.perf_counter() - self.start
+                write_json(self.path, {str(k): v for k, v in sorted(self.wall.items())})
+
+    def __call__(self, engine) -> None:
+        self.note()
+        if self.until is not None and engine.state.env_steps > self.until and self.until in self.wall:
             raise _Pause
-
-    return hook
 
 
 def trained(out: Path, settings: dict[str, Any], until: int | None = None) -> Path:
@@ -91,10 +94,12 @@ def trained(out: Path, settings: dict[str, Any], until: int | None = None) -> Pa
     cfg = TrainConfig.from_dict(settings)
     if out.exists() and RunRecord.load(out).status == "finished":
         return out
+    timed = _Timed(out, until)
     try:
-        train(cfg, out=out, progress=True, hooks={"on_step": [_timed(out, until)]})
+        train(cfg, out=out, progress=True, hooks={"on_step": [timed]})
     except _Pause:
         print(f"{out}: paused at {until} env steps (run it again to continue)", flush=True)
+    timed.note()  # the final checkpoint comes after the last step
     return out
 
 
