@@ -58,7 +58,7 @@ CLONE = {"paradigm": "imitate", "timesteps": 100_000, "n_envs": 8, "imitate_roun
 RACING = {"env": "racing", "env_options": {"num_cars": 2}}
 MILLION = 1_000_000
 SCT_CHECKPOINTS = (0, 20_000, 50_000, 100_000, 200_000, 400_000, 600_000, 800_000, MILLION)
-SCRATCH_CHECKPOINTS = tuple(range(0, 5 * MILLION + 1, 250_000))
+SCRATCH_CHECKPOINTS = tuple(sorted({*SCT_CHECKPOINTS, *range(0, 5 * MILLION + 1, 250_000)}))
 
 
 class _Pause(Exception):
@@ -278,9 +278,13 @@ def main() -> None:
     parser.add_argument("case", choices=sorted(CASES))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--games", type=int, default=20, help="held-out seeds per judgement, each played twice")
-    parser.add_argument("--until", type=int, default=None, help="stop each run at this many env steps this time")
+    parser.add_argument(
+        "--until", type=int, default=None, help="stop each run at its checkpoint at this many env steps, this time"
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/competence"))
     args = parser.parse_args()
+    if args.until is not None and args.until not in SCRATCH_CHECKPOINTS:
+        parser.error(f"--until must be a checkpoint step: one of {', '.join(map(str, SCRATCH_CHECKPOINTS))}")
     args.out.mkdir(parents=True, exist_ok=True)
     CASES[args.case](args)
 
