@@ -43,7 +43,8 @@ TINY_EXPERIMENT = {
     "timesteps = 8192": f"timesteps = {TIMESTEPS}",
     "[train.ppo]\nn_steps = 512": "[train.env_options]\nmax_cycles = 40\n\n[train.ppo]\nn_steps = 32\nbatch_size = 32\n"
     "n_epochs = 1\nnet_arch = [16]",
-    'checkpoints = "all"': 'checkpoints = "last"',
+    "timesteps = 24000": f"timesteps = {TIMESTEPS}",  # the clone arm's own budget
+    "seeds = 4": "seeds = 1",  # the tournament's seeds per pairing
 }
 """Budget lines of experiments/quickstart.toml and their tiny versions."""
 
