@@ -73,6 +73,12 @@ def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
     return (float(centre - half), float(centre + half))
 
 
+def parity(low: float, high: float) -> str:
+    """Where a score's 95% interval [low, high] stands against parity (0.5): above, below or not
+    distinguishable from it."""
+    return "above" if low > 0.5 else "below" if high < 0.5 else "not distinguishable from"
+
+
 def summary(games: pd.DataFrame) -> dict[str, float]:
     """Score, goal rates and their ratio from :func:`standing`'s rows, with Wilson 95% intervals over games."""
     n = len(games)

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 
 from selfplay.reports import sanity, stats
-from tournaments.competence import YARDSTICK
+from tournaments.competence import YARDSTICK, parity, wilson
 
 MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
 ANCHORS = ("noop", "random", YARDSTICK)  # every contender meets each at the last checkpoint
@@ -16,8 +16,9 @@ BASELINES = ("noop", "random")
 
 
 def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
-    """Per (contender, anchor) at the last checkpoint: games, wins, draws, losses, win rate with its 95% CI, and
-    (games with a goal) the share of those games in which the contender and the anchor had done the task."""
+    """Per (contender, anchor) at the last checkpoint: games, wins, draws, losses, win rate with its 95% CI, the
+    score (draws half) with Wilson's 95% CI, and (games with a goal) the share of those games in which the
+    contender and the anchor had done the task."""
     rows = []
     scripted = last[~last["opponent_group"].isin(set(last["group"]))]
     for (contender, anchor), d in scripted.groupby(["contender", "opponent"]):
@@ -36,6 +37,9 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
                 "ci_low": rate["ci_low"],
                 "ci_high": rate["ci_high"],
                 "mean_return": float(d["net_return"].mean()),
+                "score": float(d["score"].mean()),
+                "score_low": wilson(float(d["score"].sum()), len(d))[0],
+                "score_high": wilson(float(d["score"].sum()), len(d))[1],
                 "goal": float(d["goal"].mean()) if "goal" in d else np.nan,
                 "anchor_goal": float(d["opponent_goal"].mean()) if "opponent_goal" in d else np.nan,
             }
@@ -55,6 +59,9 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
             "ci_low",
             "ci_high",
             "mean_return",
+            "score",
+            "score_low",
+            "score_high",
             "goal",
             "anchor_goal",
         ],
@@ -174,13 +181,17 @@ def _anchor_answers(anchors: pd.DataFrame, task: str) -> list[str]:
             + "."
         )
         for _, r in d[d["anchor"] == YARDSTICK].iterrows():
-            stand = "above" if r["ci_low"] > 0.5 else "below" if r["ci_high"] < 0.5 else "not distinguishable from"
+            stand = parity(r["score_low"], r["score_high"])
             goal = (
                 f"; it {task} in {r['goal']:.0%} of those games, the {YARDSTICK} in {r['anchor_goal']:.0%}"
                 if np.isfinite(r["goal"])
                 else ""
             )
-            lines.append(f"Against the {YARDSTICK}, the competence yardstick, {contender} is {stand} parity{goal}.")
+            lines.append(
+                f"Against the {YARDSTICK}, the competence yardstick, {contender} scores {r['score']:.2f} (draws half; "
+                f"Wilson 95% CI {r['score_low']:.2f}-{r['score_high']:.2f} over {r['games']} games): {stand} "
+                f"parity{goal}."
+            )
     return lines
 
 

@@ -18,7 +18,7 @@ from selfplay.reports import figures, seeds
 from selfplay.reports.answers import strategy_kind
 from selfplay.reports.document import Document, Section, Table
 from selfplay.run import RunRecord
-from tournaments.competence import YARDSTICK, wilson
+from tournaments.competence import YARDSTICK, parity, wilson
 
 if TYPE_CHECKING:
     from selfplay.experiment import ExperimentConfig, RunSpec
@@ -191,8 +191,7 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
             + " (mean win rate over seeds)."
         )
     for r in anchors[anchors["anchor"] == YARDSTICK].itertuples(index=False):
-        low, high = min(r.ci_low, r.games_low), max(r.ci_high, r.games_high)  # both intervals must clear 0.5
-        stand = "above" if low > 0.5 else "below" if high < 0.5 else "not distinguishable from"
+        stand = parity(min(r.ci_low, r.games_low), max(r.ci_high, r.games_high))  # both intervals must clear 0.5
         goal = (
             f"; it {task} in {r.goal:.0%} of those games, the {YARDSTICK} in {r.anchor_goal:.0%}"
             if np.isfinite(r.goal)
