@@ -44,7 +44,8 @@ TINY_EXPERIMENT = {
     "[train.ppo]\nn_steps = 512": "[train.env_options]\nmax_cycles = 40\n\n[train.ppo]\nn_steps = 32\nbatch_size = 32\n"
     "n_epochs = 1\nnet_arch = [16]",
     "timesteps = 24000": f"timesteps = {TIMESTEPS}",  # the clone arm's own budget
-    "seeds = 4": "seeds = 1",  # the tournament's seeds per pairing
+    "seeds = 4": "seeds = 1\nbootstrap = 20",  # the tournament's seeds per pairing and its ratings' resamples
+    "[tournament]": "[report]\nbootstrap = 100\n\n[tournament]",  # resamples of the seeds (default 2000, least 100)
 }
 """Budget lines of experiments/quickstart.toml and their tiny versions."""
 
@@ -106,7 +107,10 @@ def test_ci_runs_the_readmes_test_command_verbatim():
 
 
 def test_readme_commands_run_in_order_and_the_main_job_reruns(tmp_path, monkeypatch, capsys, tiny):
+    from selfplay.reports import representations
+
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(representations, "TSNE_POINTS", 80)  # the report's t-SNE on a tiny budget too
     for attempt in ("first", "again"):
         for argv in quickstart_commands():
             assert main(tiny_budget(argv, tiny)) == 0, (attempt, argv)

@@ -1,10 +1,13 @@
 """The lander's rewards pay for the task: measured on scripted play over 20 seeds (see MultiLanderEnv's Rewards)."""
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
 from envs import multilander_v0
 from envs.multilander import multilander as ml
+from tests.conftest import selected
 from tests.envs.lander_games import descender_alone, team_game
 
 SEEDS = range(20)
@@ -103,15 +106,30 @@ def _without_red_attacker(seed):
     return net
 
 
-def test_neither_colour_is_favoured_in_mirror_games():
-    """The side is (Chipmunk's contacts are not mirror-exact), the colour must not be: sides are drawn per game.
-
-    With red always on the left, blue won 33 of these 41 decided games; with the side drawn, 22 of 45.
-    """
+def mirror_game_wins() -> tuple[int, int]:
+    """Games red and blue won of 300 heuristic-against-heuristic games (the others drawn)."""
     red = blue = 0
     for seed in range(1000, 1300):
         net = team_game("heuristic", "heuristic", seed)["red_descender"]
         red, blue = red + (net > ml.DRAW_BAND), blue + (net < -ml.DRAW_BAND)
+    return red, blue
+
+
+def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+    """The mirror games, for the session's background worker (tests/conftest.py): seconds of play."""
+    return (
+        [("lander mirror games", mirror_game_wins, ())]
+        if selected(items, test_neither_colour_is_favoured_in_mirror_games)
+        else []
+    )
+
+
+def test_neither_colour_is_favoured_in_mirror_games(background):
+    """The side is (Chipmunk's contacts are not mirror-exact), the colour must not be: sides are drawn per game.
+
+    With red always on the left, blue won 33 of these 41 decided games; with the side drawn, 22 of 45.
+    """
+    red, blue = background.result("lander mirror games")
     assert red + blue >= 20 and min(red, blue) / max(red, blue) > 0.6, (red, blue)
 
 

@@ -4,6 +4,7 @@ import math
 import pickle
 import warnings
 import weakref
+from collections.abc import Callable
 
 import cloudpickle
 import numpy as np
@@ -20,6 +21,7 @@ from envs.multiracing import multiracing as mr
 from envs.multiracing.heuristic import HeuristicDriver
 from envs.registry import get_env
 from envs.seat_env import SeatEnv
+from tests.conftest import selected
 
 GAS = mr.action_for(0.0, 1.0, 0.0)  # full gas, wheels straight
 BRAKE = mr.action_for(0.0, 0.0, 1.0)  # full brake, no gas
@@ -125,12 +127,18 @@ def test_full_lap_alone_earns_1000_minus_time():
     assert total == pytest.approx(1000.0 - 0.1 * steps, abs=1000.0 / env.num_tiles + 1e-6)
 
 
-def test_heuristic_completes_laps_random_does_not():
+def laps_alone() -> tuple[int, int]:
+    """Laps the heuristic completes alone on 20 seeds, and random driving on 5."""
     laps = sum(drive_alone(seed)[1]["finished"] for seed in range(20))
-    assert laps >= 18  # at least 90%
     env = multiracing_v0.parallel_env(num_cars=1)
     rand = RandomController(env.observation_space("car_0"), env.action_space("car_0"), np.random.default_rng(0))
-    assert sum(drive_alone(seed, rand)[1]["finished"] for seed in range(5)) == 0
+    return laps, sum(drive_alone(seed, rand)[1]["finished"] for seed in range(5))
+
+
+def test_heuristic_completes_laps_random_does_not(background):
+    laps, random_laps = background.result("racing laps alone")
+    assert laps >= 18  # at least 90%
+    assert random_laps == 0
 
 
 def test_second_car_gets_half_per_tile():
@@ -334,7 +342,25 @@ def scripted_progress(name, seeds):
     return float(np.mean(progress))
 
 
-def test_registry_noop_does_nothing_random_drives_heuristic_laps():
+def progress_of_the_scripted_drivers() -> tuple[float, float, float]:
+    """Mean lap progress of noop, random and heuristic driving alone, on 6 seeds."""
+    return tuple(scripted_progress(n, range(6)) for n in ("noop", "random", "heuristic"))
+
+
+def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+    """The laps driven alone, for the session's background worker (tests/conftest.py): seconds of driving."""
+    jobs = [
+        ("racing laps alone", laps_alone, test_heuristic_completes_laps_random_does_not),
+        (
+            "racing scripted progress",
+            progress_of_the_scripted_drivers,
+            test_registry_noop_does_nothing_random_drives_heuristic_laps,
+        ),
+    ]
+    return [(key, fn, ()) for key, fn, test in jobs if selected(items, test)]
+
+
+def test_registry_noop_does_nothing_random_drives_heuristic_laps(background):
     env = multiracing_v0.parallel_env(num_cars=1)
     noop = get_env("racing").scripted["noop"]("car_0", env.observation_space("car_0"), env.action_space("car_0"), None)
     obs, _ = env.reset(seed=0)
@@ -346,8 +372,7 @@ def test_registry_noop_does_nothing_random_drives_heuristic_laps():
         seat, lander.observation_space(seat), lander.action_space(seat), None
     )
     assert lander_noop.act(None) == 0  # the lander's noop is still Discrete action 0
-    seeds = range(6)
-    noop_p, random_p, heuristic_p = (scripted_progress(n, seeds) for n in ("noop", "random", "heuristic"))
+    noop_p, random_p, heuristic_p = background.result("racing scripted progress")
     assert random_p > noop_p + 0.05  # uniform random actions drive (noop only holds its start tiles)
     assert heuristic_p > random_p + 0.5 and heuristic_p == 1.0
 

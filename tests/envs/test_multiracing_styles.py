@@ -1,10 +1,13 @@
 """The scripted racing driver styles drive differently (envs/multiracing/heuristic.py STYLES)."""
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
 from envs.multiracing import multiracing as mr
 from envs.registry import get_env
+from tests.conftest import selected
 from tests.envs.strategy_features import leave_one_out_accuracy
 
 STYLES = ("heuristic", "cautious", "aggressive", "blocker")
@@ -38,9 +41,19 @@ def race(style: str, seed: int, rival: str = "heuristic") -> dict[str, float]:
     }
 
 
-@pytest.fixture(scope="module")
-def driven() -> dict[str, list[dict[str, float]]]:
+def drive_every_style() -> dict[str, list[dict[str, float]]]:
     return {style: [race(style, seed) for seed in SEEDS] for style in STYLES}
+
+
+def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+    """The styles' races, for the session's background worker (tests/conftest.py): seconds of driving."""
+    tests = (test_every_style_is_recognised_from_how_it_drives, test_each_style_has_its_signature)
+    return [("racing styles", drive_every_style, ())] if any(selected(items, t) for t in tests) else []
+
+
+@pytest.fixture(scope="module")
+def driven(background) -> dict[str, list[dict[str, float]]]:
+    return background.result("racing styles")
 
 
 def test_every_style_is_recognised_from_how_it_drives(driven):

@@ -100,6 +100,7 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
     runs_root = tmp_path / "ray" / "exp"
     out = tmp_path / "ray_tournament"
     argv = ["tournament", str(runs_root / "alone_s0"), str(runs_root / "sct_s1"), "--anchors", "noop,random"]
+    argv += ["--bootstrap", "20"]  # the games are compared, not the ratings' intervals
     assert main([*argv, "--seeds", "2", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
     assert main([*argv, "--seeds", "2", "--workers", "0", "--out", str(tmp_path / "local_t"), "--no-progress"]) == 0
     pd.testing.assert_frame_equal(games(out), games(tmp_path / "local_t"))
@@ -108,9 +109,9 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
 
 def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp_path, ray_cluster, lander_runs):
     # a training: killed after its first checkpoint past 0, resumed from it by Ray's retry
-    path = tiny_experiment(tmp_path, ("timesteps = 96", "timesteps = 960"))
+    path = tiny_experiment(tmp_path, ("timesteps = 96", "timesteps = 480"))
     run = tmp_path / "exp" / "alone_s0"
-    hunter = kill_first("ray::_train_job", ready=lambda: (run / "checkpoints" / "480").exists())
+    hunter = kill_first("ray::_train_job", ready=lambda: (run / "checkpoints" / "240").exists())
     assert main(["experiment", str(path), "--backend", "ray", "--jobs", "1", "--no-progress"]) == 0
     hunter.join(1)
     assert hunter.killed is not None, "no training was running to be killed"
@@ -125,6 +126,7 @@ def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp
     # a chunk of tournament games: killed while it plays, played again, its rows written once
     out = tmp_path / "tournament"
     argv = ["tournament", str(lander_runs / "sct"), str(lander_runs / "fot"), "--anchors", "heuristic,random,noop"]
+    argv += ["--bootstrap", "20"]  # the games are compared, not the ratings' intervals
     hunter = kill_first("ray::_worker")
     assert main([*argv, "--seeds", "3", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
     hunter.join(1)

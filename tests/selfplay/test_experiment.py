@@ -12,6 +12,9 @@ import pandas as pd
 import pytest
 
 from selfplay.cli import main
+from selfplay.run import checkpoint_steps
+from tournaments.matches import PolicyCache
+from tournaments.players import expand_runs
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY_TRAIN = """
@@ -49,6 +52,7 @@ init = "alone"
 [tournament]
 anchors = ["random"]
 seeds = 1
+bootstrap = 20
 [report]
 bootstrap = 200
 """
@@ -108,6 +112,9 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
 
 def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
     body = TWO_ARMS.replace("timesteps = 96", "timesteps = 192").replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
+    # the tournament's games are the end to end test's: here the last checkpoints play (90 games, not 756), and
+    # every checkpoint of every run is loaded below as that tournament would load it
+    body = body.replace("[tournament]\n", '[tournament]\ncheckpoints = "last"\n')
     path = experiment_file(tmp_path, body)
     exp = tmp_path / "exp"
     command = [sys.executable, "-m", "selfplay", "experiment", str(path), "--jobs", "2", "--no-progress"]
@@ -145,9 +152,16 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
         }
     for run in exp.glob("*_s*"):
         assert json.loads((run / "run.json").read_text())["status"] == "finished"
+        assert checkpoint_steps(run) == [0, 96, 192]
         for progress in run.glob("logs/*/progress.csv"):  # every update logged once: no step trained twice
             steps = pd.read_csv(progress)["time/total_timesteps"]
             assert steps.is_monotonic_increasing and steps.is_unique
+    players, facts = expand_runs(sorted(exp.glob("*_s*")), "all", learning_only=True)
+    cache = PolicyCache(facts["records"])
+    assert len(players) == 3 * 3 * (1 + 2)  # alone's learning side and sct's two, at 3 checkpoints of 3 seeds
+    for player in players:  # every checkpoint loads
+        for role in player.policies:
+            cache.get(player, role)
     assert (exp / "report" / "report.html").exists()
 
 

@@ -1,11 +1,11 @@
 """What PPO learns through the engine on the lander: a fresh descender does not learn to leave the arena.
 
-Slow-ish (trainings of 41k and 20k env steps, one process each, both at once); the learning benchmarks
-(benchmarks/learning.py) hold the longer proof over seeds.
+Slow-ish (trainings of 41k and 25k env steps, most of a minute of one core each): they run in a worker process
+started with the session (tests/conftest.py, ``Background``), beside the other tests, and the test reads
+their results. The learning benchmarks (benchmarks/learning.py) hold the longer proof over seeds.
 """
 
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 
 import pytest
 from stable_baselines3.common.logger import configure
@@ -16,13 +16,14 @@ from selfplay.config import PPOConfig
 from selfplay.engine import Engine
 from selfplay.paradigms import seat_alone
 from selfplay.policies import make_model
+from tests.conftest import selected
 
 SEAT = "red_descender"
 CASES = {
     "default game": (40_960, {}),
-    "paper reward at 100 Hz": (20_480, {"reward_shape": "paper", "frame_skip": 1}),
+    "paper reward at 100 Hz": (25_000, {"reward_shape": "paper", "frame_skip": 1}),
 }
-"""Each case's budget (whole 2048-step rollouts: the default PPO's updates) and game options."""
+"""Each case's budget in env steps and its game options, the longest training first."""
 
 
 def trained_descender(steps: int, options: dict):
@@ -50,7 +51,7 @@ def share_of_episodes_leaving(model, options: dict, episodes: int = 20) -> float
 
 
 def share_leaving_after_training(case: str) -> float:
-    """Train ``case``'s descender and measure it (in a worker process: one torch thread, as training runs)."""
+    """Train ``case``'s descender and measure it (run in a worker process, on one torch thread as training)."""
     import torch
 
     torch.set_num_threads(1)
@@ -58,26 +59,22 @@ def share_leaving_after_training(case: str) -> float:
     return share_of_episodes_leaving(trained_descender(steps, options), options)
 
 
-@pytest.fixture(scope="module")
-def shares(request) -> dict[str, float]:
-    """The share of games leaving the arena for every selected case, their trainings run side by side."""
+def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+    """The selected cases' trainings, for the session's background worker (tests/conftest.py)."""
     cases = [
         item.callspec.params["case"]
-        for item in request.session.items
-        if getattr(item, "obj", None) is test_a_fresh_descender_does_not_learn_to_leave_the_arena
+        for item in selected(items, test_a_fresh_descender_does_not_learn_to_leave_the_arena)
     ]
-    with ProcessPoolExecutor(len(cases), mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {case: pool.submit(share_leaving_after_training, case) for case in cases}
-        return {case: future.result() for case, future in futures.items()}
+    return [(f"learning: {case}", share_leaving_after_training, (case,)) for case in cases]
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, shares):
-    """Default game after 40,960 steps (20 updates): (almost) never out. Seed 0 measured left in 0-5% of these
-    games from 36,864 steps on, after 10-45% in the updates before: the budget is past that dip, not near it.
-    Seed 004's literal reward at 100 Hz: by 20,480 steps it has learned to fly out (the cause); seed 0 measured
-    leaving in 100% of games from 18,432 steps on."""
-    share = shares[case]
+def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, background):
+    """Default game after 40,960 steps (20 updates): (almost) never out. Seed 0 measured: out in 10-30% of these
+    games at the updates from 24,576 to 34,816 steps, in 0-5% at each one from 36,864 to 49,152 steps.
+    Seed 004's literal reward at 100 Hz: by 25k it has learned to fly out (the cause); seed 0 measured: out in
+    100% of games at every update from 18,432 steps on."""
+    share = background.result(f"learning: {case}")
     if case == "paper reward at 100 Hz":
         assert share >= 0.9, share
     else:

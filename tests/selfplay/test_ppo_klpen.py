@@ -35,10 +35,13 @@ def test_learns_cartpole_and_saves_beta(tmp_path):
     env = gym.make("CartPole-v1")
     model = PPOKLPenalty("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=5, seed=0, device="cpu")
     before, _ = evaluate_policy(model, env, n_eval_episodes=10, deterministic=False)  # sampling: ~20 steps
-    model.learn(12_000)
+    model.learn(6_000)  # 12 rollouts of 512 steps
     # Greedy actions over 20 episodes: a sampled evaluation of an early policy swings with the CPU's float order
-    # (another machine's CI saw 91 where this one sees 257), and "learns" needs only a clear multiple of random.
-    after, _ = evaluate_policy(model, env, n_eval_episodes=20, deterministic=True)
+    # (another machine's CI saw 91 where this one sees 257), and "learns" needs only a clear multiple of random,
+    # so the episodes stop at 200 steps (CartPole's own limit is 500). Measured for seeds 0-4: 163 to 200 (304 to
+    # 487 without the cap), and 21 to 28 before training.
+    capped = gym.make("CartPole-v1", max_episode_steps=200)
+    after, _ = evaluate_policy(model, capped, n_eval_episodes=20, deterministic=True)
     assert after > max(3 * before, 60)
     assert model.kl_beta != 1.0  # the rule moved it
     model.save(tmp_path / "m.zip")

@@ -154,7 +154,7 @@ def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
         "--paradigm",
         "sct",
         "--timesteps",
-        "4000",
+        "1200",
         "--checkpoint-every",
         "200",
         "--out",
@@ -168,13 +168,13 @@ def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     killed_at = checkpoint_steps(out)[-1]
-    assert 400 <= killed_at < 4000, "the run finished before it could be killed"
+    assert 400 <= killed_at < 1200, "the run finished before it could be killed"
     assert run_json(out)["status"] == "running"
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
     info = run_json(out)
-    assert info["status"] == "finished" and info["checkpoints"][-1] == 4000
-    state = json.loads((out / "checkpoints" / "4000" / "state.json").read_text())
-    assert state["env_steps"] == 4000
+    assert info["status"] == "finished" and info["checkpoints"][-1] == 1200
+    state = json.loads((out / "checkpoints" / "1200" / "state.json").read_text())
+    assert state["env_steps"] == 1200
     df = pd.read_csv(out / "logs" / "red_descender" / "progress.csv")
     assert df["time/env_steps"].is_monotonic_increasing  # nothing logged twice across the kill
     assert not list((out / "checkpoints").glob(".tmp-*"))

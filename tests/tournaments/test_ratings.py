@@ -1,8 +1,11 @@
+from collections.abc import Callable
+
 import numpy as np
 import pandas as pd
 import pytest
 import scipy.stats
 
+from tests.conftest import selected
 from tournaments import ratings as R
 
 
@@ -60,17 +63,31 @@ def test_bt_recovers_order_and_is_order_independent():
     pd.testing.assert_series_equal(bt, R.bradley_terry(reversed_games))
 
 
-def test_bt_intervals_cover_truth_about_95_percent():
-    strengths = {"a": 150, "b": 0, "c": -150}
+STRENGTHS = {"a": 150, "b": 0, "c": -150}
+
+
+def intervals_covering_the_truth() -> tuple[int, int]:
+    """Of the bootstrap intervals of a and c over 30 simulated tournaments, how many hold the true strength."""
     covered = total = 0
     for t in range(30):
         rng = np.random.default_rng(100 + t)
-        games = simulate(strengths, 40, rng)
+        games = simulate(STRENGTHS, 40, rng)
         ci = R.bootstrap_bradley_terry(games, anchor=("b", 0.0), n=60, rng=rng)
         for p in ("a", "c"):
             total += 1
-            covered += ci.loc[p, "ci_low"] <= strengths[p] <= ci.loc[p, "ci_high"]
-    assert 0.8 <= covered / total <= 1.0
+            covered += ci.loc[p, "ci_low"] <= STRENGTHS[p] <= ci.loc[p, "ci_high"]
+    return covered, total
+
+
+def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+    """The simulated tournaments, for the session's background worker (tests/conftest.py): seconds of fits."""
+    test = test_bt_intervals_cover_truth_about_95_percent
+    return [("bt interval coverage", intervals_covering_the_truth, ())] if selected(items, test) else []
+
+
+def test_bt_intervals_cover_truth_about_95_percent(background):
+    covered, total = background.result("bt interval coverage")
+    assert total == 60 and 0.8 <= covered / total <= 1.0
 
 
 def test_symmetric_results_give_equal_ratings_and_winner_ranks_first():

@@ -145,26 +145,44 @@ def test_report_tables_are_csv_and_records_reload(report):
     assert elo["Metric"].tolist()[:3] == ["Evaluation Rounds", "Update Rate (k)", "Episode Length (steps)"]
 
 
-def test_report_is_reproducible(compared, report, tmp_path, monkeypatch):
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
-    again = tmp_path / "again"
-    assert (
-        main(
+WARNING = "checkpoints sct@0:red and sct@128:red play identically in every game they have in common"
+
+
+@pytest.fixture(scope="module")
+def warned_report(compared, tmp_path_factory) -> Path:
+    """The same report again, built afresh, over a copy of the tournament whose meta carries a warning."""
+    root = tmp_path_factory.mktemp("warned")
+    tournament = root / "tournament"
+    shutil.copytree(compared / "tournament", tournament)
+    meta = json.loads((tournament / "tournament.json").read_text())
+    assert meta["warnings"] == []  # sct and fot at their last checkpoints play differently
+    (tournament / "tournament.json").write_text(json.dumps(meta | {"warnings": [WARNING]}))
+    out = root / "report"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(representations, "TSNE_POINTS", 80)
+        code = main(
             [
                 "report",
                 str(compared / "sct"),
                 str(compared / "fot"),
+                "--tournament",
+                str(tournament),
                 "--episodes",
                 "2",
                 "--out",
-                str(again),
+                str(out),
                 "--no-progress",
             ]
         )
-        == 0
-    )
+    assert code == 0
+    return out
+
+
+def test_report_is_reproducible(report, warned_report):
+    """A second build over the same runs evaluates the same games: the same records (the tournament, only
+    read for its ratings and warnings, is not an input of the games)."""
     a = load_records(report / "records.parquet")
-    b = load_records(again / "records.parquet")
+    b = load_records(warned_report / "records.parquet")
     pd.testing.assert_frame_equal(a, b)
 
 
@@ -308,33 +326,8 @@ def test_paradigm_ratings_count_only_the_compared_sides(report):
     assert ranking.loc["fot", "players"] == 1  # not fot's frozen blue team
 
 
-def test_tournament_warnings_reach_the_report(compared, tmp_path, monkeypatch):
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
-    tournament = tmp_path / "tournament"
-    shutil.copytree(compared / "tournament", tournament)
-    meta = json.loads((tournament / "tournament.json").read_text())
-    assert meta["warnings"] == []  # sct and fot at their last checkpoints play differently
-    warning = "checkpoints sct@0:red and sct@128:red play identically in every game they have in common"
-    (tournament / "tournament.json").write_text(json.dumps(meta | {"warnings": [warning]}))
-    out = tmp_path / "report"
-    assert (
-        main(
-            [
-                "report",
-                str(compared / "sct"),
-                str(compared / "fot"),
-                "--tournament",
-                str(tournament),
-                "--episodes",
-                "2",
-                "--out",
-                str(out),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
-    assert f"- Tournament: {warning}" in (out / "report.md").read_text()
+def test_tournament_warnings_reach_the_report(warned_report):
+    assert f"- Tournament: {WARNING}" in (warned_report / "report.md").read_text()
 
 
 def test_one_sct_run_is_judged_on_both_sides_and_never_ranked_first(compared, tmp_path, monkeypatch):
