@@ -4,12 +4,17 @@ Budgets are cut to tiny ones (flags appended or overridden; an experiment file i
 lines cut), nothing else is changed.
 """
 
+import contextlib
 import glob
+import io
+import os
 import re
 import shlex
+from collections.abc import Callable
 from pathlib import Path
 
 from selfplay.cli import main
+from tests.conftest import TINY, selected
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 TIMESTEPS = 64
@@ -106,22 +111,53 @@ def test_ci_runs_the_readmes_test_command_verbatim():
     assert [ci.index(step) for step in steps] == sorted(ci.index(step) for step in steps)
 
 
-def test_readme_commands_run_in_order_and_the_main_job_reruns(tmp_path, monkeypatch, capsys, tiny):
+def run_the_readme(folder: Path) -> tuple[Path, list[tuple[str, list[str], int, str, str]]]:
+    """The README's commands run in order in ``folder``, as its shell would: the quickstart's main job twice
+    ("first", "again"), then "## Commands" ("commands"); (stage, argv, exit code, stdout, stderr) for each, up to
+    the first that fails. Run in the session's background worker (tests/conftest.py): half a minute of commands."""
     from selfplay.reports import representations
 
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)  # the report's t-SNE on a tiny budget too
-    for attempt in ("first", "again"):
-        for argv in quickstart_commands():
-            assert main(tiny_budget(argv, tiny)) == 0, (attempt, argv)
-        out = capsys.readouterr().out
-        if attempt == "again":  # the finished runs are skipped and no game is played twice
-            assert "6 runs in runs/experiments/quickstart, 6 finished, 0 to train" in out
-            assert "tournament: 0 games played" in out
-    for argv in commands_block():
-        assert main(tiny_budget(argv, tiny)) == 0, argv
-        out, err = capsys.readouterr()
-        if argv[0] == "tournament":
+    here, points = Path.cwd(), representations.TSNE_POINTS
+    os.chdir(folder)
+    representations.TSNE_POINTS = 80  # the report's t-SNE on a tiny budget too
+    ran = []
+    try:
+        for stage, commands in (("first", quickstart_commands()), ("again", quickstart_commands())):
+            ran += [(stage, argv) for argv in commands]
+        ran += [("commands", argv) for argv in commands_block()]
+        for k, (stage, argv) in enumerate(ran):
+            out, err = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                code = main(tiny_budget(argv, list(TINY)))
+            ran[k] = (stage, argv, code, out.getvalue(), err.getvalue())
+            if code:
+                return folder, ran[: k + 1]
+    finally:
+        os.chdir(here)
+        representations.TSNE_POINTS = points
+    return folder, ran
+
+
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    test = test_readme_commands_run_in_order_and_the_main_job_reruns
+    return [("readme commands", run_the_readme, (tmp_path_factory.mktemp("readme"),))] if selected(items, test) else []
+
+
+def test_readme_commands_run_in_order_and_the_main_job_reruns(background):
+    folder, ran = background.result("readme commands")
+    for stage, argv, code, _, err in ran:
+        assert code == 0, (stage, argv, err)
+    assert [(stage, argv) for stage, argv, *_ in ran] == [
+        *(("first", argv) for argv in quickstart_commands()),
+        *(("again", argv) for argv in quickstart_commands()),
+        *(("commands", argv) for argv in commands_block()),
+    ]
+    again = "".join(out for stage, _, _, out, _ in ran if stage == "again")
+    # the finished runs are skipped and no game is played twice
+    assert "6 runs in runs/experiments/quickstart, 6 finished, 0 to train" in again
+    assert "tournament: 0 games played" in again
+    for stage, argv, _, _, err in ran:
+        if stage == "commands" and argv[0] == "tournament":
             assert "skipping runs/experiments: not a run" in err
     for path in (
         "runs/experiments/quickstart/report/report.html",
@@ -130,4 +166,4 @@ def test_readme_commands_run_in_order_and_the_main_job_reruns(tmp_path, monkeypa
         "runs/play/race.gif",
         "runs/play/match.mp4",
     ):
-        assert Path(path).is_file(), path
+        assert (folder / path).is_file(), path

@@ -115,7 +115,7 @@ def mirror_game_wins() -> tuple[int, int]:
     return red, blue
 
 
-def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     """The mirror games, for the session's background worker (tests/conftest.py): seconds of play."""
     return (
         [("lander mirror games", mirror_game_wins, ())]

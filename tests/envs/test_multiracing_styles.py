@@ -45,7 +45,7 @@ def drive_every_style() -> dict[str, list[dict[str, float]]]:
     return {style: [race(style, seed) for seed in SEEDS] for style in STYLES}
 
 
-def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     """The styles' races, for the session's background worker (tests/conftest.py): seconds of driving."""
     tests = (test_every_style_is_recognised_from_how_it_drives, test_each_style_has_its_signature)
     return [("racing styles", drive_every_style, ())] if any(selected(items, t) for t in tests) else []

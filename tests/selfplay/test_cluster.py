@@ -128,13 +128,13 @@ def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp
     argv = ["tournament", str(lander_runs / "sct"), str(lander_runs / "fot"), "--anchors", "heuristic,random,noop"]
     argv += ["--bootstrap", "20"]  # the games are compared, not the ratings' intervals
     hunter = kill_first("ray::_worker")
-    assert main([*argv, "--seeds", "3", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
+    assert main([*argv, "--seeds", "2", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
     hunter.join(1)
     assert hunter.killed is not None, "no chunk of games was being played to be killed"
     played = games(out)
-    total = 21 * 3 * 2  # 7 players: every pairing on 3 seeds, both sides
+    total = 21 * 2 * 2  # 7 players: every pairing on 2 seeds, both sides (chunks of 32, 32 and 20 games)
     assert len(played) == total and played.index.is_unique
-    assert main([*argv, "--seeds", "3", "--workers", "0", "--out", str(tmp_path / "local"), "--no-progress"]) == 0
+    assert main([*argv, "--seeds", "2", "--workers", "0", "--out", str(tmp_path / "local"), "--no-progress"]) == 0
     pd.testing.assert_frame_equal(played, games(tmp_path / "local"))
 
 

@@ -1,6 +1,6 @@
 """What PPO learns through the engine on the lander: a fresh descender does not learn to leave the arena.
 
-Slow-ish (trainings of 41k and 25k env steps, most of a minute of one core each): they run in a worker process
+Slow-ish (trainings of 41k and 20k env steps, most of a minute of one core each): they run in a worker process
 started with the session (tests/conftest.py, ``Background``), beside the other tests, and the test reads
 their results. The learning benchmarks (benchmarks/learning.py) hold the longer proof over seeds.
 """
@@ -21,7 +21,7 @@ from tests.conftest import selected
 SEAT = "red_descender"
 CASES = {
     "default game": (40_960, {}),
-    "paper reward at 100 Hz": (25_000, {"reward_shape": "paper", "frame_skip": 1}),
+    "paper reward at 100 Hz": (20_480, {"reward_shape": "paper", "frame_skip": 1}),
 }
 """Each case's budget in env steps and its game options, the longest training first."""
 
@@ -59,7 +59,7 @@ def share_leaving_after_training(case: str) -> float:
     return share_of_episodes_leaving(trained_descender(steps, options), options)
 
 
-def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     """The selected cases' trainings, for the session's background worker (tests/conftest.py)."""
     cases = [
         item.callspec.params["case"]
@@ -72,8 +72,8 @@ def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
 def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, background):
     """Default game after 40,960 steps (20 updates): (almost) never out. Seed 0 measured: out in 10-30% of these
     games at the updates from 24,576 to 34,816 steps, in 0-5% at each one from 36,864 to 49,152 steps.
-    Seed 004's literal reward at 100 Hz: by 25k it has learned to fly out (the cause); seed 0 measured: out in
-    100% of games at every update from 18,432 steps on."""
+    Seed 004's literal reward at 100 Hz: by 20,480 steps (10 updates) it has learned to fly out (the cause); seed 0
+    measured: out in 30% of games at 16,384 steps, in 100% at every update from 18,432 to 24,576 steps."""
     share = background.result(f"learning: {case}")
     if case == "paper reward at 100 Hz":
         assert share >= 0.9, share

@@ -1,3 +1,6 @@
+from collections.abc import Callable
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -6,7 +9,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from selfplay.cli import main
 from selfplay.ppo_klpen import PPOKLPenalty, update_beta
-from tests.conftest import TINY, run_json
+from tests.conftest import TINY, run_json, selected
 
 
 @pytest.mark.parametrize(
@@ -30,7 +33,9 @@ def test_beta_stays_within_bounds():
     assert beta > 0
 
 
-def test_learns_cartpole_and_saves_beta(tmp_path):
+def learn_cartpole(path: Path) -> tuple[float, float, float, float, Path]:
+    """PPOKLPenalty trained on CartPole and saved to ``path``: its mean return before and after training, its
+    adapted penalty weight, its KL target and ``path``. Run in the session's background worker (tests/conftest.py)."""
     torch.manual_seed(0)
     env = gym.make("CartPole-v1")
     model = PPOKLPenalty("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=5, seed=0, device="cpu")
@@ -42,11 +47,22 @@ def test_learns_cartpole_and_saves_beta(tmp_path):
     # 487 without the cap), and 21 to 28 before training.
     capped = gym.make("CartPole-v1", max_episode_steps=200)
     after, _ = evaluate_policy(model, capped, n_eval_episodes=20, deterministic=True)
+    model.save(path)
+    return before, after, model.kl_beta, model.kl_target, path
+
+
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    if not selected(items, test_learns_cartpole_and_saves_beta):
+        return []
+    return [("ppo_klpen cartpole", learn_cartpole, (tmp_path_factory.mktemp("cartpole") / "m.zip",))]
+
+
+def test_learns_cartpole_and_saves_beta(background):
+    before, after, beta, target, path = background.result("ppo_klpen cartpole")
     assert after > max(3 * before, 60)
-    assert model.kl_beta != 1.0  # the rule moved it
-    model.save(tmp_path / "m.zip")
-    loaded = PPOKLPenalty.load(tmp_path / "m.zip", device="cpu")
-    assert loaded.kl_beta == model.kl_beta and loaded.kl_target == model.kl_target
+    assert beta != 1.0  # the rule moved it
+    loaded = PPOKLPenalty.load(path, device="cpu")
+    assert loaded.kl_beta == beta and loaded.kl_target == target
 
 
 def test_engine_trains_ppo_klpen_and_tournament_loads_it(tmp_path):

@@ -79,7 +79,7 @@ def intervals_covering_the_truth() -> tuple[int, int]:
     return covered, total
 
 
-def background_jobs(items) -> list[tuple[str, Callable, tuple]]:
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     """The simulated tournaments, for the session's background worker (tests/conftest.py): seconds of fits."""
     test = test_bt_intervals_cover_truth_about_95_percent
     return [("bt interval coverage", intervals_covering_the_truth, ())] if selected(items, test) else []

@@ -1,6 +1,8 @@
 import json
 import re
 import shutil
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -15,10 +17,11 @@ from tests.conftest import TINY
 TRAIN = ["--timesteps", "128", "--checkpoints", "0,128", *TINY]
 
 
-@pytest.fixture(scope="module")
-def compared(tmp_path_factory) -> Path:
-    """Two tiny lander runs (sct, fot) and a tiny tournament over them."""
-    root = tmp_path_factory.mktemp("compared")
+WARNING = "checkpoints sct@0:red and sct@128:red play identically in every game they have in common"
+
+
+def train_and_rate(root: Path) -> Path:
+    """Two tiny lander runs (sct, fot) and a tiny tournament over them, in ``root``."""
     for paradigm in ("sct", "fot"):
         assert main(["train", "--paradigm", paradigm, "--out", str(root / paradigm), *TRAIN]) == 0
     assert (
@@ -41,125 +44,11 @@ def compared(tmp_path_factory) -> Path:
     return root
 
 
-@pytest.fixture(scope="module")
-def report(compared) -> Path:
-    out = compared / "report"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(representations, "TSNE_POINTS", 80)  # keep t-SNE quick
-        code = main(
-            [
-                "report",
-                str(compared / "sct"),
-                str(compared / "fot"),
-                "--tournament",
-                str(compared / "tournament"),
-                "--episodes",
-                "2",
-                "--out",
-                str(out),
-                "--no-progress",
-            ]
-        )
-    assert code == 0
-    return out
-
-
-def test_report_end_to_end_with_every_image_embedded(report):
-    pngs = sorted((report / "figures").glob("*.png"))
-    names = {p.stem for p in pngs}
-    assert {
-        "inference_rewards",
-        "head_to_head",
-        "behaviour",
-        "actions",
-        "positions",
-        "tsne",
-        "cpd",
-        "training",
-        "ratings",
-        "crossplay",
-    } <= names
-    page = (report / "report.html").read_text()
-    embedded = re.findall(r"<img src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
-    assert len(embedded) == len(pngs)
-    assert "src='figures/" not in page and 'src="http' not in page  # self-contained
-    md = (report / "report.md").read_text()
-    for p in pngs:
-        assert f"figures/{p.name}" in md
-    assert md.startswith("# selfplay report") and "## Summary" in md
-    summary = md.split("## Summary")[1].split("**Warnings**")[0]
-    answers = summary.strip().splitlines()
-    # the user's questions first: each judged side against each anchor, its trend, which paradigm wins
-    for side in ("sct:red", "sct:blue", "fot"):
-        assert any(line.startswith("- Against the anchors") and f" {side} " in line for line in answers), side
-    assert all(a in summary for a in ("noop (", "random (", "heuristic (", "95% CI"))
-    assert "Head-to-head at the last checkpoint" in summary and "tournament rates" in summary
-    assert " first" not in summary
-
-
-def test_report_tables_are_csv_and_records_reload(report):
-    tables = {p.stem for p in (report / "tables").glob("*.csv")}
-    assert {
-        "anchor_win_rates",
-        "trends",
-        "inference_rewards",
-        "head_to_head",
-        "reward_trend_fits",
-        "behaviour",
-        "behaviour_comparison",
-        "cpd",
-        "probes",
-        "selective_neurons",
-        "ratings",
-        "paradigm_ratings",
-        "elo_table",
-        "training_curves",
-    } <= tables
-    rewards = pd.read_csv(report / "tables" / "inference_rewards.csv")  # against the heuristic, every session
-    assert set(rewards["group"]) == {"sct", "fot"} and set(rewards["session"]) == {0, 1}
-    assert rewards.set_index(["group", "session"])["n"].to_dict() == {
-        ("sct", 0): 4,
-        ("sct", 1): 4,
-        ("fot", 0): 2,
-        ("fot", 1): 2,
-    }  # sct: both teams judged
-    anchors = pd.read_csv(report / "tables" / "anchor_win_rates.csv")
-    assert len(anchors) == 3 * 3 and set(anchors["anchor"]) == {"noop", "random", "heuristic"}
-    assert (anchors["wins"] + anchors["draws"] + anchors["losses"] == anchors["games"]).all()
-    assert ((anchors["ci_low"] <= anchors["win_rate"]) & (anchors["win_rate"] <= anchors["ci_high"])).all()
-    records = load_records(report / "records.parquet")
-    heads, yardstick, anchor_games = (
-        2 * 2 * 2,
-        2 * 3 * 2,
-        3 * 2 * 2,
-    )  # sct:red, sct:blue vs fot; 3 vs heuristic; noop, random
-    assert records["episode"].nunique() == heads + yardstick + anchor_games
-    assert len(records) == (heads + yardstick + anchor_games) * ml.MAX_CYCLES * 4  # games x steps x agents
-    # latents: last session, games against the heuristic, the trained team's two seats
-    assert records.filter(like="z_").notna().any(axis=1).sum() == 3 * 2 * ml.MAX_CYCLES * 2
-    assert {"out_of_bounds", "crashed", "opponent_group", "leg"} <= set(records.columns)
-    # zero-sum: per game, the two contenders' net returns cancel
-    nets = records[records["role"] == "descender"].groupby(["episode", "contender"])["reward"].sum()
-    assert nets.groupby("episode").sum().abs().max() < 1e-2 * nets.abs().max() + 1e-6
-    elo = pd.read_csv(report / "tables" / "elo_table.csv")
-    assert elo["Metric"].tolist()[:3] == ["Evaluation Rounds", "Update Rate (k)", "Episode Length (steps)"]
-
-
-WARNING = "checkpoints sct@0:red and sct@128:red play identically in every game they have in common"
-
-
-@pytest.fixture(scope="module")
-def warned_report(compared, tmp_path_factory) -> Path:
-    """The same report again, built afresh, over a copy of the tournament whose meta carries a warning."""
-    root = tmp_path_factory.mktemp("warned")
-    tournament = root / "tournament"
-    shutil.copytree(compared / "tournament", tournament)
-    meta = json.loads((tournament / "tournament.json").read_text())
-    assert meta["warnings"] == []  # sct and fot at their last checkpoints play differently
-    (tournament / "tournament.json").write_text(json.dumps(meta | {"warnings": [WARNING]}))
-    out = root / "report"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(representations, "TSNE_POINTS", 80)
+def report_on(compared: Path, tournament: Path, out: Path) -> Path:
+    """The report over the compared runs and ``tournament``, into ``out``."""
+    points = representations.TSNE_POINTS
+    representations.TSNE_POINTS = 80  # keep t-SNE quick
+    try:
         code = main(
             [
                 "report",
@@ -174,16 +63,52 @@ def warned_report(compared, tmp_path_factory) -> Path:
                 "--no-progress",
             ]
         )
+    finally:
+        representations.TSNE_POINTS = points
     assert code == 0
     return out
 
 
-def test_report_is_reproducible(report, warned_report):
-    """A second build over the same runs evaluates the same games: the same records (the tournament, only
-    read for its ratings and warnings, is not an input of the games)."""
-    a = load_records(report / "records.parquet")
-    b = load_records(warned_report / "records.parquet")
-    pd.testing.assert_frame_equal(a, b)
+def report_on_a_warned_tournament(compared: Path, root: Path) -> tuple[list, Path]:
+    """The same report again, built afresh, over a copy of the tournament whose meta carries a warning; and the
+    warnings the tournament had."""
+    tournament = root / "tournament"
+    shutil.copytree(compared / "tournament", tournament)
+    meta = json.loads((tournament / "tournament.json").read_text())
+    (tournament / "tournament.json").write_text(json.dumps(meta | {"warnings": [WARNING]}))
+    return meta["warnings"], report_on(compared, tournament, root / "report")
+
+
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    """The module's shared runs and reports, for the session's background worker (tests/conftest.py)."""
+    needed = {name for item in items if item.module is sys.modules[__name__] for name in item.fixturenames}
+    if "compared" not in needed:  # report and warned_report need it too
+        return []
+    compared = tmp_path_factory.mktemp("compared")
+    jobs = [("report: compared runs", train_and_rate, (compared,))]
+    if "report" in needed:
+        jobs.append(("report: report", report_on, (compared, compared / "tournament", compared / "report")))
+    if "warned_report" in needed:
+        jobs.append(("report: warned", report_on_a_warned_tournament, (compared, tmp_path_factory.mktemp("warned"))))
+    return jobs
+
+
+@pytest.fixture(scope="module")
+def compared(background) -> Path:
+    """Two tiny lander runs (sct, fot) and a tiny tournament over them."""
+    return background.result("report: compared runs")
+
+
+@pytest.fixture(scope="module")
+def report(compared, background) -> Path:
+    return background.result("report: report")
+
+
+@pytest.fixture(scope="module")
+def warned_report(compared, background) -> Path:
+    warnings, out = background.result("report: warned")
+    assert warnings == []  # sct and fot at their last checkpoints play differently
+    return out
 
 
 def test_one_run_is_evaluated_against_a_scripted_opponent(compared, tmp_path, monkeypatch):
@@ -320,16 +245,6 @@ def test_run_labels_are_unique_even_for_same_named_folders(tmp_path):
     assert run_labels([a, c]) == ["seed0", "seed1"]
 
 
-def test_paradigm_ratings_count_only_the_compared_sides(report):
-    ranking = pd.read_csv(report / "tables" / "paradigm_ratings.csv").set_index("paradigm")
-    assert ranking.loc["sct", "players"] == 2  # both learning teams: sct's rating is not one side's
-    assert ranking.loc["fot", "players"] == 1  # not fot's frozen blue team
-
-
-def test_tournament_warnings_reach_the_report(warned_report):
-    assert f"- Tournament: {WARNING}" in (warned_report / "report.md").read_text()
-
-
 def test_one_sct_run_is_judged_on_both_sides_and_never_ranked_first(compared, tmp_path, monkeypatch):
     monkeypatch.setattr(representations, "TSNE_POINTS", 80)
     out = tmp_path / "sct"
@@ -376,3 +291,105 @@ def test_a_mixture_run_is_judged_on_seen_and_held_out_strategies(tmp_path, monke
     assert pooled.at["the mixture (seen)", "games"] == pooled.loc[["rammer", "camper"], "games"].sum()
     assert pooled.at["held-out strategies", "wins"] == pooled.loc[["heuristic", "sniper"], "wins"].sum()
     assert "Against the mixture" in (out / "report.md").read_text()
+
+
+# --- the shared reports, built in the background while the tests above run -------------------------------
+
+
+def test_report_end_to_end_with_every_image_embedded(report):
+    pngs = sorted((report / "figures").glob("*.png"))
+    names = {p.stem for p in pngs}
+    assert {
+        "inference_rewards",
+        "head_to_head",
+        "behaviour",
+        "actions",
+        "positions",
+        "tsne",
+        "cpd",
+        "training",
+        "ratings",
+        "crossplay",
+    } <= names
+    page = (report / "report.html").read_text()
+    embedded = re.findall(r"<img src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
+    assert len(embedded) == len(pngs)
+    assert "src='figures/" not in page and 'src="http' not in page  # self-contained
+    md = (report / "report.md").read_text()
+    for p in pngs:
+        assert f"figures/{p.name}" in md
+    assert md.startswith("# selfplay report") and "## Summary" in md
+    summary = md.split("## Summary")[1].split("**Warnings**")[0]
+    answers = summary.strip().splitlines()
+    # the user's questions first: each judged side against each anchor, its trend, which paradigm wins
+    for side in ("sct:red", "sct:blue", "fot"):
+        assert any(line.startswith("- Against the anchors") and f" {side} " in line for line in answers), side
+    assert all(a in summary for a in ("noop (", "random (", "heuristic (", "95% CI"))
+    assert "Head-to-head at the last checkpoint" in summary and "tournament rates" in summary
+    assert " first" not in summary
+
+
+def test_report_tables_are_csv_and_records_reload(report):
+    tables = {p.stem for p in (report / "tables").glob("*.csv")}
+    assert {
+        "anchor_win_rates",
+        "trends",
+        "inference_rewards",
+        "head_to_head",
+        "reward_trend_fits",
+        "behaviour",
+        "behaviour_comparison",
+        "cpd",
+        "probes",
+        "selective_neurons",
+        "ratings",
+        "paradigm_ratings",
+        "elo_table",
+        "training_curves",
+    } <= tables
+    rewards = pd.read_csv(report / "tables" / "inference_rewards.csv")  # against the heuristic, every session
+    assert set(rewards["group"]) == {"sct", "fot"} and set(rewards["session"]) == {0, 1}
+    assert rewards.set_index(["group", "session"])["n"].to_dict() == {
+        ("sct", 0): 4,
+        ("sct", 1): 4,
+        ("fot", 0): 2,
+        ("fot", 1): 2,
+    }  # sct: both teams judged
+    anchors = pd.read_csv(report / "tables" / "anchor_win_rates.csv")
+    assert len(anchors) == 3 * 3 and set(anchors["anchor"]) == {"noop", "random", "heuristic"}
+    assert (anchors["wins"] + anchors["draws"] + anchors["losses"] == anchors["games"]).all()
+    assert ((anchors["ci_low"] <= anchors["win_rate"]) & (anchors["win_rate"] <= anchors["ci_high"])).all()
+    records = load_records(report / "records.parquet")
+    heads, yardstick, anchor_games = (
+        2 * 2 * 2,
+        2 * 3 * 2,
+        3 * 2 * 2,
+    )  # sct:red, sct:blue vs fot; 3 vs heuristic; noop, random
+    assert records["episode"].nunique() == heads + yardstick + anchor_games
+    assert len(records) == (heads + yardstick + anchor_games) * ml.MAX_CYCLES * 4  # games x steps x agents
+    # latents: last session, games against the heuristic, the trained team's two seats
+    assert records.filter(like="z_").notna().any(axis=1).sum() == 3 * 2 * ml.MAX_CYCLES * 2
+    assert {"out_of_bounds", "crashed", "opponent_group", "leg"} <= set(records.columns)
+    # zero-sum: per game, the two contenders' net returns cancel
+    nets = records[records["role"] == "descender"].groupby(["episode", "contender"])["reward"].sum()
+    assert nets.groupby("episode").sum().abs().max() < 1e-2 * nets.abs().max() + 1e-6
+    elo = pd.read_csv(report / "tables" / "elo_table.csv")
+    assert elo["Metric"].tolist()[:3] == ["Evaluation Rounds", "Update Rate (k)", "Episode Length (steps)"]
+
+
+def test_report_is_reproducible(report, warned_report):
+    """A second build over the same runs evaluates the same games: the same records (the tournament, only
+    read for its ratings and warnings, is not an input of the games)."""
+    a = load_records(report / "records.parquet")
+    b = load_records(warned_report / "records.parquet")
+    pd.testing.assert_frame_equal(a, b)
+
+
+def test_paradigm_ratings_count_only_the_compared_sides(report):
+    ranking = pd.read_csv(report / "tables" / "paradigm_ratings.csv").set_index("paradigm")
+    assert ranking.loc["sct", "players"] == 2  # both learning teams: sct's rating is not one side's
+    assert ranking.loc["fot", "players"] == 1  # not fot's frozen blue team
+
+
+def test_tournament_warnings_reach_the_report(warned_report):
+    assert f"- Tournament: {WARNING}" in (warned_report / "report.md").read_text()
