@@ -454,6 +454,8 @@ def read_toml(path: Path, what: str) -> dict[str, Any]:
         raise UsageError(f"{what} not found: {path}") from None
     except tomllib.TOMLDecodeError as e:
         raise UsageError(f"{what} {path} is not valid TOML: {e}") from None
+    except UnicodeDecodeError:  # tomllib decodes the bytes as UTF-8 before it parses them
+        raise UsageError(f"{what} {path} is not a text file (not UTF-8); give a TOML file") from None
     except OSError as e:
         raise UsageError(f"cannot read {what} {path}: {e.strerror}") from None
 

@@ -133,7 +133,7 @@ class RunRecord:
             raise UsageError(f"{run_dir} is not a selfplay run (no {RUN_FILE})")
         try:
             data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise UsageError(f"{path} is corrupt: {e}") from None
         if not isinstance(data, dict) or data.get("format") != RUN_FORMAT or "policies" not in data:
             raise UsageError(f"{path} is not a selfplay run file of format {RUN_FORMAT}")

@@ -1,7 +1,9 @@
 import argparse
+import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from selfplay.cli import main
@@ -363,3 +365,32 @@ def test_device_cpu_trains_and_plays_on_the_cpu(lander_runs, tmp_path, tiny):
     argv = ["tournament", str(lander_runs / "sct"), str(out), "--seeds", "1", "--out", str(games), "--device", "cpu"]
     assert main([*argv, "--no-progress"]) == 0
     assert (games / "ratings.csv").exists()
+
+
+UNREADABLE = {
+    "random bytes": lambda path: path.write_bytes(np.random.default_rng(0).bytes(300)),
+    "latin-1 text": lambda path: path.write_bytes("seeds = [0]\n# café\n".encode("latin-1")),
+    "a folder": lambda path: path.mkdir(),
+    "no permission": lambda path: (path.write_text("seeds = [0]\n"), path.chmod(0)),
+}
+
+
+@pytest.mark.parametrize("kind", UNREADABLE)
+@pytest.mark.parametrize("command", ["experiment FILE", "train --config FILE", "train --resume RUN", "report RUN"])
+def test_unreadable_files_are_refused_in_one_line_and_nothing_is_written(kind, command, tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    path = run / "run.json" if command.endswith("RUN") else tmp_path / "file.toml"
+    UNREADABLE[kind](path)
+    if kind == "no permission" and os.access(path, os.R_OK):
+        pytest.skip("this user reads files whatever their permissions (root)")
+    argv = [{"FILE": str(path), "RUN": str(run)}.get(word, word) for word in command.split()]
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    try:
+        out = [] if "--resume" in argv or argv[0] == "experiment" else ["--out", str(tmp_path / "out")]
+        assert main([*argv, *out, "--no-progress"]) == 2
+    finally:
+        path.chmod(0o700)
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err and str(path) in err, err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
