@@ -189,7 +189,6 @@ def train(
             return train(resume=run_dir, progress=progress, hooks=hooks, device=device, workers=workers)
         start = _fresh(plan, run_dir, force)
     cfg, plan, models = start.plan.cfg, start.plan, start.models
-    torch.set_num_threads(cfg.torch_threads)
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
             model.set_logger(policy_logger(start.run_dir / "logs" / name))
@@ -388,6 +387,10 @@ def _engine(
 
 
 def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
+    # First the run's torch threads, before any model is built or loaded: MKL's QR, behind the orthogonal
+    # initialisation of layers of 64 units and more, returns other bits with other thread counts, and a process's
+    # default (all cores locally, OMP_NUM_THREADS=1 in a Ray worker) would make the weights depend on where it runs.
+    torch.set_num_threads(plan.cfg.torch_threads)
     if resuming:
         steps = checkpoint_steps(run_dir)
         if not steps:  # killed before the step-0 checkpoint: start over

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 
 from selfplay.cli import main
 
@@ -80,14 +81,24 @@ def kill_first(title: str, ready=lambda: True, timeout: float = 240) -> threadin
 
 
 def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys):
+    """At the presets' network size (64x64), whose initialisation (MKL's QR) depends on torch's thread count: the
+    local runs start with the threads a fresh process has on 2 cores, Ray's workers with one (OMP_NUM_THREADS)."""
     local, remote = tiny_experiment(tmp_path / "local"), tiny_experiment(tmp_path / "ray")
-    assert main(["experiment", str(local), "--jobs", "1", "--no-progress"]) == 0
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # what `selfplay experiment` starts with on this machine (the tests run with one)
+    try:
+        assert main(["experiment", str(local), "--jobs", "1", "--no-progress"]) == 0
+        assert main(["experiment", str(tiny_experiment(tmp_path / "jobs2")), "--jobs", "2", "--no-progress"]) == 0
+    finally:
+        torch.set_num_threads(threads)
     assert main(["experiment", str(remote), "--backend", "ray", "--no-progress"]) == 0
     runs = sorted(p.name for p in (tmp_path / "local" / "exp").glob("*_s*"))
     assert runs == ["alone_s0", "alone_s1", "sct_s0", "sct_s1"]
     for run in runs:
-        mine, theirs = weights(tmp_path / "local" / "exp" / run), weights(tmp_path / "ray" / "exp" / run)
-        assert len(mine) >= 3 and mine == theirs, run
+        mine = weights(tmp_path / "local" / "exp" / run)
+        assert len(mine) >= 3, run
+        for other in ("ray", "jobs2"):
+            assert weights(tmp_path / other / "exp" / run) == mine, (other, run)
     tournaments = [games(tmp_path / name / "exp" / "tournament") for name in ("local", "ray")]
     pd.testing.assert_frame_equal(*tournaments)
     for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
