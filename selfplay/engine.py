@@ -24,9 +24,11 @@ in round robin, a new opponent drawn from the pool).
 from __future__ import annotations
 
 import functools
+import io
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -43,6 +45,11 @@ from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriv
 from selfplay.policies import RecurrentActor, snapshot
 from selfplay.updates import UpdatePool
 
+ROLLOUT_SUFFIX = ".rollout.npz"
+"""A checkpoint's file of a learner's rollout in progress: ``NAME.rollout.npz``."""
+TORCH_STREAM = 0x70726368
+"""Mixed into the seed of torch's generator at a restart point (the learners' action samples)."""
+
 
 @dataclass
 class EngineState:
@@ -54,6 +61,8 @@ class EngineState:
     phase_steps: int = 0
     slot: int = 0
     episodes: int = 0
+    slot_start_rollouts: dict[str, int] = field(default_factory=dict)
+    """Each active learner's updates when the slot became active (rotation counts from there)."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -103,6 +112,8 @@ class Engine:
     """Per policy: scale its rewards (see :class:`RewardScaler`); missing = no scaling."""
     scaler_states: dict[str, dict] = field(default_factory=dict)
     """Reward scalers' statistics to resume from."""
+    rollouts: dict[str, tuple[dict[str, np.ndarray], dict[str, Any]]] = field(default_factory=dict)
+    """Per learner: the rollout in progress to resume (:meth:`~selfplay.learners.Learner.rollout_state`)."""
     pool: Any = None
     """An :class:`~selfplay.pool.OpponentPool` drawing the snapshot drivers' weights and the slots'
     ``pool_drivers`` (None: latest weights, plain FOT)."""
@@ -149,8 +160,6 @@ class Engine:
         self.opponent_seats: list[str] = []
         """Seats played by the learners' own snapshots or pool draws; the pool scores games against the first."""
         self.deterministic = False
-        self.slot_start_rollouts: dict[str, int] = {}
-        """Each active learner's rollouts when the slot became active (rotation counts from there)."""
         self.acting_groups: list[list[Learner]] = []
         """The active learners in groups of one network shape, which act in one stacked pass."""
         self.fused_actor = FusedActor()
@@ -169,10 +178,11 @@ class Engine:
             scaler = None
             if self.normalize_reward.get(name):
                 scaler = RewardScaler(self.n_envs, model.gamma, self.scaler_states.get(name))
-            seed = np.random.SeedSequence([self.seed, self.state.env_steps, *name.encode()]).generate_state(1)[0]
             learners[name] = make_learner(
-                name, model, self.n_envs, total, scaler, seed=int(seed), anchor=self.anchors.get(name)
+                name, model, self.n_envs, total, scaler, seed=self._learner_seed(name), anchor=self.anchors.get(name)
             )
+            if name in self.rollouts:
+                learners[name].restore_rollout(*self.rollouts[name])
         return learners
 
     def snapshot_state(self) -> dict[str, Any]:
@@ -180,7 +190,15 @@ class Engine:
         scalers = {n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None}
         pool = {"pool": self.pool.state()} if self.pool is not None else {}
         mixture = {"mixture": self.mixture.state()} if self.mixture is not None else {}
-        return self.state.to_dict() | {"reward_scalers": scalers} | pool | mixture
+        learners = {"learners": {n: lrn.rollout_state()[1] for n, lrn in self.learners.items()}}
+        return self.state.to_dict() | {"reward_scalers": scalers} | pool | mixture | learners
+
+    def checkpoint_files(self) -> dict[str, Callable[[Path], None]]:
+        """A checkpoint's files besides the models: each learner's rollout in progress (``NAME.rollout.npz``)."""
+        return {
+            f"{name}{ROLLOUT_SUFFIX}": functools.partial(_save_arrays, lrn.rollout_state()[0])
+            for name, lrn in self.learners.items()
+        }
 
     # --- the loop ---------------------------------------------------------------
     def run(self) -> None:
@@ -189,25 +207,71 @@ class Engine:
         with unchecked_distributions(), pool as self.updates:
             while self.state.phase < len(self.paradigm.phases):
                 phase = self.paradigm.phases[self.state.phase]
-                self._run_phase(phase)
+                if self.state.phase_steps < phase.steps:  # (a run resumed at a phase's last step: done)
+                    self._run_phase(phase)
                 self.state.phase += 1
                 self.state.phase_steps = 0
                 self.state.slot = 0
         self._checkpoint_if_due(final=True)
 
     def _run_phase(self, phase: Phase) -> None:
+        """Play ``phase`` from where the state is: its start, or a checkpoint inside it (a resumed run)."""
+        try:
+            if self.state.phase_steps == 0:
+                self._open_games(phase)
+                self._activate(phase, self.state.slot)
+            else:
+                self._restart(phase)
+            while self.state.phase_steps < phase.steps:
+                assert self.games is not None
+                self._step(phase, self.games)
+        finally:
+            if self.games is not None:
+                self.games.close()
+                self.games = None
+
+    # --- restart points ---------------------------------------------------------------
+    # A phase's start and every checkpoint inside a phase are restart points: every copy starts a new episode,
+    # seeded from (seed, phase, env steps), and every generator (torch's, each learner's, the drivers') restarts
+    # from (seed, env steps). A run resumed from a checkpoint therefore plays on exactly as the uninterrupted run
+    # does, with no game state or generator state to save; the rollout in progress is saved and goes on.
+    def _open_games(self, phase: Phase) -> None:
+        """New games for ``phase`` at this point of the run, every copy at a new episode; generators reseeded."""
+        if self.games is not None:
+            self.games.close()
         options = self.env_options | phase.env_options
         base_seed = int(
             np.random.SeedSequence([self.seed, self.state.phase, self.state.env_steps]).generate_state(1)[0]
         )
         self.games = make_games(GameFactory(self.env_name, options), self.n_envs, base_seed, self.vec)
-        try:
-            self._start_games(self.games)
-            self._activate(phase, self.state.slot)
-            while self.state.phase_steps < phase.steps:
-                self._step(phase, self.games)
-        finally:
-            self.games.close()
+        self._start_games(self.games)
+        torch.manual_seed(
+            int(np.random.SeedSequence([self.seed, self.state.env_steps, TORCH_STREAM]).generate_state(1)[0])
+        )
+        for name, lrn in self.learners.items():
+            lrn.rng_state = np.random.RandomState(self._learner_seed(name)).get_state(legacy=False)
+            if lrn.scaler is not None:
+                lrn.scaler.returns[:] = 0.0  # every episode starts afresh
+
+    def _learner_seed(self, name: str) -> int:
+        return int(np.random.SeedSequence([self.seed, self.state.env_steps, *name.encode()]).generate_state(1)[0])
+
+    def _restart(self, phase: Phase) -> None:
+        """A restart point inside ``phase``: new games, the active slot's drivers bound afresh, the learners'
+        rollouts going on from the new episodes."""
+        self._open_games(phase)
+        self._bind_slot(phase)
+        for lrn in self.active:
+            lrn.restart(self._view(self.learner_seat[lrn.name], self._frames(lrn.name)))
+
+    def _cuts_episodes(self, phase: Phase) -> bool:
+        """Whether the step being played ends at a checkpoint inside ``phase`` (a restart point)."""
+        after = self.state.env_steps + self.n_envs
+        return (
+            self.save_checkpoint is not None
+            and any(s <= after for s in self.checkpoint_steps)
+            and self.state.phase_steps + self.n_envs < phase.steps
+        )
 
     def _start_games(self, games: Games) -> None:
         """Reset the copies; start the pixel seats' frame histories and every copy's episode."""
@@ -281,7 +345,14 @@ class Engine:
     def _activate(self, phase: Phase, slot_index: int) -> None:
         """Make ``slot_index`` the active slot: bind drivers, refresh snapshots, start rollouts."""
         self.state.slot = slot_index
-        slot = self.slot = phase.slots[slot_index]
+        self._bind_slot(phase)
+        self.state.slot_start_rollouts = {lrn.name: lrn.rollouts for lrn in self.active}
+        for lrn in self.active:
+            lrn.begin(self._view(self.learner_seat[lrn.name], self._frames(lrn.name)))
+
+    def _bind_slot(self, phase: Phase) -> None:
+        """Bind the active slot's drivers (snapshots and pool draws fresh, scripted players seeded here)."""
+        slot = self.slot = phase.slots[self.state.slot]
         self.active = [self.learners[name] for name in slot.learners]
         self.learner_seat, self.drivers = {}, {}
         snapshots = slot.snapshot_seats()
@@ -296,14 +367,12 @@ class Engine:
         for seat in sorted(set(self.games.seats) - set(slot.drivers)):  # seats the paradigm leaves out idle
             self.drivers[seat] = Acting(self._scripted(NOOP, seat, rng), 0)
         self.deterministic = phase.deterministic_opponents
-        self.slot_start_rollouts = {lrn.name: lrn.rollouts for lrn in self.active}
         groups: dict[Any, list[Learner]] = {}
         for i, lrn in enumerate(self.active):
             key = network_key(lrn.model.policy) if not isinstance(lrn, RecurrentLearner) else None
             groups.setdefault(key if key is not None else ("alone", i), []).append(lrn)
         self.acting_groups = list(groups.values())
-        for lrn in self.active:
-            lrn.begin(self._view(self.learner_seat[lrn.name], self._frames(lrn.name)))
+        self.fused_actor.clear()
 
     def _bind(self, slot: Slot, seats: list[str], rng: np.random.Generator) -> None:
         """(Re)bind the drivers of ``seats``; snapshots and pool draws are fresh frozen copies."""
@@ -370,17 +439,28 @@ class Engine:
         actions = self.timings.timed("act", self._actions)
         self.obs, rewards, ended, truncated, infos = self.timings.timed("env", games.step, actions)
         ended_mask = np.asarray(ended, dtype=bool)
+        cut = self._cuts_episodes(phase)
+        if cut:  # a restart point: the episodes in flight end here, truncated (their values bootstrap)
+            cut_copies = np.flatnonzero(~ended_mask).tolist()
+            truncated = [True if k in cut_copies else t for k, t in enumerate(truncated)]
+            infos = [
+                info | {"terminal_observation": self.obs[k]} if k in cut_copies else info
+                for k, info in enumerate(infos)
+            ]
+            ended_mask = np.ones(self.n_envs, dtype=bool)
         terminal_views = self._advance_frames(ended_mask, infos, actions, rewards)
         self._restart_actors(ended_mask)
-        self._count(rewards, ended_mask)
+        self._count(rewards, ended_mask, cut_copies if cut else [])
         updated = self._learn(rewards, ended_mask, truncated, infos, terminal_views)
         if self.pool is not None and self.opponent_seats:
             self._feed_pool(updated)
         for hook in self.on_step:
             hook(self)
-        self._checkpoint_if_due()
         if self._slot_done(phase):
             self._activate(phase, (self.state.slot + 1) % len(phase.slots))
+        self._checkpoint_if_due()
+        if cut:
+            self._restart(phase)
 
     def _actions(self) -> list[dict[str, Any]]:
         """Every copy's actions by seat: the learners' samples, then the other drivers' predictions."""
@@ -415,17 +495,18 @@ class Engine:
             if isinstance(predictor, (RecurrentActor, MixtureActor)):
                 predictor.start(np.flatnonzero(ended).tolist())
 
-    def _count(self, rewards: list[dict[str, float]], ended: np.ndarray) -> None:
-        """Advance the step counters and every copy's episode; a finished one is credited by :meth:`_end_episode`."""
+    def _count(self, rewards: list[dict[str, float]], ended: np.ndarray, cut: list[int]) -> None:
+        """Advance the step counters and every copy's episode; a finished one is credited by :meth:`_end_episode`,
+        one ``cut`` at a restart point is not (it did not finish)."""
         self.state.env_steps += self.n_envs
         self.state.phase_steps += self.n_envs
-        self.state.episodes += int(ended.sum())
+        self.state.episodes += int(ended.sum()) - len(cut)
         for k, rw in enumerate(rewards):
             returns = self.episode_returns[k]
             for seat, r in rw.items():
                 returns[seat] = returns.get(seat, 0.0) + r
             self.episode_lengths[k] += 1
-            if ended[k]:
+            if ended[k] and k not in cut:
                 self._end_episode(k)
 
     def _end_episode(self, k: int) -> None:
@@ -488,7 +569,7 @@ class Engine:
     def _slot_done(self, phase: Phase) -> bool:
         """Whether the active slot's learners have each finished the phase's ``rotation_rollouts`` (several slots)."""
         return len(phase.slots) > 1 and all(
-            lrn.rollouts - self.slot_start_rollouts[lrn.name] >= phase.rotation_rollouts for lrn in self.active
+            lrn.rollouts - self.state.slot_start_rollouts[lrn.name] >= phase.rotation_rollouts for lrn in self.active
         )
 
     def _dump_logs(self, lrn: Learner) -> None:
@@ -516,3 +597,16 @@ class Engine:
             self.checkpoint_steps = [s for s in self.checkpoint_steps if s > self.state.env_steps]
             self.save_checkpoint(self)
             self._last_saved = self.state.env_steps
+
+
+def _save_arrays(arrays: dict[str, np.ndarray], path: Path) -> None:
+    """``arrays`` as an ``.npz`` at ``path`` (inside a checkpoint's temp folder), no pickles."""
+    buffer = io.BytesIO()
+    np.savez(buffer, allow_pickle=False, **arrays)
+    Path(path).write_bytes(buffer.getvalue())
+
+
+def load_rollout(path: Path) -> dict[str, np.ndarray]:
+    """A learner's saved rollout (``NAME.rollout.npz``); raises if the file is damaged."""
+    with np.load(path, allow_pickle=False) as data:
+        return {key: data[key] for key in data.files}

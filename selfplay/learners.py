@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -132,9 +132,42 @@ class Learner:
     def begin(self, obs: np.ndarray) -> None:
         """Start a fresh rollout from ``obs`` (K, ...); a partial one is dropped."""
         self.buffer.reset()
+        self.restart(obs)
+
+    def restart(self, obs: np.ndarray) -> None:
+        """New episodes in every copy, starting from ``obs``; the rollout in progress goes on."""
         self.obs = obs
         self.episode_starts = np.ones(self.n_envs, dtype=bool)
         self.model.policy.set_training_mode(False)
+
+    def rollout_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The rollout in progress, for a checkpoint: the buffer's filled rows (arrays, by field) and the counters
+        (plain JSON); :meth:`restore_rollout` puts both back."""
+        pos = self.buffer.pos
+        arrays = {}
+        for key, value in vars(self.buffer).items():
+            if isinstance(value, np.ndarray) and value.shape[:1] == (self.buffer.buffer_size,):
+                arrays[key] = value[:pos]
+            elif isinstance(value, dict):  # a dict observation space's buffer
+                arrays |= {f"{key}/{k}": v[:pos] for k, v in value.items() if isinstance(v, np.ndarray)}
+        kl = self.anchor.kl if self.anchor is not None else []
+        return arrays, {"pos": pos, "rollouts": self.rollouts, "iteration": self.iteration, "clone_kl": list(kl)}
+
+    def restore_rollout(self, arrays: dict[str, np.ndarray], counters: dict[str, Any]) -> None:
+        """Continue the rollout :meth:`rollout_state` saved (then :meth:`restart` from the games' observations)."""
+        self.buffer.reset()
+        pos = int(counters["pos"])
+        for key, rows in arrays.items():
+            field, _, item = key.partition("/")
+            target = getattr(self.buffer, field)
+            target = target[item] if item else target
+            if target.shape[1:] != rows.shape[1:] or len(rows) != pos:
+                raise ValueError(f"{self.name}'s saved rollout does not fit its buffer ({key}: {rows.shape})")
+            target[:pos] = rows
+        self.buffer.pos, self.buffer.full = pos, False
+        self.rollouts, self.iteration = int(counters["rollouts"]), int(counters["iteration"])
+        if self.anchor is not None:
+            self.anchor.kl = [float(x) for x in counters["clone_kl"]]
 
     def act(self) -> np.ndarray:
         """The policy's actions for the current observations, clipped to a Box action space."""
@@ -250,10 +283,13 @@ class RecurrentLearner(Learner):
 
     def begin(self, obs: np.ndarray) -> None:
         super().begin(obs)
-        self.lstm_states = self._zero_states()
         # The states are zeros already, so an episode-start flag would change nothing but make sb3-contrib's
         # train() step the rollout's first sequence through the LSTM one sample at a time (GAE never reads it).
         self.episode_starts = np.zeros(self.n_envs, dtype=bool)
+
+    def restart(self, obs: np.ndarray) -> None:
+        super().restart(obs)  # mid-rollout the start flags stay: they split the rollout's sequences there
+        self.lstm_states = self._zero_states()
 
     def _zero_states(self) -> RNNStates:
         lstm = self.policy.lstm_actor

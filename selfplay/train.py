@@ -16,7 +16,7 @@ import torch
 from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
-from selfplay.engine import Acting, Engine, EngineState
+from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine, EngineState, load_rollout
 from selfplay.errors import UsageError
 from selfplay.imitation import Imitation
 from selfplay.logs import policy_logger, truncate_progress
@@ -150,6 +150,8 @@ class _Start:
     scalers: dict
     opponents: dict[str, Any]
     """The opponent pool's and the mixture's saved state (``state.json``'s "pool", "mixture")."""
+    rollouts: dict[str, Any]
+    """Each learner's rollout in progress at the checkpoint resumed (``Engine.rollouts``)."""
 
 
 def train(
@@ -222,7 +224,7 @@ def _resumed(run_dir: Path, device: str) -> _Start | None:
     plan = Plan(cfg, device)
     for tmp in remove_stale_temp(run_dir):
         print(f"removed {tmp}, the temp folder of a killed writer", file=sys.stderr)
-    models, state, scalers, opponents = _models_and_state(plan, run_dir, True)  # may refuse: nothing changed
+    models, state, scalers, opponents, rollouts = _models_and_state(plan, run_dir, True)  # may refuse: no change
     info.checkpoints = checkpoint_steps(run_dir)
     if state.env_steps >= cfg.timesteps:  # killed after the final checkpoint, before run.json said so
         info.status = "finished"
@@ -232,14 +234,14 @@ def _resumed(run_dir: Path, device: str) -> _Start | None:
             file=sys.stderr,
         )
         return None
-    return _Start(plan, run_dir, info, models, state, scalers, opponents)
+    return _Start(plan, run_dir, info, models, state, scalers, opponents, rollouts)
 
 
 def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
     """A new run: its models first (which may refuse, before anything is written), then its folder and run.json."""
     cfg = plan.cfg
     _check_out(run_dir, force)
-    models, state, scalers, opponents = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
+    models, state, scalers, opponents, rollouts = _models_and_state(plan, run_dir, False)  # may refuse: nothing written
     if plan.from_clone:
         scalers = clone_scalers(plan)
     if force and (run_dir / RUN_FILE).exists():
@@ -259,7 +261,7 @@ def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
         init=plan.init,
     )
     info.save(run_dir)
-    return _Start(plan, run_dir, info, models, state, scalers, opponents)
+    return _Start(plan, run_dir, info, models, state, scalers, opponents, rollouts)
 
 
 def _checkpoint_saver(start: _Start) -> Callable[[Any], None]:
@@ -271,8 +273,7 @@ def _checkpoint_saver(start: _Start) -> Callable[[Any], None]:
         files: dict[str, Callable[[Path], None]] = {
             f"{name}.zip": functools.partial(save_model, m) for name, m in engine.models.items()
         }
-        if isinstance(engine, Imitation):
-            files |= engine.checkpoint_files()
+        files |= engine.checkpoint_files()
         write_checkpoint(run_dir, engine.state.env_steps, files, engine.snapshot_state())
         info.checkpoints = checkpoint_steps(run_dir)
         if engine.state.env_steps >= timesteps:
@@ -376,6 +377,7 @@ def _engine(
         state=state,
         normalize_reward={name: cfg.ppo_for(name).normalize_reward for name in models},
         scaler_states=start.scalers,
+        rollouts=start.rollouts,
         pool=pool,
         mixture=mixture,
         mixture_policies=_mixture_policies(start.plan, device=start.plan.device) if mixture is not None else {},
@@ -394,7 +396,7 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
     if resuming:
         steps = checkpoint_steps(run_dir)
         if not steps:  # killed before the step-0 checkpoint: start over
-            return _fresh_models(plan), EngineState(), {}, {}
+            return _fresh_models(plan), EngineState(), {}, {}, {}
         damaged: dict[int, str] = {}
         for step in reversed(steps):
             try:
@@ -413,11 +415,13 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
             print(f"resuming {run_dir} from checkpoint {step}, the newest intact one", file=sys.stderr)
         scalers = saved.pop("reward_scalers", {})
         opponents = {key: saved.pop(key) for key in ("pool", "mixture") if key in saved}
+        counters, arrays = saved.pop("learners", {}), saved.pop("rollouts", {})
+        rollouts = {name: (arrays[name], counters[name]) for name in arrays if name in counters}
         state = EngineState(**saved)
         for name in models:
             truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
-        return models, state, scalers, opponents
-    return _fresh_models(plan), EngineState(), {}, {}
+        return models, state, scalers, opponents, rollouts
+    return _fresh_models(plan), EngineState(), {}, {}, {}
 
 
 def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
@@ -430,6 +434,8 @@ def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
         name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs, plan.device)
         for name in plan.paradigm.policies
     }
+    rollouts = {p.name[: -len(ROLLOUT_SUFFIX)]: p for p in folder.glob(f"*{ROLLOUT_SUFFIX}")}
+    saved["rollouts"] = {name: load_rollout(path) for name, path in rollouts.items() if name in models}
     return models, saved
 
 

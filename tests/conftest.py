@@ -182,6 +182,36 @@ def lander_runs(tmp_path_factory) -> Path:
     return root
 
 
+def run_files(run: Path) -> dict[str, bytes]:
+    """What a run wrote that must not depend on a kill: every checkpoint file, the logs without wall times."""
+    import zipfile
+
+    import pandas as pd
+
+    found = {}
+    for path in sorted(run.glob("checkpoints/*/*")):
+        name = str(path.relative_to(run))
+        if path.suffix == ".zip":
+            with zipfile.ZipFile(path) as z:  # the weights and optimiser state (the zip's data holds a timestamp)
+                found |= {f"{name}:{part}": z.read(part) for part in ("policy.pth", "policy.optimizer.pth")}
+        else:
+            found[name] = path.read_bytes()
+    for path in sorted(run.glob("logs/*/progress.csv")):
+        df = pd.read_csv(path).drop(columns=["time/fps", "time/time_elapsed"])
+        found[str(path.relative_to(run))] = df[sorted(df)].to_csv().encode()  # SB3 orders new columns as a set
+    return found
+
+
+def match_table(folder: Path) -> Any:
+    """The match table, one row per game by key, without the wall clock and the run folders' paths."""
+    import json
+
+    import pandas as pd
+
+    rows = [json.loads(line) for line in next(folder.glob("matches_*.jsonl")).read_text().splitlines()]
+    return pd.DataFrame(rows).drop(columns=["seconds", "run_a", "run_b"]).set_index("game").sort_index()
+
+
 def run_json(run_dir) -> dict:
     """A run's run.json as the plain JSON on disk (the tests check the file format itself)."""
     import json
@@ -199,4 +229,6 @@ def killed_after(run_dir: Path, step: int) -> None:
     for later in checkpoint_steps(run_dir):
         if later > step:
             shutil.rmtree(run_dir / "checkpoints" / str(later))
-    write_json(run_dir / "run.json", run_json(run_dir) | {"status": "running"})
+    write_json(
+        run_dir / "run.json", run_json(run_dir) | {"status": "running", "checkpoints": checkpoint_steps(run_dir)}
+    )

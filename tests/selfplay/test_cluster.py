@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from selfplay.cli import main
+from tests.conftest import match_table
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY_RAY = ROOT / "experiments" / "tiny_ray.toml"
@@ -46,12 +47,6 @@ def weights(run: Path) -> dict[str, bytes]:
         with zipfile.ZipFile(policy) as z:
             found[str(policy.relative_to(run))] = z.read("policy.pth")
     return found
-
-
-def games(folder: Path) -> pd.DataFrame:
-    """The match table, one row per game by key, without the wall clock and the run folders' paths."""
-    rows = [json.loads(line) for line in next(folder.glob("matches_*.jsonl")).read_text().splitlines()]
-    return pd.DataFrame(rows).drop(columns=["seconds", "run_a", "run_b"]).set_index("game").sort_index()
 
 
 def kill_first(title: str, ready=lambda: True, timeout: float = 240) -> threading.Thread:
@@ -99,7 +94,7 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
         assert len(mine) >= 3, run
         for other in ("ray", "jobs2"):
             assert weights(tmp_path / other / "exp" / run) == mine, (other, run)
-    tournaments = [games(tmp_path / name / "exp" / "tournament") for name in ("local", "ray")]
+    tournaments = [match_table(tmp_path / name / "exp" / "tournament") for name in ("local", "ray")]
     pd.testing.assert_frame_equal(*tournaments)
     for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
         pd.testing.assert_frame_equal(
@@ -114,7 +109,7 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
     argv += ["--bootstrap", "20"]  # the games are compared, not the ratings' intervals
     assert main([*argv, "--seeds", "2", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
     assert main([*argv, "--seeds", "2", "--workers", "0", "--out", str(tmp_path / "local_t"), "--no-progress"]) == 0
-    pd.testing.assert_frame_equal(games(out), games(tmp_path / "local_t"))
+    pd.testing.assert_frame_equal(match_table(out), match_table(tmp_path / "local_t"))
     assert "games played" in capsys.readouterr().out
 
 
@@ -142,11 +137,11 @@ def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp
     assert main([*argv, "--seeds", "2", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
     hunter.join(1)
     assert hunter.killed is not None, "no chunk of games was being played to be killed"
-    played = games(out)
+    played = match_table(out)
     total = 21 * 2 * 2  # 7 players: every pairing on 2 seeds, both sides (chunks of 32, 32 and 20 games)
     assert len(played) == total and played.index.is_unique
     assert main([*argv, "--seeds", "2", "--workers", "0", "--out", str(tmp_path / "local"), "--no-progress"]) == 0
-    pd.testing.assert_frame_equal(played, games(tmp_path / "local"))
+    pd.testing.assert_frame_equal(played, match_table(tmp_path / "local"))
 
 
 @pytest.mark.parametrize("command", ["experiment", "tournament"])

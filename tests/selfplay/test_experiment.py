@@ -13,6 +13,7 @@ import pytest
 
 from selfplay.cli import main
 from selfplay.run import checkpoint_steps
+from tests.conftest import match_table, run_files
 from tournaments.matches import PolicyCache
 from tournaments.players import expand_runs
 
@@ -163,6 +164,16 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
         for role in player.policies:
             cache.get(player, role)
     assert (exp / "report" / "report.html").exists()
+    # the same file never killed: the same checkpoints, logs and tournament games
+    (tmp_path / "whole").mkdir()
+    whole = experiment_file(tmp_path / "whole", body)
+    assert main(["experiment", str(whole), "--jobs", "2", "--no-progress"]) == 0
+    for run in sorted(exp.glob("*_s*")):
+        mine, theirs = run_files(tmp_path / "whole" / "exp" / run.name), run_files(run)
+        assert mine.keys() == theirs.keys() and [n for n in mine if mine[n] != theirs[n]] == [], run.name
+    pd.testing.assert_frame_equal(
+        match_table(exp / "tournament"), match_table(tmp_path / "whole" / "exp" / "tournament")
+    )
 
 
 @pytest.mark.parametrize(

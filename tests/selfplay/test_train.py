@@ -15,7 +15,7 @@ from stable_baselines3 import PPO
 from selfplay.cli import main
 from selfplay.engine import Engine
 from selfplay.run import checkpoint_steps
-from tests.conftest import run_json
+from tests.conftest import killed_after, run_files, run_json
 
 LANDER_PARADIGMS = ["single", "sct", "fot", "selfplay"]
 
@@ -178,6 +178,10 @@ def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
     df = pd.read_csv(out / "logs" / "red_descender" / "progress.csv")
     assert df["time/env_steps"].is_monotonic_increasing  # nothing logged twice across the kill
     assert not list((out / "checkpoints").glob(".tmp-*"))
+    whole = tmp_path / "whole"  # the same command, never killed: the same checkpoints and logs
+    assert main([*cmd[3 : -len(tiny) - 2], "--out", str(whole), *tiny]) == 0
+    mine, theirs = run_files(whole), run_files(out)
+    assert mine.keys() == theirs.keys() and [name for name in mine if mine[name] != theirs[name]] == []
     # resuming a finished run says so and succeeds
     assert main(["train", "--resume", str(out), "--no-progress"]) == 0
 
@@ -241,20 +245,11 @@ def test_force_replaces_only_a_run_folder(tmp_path, tiny, capsys):
     assert (out / "holiday.jpg").read_text() == "precious"
 
 
-def _stop_before(run: Path, step: int) -> None:
-    """Make ``run`` look killed just after its checkpoint ``step``: later checkpoints gone, run.json still running."""
-    for later in (s for s in checkpoint_steps(run) if s > step):
-        shutil.rmtree(run / "checkpoints" / str(later))
-    info = json.loads((run / "run.json").read_text())
-    info |= {"status": "running", "checkpoints": checkpoint_steps(run)}
-    (run / "run.json").write_text(json.dumps(info))
-
-
 def test_resume_falls_back_past_a_truncated_checkpoint(tmp_path, tiny, capsys):
     out = tmp_path / "run"
     assert main(["train", "--timesteps", "128", "--checkpoint-every", "32", "--out", str(out), *tiny]) == 0
     steps = checkpoint_steps(out)
-    _stop_before(out, 96)
+    killed_after(out, 96)
     zip_96 = out / "checkpoints" / "96" / "red_descender.zip"
     zip_96.write_bytes(zip_96.read_bytes()[:200])
     capsys.readouterr()
@@ -271,7 +266,7 @@ def test_resume_falls_back_past_a_truncated_checkpoint(tmp_path, tiny, capsys):
 def test_resume_with_no_intact_checkpoint_is_refused_and_changes_nothing(tmp_path, tiny, capsys):
     out = tmp_path / "run"
     assert main(["train", "--timesteps", "64", "--checkpoint-every", "32", "--out", str(out), *tiny]) == 0
-    _stop_before(out, 32)
+    killed_after(out, 32)
     for z in (out / "checkpoints").glob("*/red_attacker.zip"):
         z.write_bytes(b"")
     before = sorted(p.name for p in (out / "checkpoints").iterdir())
@@ -307,7 +302,7 @@ def test_run_killed_after_its_final_checkpoint_is_recognised_finished(tmp_path, 
 def test_resume_removes_the_temp_folders_of_dead_writers_only(tmp_path, tiny):
     out = tmp_path / "run"
     assert main(["train", "--timesteps", "96", "--checkpoint-every", "32", "--out", str(out), *tiny]) == 0
-    _stop_before(out, 32)
+    killed_after(out, 32)
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     stale = out / "checkpoints" / f".tmp-64-{int(dead.stdout)}"
     live = out / "checkpoints" / f".tmp-64-{os.getppid()}"  # a writer that is still alive keeps its folder
@@ -659,3 +654,37 @@ def test_fot_with_a_pool_plays_past_learners_in_the_frozen_seats(tmp_path, tiny)
     assert pool["snapshots"] and pool["anchor"]["id"] == -1
     snap = torch.load(out / "pool" / "0.pt", weights_only=True)
     assert set(snap) == {"car_0"}  # only the learner is snapshotted
+
+
+RESUME_CASES = {
+    "sct, killed mid-rollout": ("sct", 192, []),
+    "sct from another run": ("sct", 288, ["--init", "INIT"]),
+    "fot with a pool of past teams": ("fot", 192, ["--set", "pool_save_steps=64", "--set", "pool_swap_steps=64"]),
+    "a mixture of strategies": ("fot", 96, ["--set", "pool=mixture", "--set", "pool_mixture=heuristic,random,default"]),
+    "racing, alternating turns": ("alternating", 288, ["--env", "racing"]),
+    "recurrent policies": ("sct", 192, ["--set", "ppo.policy=MlpLstmPolicy", "--set", "ppo.lstm_hidden_size=8"]),
+}
+"""Paradigm, the checkpoint the kill comes after, extra flags (INIT: a finished run to start from)."""
+
+
+@pytest.mark.parametrize("case", RESUME_CASES)
+def test_a_resumed_run_ends_exactly_as_the_uninterrupted_one(case, tmp_path, tiny):
+    """Killed just after a checkpoint (later checkpoints lost, a dead writer's temp folder left, the logs holding
+    rows past it), then resumed: every checkpoint (weights, optimiser, state, rollout in progress) and every log
+    row is the uninterrupted run's, bit for bit."""
+    paradigm, kill_after, extra = RESUME_CASES[case]
+    if "INIT" in extra:
+        init = tmp_path / "init"
+        assert main(["train", "--paradigm", "single", "--timesteps", "128", "--out", str(init), *tiny]) == 0
+        extra = [str(init) if a == "INIT" else a for a in extra]
+    argv = ["train", "--paradigm", paradigm, "--timesteps", "480", "--checkpoint-every", "96", "--n-envs", "4"]
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    assert main([*argv, *extra, "--out", str(whole), *tiny]) == 0
+    shutil.copytree(whole, killed)
+    killed_after(killed, kill_after)
+    (killed / "checkpoints" / f".tmp-{kill_after + 96}-999999999").mkdir()  # killed while writing the next one
+    assert main(["train", "--resume", str(killed), "--no-progress", "--workers", "1"]) == 0
+    mine, theirs = run_files(whole), run_files(killed)
+    assert mine.keys() == theirs.keys()
+    assert [name for name in mine if mine[name] != theirs[name]] == []
+    assert any(name.endswith(".rollout.npz") and len(mine[name]) > 1000 for name in mine)  # a rollout was in flight
