@@ -45,7 +45,7 @@ import torch
 from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.reports import answers
-from selfplay.reports.seeds import bootstrap_interval
+from selfplay.reports.seeds import t_interval
 from selfplay.run import RunRecord, checkpoint_player, scripted_player
 from selfplay.train import train
 from tournaments.matches import MatchSpec, PolicyCache, play_batched
@@ -147,8 +147,8 @@ def strategy_kind(arm: str, strategy: str) -> str:
     return answers.strategy_kind(strategy, tuple(ARMS[arm]["pool_mixture"]))
 
 
-def arm_scores(scores: pd.DataFrame, reps: int = 2000) -> pd.DataFrame:
-    """Per arm and strategy (and pooled over its seen and its held-out ones): mean over seeds with a 95% CI."""
+def arm_scores(scores: pd.DataFrame) -> pd.DataFrame:
+    """Per arm and strategy (and pooled over its seen and its held-out ones): mean over seeds, t 95% interval."""
     scores = scores.assign(kind=[strategy_kind(a, s) for a, s in zip(scores["arm"], scores["strategy"])])
     parts = [((arm, name), d) for (arm, name), d in scores.groupby(["arm", "strategy"], sort=False)]
     for (arm, kind), d in scores[scores["kind"] != "reference"].groupby(["arm", "kind"], sort=False):
@@ -156,7 +156,7 @@ def arm_scores(scores: pd.DataFrame, reps: int = 2000) -> pd.DataFrame:
     rows = []
     for (arm, name), d in parts:
         per_seed = d.groupby("seed")["score"].mean().to_numpy(float)
-        low, high = bootstrap_interval([per_seed], np.mean, reps, 0)
+        _, low, high = t_interval(per_seed)
         rows.append(
             {"arm": arm, "strategy": name, "kind": strategy_kind(arm, name) if "(" not in name else name.split(" ")[0]}
             | {"games": len(d), "score": per_seed.mean(), "ci_low": low, "ci_high": high}

@@ -16,7 +16,8 @@ compared training config (``experiments/quickstart.toml`` is a small example)::
     paradigm = "sct"
     init = "foundation"      # each seed starts from the foundation run of the same seed (ARM or ARM@STEP)
     [tournament]             # TournamentConfig keys: checkpoints (default all), anchors, seeds, ...
-    [report]                 # bootstrap = 2000 (resamples of the seeds for every interval)
+    [study]                  # the pre-registration: hypothesis, primary_metric, tuning_seeds (none may be a
+                             # reported seed unless tuning_seeds_overlap = true), written before the study runs
 
 Every (arm, seed) run trains into ``OUT/ARM_sSEED`` (``--jobs`` at a time,
 an arm after the arm it starts from); a finished run is skipped and an
@@ -44,16 +45,32 @@ from selfplay.cluster import check_backend, connected, task_result
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
 
-EXPERIMENT_KEYS = {"env", "seeds", "timesteps", "preset", "out", "train", "arms", "tournament", "report"}
+EXPERIMENT_KEYS = {"env", "seeds", "timesteps", "preset", "out", "train", "arms", "tournament", "study"}
 ARM_KEYS = {"init", "preset"}
 """Keys of an arm that are not TrainConfig keys."""
 TOURNAMENT_DEFAULTS: dict[str, Any] = {"checkpoints": "all", "seeds": 2, "learning_only": True}
 """An experiment's tournament rates every checkpoint (its curves over training) of the sides that learned,
 2 seeds per pairing."""
-DEFAULT_BOOTSTRAP = 2000
 LOG_FILE = "experiment.jsonl"
 """One line per run started, resumed, finished or found finished: the experiment's own history."""
 WATCH_PARENT_S = 1.0
+
+
+@dataclass(frozen=True)
+class Study:
+    """A study's pre-registration (the experiment file's ``[study]`` table), printed by its report."""
+
+    hypothesis: str = ""
+    """What the study expects to find, in a sentence, stated before it runs."""
+    primary_metric: str = ""
+    """The one figure the verdict rests on (e.g. "sct vs fot head-to-head win rate")."""
+    tuning_seeds: tuple[int, ...] = ()
+    """Seeds any setting of the study was tuned on; the reported seeds (``seeds``) must not include them."""
+    tuning_seeds_overlap: bool = False
+    """Allow reported seeds among the tuning seeds (the report then says the verdict is not clean)."""
+
+    def overlap(self, seeds: tuple[int, ...]) -> list[int]:
+        return sorted(set(self.tuning_seeds) & set(seeds))
 
 
 @dataclass(frozen=True)
@@ -92,7 +109,7 @@ class ExperimentConfig:
     out: Path
     tournament: dict[str, Any] = field(default_factory=dict)
     """TournamentConfig fields (not runs and out, which the experiment sets)."""
-    bootstrap: int = DEFAULT_BOOTSTRAP
+    study: Study = field(default_factory=Study)
 
     def runs(self) -> list[RunSpec]:
         """Every (arm, seed) run, each after the run it starts from."""
@@ -165,7 +182,7 @@ def load_experiment(path: Path) -> ExperimentConfig:
         arms=arms,
         out=out,
         tournament=_tournament_table(path, data.get("tournament", {}), env, arms[0].train.env_options),
-        bootstrap=_report_table(path, data.get("report", {})),
+        study=_study_table(path, data.get("study", {}), tuple(seeds)),
     )
 
 
@@ -265,13 +282,28 @@ def _playable(entry, game, names) -> list[str]:
     return playable
 
 
-def _report_table(path: Path, table: Any) -> int:
-    if not isinstance(table, dict) or set(table) - {"bootstrap"}:
-        raise UsageError(f"{path}: report: the only key is bootstrap (resamples of the seeds)")
-    n = table.get("bootstrap", DEFAULT_BOOTSTRAP)
-    if not isinstance(n, int) or n < 100:
-        raise UsageError(f"{path}: report.bootstrap: needs an integer of at least 100, got {n!r}")
-    return n
+def _study_table(path: Path, table: Any, seeds: tuple[int, ...]) -> Study:
+    """The ``[study]`` table; UsageError for an unknown key, a wrong type, or tuning seeds among the reported ones."""
+    names = {f.name for f in dataclasses.fields(Study)}
+    if not isinstance(table, dict) or set(table) - names:
+        bad = sorted(set(table) - names)[0] if isinstance(table, dict) else "study"
+        raise UsageError(f"{path}: study.{bad}: unknown key; valid: {', '.join(sorted(names))}")
+    for key in ("hypothesis", "primary_metric"):
+        if not isinstance(table.get(key, ""), str):
+            raise UsageError(f"{path}: study.{key}: needs a string")
+    tuning = table.get("tuning_seeds", [])
+    if not isinstance(tuning, list) or not all(isinstance(s, int) and not isinstance(s, bool) for s in tuning):
+        raise UsageError(f"{path}: study.tuning_seeds: needs a list of integers, got {tuning!r}")
+    if not isinstance(table.get("tuning_seeds_overlap", False), bool):
+        raise UsageError(f"{path}: study.tuning_seeds_overlap: needs true or false")
+    study = Study(**(table | {"tuning_seeds": tuple(tuning)}))
+    shared = study.overlap(seeds)
+    if shared and not study.tuning_seeds_overlap:
+        raise UsageError(
+            f"{path}: study: the reported seeds {shared} are tuning seeds too; report other seeds, or set "
+            "study.tuning_seeds_overlap = true to report them anyway (the report will say so)"
+        )
+    return study
 
 
 # --- running it -----------------------------------------------------------------------------------------------

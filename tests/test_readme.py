@@ -50,7 +50,6 @@ TINY_EXPERIMENT = {
     "n_epochs = 1\nnet_arch = [16]",
     "timesteps = 24000": f"timesteps = {TIMESTEPS}",  # the clone arm's own budget
     "seeds = 4": "seeds = 1\nbootstrap = 20",  # the tournament's seeds per pairing and its ratings' resamples
-    "[tournament]": "[report]\nbootstrap = 100\n\n[tournament]",  # resamples of the seeds (default 2000, least 100)
 }
 """Budget lines of experiments/quickstart.toml and their tiny versions."""
 

@@ -44,9 +44,10 @@ GOAL_COLUMNS = {"goal": "goal", "anchor_goal": "opponent_goal"}
 
 
 def anchor_results(
-    results: pd.DataFrame, players: pd.DataFrame, anchors: tuple[str, ...], reps: int, seen: dict | None = None
+    results: pd.DataFrame, players: pd.DataFrame, anchors: tuple[str, ...], seen: dict | None = None
 ) -> pd.DataFrame:
-    """Per arm and anchor: the final checkpoints' mean score against it, over seeds, with a 95% CI over seeds.
+    """Per arm and anchor: the final checkpoints' mean score against it, over seeds, with Student's t 95% interval
+    over seeds and Wilson's over the games; ``beats_it`` when both lie above one half.
 
     ``seen``: arm -> the members of the mixture it trained against; those arms' anchors are marked by
     :func:`~selfplay.reports.answers.strategy_kind`, and each gets two pooled rows, ``seen`` and
@@ -72,13 +73,12 @@ def anchor_results(
     rows = []
     for (arm, anchor, kind), part in parts:
         per_seed = part.groupby("seed")["score"].mean().to_numpy(float)
-        low, high = seeds.bootstrap_interval([per_seed], np.mean, reps, 0)
+        mean, low, high = seeds.t_interval(per_seed)
         games_low, games_high = wilson(float(part["score"].sum()), len(part))
-        seeds_clear = bool(low > 0.5) if np.isfinite(low) else bool(per_seed.min() > 0.5)
         rows.append(
             {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "seeds": len(per_seed)}
-            | {"win_rate": per_seed.mean(), "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
-            | {"games_low": games_low, "games_high": games_high, "beats_it": seeds_clear and games_low > 0.5}
+            | {"win_rate": mean, "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
+            | {"games_low": games_low, "games_high": games_high, "beats_it": bool(low > 0.5 and games_low > 0.5)}
             | {name: part[column].mean() if column in part else np.nan for name, column in GOAL_COLUMNS.items()}
         )
     table = pd.DataFrame(rows)
@@ -110,11 +110,11 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
     scores = seeds.run_scores(players)
     final = seeds.final_scores(scores)
     metric = "bt" if final["bt"].notna().all() else "elo"
-    summary = seeds.arm_summary(final, metric, cfg.bootstrap)
+    summary = seeds.arm_summary(final, metric)
     results = seeds.pair_results(result.matches)
-    h2h = seeds.head_to_head(results, players, cfg.bootstrap)
+    h2h = seeds.head_to_head(results, players)
     seen = {a.name: a.train.pool_mixture for a in cfg.arms if a.train.pool == "mixture"}
-    anchors = anchor_results(results, players, cfg.tournament["anchors"], cfg.bootstrap, seen)
+    anchors = anchor_results(results, players, cfg.tournament["anchors"], seen)
     curves = seeds.curves(scores, metric)
     starts = {a.name: a.init.partition("@")[0] for a in cfg.arms}
     sessions = {  # seed 004's Table 2 compares arms that start from the same runs (sct and fot from a foundation)
@@ -130,7 +130,10 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
         arms = ", ".join(a.name for a in cfg.arms)
         doc = Document(f"Experiment {cfg.file.stem}: {arms} over seeds {list(cfg.seeds)}")
         goals = get_env(cfg.env).goals
-        doc.summary = _summary(summary, h2h, anchors, metric, next(iter(goals.values()), "did the game's task"))
+        doc.summary = [
+            _preregistration(cfg),
+            *_summary(summary, h2h, anchors, metric, next(iter(goals.values()), "did the game's task")),
+        ]
         doc.warnings = list(result.warnings)
         doc.sections = [
             _setup_section(cfg, specs),
@@ -140,8 +143,9 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
                 "Against the anchors",
                 [
                     "Each arm's final checkpoints against the scripted players: the mean score over seeds "
-                    "(draws count half) with a 95% CI over seeds, and Wilson's 95% interval over the games themselves "
-                    "(games_low, games_high); beats_it: both intervals above 0.5; goal "
+                    "(draws count half) with Student's t 95% interval over seeds (none with one seed), and Wilson's "
+                    "95% interval over the games themselves (games_low, games_high); beats_it: both intervals above "
+                    "0.5; goal "
                     "and anchor_goal: the share of those games in which the arm and the anchor did the game's "
                     "task by the end (lander: the descender resting on the pad; racing: a completed lap)."
                 ],
@@ -160,18 +164,15 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
 
 def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, metric: str, task: str) -> list[str]:
     ranked = [
-        f"{r.arm} {r.iqm:.0f}" + (f" [{r.ci_low:.0f}, {r.ci_high:.0f}]" if np.isfinite(r.ci_low) else "")
+        f"{r.arm} {r.mean:.0f}" + (f" [{r.ci_low:.0f}, {r.ci_high:.0f}]" if np.isfinite(r.ci_low) else "")
         for r in summary.itertuples(index=False)
     ]
     lines = [
-        f"Ranked by the IQM over seeds of the final {METRIC_NAMES[metric]}: {', '.join(ranked)} (95% CI over seeds)."
+        f"Ranked by the mean over seeds of the final {METRIC_NAMES[metric]}: {', '.join(ranked)} "
+        "(Student's t 95% interval over seeds)."
     ]
     for r in h2h.itertuples(index=False):
-        lines.append(
-            f"{r.arm_a} vs {r.arm_b}: {r.verdict} (win rate of {r.arm_a} {r.win_rate_a:.2f}, "
-            f"95% CI [{r.ci_low:.2f}, {r.ci_high:.2f}] over {r.seed_pairs} seed pairs; "
-            f"P({r.arm_a} rates above {r.arm_b}) = {r.p_improvement:.2f})."
-        )
+        lines.append(f"{r.arm_a} vs {r.arm_b}: {r.verdict} ({_pair_evidence(r, len(h2h))}).")
     pooled = anchors["anchor"].str.endswith(POOLED)
     for arm, part in anchors[pooled].groupby("arm", sort=False):
         lines.append(
@@ -205,6 +206,45 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
     return lines
 
 
+def _preregistration(cfg: ExperimentConfig) -> str:
+    """The file's ``[study]`` table in a sentence, or that it has none."""
+    study = cfg.study
+    if not (study.hypothesis or study.primary_metric or study.tuning_seeds):
+        return (
+            f"Not pre-registered: {cfg.file.name} states no [study] (hypothesis, primary metric, tuning seeds), "
+            "so every comparison below is exploratory."
+        )
+    parts = [f"Pre-registered in {cfg.file.name}:"]
+    if study.hypothesis:
+        parts.append(f"hypothesis: {study.hypothesis.rstrip('.')};")
+    parts.append(f"primary metric: {study.primary_metric or 'not stated'};")
+    shared = study.overlap(cfg.seeds)
+    if not study.tuning_seeds:
+        parts.append("no tuning seeds stated.")
+    elif shared:
+        parts.append(
+            f"tuning seeds {list(study.tuning_seeds)}, of which {shared} are reported too "
+            "(tuning_seeds_overlap = true): these verdicts rest partly on seeds the settings were tuned on."
+        )
+    else:
+        parts.append(f"tuning seeds {list(study.tuning_seeds)}, none of them reported.")
+    return " ".join(parts)
+
+
+def _pair_evidence(r, pairs: int) -> str:
+    """The numbers behind one head-to-head verdict: the win rate, its interval and test, or why there is none."""
+    if not np.isfinite(r.ci_low):
+        return f"win rate of {r.arm_a} {r.win_rate_a:.2f} over {r.seed_pairs} seed pairs: too few seeds to tell"
+    text = (
+        f"win rate of {r.arm_a} {r.win_rate_a:.2f}, 95% CI [{r.ci_low:.2f}, {r.ci_high:.2f}] over {r.seed_pairs} "
+        f"seed pairs, p = {r.p_value:.3f}, Holm-corrected over {pairs} pair{'s' if pairs > 1 else ''} "
+        f"p = {r.p_holm:.3f}"
+    )
+    if r.verdict == seeds.NO_DIFFERENCE:
+        text += f"; the smallest difference this study could detect: {r.detectable:.2f} from 0.5"
+    return text + f"; P({r.arm_a} rates above {r.arm_b}) = {r.p_improvement:.2f}"
+
+
 def _setup_section(cfg: ExperimentConfig, specs: list[RunSpec]) -> Section:
     rows = [
         {
@@ -221,8 +261,9 @@ def _setup_section(cfg: ExperimentConfig, specs: list[RunSpec]) -> Section:
     text = [
         f"From {cfg.file}: env {cfg.env}, seeds {list(cfg.seeds)}. Every checkpoint of every run played one "
         f"tournament with the anchors {', '.join(cfg.tournament['anchors'])} ({cfg.tournament.get('seeds')} seeds "
-        "per pairing, each with sides swapped, greedy actions). The seed is the unit: every interval resamples "
-        f"the seeds of each arm ({cfg.bootstrap} resamples)."
+        "per pairing, each with sides swapped, greedy actions). The seed is the unit: every interval is "
+        "Student's t over seeds (selfplay/reports/seeds.py says why, and the tests check its coverage at 3, 5 "
+        "and 10 seeds), and the verdicts of all pairs are Holm-corrected together."
     ]
     return Section("Setup", text, [Table("runs", pd.DataFrame(rows), "the runs")])
 
@@ -231,8 +272,7 @@ def _ratings_section(summary, final, curves, metric: str, fig: Path) -> Section:
     name = METRIC_NAMES[metric]
     text = [
         f"A run's score is the mean {name} of its learning sides (sct: red and blue) in the tournament. "
-        "Per arm: the interquartile mean (IQM) over seeds with its 95% stratified bootstrap CI, the median and "
-        "the interquartile range (rliable's metrics; Agarwal et al. 2021)."
+        "Per arm: the mean over seeds with Student's t 95% interval, the median and the range."
     ]
     section = Section("Ratings over seeds", text, [Table("arm_ratings", summary, f"final {name} per arm")])
     section.tables.append(Table("run_scores", final, "each run's final score", show=len(final) <= 24))
@@ -247,9 +287,12 @@ def _ratings_section(summary, final, curves, metric: str, fig: Path) -> Section:
 def _head_to_head_section(h2h: pd.DataFrame, sessions: dict, fig: Path) -> Section:
     text = [
         "Final checkpoints against each other. win_rate_a: the mean over every pair of seeds (one of A, one of B) "
-        "of A's mean score in their games; its 95% CI resamples the seeds of both arms. return_a: A's mean return "
-        "in those games. p_improvement: the probability that a seed of A ends with a higher rating than a seed "
-        f"of B. The verdict says A beats B only when the whole interval lies above 0.5, else '{seeds.NO_DIFFERENCE}'."
+        "of A's mean score in their games; its 95% interval is Student's t with a standard error over both "
+        "arms' seeds. p_value: its t test against 0.5; p_holm: corrected with Holm's method over every pair of "
+        "this report. detectable: the smallest distance from 0.5 the test finds with 80% power at Holm's "
+        "strictest level. return_a: A's mean return in those games. p_improvement: the probability that a seed "
+        f"of A ends with a higher rating than a seed of B. The verdict says A beats B only when p_holm < "
+        f"{seeds.ALPHA}, else '{seeds.NO_DIFFERENCE}'."
     ]
     section = Section("Head to head", text, [Table("head_to_head", h2h, "every pair of arms", empty="one arm only")])
     if not h2h.empty:
@@ -260,7 +303,7 @@ def _head_to_head_section(h2h: pd.DataFrame, sessions: dict, fig: Path) -> Secti
                 f"sessions_{a}_vs_{b}",
                 table,
                 f"seed 004's Table 2 layout: {a}'s return against {b} at each checkpoint (session), both at the "
-                "same checkpoint, outliers clipped to the 5th-95th percentile",
+                "same checkpoint, outliers clipped to the 5th-95th percentile; the interval is over seed pairs",
                 empty="the arms have no checkpoints in common",
             )
         )

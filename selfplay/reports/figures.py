@@ -312,7 +312,7 @@ def seed_curves(curves: pd.DataFrame, path: Path, ylabel: str) -> Path:
 
 
 def arm_intervals(summary: pd.DataFrame, final: pd.DataFrame, metric: str, path: Path, xlabel: str) -> Path:
-    """Per arm, each seed's final score (dots) and the IQM with its 95% bootstrap interval (bar)."""
+    """Per arm, each seed's final score (dots) and the mean with its t 95% interval over seeds (bar)."""
     s = summary.iloc[::-1].reset_index(drop=True)
     fig, ax = plt.subplots(figsize=(6.4, 0.55 * len(s) + 1.4))
     colours = _colours(s["arm"])
@@ -320,12 +320,12 @@ def arm_intervals(summary: pd.DataFrame, final: pd.DataFrame, metric: str, path:
         c = colours[row["arm"]]
         if np.isfinite(row["ci_low"]):
             ax.plot([row["ci_low"], row["ci_high"]], [y, y], color=c, lw=6, alpha=0.35, solid_capstyle="butt")
-        ax.plot([row["iqm"]], [y], marker="|", color=c, ms=18, mew=2.5)
+        ax.plot([row["mean"]], [y], marker="|", color=c, ms=18, mew=2.5)
         seeds = final[final["arm"] == row["arm"]][metric]
         ax.scatter(seeds, np.full(len(seeds), y), color=c, s=18, zorder=3, edgecolor="black", linewidth=0.4)
     ax.set_yticks(range(len(s)), s["arm"])
     ax.set_xlabel(xlabel)
-    ax.set_title("IQM over seeds (|), its 95% stratified bootstrap CI (bar), each seed (dots)", fontsize=9)
+    ax.set_title("mean over seeds (|), its t 95% interval (bar), each seed (dots)", fontsize=9)
     ax.grid(alpha=0.3, axis="x")
     return _save(fig, path)
 

@@ -1,34 +1,57 @@
 """Comparisons of training configs with the training seed as the unit: pure functions over tidy tables.
 
 A run (one arm, one seed) is scored by its learning sides' ratings in one
-tournament over every run; an arm is summarised over its seeds by the
-interquartile mean (IQM) with a stratified bootstrap 95% interval, the median
-and the interquartile range, and two arms are compared head to head by the
-share of games the first wins, averaged over every pair of their seeds, and
-by the probability of improvement, P(a seed of A rates above a seed of B)
-(Agarwal et al. 2021, "Deep RL at the Edge of the Statistical Precipice").
+tournament over every run; an arm is summarised over its seeds, and two arms
+are compared head to head by the share of games the first wins, averaged over
+every pair of their seeds.
 
-The IQM and the probability of improvement are rliable's own metrics. The
-intervals resample the seeds with scipy's bootstrap, one stratum per arm:
-rliable's own bootstrap classes are written against arch's API before 8.0,
-and arch before 8.0 does not import under pandas 3.
+The intervals must hold at the 3 to 10 seeds a study here runs, so none is a
+bootstrap: with 3 seeds a percentile bootstrap returns exactly [min, max]
+(each extreme is resampled three times in a row with probability 1/27), and its
+coverage on normal data is about 67%. Instead:
+
+- **An arm's score** (:func:`t_interval`): the mean over seeds with Student's t
+  interval, n - 1 degrees of freedom. Exact for normal seed scores.
+- **A's win rate over B** (:func:`crossed_mean`): the seeds x seeds matrix of
+  A's mean score against each seed of B has two random factors, A's seed and
+  B's seed. Its standard error is taken from the spread of the row means (A's
+  seeds) plus that of the column means (B's seeds), which counts the game-level
+  noise twice and so errs wide, with the smaller arm's seeds less one as the
+  degrees of freedom (the conservative end of Welch-Satterthwaite).
+- **"A beats B"**: the t test of that win rate against one half, its p values
+  corrected together over every pair of one report (Holm's step-down, which
+  holds for any dependence between the tests).
+- **The smallest detectable difference** (:func:`detectable`): the distance
+  from one half a true win rate must have for the test to find it with 80%
+  power at Holm's strictest level, from the same standard error; it gives
+  "no detectable difference" a size.
+
+tests/selfplay/reports/test_seeds.py checks by simulation that every interval
+covers at least 93% of the time at 3, 5 and 10 seeds (nominal 95%) and that the
+"beats" rule errs under a null at most 5% of the time. The probability of
+improvement, P(a seed of A rates above a seed of B) (rliable's, Agarwal et al.
+2021), is reported as a description, without an interval.
 """
 
 from __future__ import annotations
 
 import itertools
-import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 from rliable import metrics
 from scipy import stats
 
-from selfplay.reports.stats import CONFIDENCE, clipped_summary
+from selfplay.reports.stats import CONFIDENCE, clip_outliers
 from tournaments.ratings import finishes, pair_score
 
 NO_DIFFERENCE = "no detectable difference at this budget"
+ALPHA = 0.05
+"""The family-wise error rate of one report's verdicts (Holm)."""
+POWER = 0.8
+"""The power at which :func:`detectable` sizes the smallest difference a study can find."""
 
 
 def learning_players(ratings: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
@@ -68,42 +91,86 @@ def final_scores(scores: pd.DataFrame) -> pd.DataFrame:
     return scores[scores["session"] == last].reset_index(drop=True)
 
 
-def bootstrap_interval(samples: list[np.ndarray], statistic, reps: int, seed: int) -> tuple[float, float]:
-    """The percentile 95% interval of ``statistic(*samples)`` with every sample resampled on its own (one
-    stratum each: the seeds of one arm); NaN when a sample has fewer than 2 values or all resamples agree."""
-    if any(len(s) < 2 for s in samples):
-        return np.nan, np.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # degenerate resamples (every seed alike) come back as NaN
-        res = stats.bootstrap(
-            tuple(samples),
-            statistic,
-            n_resamples=reps,
-            paired=False,
-            vectorized=False,
-            confidence_level=CONFIDENCE,
-            method="percentile",
-            rng=np.random.default_rng(seed),
-        )
-    low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
-    if not np.isfinite(low):  # every resample gave the same value: the interval is that point
-        low = high = float(statistic(*samples))
-    return low, high
+def t_interval(values) -> tuple[float, float, float]:
+    """The mean of ``values`` (one per seed) and Student's t 95% interval; NaN bounds with fewer than 2."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return np.nan, np.nan, np.nan
+    mean = float(v.mean())
+    if len(v) < 2:
+        return mean, np.nan, np.nan
+    half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)))
+    return mean, mean - half, mean + half
 
 
-def arm_summary(final: pd.DataFrame, metric: str, reps: int, seed: int = 0) -> pd.DataFrame:
-    """Per arm, over its seeds' final ``metric``: IQM with its 95% CI, median and interquartile range."""
+class CrossedMean(NamedTuple):
+    """The mean of a seeds x seeds matrix, its standard error and degrees of freedom (:func:`crossed_mean`)."""
+
+    mean: float
+    se: float
+    df: int
+
+    def interval(self, confidence: float = CONFIDENCE) -> tuple[float, float]:
+        if not np.isfinite(self.se):
+            return np.nan, np.nan
+        half = float(stats.t.ppf(0.5 + confidence / 2, self.df) * self.se)
+        return self.mean - half, self.mean + half
+
+    def p_value(self, null: float = 0.5) -> float:
+        """Two-sided p of the t test of the mean against ``null``."""
+        if not np.isfinite(self.se):
+            return np.nan
+        if self.se == 0:
+            return 1.0 if self.mean == null else 0.0
+        return float(2 * stats.t.sf(abs(self.mean - null) / self.se, self.df))
+
+
+def crossed_mean(matrix: np.ndarray) -> CrossedMean:
+    """The mean of ``matrix`` (rows: seeds of A, columns: seeds of B; NaN where a pair has no games) with a
+    standard error over both arms' seeds; NaN error with fewer than 2 seeds on either side."""
+    m = np.asarray(matrix, dtype=float)
+    rows, columns = np.nanmean(m, axis=1), np.nanmean(m, axis=0)
+    rows, columns = rows[np.isfinite(rows)], columns[np.isfinite(columns)]
+    mean = float(np.nanmean(m))
+    if len(rows) < 2 or len(columns) < 2:
+        return CrossedMean(mean, np.nan, 0)
+    se = float(np.sqrt(rows.var(ddof=1) / len(rows) + columns.var(ddof=1) / len(columns)))
+    return CrossedMean(mean, se, min(len(rows), len(columns)) - 1)
+
+
+def holm(p_values) -> np.ndarray:
+    """Holm's step-down adjusted p values (NaN stays NaN and does not count as a test)."""
+    p = np.asarray(p_values, dtype=float)
+    out = np.full(len(p), np.nan)
+    tested = np.flatnonzero(np.isfinite(p))
+    order = tested[np.argsort(p[tested], kind="stable")]
+    running = 0.0
+    for rank, k in enumerate(order):
+        running = max(running, min(1.0, (len(order) - rank) * p[k]))
+        out[k] = running
+    return out
+
+
+def detectable(se: float, df: int, tests: int = 1) -> float:
+    """The smallest distance of a true mean from the null that a two-sided t test at ``ALPHA / tests`` (Holm's
+    strictest step) finds with probability ``POWER``, for this standard error."""
+    if not np.isfinite(se) or df < 1:
+        return np.nan
+    return float((stats.t.ppf(1 - ALPHA / tests / 2, df) + stats.t.ppf(POWER, df)) * se)
+
+
+def arm_summary(final: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """Per arm, over its seeds' final ``metric``: the mean with its t 95% interval, the median and the range."""
     rows = []
     for arm, part in final.groupby("arm", sort=False):
         v = part[metric].to_numpy(float)
-        iqm = float(metrics.aggregate_iqm(v[:, None]))
-        low, high = bootstrap_interval([v], lambda x: metrics.aggregate_iqm(np.asarray(x)[:, None]), reps, seed)
-        q25, median, q75 = np.percentile(v, [25, 50, 75])
+        mean, low, high = t_interval(v)
         rows.append(
-            {"arm": arm, "seeds": len(v), "iqm": iqm, "ci_low": low, "ci_high": high}
-            | {"median": median, "q25": q25, "q75": q75, "min": v.min(), "max": v.max()}
+            {"arm": arm, "seeds": len(v), "mean": mean, "ci_low": low, "ci_high": high}
+            | {"median": float(np.median(v)), "min": v.min(), "max": v.max()}
         )
-    return pd.DataFrame(rows).sort_values("iqm", ascending=False).reset_index(drop=True)
+    return pd.DataFrame(rows).sort_values("mean", ascending=False).reset_index(drop=True)
 
 
 def curves(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
@@ -156,10 +223,12 @@ def _between(results: pd.DataFrame, players: pd.DataFrame) -> pd.DataFrame:
     return out.reset_index(drop=True)
 
 
-def head_to_head(results: pd.DataFrame, players: pd.DataFrame, reps: int, seed: int = 0) -> pd.DataFrame:
+def head_to_head(results: pd.DataFrame, players: pd.DataFrame) -> pd.DataFrame:
     """Every pair of arms at their final checkpoints: A's win rate over B (the mean over seed pairs of A's mean
-    score against that seed of B, draws counting half) with a 95% CI that resamples the seeds of both, A's mean
-    return in those games, the probability of improvement of A's final rating over B's, and the verdict."""
+    score against that seed of B, draws counting half) with its 95% interval over both arms' seeds
+    (:func:`crossed_mean`), the t test's p value against one half and its Holm correction over every pair, the
+    smallest difference from one half the pair could show (:func:`detectable`), A's mean return in those
+    games, the probability of improvement of A's final rating over B's, and the verdict."""
     last = players["session"] == players.groupby(["arm", "seed"])["session"].transform("max")
     games = _between(results, players[last])
     ratings = players[last].groupby(["arm", "seed"])["bt"].mean()
@@ -170,57 +239,58 @@ def head_to_head(results: pd.DataFrame, players: pd.DataFrame, reps: int, seed: 
         if ab.empty:
             continue
         matrix = ab.pivot_table(index="seed", columns="opp_seed", values="score", aggfunc="mean").to_numpy(float)
-        rate = float(np.nanmean(matrix))
-        low, high = bootstrap_interval(
-            [np.arange(matrix.shape[0]), np.arange(matrix.shape[1])], _MatrixMean(matrix), reps, seed
-        )
+        rate = crossed_mean(matrix)
+        low, high = rate.interval()
         x, y = ratings[a].to_numpy(float), ratings[b].to_numpy(float)
-        p, p_low, p_high = _improvement(x, y, reps, seed)
+        improvement = np.nan if np.isnan(x).any() or np.isnan(y).any() else _improvement(x, y)
         rows.append(
             {"arm_a": a, "arm_b": b, "games": len(ab), "seed_pairs": int(np.isfinite(matrix).sum())}
-            | {"win_rate_a": rate, "ci_low": low, "ci_high": high, "return_a": float(ab["return"].mean())}
-            | {"p_improvement": p, "p_ci_low": p_low, "p_ci_high": p_high, "verdict": verdict(a, b, low, high)}
+            | {"win_rate_a": rate.mean, "ci_low": low, "ci_high": high, "p_value": rate.p_value()}
+            | {"se": rate.se, "df": rate.df, "return_a": float(ab["return"].mean()), "p_improvement": improvement}
         )
-    return pd.DataFrame(rows)
+    columns = ["arm_a", "arm_b", "games", "seed_pairs", "win_rate_a", "ci_low", "ci_high", "p_value", "p_holm"]
+    columns += ["detectable", "return_a", "p_improvement", "verdict"]
+    if not rows:
+        return pd.DataFrame(columns=columns)
+    table = pd.DataFrame(rows)
+    table["p_holm"] = holm(table["p_value"])
+    table["detectable"] = [detectable(se, df, len(table)) for se, df in zip(table["se"], table["df"])]
+    table["verdict"] = [verdict(r.arm_a, r.arm_b, r.win_rate_a, r.p_holm) for r in table.itertuples(index=False)]
+    return table[columns]
 
 
-class _MatrixMean:
-    """The mean of a seeds x seeds matrix over resampled rows and columns (a bootstrap statistic)."""
-
-    def __init__(self, matrix: np.ndarray):
-        self.matrix = matrix
-
-    def __call__(self, rows, columns) -> float:
-        return float(np.nanmean(self.matrix[np.ix_(np.asarray(rows, int), np.asarray(columns, int))]))
+def _improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's probability of improvement of ratings ``x`` over ``y`` (one task)."""
+    return float(metrics.probability_of_improvement(x[:, None], y[:, None]))
 
 
-def _improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: int) -> tuple[float, float, float]:
-    """rliable's probability of improvement of ratings ``x`` over ``y`` (one task) and its 95% CI."""
-    if np.isnan(x).any() or np.isnan(y).any():
-        return np.nan, np.nan, np.nan
-
-    def p(a, b) -> float:
-        return float(metrics.probability_of_improvement(np.asarray(a)[:, None], np.asarray(b)[:, None]))
-
-    return (p(x, y), *bootstrap_interval([x, y], p, reps, seed))
-
-
-def verdict(a: str, b: str, ci_low: float, ci_high: float) -> str:
-    """ "A beats B" when the whole interval of A's win rate over B lies above one half, the reverse below."""
-    if ci_low > 0.5:
-        return f"{a} beats {b}"
-    if ci_high < 0.5:
-        return f"{b} beats {a}"
-    return NO_DIFFERENCE
+def verdict(a: str, b: str, win_rate: float, p_holm: float) -> str:
+    """ "A beats B" when the Holm-corrected test of A's win rate against one half rejects at ``ALPHA`` and the
+    rate is above one half, the reverse below; else no detectable difference."""
+    if not np.isfinite(p_holm) or p_holm >= ALPHA:
+        return NO_DIFFERENCE
+    return f"{a} beats {b}" if win_rate > 0.5 else f"{b} beats {a}"
 
 
 def sessions_table(results: pd.DataFrame, players: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
-    """Seed 004's Table 2 layout: at each session (checkpoint k of both arms), A's return in its games against
-    B, after clipping outliers to the 5th-95th percentile: n, mean, std, range and the 95% CI of the mean."""
+    """Seed 004's Table 2 layout at seed level: at each session (checkpoint k of both arms), A's return in its games
+    against B, outliers clipped to the 5th-95th percentile of the session's games as seed 004 does; the mean over
+    seed pairs with its 95% interval over both arms' seeds (:func:`crossed_mean`), and the games' spread."""
     games = _between(results, players)
     same = games[(games["arm"] == a) & (games["opp_arm"] == b) & (games["session"] == games["opp_session"])]
     rows = []
     for session, part in same.groupby("session"):
-        step = int(part["checkpoint_step"].max())
-        rows.append({"session": int(session) + 1, "step": step} | clipped_summary(part["return"].to_numpy(float)))
+        part = part.assign(clipped=clip_outliers(part["return"].to_numpy(float)))
+        matrix = part.pivot_table(index="seed", columns="opp_seed", values="clipped", aggfunc="mean").to_numpy(float)
+        mean = crossed_mean(matrix)
+        low, high = mean.interval()
+        rows.append(
+            {"session": int(session) + 1, "step": int(part["checkpoint_step"].max()), "games": len(part)}
+            | {"seed_pairs": int(np.isfinite(matrix).sum()), "mean": mean.mean, "ci_low": low, "ci_high": high}
+            | {
+                "std_games": float(part["clipped"].std(ddof=1)),
+                "min": part["clipped"].min(),
+                "max": part["clipped"].max(),
+            }
+        )
     return pd.DataFrame(rows)

@@ -54,8 +54,6 @@ init = "alone"
 anchors = ["random"]
 seeds = 1
 bootstrap = 20
-[report]
-bootstrap = 200
 """
 )
 
@@ -89,7 +87,9 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
     assert set(pd.read_csv(report / "tables" / "anchors.csv")["anchor"]) == {"random"}
     for figure in ("arm_ratings", "curves", "head_to_head"):
         assert (report / "figures" / f"{figure}.png").stat().st_size > 0
-    assert "Ranked by the IQM over seeds" in (report / "report.md").read_text()
+    md = (report / "report.md").read_text()
+    assert "Ranked by the mean over seeds" in md and "Not pre-registered: tiny.toml states no [study]" in md
+    assert "Holm-corrected over 1 pair p = " in md  # alone vs sct, with its test and its size
 
     before = checkpoint_times(exp)
     assert main(["experiment", str(path), "--jobs", "1", "--no-progress"]) == 0
@@ -190,6 +190,13 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
         ),
         ('seeds = [0]\nbudget = 3\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: budget: unknown key"),
         ("seeds = [0\n", "tiny.toml is not valid TOML"),
+        (
+            'seeds = [0, 7]\n[study]\ntuning_seeds = [7]\n[arms.a]\nparadigm = "sct"\n',
+            "tiny.toml: study: the reported seeds [7] are tuning seeds too",
+        ),
+        ('seeds = [0]\n[study]\nbudget = 1\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: study.budget: unknown key"),
+        ('seeds = [0]\n[study]\ntuning_seeds = "7"\n[arms.a]\nparadigm = "sct"\n', "study.tuning_seeds: needs a list"),
+        ('seeds = [0]\n[report]\nbootstrap = 200\n[arms.a]\nparadigm = "sct"\n', "tiny.toml: report: unknown key"),
     ],
 )
 def test_bad_experiment_files_are_refused_in_one_line_before_anything_starts(tmp_path, capsys, body, message):
@@ -259,3 +266,16 @@ def test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu(tmp_path, capsys):
         "selfplay",
         "sct",
     }
+
+
+def test_the_report_opens_with_the_pre_registration_and_flags_tuning_seeds_it_reports(tmp_path):
+    from selfplay.experiment import load_experiment
+    from selfplay.reports.experiment import _preregistration
+
+    body = 'seeds = [0, 7]\n[study]\nhypothesis = "sct beats fot."\nprimary_metric = "head to head"\n'
+    clean = load_experiment(experiment_file(tmp_path, body + 'tuning_seeds = [100]\n[arms.a]\nparadigm = "sct"\n'))
+    line = _preregistration(clean)
+    assert line.startswith("Pre-registered in tiny.toml: hypothesis: sct beats fot; primary metric: head to head;")
+    assert line.endswith("tuning seeds [100], none of them reported.")
+    body += 'tuning_seeds = [7, 100]\ntuning_seeds_overlap = true\n[arms.a]\nparadigm = "sct"\n'
+    assert "of which [7] are reported too" in _preregistration(load_experiment(experiment_file(tmp_path, body)))

@@ -25,7 +25,7 @@ def test_mixture_arms_are_scored_on_seen_and_held_out_strategies():
         + [{"player": "mixed0@0", "opponent": "cautious", "score": 0.0}]  # not the last checkpoint: left out
     )
     seen = {"single": ("cautious",), "mixed": ("cautious", "aggressive")}
-    table = anchor_results(results, players, ("cautious", "aggressive", "heuristic", "noop"), 50, seen)
+    table = anchor_results(results, players, ("cautious", "aggressive", "heuristic", "noop"), seen)
     rows = table.set_index(["arm", "anchor"])
     assert rows.at[("single", "aggressive"), "strategies"] == "held-out"
     assert rows.at[("mixed", "aggressive"), "strategies"] == "seen"
@@ -45,5 +45,5 @@ def test_mixture_arms_are_scored_on_seen_and_held_out_strategies():
         "seen (pooled)",
         "held-out (pooled)",
     ]
-    plain = anchor_results(results, players, ("cautious", "noop"), 50)
+    plain = anchor_results(results, players, ("cautious", "noop"))
     assert "strategies" not in plain and len(plain) == 4

@@ -1,9 +1,10 @@
-"""Comparisons over seeds: scores per run, IQM with intervals, head to head and the verdict, on tables made up here."""
+"""Comparisons over seeds: scores per run, intervals, head to head and the verdict, on tables made up here; and
+by simulation, the coverage of every interval the experiment report prints and the error rate of its verdicts."""
 
 import numpy as np
 import pandas as pd
 import pytest
-from rliable import metrics
+from scipy import stats
 
 from selfplay.reports import seeds
 
@@ -49,28 +50,29 @@ def test_scores_per_run_count_sessions_and_steps_from_the_offset():
     assert list(final["bt"]) == [10, 20, 30]
 
 
-def test_arm_summary_is_rliables_iqm_with_a_reproducible_interval():
+def test_arm_summary_is_the_mean_with_students_t_interval():
     final = pd.DataFrame({"arm": ["a"] * 5 + ["b"] * 5, "bt": [1, 2, 3, 4, 100, 5, 5, 5, 5, 5]})
-    one = seeds.arm_summary(final, "bt", reps=500, seed=3)
-    assert one.set_index("arm").loc["a", "iqm"] == pytest.approx(metrics.aggregate_iqm(np.array([[1, 2, 3, 4, 100]]).T))
-    row = one.set_index("arm").loc["a"]
-    assert row["ci_low"] <= row["iqm"] <= row["ci_high"] and row["median"] == 3
-    assert one.set_index("arm").loc["b", ["ci_low", "ci_high"]].tolist() == [5, 5]  # every seed alike
-    pd.testing.assert_frame_equal(one, seeds.arm_summary(final, "bt", reps=500, seed=3))
+    summary = seeds.arm_summary(final, "bt").set_index("arm")
+    v = np.array([1, 2, 3, 4, 100.0])
+    half = stats.t.ppf(0.975, 4) * v.std(ddof=1) / np.sqrt(5)
+    assert summary.loc["a", ["mean", "ci_low", "ci_high"]].tolist() == pytest.approx([22, 22 - half, 22 + half])
+    assert summary.loc["a", "median"] == 3 and summary.loc["a", ["min", "max"]].tolist() == [1, 100]
+    assert summary.loc["b", ["ci_low", "ci_high"]].tolist() == [5, 5]  # every seed alike
+    assert summary.index[0] == "a"  # ranked by the mean
 
 
 @pytest.mark.parametrize(
     "p_win, expected",
     [(1.0, "a beats b"), (0.0, "b beats a"), (0.5, seeds.NO_DIFFERENCE)],
 )
-def test_head_to_head_verdict_follows_the_interval_over_seeds(p_win, expected):
+def test_head_to_head_verdict_follows_the_test_over_seeds(p_win, expected):
     ratings, runs = ratings_and_runs({"a": [10, 20, 30], "b": [5, 15, 25]})
     players = seeds.learning_players(ratings, runs)
     rng = np.random.default_rng(0)
     games = games_between(players, {("a", "b"): p_win}, rng)
     if p_win == 0.5:  # a draw every game: no difference to detect
         games["score_a"] = 0.5
-    h2h = seeds.head_to_head(seeds.pair_results(games), players, reps=500)
+    h2h = seeds.head_to_head(seeds.pair_results(games), players)
     row = h2h.iloc[0]
     assert (row["arm_a"], row["arm_b"], row["seed_pairs"], row["games"]) == ("a", "b", 9, 36)
     assert row["verdict"] == expected
@@ -83,7 +85,7 @@ def test_a_single_seed_gives_no_interval_and_so_no_verdict():
     ratings, runs = ratings_and_runs({"a": [10], "b": [5]})
     players = seeds.learning_players(ratings, runs)
     games = games_between(players, {("a", "b"): 1.0}, np.random.default_rng(0))
-    row = seeds.head_to_head(seeds.pair_results(games), players, reps=200).iloc[0]
+    row = seeds.head_to_head(seeds.pair_results(games), players).iloc[0]
     assert row["win_rate_a"] == 1.0 and np.isnan(row["ci_low"]) and row["verdict"] == seeds.NO_DIFFERENCE
 
 
@@ -93,3 +95,79 @@ def test_pair_results_give_every_race_pair_from_both_sides():
     assert len(out) == 6
     assert out.set_index(["player", "opponent"]).loc[("x", "y"), "score"] == 0.0
     assert out.set_index(["player", "opponent"]).loc[("x", "z"), ["score", "return"]].tolist() == [1.0, 1.0]
+
+
+# --- by simulation: coverage at the seeds studies here run, and the verdicts' error rates ---------------------
+SIMULATIONS = 2000
+SEED_COUNTS = (3, 5, 10)
+
+
+def crossed_scores(rng, n: int, rate: float, spread_a: float, spread_b: float, games: int) -> np.ndarray:
+    """An n x n matrix of A's mean score against each seed of B: ``games`` games per pair, won with probability
+    ``rate`` + A's seed effect + B's seed effect (uniform, mean 0), draws impossible."""
+    a = rng.uniform(-spread_a, spread_a, n)[:, None]
+    b = rng.uniform(-spread_b, spread_b, n)[None, :]
+    return rng.binomial(games, np.clip(rate + a + b, 0, 1)) / games
+
+
+@pytest.mark.parametrize("n", SEED_COUNTS)
+def test_the_t_interval_over_seeds_covers_at_its_level(n):
+    """An arm's score and a score against an anchor: normal seed scores (skewed ones too) around a known mean."""
+    rng = np.random.default_rng(n)
+    for draw in (lambda: rng.normal(3.0, 2.0, n), lambda: rng.gamma(4.0, 0.75, n)):  # both have mean 3
+        covered = 0
+        for _ in range(SIMULATIONS):
+            _, low, high = seeds.t_interval(draw())
+            covered += low <= 3.0 <= high
+        assert covered / SIMULATIONS >= 0.93, (n, covered / SIMULATIONS)
+
+
+@pytest.mark.parametrize("n", SEED_COUNTS)
+@pytest.mark.parametrize(
+    "spread_a, spread_b, games",
+    [(0.2, 0.2, 4), (0.3, 0.0, 4), (0.0, 0.0, 2), (0.05, 0.3, 16)],
+    ids=["both arms' seeds", "A's seeds only", "the games only", "B's seeds mostly"],
+)
+def test_the_head_to_head_interval_covers_at_its_level(n, spread_a, spread_b, games):
+    rng = np.random.default_rng([n, games])
+    covered = 0
+    for _ in range(SIMULATIONS):
+        low, high = seeds.crossed_mean(crossed_scores(rng, n, 0.6, spread_a, spread_b, games)).interval()
+        covered += low <= 0.6 <= high
+    assert covered / SIMULATIONS >= 0.93, covered / SIMULATIONS
+
+
+@pytest.mark.parametrize("n", SEED_COUNTS)
+def test_the_beats_rule_errs_at_most_five_percent_under_a_null(n):
+    """Arms equally strong (a true win rate of 0.5): one comparison says "beats" at most 5% of the time, and of
+    three null comparisons in one report (Holm), at least one does at most 5% of the time."""
+    rng = np.random.default_rng(100 + n)
+    wrong, any_wrong = 0, 0
+    for _ in range(SIMULATIONS):
+        tests = [seeds.crossed_mean(crossed_scores(rng, n, 0.5, 0.2, 0.2, 4)) for _ in range(3)]
+        p = [t.p_value() for t in tests]
+        wrong += seeds.verdict("a", "b", tests[0].mean, p[0]) != seeds.NO_DIFFERENCE
+        verdicts = [seeds.verdict("a", "b", t.mean, q) for t, q in zip(tests, seeds.holm(p))]
+        any_wrong += any(v != seeds.NO_DIFFERENCE for v in verdicts)
+    assert wrong / SIMULATIONS <= 0.05 and any_wrong / SIMULATIONS <= 0.05, (wrong, any_wrong)
+
+
+def test_holm_adjusts_in_step_down_order():
+    assert seeds.holm([0.01, 0.04, 0.03, np.nan]).tolist()[:3] == pytest.approx([0.03, 0.06, 0.06])
+    assert np.isnan(seeds.holm([0.01, np.nan])[1]) and seeds.holm([0.01, np.nan])[0] == 0.01
+
+
+@pytest.mark.parametrize("n", (5, 10))
+def test_a_difference_of_the_detectable_size_is_found_most_of_the_time(n):
+    """With the standard error known, a true win rate ``detectable`` away from 0.5 is declared at about the stated
+    power (80%; the estimated error of few seeds costs some of it)."""
+    rng = np.random.default_rng(200 + n)
+    trials = [seeds.crossed_mean(crossed_scores(rng, n, 0.5, 0.2, 0.2, 4)) for _ in range(SIMULATIONS)]
+    se = float(np.std([t.mean for t in trials]))
+    effect = seeds.detectable(se, n - 1)
+    found = 0
+    for _ in range(SIMULATIONS):
+        t = seeds.crossed_mean(crossed_scores(rng, n, 0.5 + effect, 0.2, 0.2, 4))
+        found += seeds.verdict("a", "b", t.mean, t.p_value()) == "a beats b"
+    assert found / SIMULATIONS >= 0.7, (effect, found / SIMULATIONS)
+    assert seeds.detectable(se, n - 1, tests=3) > effect  # Holm's strictest step asks for more
