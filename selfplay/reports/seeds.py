@@ -11,7 +11,8 @@ bootstrap: with 3 seeds a percentile bootstrap returns exactly [min, max]
 coverage on normal data is about 67%. Instead:
 
 - **An arm's score** (:func:`t_interval`): the mean over seeds with Student's t
-  interval, n - 1 degrees of freedom. Exact for normal seed scores.
+  interval, n - 1 degrees of freedom. Exact for normal seed scores; skewed ones
+  cost a little at 3 seeds (about 0.93 for a gamma of shape 4).
 - **A's win rate over B** (:func:`crossed_mean`): the seeds x seeds matrix of
   A's mean score against each seed of B has two random factors, A's seed and
   B's seed. Its standard error is taken from the spread of the row means (A's
