@@ -362,6 +362,7 @@ def _add_tournament(sub) -> None:
     tournament.add("--learning-only", action="store_true")
     tournament.add("--cars", type=int, note=" 2 to 4.")
     tournament.add("--seeds", type=int)
+    tournament.add("--anchor-seeds", type=int)
     tournament.add("--seed", "base_seed", type=int, metavar="SEED")
     tournament.add("--stochastic", action="store_true")
     tournament.add("--workers", type=int)

@@ -48,9 +48,10 @@ from selfplay.errors import UsageError
 EXPERIMENT_KEYS = {"env", "seeds", "timesteps", "preset", "out", "train", "arms", "tournament", "study"}
 ARM_KEYS = {"init", "preset"}
 """Keys of an arm that are not TrainConfig keys."""
-TOURNAMENT_DEFAULTS: dict[str, Any] = {"checkpoints": "all", "seeds": 2, "learning_only": True}
+TOURNAMENT_DEFAULTS: dict[str, Any] = {"checkpoints": "all", "seeds": 2, "learning_only": True, "anchor_seeds": 10}
 """An experiment's tournament rates every checkpoint (its curves over training) of the sides that learned,
-2 seeds per pairing."""
+2 seeds per pairing, and plays each final checkpoint against each anchor on 10 seeds (20 games, what the
+report's anchor verdicts need: :data:`selfplay.reports.experiment.ANCHOR_GAMES`)."""
 LOG_FILE = "experiment.jsonl"
 """One line per run started, resumed, finished or found finished: the experiment's own history."""
 WATCH_PARENT_S = 1.0

@@ -49,7 +49,7 @@ TINY_EXPERIMENT = {
     "[train.ppo]\nn_steps = 512": "[train.env_options]\nmax_cycles = 40\n\n[train.ppo]\nn_steps = 32\nbatch_size = 32\n"
     "n_epochs = 1\nnet_arch = [16]",
     "timesteps = 24000": f"timesteps = {TIMESTEPS}",  # the clone arm's own budget
-    "seeds = 4": "seeds = 1\nbootstrap = 20",  # the tournament's seeds per pairing and its ratings' resamples
+    "seeds = 4": "seeds = 1\nanchor_seeds = 1\nbootstrap = 20",  # the tournament's seeds, its ratings' resamples
 }
 """Budget lines of experiments/quickstart.toml and their tiny versions."""
 

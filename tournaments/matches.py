@@ -61,11 +61,21 @@ def game_seed(base_seed: int, index: int) -> int:
     return int(np.random.SeedSequence([base_seed, index]).generate_state(1)[0] % (2**31 - 1))
 
 
-def plan_matches(players: list[Player], seeds: int, base_seed: int = 0, size: int = 2) -> list[MatchSpec]:
-    """Every group of ``size`` players on the same ``seeds`` seeds, each seed once per rotation of the sides."""
+def plan_matches(
+    players: list[Player], seeds: int, base_seed: int = 0, size: int = 2, anchor_seeds: int = 0
+) -> list[MatchSpec]:
+    """Every group of ``size`` players on the same ``seeds`` seeds, each seed once per rotation of the sides; a
+    pair of a run's last checkpoint here and a scripted anchor plays ``anchor_seeds`` seeds when that is more (so
+    a verdict about an anchor rests on enough games at the checkpoints it is about)."""
+    last: dict[str, int] = {}
+    for p in players:
+        if not p.is_scripted:
+            last[p.run] = max(last.get(p.run, p.step), p.step)
     specs = []
     for group in itertools.combinations(sorted(players, key=lambda p: p.id), size):
-        for s in range(seeds):
+        final_vs_anchor = size == 2 and sum(p.is_scripted for p in group) == 1
+        final_vs_anchor = final_vs_anchor and all(p.is_scripted or p.step == last[p.run] for p in group)
+        for s in range(max(seeds, anchor_seeds) if final_vs_anchor else seeds):
             for leg in range(size):
                 specs.append(MatchSpec(group, game_seed(base_seed, s), leg))
     return specs

@@ -42,6 +42,9 @@ class TournamentConfig:
     """Racing: cars per race; above 2 every group of that many players races and the full order is kept."""
     seeds: int = DEFAULT_SEEDS
     """Seeds per pairing, each played with sides swapped."""
+    anchor_seeds: int = 0
+    """Seeds for each pairing of a run's last checkpoint with an anchor, when more than --seeds (two-player
+    games): the games a verdict about an anchor rests on."""
     base_seed: int = 0
     """Base seed of the games and the ratings."""
     stochastic: bool = False
@@ -63,6 +66,8 @@ class TournamentConfig:
     """Tournament folder (unset: runs/tournament_ENV)."""
 
     def validate(self) -> None:
+        if self.anchor_seeds < 0:
+            raise UsageError(f"--anchor-seeds must be at least 0, got {self.anchor_seeds}")
         for name, value in (("--seeds", self.seeds), ("--rounds", self.rounds), ("--bootstrap", self.bootstrap)):
             if value <= 0:
                 raise UsageError(f"{name} must be positive, got {value}")
@@ -102,7 +107,7 @@ def run_tournament(
     tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed, cfg.cars)
     table = MatchTable(out / f"matches_{tid}.jsonl")
     done = table.keys()
-    planned = plan_matches(players, cfg.seeds, cfg.base_seed, cfg.cars)
+    planned = plan_matches(players, cfg.seeds, cfg.base_seed, cfg.cars, cfg.anchor_seeds)
     specs = [s for s in planned if s.key not in done]
     reused = len(planned) - len(specs)
     cache = PolicyCache(facts["records"], device)
@@ -172,6 +177,7 @@ def _write_meta(out: Path, tid: str, facts: dict[str, Any], cfg: TournamentConfi
             "anchors": list(cfg.anchors),
             "cars": cfg.cars,
             "seeds": cfg.seeds,
+            "anchor_seeds": cfg.anchor_seeds,
             "base_seed": cfg.base_seed,
             "stochastic": cfg.stochastic,
             "rounds": cfg.rounds,

@@ -39,6 +39,8 @@ def judged_runs(specs: list[RunSpec]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+ANCHOR_GAMES = 20
+"""Games each final checkpoint must have played against an anchor before the report says whether its arm beats it."""
 GOAL_COLUMNS = {"goal": "goal", "anchor_goal": "opponent_goal"}
 """anchor_results' goal columns -> the pair results' columns they average (absent in tables without goals)."""
 
@@ -74,11 +76,14 @@ def anchor_results(
     for (arm, anchor, kind), part in parts:
         per_seed = part.groupby("seed")["score"].mean().to_numpy(float)
         mean, low, high = seeds.t_interval(per_seed)
+        low, high = np.clip([low, high], 0.0, 1.0)  # a score lies in [0, 1]: clipping keeps the coverage
         games_low, games_high = wilson(float(part["score"].sum()), len(part))
+        each = int(part.groupby(["player", "opponent"]).size().min())
+        clear = bool(low > 0.5 and games_low > 0.5 and each >= ANCHOR_GAMES)
         rows.append(
-            {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "seeds": len(per_seed)}
-            | {"win_rate": mean, "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
-            | {"games_low": games_low, "games_high": games_high, "beats_it": bool(low > 0.5 and games_low > 0.5)}
+            {"arm": arm, "anchor": anchor, "strategies": kind, "games": len(part), "games_each": each}
+            | {"seeds": len(per_seed), "win_rate": mean, "ci_low": low, "ci_high": high, "worst_seed": per_seed.min()}
+            | {"games_low": games_low, "games_high": games_high, "beats_it": clear}
             | {name: part[column].mean() if column in part else np.nan for name, column in GOAL_COLUMNS.items()}
         )
     table = pd.DataFrame(rows)
@@ -184,13 +189,7 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
             + " (mean win rate over seeds, 95% CI)."
         )
     for arm, part in anchors[~pooled].groupby("arm", sort=False):
-        beaten = [f"{a} ({w:.2f})" for a, w, b in zip(part["anchor"], part["win_rate"], part["beats_it"]) if b]
-        missed = [f"{a} ({w:.2f})" for a, w, b in zip(part["anchor"], part["win_rate"], part["beats_it"]) if not b]
-        lines.append(
-            f"{arm} beats {', '.join(beaten) or 'no anchor'}"
-            + (f"; not {', '.join(missed)}" if missed else "")
-            + " (mean win rate over seeds)."
-        )
+        lines.append(_anchor_line(arm, part))
     for r in anchors[anchors["anchor"] == YARDSTICK].itertuples(index=False):
         stand = parity(min(r.ci_low, r.games_low), max(r.ci_high, r.games_high))  # both intervals must clear 0.5
         goal = (
@@ -204,6 +203,32 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
             f"[{r.games_low:.2f}, {r.games_high:.2f}]): {stand} parity{goal}."
         )
     return lines
+
+
+def _anchor_line(arm: str, part: pd.DataFrame) -> str:
+    """Which anchors ``arm`` beats, each with its interval over seeds and its games, or why it cannot tell."""
+
+    def evidence(r) -> str:
+        if not np.isfinite(r.ci_low):
+            wilson_only = f"Wilson [{r.games_low:.2f}, {r.games_high:.2f}]"
+            return f"{r.anchor} ({r.win_rate:.2f}, one seed, {wilson_only} over {r.games} games)"
+        low, high = min(r.ci_low, r.games_low), max(r.ci_high, r.games_high)
+        return f"{r.anchor} ({r.win_rate:.2f} [{low:.2f}, {high:.2f}], {r.seeds} seeds, {r.games} games)"
+
+    rows = list(part.itertuples(index=False))
+    few = [r for r in rows if r.games_each < ANCHOR_GAMES]
+    beaten = [evidence(r) for r in rows if r.beats_it]
+    missed = [evidence(r) for r in rows if not r.beats_it and r not in few]
+    text = f"{arm} beats {', '.join(beaten) or 'no anchor'}" + (f"; not {', '.join(missed)}" if missed else "")
+    if few:
+        text += (
+            f"; too few games to tell for {', '.join(evidence(r) for r in few)}: {min(r.games_each for r in few)} "
+            f"a checkpoint, under the {ANCHOR_GAMES} a verdict needs (tournament.anchor_seeds)"
+        )
+    return text + (
+        " (mean score over seeds; the interval spans Student's t over seeds and Wilson's over the games, and "
+        "beating an anchor needs both above 0.5)."
+    )
 
 
 def _preregistration(cfg: ExperimentConfig) -> str:
@@ -240,8 +265,10 @@ def _pair_evidence(r, pairs: int) -> str:
         f"seed pairs, p = {r.p_value:.3f}, Holm-corrected over {pairs} pair{'s' if pairs > 1 else ''} "
         f"p = {r.p_holm:.3f}"
     )
-    if r.verdict == seeds.NO_DIFFERENCE:
+    if r.verdict == seeds.NO_DIFFERENCE and r.detectable < 0.5:
         text += f"; the smallest difference this study could detect: {r.detectable:.2f} from 0.5"
+    elif r.verdict == seeds.NO_DIFFERENCE:
+        text += f"; with {r.seed_pairs} seed pairs not even a win rate of 0 or 1 could be detected"
     return text + f"; P({r.arm_a} rates above {r.arm_b}) = {r.p_improvement:.2f}"
 
 

@@ -241,7 +241,7 @@ def head_to_head(results: pd.DataFrame, players: pd.DataFrame) -> pd.DataFrame:
             continue
         matrix = ab.pivot_table(index="seed", columns="opp_seed", values="score", aggfunc="mean").to_numpy(float)
         rate = crossed_mean(matrix)
-        low, high = rate.interval()
+        low, high = np.clip(rate.interval(), 0.0, 1.0)  # a win rate lies in [0, 1]: clipping keeps the coverage
         x, y = ratings[a].to_numpy(float), ratings[b].to_numpy(float)
         improvement = np.nan if np.isnan(x).any() or np.isnan(y).any() else _improvement(x, y)
         rows.append(

@@ -53,6 +53,7 @@ init = "alone"
 [tournament]
 anchors = ["random"]
 seeds = 1
+anchor_seeds = 2
 bootstrap = 20
 """
 )

@@ -132,3 +132,16 @@ def test_stacked_and_forked_engines_play_the_naive_loops_games(lander_runs):
     pd.testing.assert_frame_equal(results["batched"], results["naive"])
     pd.testing.assert_frame_equal(results["workers"], results["naive"])
     assert len(results["naive"]) == len(specs) == 12 and results["naive"]["return_a"].nunique() > 1
+
+
+def test_a_runs_last_checkpoint_plays_the_anchors_on_the_anchor_seeds():
+    from selfplay.run import Player
+
+    early, last = (Player(id=f"r@{s}:red", run="r", paradigm="sct", step=s, side="red") for s in (0, 64))
+    other = Player(id="q@64:red", run="q", paradigm="sct", step=64, side="red")
+    anchor = Player(id="noop", scripted="noop")
+    specs = plan_matches([early, last, other, anchor], seeds=2, anchor_seeds=5)
+    games = pd.Series([tuple(p.id for p in s.players) for s in specs]).value_counts()
+    assert games[("noop", "r@64:red")] == games[("noop", "q@64:red")] == 10  # 5 seeds, sides swapped
+    assert games[("noop", "r@0:red")] == games[("q@64:red", "r@64:red")] == 4  # 2 seeds: not a final vs an anchor
+    assert len(plan_matches([early, last, other, anchor], seeds=6, anchor_seeds=5)) == 6 * 12  # never fewer

@@ -1,7 +1,7 @@
 import pandas as pd
 import pytest
 
-from selfplay.reports.experiment import anchor_results
+from selfplay.reports.experiment import ANCHOR_GAMES, _anchor_line, anchor_results
 
 
 def test_mixture_arms_are_scored_on_seen_and_held_out_strategies():
@@ -47,3 +47,21 @@ def test_mixture_arms_are_scored_on_seen_and_held_out_strategies():
     ]
     plain = anchor_results(results, players, ("cautious", "noop"))
     assert "strategies" not in plain and len(plain) == 4
+
+
+@pytest.mark.parametrize("games", [6, 20])
+def test_an_anchor_verdict_needs_enough_games_a_checkpoint(games):
+    """Three seeds that win every game against noop: with 6 games a checkpoint the report cannot tell, with 20 it
+    says the arm beats noop, with the interval and the games behind it."""
+    players = pd.DataFrame([{"player": f"a{seed}@1", "arm": "a", "seed": seed, "session": 1} for seed in range(3)])
+    won = [{"player": f"a{seed}@1", "opponent": "noop", "score": 1.0} for seed in range(3) for _ in range(games)]
+    mixed = [{"player": f"a{s}@1", "opponent": "random", "score": float(k % 2)} for s in range(3) for k in range(games)]
+    table = anchor_results(pd.DataFrame(won + mixed), players, ("noop", "random"))
+    line = _anchor_line("a", table)
+    if games < ANCHOR_GAMES:
+        assert line.startswith(
+            "a beats no anchor; too few games to tell for noop (1.00 [0.82, 1.00], 3 seeds, 18 games)"
+        )
+        assert f"{games} a checkpoint, under the {ANCHOR_GAMES}" in line
+    else:
+        assert line.startswith("a beats noop (1.00 [0.94, 1.00], 3 seeds, 60 games); not random (0.50")
