@@ -110,12 +110,13 @@ def elo_table(final: pd.DataFrame, matches: pd.DataFrame, rounds: int, k: float)
 
 
 def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result: TournamentResult) -> Path:
-    runs = judged_runs(specs)
+    runs, sides = seeds.common_sides(judged_runs(specs))
     players = seeds.learning_players(result.ratings, runs)
     scores = seeds.run_scores(players)
     final = seeds.final_scores(scores)
     metric = "bt" if final["bt"].notna().all() else "elo"
-    summary = seeds.arm_summary(final, metric)
+    summary = seeds.arm_summary(final, metric).merge(seeds.arm_changes(scores, metric), on="arm")
+    starts_apart = seeds.unequal_starts(scores, metric)
     results = seeds.pair_results(result.matches)
     h2h = seeds.head_to_head(results, players)
     seen = {a.name: a.train.pool_mixture for a in cfg.arms if a.train.pool == "mixture"}
@@ -137,6 +138,7 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
         goals = get_env(cfg.env).goals
         doc.summary = [
             _preregistration(cfg),
+            *_starting_point(summary, sides, starts_apart),
             *_summary(summary, h2h, anchors, metric, next(iter(goals.values()), "did the game's task")),
         ]
         doc.warnings = list(result.warnings)
@@ -202,6 +204,31 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
             f"(95% CI over seeds [{r.ci_low:.2f}, {r.ci_high:.2f}], Wilson over its {r.games} games "
             f"[{r.games_low:.2f}, {r.games_high:.2f}]): {stand} parity{goal}."
         )
+    return lines
+
+
+def _starting_point(summary: pd.DataFrame, sides: list[str], apart: list[tuple[str, str, float]]) -> list[str]:
+    """Which sides the arms are scored on, where each started, how far each moved, and whether they started level."""
+    lines = []
+    if sides:
+        lines.append(
+            f"Like for like: every arm is scored on its {' and '.join(sides)} side{'s' if len(sides) > 1 else ''} "
+            "only, the side every arm trains (sct's other team is left out of every comparison below)."
+        )
+    moved = [
+        f"{r.arm} {r.start:.0f} -> {r.start + r.change:.0f} (change {r.change:+.0f}"
+        + (f" [{r.change_low:+.0f}, {r.change_high:+.0f}])" if np.isfinite(r.change_low) else ", one seed)")
+        for r in summary.itertuples(index=False)
+    ]
+    lines.append(f"From the first checkpoint (session 1) to the last: {', '.join(moved)} (t 95% intervals over seeds).")
+    if apart:
+        pairs = ", ".join(f"{a} and {b} (Welch p = {p:.3f})" for a, b, p in apart)
+        lines.append(
+            f"The arms start unequal: {pairs} differ at session 1, before training; compare their changes, "
+            "not their final levels."
+        )
+    else:
+        lines.append("The arms start level: no two differ at session 1 (Welch's t test over seeds, p >= 0.05).")
     return lines
 
 

@@ -174,6 +174,52 @@ def arm_summary(final: pd.DataFrame, metric: str) -> pd.DataFrame:
     return pd.DataFrame(rows).sort_values("mean", ascending=False).reset_index(drop=True)
 
 
+def common_sides(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
+    """``runs`` (one row per arm, seed, run and judged side) kept to the sides every arm judges, so that arms are
+    scored like for like (sct trains red and blue, fot red only: both are scored on red); and those sides, or no
+    sides when the arms share none or judge the same ones already (then ``runs`` is returned whole)."""
+    by_arm = [set(part["side"]) for _, part in runs.groupby("arm", sort=False)]
+    common = set.intersection(*by_arm) if by_arm else set()
+    if not common or all(sides == common for sides in by_arm):
+        return runs, []
+    return runs[runs["side"].isin(common)].reset_index(drop=True), sorted(common)
+
+
+def arm_changes(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """Per arm, over its seeds: the score at the first session (where training started), and each seed's change
+    from there to its final session, both as means with Student's t 95% intervals."""
+    first = scores[scores["session"] == scores.groupby(["arm", "seed"])["session"].transform("min")]
+    paired = first.set_index(["arm", "seed"])[metric].rename("start").to_frame()
+    paired["final"] = final_scores(scores).set_index(["arm", "seed"])[metric]
+    rows = []
+    for arm, part in paired.groupby("arm", sort=False):
+        start, start_low, start_high = t_interval(part["start"])
+        change, low, high = t_interval(part["final"] - part["start"])
+        rows.append(
+            {"arm": arm, "start": start, "start_low": start_low, "start_high": start_high}
+            | {"change": change, "change_low": low, "change_high": high}
+        )
+    return pd.DataFrame(rows)
+
+
+def unequal_starts(scores: pd.DataFrame, metric: str) -> list[tuple[str, str, float]]:
+    """Pairs of arms whose first-session scores differ (Welch's t test, p < ``ALPHA``), with the p value."""
+    first = scores[scores["session"] == scores.groupby(["arm", "seed"])["session"].transform("min")]
+    groups = {arm: part[metric].to_numpy(float) for arm, part in first.groupby("arm", sort=False)}
+    found = []
+    for a, b in itertools.combinations(groups, 2):
+        x, y = groups[a], groups[b]
+        if len(x) < 2 or len(y) < 2 or (x.std() == 0 and y.std() == 0):
+            differ = len(x) and len(y) and x.std() == y.std() == 0 and x.mean() != y.mean()
+            if differ:
+                found.append((a, b, 0.0))
+            continue
+        p = float(stats.ttest_ind(x, y, equal_var=False).pvalue)
+        if p < ALPHA:
+            found.append((a, b, p))
+    return found
+
+
 def curves(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
     """Per arm and session: the median and interquartile range over seeds of ``metric`` (seed 003's protocol)."""
     g = scores.groupby(["arm", "session"])

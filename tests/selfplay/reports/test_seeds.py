@@ -171,3 +171,29 @@ def test_a_difference_of_the_detectable_size_is_found_most_of_the_time(n):
         found += seeds.verdict("a", "b", t.mean, t.p_value()) == "a beats b"
     assert found / SIMULATIONS >= 0.7, (effect, found / SIMULATIONS)
     assert seeds.detectable(se, n - 1, tests=3) > effect  # Holm's strictest step asks for more
+
+
+def test_arms_are_kept_to_the_sides_every_arm_trains():
+    runs = pd.DataFrame(
+        [{"arm": "sct", "seed": 0, "run": "s", "side": side} for side in ("red", "blue")]
+        + [{"arm": "fot", "seed": 0, "run": "f", "side": "red"}]
+    )
+    kept, sides = seeds.common_sides(runs)
+    assert sides == ["red"] and set(kept["side"]) == {"red"} and len(kept) == 2
+    both = runs[runs["arm"] == "sct"]
+    assert seeds.common_sides(both)[1] == [] and len(seeds.common_sides(both)[0]) == 2  # nothing to align
+
+
+def test_each_arm_reports_where_it_started_and_how_far_it_moved_and_unequal_starts_are_named():
+    scores = pd.DataFrame(
+        [
+            {"arm": arm, "seed": seed, "session": session, "bt": start + session * gain + seed}
+            for arm, start, gain in (("a", 0.0, 10.0), ("b", 0.0, 4.0), ("c", 50.0, 0.0))
+            for seed in range(3)
+            for session in (0, 1, 2)
+        ]
+    )
+    changes = seeds.arm_changes(scores, "bt").set_index("arm")
+    assert changes.loc["a", ["start", "change"]].tolist() == [1.0, 20.0]
+    assert changes.loc["b", "change"] == 8.0 and changes.loc["b", "change_low"] == 8.0  # every seed alike
+    assert [(a, b) for a, b, _ in seeds.unequal_starts(scores, "bt")] == [("a", "c"), ("b", "c")]
