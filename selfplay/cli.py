@@ -29,6 +29,7 @@ TOURNAMENT_DEFAULTS = {
     "checkpoints": "last",
     "cars": 2,
     "seeds": 4,
+    "anchor_seeds": 0,
     "base_seed": 0,
     "workers": None,
     "learning_only": False,
