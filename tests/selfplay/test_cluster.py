@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -15,7 +16,7 @@ import pytest
 import torch
 
 from selfplay.cli import main
-from tests.conftest import match_table
+from tests.conftest import match_table, selected
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY_RAY = ROOT / "experiments" / "tiny_ray.toml"
@@ -75,30 +76,45 @@ def kill_first(title: str, ready=lambda: True, timeout: float = 240) -> threadin
     return thread
 
 
-def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys):
+def local_experiments(folder: Path) -> Path:
+    """tiny_ray.toml run locally into ``folder``/local (``--jobs 1``) and ``folder``/jobs2 (``--jobs 2``), from
+    a process at 2 torch threads, as `selfplay experiment` starts on this machine (the tests run with one).
+    Run in the session's background worker (tests/conftest.py)."""
+    torch.set_num_threads(2)
+    try:
+        for name, jobs in (("local", "1"), ("jobs2", "2")):
+            assert main(["experiment", str(tiny_experiment(folder / name)), "--jobs", jobs, "--no-progress"]) == 0
+    finally:
+        torch.set_num_threads(1)
+    return folder
+
+
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    if not selected(items, test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does):
+        return []
+    return [("tiny_ray.toml locally", local_experiments, (tmp_path_factory.mktemp("tiny_ray"),))]
+
+
+def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys, background):
     """At the presets' network size (64x64), whose initialisation (MKL's QR) depends on torch's thread count: the
     local runs start with the threads a fresh process has on 2 cores, Ray's workers with one (OMP_NUM_THREADS)."""
-    local, remote = tiny_experiment(tmp_path / "local"), tiny_experiment(tmp_path / "ray")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(2)  # what `selfplay experiment` starts with on this machine (the tests run with one)
-    try:
-        assert main(["experiment", str(local), "--jobs", "1", "--no-progress"]) == 0
-        assert main(["experiment", str(tiny_experiment(tmp_path / "jobs2")), "--jobs", "2", "--no-progress"]) == 0
-    finally:
-        torch.set_num_threads(threads)
-    assert main(["experiment", str(remote), "--backend", "ray", "--no-progress"]) == 0
-    runs = sorted(p.name for p in (tmp_path / "local" / "exp").glob("*_s*"))
+    assert main(["experiment", str(tiny_experiment(tmp_path / "ray")), "--backend", "ray", "--no-progress"]) == 0
+    local = background.result("tiny_ray.toml locally")
+    runs = sorted(p.name for p in (local / "local" / "exp").glob("*_s*"))
     assert runs == ["alone_s0", "alone_s1", "sct_s0", "sct_s1"]
     for run in runs:
-        mine = weights(tmp_path / "local" / "exp" / run)
+        mine = weights(local / "local" / "exp" / run)
         assert len(mine) >= 3, run
-        for other in ("ray", "jobs2"):
-            assert weights(tmp_path / other / "exp" / run) == mine, (other, run)
-    tournaments = [match_table(tmp_path / name / "exp" / "tournament") for name in ("local", "ray")]
+        for other in (tmp_path / "ray", local / "jobs2"):
+            assert weights(other / "exp" / run) == mine, (other, run)
+    tournaments = [match_table(where / "exp" / "tournament") for where in (local / "local", tmp_path / "ray")]
     pd.testing.assert_frame_equal(*tournaments)
     for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
         pd.testing.assert_frame_equal(
-            *(pd.read_csv(tmp_path / name / "exp" / "report" / "tables" / f"{table}.csv") for name in ("local", "ray"))
+            *(
+                pd.read_csv(where / "exp" / "report" / "tables" / f"{table}.csv")
+                for where in (local / "local", tmp_path / "ray")
+            )
         )
 
     # the tournament command on its own, on the same runs, through Ray

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -13,7 +14,7 @@ import pytest
 
 from selfplay.cli import main
 from selfplay.run import checkpoint_steps
-from tests.conftest import match_table, run_files
+from tests.conftest import match_table, run_files, selected
 from tournaments.matches import PolicyCache
 from tournaments.players import expand_runs
 
@@ -63,7 +64,7 @@ def checkpoint_times(exp: Path) -> dict[str, float]:
     return {str(p.relative_to(exp)): p.stat().st_mtime_ns for p in exp.glob("*_s*/checkpoints/*/*.zip")}
 
 
-def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys):
+def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys, background):
     path = experiment_file(tmp_path, TWO_ARMS)
     assert main(["experiment", str(path), "--jobs", "1", "--no-progress"]) == 0
     out = capsys.readouterr().out
@@ -101,23 +102,43 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
     assert events.count("finished") == 4 and events.count("found finished") == 4
 
     # the same file again elsewhere, two trainings at a time: the same numbers, whatever finished first
-    twin = tmp_path / "twin"
-    twin.mkdir()
-    again = experiment_file(twin, TWO_ARMS)
-    assert main(["experiment", str(again), "--jobs", "2", "--no-progress"]) == 0
+    twin = background.result("experiment, two trainings at a time")
     for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
         pd.testing.assert_frame_equal(
-            pd.read_csv(report / "tables" / f"{table}.csv"),
-            pd.read_csv(twin / "exp" / "report" / "tables" / f"{table}.csv"),
+            pd.read_csv(report / "tables" / f"{table}.csv"), pd.read_csv(twin / "report" / "tables" / f"{table}.csv")
         )
 
 
-def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
-    body = TWO_ARMS.replace("timesteps = 96", "timesteps = 192").replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
+KILLED = (
+    TWO_ARMS.replace("timesteps = 96", "timesteps = 192")
+    .replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
     # the tournament's games are the end to end test's: here the last checkpoints play (90 games, not 756), and
     # every checkpoint of every run is loaded below as that tournament would load it
-    body = body.replace("[tournament]\n", '[tournament]\ncheckpoints = "last"\n')
-    path = experiment_file(tmp_path, body)
+    .replace("[tournament]\n", '[tournament]\ncheckpoints = "last"\n')
+)
+"""The experiment the kill test kills."""
+
+
+def run_experiment(folder: Path, body: str) -> Path:
+    """The experiment ``body`` run in ``folder``, two trainings at a time (in the session's background worker,
+    tests/conftest.py: seconds of training); returns its out folder."""
+    assert main(["experiment", str(experiment_file(folder, body)), "--jobs", "2", "--no-progress"]) == 0
+    return folder / "exp"
+
+
+def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    jobs = []
+    if selected(items, test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing):
+        jobs.append(
+            ("experiment, two trainings at a time", run_experiment, (tmp_path_factory.mktemp("twin"), TWO_ARMS))
+        )
+    if selected(items, test_killed_experiment_resumes_and_trains_every_run_exactly_once):
+        jobs.append(("experiment never killed", run_experiment, (tmp_path_factory.mktemp("never_killed"), KILLED)))
+    return jobs
+
+
+def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, background):
+    path = experiment_file(tmp_path, KILLED)
     exp = tmp_path / "exp"
     command = [sys.executable, "-m", "selfplay", "experiment", str(path), "--jobs", "2", "--no-progress"]
     proc = subprocess.Popen(command, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL)
@@ -166,15 +187,11 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path):
             cache.get(player, role)
     assert (exp / "report" / "report.html").exists()
     # the same file never killed: the same checkpoints, logs and tournament games
-    (tmp_path / "whole").mkdir()
-    whole = experiment_file(tmp_path / "whole", body)
-    assert main(["experiment", str(whole), "--jobs", "2", "--no-progress"]) == 0
+    whole = background.result("experiment never killed")
     for run in sorted(exp.glob("*_s*")):
-        mine, theirs = run_files(tmp_path / "whole" / "exp" / run.name), run_files(run)
+        mine, theirs = run_files(whole / run.name), run_files(run)
         assert mine.keys() == theirs.keys() and [n for n in mine if mine[n] != theirs[n]] == [], run.name
-    pd.testing.assert_frame_equal(
-        match_table(exp / "tournament"), match_table(tmp_path / "whole" / "exp" / "tournament")
-    )
+    pd.testing.assert_frame_equal(match_table(exp / "tournament"), match_table(whole / "tournament"))
 
 
 @pytest.mark.parametrize(
