@@ -86,13 +86,30 @@ def anchor_results(
             | {"games_low": games_low, "games_high": games_high, "beats_it": clear}
             | {name: part[column].mean() if column in part else np.nan for name, column in GOAL_COLUMNS.items()}
         )
-    table = pd.DataFrame(rows)
+    table = _against_difficulty(pd.DataFrame(rows))
     arms = list(dict.fromkeys(players["arm"]))
     order = {name: k for k, name in enumerate([*anchors, f"seen{POOLED}", f"held-out{POOLED}"])}
     table = table.sort_values(
         ["arm", "anchor"], key=lambda c: c.map(arms.index if c.name == "arm" else order.get), ignore_index=True
     )
     return table if seen else table.drop(columns="strategies")
+
+
+def _against_difficulty(table: pd.DataFrame) -> pd.DataFrame:
+    """``above_mean``: each arm's score on an anchor less the mean over every arm's on it (how hard the anchor is
+    for this study's agents); a pooled row's is the mean of its anchors'. A seen-vs-held-out gap read on these
+    is brittleness, not the strategies' difficulty: the raw gap mixes the two (the rammer is easier than the
+    sniper for every arm, trained on it or not)."""
+    single = ~table["anchor"].str.endswith(POOLED)
+    difficulty = table[single].groupby("anchor")["win_rate"].mean()
+    table["above_mean"] = np.where(single, table["win_rate"] - table["anchor"].map(difficulty), np.nan)
+    for (arm, kind), part in table[single & table["strategies"].isin(["seen", "held-out"])].groupby(
+        ["arm", "strategies"]
+    ):
+        table.loc[(table["arm"] == arm) & (table["anchor"] == f"{kind}{POOLED}"), "above_mean"] = part[
+            "above_mean"
+        ].mean()
+    return table
 
 
 def elo_table(final: pd.DataFrame, matches: pd.DataFrame, rounds: int, k: float) -> pd.DataFrame:
@@ -154,7 +171,9 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
                     "95% interval over the games themselves (games_low, games_high); beats_it: both intervals above "
                     "0.5; goal "
                     "and anchor_goal: the share of those games in which the arm and the anchor did the game's "
-                    "task by the end (lander: the descender resting on the pad; racing: a completed lap)."
+                    "task by the end (lander: the descender resting on the pad; racing: a completed lap). "
+                    "above_mean: the arm's score less the mean over every arm on that anchor (how hard the anchor "
+                    "is for this study's agents); a brittleness claim reads seen against held-out on it."
                 ],
                 [Table("anchors", anchors, "final checkpoints against the anchors")],
             ),
@@ -182,14 +201,20 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
         lines.append(f"{r.arm_a} vs {r.arm_b}: {r.verdict} ({_pair_evidence(r, len(h2h))}).")
     pooled = anchors["anchor"].str.endswith(POOLED)
     for arm, part in anchors[pooled].groupby("arm", sort=False):
-        lines.append(
-            f"{arm}, trained against a mixture: "
-            + ", ".join(
-                f"{r.strategies} strategies {r.win_rate:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]"
-                for r in part.itertuples(index=False)
-            )
-            + " (mean win rate over seeds, 95% CI)."
+        by_kind = {r.strategies: r for r in part.itertuples(index=False)}
+        text = ", ".join(
+            f"{r.strategies} strategies {r.win_rate:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}] ({r.above_mean:+.2f} "
+            "against every arm's mean on them)"
+            for r in by_kind.values()
         )
+        gap = ""
+        if {"seen", "held-out"} <= set(by_kind):
+            drop = by_kind["held-out"].above_mean - by_kind["seen"].above_mean
+            gap = (
+                f" Against difficulty, held-out less seen is {drop:+.2f}: brittleness shows as a negative gap on "
+                "this scale, not as a low raw held-out score."
+            )
+        lines.append(f"{arm}, trained against a mixture: {text} (mean score over seeds, t 95% interval).{gap}")
     for arm, part in anchors[~pooled].groupby("arm", sort=False):
         lines.append(_anchor_line(arm, part))
     for r in anchors[anchors["anchor"] == YARDSTICK].itertuples(index=False):

@@ -65,3 +65,24 @@ def test_an_anchor_verdict_needs_enough_games_a_checkpoint(games):
         assert f"{games} a checkpoint, under the {ANCHOR_GAMES}" in line
     else:
         assert line.startswith("a beats noop (1.00 [0.94, 1.00], 3 seeds, 60 games); not random (0.50")
+
+
+def test_brittleness_is_read_against_how_hard_each_strategy_is_for_every_arm():
+    """The rammer is easy and the sniper hard for both arms; the mixture arm trained on the sniper. Its raw
+    held-out score (the rammer) is higher than its seen one, yet against difficulty it does better on what it saw."""
+    players = pd.DataFrame(
+        [{"player": f"{arm}{seed}@1", "arm": arm, "seed": seed, "session": 1} for arm in ("a", "b") for seed in (0, 1)]
+    )
+    scores = {("a", "rammer"): 0.8, ("a", "sniper"): 0.4, ("b", "rammer"): 0.6, ("b", "sniper"): 0.0}
+    results = pd.DataFrame(
+        [
+            {"player": f"{arm}{seed}@1", "opponent": anchor, "score": float(k < 10 * score)}
+            for (arm, anchor), score in scores.items()
+            for seed in (0, 1)
+            for k in range(10)
+        ]
+    )
+    table = anchor_results(results, players, ("rammer", "sniper"), {"a": ("sniper",)}).set_index(["arm", "anchor"])
+    assert table.at[("a", "seen (pooled)"), "win_rate"] < table.at[("a", "held-out (pooled)"), "win_rate"]
+    assert table.at[("a", "seen (pooled)"), "above_mean"] == pytest.approx(0.2)  # 0.4 against the mean 0.2
+    assert table.at[("a", "held-out (pooled)"), "above_mean"] == pytest.approx(0.1)  # 0.8 against 0.7
