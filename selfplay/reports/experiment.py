@@ -132,7 +132,7 @@ def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result:
     scores = seeds.run_scores(players)
     final = seeds.final_scores(scores)
     metric = "bt" if final["bt"].notna().all() else "elo"
-    summary = seeds.arm_summary(final, metric).merge(seeds.arm_changes(scores, metric), on="arm")
+    summary = seeds.arm_summary(final, metric).merge(seeds.arm_changes(scores, metric), on="arm", how="left")
     starts_apart = seeds.unequal_starts(scores, metric)
     results = seeds.pair_results(result.matches)
     h2h = seeds.head_to_head(results, players)
@@ -244,7 +244,14 @@ def _starting_point(summary: pd.DataFrame, sides: list[str], apart: list[tuple[s
         f"{r.arm} {r.start:.0f} -> {r.start + r.change:.0f} (change {r.change:+.0f}"
         + (f" [{r.change_low:+.0f}, {r.change_high:+.0f}])" if np.isfinite(r.change_low) else ", one seed)")
         for r in summary.itertuples(index=False)
+        if np.isfinite(r.start)
     ]
+    if not moved:
+        lines.append(
+            "Only each run's last checkpoint was rated (tournament.checkpoints): the report cannot say where the "
+            "arms started or how far each moved; rate every checkpoint for that."
+        )
+        return lines
     lines.append(f"From the first checkpoint (session 1) to the last: {', '.join(moved)} (t 95% intervals over seeds).")
     if apart:
         pairs = ", ".join(f"{a} and {b} (Welch p = {p:.3f})" for a, b, p in apart)

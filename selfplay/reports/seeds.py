@@ -185,10 +185,19 @@ def common_sides(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     return runs[runs["side"].isin(common)].reset_index(drop=True), sorted(common)
 
 
+def _first_sessions(scores: pd.DataFrame) -> pd.DataFrame:
+    """Each run's first rated session, for the arms whose runs were rated at more than one (a tournament of the
+    last checkpoints only has nothing to say about where training started)."""
+    sessions = scores.groupby(["arm", "seed"])["session"]
+    several = scores.groupby("arm")["session"].transform("nunique") > 1
+    return scores[several & (scores["session"] == sessions.transform("min"))]
+
+
 def arm_changes(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
-    """Per arm, over its seeds: the score at the first session (where training started), and each seed's change
-    from there to its final session, both as means with Student's t 95% intervals."""
-    first = scores[scores["session"] == scores.groupby(["arm", "seed"])["session"].transform("min")]
+    """Per arm rated at several sessions, over its seeds: the score at the first session (where training
+    started), and each seed's change from there to its final session, both as means with Student's t 95%
+    intervals."""
+    first = _first_sessions(scores)
     paired = first.set_index(["arm", "seed"])[metric].rename("start").to_frame()
     paired["final"] = final_scores(scores).set_index(["arm", "seed"])[metric]
     rows = []
@@ -199,12 +208,13 @@ def arm_changes(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
             {"arm": arm, "start": start, "start_low": start_low, "start_high": start_high}
             | {"change": change, "change_low": low, "change_high": high}
         )
-    return pd.DataFrame(rows)
+    columns = ["arm", "start", "start_low", "start_high", "change", "change_low", "change_high"]
+    return pd.DataFrame(rows, columns=columns)
 
 
 def unequal_starts(scores: pd.DataFrame, metric: str) -> list[tuple[str, str, float]]:
     """Pairs of arms whose first-session scores differ (Welch's t test, p < ``ALPHA``), with the p value."""
-    first = scores[scores["session"] == scores.groupby(["arm", "seed"])["session"].transform("min")]
+    first = _first_sessions(scores)
     groups = {arm: part[metric].to_numpy(float) for arm, part in first.groupby("arm", sort=False)}
     found = []
     for a, b in itertools.combinations(groups, 2):

@@ -197,3 +197,10 @@ def test_each_arm_reports_where_it_started_and_how_far_it_moved_and_unequal_star
     assert changes.loc["a", ["start", "change"]].tolist() == [1.0, 20.0]
     assert changes.loc["b", "change"] == 8.0 and changes.loc["b", "change_low"] == 8.0  # every seed alike
     assert [(a, b) for a, b, _ in seeds.unequal_starts(scores, "bt")] == [("a", "c"), ("b", "c")]
+
+
+def test_a_tournament_of_last_checkpoints_says_nothing_about_starts():
+    scores = pd.DataFrame(
+        [{"arm": a, "seed": s, "session": 0, "bt": 10.0 * s + (a == "b") * 99} for a in "ab" for s in (0, 1)]
+    )
+    assert seeds.arm_changes(scores, "bt").empty and seeds.unequal_starts(scores, "bt") == []
