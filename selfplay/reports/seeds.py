@@ -198,8 +198,8 @@ def arm_changes(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
     started), and each seed's change from there to its final session, both as means with Student's t 95%
     intervals."""
     first = _first_sessions(scores)
-    paired = first.set_index(["arm", "seed"])[metric].rename("start").to_frame()
-    paired["final"] = final_scores(scores).set_index(["arm", "seed"])[metric]
+    final = final_scores(scores).set_index(["arm", "seed"])[metric].rename("final")
+    paired = first.set_index(["arm", "seed"])[metric].rename("start").to_frame().join(final)
     rows = []
     for arm, part in paired.groupby("arm", sort=False):
         start, start_low, start_high = t_interval(part["start"])
