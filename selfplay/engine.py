@@ -607,6 +607,7 @@ def _save_arrays(arrays: dict[str, np.ndarray], path: Path) -> None:
 
 
 def load_rollout(path: Path) -> dict[str, np.ndarray]:
-    """A learner's saved rollout (``NAME.rollout.npz``); raises if the file is damaged."""
+    """The arrays of a checkpoint's ``.npz`` (a learner's ``NAME.rollout.npz``, an imitation run's dataset);
+    raises if the file is damaged."""
     with np.load(path, allow_pickle=False) as data:
         return {key: data[key] for key in data.files}

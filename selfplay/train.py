@@ -434,8 +434,10 @@ def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
         name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs, plan.device)
         for name in plan.paradigm.policies
     }
-    rollouts = {p.name[: -len(ROLLOUT_SUFFIX)]: p for p in folder.glob(f"*{ROLLOUT_SUFFIX}")}
-    saved["rollouts"] = {name: load_rollout(path) for name, path in rollouts.items() if name in models}
+    arrays = {path.name: load_rollout(path) for path in folder.glob("*.npz")}  # every array file must read
+    saved["rollouts"] = {
+        name: arrays[name + ROLLOUT_SUFFIX] for name in plan.paradigm.policies if name + ROLLOUT_SUFFIX in arrays
+    }
     return models, saved
 
 

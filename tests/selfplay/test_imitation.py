@@ -97,13 +97,16 @@ def test_dagger_rounds_label_the_states_the_clone_visits(tmp_path, monkeypatch):
     assert height[500:].max() > 1.5  # the clone's states: above the arena's top
 
 
-def test_a_killed_imitation_run_resumes_to_the_same_clone(tmp_path):
+def test_a_killed_imitation_run_resumes_to_the_same_clone_past_a_damaged_dataset(tmp_path):
     straight, killed = tmp_path / "straight", tmp_path / "killed"
     settings = ["--set", "imitate_rounds=3", "--set", "ppo.net_arch=16"]
     _imitate(straight, *settings, timesteps=900)
     _imitate(killed, *settings, timesteps=900)
-    killed_after(killed, 300)
+    killed_after(killed, 600)
+    dataset = checkpoint_dir(killed, 600) / "dataset.npz"  # damaged after it was written: set aside, 300 resumed
+    dataset.write_bytes(dataset.read_bytes()[:100])
     assert main(["train", "--resume", str(killed), *QUIET]) == 0
+    assert (killed / "checkpoints" / ".damaged-600").is_dir()
     for role in ("descender", "attacker"):
         a = PPO.load(checkpoint_dir(straight, 900) / f"{role}.zip", device="cpu").policy.state_dict()
         b = PPO.load(checkpoint_dir(killed, 900) / f"{role}.zip", device="cpu").policy.state_dict()
