@@ -153,7 +153,7 @@ def test_readme_commands_run_in_order_and_the_main_job_reruns(background):
     ]
     again = "".join(out for stage, _, _, out, _ in ran if stage == "again")
     # the finished runs are skipped and no game is played twice
-    assert "6 runs in runs/experiments/quickstart, 6 finished, 0 to train" in again
+    assert "9 runs in runs/experiments/quickstart, 9 finished, 0 to train" in again
     assert "tournament: 0 games played" in again
     for stage, argv, _, _, err in ran:
         if stage == "commands" and argv[0] == "tournament":

@@ -344,10 +344,14 @@ def _setup_section(cfg: ExperimentConfig, specs: list[RunSpec]) -> Section:
         }
         for s in specs
     ]
+    t = cfg.tournament
+    which = {"all": "Every checkpoint", "last": "The last checkpoint"}.get(str(t.get("checkpoints")), "Checkpoints")
+    anchor_games = max(t.get("seeds", 1), t.get("anchor_seeds", 0)) * 2
     text = [
-        f"From {cfg.file}: env {cfg.env}, seeds {list(cfg.seeds)}. Every checkpoint of every run played one "
-        f"tournament with the anchors {', '.join(cfg.tournament['anchors'])} ({cfg.tournament.get('seeds')} seeds "
-        "per pairing, each with sides swapped, greedy actions). The seed is the unit: every interval is "
+        f"From {cfg.file}: env {cfg.env}, seeds {list(cfg.seeds)}. {which} of every run played one tournament "
+        f"with the anchors {', '.join(t['anchors'])} ({t.get('seeds')} seeds per pairing, each with sides swapped, "
+        f"greedy actions; {anchor_games} games between each run's last checkpoint and each anchor). The seed is "
+        "the unit: every interval is "
         "Student's t over seeds (selfplay/reports/seeds.py says why, and the tests check its coverage at 3, 5 "
         "and 10 seeds), and the verdicts of all pairs are Holm-corrected together."
     ]
