@@ -600,9 +600,10 @@ class Engine:
 
 
 def _save_arrays(arrays: dict[str, np.ndarray], path: Path) -> None:
-    """``arrays`` as an ``.npz`` at ``path`` (inside a checkpoint's temp folder), no pickles."""
+    """``arrays`` as a compressed ``.npz`` at ``path`` (inside a checkpoint's temp folder), no pickles: a pixel
+    policy's rollout holds its stacked frames, which compress many times over."""
     buffer = io.BytesIO()
-    np.savez(buffer, allow_pickle=False, **arrays)
+    np.savez_compressed(buffer, allow_pickle=False, **arrays)
     Path(path).write_bytes(buffer.getvalue())
 
 

@@ -73,8 +73,9 @@ def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, background):
     """Default game after 49,152 steps (24 updates): (almost) never out. Seed 0 measured: out in 5-35% of these
     games at the updates from 24,576 to 47,104 steps, in 0-5% at each one from 49,152 to 57,344 steps (0.10 at
     59,392). Other seeds, measured apart: seed 1 out in 0% at every update from 40,960 to 61,440 steps; seed 2 in
-    0-30% from 24,576 to 61,440 (0.10 at 49,152): never near the literal reward's 95-100%. Seed 004's literal reward at 100 Hz: by 18,432 steps (9 updates) it has learned to fly out (the
-    cause); seed 0 measured: out in 95-100% of games at every update from 12,288 to 18,432 steps."""
+    0-30% from 24,576 to 61,440 (0.10 at 49,152): never near the literal reward's 95-100%.
+    Seed 004's literal reward at 100 Hz: by 18,432 steps (9 updates) it has learned to fly out (the cause); seed 0
+    measured: out in 95-100% of games at every update from 12,288 to 18,432 steps."""
     share = background.result(f"learning: {case}")
     if case == "paper reward at 100 Hz":
         assert share >= 0.9, share
