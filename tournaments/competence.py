@@ -70,7 +70,8 @@ def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
     p = successes / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (float(centre - half), float(centre + half))
+    # the bounds lie in [0, 1]; float rounding puts the lower one a hair below 0 at p = 0
+    return (max(0.0, float(centre - half)), min(1.0, float(centre + half)))
 
 
 def parity(low: float, high: float) -> str:

@@ -327,7 +327,7 @@ def _pair_evidence(r, pairs: int) -> str:
     if r.verdict == seeds.NO_DIFFERENCE and r.detectable < 0.5:
         text += f"; the smallest difference this study could detect: {r.detectable:.2f} from 0.5"
     elif r.verdict == seeds.NO_DIFFERENCE:
-        text += f"; with {r.seed_pairs} seed pairs not even a win rate of 0 or 1 could be detected"
+        text += f"; with {r.df + 1} seeds in the smaller arm not even a win rate of 0 or 1 could be detected"
     return text + f"; P({r.arm_a} rates above {r.arm_b}) = {r.p_improvement:.2f}"
 
 

@@ -306,7 +306,7 @@ def head_to_head(results: pd.DataFrame, players: pd.DataFrame) -> pd.DataFrame:
             | {"se": rate.se, "df": rate.df, "return_a": float(ab["return"].mean()), "p_improvement": improvement}
         )
     columns = ["arm_a", "arm_b", "games", "seed_pairs", "win_rate_a", "ci_low", "ci_high", "p_value", "p_holm"]
-    columns += ["detectable", "return_a", "p_improvement", "verdict"]
+    columns += ["detectable", "df", "return_a", "p_improvement", "verdict"]
     if not rows:
         return pd.DataFrame(columns=columns)
     table = pd.DataFrame(rows)
