@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import io
 import os
 import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 
 def write_atomic(path: str | os.PathLike, write: Callable[[str], object]) -> Path:
@@ -58,3 +61,17 @@ def write_folder_atomic(path: str | os.PathLike, fill: Callable[[Path], None], r
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def write_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
+    """``arrays`` as a compressed ``.npz`` at ``path``, atomically and without pickles (a checkpoint's rollouts
+    and imitation dataset; a pixel policy's rollout holds stacked frames, which compress many times over)."""
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, allow_pickle=False, **arrays)
+    write_atomic(path, lambda tmp: Path(tmp).write_bytes(buffer.getvalue()))
+
+
+def read_arrays(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` :func:`write_arrays` wrote; raises if the file is damaged."""
+    with np.load(path, allow_pickle=False) as data:
+        return {key: data[key] for key in data.files}

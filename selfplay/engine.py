@@ -24,7 +24,6 @@ in round robin, a new opponent drawn from the pool).
 from __future__ import annotations
 
 import functools
-import io
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -36,6 +35,7 @@ import torch
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from selfplay.atomic import write_arrays
 from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
 from selfplay.learners import Learner, RecurrentLearner, RewardScaler, make_learner, unchecked_distributions
@@ -196,7 +196,7 @@ class Engine:
     def checkpoint_files(self) -> dict[str, Callable[[Path], None]]:
         """A checkpoint's files besides the models: each learner's rollout in progress (``NAME.rollout.npz``)."""
         return {
-            f"{name}{ROLLOUT_SUFFIX}": functools.partial(_save_arrays, lrn.rollout_state()[0])
+            f"{name}{ROLLOUT_SUFFIX}": functools.partial(write_arrays, arrays=lrn.rollout_state()[0])
             for name, lrn in self.learners.items()
         }
 
@@ -597,18 +597,3 @@ class Engine:
             self.checkpoint_steps = [s for s in self.checkpoint_steps if s > self.state.env_steps]
             self.save_checkpoint(self)
             self._last_saved = self.state.env_steps
-
-
-def _save_arrays(arrays: dict[str, np.ndarray], path: Path) -> None:
-    """``arrays`` as a compressed ``.npz`` at ``path`` (inside a checkpoint's temp folder), no pickles: a pixel
-    policy's rollout holds its stacked frames, which compress many times over."""
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, allow_pickle=False, **arrays)
-    Path(path).write_bytes(buffer.getvalue())
-
-
-def load_rollout(path: Path) -> dict[str, np.ndarray]:
-    """The arrays of a checkpoint's ``.npz`` (a learner's ``NAME.rollout.npz``, an imitation run's dataset);
-    raises if the file is damaged."""
-    with np.load(path, allow_pickle=False) as data:
-        return {key: data[key] for key in data.files}

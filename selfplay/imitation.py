@@ -41,7 +41,6 @@ policy API.
 
 from __future__ import annotations
 
-import io
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -53,7 +52,7 @@ import torch
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.utils import explained_variance
 
-from selfplay.atomic import write_atomic
+from selfplay.atomic import read_arrays, write_arrays
 from selfplay.engine import EngineState
 from selfplay.errors import UsageError
 from selfplay.games import GameFactory, make_games
@@ -188,16 +187,14 @@ class Imitation:
         for role, samples in self.dataset.items():
             if samples.obs:
                 arrays[f"{role}/obs"], arrays[f"{role}/actions"] = samples.arrays()
-        buffer = io.BytesIO()
-        np.savez(buffer, allow_pickle=False, **arrays)
-        write_atomic(path, lambda tmp: Path(tmp).write_bytes(buffer.getvalue()))
+        write_arrays(path, arrays)
 
     def _load_dataset(self, path: Path) -> None:
-        with np.load(path) as data:
-            for role, samples in self.dataset.items():
-                if f"{role}/obs" in data:
-                    samples.obs = list(data[f"{role}/obs"])
-                    samples.actions = list(data[f"{role}/actions"])
+        data = read_arrays(path)
+        for role, samples in self.dataset.items():
+            if f"{role}/obs" in data:
+                samples.obs = list(data[f"{role}/obs"])
+                samples.actions = list(data[f"{role}/actions"])
 
     # --- the rounds ---------------------------------------------------------------------
     def run(self) -> None:

@@ -14,9 +14,10 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from envs.registry import get_env
+from selfplay.atomic import read_arrays
 from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
-from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine, EngineState, load_rollout
+from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine, EngineState
 from selfplay.errors import UsageError
 from selfplay.imitation import Imitation
 from selfplay.logs import policy_logger, truncate_progress
@@ -434,7 +435,7 @@ def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
         name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs, plan.device)
         for name in plan.paradigm.policies
     }
-    arrays = {path.name: load_rollout(path) for path in folder.glob("*.npz")}  # every array file must read
+    arrays = {path.name: read_arrays(path) for path in folder.glob("*.npz")}  # every array file must read
     saved["rollouts"] = {
         name: arrays[name + ROLLOUT_SUFFIX] for name in plan.paradigm.policies if name + ROLLOUT_SUFFIX in arrays
     }
