@@ -1,29 +1,43 @@
 """Seed 000's LOSI against plain PPO, and seed 004's strategy brittleness, on the 2v2 lander.
 
-    python benchmarks/losi.py                    # 3 seeds, 100k env steps per run (about an hour on 2 cores)
+    python benchmarks/losi.py                    # 3 seeds, 100k env steps per run (about 2.5 hours on 2 cores)
+    python benchmarks/losi.py --view-radius 8    # the same where opponents beyond 8 m are hidden
     python benchmarks/losi.py --timesteps 20000 --seeds 0 --games 4    # a quick look
 
-Three arms train the red team with ``fot`` for the same budget, 3 seeds each:
+Five arms train the red team with ``fot`` for the same budget, 3 seeds each:
 
 - ``ppo``: MlpPolicy against the mixture of the *seen* strategies (rammer, sniper),
   one drawn per episode, its identity hidden (``pool=mixture``);
 - ``losi``: LosiPolicy (selfplay.losi) against the same mixture, with the same PPO;
+- ``gru``: LosiPolicy with the InfoNCE weight at 0: the same GRU over the same
+  window, trained by PPO's loss alone (a LOSI gain over it is the loss's);
+- ``window_mlp``: LosiPolicy with an MLP encoder and the InfoNCE weight at 0:
+  the same window without recurrence (a gain of ``gru`` over ``ppo`` that
+  ``window_mlp`` shares is history's, not the GRU's);
 - ``single``: MlpPolicy against the rammer alone: FOT against one frozen opponent.
+
+The lander shows every lander to everyone, so the observation alone already
+names the strategy; ``--view-radius M`` hides each opponent beyond M metres of
+the observing lander (``env_options.view_radius``), seed 000's partially
+observable setting, where only a memory can tell.
 
 Every final team then plays every scripted strategy of the lander, seen and
 held out (camper, heuristic), plus noop and random, ``--games`` games each
 (colours swapped), greedy actions. A game's score is 1 / 0.5 / 0 (draws
 within the lander's draw band count half); a run's score against a strategy
-is its mean, and each arm's is the mean over seeds with a bootstrap 95%
-interval over seeds. Printed:
+is its mean, and each arm's is the mean over seeds with a t 95% interval
+over seeds. Printed:
 
 - per arm, the score against each strategy and pooled over the seen and the
   held-out ones; ``RATIO losi_vs_ppo_heldout`` (LOSI's held-out score over
-  PPO's);
-- how well LOSI's embedding ``z`` names the strategy a team plays: the NMI of
-  k-means clusters of ``z`` against the true strategy (``RATIO
-  losi_identification_nmi``, the median over seeds and roles) and a linear
-  probe's accuracy on held-out games (chance: one over the strategies);
+  PPO's), and LOSI against each control on the held-out pool: the
+  difference, Welch's t test over seeds, Holm-corrected over the three
+  comparisons;
+- how well each window arm's embedding ``z`` names the strategy a team plays:
+  the NMI of k-means clusters of ``z`` against the true strategy (``RATIO
+  losi_identification_nmi``, LOSI's median over seeds and roles) and a linear
+  probe's accuracy on held-out games (chance: one over the strategies), beside
+  the probe on the observation alone;
 - brittleness: ``single``'s score on the strategies it never met against the
   one it trained on, beside ``ppo``'s (trained against two).
 
@@ -41,11 +55,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import torch
+from scipy import stats
 
 from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.reports import answers
-from selfplay.reports.seeds import t_interval
+from selfplay.reports.seeds import holm, t_interval
 from selfplay.run import RunRecord, checkpoint_player, scripted_player
 from selfplay.train import train
 from tournaments.matches import MatchSpec, PolicyCache, play_batched
@@ -53,28 +68,34 @@ from tournaments.matches import MatchSpec, PolicyCache, play_batched
 SEEN = ("rammer", "sniper")
 HELD_OUT = ("camper", "heuristic")
 BASELINES = answers.BASELINES
+NO_NCE = {"policy": "LosiPolicy", "losi_lambda_max": 0.0}
 ARMS: dict[str, dict[str, Any]] = {
     "ppo": {"ppo": {"policy": "MlpPolicy"}, "pool_mixture": list(SEEN)},
     "losi": {"ppo": {"policy": "LosiPolicy"}, "pool_mixture": list(SEEN)},
+    "gru": {"ppo": NO_NCE, "pool_mixture": list(SEEN)},
+    "window_mlp": {"ppo": NO_NCE | {"context_encoder": "mlp"}, "pool_mixture": list(SEEN)},
     "single": {"ppo": {"policy": "MlpPolicy"}, "pool_mixture": [SEEN[0]]},
 }
+WINDOW_ARMS = ("losi", "gru", "window_mlp")  # LosiPolicy networks: their z is probed
+CONTROLS = ("ppo", "gru", "window_mlp")  # what LOSI's held-out score is tested against
 EVAL_SEED = 20_000  # evaluation games' seeds start here (training draws its own from the run seed)
 Z_FROM_STEP = 10  # embeddings once the window holds real transitions only
 TSNE_POINTS = 1500
 
 
-def run_config(arm: str, seed: int, timesteps: int) -> TrainConfig:
+def run_config(arm: str, seed: int, timesteps: int, env_options: dict[str, Any]) -> TrainConfig:
     settings = ARMS[arm]
     return TrainConfig.from_dict(
         {
             "env": "lander",
+            "env_options": env_options,
             "paradigm": "fot",
             "timesteps": timesteps,
             "seed": seed,
             "n_envs": 4,
             "pool": "mixture",
             "pool_mixture": settings["pool_mixture"],
-            "checkpoint_fractions": [0.0, 1.0],
+            "checkpoint_fractions": [0.0, 0.25, 0.5, 0.75, 1.0],  # restart points: a killed run loses little
             "ppo": settings["ppo"],
         }
     )
@@ -82,9 +103,9 @@ def run_config(arm: str, seed: int, timesteps: int) -> TrainConfig:
 
 def evaluate(run_dir: Path, games: int, on_z=None) -> pd.DataFrame:
     """The run's final red team against every strategy: one row per game (strategy, score)."""
-    entry = get_env("lander")
+    entry, info = get_env("lander"), RunRecord.load(run_dir)
     (team,) = checkpoint_player(f"{run_dir}:red")
-    cache = PolicyCache({str(run_dir): RunRecord.load(run_dir).policies})
+    cache = PolicyCache({str(run_dir): info.policies})
     strategies = (*SEEN, *HELD_OUT, *BASELINES)
     specs = [
         MatchSpec((team, scripted_player(name)), seed=EVAL_SEED + g // 2, leg=g % 2)
@@ -96,12 +117,13 @@ def evaluate(run_dir: Path, games: int, on_z=None) -> pd.DataFrame:
     def result(row: dict) -> None:
         rows.append({"strategy": row["player_b"], "score": row["score_a"], "net": row["return_a"]})
 
-    play_batched(specs, entry, {}, cache, result, on_step=on_z)
+    play_batched(specs, entry, info.env_options, cache, result, on_step=on_z)
     return pd.DataFrame(rows)
 
 
 def embeddings(run_dir: Path, games: int) -> pd.DataFrame:
-    """LOSI's ``z`` of each red policy at every step from ``Z_FROM_STEP`` on, in games against every strategy."""
+    """The window encoder's ``z`` of each red policy at every step from ``Z_FROM_STEP`` on, in games against
+    every strategy."""
     records, rows = RunRecord.load(run_dir).policies, []
 
     def on_step(slot, game, before, actions, rewards) -> None:
@@ -156,7 +178,7 @@ def arm_scores(scores: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for (arm, name), d in parts:
         per_seed = d.groupby("seed")["score"].mean().to_numpy(float)
-        _, low, high = t_interval(per_seed)
+        _, low, high = np.clip(t_interval(per_seed), 0.0, 1.0)
         rows.append(
             {"arm": arm, "strategy": name, "kind": strategy_kind(arm, name) if "(" not in name else name.split(" ")[0]}
             | {"games": len(d), "score": per_seed.mean(), "ci_low": low, "ci_high": high}
@@ -189,8 +211,16 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--timesteps", type=int, default=100_000)
     parser.add_argument("--games", type=int, default=20, help="evaluation games per run and strategy")
-    parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/losi"))
+    parser.add_argument(
+        "--view-radius", type=float, default=None, help="hide opponents beyond this many metres (partial observability)"
+    )
+    parser.add_argument("--out", type=Path, default=None, help="default runs/benchmarks/losi[_rM]")
     args = parser.parse_args()
+    if args.view_radius is not None and not args.view_radius > 0:
+        parser.error(f"--view-radius must be a positive number of metres, got {args.view_radius}")
+    args.env_options = {} if args.view_radius is None else {"view_radius": args.view_radius}
+    suffix = "" if args.view_radius is None else f"_r{args.view_radius:g}"
+    args.out = args.out or Path(f"runs/benchmarks/losi{suffix}")
     args.out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     scores, ident = train_and_play(args)
@@ -204,15 +234,35 @@ def main() -> None:
         print(f"brittleness {arm} (trained against {against}): seen {seen:.3f}, held-out {held:.3f}")
     ppo_held = pooled[("ppo", "held-out (pooled)")]
     ratio = pooled[("losi", "held-out (pooled)")] / ppo_held if ppo_held > 0 else float("nan")  # nan: PPO scored 0
+    controls = against_controls(scores)
+    print(controls.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     chance = 1 / (len(SEEN) + len(HELD_OUT) + len(BASELINES))
     print(f"RATIO losi_vs_ppo_heldout={ratio:.2f}")
-    print(f"RATIO losi_identification_nmi={ident['nmi'].median():.3f}")
-    probe, obs_probe = ident["probe_accuracy"].median(), ident["probe_obs_accuracy"].median()
-    print(f"linear probe accuracy (median): z {probe:.3f}, the observation {obs_probe:.3f}, chance {chance:.3f}")
+    losi = ident[ident["arm"] == "losi"]
+    print(f"RATIO losi_identification_nmi={losi['nmi'].median():.3f}")
+    for arm, part in ident.groupby("arm", sort=False):
+        probe, obs_probe = part["probe_accuracy"].median(), part["probe_obs_accuracy"].median()
+        print(f"{arm}: linear probe accuracy (median) on z {probe:.3f}, on the observation {obs_probe:.3f}")
+    print(f"chance {chance:.3f}")
     scores.to_csv(args.out / "games.csv", index=False)
     table.to_csv(args.out / "scores.csv", index=False)
     ident.to_csv(args.out / "identification.csv", index=False)
-    write_report(args, table, ident, ratio)
+    write_report(args, table, controls, ident, ratio)
+
+
+def against_controls(scores: pd.DataFrame) -> pd.DataFrame:
+    """LOSI's held-out score against each control's: the difference of the means over seeds, Welch's t test
+    over the seeds' pooled held-out scores, Holm-corrected over the controls."""
+    held = scores[[strategy_kind(a, s) == "held-out" for a, s in zip(scores["arm"], scores["strategy"])]]
+    per_seed = held.groupby(["arm", "seed"])["score"].mean()
+    losi = per_seed["losi"].to_numpy(float)
+    rows = []
+    for control in CONTROLS:
+        other = per_seed[control].to_numpy(float)
+        p = float(stats.ttest_ind(losi, other, equal_var=False).pvalue) if len(losi) > 1 else float("nan")
+        rows.append({"control": control, "losi": losi.mean(), "control_score": other.mean(), "p": p})
+    table = pd.DataFrame(rows).assign(difference=lambda t: t["losi"] - t["control_score"])
+    return table.assign(p_holm=holm(table["p"].to_numpy()))
 
 
 def train_and_play(args) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -220,32 +270,38 @@ def train_and_play(args) -> tuple[pd.DataFrame, pd.DataFrame]:
     rows, ids = [], []
     for arm in ARMS:
         for seed in args.seeds:
-            run_dir = train(run_config(arm, seed, args.timesteps), args.out / f"{arm}_s{seed}", progress=False)
+            cfg = run_config(arm, seed, args.timesteps, args.env_options)
+            run_dir = train(cfg, args.out / f"{arm}_s{seed}", progress=False)
             games = evaluate(run_dir, args.games).assign(arm=arm, seed=seed)
             rows.append(games)
             means = games.groupby("strategy")["score"].mean()
             print(f"{arm} seed {seed}: " + ", ".join(f"{k} {v:.2f}" for k, v in means.items()), flush=True)
-            if arm == "losi":
+            if arm in WINDOW_ARMS:
                 z = embeddings(run_dir, max(2, args.games // 4))
                 for role, part in z.groupby("role"):
-                    ids.append({"seed": seed, "role": role} | identification(part, seed))
-                if seed == args.seeds[0]:
+                    ids.append({"arm": arm, "seed": seed, "role": role} | identification(part, seed))
+                if arm == "losi" and seed == args.seeds[0]:
                     tsne_figure(z[z["role"] == "attacker"], args.out / "losi_tsne.png", seed)
     return pd.concat(rows, ignore_index=True), pd.DataFrame(ids)
 
 
-def write_report(args, table: pd.DataFrame, ident: pd.DataFrame, ratio: float) -> None:
-    """``--out``/report.md: the scores, the identification figures and the t-SNE."""
+def write_report(args, table: pd.DataFrame, controls: pd.DataFrame, ident: pd.DataFrame, ratio: float) -> None:
+    """``--out``/report.md: the scores, LOSI against its controls, the identification figures and the t-SNE."""
+    seen = "every lander in view" if args.view_radius is None else f"opponents hidden beyond {args.view_radius:g} m"
     lines = [
         f"# LOSI vs PPO against a mixture of lander strategies (seeds {args.seeds}, {args.timesteps} env steps)",
         "",
-        f"Seen in training: {', '.join(SEEN)} (the single arm: {ARMS['single']['pool_mixture'][0]} only). "
-        f"Held out: {', '.join(HELD_OUT)}. {args.games} games per run and strategy; score 1 / 0.5 / 0, "
-        "the mean over seeds with a bootstrap 95% interval over seeds.",
+        f"Observation: {seen}. Seen in training: {', '.join(SEEN)} (the single arm: "
+        f"{ARMS['single']['pool_mixture'][0]} only). Held out: {', '.join(HELD_OUT)}. {args.games} games per run "
+        "and strategy; score 1 / 0.5 / 0, the mean over seeds with a t 95% interval over seeds.",
         "",
         table.to_markdown(index=False, floatfmt=".3f"),
         "",
         f"RATIO losi_vs_ppo_heldout={ratio:.2f}",
+        "",
+        "LOSI's held-out score against each control (Welch's t test over seeds, Holm over the three):",
+        "",
+        controls.to_markdown(index=False, floatfmt=".3f"),
         "",
         "Identification: NMI of k-means clusters of z against the strategy, and a linear probe on held-out games.",
         "",

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from selfplay.config import POLICY_TYPES, PPOConfig
+from selfplay.config import CONTEXT_ENCODERS, POLICY_TYPES, PPOConfig
 from selfplay.errors import UsageError
 from selfplay.observations import policy_observation_space
 from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, algo_key, losi_sizes, network_kwargs
@@ -60,7 +60,9 @@ def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
         window, prototypes = record.context_window, record.losi_prototypes
         if not isinstance(window, int) or window < 2 or not isinstance(prototypes, int) or prototypes < 2:
             raise UsageError(f"{path}: bad LOSI sizes {window!r}, {prototypes!r} in run.json")
-        losi = losi_sizes(seat_space, window, prototypes)
+        if record.encoder not in CONTEXT_ENCODERS:
+            raise UsageError(f"{path}: bad LOSI context encoder {record.encoder!r} in run.json")
+        losi = losi_sizes(seat_space, window, prototypes, record.encoder)
     obs_space = policy_observation_space(seat_space, frame_stack, (losi["window"], action_space) if losi else None)
     kwargs = network_kwargs(policy_class, list(record.net_arch), record.activation, record.lstm_hidden_size, losi)
     policy = POLICY_CLASSES[policy_class](obs_space, action_space, lambda _: 0.0, **kwargs)

@@ -20,6 +20,8 @@ POLICY_TYPES = ("MlpPolicy", "CnnPolicy", "MlpLstmPolicy", "CnnLstmPolicy", "Los
 LOSI's contrastive term (selfplay.losi)."""
 IMAGE_POLICIES = ("CnnPolicy", "CnnLstmPolicy")
 RECURRENT_POLICIES = ("MlpLstmPolicy", "CnnLstmPolicy")
+CONTEXT_ENCODERS = ("gru", "mlp")
+"""``PPOConfig.context_encoder`` values: what reads a LosiPolicy's window (selfplay.losi)."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,9 @@ class PPOConfig:
     """*LstmPolicy: units of the actor's and the critic's LSTM (sb3-contrib's default)."""
     context_window: int = 10
     """LosiPolicy: transitions [o_t, a_{t-1}, r_{t-1}] the encoder reads (seed 000's ctx_window)."""
+    context_encoder: str = "gru"
+    """LosiPolicy: what reads the window: gru (seed 000's encoder) or mlp (two tanh layers over the
+    flattened window: history without recurrence, the control that tells the GRU's part apart)."""
     losi_prototypes: int = 8
     """LosiPolicy: K, the prototypes of the InfoNCE loss."""
     losi_lambda_max: float = 0.1
@@ -122,6 +127,10 @@ class PPOConfig:
             raise UsageError(f"{who}.kl_tolerance must be in [0, 1), got {self.kl_tolerance}")
         if self.context_window < 2 or self.losi_prototypes < 2:
             raise UsageError(f"{who}: context_window and losi_prototypes must be at least 2")
+        if self.context_encoder not in CONTEXT_ENCODERS:
+            raise UsageError(
+                f"{who}.context_encoder must be one of {', '.join(CONTEXT_ENCODERS)}, got {self.context_encoder!r}"
+            )
         if self.losi_lambda_max < 0 or not self.losi_beta > 0:
             raise UsageError(f"{who}: losi_lambda_max must be >= 0 and losi_beta positive")
         if self.activation not in ("tanh", "relu"):

@@ -10,6 +10,9 @@ Seed 000 builds LOSI on QMIX; here it is an SB3 policy and a PPO loss term:
   because every sample carries its own, PPO's shuffled minibatches train it
   exactly, which an LSTM state carried across steps (sb3-contrib's
   RecurrentPPO) needs whole sequences for.
+  ``context_encoder = "mlp"`` swaps the GRU for two tanh layers over the
+  flattened window (the same sizes): with ``losi_lambda_max = 0`` as well,
+  the control that has the history but neither the recurrence nor the loss.
 - **What it conditions.** The GRU's last state becomes ``z`` (``Z_DIM``), and
   the features both the actor and the critic read are ``[o_t, z]``
   (:class:`LosiExtractor`, SB3's shared features extractor).
@@ -35,6 +38,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from selfplay import sb3_internals
+from selfplay.config import CONTEXT_ENCODERS
 from selfplay.ppo_klpen import PPOKLPenalty
 
 CONTEXT_HIDDEN = 64  # GRU units (seed 000's ctx_hid)
@@ -52,21 +56,33 @@ class LosiExtractor(BaseFeaturesExtractor):
 
     prototypes: torch.Tensor
 
-    def __init__(self, observation_space: spaces.Box, obs_dim: int, window: int, prototypes: int):
+    def __init__(self, observation_space: spaces.Box, obs_dim: int, window: int, prototypes: int, encoder: str = "gru"):
         super().__init__(observation_space, obs_dim + Z_DIM)
-        self.obs_dim, self.window = obs_dim, window
+        self.obs_dim, self.window, self.encoder = obs_dim, window, encoder
         step = (int(observation_space.shape[0]) - obs_dim) // window
         if obs_dim + window * step != observation_space.shape[0]:
             raise ValueError(f"an observation of {observation_space.shape[0]} is not {obs_dim} + {window} steps")
-        self.gru = torch.nn.GRU(step, CONTEXT_HIDDEN, batch_first=True)
+        if encoder == "gru":
+            self.gru = torch.nn.GRU(step, CONTEXT_HIDDEN, batch_first=True)
+        elif encoder == "mlp":  # the control: the same window and sizes, no recurrence
+            self.mlp = torch.nn.Sequential(
+                torch.nn.Linear(window * step, CONTEXT_HIDDEN),
+                torch.nn.Tanh(),
+                torch.nn.Linear(CONTEXT_HIDDEN, CONTEXT_HIDDEN),
+                torch.nn.Tanh(),
+            )
+        else:
+            raise ValueError(f"unknown context encoder {encoder!r}; valid: {', '.join(CONTEXT_ENCODERS)}")
         self.head = torch.nn.Linear(CONTEXT_HIDDEN, Z_DIM)
         self.register_buffer("prototypes", torch.nn.functional.normalize(torch.randn(prototypes, Z_DIM), dim=1))
         self.last_z: torch.Tensor | None = None
 
     def embed(self, observations: torch.Tensor) -> torch.Tensor:
         """``z`` of a batch of flat observations."""
-        context = observations[:, self.obs_dim :].reshape(len(observations), self.window, -1)
-        _, hidden = self.gru(context)
+        context = observations[:, self.obs_dim :]
+        if self.encoder == "mlp":
+            return self.head(self.mlp(context))
+        _, hidden = self.gru(context.reshape(len(observations), self.window, -1))
         return self.head(hidden[-1])
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:

@@ -64,7 +64,7 @@ def network_kwargs(
     net_arch: list[int],
     activation: str,
     lstm_hidden_size: int | None = None,
-    losi: dict[str, int] | None = None,
+    losi: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it
     (``lstm_hidden_size``: recurrent policies only; None leaves sb3-contrib's default; ``losi``: LosiPolicy's
@@ -77,9 +77,10 @@ def network_kwargs(
     return kwargs
 
 
-def losi_sizes(obs_space: spaces.Space, window: int, prototypes: int) -> dict[str, int]:
+def losi_sizes(obs_space: spaces.Space, window: int, prototypes: int, encoder: str) -> dict[str, Any]:
     """LosiExtractor's arguments for a seat observing ``obs_space``."""
-    return {"obs_dim": int(np.prod(obs_space.shape or ())), "window": int(window), "prototypes": int(prototypes)}
+    obs_dim = int(np.prod(obs_space.shape or ()))
+    return {"obs_dim": obs_dim, "window": int(window), "prototypes": int(prototypes), "encoder": encoder}
 
 
 def model_observation_space(ppo: PPOConfig, obs_space: spaces.Space, act_space: spaces.Space) -> spaces.Space:
@@ -127,7 +128,7 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
     losi = None
     if ppo.losi:
         extra |= {"nce_lambda_max": ppo.losi_lambda_max, "nce_beta": ppo.losi_beta}
-        losi = losi_sizes(obs_space, ppo.context_window, ppo.losi_prototypes)
+        losi = losi_sizes(obs_space, ppo.context_window, ppo.losi_prototypes, ppo.context_encoder)
     return ALGOS[algo_key(ppo)](
         "MlpPolicy" if ppo.losi else ppo.policy,
         placeholder_vec_env(model_observation_space(ppo, obs_space, act_space), act_space, n_envs),

@@ -44,7 +44,7 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
-OPTIONAL_RECORD_FIELDS = ("lstm_hidden_size", "context_window", "losi_prototypes")
+OPTIONAL_RECORD_FIELDS = ("lstm_hidden_size", "context_window", "losi_prototypes", "context_encoder")
 """PolicyRecord fields written to run.json only when set (one kind of network each)."""
 
 
@@ -71,6 +71,8 @@ class PolicyRecord:
     """LosiPolicy only: transitions its encoder reads."""
     losi_prototypes: int | None = None
     """LosiPolicy only: prototypes of its InfoNCE loss (a buffer of its weights)."""
+    context_encoder: str | None = None
+    """LosiPolicy only: gru or mlp (runs written before the mlp control have none: gru)."""
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PolicyRecord:
@@ -90,7 +92,13 @@ class PolicyRecord:
             self.lstm_hidden_size,
             self.context_window,
             self.losi_prototypes,
+            self.encoder,
         )
+
+    @property
+    def encoder(self) -> str | None:
+        """LosiPolicy's context encoder (gru where run.json predates the field); None for other networks."""
+        return (self.context_encoder or "gru") if self.policy_class == "LosiPolicy" else None
 
     @property
     def steps_seen(self) -> int:

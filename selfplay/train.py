@@ -105,6 +105,7 @@ class Plan:
             lstm_hidden_size=ppo.lstm_hidden_size if ppo.recurrent else None,
             context_window=ppo.context_window if ppo.losi else None,
             losi_prototypes=ppo.losi_prototypes if ppo.losi else None,
+            context_encoder=ppo.context_encoder if ppo.losi else None,
         )
 
     def _check_init(self, text: str) -> dict[str, Any]:

@@ -78,6 +78,7 @@ OMEGA_SCALE = 20.0 / FPS  # omega_norm = omega * 20 / FPS  (LunarLander's conven
 X_BOUND = 1.0  # out of bounds when |x_norm| > 1: beyond the arena's side edges
 Y_BOUND = (ARENA_H - PAD_REF_Y) / Y_SCALE  # ... or y_norm > 1.43: above the arena's top
 BLOCK = 8  # floats per lander: x, y, vx, vy, angle, omega, left_contact, right_contact
+SEEN_FLAGS = 2  # with view_radius: floats appended, 1 while the opponent descender / attacker is in view
 OBS_LOW = np.array([-1.5, -0.5, -5.0, -5.0, -math.pi, -5.0, 0.0, 0.0], dtype=np.float32)
 OBS_HIGH = np.array([1.5, 1.7, 5.0, 5.0, math.pi, 5.0, 1.0, 1.0], dtype=np.float32)
 REWARD_MODES = ("net", "team", "own")
@@ -162,6 +163,13 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     ``omega = omega_rad_s * 20 / FPS``; clipped to x in [-1.5, 1.5],
     y in [-0.5, 1.7], velocities in [-5, 5]; contacts are 0/1 (leg on ground).
 
+    With ``view_radius`` set (metres), each agent sees an opponent only while
+    its hull is within that distance of the agent's own: a hidden opponent's
+    block reads 0, and the observation grows to ``Box(34,)``, its last two
+    floats 1 while the opposing descender and attacker are in view (seed 000's
+    partial observability: where the opponents fly must then be remembered,
+    not read). Teammates are always in view.
+
     **Side-canonical**: each team sees the world as if it had spawned on the
     left. For the team on the right, x, vx, angle and omega are negated, the
     left/right contacts swapped, and its actions 1 and 3 swapped, so a team
@@ -239,7 +247,8 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     Atari; seed 004 decided every physics step, ``frame_skip=1``),
     ``max_cycles`` (env steps, int > 0; default 5 s of physics) and
     ``out_of_bounds_cost`` (the task shape's cost of being out of bounds,
-    default ``OUT_OF_BOUNDS_COST``).
+    default ``OUT_OF_BOUNDS_COST``) and ``view_radius`` (m, a positive number,
+    default None: every lander in view; see Observation Space).
     ``reset(options=...)`` takes no options. A pickled env unpickles as a
     fresh one built from the same options, with its own generator (PettingZoo's
     ``EzPickle``; SuperSuit's vector copies); ``copy.deepcopy`` is a snapshot of
@@ -262,7 +271,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             raise ValueError(
                 f"multilander: unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']}"
             )
-        valid = ["frame_skip", "max_cycles", "out_of_bounds_cost", "reward", "reward_shape"]
+        valid = ["frame_skip", "max_cycles", "out_of_bounds_cost", "reward", "reward_shape", "view_radius"]
         unknown = set(options) - set(valid)
         if unknown:
             raise ValueError(f"multilander: unknown option(s) {sorted(unknown)}; valid: {valid}")
@@ -285,12 +294,25 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
             or not (self.out_of_bounds_cost >= 0)
         ):
             raise ValueError(f"multilander: out_of_bounds_cost must be a number >= 0, got {self.out_of_bounds_cost!r}")
+        self.view_radius = options.get("view_radius")
+        if self.view_radius is not None and (
+            isinstance(self.view_radius, bool)
+            or not isinstance(self.view_radius, (int, float))
+            or not (0 < self.view_radius < math.inf)
+        ):
+            raise ValueError(f"multilander: view_radius must be a positive number of metres, got {self.view_radius!r}")
         self.draw_band = DRAW_BAND if self.reward_shape == "task" else PAPER_DRAW_BAND
         self.metadata = {**self.metadata, "render_fps": FPS / self.frame_skip}  # one frame per env step is real time
         self.render_mode = render_mode
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
-        obs_space = spaces.Box(np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4), dtype=np.float32)
+        low, high = np.tile(OBS_LOW, 4), np.tile(OBS_HIGH, 4)
+        if self.view_radius is not None:
+            low, high = (
+                np.append(low, np.zeros(SEEN_FLAGS, np.float32)),
+                np.append(high, np.ones(SEEN_FLAGS, np.float32)),
+            )
+        obs_space = spaces.Box(low, high, dtype=np.float32)
         # PettingZoo asks for the same space object on every call (seeding relies on it).
         self._observation_spaces = {a: obs_space for a in AGENTS}
         self._action_spaces = {a: spaces.Discrete(5 if a.endswith("attacker") else 4) for a in AGENTS}
@@ -608,7 +630,23 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         self._clipped = red.tolist()
         views = red.take(self._views)  # (4, 32): one row per agent, none shared
         views *= self._view_signs
+        if self.view_radius is not None:
+            views = self._hide_far_opponents(views)
         return {AGENTS[0]: views[0], AGENTS[1]: views[1], AGENTS[2]: views[2], AGENTS[3]: views[3]}
+
+    def _hide_far_opponents(self, views: np.ndarray) -> np.ndarray:
+        """``views`` (4, 32) with each agent's opponents beyond ``view_radius`` blanked, and the seen flags
+        appended: (4, 34)."""
+        xy = np.asarray(self._state).reshape(4, BLOCK)[:, :2] * (X_SCALE, Y_SCALE)  # m, offsets cancel below
+        apart = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))  # (4, 4) hull distances, m
+        seen = np.zeros((4, SEEN_FLAGS), dtype=np.float32)
+        for i in range(4):
+            for k, j in enumerate((2, 3) if i < 2 else (0, 1)):  # opposing descender, attacker
+                if apart[i, j] <= self.view_radius:
+                    seen[i, k] = 1.0
+                else:
+                    views[i, (2 + k) * BLOCK : (3 + k) * BLOCK] = 0.0
+        return np.concatenate([views, seen], axis=1)
 
     def _potential(self) -> list[tuple[float, float, float, float, float, float]]:
         """Each lander's task potential in parts: (distance, speed, angle, legs, approach, bounds).

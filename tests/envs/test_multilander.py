@@ -6,6 +6,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 from envs import multilander_v0
 from envs.multilander import multilander as ml
+from tests.envs.lander_games import team
 
 AGENTS = ml.AGENTS
 
@@ -43,6 +44,38 @@ def test_spaces_are_cached_objects():
         assert env.observation_space(a).shape == (32,)
     assert env.action_space("red_descender").n == 4
     assert env.action_space("blue_attacker").n == 5
+
+
+def test_pettingzoo_api_with_a_view_radius():
+    parallel_api_test(multilander_v0.parallel_env(view_radius=8.0), num_cycles=600)
+
+
+@pytest.mark.parametrize("radius", [4.0, 12.0])
+def test_opponents_beyond_the_view_radius_are_hidden_and_flagged(radius):
+    full, partial = multilander_v0.parallel_env(), multilander_v0.parallel_env(view_radius=radius)
+    assert partial.observation_space("red_attacker").shape == (34,)
+    rng, hidden, shown = np.random.default_rng(3), 0, 0
+    drivers = team("heuristic", full, "red", rng) | team("heuristic", full, "blue", rng)  # they meet at the pad
+    for seed in range(2):
+        seen_all, _ = full.reset(seed=seed)
+        seen_some, _ = partial.reset(seed=seed)
+        while full.agents:
+            world = full.unwrapped.lander_states[:, :2] * (ml.X_SCALE, ml.Y_SCALE)
+            for i, agent in enumerate(AGENTS):
+                obs = seen_some[agent]
+                assert partial.observation_space(agent).contains(obs)
+                np.testing.assert_array_equal(obs[: 2 * ml.BLOCK], seen_all[agent][: 2 * ml.BLOCK])  # teammates
+                for k, j in enumerate((2, 3) if i < 2 else (0, 1)):
+                    block = slice((2 + k) * ml.BLOCK, (3 + k) * ml.BLOCK)
+                    near = np.hypot(*(world[i] - world[j])) <= radius
+                    assert obs[2 * ml.BLOCK * 2 + k] == float(near)
+                    expected = seen_all[agent][block] if near else np.zeros(ml.BLOCK, np.float32)
+                    np.testing.assert_array_equal(obs[block], expected)
+                    hidden, shown = hidden + (not near), shown + near
+            actions = {a: int(drivers[a].predict(seen_all[a])[0]) for a in AGENTS}
+            seen_all, *_ = full.step(actions)
+            seen_some, *_ = partial.step(actions)
+    assert hidden > 0 and shown > 0  # both branches met (the teams spawn about 30 m apart)
 
 
 @pytest.mark.parametrize("frame_skip, steps", [(4, 125), (1, 500), (3, 166)])
@@ -339,6 +372,11 @@ def test_numpy_actions_accepted():
         ({"reward_shape": "literal"}, "literal"),
         ({"frame_skip": 0}, "frame_skip"),
         ({"frame_skip": 2.0}, "frame_skip"),
+        ({"view_radius": 0}, "view_radius"),
+        ({"view_radius": -3.0}, "view_radius"),
+        ({"view_radius": True}, "view_radius"),
+        ({"view_radius": "far"}, "view_radius"),
+        ({"view_radius": math.inf}, "view_radius"),
     ],
 )
 def test_bad_options_raise(options, match):

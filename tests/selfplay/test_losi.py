@@ -58,16 +58,17 @@ def test_transition_history_holds_observation_previous_action_and_reward():
     assert encode_actions([[0.5, -1.0]], spaces.Box(-1, 1, (2,))).tolist() == [[0.5, -1.0]]
 
 
-def test_extractor_conditions_features_on_the_embedding_of_the_window():
+@pytest.mark.parametrize("encoder, layer", [("gru", "gru.weight_ih_l0"), ("mlp", "mlp.0.weight")])
+def test_extractor_conditions_features_on_the_embedding_of_the_window(encoder, layer):
     space = spaces.Box(-np.inf, np.inf, (2 + 4 * 5,), dtype=np.float32)
-    extractor = LosiExtractor(space, obs_dim=2, window=4, prototypes=3)
+    extractor = LosiExtractor(space, obs_dim=2, window=4, prototypes=3, encoder=encoder)
     obs = torch.zeros(2, 22)
     obs[1, 2:] = 1.0  # same o_t, another history
     features = extractor(obs)
     assert features.shape == (2, 2 + 16) and torch.equal(features[:, :2], obs[:, :2])
     assert not torch.allclose(features[0, 2:], features[1, 2:])
     assert extractor.last_z is not None and extractor.last_z.shape == (2, 16)
-    assert "prototypes" in extractor.state_dict()
+    assert {"prototypes", layer} <= set(extractor.state_dict())
 
 
 def test_losi_trains_saves_and_loads_without_unpickling(tmp_path):
@@ -90,6 +91,32 @@ def test_losi_trains_saves_and_loads_without_unpickling(tmp_path):
     obs = np.random.default_rng(0).normal(size=(8, safe.observation_space.shape[0])).astype(np.float32)
     assert (safe.predict(obs, deterministic=True)[0] == trusted.predict(obs, deterministic=True)[0]).all()
     assert run_json(out)["policies"]["red_attacker"]["losi_prototypes"] == 8
+
+
+def test_the_mlp_control_without_infonce_trains_and_loads_as_recorded(tmp_path):
+    from selfplay.checkpoints import load_policy
+    from selfplay.run import RunRecord
+
+    out = tmp_path / "window_mlp"
+    control = ["--set", "ppo.context_encoder=mlp", "--set", "ppo.losi_lambda_max=0"]
+    argv = ["train", "--paradigm", "fot", "--timesteps", "128", "--out", str(out), "--set", "env_options.max_cycles=40"]
+    assert main([*argv, *LOSI, *control, *TINY]) == 0
+    assert run_json(out)["policies"]["red_attacker"]["context_encoder"] == "mlp"
+    assert (pd.read_csv(out / "logs" / "red_attacker" / "progress.csv")["train/nce_lambda"] == 0).all()
+    zip_path = out / "checkpoints" / "128" / "red_attacker.zip"
+    safe = load_policy(zip_path, RunRecord.load(out).policies["red_attacker"])
+    assert not hasattr(safe.features_extractor, "gru")
+    trusted = LosiPPO.load(zip_path, device="cpu").policy
+    obs = np.random.default_rng(1).normal(size=(8, safe.observation_space.shape[0])).astype(np.float32)
+    assert (safe.predict(obs, deterministic=True)[0] == trusted.predict(obs, deterministic=True)[0]).all()
+
+
+def test_an_unknown_context_encoder_is_refused_in_one_line(tmp_path, capsys):
+    argv = ["train", "--paradigm", "fot", "--out", str(tmp_path / "x"), *LOSI, "--set", "ppo.context_encoder=lstm"]
+    assert main([*argv, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "context_encoder must be one of gru, mlp" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "x").exists()
 
 
 def test_tournaments_feed_a_losi_checkpoint_its_window(tmp_path):
@@ -119,3 +146,15 @@ def test_losi_needs_vector_observations(tmp_path, capsys):
     assert main([*argv, *LOSI, "--out", str(tmp_path / "x"), "--no-progress"]) == 2
     assert "LosiPolicy reads vector observations" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_run_json_from_before_the_encoder_setting_reads_as_a_gru(tmp_path):
+    from selfplay.run import RunRecord
+
+    out = tmp_path / "losi"
+    assert main(["train", "--paradigm", "selfplay", "--timesteps", "64", "--out", str(out), *LOSI, *TINY]) == 0
+    record = next(iter(RunRecord.load(out).policies.values()))
+    old = type(record).from_dict({k: v for k, v in record.to_dict().items() if k != "context_encoder"})
+    assert (record.encoder, old.encoder, old.network()) == ("gru", "gru", record.network())
+    mlp = type(record).from_dict(record.to_dict() | {"policy_class": "MlpPolicy", "context_window": None})
+    assert mlp.encoder is None
