@@ -19,7 +19,13 @@ Five arms train the red team with ``fot`` for the same budget, 3 seeds each:
 The lander shows every lander to everyone, so the observation alone already
 names the strategy; ``--view-radius M`` hides each opponent beyond M metres of
 the observing lander (``env_options.view_radius``), seed 000's partially
-observable setting, where only a memory can tell.
+observable setting, where only a memory can tell. The radius for that run, 8 m,
+was chosen before any training, from scripted games only (the heuristic team
+against each of the 6 strategies, game seeds 30000-30011, a linear probe on
+the red attacker's observation, tested on held-out games): the strategy read
+from one observation at 0.85 with everything in view, 0.47 at 8 m, 0.38 at
+5 m (chance 0.17): 8 m hides about half of what one observation told, and
+the sniper's 6 m stand-off still falls inside it.
 
 Every final team then plays every scripted strategy of the lander, seen and
 held out (camper, heuristic), plus noop and random, ``--games`` games each
