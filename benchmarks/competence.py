@@ -33,7 +33,11 @@ errors each side), and the ``RATIO`` lines of the competence issue:
 Budgets, seeds and the metric of each case are fixed here, before any run:
 clone 100k env steps over 8 copies in 8 rounds of 20 epochs; SCT from the clone and racing
 SCT 1M env steps; scratch 5M; seeds 0, 1 and 2 (the clone settings were tried
-on seed 100, which is not reported); 20 game seeds x 2 sides per judgement.
+on seed 100, which is not reported); 20 game seeds x 2 sides per judgement,
+100 x 2 for the clone's (changed after its first figures: at 40 games a landing
+rate's standard error is about 0.075, and the worst of three such ratios sat
+about 0.07 below the ratio's value, so the bar read the noise; see
+docs/results.md, "The clone").
 """
 
 from __future__ import annotations
@@ -54,6 +58,8 @@ from selfplay.train import train
 from tournaments.competence import YARDSTICK, standing, summary
 
 EVAL_SEED = 10_000  # judged game seeds start here; training draws its own from the run seed
+GAMES = 20  # held-out game seeds per judgement, each played with the sides swapped
+CLONE_GAMES = 100  # ... of a clone: its landing bar is the worst of three ratios of rates, which needs the games
 CLONE = {"paradigm": "imitate", "timesteps": 100_000, "n_envs": 8, "imitate_rounds": 8, "imitate_epochs": 20}
 RACING = {"env": "racing", "env_options": {"num_cars": 2}}
 MILLION = 1_000_000
@@ -277,7 +283,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("case", choices=sorted(CASES))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--games", type=int, default=20, help="held-out seeds per judgement, each played twice")
+    parser.add_argument(
+        "--games", type=int, default=None, help="held-out seeds per judgement, each played twice (clone 100, else 20)"
+    )
     parser.add_argument(
         "--until", type=int, default=None, help="stop each run at its checkpoint at this many env steps, this time"
     )
@@ -285,6 +293,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.until is not None and args.until not in SCRATCH_CHECKPOINTS:
         parser.error(f"--until must be a checkpoint step: one of {', '.join(map(str, SCRATCH_CHECKPOINTS))}")
+    args.games = args.games or (CLONE_GAMES if args.case == "clone" else GAMES)
     args.out.mkdir(parents=True, exist_ok=True)
     CASES[args.case](args)
 
