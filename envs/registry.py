@@ -41,6 +41,16 @@ class ObsLayout:
     metres: tuple[float, float] = (1.0, 1.0)
     """Metres per unit of x and of y."""
 
+    @property
+    def width(self) -> int:
+        """Floats in the observation."""
+        return len(self.blocks) * len(self.fields)
+
+    def others(self, role: str) -> list[slice]:
+        """Every block but the seat's own (``own_ROLE``), as slices of the observation."""
+        size = len(self.fields)
+        return [slice(i * size, (i + 1) * size) for i, name in enumerate(self.blocks) if name != f"own_{role}"]
+
     def offset(self, block: str, name: str = "") -> int:
         """Index of ``name`` (default the first field) of ``block`` in the observation."""
         return self.blocks.index(block) * len(self.fields) + (self.fields.index(name) if name else 0)

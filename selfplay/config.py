@@ -259,6 +259,10 @@ class TrainConfig:
     """imitate only: Adam step size of behaviour cloning and of the value fit."""
     imitate_batch_size: int = 256
     """imitate only: minibatch size of behaviour cloning and of the value fit."""
+    imitate_mixed_states: float = 0.0
+    """imitate only, games with a block layout (the lander): each fit also trains on this many times the
+    dataset's size of made-up states, a dataset state whose every block but the seat's own comes from
+    another state, labelled by the teacher: what the teacher ignores, the clone learns to ignore."""
     env_options: dict[str, Any] = field(default_factory=dict)
     """Options passed to the game, e.g. {"num_cars": 2} for racing."""
     ppo: PPOConfig = PPOConfig()
@@ -326,6 +330,8 @@ class TrainConfig:
             raise UsageError(f"checkpoint_fractions must lie in [0, 1], got {list(self.checkpoint_fractions)}")
         if self.imitate_rounds < 1 or self.imitate_epochs < 1 or self.imitate_batch_size < 2:
             raise UsageError("imitate_rounds and imitate_epochs must be at least 1, imitate_batch_size at least 2")
+        if not 0 <= self.imitate_mixed_states <= 10:
+            raise UsageError(f"imitate_mixed_states must be in [0, 10], got {self.imitate_mixed_states}")
         if not self.imitate_learning_rate > 0:
             raise UsageError(f"imitate_learning_rate must be positive, got {self.imitate_learning_rate}")
         if self.paradigm == "imitate" and self.timesteps < self.imitate_rounds * self.n_envs:

@@ -330,6 +330,24 @@ class Imitation:
         obs = np.stack([self.dataset[role].obs[i] for i in rows])
         return obs, np.concatenate(targets).astype(np.float32)
 
+    def _mixed_states(self, role: str, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``imitate_mixed_states`` times ``len(obs)`` made-up states of ``role`` with its teacher's actions: a
+        dataset state whose every other block (the game's ``obs_layout``) comes from another dataset state, each
+        drawn at random. The teacher, a function of the observation, labels any state; where it ignores the
+        others (a lander's descender ignores every lander but itself), the clone learns to, and where it reads
+        them (an attacker reads its target), it learns how. None made for games without a layout, or whose
+        observation holds more than its blocks (the lander's ``view_radius`` flags)."""
+        layout, n = self.entry.obs_layout, int(round(self.cfg.imitate_mixed_states * len(obs)))
+        if layout is None or n == 0 or obs.shape[1] != layout.width:
+            return obs[:0], actions[:0]
+        rng = np.random.default_rng([self.cfg.seed, self.state.phase, *role.encode(), 0x4D58])
+        mixed = obs[rng.integers(len(obs), size=n)]
+        for block in layout.others(role):
+            mixed[:, block] = obs[rng.integers(len(obs), size=n), block]
+        seat = next(s for s in self.seats if self.role[s] == role)
+        teacher = self._scripted(teacher_of(self.cfg, role), seat, rng)
+        return mixed, np.asarray(teacher.predict(mixed)[0], dtype=actions.dtype).reshape(n, *actions.shape[1:])
+
     def _fit(self, role: str, policy, data: _RoundData) -> None:
         """Behaviour cloning on the aggregated dataset, then the value head on the round's returns; logs both."""
         cfg, logger = self.cfg, self.models[role].logger
@@ -338,12 +356,14 @@ class Imitation:
         rng = np.random.default_rng([cfg.seed, self.state.phase, *role.encode()])
         if data.first > 0:  # the round's states are new to the policy: a held-out agreement
             logger.record("imitate/agreement_new_states", _agreement(policy, obs[data.first :], actions[data.first :]))
+        mixed_obs, mixed_actions = self._mixed_states(role, obs, actions)
         policy.set_training_mode(True)
-        x, a = torch.as_tensor(obs, device=policy.device), torch.as_tensor(actions, device=policy.device)
+        x = torch.as_tensor(np.concatenate([obs, mixed_obs]), device=policy.device)
+        a = torch.as_tensor(np.concatenate([actions, mixed_actions]), device=policy.device)
         optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.imitate_learning_rate)
         losses = []
         for _ in range(cfg.imitate_epochs):
-            for batch in _batches(len(obs), cfg.imitate_batch_size, rng):
+            for batch in _batches(len(x), cfg.imitate_batch_size, rng):
                 _, log_prob, _ = policy.evaluate_actions(x[batch], a[batch])
                 loss = -log_prob.mean()
                 optimizer.zero_grad()
@@ -352,6 +372,7 @@ class Imitation:
                 losses.append(loss.item())
         logger.record("imitate/bc_loss", float(np.mean(losses[-(len(losses) // cfg.imitate_epochs or 1) :])))
         logger.record("imitate/samples", len(obs))
+        logger.record("imitate/mixed_states", len(mixed_obs))
         if values is not None:
             v_x = torch.as_tensor(values[0], device=policy.device)
             v_y = torch.as_tensor(values[1], device=policy.device)

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from stable_baselines3 import PPO
@@ -118,6 +119,36 @@ def test_a_killed_imitation_run_resumes_to_the_same_clone_past_a_damaged_dataset
         assert all(np.array_equal(x[k], y[k]) for k in x.files)
 
 
+def test_mixed_states_teach_the_clone_what_its_teacher_ignores(tmp_path):
+    """Made-up states keep a dataset state's own block and take every other block from other states; the
+    teacher labels them, so the descender's labels stay those of its own block (the heuristic reads nothing
+    else), and a fit trains on them."""
+    from selfplay.config import TrainConfig
+    from selfplay.engine import EngineState
+    from selfplay.imitation import Imitation
+
+    states, labels = _heuristic_states("red_descender", seed=90_000, episodes=2)
+    imitation = Imitation.__new__(Imitation)  # only what _mixed_states reads
+    imitation.cfg, imitation.entry = TrainConfig(imitate_mixed_states=1.5, seed=3), get_env("lander")
+    imitation.state, imitation.seats = EngineState(), ["red_descender", "red_attacker"]
+    imitation.role = {"red_descender": "descender", "red_attacker": "attacker"}
+    env = imitation.entry.make()
+    imitation.spaces = {s: (env.observation_space(s), env.action_space(s)) for s in imitation.seats}
+    for role, own in (("descender", slice(0, 8)), ("attacker", slice(8, 16))):
+        mixed, mixed_labels = imitation._mixed_states(role, states, labels)
+        assert mixed.shape == (round(1.5 * len(states)), states.shape[1]) and mixed_labels.dtype == labels.dtype
+        source = np.array([np.flatnonzero((states[:, own] == row[own]).all(axis=1))[0] for row in mixed])
+        others = np.ones(states.shape[1], bool)
+        others[own] = False
+        assert np.mean((mixed[:, others] != states[source][:, others]).any(axis=1)) > 0.9  # the others swapped
+        if role == "descender":  # the heuristic descender reads its own block only: its labels stay
+            assert np.array_equal(mixed_labels, labels[source])
+    out = tmp_path / "mixed"
+    _imitate(out, "--set", "imitate_rounds=2", "--set", "imitate_mixed_states=0.5", timesteps=600)
+    progress = pd.read_csv(out / "logs" / "descender" / "progress.csv")
+    assert (progress["imitate/mixed_states"] == (progress["imitate/samples"] * 0.5).round()).all()
+
+
 def test_racing_clones_a_box_action_driver(tmp_path):
     out = tmp_path / "racer"
     _imitate(out, "--env", "racing", "--set", "env_options.num_cars=2", "--set", "imitate_rounds=2", timesteps=600)
@@ -157,6 +188,7 @@ def test_sct_from_a_clone_keeps_its_scaling_and_pays_its_kl(clone, tmp_path):
         (["--set", "imitate_teacher=gunner=rammer"], "lander has no role 'gunner'"),
         (["--set", "imitate_rounds=0"], "imitate_rounds and imitate_epochs must be at least 1"),
         (["--set", "imitate_learning_rate=-1"], "imitate_learning_rate must be positive"),
+        (["--set", "imitate_mixed_states=-0.5"], "imitate_mixed_states must be in [0, 10]"),
         (["--set", "imitate_opponents=clone,ghost"], "'ghost' is neither clone nor a scripted player"),
         (["--set", "ppo.policy=MlpLstmPolicy"], "imitate clones into MlpPolicy"),
     ],
