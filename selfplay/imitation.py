@@ -27,7 +27,11 @@ discounted returns the seats drew in that round (bootstrapped with the value
 of the last state where an episode was truncated), scaled as the PPO run that
 starts from the clone will scale them (:class:`~selfplay.learners.RewardScaler`'s
 statistics, saved with the checkpoint and restored by an ``--init`` run), so
-PPO's first updates do not start from a random critic.
+PPO's first updates do not start from a random critic. In games with a block
+layout (the lander), each fit also trains on made-up states labelled by the
+teacher (``imitate_mixed_states``, :meth:`Imitation._mixed_states`): DAgger's
+teacher can label any state, and states that recombine the landers teach the
+clone which blocks its teacher does not read.
 
 A checkpoint after every round holds the plain SB3 zips, the reward scalers'
 statistics and the aggregated dataset (``dataset.npz``), so a killed run
