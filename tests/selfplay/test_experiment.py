@@ -134,8 +134,6 @@ def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]
         )
     if selected(items, test_killed_experiment_resumes_and_trains_every_run_exactly_once):
         jobs.append(("experiment never killed", run_experiment, (tmp_path_factory.mktemp("never_killed"), KILLED)))
-    if selected(items, test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu):
-        jobs.append(("racing pixels, tiny", tiny_racing_pixels, (tmp_path_factory.mktemp("racing_pixels"),)))
     return jobs
 
 
@@ -262,9 +260,8 @@ def test_every_experiment_file_in_the_repo_loads():
         assert load_experiment(path).runs()
 
 
-def tiny_racing_pixels(folder: Path) -> Path:
-    """The GPU study's file, its budget cut to seconds, run in ``folder`` (in the session's background worker);
-    returns its out folder."""
+def test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu(tmp_path, capsys):
+    """The GPU study's file, its budget cut to seconds: seed 002's CNN-LSTM and KL-penalty PPO end to end."""
     text = (ROOT / "experiments" / "racing_pixels.toml").read_text()
     for line, tiny in {
         "seeds = [0, 1, 2]": "seeds = [0]",
@@ -275,19 +272,13 @@ def tiny_racing_pixels(folder: Path) -> Path:
         assert line in text
         text = text.replace(line, tiny)
     text += "\n[train.ppo]\nn_steps = 16\nbatch_size = 16\nn_epochs = 1\nlstm_hidden_size = 8\n"
-    path = experiment_file(folder, text, "racing_pixels.toml")
+    path = experiment_file(tmp_path, text, "racing_pixels.toml")
     assert main(["experiment", str(path), "--jobs", "1", "--no-progress", "--device", "cpu"]) == 0
-    return folder / "exp"
-
-
-def test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu(background):
-    """The GPU study's file, its budget cut to seconds: seed 002's CNN-LSTM and KL-penalty PPO end to end."""
-    exp = background.result("racing pixels, tiny")
-    runs = sorted(p.name for p in exp.glob("*_s0"))
+    runs = sorted(p.name for p in (tmp_path / "exp").glob("*_s0"))
     assert runs == ["alternating_s0", "sct_s0", "selfplay_s0", "single_s0"]
-    algos = {r["algo"] for r in json.loads((exp / "sct_s0" / "run.json").read_text())["policies"].values()}
+    algos = {r["algo"] for r in json.loads((tmp_path / "exp" / "sct_s0" / "run.json").read_text())["policies"].values()}
     assert algos == {"recurrent_ppo_klpen"}
-    assert set(pd.read_csv(exp / "report" / "tables" / "arm_ratings.csv")["arm"]) == {
+    assert set(pd.read_csv(tmp_path / "exp" / "report" / "tables" / "arm_ratings.csv")["arm"]) == {
         "single",
         "alternating",
         "selfplay",

@@ -1,7 +1,6 @@
 """The imitation paradigm: behaviour cloning + DAgger of scripted players into PPO's own MlpPolicy."""
 
 import json
-from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
@@ -12,7 +11,7 @@ from stable_baselines3 import PPO
 from envs.registry import get_env
 from selfplay.cli import main
 from selfplay.run import checkpoint_dir, checkpoint_steps
-from tests.conftest import killed_after, selected
+from tests.conftest import killed_after
 
 QUIET = ["--no-progress", "--workers", "1"]
 
@@ -22,29 +21,12 @@ def _imitate(out, *extra: str, timesteps: int = 2000) -> None:
     assert main(args) == 0
 
 
-def _train_clone(folder):
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory):
     """A lander clone of the heuristic team: 4 rounds of 2000 env steps over 4 copies, 10 epochs each."""
-    out = folder / "clone"
+    out = tmp_path_factory.mktemp("imitate") / "clone"
     _imitate(out, "--n-envs", "4", "--set", "imitate_rounds=4", "--set", "imitate_epochs=10", timesteps=8000)
     return out
-
-
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
-    users = (
-        test_a_clone_matches_its_teacher_on_held_out_states,
-        test_an_imitation_run_records_its_rounds,
-        test_sct_from_a_clone_keeps_its_scaling_and_pays_its_kl,
-        test_a_lander_clone_cannot_start_a_racing_run,
-    )
-    if any(selected(items, test) for test in users):
-        return [("imitation clone", _train_clone, (tmp_path_factory.mktemp("imitate"),))]
-    return []
-
-
-@pytest.fixture(scope="module")
-def clone(background):
-    """The clone, trained in the session's background worker (tests/conftest.py)."""
-    return background.result("imitation clone")
 
 
 def _heuristic_states(seat: str, seed: int, episodes: int) -> tuple[np.ndarray, np.ndarray]:
