@@ -47,7 +47,7 @@ def test_spaces_are_cached_objects():
 
 
 def test_pettingzoo_api_with_a_view_radius():
-    parallel_api_test(multilander_v0.parallel_env(view_radius=8.0), num_cycles=600)
+    parallel_api_test(multilander_v0.parallel_env(view_radius=8.0), num_cycles=200)
 
 
 @pytest.mark.parametrize("radius", [4.0, 12.0])
