@@ -54,7 +54,7 @@ from scipy import stats
 from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
-from selfplay.train import holds_config, train
+from selfplay.train import train
 from tournaments.competence import YARDSTICK, standing, summary
 
 EVAL_SEED = 10_000  # judged game seeds start here; training draws its own from the run seed
@@ -96,10 +96,9 @@ class _Timed:
 
 
 def trained(out: Path, settings: dict[str, Any], until: int | None = None) -> Path:
-    """The run folder ``out`` trained (or resumed) on ``settings``, up to ``until`` env steps this time."""
+    """The run folder ``out`` trained (or resumed) on ``settings``, up to ``until`` env steps this time; a finished
+    run of the same config is reused, and one of another config refused (:func:`selfplay.train.train`)."""
     cfg = TrainConfig.from_dict(settings)
-    if out.exists() and RunRecord.load(out).status == "finished" and holds_config(out, cfg):
-        return out
     timed = _Timed(out, until)
     try:
         train(cfg, out=out, progress=True, hooks={"on_step": [timed]})

@@ -638,7 +638,8 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         """``views`` (4, 32) with each agent's opponents beyond ``view_radius`` blanked, and the seen flags
         appended: (4, 34)."""
         xy = np.asarray(self._state).reshape(4, BLOCK)[:, :2] * (X_SCALE, Y_SCALE)  # m, offsets cancel below
-        apart = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))  # (4, 4) hull distances, m
+        d = xy[:, None, :] - xy[None, :, :]
+        apart = np.hypot(d[..., 0], d[..., 1])  # (4, 4) hull distances, m
         seen = np.zeros((4, SEEN_FLAGS), dtype=np.float32)
         for i in range(4):
             for k, j in enumerate((2, 3) if i < 2 else (0, 1)):  # opposing descender, attacker
