@@ -49,10 +49,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
-
 from envs.registry import get_env
 from selfplay.config import TrainConfig
+from selfplay.reports.seeds import t_interval
 from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
 from selfplay.train import train
 from tournaments.competence import YARDSTICK, standing, summary
@@ -133,12 +132,11 @@ def yardstick(env: str, env_options: dict, opponent: str, games: int, folder: Pa
 
 
 def interval(values: list[float]) -> str:
-    """Mean over seeds with its t 95% interval."""
-    a = np.asarray(values, dtype=float)
-    if len(a) < 2:
-        return f"{a.mean():.2f} (one seed)"
-    half = stats.t.ppf(0.975, len(a) - 1) * a.std(ddof=1) / np.sqrt(len(a))
-    return f"{a.mean():.2f} [{a.mean() - half:.2f}, {a.mean() + half:.2f}] over {len(a)} seeds"
+    """Mean over seeds with its t 95% interval (:func:`selfplay.reports.seeds.t_interval`)."""
+    mean, low, high = t_interval(values)
+    if np.isnan(low):
+        return f"{mean:.2f} (one seed)"
+    return f"{mean:.2f} [{low:.2f}, {high:.2f}] over {len(values)} seeds"
 
 
 # --- the cases -----------------------------------------------------------------------

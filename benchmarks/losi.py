@@ -65,6 +65,7 @@ from scipy import stats
 
 from envs.registry import get_env
 from selfplay.config import TrainConfig
+from selfplay.experiment import default_jobs
 from selfplay.reports import answers
 from selfplay.reports.seeds import holm, t_interval
 from selfplay.run import RunRecord, checkpoint_player, scripted_player
@@ -221,14 +222,16 @@ def main() -> None:
         "--view-radius", type=float, default=None, help="hide opponents beyond this many metres (partial observability)"
     )
     parser.add_argument("--out", type=Path, default=None, help="default runs/benchmarks/losi[_rM]")
+    parser.add_argument("--jobs", type=int, default=default_jobs(), help="runs trained at once (default: one a core)")
     args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.view_radius is not None and not args.view_radius > 0:
         parser.error(f"--view-radius must be a positive number of metres, got {args.view_radius}")
     args.env_options = {} if args.view_radius is None else {"view_radius": args.view_radius}
     suffix = "" if args.view_radius is None else f"_r{args.view_radius:g}"
     args.out = args.out or Path(f"runs/benchmarks/losi{suffix}")
     args.out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
     scores, ident = train_and_play(args)
     table = arm_scores(scores)
     pooled = table.set_index(["arm", "strategy"])["score"]
@@ -271,24 +274,40 @@ def against_controls(scores: pd.DataFrame) -> pd.DataFrame:
     return table.assign(p_holm=holm(table["p"].to_numpy()))
 
 
+def one_run(arm: str, seed: int, args) -> tuple[pd.DataFrame, list[dict], pd.DataFrame | None]:
+    """One (arm, seed) run trained (or reused), its games against every strategy, and, for a window arm, how well
+    its ``z`` names the strategy (with the attacker's embeddings of LOSI's first seed, for the t-SNE)."""
+    torch.set_num_threads(1)
+    cfg = run_config(arm, seed, args.timesteps, args.env_options)
+    run_dir = train(cfg, args.out / f"{arm}_s{seed}", progress=False)
+    games = evaluate(run_dir, args.games).assign(arm=arm, seed=seed)
+    means = games.groupby("strategy")["score"].mean()
+    print(f"{arm} seed {seed}: " + ", ".join(f"{k} {v:.2f}" for k, v in means.items()), flush=True)
+    ids, tsne = [], None
+    if arm in WINDOW_ARMS:
+        z = embeddings(run_dir, max(2, args.games // 4))
+        for role, part in z.groupby("role"):
+            ids.append({"arm": arm, "seed": seed, "role": role} | identification(part, seed))
+        if arm == "losi" and seed == args.seeds[0]:
+            tsne = z[z["role"] == "attacker"]
+    return games, ids, tsne
+
+
 def train_and_play(args) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Every (arm, seed) run trained (or reused), its games against every strategy, and LOSI's identification."""
-    rows, ids = [], []
-    for arm in ARMS:
-        for seed in args.seeds:
-            cfg = run_config(arm, seed, args.timesteps, args.env_options)
-            run_dir = train(cfg, args.out / f"{arm}_s{seed}", progress=False)
-            games = evaluate(run_dir, args.games).assign(arm=arm, seed=seed)
-            rows.append(games)
-            means = games.groupby("strategy")["score"].mean()
-            print(f"{arm} seed {seed}: " + ", ".join(f"{k} {v:.2f}" for k, v in means.items()), flush=True)
-            if arm in WINDOW_ARMS:
-                z = embeddings(run_dir, max(2, args.games // 4))
-                for role, part in z.groupby("role"):
-                    ids.append({"arm": arm, "seed": seed, "role": role} | identification(part, seed))
-                if arm == "losi" and seed == args.seeds[0]:
-                    tsne_figure(z[z["role"] == "attacker"], args.out / "losi_tsne.png", seed)
-    return pd.concat(rows, ignore_index=True), pd.DataFrame(ids)
+    """Every (arm, seed) run of :func:`one_run`, ``--jobs`` at a time in spawned processes (the window arms,
+    three times slower, first); the results are gathered in the arms' order, not the order they finished."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    runs = [(arm, seed) for arm in ARMS for seed in args.seeds]
+    slow_first = sorted(runs, key=lambda run: run[0] not in WINDOW_ARMS)
+    with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = {run: pool.submit(one_run, *run, args) for run in slow_first}
+        results = [futures[run].result() for run in runs]
+    for games, ids, tsne in results:
+        if tsne is not None:
+            tsne_figure(tsne, args.out / "losi_tsne.png", args.seeds[0])
+    return pd.concat([r[0] for r in results], ignore_index=True), pd.DataFrame([i for r in results for i in r[1]])
 
 
 def write_report(args, table: pd.DataFrame, controls: pd.DataFrame, ident: pd.DataFrame, ratio: float) -> None:
