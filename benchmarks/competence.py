@@ -5,11 +5,14 @@
     python benchmarks/competence.py racer               # racing SCT (2 cars) from a cloned heuristic driver
     python benchmarks/competence.py scratch             # lander SCT from scratch, up to 5M env steps
     python benchmarks/competence.py figure              # win rate against the heuristic over wall-clock minutes
+    python benchmarks/competence.py carry               # keep the judgements and restart points in the repository
 
 Every run is an ordinary run folder under ``--out`` (``selfplay train``
 resumes it), trained with the defaults plus the case's settings below.
 ``--until STEPS`` stops each run at that many env steps this time (a later
-call continues it), so a long budget can be spread over sessions. Every
+call continues it), so a long budget can be spread over sessions; where
+``runs/`` does not outlive a session, ``carry`` commits what the next one
+needs (:mod:`carry`), and every case puts it back first. Every
 checkpoint is judged greedily on ``--games`` held-out seeds, each played with
 the sides swapped (lander colours, grid slots), by
 :func:`tournaments.competence.standing`; each judgement is cached as JSON next to
@@ -48,7 +51,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import carry
 import numpy as np
+
 from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.reports.seeds import t_interval
@@ -107,9 +112,13 @@ def trained(out: Path, settings: dict[str, Any], until: int | None = None) -> Pa
     return out
 
 
+def _judged_path(run: Path, step: int | str, side: str, opponent: str, games: int) -> Path:
+    return run.parent / "judged" / f"{run.name}@{step}:{side}-vs-{opponent}-{games}.json"
+
+
 def judged(run: Path, step: int, side: str, opponent: str, games: int) -> dict[str, float]:
     """The side's standing at checkpoint ``step`` against the scripted ``opponent`` (cached next to the run)."""
-    path = run.parent / "judged" / f"{run.name}@{step}:{side}-vs-{opponent}-{games}.json"
+    path = _judged_path(run, step, side, opponent, games)
     if path.exists():
         return json.loads(path.read_text())
     info = RunRecord.load(run)
@@ -118,6 +127,14 @@ def judged(run: Path, step: int, side: str, opponent: str, games: int) -> dict[s
     result = summary(rows)
     write_json(path, result)
     return result
+
+
+def judged_steps(run: Path, side: str, games: int) -> list[int]:
+    """The run's checkpoints on disk and those judged against the heuristic before (a carried run keeps its
+    newest checkpoint only: :mod:`carry`)."""
+    cached = _judged_path(run, "*", side, YARDSTICK, games)
+    steps = {int(p.name[len(run.name) + 1 :].split(":")[0]) for p in cached.parent.glob(cached.name)}
+    return sorted(steps | set(checkpoint_steps(run)))
 
 
 def yardstick(env: str, env_options: dict, opponent: str, games: int, folder: Path) -> dict[str, float]:
@@ -169,7 +186,7 @@ def _curve(runs: list[Path], sides: list[str], label: str, args) -> dict[str, di
     curves: dict[str, dict[int, float]] = {}
     for run in runs:
         cells, curves[run.name] = [], {}
-        for step in checkpoint_steps(run):
+        for step in judged_steps(run, sides[0], args.games):
             results = [judged(run, step, side, YARDSTICK, args.games) for side in sides]
             score = float(np.mean([r["score"] for r in results]))
             goal, theirs = np.mean([r["goal"] for r in results]), np.mean([r["opponent_goal"] for r in results])
@@ -192,9 +209,7 @@ def _sct_from_clone(args, game: dict[str, Any], prefix: str, sides: list[str], r
         settings = game | {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
         runs.append(trained(args.out / f"{prefix}sct_from_clone_s{seed}", settings | {"init": str(clone)}, args.until))
     curves = _curve(runs, sides, f"{prefix}sct from clone", args)
-    early = [
-        judged(r, 100_000, s, YARDSTICK, args.games) for r in runs if 100_000 in checkpoint_steps(r) for s in sides
-    ]
+    early = [judged(r, 100_000, s, YARDSTICK, args.games) for r in runs if 100_000 in curves[r.name] for s in sides]
     if early:
         rates = [r["goal"] / r["opponent_goal"] if r["opponent_goal"] else np.nan for r in early]
         print(f"at 100k env steps, per side: scores {[round(r['score'], 2) for r in early]}, goal ratios {rates}")
@@ -248,7 +263,7 @@ def case_figure(args) -> None:
             if clone_of is not None:
                 clone_wall = json.loads((args.out / f"{clone_of.format(seed)}.wall.json").read_text())
                 offset = max(clone_wall.values())
-            steps = [s for s in checkpoint_steps(run) if s in wall]
+            steps = [s for s in judged_steps(run, "red", args.games) if s in wall]
             scores = [
                 np.mean([judged(run, s, side, YARDSTICK, args.games)["score"] for side in ("red", "blue")])
                 for s in steps
@@ -273,7 +288,20 @@ def case_figure(args) -> None:
     print(f"wrote {path}")
 
 
-CASES = {"clone": case_clone, "sct": case_sct, "racer": case_racer, "scratch": case_scratch, "figure": case_figure}
+def case_carry(args) -> None:
+    for line in carry.save(args.out, args.carried):
+        print(f"carried {line}")
+    print(f"wrote {args.carried}: commit it to go on from here on a fresh clone")
+
+
+CASES = {
+    "carry": case_carry,
+    "clone": case_clone,
+    "sct": case_sct,
+    "racer": case_racer,
+    "scratch": case_scratch,
+    "figure": case_figure,
+}
 
 
 def main() -> None:
@@ -287,11 +315,20 @@ def main() -> None:
         "--until", type=int, default=None, help="stop each run at its checkpoint at this many env steps, this time"
     )
     parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/competence"))
+    parser.add_argument(
+        "--carried",
+        type=Path,
+        default=carry.CARRIED / "competence",
+        help="what `carry` saved: judgements and restart points put back into --out where it lacks them",
+    )
     args = parser.parse_args()
     if args.until is not None and args.until not in SCRATCH_CHECKPOINTS:
         parser.error(f"--until must be a checkpoint step: one of {', '.join(map(str, SCRATCH_CHECKPOINTS))}")
     args.games = args.games or (CLONE_GAMES if args.case == "clone" else GAMES)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.case != "carry":
+        for line in carry.restore(args.carried, args.out):
+            print(line, flush=True)
     CASES[args.case](args)
 
 

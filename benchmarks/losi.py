@@ -304,9 +304,8 @@ def train_and_play(args) -> tuple[pd.DataFrame, pd.DataFrame]:
     with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
         futures = {run: pool.submit(one_run, *run, args) for run in slow_first}
         results = [futures[run].result() for run in runs]
-    for games, ids, tsne in results:
-        if tsne is not None:
-            tsne_figure(tsne, args.out / "losi_tsne.png", args.seeds[0])
+    for tsne in (r[2] for r in results if r[2] is not None):
+        tsne_figure(tsne, args.out / "losi_tsne.png", args.seeds[0])
     return pd.concat([r[0] for r in results], ignore_index=True), pd.DataFrame([i for r in results for i in r[1]])
 
 

@@ -1,0 +1,61 @@
+"""benchmarks/carry.py: a benchmark's runs carried through the repository resume where they stopped."""
+
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from stable_baselines3 import PPO
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+import carry  # noqa: E402
+import competence  # noqa: E402
+
+from selfplay.run import RunRecord, checkpoint_steps  # noqa: E402
+
+SETTINGS = {
+    "paradigm": "sct",
+    "timesteps": 128,
+    "checkpoints": [0, 64, 128],
+    "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "net_arch": [16]},
+}
+
+
+def _params(run: Path, step: int, policy: str = "red_descender") -> list[torch.Tensor]:
+    return [p.detach().clone() for p in PPO.load(run / "checkpoints" / str(step) / f"{policy}.zip").policy.parameters()]
+
+
+def test_a_carried_run_resumes_to_the_same_end_as_one_never_stopped(tmp_path):
+    out, carried = tmp_path / "out", tmp_path / "carried"
+    run = competence.trained(out / "sct_s0", SETTINGS, until=64)
+    assert checkpoint_steps(run) == [0, 64] and RunRecord.load(run).status == "running"
+    (out / "judged").mkdir()
+    (out / "judged" / "sct_s0@0:red-vs-heuristic-20.json").write_text("{}")
+    assert carry.save(out, carried) == ["sct_s0: checkpoint 64"]
+    assert checkpoint_steps(carried / "sct_s0") == [64] and RunRecord.load(carried / "sct_s0").checkpoints == [64]
+    assert list((carried / "sct_s0" / "checkpoints" / "64").glob("*.rollout.npz"))  # an unfinished run's rollouts
+
+    shutil.rmtree(out)  # a fresh clone: runs/ is gone
+    assert len(carry.restore(carried, out)) == 1
+    assert competence.judged_steps(out / "sct_s0", "red", 20) == [0, 64]  # the judgement stands for the lost step
+    competence.trained(out / "sct_s0", SETTINGS)
+    assert checkpoint_steps(out / "sct_s0") == [64, 128] and RunRecord.load(out / "sct_s0").status == "finished"
+
+    whole = competence.trained(tmp_path / "never_stopped" / "sct_s0", SETTINGS)
+    for mine, theirs in zip(_params(out / "sct_s0", 128), _params(whole, 128), strict=True):
+        assert torch.equal(mine, theirs)
+
+    # a finished run travels without its rollouts (only a resume reads them); restore never replaces a run
+    assert carry.save(whole.parent, carried) == ["sct_s0: checkpoint 128 (finished)"]
+    assert not list((carried / "sct_s0").rglob("*.npz"))
+    before = (out / "sct_s0" / "run.json").read_text()
+    assert carry.restore(carried, out) == [] and (out / "sct_s0" / "run.json").read_text() == before
+    assert carry.restore(tmp_path / "nothing", out) == []
+
+
+@pytest.fixture(autouse=True)
+def _one_worker(monkeypatch):
+    """The updates in the test's own process (worker processes have tests of their own)."""
+    real = competence.train
+    monkeypatch.setattr(competence, "train", lambda *a, **k: real(*a, **k | {"workers": 1, "progress": False}))
