@@ -4,6 +4,10 @@
     python benchmarks/learning.py --game lander-sct    # SCT 2v2, 3 seeds (--pretrain 300000: from each role alone)
     python benchmarks/learning.py --game racing        # a single racing car, 3 seeds
 
+Seeds 1, 2 and 3 by default: the defaults were tuned on seed 0, which the
+benchmark refuses unless told (``--tuning-seeds-overlap``); the README's
+figures came from seeds 0-2, before that rule (issue 27).
+
 Every run trains through selfplay's engine with the default settings (``--set
 ppo.KEY=VALUE`` to override) for ``--timesteps`` env steps, then plays
 deterministic games on held-out seeds. Each finished run's figures are
@@ -43,6 +47,7 @@ from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps, write_json
 from selfplay.train import Plan, train
 
 EVAL_SEED = 10_000  # held-out game seeds start here (training draws its own from the run seed)
+TUNING_SEEDS = (0,)  # gamma 0.995 and the lander's reward terms were tuned on seed 0 (README, "Learning")
 
 
 def scripted(env_name: str, kind: str, env, agent: str, rng: np.random.Generator):
@@ -294,7 +299,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--game", choices=("lander", "lander-sct", "racing"), required=True)
     parser.add_argument("--timesteps", type=int, default=300_000)
-    parser.add_argument("--seeds", type=lambda s: [int(x) for x in s.split(",")], default=[0, 1, 2])
+    parser.add_argument(
+        "--seeds",
+        type=lambda s: [int(x) for x in s.split(",")],
+        default=[1, 2, 3],
+        help=f"training seeds, comma-separated (not the tuning seeds {TUNING_SEEDS} unless --tuning-seeds-overlap)",
+    )
+    parser.add_argument("--tuning-seeds-overlap", action="store_true", help="report tuning seeds anyway")
     parser.add_argument("--episodes", type=int, default=20, help="evaluation episodes (lander, racing)")
     parser.add_argument("--games", type=int, default=40, help="games per pairing, colours swapped (lander-sct)")
     parser.add_argument("--n-envs", type=int, default=1)
@@ -310,6 +321,9 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/learning"))
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
     args = parser.parse_args()
+    overlap = sorted(set(args.seeds) & set(TUNING_SEEDS))
+    if overlap and not args.tuning_seeds_overlap:
+        parser.error(f"--seeds {overlap} were tuned on; pass --tuning-seeds-overlap to report them anyway")
     import torch
 
     torch.set_num_threads(1)
