@@ -8,7 +8,9 @@
     python benchmarks/competence.py carry               # keep the judgements and restart points in the repository
 
 Every run is an ordinary run folder under ``--out`` (``selfplay train``
-resumes it), trained with the defaults plus the case's settings below.
+resumes it), trained with the defaults plus the case's settings below,
+``--jobs`` seeds at a time (one a core by default), each seed's checkpoints
+judged in its own process.
 ``--until STEPS`` stops each run at that many env steps this time (a later
 call continues it), so a long budget can be spread over sessions; where
 ``runs/`` does not outlive a session, ``carry`` commits what the next one
@@ -56,6 +58,7 @@ import numpy as np
 
 from envs.registry import get_env
 from selfplay.config import TrainConfig
+from selfplay.experiment import default_jobs
 from selfplay.reports.seeds import t_interval
 from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
 from selfplay.train import train
@@ -99,13 +102,13 @@ class _Timed:
             raise _Pause
 
 
-def trained(out: Path, settings: dict[str, Any], until: int | None = None) -> Path:
+def trained(out: Path, settings: dict[str, Any], until: int | None = None, progress: bool = True) -> Path:
     """The run folder ``out`` trained (or resumed) on ``settings``, up to ``until`` env steps this time; a finished
     run of the same config is reused, and one of another config refused (:func:`selfplay.train.train`)."""
     cfg = TrainConfig.from_dict(settings)
     timed = _Timed(out, until)
     try:
-        train(cfg, out=out, progress=True, hooks={"on_step": [timed]})
+        train(cfg, out=out, progress=progress, hooks={"on_step": [timed]})
     except _Pause:
         print(f"{out}: paused at {until} env steps (run it again to continue)", flush=True)
     timed.note()  # the final checkpoint comes after the last step
@@ -156,11 +159,59 @@ def interval(values: list[float]) -> str:
     return f"{mean:.2f} [{low:.2f}, {high:.2f}] over {len(values)} seeds"
 
 
+# --- the runs of one seed (trained, then judged; --jobs seeds at a time) -------------------
+def per_seed(args, fn, *extra) -> list[Path]:
+    """``fn(args, seed, *extra)`` for every seed, ``--jobs`` at a time in spawned processes; the results in the
+    seeds' order (whatever finished first, the judgements are cached per checkpoint and the same)."""
+    if args.jobs == 1 or len(args.seeds) == 1:
+        return [fn(args, seed, *extra) for seed in args.seeds]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    n = len(args.seeds)
+    with ProcessPoolExecutor(min(args.jobs, n), mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(fn, [args] * n, args.seeds, *([e] * n for e in extra)))
+
+
+def _clone(args, seed: int, game: dict[str, Any], prefix: str) -> Path:
+    return trained(args.out / f"{prefix}clone_s{seed}", game | CLONE | {"seed": seed}, progress=args.jobs == 1)
+
+
+def clone_seed(args, seed: int, game: dict[str, Any], prefix: str) -> Path:
+    """The seed's clone of the game's heuristic, trained (and, for the lander, judged against every yardstick)."""
+    run = _clone(args, seed, game, prefix)
+    if not game:
+        for opponent in (YARDSTICK, "noop", "random"):
+            judged(run, checkpoint_steps(run)[-1], "team", opponent, args.games)
+    return run
+
+
+def sct_seed(args, seed: int, game: dict[str, Any], prefix: str, sides: list[str]) -> Path:
+    """SCT for 1M env steps from the seed's clone (up to ``--until`` this time), every checkpoint judged."""
+    settings = game | {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
+    settings["init"] = str(_clone(args, seed, game, prefix))
+    run = trained(args.out / f"{prefix}sct_from_clone_s{seed}", settings, args.until, args.jobs == 1)
+    return _judge_every_checkpoint(run, sides, args.games)
+
+
+def scratch_seed(args, seed: int) -> Path:
+    """SCT from scratch for 5M env steps (up to ``--until`` this time), every checkpoint judged."""
+    settings = {"paradigm": "sct", "seed": seed, "timesteps": 5 * MILLION, "checkpoints": SCRATCH_CHECKPOINTS}
+    run = trained(args.out / f"sct_scratch_s{seed}", settings, args.until, args.jobs == 1)
+    return _judge_every_checkpoint(run, ["red", "blue"], args.games)
+
+
+def _judge_every_checkpoint(run: Path, sides: list[str], games: int) -> Path:
+    for step in judged_steps(run, sides[0], games):
+        for side in sides:
+            judged(run, step, side, YARDSTICK, games)
+    return run
+
+
 # --- the cases -----------------------------------------------------------------------
 def case_clone(args) -> None:
     scores, ratios = [], []
-    for seed in args.seeds:
-        run = trained(args.out / f"clone_s{seed}", CLONE | {"seed": seed})
+    for seed, run in zip(args.seeds, per_seed(args, clone_seed, {}, ""), strict=True):
         last = checkpoint_steps(run)[-1]
         line, worst = [], np.inf
         for opponent in (YARDSTICK, "noop", "random"):
@@ -203,11 +254,7 @@ def _at(curves: dict[str, dict[int, float]], step: int) -> list[float]:
 
 def _sct_from_clone(args, game: dict[str, Any], prefix: str, sides: list[str], ratio: str) -> None:
     """SCT for 1M env steps from each seed's clone: the curve, the 100k figures and the final RATIO line."""
-    runs = []
-    for seed in args.seeds:
-        clone = trained(args.out / f"{prefix}clone_s{seed}", game | CLONE | {"seed": seed})
-        settings = game | {"paradigm": "sct", "seed": seed, "timesteps": MILLION, "checkpoints": SCT_CHECKPOINTS}
-        runs.append(trained(args.out / f"{prefix}sct_from_clone_s{seed}", settings | {"init": str(clone)}, args.until))
+    runs = per_seed(args, sct_seed, game, prefix, sides)
     curves = _curve(runs, sides, f"{prefix}sct from clone", args)
     early = [judged(r, 100_000, s, YARDSTICK, args.games) for r in runs if 100_000 in curves[r.name] for s in sides]
     if early:
@@ -229,10 +276,7 @@ def case_racer(args) -> None:
 
 
 def case_scratch(args) -> None:
-    runs = []
-    for seed in args.seeds:
-        settings = {"paradigm": "sct", "seed": seed, "timesteps": 5 * MILLION, "checkpoints": SCRATCH_CHECKPOINTS}
-        runs.append(trained(args.out / f"sct_scratch_s{seed}", settings, args.until))
+    runs = per_seed(args, scratch_seed)
     curves = _curve(runs, ["red", "blue"], "sct from scratch", args)
     reached = {name: next((s for s in sorted(c) if c[s] >= 0.5), None) for name, c in curves.items()}
     text = [f"{name}: {s if s is not None else f'not reached by {max(curves[name])}'}" for name, s in reached.items()]
@@ -315,6 +359,7 @@ def main() -> None:
         "--until", type=int, default=None, help="stop each run at its checkpoint at this many env steps, this time"
     )
     parser.add_argument("--out", type=Path, default=Path("runs/benchmarks/competence"))
+    parser.add_argument("--jobs", type=int, default=default_jobs(), help="seeds trained at once (default: one a core)")
     parser.add_argument(
         "--carried",
         type=Path,
@@ -324,6 +369,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.until is not None and args.until not in SCRATCH_CHECKPOINTS:
         parser.error(f"--until must be a checkpoint step: one of {', '.join(map(str, SCRATCH_CHECKPOINTS))}")
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
     args.games = args.games or (CLONE_GAMES if args.case == "clone" else GAMES)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.case != "carry":
