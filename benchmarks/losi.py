@@ -38,7 +38,7 @@ over seeds. Printed:
   held-out ones; ``RATIO losi_vs_ppo_heldout`` (LOSI's held-out score over
   PPO's), and LOSI against each control on the held-out pool: the
   difference, Welch's t test over seeds, Holm-corrected over the three
-  comparisons;
+  comparisons, and the smallest difference the test finds with 80% power;
 - how well each window arm's embedding ``z`` names the strategy a team plays:
   the NMI of k-means clusters of ``z`` against the true strategy (``RATIO
   losi_identification_nmi``, LOSI's median over seeds and roles) and a linear
@@ -67,7 +67,7 @@ from envs.registry import get_env
 from selfplay.config import TrainConfig
 from selfplay.experiment import default_jobs
 from selfplay.reports import answers
-from selfplay.reports.seeds import holm, t_interval
+from selfplay.reports.seeds import detectable, holm, t_interval
 from selfplay.run import RunRecord, checkpoint_player, scripted_player
 from selfplay.train import train
 from tournaments.matches import MatchSpec, PolicyCache, play_batched
@@ -269,9 +269,24 @@ def against_controls(scores: pd.DataFrame) -> pd.DataFrame:
     for control in CONTROLS:
         other = per_seed[control].to_numpy(float)
         p = float(stats.ttest_ind(losi, other, equal_var=False).pvalue) if len(losi) > 1 else float("nan")
-        rows.append({"control": control, "losi": losi.mean(), "control_score": other.mean(), "p": p})
+        rows.append(
+            {"control": control, "losi": losi.mean(), "control_score": other.mean(), "p": p}
+            | {"detectable": welch_detectable(losi, other, len(CONTROLS))}
+        )
     table = pd.DataFrame(rows).assign(difference=lambda t: t["losi"] - t["control_score"])
     return table.assign(p_holm=holm(table["p"].to_numpy()))
+
+
+def welch_detectable(a: np.ndarray, b: np.ndarray, tests: int) -> float:
+    """The smallest difference of means Welch's test over these seeds finds with :data:`seeds.POWER`, at Holm's
+    strictest step over ``tests`` (the Welch-Satterthwaite degrees of freedom, rounded down)."""
+    if min(len(a), len(b)) < 2:
+        return float("nan")
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    if va + vb == 0:
+        return float("nan")
+    df = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    return detectable(float(np.sqrt(va + vb)), int(df), tests)
 
 
 def one_run(arm: str, seed: int, args) -> tuple[pd.DataFrame, list[dict], pd.DataFrame | None]:
@@ -323,7 +338,8 @@ def write_report(args, table: pd.DataFrame, controls: pd.DataFrame, ident: pd.Da
         "",
         f"RATIO losi_vs_ppo_heldout={ratio:.2f}",
         "",
-        "LOSI's held-out score against each control (Welch's t test over seeds, Holm over the three):",
+        "LOSI's held-out score against each control (Welch's t test over seeds, Holm over the three; "
+        "`detectable`: the smallest difference these seeds find 80% of the time):",
         "",
         controls.to_markdown(index=False, floatfmt=".3f"),
         "",
