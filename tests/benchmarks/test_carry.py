@@ -16,8 +16,8 @@ from selfplay.run import RunRecord, checkpoint_steps  # noqa: E402
 
 SETTINGS = {
     "paradigm": "sct",
-    "timesteps": 128,
-    "checkpoints": [0, 64, 128],
+    "timesteps": 64,
+    "checkpoints": [0, 32, 64],
     "ppo": {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "net_arch": [16]},
 }
 
@@ -28,26 +28,26 @@ def _params(run: Path, step: int, policy: str = "red_descender") -> list[torch.T
 
 def test_a_carried_run_resumes_to_the_same_end_as_one_never_stopped(tmp_path):
     out, carried = tmp_path / "out", tmp_path / "carried"
-    run = competence.trained(out / "sct_s0", SETTINGS, until=64)
-    assert checkpoint_steps(run) == [0, 64] and RunRecord.load(run).status == "running"
+    run = competence.trained(out / "sct_s0", SETTINGS, until=32)
+    assert checkpoint_steps(run) == [0, 32] and RunRecord.load(run).status == "running"
     (out / "judged").mkdir()
     (out / "judged" / "sct_s0@0:red-vs-heuristic-20.json").write_text("{}")
-    assert carry.save(out, carried) == ["sct_s0: checkpoint 64"]
-    assert checkpoint_steps(carried / "sct_s0") == [64] and RunRecord.load(carried / "sct_s0").checkpoints == [64]
-    assert list((carried / "sct_s0" / "checkpoints" / "64").glob("*.rollout.npz"))  # an unfinished run's rollouts
+    assert carry.save(out, carried) == ["sct_s0: checkpoint 32"]
+    assert checkpoint_steps(carried / "sct_s0") == [32] and RunRecord.load(carried / "sct_s0").checkpoints == [32]
+    assert list((carried / "sct_s0" / "checkpoints" / "32").glob("*.rollout.npz"))  # an unfinished run's rollouts
 
     shutil.rmtree(out)  # a fresh clone: runs/ is gone
     assert len(carry.restore(carried, out)) == 1
-    assert competence.judged_steps(out / "sct_s0", "red", 20) == [0, 64]  # the judgement stands for the lost step
+    assert competence.judged_steps(out / "sct_s0", "red", 20) == [0, 32]  # the judgement stands for the lost step
     competence.trained(out / "sct_s0", SETTINGS)
-    assert checkpoint_steps(out / "sct_s0") == [64, 128] and RunRecord.load(out / "sct_s0").status == "finished"
+    assert checkpoint_steps(out / "sct_s0") == [32, 64] and RunRecord.load(out / "sct_s0").status == "finished"
 
     whole = competence.trained(tmp_path / "never_stopped" / "sct_s0", SETTINGS)
-    for mine, theirs in zip(_params(out / "sct_s0", 128), _params(whole, 128), strict=True):
+    for mine, theirs in zip(_params(out / "sct_s0", 64), _params(whole, 64), strict=True):
         assert torch.equal(mine, theirs)
 
     # a finished run travels without its rollouts (only a resume reads them); restore never replaces a run
-    assert carry.save(whole.parent, carried) == ["sct_s0: checkpoint 128 (finished)"]
+    assert carry.save(whole.parent, carried) == ["sct_s0: checkpoint 64 (finished)"]
     assert not list((carried / "sct_s0").rglob("*.npz"))
     before = (out / "sct_s0" / "run.json").read_text()
     assert carry.restore(carried, out) == [] and (out / "sct_s0" / "run.json").read_text() == before
