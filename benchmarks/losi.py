@@ -1,6 +1,6 @@
 """Seed 000's LOSI against plain PPO, and seed 004's strategy brittleness, on the 2v2 lander.
 
-    python benchmarks/losi.py                    # 3 seeds, 100k env steps per run (about 2.5 hours on 2 cores)
+    python benchmarks/losi.py                    # 5 arms x 3 seeds, 100k env steps per run (70 min, 2 cores)
     python benchmarks/losi.py --view-radius 8    # the same where opponents beyond 8 m are hidden
     python benchmarks/losi.py --timesteps 20000 --seeds 0 --games 4    # a quick look
 
