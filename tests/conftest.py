@@ -1,8 +1,6 @@
 import functools
 import multiprocessing
 import os
-import threading
-import traceback
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -76,78 +74,24 @@ def field_docs_read_once():
         yield
 
 
-def _work(jobs: list[tuple[str, Callable, tuple]], results) -> None:
-    """The background worker: every job in order, each result (or the error's traceback) sent as it is done.
-    It yields the CPU to the tests running meanwhile (niceness 10): those that keep both cores busy (worker
-    processes, a Ray cluster) are not slowed by it, and its jobs, needed later, use the time the tests leave."""
-    os.nice(10)
-    for key, fn, args in jobs:
-        try:
-            results.send((key, True, fn(*args)))
-        except BaseException as e:  # the test that reads this result fails with it
-            results.send((key, False, "".join(traceback.format_exception(e))))
-    results.close()
-
-
-class Background:
-    """Slow, self-contained parts of some tests (a seeded computation, or commands writing into their own folder;
-    a picklable result), computed in one worker process from the start of the session: they run on the second
-    core while the first core runs the other tests, and a test waits only for what is not done yet. A test module
-    lists its parts in a ``background_jobs(items, tmp_path_factory)`` function: ``(key, function, args)`` for its
-    tests among the selected ``items``, in the order they are needed."""
+class SharedJobs:
+    """Slow, self-contained parts of some tests (a seeded computation, or commands writing into their own folder),
+    each computed once per test process, when a test first asks for it, and kept for the others. A test module
+    lists its parts in a ``shared_jobs(items, tmp_path_factory)`` function: ``(key, function, args)`` for its
+    tests among the selected ``items``. The tests run in parallel processes (pytest-xdist, ``-n auto`` in
+    pyproject.toml), so these parts share the cores like any test."""
 
     def __init__(self, jobs: list[tuple[str, Callable, tuple]]):
         keys = [key for key, _, _ in jobs]
         assert len(set(keys)) == len(keys), keys
-        self._process: Any = None
-        self._started = threading.Event()
-        self._results: dict[str, tuple[bool, Any]] = {}
-        self._arrived = threading.Condition()
-        self._ended, self._why = not jobs, ""
-        # the worker forks from the forkserver, whose imports take seconds: not in front of the first test
-        threading.Thread(target=self._run, args=(jobs,), daemon=True).start()
-
-    def _run(self, jobs) -> None:
-        try:
-            if not jobs:
-                return
-            ctx = multiprocessing.get_context("forkserver")
-            mine, theirs = ctx.Pipe(duplex=False)
-            self._process = ctx.Process(target=_work, args=(jobs, theirs), name="tests-background")  # not a
-            self._process.start()  # daemon: its jobs may start worker processes of their own
-            self._started.set()
-            theirs.close()
-            while True:
-                key, ok, value = mine.recv()
-                with self._arrived:
-                    self._results[key] = (ok, value)
-                    self._arrived.notify_all()
-        except EOFError:  # the worker is done (or died)
-            pass
-        except BaseException as e:
-            self._why = "".join(traceback.format_exception(e))
-        finally:
-            self._started.set()
-            with self._arrived:
-                self._ended = True
-                self._arrived.notify_all()
+        self._jobs = {key: (fn, args) for key, fn, args in jobs}
+        self._results: dict[str, Any] = {}
 
     def result(self, key: str):
-        with self._arrived:
-            self._arrived.wait_for(lambda: key in self._results or self._ended)
         if key not in self._results:
-            raise RuntimeError(f"the background worker ended without computing {key!r}\n{self._why}")
-        ok, value = self._results[key]
-        if not ok:
-            raise RuntimeError(f"the background job {key!r} failed:\n{value}")
-        return value
-
-    def close(self) -> None:
-        self._started.wait()
-        if self._process is not None and self._process.is_alive():
-            self._process.terminate()  # a session cut short does not wait for what is still computing
-        if self._process is not None:
-            self._process.join()
+            fn, args = self._jobs[key]
+            self._results[key] = fn(*args)
+        return self._results[key]
 
 
 def selected(items, test) -> list:
@@ -155,20 +99,15 @@ def selected(items, test) -> list:
     return [item for item in items if getattr(item, "obj", None) is test]
 
 
-@pytest.fixture(scope="session", autouse=True)
-def background(request, tmp_path_factory):
-    """The session's :class:`Background`, started before the first test with every selected module's jobs, in the
-    order the modules run."""
+@pytest.fixture(scope="session")
+def shared(request, tmp_path_factory):
+    """The session's :class:`SharedJobs`, with every selected module's jobs."""
     jobs = []
     for module in dict.fromkeys(getattr(item, "module", None) for item in request.session.items):
-        plan = getattr(module, "background_jobs", None)
+        plan = getattr(module, "shared_jobs", None)
         if callable(plan):
             jobs += plan(request.session.items, tmp_path_factory)
-    computing = Background(jobs)
-    try:
-        yield computing
-    finally:
-        computing.close()
+    return SharedJobs(jobs)
 
 
 @pytest.fixture(scope="session")

@@ -113,7 +113,7 @@ def test_ci_runs_the_readmes_test_command_verbatim():
 def run_the_readme(folder: Path) -> tuple[Path, list[tuple[str, list[str], int, str, str]]]:
     """The README's commands run in order in ``folder``, as its shell would: the quickstart's main job twice
     ("first", "again"), then "## Commands" ("commands"); (stage, argv, exit code, stdout, stderr) for each, up to
-    the first that fails. Run in the session's background worker (tests/conftest.py): half a minute of commands."""
+    the first that fails. Computed once for the tests that share it (tests/conftest.py): half a minute of commands."""
     from selfplay.reports import representations
 
     here, points = Path.cwd(), representations.TSNE_POINTS
@@ -137,13 +137,13 @@ def run_the_readme(folder: Path) -> tuple[Path, list[tuple[str, list[str], int, 
     return folder, ran
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     test = test_readme_commands_run_in_order_and_the_main_job_reruns
     return [("readme commands", run_the_readme, (tmp_path_factory.mktemp("readme"),))] if selected(items, test) else []
 
 
-def test_readme_commands_run_in_order_and_the_main_job_reruns(background):
-    folder, ran = background.result("readme commands")
+def test_readme_commands_run_in_order_and_the_main_job_reruns(shared):
+    folder, ran = shared.result("readme commands")
     for stage, argv, code, _, err in ran:
         assert code == 0, (stage, argv, err)
     assert [(stage, argv) for stage, argv, *_ in ran] == [

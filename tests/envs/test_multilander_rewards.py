@@ -115,8 +115,8 @@ def mirror_game_wins() -> tuple[int, int]:
     return red, blue
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
-    """The mirror games, for the session's background worker (tests/conftest.py): seconds of play."""
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    """The mirror games, computed once for the tests that share them (tests/conftest.py): seconds of play."""
     return (
         [("lander mirror games", mirror_game_wins, ())]
         if selected(items, test_neither_colour_is_favoured_in_mirror_games)
@@ -124,12 +124,12 @@ def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]
     )
 
 
-def test_neither_colour_is_favoured_in_mirror_games(background):
+def test_neither_colour_is_favoured_in_mirror_games(shared):
     """The side is (Chipmunk's contacts are not mirror-exact), the colour must not be: sides are drawn per game.
 
     With red always on the left, blue won 33 of these 41 decided games; with the side drawn, 22 of 45.
     """
-    red, blue = background.result("lander mirror games")
+    red, blue = shared.result("lander mirror games")
     assert red + blue >= 20 and min(red, blue) / max(red, blue) > 0.6, (red, blue)
 
 

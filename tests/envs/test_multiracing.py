@@ -135,8 +135,8 @@ def laps_alone() -> tuple[int, int]:
     return laps, sum(drive_alone(seed, rand)[1]["finished"] for seed in range(5))
 
 
-def test_heuristic_completes_laps_random_does_not(background):
-    laps, random_laps = background.result("racing laps alone")
+def test_heuristic_completes_laps_random_does_not(shared):
+    laps, random_laps = shared.result("racing laps alone")
     assert laps >= 18  # at least 90%
     assert random_laps == 0
 
@@ -347,8 +347,8 @@ def progress_of_the_scripted_drivers() -> tuple[float, float, float]:
     return tuple(scripted_progress(n, range(6)) for n in ("noop", "random", "heuristic"))
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
-    """The laps driven alone, for the session's background worker (tests/conftest.py): seconds of driving."""
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    """The laps driven alone, computed once for the tests that share them (tests/conftest.py): seconds of driving."""
     jobs = [
         ("racing laps alone", laps_alone, test_heuristic_completes_laps_random_does_not),
         (
@@ -360,7 +360,7 @@ def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]
     return [(key, fn, ()) for key, fn, test in jobs if selected(items, test)]
 
 
-def test_registry_noop_does_nothing_random_drives_heuristic_laps(background):
+def test_registry_noop_does_nothing_random_drives_heuristic_laps(shared):
     env = multiracing_v0.parallel_env(num_cars=1)
     noop = get_env("racing").scripted["noop"]("car_0", env.observation_space("car_0"), env.action_space("car_0"), None)
     obs, _ = env.reset(seed=0)
@@ -372,7 +372,7 @@ def test_registry_noop_does_nothing_random_drives_heuristic_laps(background):
         seat, lander.observation_space(seat), lander.action_space(seat), None
     )
     assert lander_noop.act(None) == 0  # the lander's noop is still Discrete action 0
-    noop_p, random_p, heuristic_p = background.result("racing scripted progress")
+    noop_p, random_p, heuristic_p = shared.result("racing scripted progress")
     assert random_p > noop_p + 0.05  # uniform random actions drive (noop only holds its start tiles)
     assert heuristic_p > random_p + 0.5 and heuristic_p == 1.0
 

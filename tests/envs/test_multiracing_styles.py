@@ -45,15 +45,15 @@ def drive_every_style() -> dict[str, list[dict[str, float]]]:
     return {style: [race(style, seed) for seed in SEEDS] for style in STYLES}
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
-    """The styles' races, for the session's background worker (tests/conftest.py): seconds of driving."""
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    """The styles' races, computed once for the tests that share them (tests/conftest.py): seconds of driving."""
     tests = (test_every_style_is_recognised_from_how_it_drives, test_each_style_has_its_signature)
     return [("racing styles", drive_every_style, ())] if any(selected(items, t) for t in tests) else []
 
 
 @pytest.fixture(scope="module")
-def driven(background) -> dict[str, list[dict[str, float]]]:
-    return background.result("racing styles")
+def driven(shared) -> dict[str, list[dict[str, float]]]:
+    return shared.result("racing styles")
 
 
 def test_every_style_is_recognised_from_how_it_drives(driven):

@@ -79,7 +79,7 @@ def kill_first(title: str, ready=lambda: True, timeout: float = 240) -> threadin
 def local_experiments(folder: Path) -> Path:
     """tiny_ray.toml run locally into ``folder``/local (``--jobs 1``) and ``folder``/jobs2 (``--jobs 2``), from
     a process at 2 torch threads, as `selfplay experiment` starts on this machine (the tests run with one).
-    Run in the session's background worker (tests/conftest.py)."""
+    Computed once for the tests that share it (tests/conftest.py)."""
     torch.set_num_threads(2)
     try:
         for name, jobs in (("local", "1"), ("jobs2", "2")):
@@ -89,17 +89,17 @@ def local_experiments(folder: Path) -> Path:
     return folder
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     if not selected(items, test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does):
         return []
     return [("tiny_ray.toml locally", local_experiments, (tmp_path_factory.mktemp("tiny_ray"),))]
 
 
-def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys, background):
+def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys, shared):
     """At the presets' network size (64x64), whose initialisation (MKL's QR) depends on torch's thread count: the
     local runs start with the threads a fresh process has on 2 cores, Ray's workers with one (OMP_NUM_THREADS)."""
     assert main(["experiment", str(tiny_experiment(tmp_path / "ray")), "--backend", "ray", "--no-progress"]) == 0
-    local = background.result("tiny_ray.toml locally")
+    local = shared.result("tiny_ray.toml locally")
     runs = sorted(p.name for p in (local / "local" / "exp").glob("*_s*"))
     assert runs == ["alone_s0", "alone_s1", "sct_s0", "sct_s1"]
     for run in runs:

@@ -64,7 +64,7 @@ def checkpoint_times(exp: Path) -> dict[str, float]:
     return {str(p.relative_to(exp)): p.stat().st_mtime_ns for p in exp.glob("*_s*/checkpoints/*/*.zip")}
 
 
-def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys, background):
+def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys, shared):
     path = experiment_file(tmp_path, TWO_ARMS)
     assert main(["experiment", str(path), "--jobs", "1", "--no-progress"]) == 0
     out = capsys.readouterr().out
@@ -102,7 +102,7 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
     assert events.count("finished") == 4 and events.count("found finished") == 4
 
     # the same file again elsewhere, two trainings at a time: the same numbers, whatever finished first
-    twin = background.result("experiment, two trainings at a time")
+    twin = shared.result("experiment, two trainings at a time")
     for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
         pd.testing.assert_frame_equal(
             pd.read_csv(report / "tables" / f"{table}.csv"), pd.read_csv(twin / "report" / "tables" / f"{table}.csv")
@@ -120,13 +120,13 @@ KILLED = (
 
 
 def run_experiment(folder: Path, body: str) -> Path:
-    """The experiment ``body`` run in ``folder``, two trainings at a time (in the session's background worker,
+    """The experiment ``body`` run in ``folder``, two trainings at a time (computed once for the tests that share it,
     tests/conftest.py: seconds of training); returns its out folder."""
     assert main(["experiment", str(experiment_file(folder, body)), "--jobs", "2", "--no-progress"]) == 0
     return folder / "exp"
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     jobs = []
     if selected(items, test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing):
         jobs.append(
@@ -137,7 +137,7 @@ def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]
     return jobs
 
 
-def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, background):
+def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, shared):
     path = experiment_file(tmp_path, KILLED)
     exp = tmp_path / "exp"
     command = [sys.executable, "-m", "selfplay", "experiment", str(path), "--jobs", "2", "--no-progress"]
@@ -187,7 +187,7 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, b
             cache.get(player, role)
     assert (exp / "report" / "report.html").exists()
     # the same file never killed: the same checkpoints, logs and tournament games
-    whole = background.result("experiment never killed")
+    whole = shared.result("experiment never killed")
     for run in sorted(exp.glob("*_s*")):
         mine, theirs = run_files(whole / run.name), run_files(run)
         assert mine.keys() == theirs.keys() and [n for n in mine if mine[n] != theirs[n]] == [], run.name

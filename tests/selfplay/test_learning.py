@@ -1,8 +1,8 @@
 """What PPO learns through the engine on the lander: a fresh descender does not learn to leave the arena.
 
-Slow-ish (trainings of 41k and 18k env steps, most of a minute of one core each): they run in a worker process
-started with the session (tests/conftest.py, ``Background``), beside the other tests, and the test reads
-their results. The learning benchmarks (benchmarks/learning.py) hold the longer proof over seeds.
+Slow-ish (trainings of 41k and 18k env steps, most of a minute of one core each): each is computed once
+(tests/conftest.py, ``SharedJobs``) in whichever test process runs it, beside the other tests. The learning
+benchmarks (benchmarks/learning.py) hold the longer proof over seeds.
 """
 
 from collections.abc import Callable
@@ -59,8 +59,8 @@ def share_leaving_after_training(case: str) -> float:
     return share_of_episodes_leaving(trained_descender(steps, options, seed), options)
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
-    """The selected cases' trainings, for the session's background worker (tests/conftest.py)."""
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    """The selected cases' trainings, computed once for the tests that share them (tests/conftest.py)."""
     cases = [
         item.callspec.params["case"]
         for item in selected(items, test_a_fresh_descender_does_not_learn_to_leave_the_arena)
@@ -69,14 +69,14 @@ def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, background):
+def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, shared):
     """Default game, seed 1, after 40,960 steps (20 updates): (almost) never out. Measured: seed 1 out in 0% of
     these games at every update from 40,960 to 61,440 steps; seed 0 in 5-35% from 24,576 to 47,104 steps and 0-5%
     from 49,152 to 57,344; seed 2 in 0-30% from 24,576 to 61,440. Seed 1 is the test's because its trajectory is
     settled soonest (the cheapest tripwire); none of the three comes near the literal reward's 95-100%.
     Seed 004's literal reward at 100 Hz, seed 0: by 18,432 steps (9 updates) it has learned to fly out (the
     cause); measured: out in 95-100% of games at every update from 12,288 to 18,432 steps."""
-    share = background.result(f"learning: {case}")
+    share = shared.result(f"learning: {case}")
     if case == "paper reward at 100 Hz":
         assert share >= 0.9, share
     else:

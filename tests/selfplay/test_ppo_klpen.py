@@ -35,7 +35,7 @@ def test_beta_stays_within_bounds():
 
 def learn_cartpole(path: Path) -> tuple[float, float, float, float, Path]:
     """PPOKLPenalty trained on CartPole and saved to ``path``: its mean return before and after training, its
-    adapted penalty weight, its KL target and ``path``. Run in the session's background worker (tests/conftest.py)."""
+    adapted penalty weight, its KL target and ``path``. Computed once, for the tests that share it."""
     torch.manual_seed(0)
     env = gym.make("CartPole-v1")
     model = PPOKLPenalty("MlpPolicy", env, n_steps=512, batch_size=64, n_epochs=5, seed=0, device="cpu")
@@ -51,14 +51,14 @@ def learn_cartpole(path: Path) -> tuple[float, float, float, float, Path]:
     return before, after, model.kl_beta, model.kl_target, path
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     if not selected(items, test_learns_cartpole_and_saves_beta):
         return []
     return [("ppo_klpen cartpole", learn_cartpole, (tmp_path_factory.mktemp("cartpole") / "m.zip",))]
 
 
-def test_learns_cartpole_and_saves_beta(background):
-    before, after, beta, target, path = background.result("ppo_klpen cartpole")
+def test_learns_cartpole_and_saves_beta(shared):
+    before, after, beta, target, path = shared.result("ppo_klpen cartpole")
     assert after > max(3 * before, 60)
     assert beta != 1.0  # the rule moved it
     loaded = PPOKLPenalty.load(path, device="cpu")

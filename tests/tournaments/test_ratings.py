@@ -79,14 +79,14 @@ def intervals_covering_the_truth() -> tuple[int, int]:
     return covered, total
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
-    """The simulated tournaments, for the session's background worker (tests/conftest.py): seconds of fits."""
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    """The simulated tournaments, computed once for the tests that share them (tests/conftest.py): seconds of fits."""
     test = test_bt_intervals_cover_truth_about_95_percent
     return [("bt interval coverage", intervals_covering_the_truth, ())] if selected(items, test) else []
 
 
-def test_bt_intervals_cover_truth_about_95_percent(background):
-    covered, total = background.result("bt interval coverage")
+def test_bt_intervals_cover_truth_about_95_percent(shared):
+    covered, total = shared.result("bt interval coverage")
     assert total == 60 and 0.8 <= covered / total <= 1.0
 
 

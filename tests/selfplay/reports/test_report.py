@@ -79,8 +79,8 @@ def report_on_a_warned_tournament(compared: Path, root: Path) -> tuple[list, Pat
     return meta["warnings"], report_on(compared, tournament, root / "report")
 
 
-def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
-    """The module's shared runs and reports, for the session's background worker (tests/conftest.py)."""
+def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+    """The module's shared runs and reports, computed once for the tests that share them (tests/conftest.py)."""
     needed = {name for item in items if item.module is sys.modules[__name__] for name in item.fixturenames}
     if "compared" not in needed:  # report and warned_report need it too
         return []
@@ -94,19 +94,19 @@ def background_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]
 
 
 @pytest.fixture(scope="module")
-def compared(background) -> Path:
+def compared(shared) -> Path:
     """Two tiny lander runs (sct, fot) and a tiny tournament over them."""
-    return background.result("report: compared runs")
+    return shared.result("report: compared runs")
 
 
 @pytest.fixture(scope="module")
-def report(compared, background) -> Path:
-    return background.result("report: report")
+def report(compared, shared) -> Path:
+    return shared.result("report: report")
 
 
 @pytest.fixture(scope="module")
-def warned_report(compared, background) -> Path:
-    warnings, out = background.result("report: warned")
+def warned_report(compared, shared) -> Path:
+    warnings, out = shared.result("report: warned")
     assert warnings == []  # sct and fot at their last checkpoints play differently
     return out
 
@@ -293,7 +293,7 @@ def test_a_mixture_run_is_judged_on_seen_and_held_out_strategies(tmp_path, monke
     assert "Against the mixture" in (out / "report.md").read_text()
 
 
-# --- the shared reports, built in the background while the tests above run -------------------------------
+# --- the shared reports, built once, when a test first asks -------------------------------
 
 
 def test_report_end_to_end_with_every_image_embedded(report):
