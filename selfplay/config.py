@@ -99,6 +99,12 @@ class PPOConfig:
     """The clone KL weight after ``clone_kl_steps`` of the policy's own env steps (linear in between)."""
     clone_kl_steps: int = 200_000
     """Env steps of the seat over which the clone KL weight moves from clone_kl to clone_kl_end."""
+    clone_std_floor: float = 0.3
+    """Runs whose --init is an imitation run, Gaussian policies (Box actions) only: the action std each
+    dimension starts RL with, at least (and the clone it pays its KL towards has the same). Behaviour cloning
+    shrinks the std to the clone's error (0.009-0.11 for the racing clone), where one PPO update moved the
+    policy by a KL of 130 and the clone KL penalty then drowned the reward (measured, docs/results.md); 0
+    keeps the clone's std."""
     normalize_reward: bool = True
     """Scale rewards by a running std of the discounted return (SB3 VecNormalize's norm_reward).
 
@@ -139,6 +145,8 @@ class PPOConfig:
             raise UsageError(f"{who}.net_arch must be a list of positive layer sizes, got {list(self.net_arch)}")
         if self.clone_kl < 0 or self.clone_kl_end < 0 or self.clone_kl_steps < 0:
             raise UsageError(f"{who}: clone_kl, clone_kl_end and clone_kl_steps must be >= 0")
+        if not self.clone_std_floor >= 0:
+            raise UsageError(f"{who}.clone_std_floor must be >= 0, got {self.clone_std_floor}")
         if self.batch_size < 2:  # SB3 asserts it: a minibatch of 1 has no advantage spread to normalise by
             raise UsageError(
                 f"{who}.batch_size must be at least 2 (SB3 normalises advantages per minibatch), got {self.batch_size}"

@@ -20,6 +20,7 @@ from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticCnnPolicy, RecurrentActorCriticPolicy
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -160,6 +161,16 @@ def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int, de
     """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``); ``obs_space`` is the seat's."""
     env = placeholder_vec_env(model_observation_space(ppo, obs_space, act_space), act_space, n_envs)
     return ALGOS[algo_key(ppo)].load(path, env=env, device=device)
+
+
+def raise_action_std(policy: BasePolicy, floor: float) -> None:
+    """Raise a Gaussian policy's action std to at least ``floor`` in every dimension, in place
+    (``PPOConfig.clone_std_floor``); a policy of discrete actions, or ``floor`` 0, is left as it is."""
+    log_std = getattr(policy, "log_std", None)
+    if floor > 0 and isinstance(getattr(policy, "action_dist", None), DiagGaussianDistribution):
+        assert isinstance(log_std, torch.nn.Parameter)
+        with torch.no_grad():
+            log_std.clamp_(min=float(np.log(floor)))
 
 
 def snapshot(policy: BasePolicy) -> BasePolicy:

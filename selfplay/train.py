@@ -22,7 +22,7 @@ from selfplay.errors import UsageError
 from selfplay.imitation import Imitation
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.paradigms import Paradigm, build_paradigm
-from selfplay.policies import algo_key, load_model, make_model, save_model
+from selfplay.policies import algo_key, load_model, make_model, raise_action_std, save_model
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
 from selfplay.run import (
     RUN_FILE,
@@ -310,6 +310,7 @@ def clone_anchors(plan: Plan, device: str) -> dict[str, Any]:
         if name in plan.paradigm.frozen or not (ppo.clone_kl or ppo.clone_kl_end):
             continue
         policy = load_policy(folder / f"{source}.zip", info.policies[source]).to(device)
+        raise_action_std(policy, ppo.clone_std_floor)  # the std its learner starts from (_fresh_models)
         for p in policy.parameters():
             p.requires_grad_(False)
         anchors[name] = CloneAnchor(policy, ppo.clone_kl, ppo.clone_kl_end, ppo.clone_kl_steps)
@@ -482,4 +483,6 @@ def _fresh_models(plan: Plan) -> dict:
                 models[name].set_parameters(str(path), exact_match=True, device=plan.device)
             except Exception as e:  # noqa: BLE001 - any load failure is the checkpoint's fault
                 raise UsageError(f"--init: cannot load {path}: {type(e).__name__}: {e}") from None
+            if plan.from_clone:
+                raise_action_std(models[name].policy, cfg.ppo_for(name).clone_std_floor)
     return models

@@ -158,6 +158,23 @@ def test_racing_clones_a_box_action_driver(tmp_path):
     assert len(progress) == 3
 
 
+@pytest.mark.parametrize("raised", [True, False])
+def test_a_gaussian_policy_from_a_clone_starts_at_the_std_floor_and_so_does_its_anchor(tmp_path, raised):
+    clone = tmp_path / "racer"
+    _imitate(clone, "--env", "racing", "--set", "env_options.num_cars=2", "--set", "imitate_rounds=2", timesteps=600)
+    std = PPO.load(checkpoint_dir(clone, 600) / "car.zip", device="cpu").policy.log_std.exp().detach().numpy()
+    floor = float(np.median(std)) if raised else 0.0  # some dimensions below it, some above
+    out = tmp_path / "sct"
+    args = ["train", "--env", "racing", "--init", str(clone), "--timesteps", "64", "--out", str(out), *QUIET]
+    args += ["--set", "env_options.num_cars=2", "--set", f"ppo.clone_std_floor={floor}"]
+    args += ["--set", "ppo.n_steps=32", "--set", "ppo.batch_size=32", "--set", "ppo.n_epochs=1"]
+    assert main(args) == 0
+    start = PPO.load(checkpoint_dir(out, 0) / "car_0.zip", device="cpu").policy.log_std.exp().detach().numpy()
+    np.testing.assert_allclose(start, np.maximum(std, floor), rtol=1e-6)
+    first = pd.read_csv(out / "logs" / "car_0" / "progress.csv").iloc[0]
+    assert abs(first["clone/kl"]) < 1e-5  # the first rollout's actions are as likely under its anchor
+
+
 def test_sct_from_a_clone_keeps_its_scaling_and_pays_its_kl(clone, tmp_path):
     out = tmp_path / "sct"
     args = ["train", "--init", str(clone), "--timesteps", "128", "--out", str(out), *QUIET]
@@ -191,6 +208,7 @@ def test_sct_from_a_clone_keeps_its_scaling_and_pays_its_kl(clone, tmp_path):
         (["--set", "imitate_mixed_states=-0.5"], "imitate_mixed_states must be in [0, 10]"),
         (["--set", "imitate_opponents=clone,ghost"], "'ghost' is neither clone nor a scripted player"),
         (["--set", "ppo.policy=MlpLstmPolicy"], "imitate clones into MlpPolicy"),
+        (["--set", "ppo.clone_std_floor=-1"], "ppo.clone_std_floor must be >= 0"),
     ],
 )
 def test_bad_imitation_settings_are_refused_in_one_line(tmp_path, capsys, setting, message):
