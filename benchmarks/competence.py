@@ -42,7 +42,9 @@ on seed 100, which is not reported); 20 game seeds x 2 sides per judgement,
 100 x 2 for the clone's (changed after its first figures: at 40 games a landing
 rate's standard error is about 0.075, and the worst of three such ratios sat
 about 0.07 below the ratio's value, so the bar read the noise; see
-docs/results.md, "The clone").
+docs/results.md, "The clone"). Racing SCT from the clones collapsed (a car at 0.00 within 20-100k env steps on
+two of three seeds) until ``ppo.clone_std_floor`` (default 0.3) was added on 2026-12-21 after seeing those
+runs; the floor was tried on seed 100 only (0.1 and 0.3, to 50k env steps) before seeds 0-2 ran again.
 """
 
 from __future__ import annotations
