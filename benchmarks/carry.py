@@ -15,13 +15,13 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps
+from selfplay.run import RUN_FILE, RunRecord, checkpoint_dir, checkpoint_steps
 
 CARRIED = Path(__file__).parent / "carried"  # committed: one folder per benchmark
 
 
 def _runs(out: Path) -> list[Path]:
-    return sorted(p for p in out.iterdir() if (p / "run.json").is_file())
+    return sorted(p for p in out.iterdir() if (p / RUN_FILE).is_file())
 
 
 def save(out: Path, carried: Path) -> list[str]:

@@ -43,7 +43,7 @@ from selfplay.config import TrainConfig, apply_sets
 from selfplay.engine import Engine
 from selfplay.paradigms import seat_alone
 from selfplay.policies import load_model, make_model
-from selfplay.run import RunRecord, checkpoint_dir, checkpoint_steps, write_json
+from selfplay.run import RUN_FILE, RunRecord, checkpoint_dir, checkpoint_steps, write_json
 from selfplay.train import Plan, train
 
 EVAL_SEED = 10_000  # held-out game seeds start here (training draws its own from the run seed)
@@ -156,7 +156,7 @@ def run_models(run_dir: Path) -> tuple[dict, RunRecord]:
 def trained_run(path: Path, data: dict) -> Path:
     """Train the run at ``path`` or resume it; a finished one is reused, one with other settings replaced."""
     cfg = TrainConfig.from_dict(data)
-    if (path / "run.json").exists() and RunRecord.load(path).config == json.loads(json.dumps(cfg.to_dict())):
+    if (path / RUN_FILE).exists() and RunRecord.load(path).config == json.loads(json.dumps(cfg.to_dict())):
         return train(resume=path, progress=False)
     return train(cfg, out=path, force=True, progress=False)
 

@@ -71,6 +71,7 @@ from selfplay.reports.seeds import detectable, holm, t_interval
 from selfplay.run import RunRecord, checkpoint_player, scripted_player
 from selfplay.train import train
 from tournaments.matches import MatchSpec, PolicyCache, play_batched
+from tournaments.store import MatchRecord
 
 SEEN = ("rammer", "sniper")
 HELD_OUT = ("camper", "heuristic")
@@ -121,8 +122,8 @@ def evaluate(run_dir: Path, games: int, on_z=None) -> pd.DataFrame:
     ]
     rows: list[dict] = []
 
-    def result(row: dict) -> None:
-        rows.append({"strategy": row["player_b"], "score": row["score_a"], "net": row["return_a"]})
+    def result(game: MatchRecord) -> None:
+        rows.append({"strategy": game.players[1], "score": game.score_a, "net": game.returns[0]})
 
     play_batched(specs, entry, info.env_options, cache, result, on_step=on_z)
     return pd.DataFrame(rows)

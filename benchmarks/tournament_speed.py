@@ -51,7 +51,7 @@ def main() -> None:
             out = Path(tmp) / paradigm
             cli(["train", "--paradigm", paradigm, "--out", str(out), *TINY])
             runs.append(out)
-        players, facts = expand_runs(runs)
+        players, run_set = expand_runs(runs)
         players = players[:6]
         specs = plan_matches(players, args.seeds)
         entry = get_env("lander")
@@ -65,14 +65,14 @@ def main() -> None:
         }
         for name, play in modes.items():
             rows: list = []
-            cache = PolicyCache(facts["records"])
+            cache = PolicyCache(run_set.records)
             for p in players:
                 for role in p.policies:
                     cache.get(p, role)
             start = time.perf_counter()
             play(specs, entry, {}, cache, rows.append)
             times[name] = time.perf_counter() - start
-            results[name] = sorted((r["game"], r["return_a"], r["return_b"], r["places"]) for r in rows)
+            results[name] = sorted((r.game, *r.returns, r.places) for r in rows)
             print(f"{name}: {len(rows)} games in {times[name]:.2f} s")
     assert results["batched"] == results["naive"] == results["workers"], "the engines played different games"
     print(f"RATIO tournament_batched_vs_naive={times['naive'] / times['batched']:.2f}")

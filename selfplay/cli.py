@@ -72,7 +72,7 @@ def _play(args: argparse.Namespace) -> int:
         raise UsageError(f"env {entry.name} needs {len(sides)} players ({', '.join(sides)}), got {len(args.players)}")
     players, records = [], {}
     for name, side in zip(args.players, sides):
-        player, policies = resolve_player(entry, env, name, side)
+        player, policies = resolve_player(entry, env, name, entry.teams(env)[side])
         players.append(player)
         if policies:
             records[player.run] = policies
@@ -146,7 +146,7 @@ def _tournament(args: argparse.Namespace) -> int:
     device, backend = resolve_device(args.device), args.backend
     result = run_tournament(cfg, progress=not args.no_progress, device=device, backend=backend, address=args.address)
     print_ratings(result)
-    print(f"wrote {result.out}/ratings.csv, crossplay.csv, crossplay.png, matches.csv")
+    print(f"wrote {result.folder}/ratings.csv, crossplay.csv, crossplay.png, matches.csv")
     return 0
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -43,29 +43,13 @@ from selfplay.mixture import DEFAULT, Mixture, MixtureActor
 from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
 from selfplay.policies import RecurrentActor, snapshot
+from selfplay.run import CheckpointState, EngineState
 from selfplay.updates import UpdatePool
 
 ROLLOUT_SUFFIX = ".rollout.npz"
 """A checkpoint's file of a learner's rollout in progress: ``NAME.rollout.npz``."""
 TORCH_STREAM = 0x70726368
 """Mixed into the seed of torch's generator at a restart point (the learners' action samples)."""
-
-
-@dataclass
-class EngineState:
-    """Where a run is; saved with every checkpoint so ``--resume`` continues from there."""
-
-    env_steps: int = 0
-    """Env steps of the game so far, over all copies and phases."""
-    phase: int = 0
-    phase_steps: int = 0
-    slot: int = 0
-    episodes: int = 0
-    slot_start_rollouts: dict[str, int] = field(default_factory=dict)
-    """Each active learner's updates when the slot became active (rotation counts from there)."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 StepHook = Callable[["Engine"], None]
@@ -185,13 +169,15 @@ class Engine:
                 learners[name].restore_rollout(*self.rollouts[name])
         return learners
 
-    def snapshot_state(self) -> dict[str, Any]:
-        """What a checkpoint stores besides the models (``state.json``)."""
-        scalers = {n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None}
-        pool = {"pool": self.pool.state()} if self.pool is not None else {}
-        mixture = {"mixture": self.mixture.state()} if self.mixture is not None else {}
-        learners = {"learners": {n: lrn.rollout_state()[1] for n, lrn in self.learners.items()}}
-        return self.state.to_dict() | {"reward_scalers": scalers} | pool | mixture | learners
+    def snapshot_state(self) -> CheckpointState:
+        """What a checkpoint stores besides the models and the rollouts in progress (``state.json``)."""
+        return CheckpointState(
+            progress=self.state,
+            reward_scalers={n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None},
+            pool=self.pool.state() if self.pool is not None else None,
+            mixture=self.mixture.state() if self.mixture is not None else None,
+            learners={n: lrn.rollout_state()[1] for n, lrn in self.learners.items()},
+        )
 
     def checkpoint_files(self) -> dict[str, Callable[[Path], None]]:
         """A checkpoint's files besides the models: each learner's rollout in progress (``NAME.rollout.npz``)."""

@@ -32,18 +32,29 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import fcntl
 import json
+import multiprocessing as mp
 import os
+import queue as queues
 import sys
 import threading
 import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from envs.registry import get_env
 from selfplay.cluster import check_backend, connected, task_result
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
+from selfplay.paradigms import check_scripted
+from selfplay.progress import UPDATE_EVERY, RunsProgress
+from selfplay.reports.experiment import build_experiment_report
+from selfplay.run import RUN_FILE, RunRecord, scripted_player
+from selfplay.train import Plan, holds_config, init_sources, train
+from tournaments.tournament import TournamentConfig, run_tournament
 
 EXPERIMENT_KEYS = {"env", "seeds", "timesteps", "preset", "out", "train", "arms", "tournament", "study"}
 ARM_KEYS = {"init", "preset"}
@@ -159,7 +170,6 @@ def load_experiment(path: Path) -> ExperimentConfig:
     if unknown:
         raise fail(unknown[0], f"unknown key; valid: {', '.join(sorted(EXPERIMENT_KEYS))}")
     env = data.get("env", "lander")
-    from envs.registry import get_env
 
     try:
         get_env(env)
@@ -188,7 +198,6 @@ def load_experiment(path: Path) -> ExperimentConfig:
 
 
 def _arm(path: Path, name: str, table: Any, data: dict[str, Any], env: str) -> Arm:
-    from selfplay.train import Plan
 
     key = f"arms.{name}"
     if not isinstance(table, dict):
@@ -216,7 +225,6 @@ def _arm(path: Path, name: str, table: Any, data: dict[str, Any], env: str) -> A
 
 def _check_inits(path: Path, arms: tuple[Arm, ...]) -> None:
     """Every ``init`` names another arm of the file, no chain loops, and the networks fit."""
-    from selfplay.train import Plan, init_sources
 
     by_name = {a.name: a for a in arms}
     for arm in arms:
@@ -241,9 +249,6 @@ def _check_inits(path: Path, arms: tuple[Arm, ...]) -> None:
 def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, Any]) -> dict[str, Any]:
     """The tournament's settings; the anchors (default: every scripted player that can play these games) are
     checked against the first arm's game."""
-    from selfplay.paradigms import check_scripted
-    from selfplay.run import scripted_player
-    from tournaments.tournament import TournamentConfig
 
     if not isinstance(table, dict):
         raise UsageError(f"{path}: tournament: must be a table ([tournament])")
@@ -251,7 +256,6 @@ def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, A
     unknown = sorted(set(table) - names)
     if unknown:
         raise UsageError(f"{path}: tournament.{unknown[0]}: unknown key; valid: {', '.join(sorted(names))}")
-    from envs.registry import get_env
 
     entry = get_env(env)
     game = entry.make(**env_options)
@@ -273,7 +277,6 @@ def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, A
 
 
 def _playable(entry, game, names) -> list[str]:
-    from selfplay.paradigms import check_scripted
 
     playable = []
     for name in names:
@@ -328,14 +331,13 @@ def run_experiment(
     ``backend`` ray: every training and every chunk of tournament games is a Ray task on the cluster at
     ``address`` (:mod:`selfplay.cluster`), ``jobs`` (default: no limit) trainings at once.
     """
-    from selfplay.train import holds_config
 
     check_backend(backend, address)
     if jobs is not None and jobs < 1:
         raise UsageError(f"--jobs must be at least 1, got {jobs}")
     specs = cfg.runs()
     for spec in specs:
-        if (spec.out / "run.json").exists() and not holds_config(spec.out, spec.cfg):
+        if (spec.out / RUN_FILE).exists() and not holds_config(spec.out, spec.cfg):
             raise UsageError(
                 f"{spec.out} holds a run of another config than {cfg.file} arms.{spec.arm}; "
                 "move it away, or give the experiment another out"
@@ -353,15 +355,13 @@ def run_experiment(
 
 
 def _finished(spec: RunSpec) -> bool:
-    from selfplay.run import RunRecord
 
-    return (spec.out / "run.json").exists() and RunRecord.load(spec.out).status == "finished"
+    return (spec.out / RUN_FILE).exists() and RunRecord.load(spec.out).status == "finished"
 
 
 @contextlib.contextmanager
 def _exclusive(out: Path):
     """Hold ``OUT/.lock`` while the experiment runs: a second one at the same time is refused."""
-    import fcntl
 
     out.mkdir(parents=True, exist_ok=True)
     with open(out / ".lock", "w") as f:
@@ -386,15 +386,12 @@ def _train_all(
     (``--workers 1``)."""
     jobs = jobs or (default_jobs() if backend == "local" else len(todo))  # Ray: the cluster's room decides
     if jobs == 1 and backend == "local":
-        from selfplay.train import train
-
         for i, spec in enumerate(todo, 1):
             print(f"run {i}/{len(todo)}: {spec.out}", flush=True)
-            _log(out, spec, "resumed" if (spec.out / "run.json").exists() else "started")
+            _log(out, spec, "resumed" if (spec.out / RUN_FILE).exists() else "started")
             train(spec.cfg, out=spec.out, progress=progress, device=device, workers=1)
             _log(out, spec, "finished")
         return
-    from selfplay.progress import RunsProgress
 
     with (
         RunsProgress([(s.name, s.cfg.timesteps) for s in todo], enabled=progress) as bar,
@@ -415,8 +412,6 @@ def _executor(backend: str, jobs: int, device: str):
         with RayExecutor(require_ray(), device) as tasks:
             yield tasks, Queue(actor_options={"num_cpus": 0}), True
         return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
 
     ctx = mp.get_context("spawn")  # workers are this process's children: _job_started watches for its death
     progress = ctx.Queue()
@@ -427,7 +422,6 @@ def _executor(backend: str, jobs: int, device: str):
 def _schedule(
     out: Path, todo: list[RunSpec], done: set[Path], jobs: int, device: str, bar, pool, queue, shipped: bool
 ) -> None:
-    from concurrent.futures import FIRST_COMPLETED, wait
 
     pending: list[RunSpec] = list(todo)
     running: dict[Any, RunSpec] = {}
@@ -435,7 +429,7 @@ def _schedule(
         while pending or running:
             for spec in [s for s in pending if s.after is None or s.after in done][: jobs - len(running)]:
                 pending.remove(spec)
-                _log(out, spec, "resumed" if (spec.out / "run.json").exists() else "started")
+                _log(out, spec, "resumed" if (spec.out / RUN_FILE).exists() else "started")
                 args = (spec.cfg.to_dict(), str(spec.out), device, queue if shipped else None)
                 running[pool.submit(_train_job, *args)] = spec
             finished, _ = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -453,7 +447,6 @@ def _schedule(
 
 
 def _drain(queue, bar) -> None:
-    import queue as queues
 
     with contextlib.suppress(queues.Empty):
         while True:
@@ -485,8 +478,6 @@ def _job_started(queue) -> None:
 def _train_job(cfg_data: dict[str, Any], out: str, device: str, queue=None) -> str:
     """One training in a worker process or Ray task; its progress goes to ``queue`` (Ray) or to the queue the
     process pool gave the worker (local)."""
-    from selfplay.progress import UPDATE_EVERY
-    from selfplay.train import train
 
     name, calls, queue = Path(out).name, [0], queue if queue is not None else _PROGRESS_QUEUE
 
@@ -502,10 +493,8 @@ def _train_job(cfg_data: dict[str, Any], out: str, device: str, queue=None) -> s
 
 
 def _rate_and_report(cfg: ExperimentConfig, specs: list[RunSpec], progress: bool, device: str, backend: str) -> Path:
-    from selfplay.reports.experiment import build_experiment_report
-    from tournaments.tournament import TournamentConfig, run_tournament
 
     tcfg = TournamentConfig(runs=tuple(s.out for s in specs), out=cfg.out / "tournament", **cfg.tournament)
     result = run_tournament(tcfg, progress=progress, device=device, backend=backend)  # on the connection made above
-    print(f"tournament: {result.played} games played, {result.reused} reused, in {result.out}")
+    print(f"tournament: {result.played} games played, {result.reused} reused, in {result.folder}")
     return build_experiment_report(cfg, specs, result)

@@ -57,11 +57,11 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.utils import explained_variance
 
 from selfplay.atomic import read_arrays, write_arrays
-from selfplay.engine import EngineState
 from selfplay.errors import UsageError
 from selfplay.games import GameFactory, make_games
 from selfplay.learners import unchecked_distributions
 from selfplay.paradigms import Paradigm, check_scripted, teacher_of
+from selfplay.run import CheckpointState, EngineState
 
 CLONE = "clone"
 """The opponent that is the clones themselves (and the learning side's driver in DAgger rounds)."""
@@ -180,8 +180,8 @@ class Imitation:
             self._load_dataset(run_dir / "checkpoints" / str(state.env_steps) / DATASET_FILE)
 
     # --- what a checkpoint holds --------------------------------------------------------
-    def snapshot_state(self) -> dict[str, Any]:
-        return self.state.to_dict() | {"reward_scalers": self.scalers}
+    def snapshot_state(self) -> CheckpointState:
+        return CheckpointState(progress=self.state, reward_scalers=self.scalers)
 
     def checkpoint_files(self) -> dict[str, Callable[[Path], None]]:
         return {DATASET_FILE: self._save_dataset}

@@ -7,6 +7,7 @@ from pathlib import Path
 import pandas as pd
 from stable_baselines3.common.logger import KVWriter, Logger, TensorBoardOutputFormat
 
+from selfplay.run import PROGRESS_FILE
 from selfplay.sb3_internals import ResumableCSVOutputFormat
 
 ENV_STEPS_KEY = "time/env_steps"
@@ -25,7 +26,7 @@ def truncate_progress(path: Path, env_steps: int) -> None:
 def policy_logger(folder: Path, tensorboard: bool = True) -> Logger:
     """SB3's logger for one policy of a run: ``folder/progress.csv`` (continued on resume) and TensorBoard events."""
     folder.mkdir(parents=True, exist_ok=True)
-    formats: list[KVWriter] = [ResumableCSVOutputFormat(str(folder / "progress.csv"))]
+    formats: list[KVWriter] = [ResumableCSVOutputFormat(str(folder / PROGRESS_FILE))]
     if tensorboard:
         formats.append(TensorBoardOutputFormat(str(folder)))
     return Logger(folder=str(folder), output_formats=formats)

@@ -22,13 +22,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from selfplay.errors import UsageError
-from selfplay.run import Player, RunRecord, checkpoint_player, scripted_player, split_side
+from selfplay.players import resolve_player
+from selfplay.run import Player
 
 DEFAULT = "default"
 DRAW_STREAM = 0x4D49  # keeps the mixture's draws apart from the engine's other seeded streams
@@ -36,42 +36,14 @@ DRAW_STREAM = 0x4D49  # keeps the mixture's draws apart from the engine's other 
 
 def parse_members(names: tuple[str, ...], entry, env) -> tuple[Player, ...]:
     """The players ``names`` stand for (``default`` as a player of that id), each checked against the game
-    ``entry`` (``env`` a probe of it)."""
-    from selfplay.paradigms import check_scripted
-
+    ``entry`` (``env`` a probe of it) for every seat, since a member may meet the learner on either side."""
     members = []
     for name in names:
         if name == DEFAULT:
             members.append(Player(DEFAULT, paradigm=""))
-        elif name in entry.scripted:
-            check_scripted(entry, env, name)
-            members.append(scripted_player(name))
         else:
-            members.append(_checkpoint_member(name, entry, env))
+            members.append(resolve_player(entry, env, name, what="mixture member", also=(DEFAULT,))[0])
     return tuple(members)
-
-
-def _checkpoint_member(name: str, entry, env) -> Player:
-    from selfplay.space_signatures import space_signature
-
-    head = split_side(name)[0]
-    if "/" not in head and "@" not in head and not Path(head).is_dir():
-        raise UsageError(
-            f"mixture member {name!r} is neither default, a scripted player of {entry.name} "
-            f"({', '.join(entry.scripted)}) nor a checkpoint RUN[@STEP][:SIDE]"
-        )
-    (player,) = checkpoint_player(name)
-    info = RunRecord.load(player.run)
-    if info.env_id != entry.env_id:
-        raise UsageError(f"mixture member {name}: a run of {info.env_id}, this game is {entry.env_id}")
-    for seat in env.possible_agents:
-        role = entry.role(seat)
-        record = info.policies.get(player.policies.get(role, ""))
-        if record is None:
-            raise UsageError(f"mixture member {name}: side {player.side} has no policy for the role {role}")
-        if record.observation_space != space_signature(env.observation_space(seat)):
-            raise UsageError(f"mixture member {name}: {record.seat}'s observations do not fit seat {seat}")
-    return player
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Turn player names from the command line into tournament players for a replay.
+"""Turn player names (the command line's, a mixture's members) into players checked against a game.
 
 A player is a scripted name (``heuristic``, ``random``, ``noop``) or a
 checkpoint ``runs/NAME[@STEP][:SIDE]`` (the run's last checkpoint and its
@@ -19,6 +19,7 @@ from selfplay.run import Player, PolicyRecord, RunRecord, checkpoint_player, spl
 
 
 def is_checkpoint(name: str) -> bool:
+    """Whether a player name is a checkpoint ``RUN[@STEP][:SIDE]`` rather than a scripted player's name."""
     return "/" in name or "@" in name or Path(split_side(name)[0]).is_dir()
 
 
@@ -41,31 +42,47 @@ def checkpoint_options(entry: EnvEntry, names: list[str]) -> dict[str, Any]:
     return options
 
 
-def resolve_player(entry: EnvEntry, env: ParallelEnv, name: str, side: str) -> tuple[Player, dict[str, PolicyRecord]]:
-    """The player ``name`` for ``side`` of this game, and its run's policy records ({} if scripted).
+def resolve_player(
+    entry: EnvEntry,
+    env: ParallelEnv,
+    name: str,
+    seats: list[str] | None = None,
+    what: str = "player",
+    also: tuple[str, ...] = (),
+) -> tuple[Player, dict[str, PolicyRecord]]:
+    """The player ``name`` checked against this game, and its run's policy records ({} if scripted).
 
-    UsageError for an unknown name, a checkpoint of another env, or one whose
-    policies observe a different shape than this game gives.
+    :param entry: the game's registry entry.
+    :param env: a game made with the options it will play under (its seats' spaces are checked).
+    :param name: a scripted player of the game or a checkpoint ``RUN[@STEP][:SIDE]``.
+    :param seats: the seats it will take (default: every seat, for a player that may take either side).
+    :param what: what the caller calls it in an error (``player``, ``mixture member``).
+    :param also: other names the caller accepts, listed as valid in the error for an unknown name.
+    :raises UsageError: an unknown name, a checkpoint of another game, or one that lacks a policy for a role of
+        ``seats`` or whose policies observe another shape than this game gives.
     """
     if name in entry.scripted:
         check_scripted(entry, env, name)
         return Player(id=name, scripted=name), {}
     if not is_checkpoint(name):
+        valid = ", ".join([*also, *sorted(entry.scripted)])
         raise UsageError(
-            f"unknown player {name!r} for env {entry.name}; valid: {', '.join(sorted(entry.scripted))} "
-            "or a checkpoint RUN[@STEP][:SIDE]"
+            f"unknown {what} {name!r} for env {entry.name}; valid: {valid} or a checkpoint RUN[@STEP][:SIDE]"
         )
     (player,) = checkpoint_player(name)
     info = RunRecord.load(player.run)
     if info.env != entry.name:
-        raise UsageError(f"{name} is a {info.env} checkpoint; this game is {entry.name}")
-    for seat in entry.teams(env)[side]:
-        r = entry.role(seat)
-        if r not in player.policies:
-            raise UsageError(f"{name} has no {r} policy (it has {', '.join(player.policies)})")
-        shape = info.policies[player.policies[r]].observation_space["shape"]
-        if tuple(shape) != env.observation_space(seat).shape:
-            raise UsageError(
-                f"{name}: its {r} observes shape {tuple(shape)}, this game gives {env.observation_space(seat).shape}"
-            )
+        raise UsageError(f"{what} {name} is a {info.env} checkpoint; this game is {entry.name}")
+    if info.env_id != entry.env_id:
+        raise UsageError(f"{what} {name} is a {info.env_id} checkpoint; this game is {entry.env_id}")
+    for seat in seats if seats is not None else env.possible_agents:
+        role = entry.role(seat)
+        if role not in player.policies:
+            raise UsageError(f"{what} {name} has no {role} policy (it has {', '.join(player.policies)})")
+        shape, given = (
+            tuple(info.policies[player.policies[role]].observation_space["shape"]),
+            env.observation_space(seat).shape,
+        )
+        if shape != given:
+            raise UsageError(f"{what} {name}: its {role} observes shape {shape}, this game gives {given}")
     return player, info.policies

@@ -26,6 +26,8 @@ from selfplay.errors import UsageError
 
 RUN_FORMAT = 1
 RUN_FILE = "run.json"
+STATE_FILE = "state.json"  # in every checkpoint folder: CheckpointState
+PROGRESS_FILE = "progress.csv"  # in every policy's log folder
 
 
 def package_versions() -> dict[str, str]:
@@ -201,6 +203,24 @@ class Player:
     def zip_for(self, role: str) -> Path:
         return checkpoint_dir(Path(self.run), self.step) / f"{self.policies[role]}.zip"
 
+    @classmethod
+    def of_checkpoint(cls, run_dir: str | os.PathLike, info: RunRecord, step: int, side: str) -> Player:
+        """The player ``side`` of ``run_dir``'s checkpoint at ``step`` (``info``: its run.json), id ``RUN@STEP:SIDE``.
+
+        :param run_dir: the run folder; its name starts the id.
+        :param info: the run's record, which names the side's policies.
+        :param step: a checkpoint's env step.
+        :param side: one of ``info.players``.
+        """
+        return cls(
+            id=f"{Path(run_dir).name}@{step}:{side}",
+            run=str(run_dir),
+            paradigm=info.paradigm,
+            step=step,
+            side=side,
+            policies=dict(info.players[side]),
+        )
+
 
 def scripted_player(name: str) -> Player:
     """The scripted anchor ``name``: one of the game's ``EnvEntry.scripted`` (checked by
@@ -221,17 +241,7 @@ def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
     if side not in info.players:
         raise UsageError(f"{ref.run_dir} has no player {side!r}; it has {', '.join(info.players)}")
     chosen = [ref.step] if ref.step is not None else checkpoint_steps(ref.run_dir) if steps == "all" else [last]
-    return [
-        Player(
-            id=f"{Path(ref.run_dir).name}@{step}:{side}",
-            run=str(ref.run_dir),
-            paradigm=info.paradigm,
-            step=step,
-            side=side,
-            policies=dict(info.players[side]),
-        )
-        for step in chosen
-    ]
+    return [Player.of_checkpoint(ref.run_dir, info, step, side) for step in chosen]
 
 
 def checkpoint_steps(run_dir: Path) -> list[int]:
@@ -246,8 +256,73 @@ def checkpoint_dir(run_dir: Path, step: int) -> Path:
     return Path(run_dir) / "checkpoints" / str(step)
 
 
-def write_checkpoint(run_dir: Path, step: int, files: dict[str, Any], state: dict[str, Any]) -> Path:
-    """Write ``files`` (name -> callable(path)) and state.json into a temp folder, then rename it.
+def log_dir(run_dir: str | os.PathLike, policy: str) -> Path:
+    """``RUN/logs/POLICY/``: the policy's SB3 logger output, ``progress.csv`` and TensorBoard events."""
+    return Path(run_dir) / "logs" / policy
+
+
+def progress_csv(run_dir: str | os.PathLike, policy: str) -> Path:
+    """``RUN/logs/POLICY/progress.csv``: one row per PPO update of the policy."""
+    return log_dir(run_dir, policy) / PROGRESS_FILE
+
+
+@dataclass
+class EngineState:
+    """Where a run is; saved with every checkpoint so ``--resume`` continues from there."""
+
+    env_steps: int = 0
+    """Env steps of the game so far, over all copies and phases."""
+    phase: int = 0
+    phase_steps: int = 0
+    slot: int = 0
+    episodes: int = 0
+    slot_start_rollouts: dict[str, int] = field(default_factory=dict)
+    """Each active learner's updates when the slot became active (rotation counts from there)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class CheckpointState:
+    """A checkpoint's ``state.json``: where the run is and what its learners and opponents carry besides the
+    models (the rollouts in progress are arrays beside it, ``NAME.rollout.npz``).
+
+    On disk the :class:`EngineState` fields sit at the top level, next to the others.
+    """
+
+    progress: EngineState
+    reward_scalers: dict[str, dict] = field(default_factory=dict)
+    """policy -> :meth:`selfplay.learners.RewardScaler.state` (an imitation run: what each value head was fitted
+    under)."""
+    pool: dict[str, Any] | None = None
+    """:meth:`selfplay.pool.OpponentPool.state`, for runs with an opponent pool."""
+    mixture: dict[str, Any] | None = None
+    """:meth:`selfplay.mixture.Mixture.state`, for runs against a mixture."""
+    learners: dict[str, dict] | None = None
+    """policy -> its rollout's counters (:meth:`selfplay.learners.Learner.rollout_state`); None for imitation."""
+
+    def to_json(self) -> dict[str, Any]:
+        optional = {"pool": self.pool, "mixture": self.mixture, "learners": self.learners}
+        extra = {k: v for k, v in optional.items() if v is not None}
+        return self.progress.to_dict() | {"reward_scalers": self.reward_scalers} | extra
+
+    @classmethod
+    def load(cls, folder: Path) -> CheckpointState:
+        """``folder/state.json``; ValueError (or OSError) if it is unreadable or holds no engine state: the
+        checkpoint is damaged."""
+        saved = json.loads((Path(folder) / STATE_FILE).read_text())
+        if not isinstance(saved, dict) or "env_steps" not in saved:
+            raise ValueError(f"{STATE_FILE} holds no engine state")
+        others = {name: saved.pop(name) for name in ("reward_scalers", "pool", "mixture", "learners") if name in saved}
+        try:
+            return cls(EngineState(**saved), **others)
+        except TypeError as e:
+            raise ValueError(f"{STATE_FILE}: {e}") from None
+
+
+def write_checkpoint(run_dir: Path, step: int, files: dict[str, Any], state: CheckpointState) -> Path:
+    """Write ``files`` (name -> callable(path)) and ``state`` (state.json) into a temp folder, then rename it.
 
     The folder appears under its final name only when every file is written,
     so a killed run leaves no half checkpoint behind.
@@ -256,7 +331,7 @@ def write_checkpoint(run_dir: Path, step: int, files: dict[str, Any], state: dic
     def fill(tmp: Path) -> None:
         for name, write in files.items():
             write(tmp / name)
-        (tmp / "state.json").write_text(json.dumps(state, indent=2) + "\n")
+        (tmp / STATE_FILE).write_text(json.dumps(state.to_json(), indent=2) + "\n")
 
     return write_folder_atomic(checkpoint_dir(run_dir, step), fill)
 

@@ -10,7 +10,7 @@ import pandas as pd
 from rich.console import Console
 from rich.table import Table
 
-from selfplay.run import RunRecord
+from selfplay.run import RunRecord, progress_csv
 
 
 def training_summary(run_dir: Path) -> pd.DataFrame:
@@ -18,7 +18,7 @@ def training_summary(run_dir: Path) -> pd.DataFrame:
     info = RunRecord.load(run_dir)
     rows = []
     for name, record in info.policies.items():
-        path = Path(run_dir) / "logs" / name / "progress.csv"
+        path = progress_csv(run_dir, name)
         row = {
             "policy": name,
             "frozen": record.frozen,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import json
 import shutil
 import sys
 from collections.abc import Callable
@@ -17,7 +16,7 @@ from envs.registry import get_env
 from selfplay.atomic import read_arrays
 from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
-from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine, EngineState
+from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine
 from selfplay.errors import UsageError
 from selfplay.imitation import Imitation
 from selfplay.logs import policy_logger, truncate_progress
@@ -26,12 +25,16 @@ from selfplay.policies import algo_key, load_model, make_model, raise_action_std
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
 from selfplay.run import (
     RUN_FILE,
+    CheckpointState,
+    EngineState,
     Player,
     PolicyRecord,
     RunRecord,
     RunRef,
     checkpoint_dir,
     checkpoint_steps,
+    log_dir,
+    progress_csv,
     remove_stale_temp,
     set_aside_damaged,
     write_checkpoint,
@@ -195,7 +198,7 @@ def train(
     cfg, plan, models = start.plan.cfg, start.plan, start.models
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
-            model.set_logger(policy_logger(start.run_dir / "logs" / name))
+            model.set_logger(policy_logger(log_dir(start.run_dir, name)))
     engine: Engine | Imitation
     if plan.paradigm.name == "imitate":
         engine = Imitation(plan, models, start.state, start.run_dir, _checkpoint_saver(start), start.scalers)
@@ -288,8 +291,7 @@ def _checkpoint_saver(start: _Start) -> Callable[[Any], None]:
 def clone_scalers(plan: Plan) -> dict[str, dict]:
     """The reward scaler statistics the clones' value heads were fitted under, for the policies they start."""
     assert plan.init is not None
-    saved = json.loads((checkpoint_dir(Path(plan.init["run"]), plan.init["step"]) / "state.json").read_text())
-    theirs = saved.get("reward_scalers", {})
+    theirs = CheckpointState.load(checkpoint_dir(Path(plan.init["run"]), plan.init["step"])).reward_scalers
     return {name: theirs[source] for name, source in plan.init["policies"].items() if source in theirs}
 
 
@@ -403,7 +405,7 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         damaged: dict[int, str] = {}
         for step in reversed(steps):
             try:
-                models, saved = _load_checkpoint(plan, checkpoint_dir(run_dir, step))
+                models, saved, arrays = _load_checkpoint(plan, checkpoint_dir(run_dir, step))
                 break
             except Exception as e:  # noqa: BLE001 - whatever the zip or state.json holds, the checkpoint is damaged
                 damaged[step] = f"{type(e).__name__}: {e}".splitlines()[0]
@@ -416,32 +418,31 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
             print(f"checkpoint {bad} of {run_dir} is damaged ({why}); moved to {target}", file=sys.stderr)
         if damaged:
             print(f"resuming {run_dir} from checkpoint {step}, the newest intact one", file=sys.stderr)
-        scalers = saved.pop("reward_scalers", {})
-        opponents = {key: saved.pop(key) for key in ("pool", "mixture") if key in saved}
-        counters, arrays = saved.pop("learners", {}), saved.pop("rollouts", {})
+        opponents = {
+            key: value for key, value in (("pool", saved.pool), ("mixture", saved.mixture)) if value is not None
+        }
+        counters = saved.learners or {}
         rollouts = {name: (arrays[name], counters[name]) for name in arrays if name in counters}
-        state = EngineState(**saved)
         for name in models:
-            truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
-        return models, state, scalers, opponents, rollouts
+            truncate_progress(progress_csv(run_dir, name), saved.progress.env_steps)
+        return models, saved.progress, saved.reward_scalers, opponents, rollouts
     return _fresh_models(plan), EngineState(), {}, {}, {}
 
 
-def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
-    """The models and the engine state saved in one checkpoint folder; raises if any file is damaged."""
+def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, CheckpointState, dict]:
+    """The models, the state and each learner's rollout arrays saved in one checkpoint folder; raises if any file
+    is damaged."""
     cfg = plan.cfg
-    saved = json.loads((folder / "state.json").read_text())
-    if not isinstance(saved, dict) or "env_steps" not in saved:
-        raise ValueError("state.json holds no engine state")
+    saved = CheckpointState.load(folder)
     models = {
         name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs, plan.device)
         for name in plan.paradigm.policies
     }
     arrays = {path.name: read_arrays(path) for path in folder.glob("*.npz")}  # every array file must read
-    saved["rollouts"] = {
+    rollouts = {
         name: arrays[name + ROLLOUT_SUFFIX] for name in plan.paradigm.policies if name + ROLLOUT_SUFFIX in arrays
     }
-    return models, saved
+    return models, saved, rollouts
 
 
 def holds_config(run_dir: Path, cfg: TrainConfig) -> bool:

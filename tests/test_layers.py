@@ -9,7 +9,6 @@ COMMANDS = (
     "selfplay.train",
     "selfplay.experiment",
     "selfplay.play",
-    "selfplay.players",
     "selfplay.reports",
     "selfplay.__main__",
 )

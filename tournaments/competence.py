@@ -21,6 +21,7 @@ import pandas as pd
 from envs.registry import EnvEntry
 from selfplay.run import Player, RunRecord
 from tournaments.matches import PolicyCache, plan_matches, play_batched
+from tournaments.store import MatchRecord
 
 YARDSTICK = "heuristic"
 """The scripted player every game's competence is judged against."""
@@ -43,19 +44,18 @@ def standing(
     specs = plan_matches([player, opponent], games, base_seed)
     rows: list[dict[str, Any]] = []
 
-    def ended(row: dict[str, Any]) -> None:
-        mine = 0 if row["player_a"] == player.id else 1
-        goals = row.get("goals", [np.nan, np.nan])
-        returns = (row["return_a"], row["return_b"])
+    def ended(game: MatchRecord) -> None:
+        mine = game.players.index(player.id)
+        goals = game.goals if game.goals is not None else [np.nan, np.nan]
         rows.append(
             {
-                "seed": row["seed"],
-                "leg": row["leg"],
-                "score": row["score_a"] if mine == 0 else 1.0 - row["score_a"],
+                "seed": game.seed,
+                "leg": game.leg,
+                "score": game.score_a if mine == 0 else 1.0 - game.score_a,
                 "goal": float(goals[mine]),
                 "opponent_goal": float(goals[1 - mine]),
-                "return": returns[mine],
-                "opponent_return": returns[1 - mine],
+                "return": game.returns[mine],
+                "opponent_return": game.returns[1 - mine],
             }
         )
 

@@ -31,7 +31,7 @@ from selfplay.learners import unchecked_distributions
 from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.policies import RecurrentActor
 from selfplay.run import Player, PolicyRecord
-from tournaments.ratings import pair_score
+from tournaments.store import MatchRecord
 
 BATCH = 32  # games stepped together by one process
 
@@ -176,38 +176,34 @@ class Game:
                 context.push([0], self.obs[seat][None], [actions[seat]], [rewards.get(seat, 0.0)])
         return rewards
 
-    def record(self) -> dict[str, Any]:
-        """The game's row: who played where, returns, and the result: the game's places (1 = best, shared in a
-        draw) and, for two players, score_a (1 / 0.5 / 0)."""
+    def record(self) -> MatchRecord:
+        """The game's record: who played where, returns, and the result (the game's places and its own fields)."""
         spec, players = self.spec, self.spec.players
         first_seats = [seats[0] for seats in self.seats]
         returns = [self.returns[s] for s in first_seats]
-        row: dict[str, Any] = {
-            "game": spec.key,
-            "seed": spec.seed,
-            "leg": spec.leg,
-            "steps": self.steps,
-            "seconds": round(time.perf_counter() - self.start, 3),
-            "players": [p.id for p in players],
-        }
-        row |= self.entry.result(self.env, returns, [self.infos.get(s, {}) for s in first_seats]) | (self.options or {})
+        result = self.entry.result(self.env, returns, [self.infos.get(s, {}) for s in first_seats])
+        goals = None
         if self.entry.goals:  # the game's task done at the end, per player: any of its seats (lander: landed)
             reached = self.entry.state(self.env, self.infos)[next(iter(self.entry.goals))]
             agents = list(self.env.possible_agents)
-            row["goals"] = [bool(any(reached[agents.index(s)] for s in seats)) for seats in self.seats]
-        if len(players) == 2:
-            for tag, p, seat in (("a", players[0], first_seats[0]), ("b", players[1], first_seats[1])):
-                row |= {
-                    f"player_{tag}": p.id,
-                    f"run_{tag}": p.run,
-                    f"paradigm_{tag}": p.paradigm,
-                    f"step_{tag}": p.step,
-                    f"side_{tag}": self.entry.side(seat),
-                }
-            row |= {"return_a": returns[0], "return_b": returns[1], "score_a": pair_score(*row["places"])}
-        else:
-            row |= {"returns": returns, "paradigms": [p.paradigm for p in players]}
-        return row
+            goals = [bool(any(reached[agents.index(s)] for s in seats)) for seats in self.seats]
+        pair = len(players) == 2  # two-player games name each player's run, step and side too
+        return MatchRecord(
+            game=spec.key,
+            seed=spec.seed,
+            leg=spec.leg,
+            steps=self.steps,
+            seconds=round(time.perf_counter() - self.start, 3),
+            players=[p.id for p in players],
+            places=result.pop("places"),
+            returns=returns,
+            paradigms=[p.paradigm for p in players],
+            result=result | (self.options or {}),
+            goals=goals,
+            runs=[p.run for p in players] if pair else [],
+            checkpoint_steps=[p.step for p in players] if pair else [],
+            sides=[self.entry.side(seat) for seat in first_seats] if pair else [],
+        )
 
 
 Forward = Callable[[Any, np.ndarray, list[tuple[int, str]]], "np.ndarray | None"]

@@ -3,26 +3,55 @@ record itself is :mod:`selfplay.run`'s)."""
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from selfplay.errors import UsageError
-from selfplay.run import Player, RunRecord, checkpoint_steps
+from selfplay.run import Player, PolicyRecord, RunRecord, checkpoint_steps
+
+
+@dataclass(frozen=True)
+class RunSet:
+    """What the runs that play one tournament (or one report's games) share, read from their run.json files."""
+
+    env: str
+    """The game's registry name."""
+    env_id: str
+    env_options: dict[str, Any]
+    """The first run's env options (training variants included; :func:`tournaments.tournament.game_options`
+    turns them into the options of rated games)."""
+    roles: dict[str, tuple[dict, dict]]
+    """role -> (observation space, action space) signatures, the same in every run."""
+    first_run: str
+    records: dict[str, dict[str, PolicyRecord]]
+    """run folder -> policy -> its record: what :class:`tournaments.matches.PolicyCache` loads checkpoints by."""
+
+
+def _run_facts(info: RunRecord, run_dir: Path) -> RunSet:
+    roles: dict[str, Any] = {}
+    for record in info.policies.values():
+        roles.setdefault(record.role, (record.observation_space, record.action_space))
+    return RunSet(info.env, info.env_id, info.env_options, roles, str(run_dir), {str(run_dir): info.policies})
 
 
 def expand_runs(
     run_dirs: list[Path], checkpoints: str = "last", learning_only: bool = False
-) -> tuple[list[Player], dict[str, Any]]:
-    """Players of every run (``checkpoints``: last, all or STEP,STEP,...; ``learning_only``: only the sides
-    that learned, not a frozen opponent) and the runs' shared env facts.
+) -> tuple[list[Player], RunSet]:
+    """Players of every run and what the runs share.
 
-    Runs must share env id and, role by role, observation and action spaces.
+    :param run_dirs: run folders; they must share env id and, role by role, observation and action spaces.
+    :param checkpoints: last, all or STEP,STEP,...
+    :param learning_only: only the sides that learned, not a frozen opponent (FOT's frozen team).
+    :return: the players (checkpoint by checkpoint, side by side) and the :class:`RunSet`.
     """
     if not run_dirs:
         raise UsageError("no runs given (an empty glob?)")
     check_distinct(run_dirs)
     players: list[Player] = []
-    reference: dict[str, Any] | None = None
+    reference: RunSet | None = None
+    records: dict[str, dict[str, PolicyRecord]] = {}
     for run_dir in run_dirs:
         info = RunRecord.load(run_dir)
         steps = checkpoint_steps(run_dir)
@@ -40,27 +69,16 @@ def expand_runs(
             missing = [s for s in chosen if s not in steps]
             if missing:
                 raise UsageError(f"{run_dir} has no checkpoint at {missing}; it has {steps}")
-        facts = _env_facts(info)
+        facts = _run_facts(info, run_dir)
         if reference is None:
-            reference = facts | {"first_run": str(run_dir)}
+            reference = facts
         else:
             _check_compatible(reference, facts, run_dir)
+        records |= facts.records
         sides = info.learning_sides() if learning_only else list(info.players)
-        for step in chosen:
-            for side, roles in ((side, info.players[side]) for side in sides):
-                players.append(
-                    Player(
-                        id=f"{Path(run_dir).name}@{step}:{side}",
-                        run=str(run_dir),
-                        paradigm=info.paradigm,
-                        step=step,
-                        side=side,
-                        policies=dict(roles),
-                    )
-                )
+        players += [Player.of_checkpoint(run_dir, info, step, side) for step in chosen for side in sides]
     assert reference is not None
-    reference["records"] = {str(run_dir): RunRecord.load(run_dir).policies for run_dir in run_dirs}
-    return players, reference
+    return players, dataclasses.replace(reference, records=records)
 
 
 def check_distinct(run_dirs: list[Path]) -> None:
@@ -82,18 +100,11 @@ def check_distinct(run_dirs: list[Path]) -> None:
         seen[where], names[run_dir.name] = run_dir, run_dir
 
 
-def _env_facts(info: RunRecord) -> dict[str, Any]:
-    roles: dict[str, Any] = {}
-    for record in info.policies.values():
-        roles.setdefault(record.role, (record.observation_space, record.action_space))
-    return {"env": info.env, "env_id": info.env_id, "roles": roles, "env_options": info.env_options}
-
-
-def _check_compatible(ref: dict[str, Any], facts: dict[str, Any], run_dir: Path) -> None:
-    if facts["env_id"] != ref["env_id"]:
+def _check_compatible(ref: RunSet, facts: RunSet, run_dir: Path) -> None:
+    if facts.env_id != ref.env_id:
         raise UsageError(
-            f"{run_dir} is a {facts['env_id']} run, {ref['first_run']} is {ref['env_id']}: cannot play them together"
+            f"{run_dir} is a {facts.env_id} run, {ref.first_run} is {ref.env_id}: cannot play them together"
         )
-    for role, sig in facts["roles"].items():
-        if role in ref["roles"] and ref["roles"][role] != sig:
-            raise UsageError(f"{run_dir}: its {role} spaces differ from {ref['first_run']}'s")
+    for role, sig in facts.roles.items():
+        if role in ref.roles and ref.roles[role] != sig:
+            raise UsageError(f"{run_dir}: its {role} spaces differ from {ref.first_run}'s")

@@ -5,6 +5,7 @@
   with :func:`bootstrap_bradley_terry` for 95% intervals.
 - :func:`crossplay` and :func:`nash_averaging` (Balduzzi et al. 2018).
 - :func:`plackett_luce` for N-car races (openskill); :func:`pairwise` turns races into pairs.
+- :func:`headline_rating`: which of them a ranking leads with.
 """
 
 from __future__ import annotations
@@ -22,6 +23,12 @@ CLOSENESS = 200.0  # Elo points: opponents are drawn with weight exp(-|rating ga
 ELO_SCALE = 400.0 / math.log(10.0)  # natural-log strengths -> Elo points
 PRIOR_GAMES = 1.0  # BT: each player also draws this many virtual games against a 0-rated reference
 BOOTSTRAP = 200
+
+
+def headline_rating(ratings: pd.DataFrame) -> str:
+    """The column a ranking leads with: ``bt`` (Bradley-Terry) where it rated anyone, else ``elo`` (Bradley-Terry
+    fails on a disconnected game graph; Elo never does)."""
+    return "bt" if "bt" in ratings and ratings["bt"].notna().any() else "elo"
 
 
 def pair_score(place_a: int, place_b: int) -> float:

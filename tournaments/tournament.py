@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -15,16 +16,16 @@ import numpy as np
 import pandas as pd
 
 from envs.registry import EnvEntry, get_env
-from selfplay.atomic import write_atomic
 from selfplay.cluster import check_backend
 from selfplay.errors import UsageError
 from selfplay.paradigms import check_scripted
-from selfplay.run import Player, scripted_player, write_json
+from selfplay.run import Player, scripted_player
 from selfplay.space_signatures import space_signature
 from tournaments import ratings as R
+from tournaments.folder import Tournament, record_of
 from tournaments.matches import BATCH, PolicyCache, RayPool, WorkerPool, plan_matches, play_batched, tournament_id
-from tournaments.players import expand_runs
-from tournaments.store import MatchTable
+from tournaments.players import RunSet, expand_runs
+from tournaments.store import MatchRecord, MatchTable
 
 DEFAULT_SEEDS = 4  # seeds per pairing; each is played twice (sides swapped)
 
@@ -79,38 +80,27 @@ class TournamentConfig:
             raise UsageError(f"--k must be positive, got {self.k}")
 
 
-@dataclass
-class TournamentResult:
-    out: Path
-    played: int
-    reused: int
-    matches: pd.DataFrame
-    ratings: pd.DataFrame
-    crossplay: pd.DataFrame
-    warnings: list[str] = field(default_factory=list)
-
-
 def run_tournament(
     cfg: TournamentConfig,
     progress: bool = True,
     device: str = "cpu",
     backend: str = "local",
     address: str | None = None,
-) -> TournamentResult:
+) -> Tournament:
     """Play ``cfg``'s missing games (policies on torch ``device``; ``backend`` ray: as Ray tasks on the cluster at
     ``address``, see :mod:`selfplay.cluster`), then rate every player from the match table."""
     cfg.validate()
     check_backend(backend, address)
-    players, facts, entry = _checked_players(cfg)
-    env_options = game_options(entry, facts, cfg.cars, cfg.anchors)
-    out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{facts['env']}"
-    tid = tournament_id(facts["env_id"], cfg.stochastic, cfg.seeds, cfg.base_seed, cfg.cars)
+    players, run_set, entry = _checked_players(cfg)
+    env_options = game_options(entry, run_set, cfg.cars, cfg.anchors)
+    out = Path(cfg.out) if cfg.out else Path("runs") / f"tournament_{run_set.env}"
+    tid = tournament_id(run_set.env_id, cfg.stochastic, cfg.seeds, cfg.base_seed, cfg.cars)
     table = MatchTable(out / f"matches_{tid}.jsonl")
     done = table.keys()
     planned = plan_matches(players, cfg.seeds, cfg.base_seed, cfg.cars, cfg.anchor_seeds)
     specs = [s for s in planned if s.key not in done]
     reused = len(planned) - len(specs)
-    cache = PolicyCache(facts["records"], device)
+    cache = PolicyCache(run_set.records, device)
     for p in players:  # load (and so validate) every checkpoint before any game
         for role in p.policies:
             cache.get(p, role)
@@ -125,8 +115,8 @@ def run_tournament(
         pool = WorkerPool(cache, workers)
     with pool, Counter("tournament", len(specs), "games", enabled=progress) as bar:
 
-        def on_result(row: dict[str, Any]) -> None:
-            table.append(row | {"tournament": tid})
+        def on_result(record: MatchRecord) -> None:
+            table.append(dataclasses.replace(record, tournament=tid))
             bar.advance()
 
         if isinstance(pool, WorkerPool | RayPool):
@@ -137,9 +127,8 @@ def run_tournament(
     games = table.frame()
     games = games[games["game"].isin(planned_keys)]
     result = rate(games, players, cfg, orders=bool(entry.players_option))
-    result.out, result.played, result.reused = out, len(specs), reused
-    write_outputs(result, entry.name)
-    _write_meta(out, tid, facts, cfg, len(games), result.warnings)
+    result.folder, result.played, result.reused = out, len(specs), reused
+    result.save(entry.name, record_of(tid, run_set.env, run_set.env_id, cfg, len(games), result.warnings))
     return result
 
 
@@ -149,55 +138,28 @@ def default_workers(games: int) -> int:
 
 
 def _checked_players(cfg: TournamentConfig) -> tuple[list[Player], dict[str, Any], EnvEntry]:
-    """The tournament's players (every checkpoint asked for, then the anchors), its runs' facts and its game."""
-    players, facts = expand_runs(list(cfg.runs), cfg.checkpoints, cfg.learning_only)
+    """The tournament's players (every checkpoint asked for, then the anchors), what its runs share and its game."""
+    players, run_set = expand_runs(list(cfg.runs), cfg.checkpoints, cfg.learning_only)
     if len(set(cfg.anchors)) < len(cfg.anchors):
         raise UsageError(f"--anchors names a player twice: {' '.join(cfg.anchors)}")
     players += [scripted_player(name) for name in cfg.anchors]
     if len(players) < 2:
         raise UsageError("a tournament needs at least two players (add runs, --checkpoints all, or --anchors)")
-    entry = get_env(facts["env"])
+    entry = get_env(run_set.env)
     if cfg.cars != 2 and not entry.players_option:
-        raise UsageError(f"--cars is for racing; {facts['env']} games have two sides")
+        raise UsageError(f"--cars is for racing; {run_set.env} games have two sides")
     if cfg.cars > len(players):
         raise UsageError(f"--cars {cfg.cars} needs at least {cfg.cars} players, got {len(players)}")
-    return players, facts, entry
+    return players, run_set, entry
 
 
-def _write_meta(out: Path, tid: str, facts: dict[str, Any], cfg: TournamentConfig, games: int, warnings) -> None:
-    """tournament.json: the tournament's id, settings, game count and warnings."""
-    write_json(
-        out / "tournament.json",
-        {
-            "id": tid,
-            "env": facts["env"],
-            "env_id": facts["env_id"],
-            "runs": [str(r) for r in cfg.runs],
-            "checkpoints": cfg.checkpoints,
-            "anchors": list(cfg.anchors),
-            "cars": cfg.cars,
-            "seeds": cfg.seeds,
-            "anchor_seeds": cfg.anchor_seeds,
-            "base_seed": cfg.base_seed,
-            "stochastic": cfg.stochastic,
-            "rounds": cfg.rounds,
-            "k": cfg.k,
-            "initial": cfg.initial,
-            "anchor": cfg.anchor,
-            "bootstrap": cfg.bootstrap,
-            "games": games,
-            "warnings": warnings,
-        },
-    )
-
-
-def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[str, ...] = ()) -> dict[str, Any]:
+def game_options(entry, run_set: RunSet, cars: int = 2, scripted: tuple[str, ...] = ()) -> dict[str, Any]:
     """Options of the games the runs' policies meet in: ``cars`` players, no solo-car layout.
 
     UsageError if the policies observe a different shape than these games give,
     or a ``scripted`` player cannot play them.
     """
-    env_options = dict(facts["env_options"])
+    env_options = dict(run_set.env_options)
     env_options.pop("reward", None)  # games are scored on the env's own reward (lander: net), not a training variant
     if entry.players_option:
         env_options[entry.players_option] = cars
@@ -207,7 +169,7 @@ def game_options(entry, facts: dict[str, Any], cars: int = 2, scripted: tuple[st
         check_scripted(entry, probe, name)
     game_space = probe.observation_space(probe.possible_agents[0])
     actions = {entry.role(seat): space_signature(probe.action_space(seat)) for seat in probe.possible_agents}
-    for record in (r for recs in facts["records"].values() for r in recs.values()):
+    for record in (r for recs in run_set.records.values() for r in recs.values()):
         if record.observation_space["shape"] != list(game_space.shape):
             raise UsageError(
                 f"policies observe shape {record.observation_space['shape']}, these games give {list(game_space.shape)}"
@@ -236,7 +198,7 @@ def _numbers(values: list[float]) -> str:
     return "[" + ", ".join(f"{v:g}" for v in values) + "]"
 
 
-def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig, orders: bool = False) -> TournamentResult:
+def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig, orders: bool = False) -> Tournament:
     """Every rating and table from the games: a pure function of the match table."""
     warnings: list[str] = []
     # Elo's passes and Plackett-Luce are online and the bootstrap resamples rows by position: rate the games
@@ -278,10 +240,10 @@ def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig, orde
     )
     frame["games"] = long.groupby("p")["s"].size().reindex(index).fillna(0).astype(int)
     frame["win_rate"] = long.groupby("p")["s"].mean().reindex(index)
-    frame = frame.sort_values("bt" if frame["bt"].notna().any() else "elo", ascending=False)
+    frame = frame.sort_values(R.headline_rating(frame), ascending=False)
     for group, shared in identical_players(races, players):
         warnings.append(identical_warning(group, shared))
-    return TournamentResult(Path("."), 0, 0, races, frame.reset_index(), cross, warnings)
+    return Tournament(Path("."), races, frame.reset_index(), cross, warnings)
 
 
 Outcome = tuple[float, ...]
@@ -371,44 +333,13 @@ def identical_warning(ids: list[str], shared: int) -> str:
     )
 
 
-def write_outputs(result: TournamentResult, env_name: str) -> None:
-    out = result.out
-    write_atomic(out / "ratings.csv", lambda tmp: result.ratings.to_csv(tmp, index=False))
-    write_atomic(out / "crossplay.csv", lambda tmp: result.crossplay.to_csv(tmp))
-    write_atomic(out / "matches.csv", lambda tmp: result.matches.to_csv(tmp, index=False))
-    write_atomic(out / "crossplay.png", lambda tmp: plot_crossplay(result.crossplay, tmp, env_name))
-
-
-def plot_crossplay(cross: pd.DataFrame, path: str, env_name: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = len(cross)
-    fig, ax = plt.subplots(figsize=(2.5 + 0.6 * n, 2 + 0.5 * n))
-    im = ax.imshow(cross.to_numpy(dtype=float), vmin=0, vmax=1, cmap="RdBu_r")
-    ax.set_xticks(range(n), cross.columns, rotation=60, ha="right", fontsize=7)
-    ax.set_yticks(range(n), cross.index, fontsize=7)
-    for i in range(n):
-        for j in range(n):
-            v = cross.iat[i, j]
-            if np.isfinite(v):
-                ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=6)
-    ax.set_title(f"{env_name}: mean score, row vs column", fontsize=9)
-    fig.colorbar(im, ax=ax, fraction=0.046)
-    fig.tight_layout()
-    fig.savefig(path, format="png", dpi=120)
-    plt.close(fig)
-
-
 def _fmt(column: str, value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.3f}" if column in ("nash_skill", "win_rate") else f"{value:.0f}"
     return str(value)
 
 
-def print_ratings(result: TournamentResult) -> None:
+def print_ratings(result: Tournament) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -424,7 +355,7 @@ def print_ratings(result: TournamentResult) -> None:
         "games",
         "win_rate",
     ]
-    table = Table(title=f"tournament {result.out}: {result.played} games played, {result.reused} reused")
+    table = Table(title=f"tournament {result.folder}: {result.played} games played, {result.reused} reused")
     for c in cols:
         table.add_column(c, justify="left" if c in ("player", "paradigm") else "right")
     for _, row in result.ratings.iterrows():

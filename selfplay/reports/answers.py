@@ -8,6 +8,7 @@ import pandas as pd
 
 from selfplay.reports import sanity, stats
 from tournaments.competence import YARDSTICK, parity, wilson
+from tournaments.ratings import headline_rating
 
 MIN_EPISODES = 30  # fewer evaluation episodes per group and session than this earn a warning
 ANCHORS = ("noop", "random", YARDSTICK)  # every contender meets each at the last checkpoint
@@ -231,7 +232,7 @@ def _head_to_head_answer(final: pd.DataFrame, paradigms: list[str], reward: str)
 
 def _rating_answer(ranking: pd.DataFrame, paradigms: list[str]) -> str:
     """How far apart the tournament rates the top two paradigms."""
-    key = "bt" if ranking["bt"].notna().any() else "elo"
+    key = headline_rating(ranking)
     compared = ranking[ranking["paradigm"].isin(paradigms)]
     top, second = compared.iloc[0], compared.iloc[1]
     apart = key == "bt" and top["ci_low"] > second["ci_high"]

@@ -187,7 +187,7 @@ def evaluate(
         rec.extras.append(entry.state(play.env, play.infos))
 
     def on_end(slot: int, play: Game) -> None:
-        chunks.append(_rows(recorders.pop(slot), play, entry, play.record()["places"]))
+        chunks.append(_rows(recorders.pop(slot), play, entry, play.record().places))
         on_game()
 
     play_batched(

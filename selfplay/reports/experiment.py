@@ -19,10 +19,11 @@ from selfplay.reports.answers import strategy_kind
 from selfplay.reports.document import Document, Section, Table
 from selfplay.run import RunRecord
 from tournaments.competence import YARDSTICK, parity, wilson
+from tournaments.ratings import headline_rating
 
 if TYPE_CHECKING:
     from selfplay.experiment import ExperimentConfig, RunSpec
-    from tournaments.tournament import TournamentResult
+    from tournaments.folder import Tournament
 
 POOLED = " (pooled)"
 """The anchor name of a mixture arm's pooled rows ends so: ``seen (pooled)``, ``held-out (pooled)``."""
@@ -126,12 +127,12 @@ def elo_table(final: pd.DataFrame, matches: pd.DataFrame, rounds: int, k: float)
     return pd.DataFrame(rows)
 
 
-def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result: TournamentResult) -> Path:
+def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result: Tournament) -> Path:
     runs, sides = seeds.common_sides(judged_runs(specs))
     players = seeds.learning_players(result.ratings, runs)
     scores = seeds.run_scores(players)
     final = seeds.final_scores(scores)
-    metric = "bt" if final["bt"].notna().all() else "elo"
+    metric = headline_rating(final)
     summary = seeds.arm_summary(final, metric).merge(seeds.arm_changes(scores, metric), on="arm", how="left")
     starts_apart = seeds.unequal_starts(scores, metric)
     results = seeds.pair_results(result.matches)

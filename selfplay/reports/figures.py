@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -15,6 +14,8 @@ import pandas as pd  # noqa: E402
 
 from selfplay.atomic import write_atomic  # noqa: E402
 from selfplay.reports.stats import FIT_MODELS, predict_curve  # noqa: E402
+from tournaments.ratings import headline_rating  # noqa: E402
+from tournaments.score_matrix import plot_score_matrix  # noqa: E402
 
 DPI = 110
 FIT_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (8, 2)))  # one line style per trend model
@@ -278,7 +279,7 @@ def grouped_bars(
 
 def ratings_intervals(ratings: pd.DataFrame, path: Path) -> Path:
     """Bradley-Terry rating of every player with its bootstrap 95% interval (Elo if BT is missing)."""
-    key = "bt" if ratings["bt"].notna().any() else "elo"
+    key = headline_rating(ratings)
     r = ratings.sort_values(key)
     fig, ax = plt.subplots(figsize=(7, 0.35 * len(r) + 1.2))
     colours = _colours(r["paradigm"])
@@ -336,14 +337,4 @@ def win_matrix(h2h: pd.DataFrame, path: Path) -> Path:
     m = pd.DataFrame(np.nan, index=arms, columns=arms)
     for row in h2h.itertuples(index=False):
         m.loc[row.arm_a, row.arm_b], m.loc[row.arm_b, row.arm_a] = row.win_rate_a, 1 - row.win_rate_a
-    fig, ax = plt.subplots(figsize=(1.1 * len(arms) + 2.2, 0.9 * len(arms) + 1.2))
-    im = ax.imshow(m.to_numpy(float), cmap="RdBu", vmin=0, vmax=1)
-    for i, j in itertools.product(range(len(arms)), repeat=2):
-        if np.isfinite(m.iat[i, j]):
-            ax.text(j, i, f"{m.iat[i, j]:.2f}", ha="center", va="center", fontsize=8)
-    ax.set_xticks(range(len(arms)), arms, rotation=20, ha="right")
-    ax.set_yticks(range(len(arms)), arms)
-    ax.set_xlabel("opponent arm")
-    ax.set_title("win rate of the row arm, final checkpoints", fontsize=9)
-    fig.colorbar(im, ax=ax, fraction=0.046)
-    return _save(fig, path)
+    return plot_score_matrix(m, path, "win rate of the row arm, final checkpoints", xlabel="opponent arm")

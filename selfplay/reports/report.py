@@ -35,11 +35,13 @@ from selfplay.reports import (
 )
 from selfplay.reports.document import Document, Section, Table
 from selfplay.reports.network import PolicyNetwork
-from selfplay.reports.tournament import TournamentData, contender_players, elo_table, load_tournament, paradigm_ratings
+from selfplay.reports.tournament import contender_players, elo_table, paradigm_ratings
 from selfplay.run import Player, RunRecord, RunRef, checkpoint_player, scripted_player, split_side
+from tournaments.folder import Tournament, crossplay_title
 from tournaments.matches import PolicyCache
 from tournaments.players import expand_runs
-from tournaments.tournament import game_options, plot_crossplay
+from tournaments.score_matrix import plot_score_matrix
+from tournaments.tournament import game_options
 
 
 @dataclass(frozen=True)
@@ -71,10 +73,10 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
     torch.set_num_threads(1)  # small batched forward passes: one thread is fastest (FACTS), and no OpenMP fights
     judged = [judged_sides(ref) for ref in cfg.runs]
     run_dirs = [Path(sides[0][0].run) for sides in judged]
-    _, facts = expand_runs(run_dirs, "all")  # same env and spaces for all, distinct runs, else a one-line error
-    entry = get_env(facts["env"])
-    env_options = game_options(entry, facts, scripted=(cfg.opponent,))
-    tourney = load_tournament(cfg.tournament, run_dirs) if cfg.tournament else None
+    _, run_set = expand_runs(run_dirs, "all")  # same env and spaces for all, distinct runs, else a one-line error
+    entry = get_env(run_set.env)
+    env_options = game_options(entry, run_set, scripted=(cfg.opponent,))
+    tourney = Tournament.load(cfg.tournament, run_dirs) if cfg.tournament else None
 
     by_paradigm = len({sides[0][0].paradigm for sides in judged}) > 1  # compare paradigms (seeds pooled)
     cands = []
@@ -98,7 +100,7 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
         scripted_player(cfg.opponent),
         tuple(scripted_player(a) for a in anchors),
     )
-    cache = PolicyCache(facts["records"], device)
+    cache = PolicyCache(run_set.records, device)
     last = sessions - 1
 
     from selfplay.progress import Counter
@@ -173,7 +175,7 @@ def run_labels(run_dirs: list[Path]) -> list[str]:
 
 
 def _document(
-    cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: TournamentData | None, cache, folder, seen
+    cfg, cands, sessions, records, entry, step_seconds, run_dirs, tourney: Tournament | None, cache, folder, seen
 ) -> Document:
     fig = folder / "figures"
     groups = sorted({c.group for c in cands})
@@ -206,7 +208,7 @@ def _document(
     doc.summary = answers.answers(anchors, trends, heads, cands, sessions, cfg.opponent, ranking, reward, task)
     doc.warnings = answers.warnings(mine, records[records["group"].isin(groups)], entry, sessions, cands, cfg.opponent)
     if tourney is not None:  # e.g. checkpoints that play identically: their ratings say nothing about learning
-        doc.warnings += [f"Tournament: {w}" for w in tourney.meta.get("warnings", [])]
+        doc.warnings += [f"Tournament: {w}" for w in tourney.warnings]
     return doc
 
 
@@ -328,7 +330,7 @@ def _training_section(run_dirs: list[Path], fig: Path) -> Section:
     return tr
 
 
-def _ratings_section(tourney: TournamentData, ranking: pd.DataFrame, env_name: str, fig: Path) -> Section:
+def _ratings_section(tourney: Tournament, ranking: pd.DataFrame, env_name: str, fig: Path) -> Section:
     """The tournament's ratings of every player and per paradigm, and its cross-play matrix."""
     rt = Section(
         "Ratings",
@@ -350,8 +352,7 @@ def _ratings_section(tourney: TournamentData, ranking: pd.DataFrame, env_name: s
             figures.ratings_intervals(tourney.ratings, fig / "ratings.png"),
         )
     )
-    path = fig / "crossplay.png"
-    plot_crossplay(tourney.crossplay, str(path), env_name)
+    path = plot_score_matrix(tourney.crossplay, fig / "crossplay.png", crossplay_title(env_name))
     rt.figures.append(("Cross-play: mean score of row vs column", path))
     return rt
 

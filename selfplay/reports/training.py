@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 
 from selfplay.logs import ENV_STEPS_KEY
-from selfplay.run import RunRecord
+from selfplay.run import RunRecord, progress_csv
 
 CURVE_METRICS = {"rollout/ep_rew_mean": "episode_reward", "train/approx_kl": "approx_kl"}
 SMOOTHING = 0.6  # TensorBoard's exponential smoothing weight
@@ -36,7 +36,7 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: lis
     for run_dir, label in zip(run_dirs, labels or [Path(d).name for d in run_dirs]):
         info = RunRecord.load(run_dir)
         for policy in info.policies:
-            path = Path(run_dir) / "logs" / policy / "progress.csv"
+            path = progress_csv(run_dir, policy)
             if not path.exists() or path.stat().st_size == 0:
                 continue
             log = pd.read_csv(path)

@@ -179,8 +179,8 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, s
         for progress in run.glob("logs/*/progress.csv"):  # every update logged once: no step trained twice
             steps = pd.read_csv(progress)["time/total_timesteps"]
             assert steps.is_monotonic_increasing and steps.is_unique
-    players, facts = expand_runs(sorted(exp.glob("*_s*")), "all", learning_only=True)
-    cache = PolicyCache(facts["records"])
+    players, run_set = expand_runs(sorted(exp.glob("*_s*")), "all", learning_only=True)
+    cache = PolicyCache(run_set.records)
     assert len(players) == 3 * 3 * (1 + 2)  # alone's learning side and sct's two, at 3 checkpoints of 3 seeds
     for player in players:  # every checkpoint loads
         for role in player.policies:

@@ -124,8 +124,8 @@ def test_mixed_states_teach_the_clone_what_its_teacher_ignores(tmp_path):
     teacher labels them, so the descender's labels stay those of its own block (the heuristic reads nothing
     else), and a fit trains on them."""
     from selfplay.config import TrainConfig
-    from selfplay.engine import EngineState
     from selfplay.imitation import Imitation
+    from selfplay.run import EngineState
 
     states, labels = _heuristic_states("red_descender", seed=90_000, episodes=2)
     imitation = Imitation.__new__(Imitation)  # only what _mixed_states reads

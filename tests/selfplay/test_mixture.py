@@ -156,9 +156,13 @@ def test_bad_mixtures_are_refused_with_nothing_written(tmp_path, capsys):
         ("fot", ["pool=mixture"], "needs its members in pool_mixture"),
         ("fot", ["pool_mixture=rammer"], "pool_mixture needs pool mixture"),
         ("fot", ["pool=mixture", "pool_mixture=rammer,rammer"], "names a member twice"),
-        ("fot", ["pool=mixture", "pool_mixture=rammer,bogus"], "'bogus' is neither default, a scripted player"),
+        (
+            "fot",
+            ["pool=mixture", "pool_mixture=rammer,bogus"],
+            "unknown mixture member 'bogus' for env lander; valid: default, ",
+        ),
         ("sct", ["pool=mixture", "pool_mixture=rammer"], "is for paradigms selfplay and fot"),
-        ("fot", ["pool=mixture", f"pool_mixture={racing}"], "a run of multiracing_v0"),
+        ("fot", ["pool=mixture", f"pool_mixture={racing}"], "is a racing checkpoint; this game is lander"),
         ("fot", ["pool=mixture", f"pool_mixture={tmp_path}/nothing@5"], "not a selfplay run"),
     ):
         args = ["train", "--paradigm", paradigm, "--out", str(tmp_path / "x"), "--no-progress"]

@@ -15,6 +15,7 @@ from tests.conftest import TINY
 from tournaments import matches
 from tournaments.matches import plan_matches
 from tournaments.players import expand_runs
+from tournaments.store import records_frame
 
 PIXELS = [
     "--env",
@@ -90,9 +91,9 @@ def test_tournament_between_pixel_runs_end_to_end(pixel_runs, tmp_path, capsys):
 
 def test_batched_games_play_exactly_like_one_at_a_time(pixel_runs, monkeypatch):
     """Per-game frame stacks and LSTM states: batching games must not mix them up."""
-    players, facts = expand_runs(pixel_runs)
+    players, run_set = expand_runs(pixel_runs)
     specs = [s for s in plan_matches(players, 1) if s.a.run != s.b.run]  # CnnPolicy vs CnnLstmPolicy: 8 games
-    entry, options = get_env("racing"), dict(facts["env_options"])
+    entry, options = get_env("racing"), dict(run_set.env_options)
     step = matches.Game.step
     actions: dict = {}
 
@@ -105,8 +106,10 @@ def test_batched_games_play_exactly_like_one_at_a_time(pixel_runs, monkeypatch):
     for name, play in (("batched", matches.play_batched), ("naive", matches.play_naive)):
         rows: list = []
         actions.clear()
-        play(specs, entry, options, matches.PolicyCache(facts["records"]), rows.append)
-        results[name] = pd.DataFrame(rows).set_index("game").sort_index()[["return_a", "return_b", "steps", "progress"]]
+        play(specs, entry, options, matches.PolicyCache(run_set.records), rows.append)
+        results[name] = (
+            records_frame(rows).set_index("game").sort_index()[["return_a", "return_b", "steps", "progress"]]
+        )
         played[name] = dict(actions)
     assert played["batched"].keys() == played["naive"].keys()
     for key, batched in played["batched"].items():
@@ -117,18 +120,18 @@ def test_batched_games_play_exactly_like_one_at_a_time(pixel_runs, monkeypatch):
 
 def test_stacked_and_forked_engines_play_the_naive_loops_games(lander_runs):
     """The greedy stacked forward pass (MLP policies of one shape together) and forked workers change nothing."""
-    players, facts = expand_runs([lander_runs / "sct", lander_runs / "fot"])
+    players, run_set = expand_runs([lander_runs / "sct", lander_runs / "fot"])
     specs = plan_matches(players, 1)
     entry = get_env("lander")
     results = {}
     for name in ("batched", "workers", "naive"):
         rows: list = []
-        cache = matches.PolicyCache(facts["records"])
+        cache = matches.PolicyCache(run_set.records)
         if name == "workers":
             matches.play_in_workers(specs, entry, {}, cache, rows.append, False, 2)
         else:
             getattr(matches, f"play_{name}")(specs, entry, {}, cache, rows.append)
-        results[name] = pd.DataFrame(rows).set_index("game").sort_index()[["return_a", "return_b", "steps", "places"]]
+        results[name] = records_frame(rows).set_index("game").sort_index()[["return_a", "return_b", "steps", "places"]]
     pd.testing.assert_frame_equal(results["batched"], results["naive"])
     pd.testing.assert_frame_equal(results["workers"], results["naive"])
     assert len(results["naive"]) == len(specs) == 12 and results["naive"]["return_a"].nunique() > 1

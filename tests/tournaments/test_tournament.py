@@ -13,6 +13,7 @@ import pytest
 
 from selfplay.cli import main
 from tests.conftest import TINY
+from tournaments.folder import TournamentRecord
 
 QUICK = ["--seeds", "1", "--bootstrap", "20", "--no-progress"]
 
@@ -425,8 +426,7 @@ def test_tournament_warns_when_checkpoints_play_identically(runs, tmp_path, caps
         line = f"warning: checkpoints sct@64:{side} and sct@100:{side} play identically in every game"
         assert sum(w.startswith(line) for w in err) == 1, err
     assert all("not learned distinct behaviour" in w for w in err) and len(err) == 2
-    meta = json.loads((out / "tournament.json").read_text())
-    assert [w.removeprefix("warning: ") for w in err] == meta["warnings"]
+    assert [w.removeprefix("warning: ") for w in err] == TournamentRecord.load(out).warnings
 
 
 def test_policies_of_an_older_action_layout_are_refused(tmp_path, capsys):

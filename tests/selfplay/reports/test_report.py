@@ -1,4 +1,3 @@
-import json
 import re
 import shutil
 import sys
@@ -13,6 +12,7 @@ from selfplay.cli import main
 from selfplay.reports import representations
 from selfplay.reports.evaluation import load_records
 from tests.conftest import TINY
+from tournaments.folder import TournamentRecord
 
 TRAIN = ["--timesteps", "128", "--checkpoints", "0,128", *TINY]
 
@@ -74,9 +74,10 @@ def report_on_a_warned_tournament(compared: Path, root: Path) -> tuple[list, Pat
     warnings the tournament had."""
     tournament = root / "tournament"
     shutil.copytree(compared / "tournament", tournament)
-    meta = json.loads((tournament / "tournament.json").read_text())
-    (tournament / "tournament.json").write_text(json.dumps(meta | {"warnings": [WARNING]}))
-    return meta["warnings"], report_on(compared, tournament, root / "report")
+    record = TournamentRecord.load(tournament)
+    before, record.warnings = record.warnings, [WARNING]
+    record.save(tournament)
+    return before, report_on(compared, tournament, root / "report")
 
 
 def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
