@@ -99,6 +99,16 @@ class EnvEntry:
     solo_options: Callable[[int], dict] | None = None
     """Options for a game with one player alone, observing a field of this many (racing: one car on the
     track); None: a player alone plays the full game with every other seat noop."""
+    training_options: tuple[str, ...] = ()
+    """Options that shape how a policy trains, not the game it is rated in (lander: its reward variant; racing:
+    the field a solo car observes): dropped from a run's options for tournaments, reports and replays."""
+    field_option: str | None = None
+    """Option for how many players a seat observes when that can differ from ``players_option`` (racing:
+    obs_cars): the setting to train with for games of more players."""
+
+    def rated_options(self, run_options: dict) -> dict:
+        """A run's env options without its training-only ones: the options of the games it is rated in."""
+        return {k: v for k, v in run_options.items() if k not in self.training_options}
 
     def teams(self, env: ParallelEnv) -> dict[str, tuple[str, ...]]:
         """Seats grouped by side, in ``possible_agents`` order."""
@@ -148,6 +158,7 @@ def _lander() -> EnvEntry:
         action_names=ml.ACTION_NAMES,
         return_name="net reward",
         alone_options={"reward": "own"},
+        training_options=("reward",),
         step_seconds=lambda env: env.unwrapped.frame_skip / ml.FPS,
     )
 
@@ -190,6 +201,8 @@ def _racing() -> EnvEntry:
         goals={"finished": "completed a lap"},
         step_seconds=lambda env: 1.0 / mr.FPS,
         solo_options=lambda field_size: {"num_cars": 1, "obs_cars": field_size},
+        training_options=("obs_cars",),
+        field_option="obs_cars",
     )
 
 

@@ -49,7 +49,7 @@ from envs.registry import get_env
 from selfplay.cluster import check_backend, connected, task_result
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
-from selfplay.paradigms import check_scripted
+from selfplay.paradigms import check_scripted, playable_scripted
 from selfplay.progress import UPDATE_EVERY, RunsProgress
 from selfplay.reports.experiment import build_experiment_report
 from selfplay.run import RUN_FILE, RunRecord, scripted_player
@@ -259,7 +259,7 @@ def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, A
 
     entry = get_env(env)
     game = entry.make(**env_options)
-    values = TOURNAMENT_DEFAULTS | {"anchors": tuple(_playable(entry, game, entry.scripted))} | dict(table)
+    values = TOURNAMENT_DEFAULTS | {"anchors": tuple(playable_scripted(entry, game, entry.scripted)[0])} | dict(table)
     values["anchors"] = tuple(values["anchors"])
     for name in values["anchors"]:
         try:
@@ -274,16 +274,6 @@ def _tournament_table(path: Path, table: Any, env: str, env_options: dict[str, A
     except (UsageError, TypeError) as e:
         raise UsageError(f"{path}: tournament: {e}") from None
     return values
-
-
-def _playable(entry, game, names) -> list[str]:
-
-    playable = []
-    for name in names:
-        with contextlib.suppress(UsageError):
-            check_scripted(entry, game, name)
-            playable.append(name)
-    return playable
 
 
 def _study_table(path: Path, table: Any, seeds: tuple[int, ...]) -> Study:

@@ -76,6 +76,19 @@ def check_scripted(entry, env, name: str) -> None:
             raise UsageError(f"player {name!r} cannot play this game: {e}") from None
 
 
+def playable_scripted(entry, env, names) -> tuple[list[str], list[str]]:
+    """Of the scripted players ``names``, those that can play ``env``'s seats (:func:`check_scripted`), in order,
+    and why each of the others cannot."""
+    playable, refusals = [], []
+    for name in names:
+        try:
+            check_scripted(entry, env, name)
+            playable.append(name)
+        except UsageError as e:
+            refusals.append(str(e))
+    return playable, refusals
+
+
 Driver = PolicyDriver | SnapshotDriver | ScriptedDriver
 NOOP = ScriptedDriver("noop")
 

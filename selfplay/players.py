@@ -26,16 +26,15 @@ def is_checkpoint(name: str) -> bool:
 def checkpoint_options(entry: EnvEntry, names: list[str]) -> dict[str, Any]:
     """The game options the checkpoints among ``names`` were trained with (e.g. pixel observations).
 
-    A solo racing car's ``obs_cars`` layout is dropped (the replay sets the
-    number of cars); runs that disagree on an option are a UsageError.
+    Training-only options are dropped (:meth:`envs.registry.EnvEntry.rated_options`: the replay plays the
+    game itself); runs that disagree on an option are a UsageError.
     """
     options: dict[str, Any] = {}
     for name in names:
         if name in entry.scripted or not is_checkpoint(name):
             continue
         (player,) = checkpoint_player(name)
-        run_options = RunRecord.load(player.run).env_options
-        run_options.pop("obs_cars", None)
+        run_options = entry.rated_options(RunRecord.load(player.run).env_options)
         for key, value in run_options.items():
             if options.setdefault(key, value) != value:
                 raise UsageError(f"the checkpoints disagree on the game option {key}: {options[key]!r} vs {value!r}")

@@ -147,7 +147,7 @@ def _checked_players(cfg: TournamentConfig) -> tuple[list[Player], dict[str, Any
         raise UsageError("a tournament needs at least two players (add runs, --checkpoints all, or --anchors)")
     entry = get_env(run_set.env)
     if cfg.cars != 2 and not entry.players_option:
-        raise UsageError(f"--cars is for racing; {run_set.env} games have two sides")
+        raise UsageError(f"--cars is for games of any number of players; {run_set.env} games have two sides")
     if cfg.cars > len(players):
         raise UsageError(f"--cars {cfg.cars} needs at least {cfg.cars} players, got {len(players)}")
     return players, run_set, entry
@@ -159,11 +159,9 @@ def game_options(entry, run_set: RunSet, cars: int = 2, scripted: tuple[str, ...
     UsageError if the policies observe a different shape than these games give,
     or a ``scripted`` player cannot play them.
     """
-    env_options = dict(run_set.env_options)
-    env_options.pop("reward", None)  # games are scored on the env's own reward (lander: net), not a training variant
+    env_options = entry.rated_options(run_set.env_options)  # scored on the game's own reward (lander: net)
     if entry.players_option:
         env_options[entry.players_option] = cars
-    env_options.pop("obs_cars", None)
     probe = entry.make(**env_options)
     for name in scripted:
         check_scripted(entry, probe, name)
@@ -174,8 +172,8 @@ def game_options(entry, run_set: RunSet, cars: int = 2, scripted: tuple[str, ...
             raise UsageError(
                 f"policies observe shape {record.observation_space['shape']}, these games give {list(game_space.shape)}"
                 + (
-                    f"; for {cars}-car races train with --set env_options.obs_cars={cars}"
-                    if entry.players_option
+                    f"; for {cars}-player games train with --set env_options.{entry.field_option}={cars}"
+                    if entry.field_option
                     else ""
                 )
             )

@@ -21,7 +21,7 @@ import pandas as pd
 from envs.registry import get_env
 from selfplay.atomic import write_folder_atomic
 from selfplay.errors import UsageError
-from selfplay.paradigms import check_scripted
+from selfplay.paradigms import playable_scripted
 from selfplay.reports import (
     answers,
     behaviour,
@@ -133,14 +133,9 @@ def playable_anchors(
 ) -> tuple[tuple[str, ...], list[str]]:
     """The scripted anchors (and ``extra`` scripted players) that can play these games (``opponent`` first), and
     what the others said."""
-    probe, anchors, unplayable = entry.make(**env_options), [opponent], []
-    for name in dict.fromkeys(a for a in (*answers.ANCHORS, *extra) if a != opponent):
-        try:
-            check_scripted(entry, probe, name)
-            anchors.append(name)
-        except UsageError as e:
-            unplayable.append(str(e))
-    return tuple(anchors), unplayable
+    others = dict.fromkeys(a for a in (*answers.ANCHORS, *extra) if a != opponent)
+    anchors, unplayable = playable_scripted(entry, entry.make(**env_options), others)
+    return (opponent, *anchors), unplayable
 
 
 def trained_mixtures(cands: list[evaluation.Contender], entry) -> dict[str, tuple[str, ...]]:
