@@ -3,7 +3,7 @@ import json
 import pytest
 
 from selfplay.errors import UsageError
-from selfplay.run import PolicyRecord, RunRecord
+from selfplay.run import CheckpointState, PolicyRecord, RunRecord, checkpoint_dir, checkpoint_steps, write_checkpoint
 from tests.conftest import run_json
 
 OLD_POLICY = {  # a policy record of a run written before pixel policies: no policy_class, no frame_stack
@@ -39,3 +39,23 @@ def test_a_damaged_run_json_is_a_one_line_error(tmp_path, text):
         RunRecord.load(tmp_path)
     assert "\n" not in str(e.value)
     json.dumps(str(e.value))
+
+
+def test_state_json_round_trips_through_the_checkpoint_state(lander_runs, tmp_path):
+    """Every checkpoint's state.json reads as a CheckpointState that writes the same file back."""
+    run = lander_runs / "sct"
+    step = checkpoint_steps(run)[-1]
+    state = CheckpointState.load(checkpoint_dir(run, step))
+    assert state.progress.env_steps == step and set(state.reward_scalers) == set(state.learners)
+    write_checkpoint(tmp_path, step, {}, state)
+    assert json.loads((checkpoint_dir(tmp_path, step) / "state.json").read_text()) == json.loads(
+        (checkpoint_dir(run, step) / "state.json").read_text()
+    )
+    assert CheckpointState.load(checkpoint_dir(tmp_path, step)) == state
+
+
+@pytest.mark.parametrize("text", ["[]", '{"phase": 1}', '{"env_steps": 5, "mystery": 1}', "{not json"])
+def test_a_state_json_without_engine_state_is_a_damaged_checkpoint(tmp_path, text):
+    (tmp_path / "state.json").write_text(text)
+    with pytest.raises(ValueError):
+        CheckpointState.load(tmp_path)
