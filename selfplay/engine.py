@@ -35,6 +35,7 @@ import torch
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from envs.registry import get_env
 from selfplay.atomic import write_arrays
 from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
@@ -392,7 +393,6 @@ class Engine:
     def _mix(self, slot: Slot, rng: np.random.Generator) -> None:
         """Every seat the slot's learners do not drive plays the mixture: the member each copy drew."""
         assert self.mixture is not None
-        from envs.registry import get_env
 
         role = get_env(self.env_name).role
         self.opponent_seats = [s for s in slot.drivers if s in self.drivers]
@@ -413,8 +413,6 @@ class Engine:
         return RecurrentActor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else policy
 
     def _scripted(self, driver: ScriptedDriver, seat: str, rng: np.random.Generator):
-        from envs.registry import get_env
-
         assert self.games is not None
         space = self.games.observation_spaces[seat], self.games.action_spaces[seat]
         return get_env(self.env_name).scripted[driver.kind](seat, *space, rng)

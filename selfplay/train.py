@@ -8,21 +8,25 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
 from envs.registry import get_env
 from selfplay.atomic import read_arrays
+from selfplay.checkpoints import load_policy
 from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
 from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine
 from selfplay.errors import UsageError
-from selfplay.imitation import Imitation
+from selfplay.imitation import Imitation, check_imitation
+from selfplay.learners import CloneAnchor
 from selfplay.logs import policy_logger, truncate_progress
+from selfplay.mixture import Mixture, parse_members
 from selfplay.paradigms import Paradigm, build_paradigm
 from selfplay.policies import algo_key, load_model, make_model, raise_action_std, save_model
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
+from selfplay.progress import TrainingProgress
 from selfplay.run import (
     RUN_FILE,
     CheckpointState,
@@ -41,9 +45,6 @@ from selfplay.run import (
 )
 from selfplay.space_signatures import space_signature
 from selfplay.updates import default_workers
-
-if TYPE_CHECKING:
-    from selfplay.mixture import Mixture
 
 
 def default_out(cfg: TrainConfig) -> Path:
@@ -81,15 +82,11 @@ class Plan:
             cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
         if self.paradigm.name == "imitate":
-            from selfplay.imitation import check_imitation
-
             check_imitation(cfg, self.entry, probe, {name: cfg.ppo_for(name) for name in self.spaces})
         self.init = self._check_init(cfg.init) if cfg.init else None
         self.mixture: tuple[Player, ...] = ()
         """The opponent strategies of ``pool = "mixture"``, checked against the game."""
         if cfg.pool == "mixture":
-            from selfplay.mixture import parse_members
-
             self.mixture = parse_members(cfg.pool_mixture, self.entry, probe)
 
     def _record(self, name: str, seat: str) -> PolicyRecord:
@@ -208,7 +205,6 @@ def train(
         engine.workers = workers if workers is not None else default_workers(learning, device)
     for key, fns in (hooks or {}).items():
         getattr(engine, key).extend(fns)
-    from selfplay.progress import TrainingProgress
 
     with TrainingProgress(engine, cfg.timesteps, enabled=progress) as bar:
         engine.on_step.append(bar.update)
@@ -298,8 +294,6 @@ def clone_scalers(plan: Plan) -> dict[str, dict]:
 def clone_anchors(plan: Plan, device: str) -> dict[str, Any]:
     """Each learner's clone (a frozen copy of the --init policy it starts from, loaded safely) with its KL weight
     schedule (``ppo.clone_kl``), for runs that start from an imitation run."""
-    from selfplay.checkpoints import load_policy
-    from selfplay.learners import CloneAnchor
 
     if not plan.from_clone:
         return {}
@@ -345,7 +339,6 @@ def _mixture(start: _Start) -> Mixture | None:
     """The mixture of opponent strategies (``pool = "mixture"``), with its scores from the checkpoint resumed."""
     if not start.plan.mixture:
         return None
-    from selfplay.mixture import Mixture
 
     mixture = Mixture(start.plan.mixture, start.plan.cfg.n_envs, start.plan.cfg.seed)
     mixture.restore(start.opponents.get("mixture", {}))
@@ -354,7 +347,6 @@ def _mixture(start: _Start) -> Mixture | None:
 
 def _mixture_policies(plan: Plan, device: str) -> dict[tuple[str, str], Acting]:
     """Every checkpoint member's policy for each role, loaded once (safely) for every seat and slot."""
-    from selfplay.checkpoints import load_policy
 
     loaded = {}
     for member in plan.mixture:

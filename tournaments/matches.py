@@ -15,17 +15,21 @@ from __future__ import annotations
 
 import hashlib
 import itertools
+import multiprocessing as mp
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import torch
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
-from envs.registry import EnvEntry
+from envs.registry import EnvEntry, get_env
 from selfplay.checkpoints import load_policy
+from selfplay.cluster import RayExecutor, connected, task_result
 from selfplay.fused_ppo import FusedActor
 from selfplay.learners import unchecked_distributions
 from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
@@ -268,7 +272,7 @@ def play_batched(
     entry: EnvEntry,
     env_options: dict[str, Any],
     cache: PolicyCache,
-    on_result: Callable[[dict[str, Any]], None],
+    on_result: Callable[[MatchRecord], None],
     stochastic: bool = False,
     batch: int = BATCH,
     forward: Forward | None = None,
@@ -330,15 +334,11 @@ _INHERITED: PolicyCache | None = None
 """The parent's loaded policies, which forked workers inherit instead of loading them again."""
 
 
-def _worker(args) -> list[dict[str, Any]]:
+def _worker(args) -> list[MatchRecord]:
     specs, env_name, env_options, records, stochastic, device = args
-    import torch
-
-    from envs.registry import get_env
-
     torch.set_num_threads(1)
     cache = _INHERITED if _INHERITED is not None else PolicyCache(records, device)
-    rows: list[dict[str, Any]] = []
+    rows: list[MatchRecord] = []
     play_batched(specs, get_env(env_name), env_options, cache, rows.append, stochastic)
     return rows
 
@@ -350,8 +350,6 @@ class WorkerPool:
     start fresh (forkserver) and load the policies from the checkpoints."""
 
     def __init__(self, cache: PolicyCache, workers: int):
-        import multiprocessing as mp
-
         global _INHERITED
         self.cache, self.workers = cache, workers
         forking = "fork" in mp.get_all_start_methods() and cache.device == "cpu"  # never fork a CUDA context
@@ -391,16 +389,10 @@ class RayPool:
     that Ray plays again after its worker died is written once."""
 
     def __init__(self, cache: PolicyCache, address: str | None = None):
-        from selfplay.cluster import connected
-
         self.cache = cache
         self._connection = connected(address)
 
     def play(self, specs, entry, env_options, on_result, stochastic: bool = False) -> None:
-        from concurrent.futures import as_completed
-
-        from selfplay.cluster import RayExecutor, task_result
-
         cpus = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
         with RayExecutor(self.ray, self.cache.device) as tasks:
             chunks = _chunks(specs, cpus, entry, env_options, self.cache, stochastic)

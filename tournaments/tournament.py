@@ -14,11 +14,14 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from rich.console import Console
+from rich.table import Table
 
 from envs.registry import EnvEntry, get_env
 from selfplay.cluster import check_backend
 from selfplay.errors import UsageError
 from selfplay.paradigms import check_scripted
+from selfplay.progress import Counter
 from selfplay.run import Player, scripted_player
 from selfplay.space_signatures import space_signature
 from tournaments import ratings as R
@@ -104,8 +107,6 @@ def run_tournament(
     for p in players:  # load (and so validate) every checkpoint before any game
         for role in p.policies:
             cache.get(p, role)
-
-    from selfplay.progress import Counter
 
     workers = cfg.workers if cfg.workers is not None else default_workers(len(specs))
     pool: WorkerPool | RayPool | contextlib.nullcontext = contextlib.nullcontext()
@@ -338,9 +339,6 @@ def _fmt(column: str, value: Any) -> str:
 
 
 def print_ratings(result: Tournament) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
     cols = [
         "player",
         "paradigm",

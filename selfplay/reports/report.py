@@ -17,11 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
+import torch
 
 from envs.registry import get_env
 from selfplay.atomic import write_folder_atomic
 from selfplay.errors import UsageError
 from selfplay.paradigms import playable_scripted
+from selfplay.progress import Counter
 from selfplay.reports import (
     answers,
     behaviour,
@@ -67,8 +69,6 @@ class ReportConfig:
 
 
 def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") -> Path:
-    import torch
-
     cfg.validate()
     torch.set_num_threads(1)  # small batched forward passes: one thread is fastest (FACTS), and no OpenMP fights
     judged = [judged_sides(ref) for ref in cfg.runs]
@@ -102,8 +102,6 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
     )
     cache = PolicyCache(run_set.records, device)
     last = sessions - 1
-
-    from selfplay.progress import Counter
 
     with Counter("report", len(games), "evaluation games", enabled=progress) as bar:
         records = evaluation.evaluate(
