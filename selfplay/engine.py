@@ -26,7 +26,7 @@ from __future__ import annotations
 import functools
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -35,6 +35,7 @@ import torch
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from envs.registry import get_env
 from selfplay.atomic import write_arrays
 from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
@@ -43,29 +44,13 @@ from selfplay.mixture import DEFAULT, Mixture, MixtureActor
 from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
 from selfplay.policies import RecurrentActor, snapshot
+from selfplay.run import CheckpointState, EngineState
 from selfplay.updates import UpdatePool
 
 ROLLOUT_SUFFIX = ".rollout.npz"
 """A checkpoint's file of a learner's rollout in progress: ``NAME.rollout.npz``."""
 TORCH_STREAM = 0x70726368
 """Mixed into the seed of torch's generator at a restart point (the learners' action samples)."""
-
-
-@dataclass
-class EngineState:
-    """Where a run is; saved with every checkpoint so ``--resume`` continues from there."""
-
-    env_steps: int = 0
-    """Env steps of the game so far, over all copies and phases."""
-    phase: int = 0
-    phase_steps: int = 0
-    slot: int = 0
-    episodes: int = 0
-    slot_start_rollouts: dict[str, int] = field(default_factory=dict)
-    """Each active learner's updates when the slot became active (rotation counts from there)."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 StepHook = Callable[["Engine"], None]
@@ -185,13 +170,15 @@ class Engine:
                 learners[name].restore_rollout(*self.rollouts[name])
         return learners
 
-    def snapshot_state(self) -> dict[str, Any]:
-        """What a checkpoint stores besides the models (``state.json``)."""
-        scalers = {n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None}
-        pool = {"pool": self.pool.state()} if self.pool is not None else {}
-        mixture = {"mixture": self.mixture.state()} if self.mixture is not None else {}
-        learners = {"learners": {n: lrn.rollout_state()[1] for n, lrn in self.learners.items()}}
-        return self.state.to_dict() | {"reward_scalers": scalers} | pool | mixture | learners
+    def snapshot_state(self) -> CheckpointState:
+        """What a checkpoint stores besides the models and the rollouts in progress (``state.json``)."""
+        return CheckpointState(
+            progress=self.state,
+            reward_scalers={n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None},
+            pool=self.pool.state() if self.pool is not None else None,
+            mixture=self.mixture.state() if self.mixture is not None else None,
+            learners={n: lrn.rollout_state()[1] for n, lrn in self.learners.items()},
+        )
 
     def checkpoint_files(self) -> dict[str, Callable[[Path], None]]:
         """A checkpoint's files besides the models: each learner's rollout in progress (``NAME.rollout.npz``)."""
@@ -406,7 +393,6 @@ class Engine:
     def _mix(self, slot: Slot, rng: np.random.Generator) -> None:
         """Every seat the slot's learners do not drive plays the mixture: the member each copy drew."""
         assert self.mixture is not None
-        from envs.registry import get_env
 
         role = get_env(self.env_name).role
         self.opponent_seats = [s for s in slot.drivers if s in self.drivers]
@@ -427,8 +413,6 @@ class Engine:
         return RecurrentActor(policy) if isinstance(policy, RecurrentActorCriticPolicy) else policy
 
     def _scripted(self, driver: ScriptedDriver, seat: str, rng: np.random.Generator):
-        from envs.registry import get_env
-
         assert self.games is not None
         space = self.games.observation_spaces[seat], self.games.action_spaces[seat]
         return get_env(self.env_name).scripted[driver.kind](seat, *space, rng)

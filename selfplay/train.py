@@ -3,44 +3,48 @@
 from __future__ import annotations
 
 import functools
-import json
 import shutil
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
 from envs.registry import get_env
 from selfplay.atomic import read_arrays
+from selfplay.checkpoints import load_policy
 from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
-from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine, EngineState
+from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine
 from selfplay.errors import UsageError
-from selfplay.imitation import Imitation
+from selfplay.imitation import Imitation, check_imitation
+from selfplay.learners import CloneAnchor
 from selfplay.logs import policy_logger, truncate_progress
+from selfplay.mixture import Mixture, parse_members
 from selfplay.paradigms import Paradigm, build_paradigm
 from selfplay.policies import algo_key, load_model, make_model, raise_action_std, save_model
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
+from selfplay.progress import TrainingProgress
 from selfplay.run import (
     RUN_FILE,
+    CheckpointState,
+    EngineState,
     Player,
     PolicyRecord,
     RunRecord,
     RunRef,
     checkpoint_dir,
     checkpoint_steps,
+    log_dir,
+    progress_csv,
     remove_stale_temp,
     set_aside_damaged,
     write_checkpoint,
 )
 from selfplay.space_signatures import space_signature
 from selfplay.updates import default_workers
-
-if TYPE_CHECKING:
-    from selfplay.mixture import Mixture
 
 
 def default_out(cfg: TrainConfig) -> Path:
@@ -78,15 +82,11 @@ class Plan:
             cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
         if self.paradigm.name == "imitate":
-            from selfplay.imitation import check_imitation
-
             check_imitation(cfg, self.entry, probe, {name: cfg.ppo_for(name) for name in self.spaces})
         self.init = self._check_init(cfg.init) if cfg.init else None
         self.mixture: tuple[Player, ...] = ()
         """The opponent strategies of ``pool = "mixture"``, checked against the game."""
         if cfg.pool == "mixture":
-            from selfplay.mixture import parse_members
-
             self.mixture = parse_members(cfg.pool_mixture, self.entry, probe)
 
     def _record(self, name: str, seat: str) -> PolicyRecord:
@@ -195,7 +195,7 @@ def train(
     cfg, plan, models = start.plan.cfg, start.plan, start.models
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
-            model.set_logger(policy_logger(start.run_dir / "logs" / name))
+            model.set_logger(policy_logger(log_dir(start.run_dir, name)))
     engine: Engine | Imitation
     if plan.paradigm.name == "imitate":
         engine = Imitation(plan, models, start.state, start.run_dir, _checkpoint_saver(start), start.scalers)
@@ -205,7 +205,6 @@ def train(
         engine.workers = workers if workers is not None else default_workers(learning, device)
     for key, fns in (hooks or {}).items():
         getattr(engine, key).extend(fns)
-    from selfplay.progress import TrainingProgress
 
     with TrainingProgress(engine, cfg.timesteps, enabled=progress) as bar:
         engine.on_step.append(bar.update)
@@ -288,16 +287,13 @@ def _checkpoint_saver(start: _Start) -> Callable[[Any], None]:
 def clone_scalers(plan: Plan) -> dict[str, dict]:
     """The reward scaler statistics the clones' value heads were fitted under, for the policies they start."""
     assert plan.init is not None
-    saved = json.loads((checkpoint_dir(Path(plan.init["run"]), plan.init["step"]) / "state.json").read_text())
-    theirs = saved.get("reward_scalers", {})
+    theirs = CheckpointState.load(checkpoint_dir(Path(plan.init["run"]), plan.init["step"])).reward_scalers
     return {name: theirs[source] for name, source in plan.init["policies"].items() if source in theirs}
 
 
 def clone_anchors(plan: Plan, device: str) -> dict[str, Any]:
     """Each learner's clone (a frozen copy of the --init policy it starts from, loaded safely) with its KL weight
     schedule (``ppo.clone_kl``), for runs that start from an imitation run."""
-    from selfplay.checkpoints import load_policy
-    from selfplay.learners import CloneAnchor
 
     if not plan.from_clone:
         return {}
@@ -343,7 +339,6 @@ def _mixture(start: _Start) -> Mixture | None:
     """The mixture of opponent strategies (``pool = "mixture"``), with its scores from the checkpoint resumed."""
     if not start.plan.mixture:
         return None
-    from selfplay.mixture import Mixture
 
     mixture = Mixture(start.plan.mixture, start.plan.cfg.n_envs, start.plan.cfg.seed)
     mixture.restore(start.opponents.get("mixture", {}))
@@ -352,7 +347,6 @@ def _mixture(start: _Start) -> Mixture | None:
 
 def _mixture_policies(plan: Plan, device: str) -> dict[tuple[str, str], Acting]:
     """Every checkpoint member's policy for each role, loaded once (safely) for every seat and slot."""
-    from selfplay.checkpoints import load_policy
 
     loaded = {}
     for member in plan.mixture:
@@ -403,7 +397,7 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         damaged: dict[int, str] = {}
         for step in reversed(steps):
             try:
-                models, saved = _load_checkpoint(plan, checkpoint_dir(run_dir, step))
+                models, saved, arrays = _load_checkpoint(plan, checkpoint_dir(run_dir, step))
                 break
             except Exception as e:  # noqa: BLE001 - whatever the zip or state.json holds, the checkpoint is damaged
                 damaged[step] = f"{type(e).__name__}: {e}".splitlines()[0]
@@ -416,32 +410,31 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
             print(f"checkpoint {bad} of {run_dir} is damaged ({why}); moved to {target}", file=sys.stderr)
         if damaged:
             print(f"resuming {run_dir} from checkpoint {step}, the newest intact one", file=sys.stderr)
-        scalers = saved.pop("reward_scalers", {})
-        opponents = {key: saved.pop(key) for key in ("pool", "mixture") if key in saved}
-        counters, arrays = saved.pop("learners", {}), saved.pop("rollouts", {})
+        opponents = {
+            key: value for key, value in (("pool", saved.pool), ("mixture", saved.mixture)) if value is not None
+        }
+        counters = saved.learners or {}
         rollouts = {name: (arrays[name], counters[name]) for name in arrays if name in counters}
-        state = EngineState(**saved)
         for name in models:
-            truncate_progress(run_dir / "logs" / name / "progress.csv", state.env_steps)
-        return models, state, scalers, opponents, rollouts
+            truncate_progress(progress_csv(run_dir, name), saved.progress.env_steps)
+        return models, saved.progress, saved.reward_scalers, opponents, rollouts
     return _fresh_models(plan), EngineState(), {}, {}, {}
 
 
-def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, dict]:
-    """The models and the engine state saved in one checkpoint folder; raises if any file is damaged."""
+def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, CheckpointState, dict]:
+    """The models, the state and each learner's rollout arrays saved in one checkpoint folder; raises if any file
+    is damaged."""
     cfg = plan.cfg
-    saved = json.loads((folder / "state.json").read_text())
-    if not isinstance(saved, dict) or "env_steps" not in saved:
-        raise ValueError("state.json holds no engine state")
+    saved = CheckpointState.load(folder)
     models = {
         name: load_model(folder / f"{name}.zip", cfg.ppo_for(name), *plan.spaces[name], cfg.n_envs, plan.device)
         for name in plan.paradigm.policies
     }
     arrays = {path.name: read_arrays(path) for path in folder.glob("*.npz")}  # every array file must read
-    saved["rollouts"] = {
+    rollouts = {
         name: arrays[name + ROLLOUT_SUFFIX] for name in plan.paradigm.policies if name + ROLLOUT_SUFFIX in arrays
     }
-    return models, saved
+    return models, saved, rollouts
 
 
 def holds_config(run_dir: Path, cfg: TrainConfig) -> bool:
