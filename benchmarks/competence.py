@@ -60,7 +60,7 @@ import numpy as np
 
 from envs.registry import get_env
 from selfplay.config import TrainConfig
-from selfplay.experiment import default_jobs
+from selfplay.experiment import default_jobs, job_pool
 from selfplay.reports.seeds import t_interval
 from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
 from selfplay.train import train
@@ -163,15 +163,13 @@ def interval(values: list[float]) -> str:
 
 # --- the runs of one seed (trained, then judged; --jobs seeds at a time) -------------------
 def per_seed(args, fn, *extra) -> list[Path]:
-    """``fn(args, seed, *extra)`` for every seed, ``--jobs`` at a time in spawned processes; the results in the
-    seeds' order (whatever finished first, the judgements are cached per checkpoint and the same)."""
+    """``fn(args, seed, *extra)`` for every seed, ``--jobs`` at a time in spawned processes
+    (:func:`selfplay.experiment.job_pool`); the results in the seeds' order (whatever finished first, the
+    judgements are cached per checkpoint and the same)."""
     if args.jobs == 1 or len(args.seeds) == 1:
         return [fn(args, seed, *extra) for seed in args.seeds]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
     n = len(args.seeds)
-    with ProcessPoolExecutor(min(args.jobs, n), mp_context=mp.get_context("spawn")) as pool:
+    with job_pool(min(args.jobs, n)) as pool:  # its workers end with this process, never train on as orphans
         return list(pool.map(fn, [args] * n, args.seeds, *([e] * n for e in extra)))
 
 

@@ -65,7 +65,7 @@ from scipy import stats
 
 from envs.registry import get_env
 from selfplay.config import TrainConfig
-from selfplay.experiment import default_jobs
+from selfplay.experiment import default_jobs, job_pool
 from selfplay.reports import answers
 from selfplay.reports.seeds import detectable, holm, t_interval
 from selfplay.run import RunRecord, checkpoint_player, scripted_player
@@ -312,12 +312,9 @@ def one_run(arm: str, seed: int, args) -> tuple[pd.DataFrame, list[dict], pd.Dat
 def train_and_play(args) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Every (arm, seed) run of :func:`one_run`, ``--jobs`` at a time in spawned processes (the window arms,
     three times slower, first); the results are gathered in the arms' order, not the order they finished."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
     runs = [(arm, seed) for arm in ARMS for seed in args.seeds]
     slow_first = sorted(runs, key=lambda run: run[0] not in WINDOW_ARMS)
-    with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+    with job_pool(args.jobs) as pool:
         futures = {run: pool.submit(one_run, *run, args) for run in slow_first}
         results = [futures[run].result() for run in runs]
     for tsne in (r[2] for r in results if r[2] is not None):

@@ -40,6 +40,7 @@ import queue as queues
 import sys
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -403,10 +404,29 @@ def _executor(backend: str, jobs: int, device: str):
             yield tasks, Queue(actor_options={"num_cpus": 0}), True
         return
 
-    ctx = mp.get_context("spawn")  # workers are this process's children: _job_started watches for its death
-    progress = ctx.Queue()
-    with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_job_started, initargs=(progress,)) as pool:
+    progress = mp.get_context("spawn").Queue()
+    with job_pool(jobs, _job_started, (progress,)) as pool:
         yield pool, progress, False
+
+
+def job_pool(jobs: int, initializer: Callable[..., None] | None = None, initargs: tuple = ()) -> ProcessPoolExecutor:
+    """``jobs`` spawned worker processes for trainings, each ending itself when this process dies.
+
+    A worker orphaned by a killed parent would go on training a run that the next invocation resumes too: two
+    writers on one folder. So every worker watches its parent (:func:`watch_parent`) before ``initializer``.
+
+    :param jobs: worker processes.
+    :param initializer: called in each worker after the watch starts, with ``initargs``.
+    """
+    return ProcessPoolExecutor(
+        jobs, mp_context=mp.get_context("spawn"), initializer=_watched, initargs=(initializer, initargs)
+    )
+
+
+def _watched(initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    watch_parent()
+    if initializer is not None:
+        initializer(*initargs)
 
 
 def _schedule(
@@ -448,13 +468,13 @@ _PROGRESS_QUEUE = None
 
 
 def _job_started(queue) -> None:
-    """A worker's start: keep the progress queue, and end this process if the experiment's process dies.
-
-    A worker orphaned by a killed experiment would go on training a run that the next invocation resumes
-    too, two writers on one folder; so it watches its parent and exits when the parent changes.
-    """
+    """A worker's start: keep the progress queue."""
     global _PROGRESS_QUEUE
     _PROGRESS_QUEUE = queue
+
+
+def watch_parent() -> None:
+    """End this process (exit status 1) within :data:`WATCH_PARENT_S` of its parent's death."""
     parent = os.getppid()
 
     def watch() -> None:

@@ -297,3 +297,37 @@ def test_the_report_opens_with_the_pre_registration_and_flags_tuning_seeds_it_re
     assert line.endswith("tuning seeds [100], none of them reported.")
     body += 'tuning_seeds = [7, 100]\ntuning_seeds_overlap = true\n[arms.a]\nparadigm = "sct"\n'
     assert "of which [7] are reported too" in _preregistration(load_experiment(experiment_file(tmp_path, body)))
+
+
+ORPHAN_PARENT = """
+import os, sys, time
+from selfplay.experiment import job_pool
+
+def work(path):
+    open(path, "w").write(str(os.getpid()))
+    time.sleep(120)
+
+if __name__ == "__main__":
+    pool = job_pool(1)
+    pool.submit(work, sys.argv[1])
+    while not os.path.exists(sys.argv[1]):
+        time.sleep(0.05)
+    os._exit(0)  # killed: no pool shutdown, the worker is orphaned
+"""
+
+
+def test_a_job_pool_worker_ends_when_its_parent_dies(tmp_path):
+    """A benchmark or experiment killed mid-run must not leave workers training on (two writers on one run)."""
+    script, pid_file = tmp_path / "parent.py", tmp_path / "worker.pid"
+    script.write_text(ORPHAN_PARENT)
+    subprocess.run([sys.executable, str(script), str(pid_file)], check=True, timeout=120)
+    worker = int(pid_file.read_text())
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.2)
+    os.kill(worker, signal.SIGKILL)
+    pytest.fail(f"worker {worker} outlived its parent by 30 s")
