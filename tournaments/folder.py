@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -101,7 +102,7 @@ class Tournament:
         self.record = record
 
     @classmethod
-    def load(cls, folder: Path, run_dirs: list[Path] = ()) -> Tournament:
+    def load(cls, folder: Path, run_dirs: Sequence[Path] = ()) -> Tournament:
         """Read ``folder``; UsageError unless it is a tournament folder that rated every one of ``run_dirs``."""
         folder = Path(folder)
         missing = [n for n in (TOURNAMENT_FILE, *TABLES) if not (folder / n).exists()]

@@ -72,7 +72,13 @@ class MatchRecord:
             row["goals"] = self.goals
         if len(self.players) == 2:
             for i, tag in enumerate("ab"):
-                values = (self.players, self.runs, self.paradigms, self.checkpoint_steps, self.sides)
+                values: tuple[list[Any], ...] = (
+                    self.players,
+                    self.runs,
+                    self.paradigms,
+                    self.checkpoint_steps,
+                    self.sides,
+                )
                 row |= {f"{name}_{tag}": column[i] for name, column in zip(PAIR_FIELDS, values) if column}
             row |= {"return_a": self.returns[0], "return_b": self.returns[1], "score_a": self.score_a}
         else:
@@ -85,7 +91,7 @@ class MatchRecord:
         pair = "player_a" in row
         players = row.get("players") or [row["player_a"], row["player_b"]]
         places = row.get("places") or {1.0: [1, 2], 0.5: [1, 1], 0.0: [2, 1]}[row["score_a"]]
-        column = {name: [row.get(f"{name}_{t}") for t in "ab"] if pair else [] for name in PAIR_FIELDS}
+        column: dict[str, list[Any]] = {n: [row.get(f"{n}_{t}") for t in "ab"] if pair else [] for n in PAIR_FIELDS}
         known = {*ENVELOPE, TOURNAMENT, *PAIR_RESULTS, *(f"{n}_{t}" for n in PAIR_FIELDS for t in "ab")}
         return cls(
             game=row["game"],

@@ -138,7 +138,7 @@ def default_workers(games: int) -> int:
     return len(os.sched_getaffinity(0)) if games > BATCH and len(os.sched_getaffinity(0)) > 1 else 0
 
 
-def _checked_players(cfg: TournamentConfig) -> tuple[list[Player], dict[str, Any], EnvEntry]:
+def _checked_players(cfg: TournamentConfig) -> tuple[list[Player], RunSet, EnvEntry]:
     """The tournament's players (every checkpoint asked for, then the anchors), what its runs share and its game."""
     players, run_set = expand_runs(list(cfg.runs), cfg.checkpoints, cfg.learning_only)
     if len(set(cfg.anchors)) < len(cfg.anchors):
