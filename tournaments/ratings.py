@@ -23,6 +23,8 @@ CLOSENESS = 200.0  # Elo points: opponents are drawn with weight exp(-|rating ga
 ELO_SCALE = 400.0 / math.log(10.0)  # natural-log strengths -> Elo points
 PRIOR_GAMES = 1.0  # BT: each player also draws this many virtual games against a 0-rated reference
 BOOTSTRAP = 200
+PLACES_OF_SCORE = {1.0: [1, 2], 0.5: [1, 1], 0.0: [2, 1]}
+"""A two-player game's places from the first player's score (rows written before games recorded places)."""
 
 
 def headline_rating(ratings: pd.DataFrame) -> str:
@@ -42,7 +44,7 @@ def finishes(game) -> tuple[list[str], list[int]]:
     places = getattr(game, "places", None)
     if isinstance(places, list):
         return list(game.players), places
-    return [game.player_a, game.player_b], {1.0: [1, 2], 0.5: [1, 1], 0.0: [2, 1]}[game.score_a]
+    return [game.player_a, game.player_b], PLACES_OF_SCORE[game.score_a]
 
 
 def pairwise(games: pd.DataFrame) -> pd.DataFrame:

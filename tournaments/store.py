@@ -15,7 +15,7 @@ from typing import Any
 
 import pandas as pd
 
-from tournaments.ratings import pair_score
+from tournaments.ratings import PLACES_OF_SCORE, pair_score
 
 ENVELOPE = ("game", "seed", "leg", "steps", "seconds", "players", "places", "goals", "returns", "paradigms")
 PAIR_FIELDS = ("player", "run", "paradigm", "step", "side")
@@ -90,7 +90,7 @@ class MatchRecord:
         """A table row, including rows of tables written before games recorded places (given by score_a)."""
         pair = "player_a" in row
         players = row.get("players") or [row["player_a"], row["player_b"]]
-        places = row.get("places") or {1.0: [1, 2], 0.5: [1, 1], 0.0: [2, 1]}[row["score_a"]]
+        places = row.get("places") or PLACES_OF_SCORE[row["score_a"]]
         column: dict[str, list[Any]] = {n: [row.get(f"{n}_{t}") for t in "ab"] if pair else [] for n in PAIR_FIELDS}
         known = {*ENVELOPE, TOURNAMENT, *PAIR_RESULTS, *(f"{n}_{t}" for n in PAIR_FIELDS for t in "ab")}
         return cls(
