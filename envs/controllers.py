@@ -24,7 +24,14 @@ class Controller(Protocol):
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, Any]:
-        """The action for one observation, or the actions for a batch (leading axis), and the recurrent state."""
+        """The action for one observation, or the actions for a batch (leading axis), and the recurrent state.
+
+        :param observation: one observation of the seat's observation space, or a batch of them along a leading axis
+        :param state: the recurrent state the previous call returned; None at the start or for a stateless controller
+        :param episode_start: per observation, whether an episode starts with it (a recurrent state is reset
+            there); None: none does
+        :param deterministic: pick the greedy action rather than sampling one
+        """
         ...
 
 
@@ -32,6 +39,9 @@ class ScriptedController:
     """Base for hand-written controllers: ``act(obs) -> action`` for one observation.
 
     ``predict`` accepts one observation or a batch (leading axis) like SB3.
+
+    :param observation_space: the seat's observation space
+    :param action_space: the seat's action space
     """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
@@ -39,11 +49,21 @@ class ScriptedController:
         self.action_space = action_space
 
     def act(self, observation: np.ndarray) -> Any:
-        """The action for one observation (the subclass's rule)."""
+        """The action for one observation (the subclass's rule).
+
+        :param observation: one observation, of ``observation_space``'s shape
+        """
         raise NotImplementedError
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        """SB3's ``predict``: :meth:`act` on one observation, or on each row of a batch in order."""
+        """SB3's ``predict``: :meth:`act` on one observation, or on each row of a batch in order.
+
+        :param observation: one observation, or a batch along a leading axis (any shape but the observation
+            space's is taken as a batch)
+        :param state: returned as given (scripted controllers keep no state)
+        :param episode_start: ignored
+        :param deterministic: ignored: the controller's rule decides (a :class:`RandomController` still draws)
+        """
         obs = np.asarray(observation)
         if obs.shape == self.observation_space.shape:
             return np.asarray(self.act(obs)), state
@@ -53,9 +73,11 @@ class ScriptedController:
 class NoopController(ScriptedController):
     """Always the "do nothing" action.
 
-    ``action`` is the game's own (e.g. racing's ``NOOP_ACTION``: no gas is not
-    the zero vector there); without it, ``start`` for ``Discrete`` and zeros
-    (clipped into the box) for ``Box``.
+    :param observation_space: the seat's observation space
+    :param action_space: the seat's action space
+    :param action: the game's own "do nothing" action (e.g. racing's ``NOOP_ACTION``: no gas is not the zero vector
+        there), which must lie in ``action_space``; None: ``start`` for ``Discrete`` and zeros (clipped into the
+        box) for ``Box``, TypeError for other spaces
     """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, action: Any = None):
@@ -74,19 +96,31 @@ class NoopController(ScriptedController):
         self.action = action
 
     def act(self, observation):
-        """The noop action (a copy, so a caller may write into it)."""
+        """The noop action (a copy, so a caller may write into it).
+
+        :param observation: ignored
+        """
         return self.action.copy() if isinstance(self.action, np.ndarray) else self.action  # callers may write into it
 
 
 class RandomController(ScriptedController):
-    """Uniform random actions drawn from an explicit, seeded generator."""
+    """Uniform random actions drawn from an explicit, seeded generator.
+
+    :param observation_space: the seat's observation space
+    :param action_space: the seat's action space, ``Discrete`` or ``Box`` (:meth:`act` raises TypeError for others)
+    :param rng: the generator every action is drawn from; it is used, not copied, so other draws from it change the
+        actions
+    """
 
     def __init__(self, observation_space, action_space, rng: np.random.Generator):
         super().__init__(observation_space, action_space)
         self.rng = rng
 
     def act(self, observation):
-        """A uniform random action from the controller's generator."""
+        """A uniform random action from the controller's generator.
+
+        :param observation: ignored
+        """
         space = self.action_space
         if isinstance(space, spaces.Discrete):
             return space.start + int(self.rng.integers(space.n))

@@ -38,7 +38,11 @@ COLUMNS = (  # x, y, vx, vy, angle, omega within a row
 
 
 class BodyReader:
-    """``read()`` -> ``[x, y, vx, vy, angle, omega]`` of each of ``bodies`` (SI units, world frame)."""
+    """``read()`` -> ``[x, y, vx, vy, angle, omega]`` of each of ``bodies`` (SI units, world frame).
+
+    :param space: the pymunk space that holds ``bodies``; no body may be added to it or removed after the first read
+    :param bodies: the bodies to read, in the order of :meth:`read`'s rows
+    """
 
     def __init__(self, space: pymunk.Space, bodies: list[pymunk.Body]):
         self.space, self.bodies = space, bodies

@@ -47,12 +47,19 @@ class ObsLayout:
         return len(self.blocks) * len(self.fields)
 
     def others(self, role: str) -> list[slice]:
-        """Every block but the seat's own (``own_ROLE``), as slices of the observation."""
+        """Every block but the seat's own (``own_ROLE``), as slices of the observation.
+
+        :param role: the seat's role, e.g. ``descender`` (``EnvEntry.role``)
+        """
         size = len(self.fields)
         return [slice(i * size, (i + 1) * size) for i, name in enumerate(self.blocks) if name != f"own_{role}"]
 
     def offset(self, block: str, name: str = "") -> int:
-        """Index of ``name`` (default the first field) of ``block`` in the observation."""
+        """Index of ``name`` (default the first field) of ``block`` in the observation.
+
+        :param block: one of :attr:`blocks`, e.g. ``opponent_descender``
+        :param name: one of :attr:`fields`, e.g. ``vy``; empty: the block's first field
+        """
         return self.blocks.index(block) * len(self.fields) + (self.fields.index(name) if name else 0)
 
 
@@ -115,11 +122,19 @@ class EnvEntry:
     common ones only."""
 
     def rated_options(self, run_options: dict) -> dict:
-        """A run's env options without its training-only ones: the options of the games it is rated in."""
+        """A run's env options without its training-only ones: the options of the games it is rated in.
+
+        :param run_options: a run's env options (``env_options`` of its run.json); left unchanged
+        :return: a new dict, without the keys of :attr:`training_options`
+        """
         return {k: v for k, v in run_options.items() if k not in self.training_options}
 
     def teams(self, env: ParallelEnv) -> dict[str, tuple[str, ...]]:
-        """Seats grouped by side, in ``possible_agents`` order."""
+        """Seats grouped by side, in ``possible_agents`` order.
+
+        :param env: an env of this game
+        :return: side -> its seats (lander: ``red`` -> its descender and attacker; racing: each car alone)
+        """
         out: dict[str, tuple[str, ...]] = {}
         for seat in env.possible_agents:
             out[self.side(seat)] = (*out.get(self.side(seat), ()), seat)
@@ -225,12 +240,20 @@ def env_names() -> list[str]:
 
 
 def register(name: str, entry: Callable[[], EnvEntry]) -> None:
-    """Add a game under ``name`` (``entry()`` builds its :class:`EnvEntry` when first asked for)."""
+    """Add a game under ``name`` (``entry()`` builds its :class:`EnvEntry` when first asked for).
+
+    :param name: the short name commands take, e.g. ``lander``; replaces a game registered under it
+    :param entry: builds the game's entry; :func:`get_env` calls it on every look-up, so it should be cheap and
+        import the game's modules inside
+    """
     _ENTRIES[name] = entry
 
 
 def get_env(name: str) -> EnvEntry:
-    """The registry entry for ``name``; ``ValueError`` listing the valid names otherwise."""
+    """The registry entry for ``name``; ``ValueError`` listing the valid names otherwise.
+
+    :param name: a registered game (:func:`env_names`), e.g. ``lander`` or ``racing``
+    """
     if name not in _ENTRIES:
         raise ValueError(f"unknown env {name!r}; valid: {', '.join(env_names())}")
     return _ENTRIES[name]()

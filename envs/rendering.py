@@ -14,7 +14,11 @@ if TYPE_CHECKING:
 
 
 class FrameOutput:
-    """``show(frame)``: an (H, W, 3) uint8 array for ``"rgb_array"``, a window updated at ``fps`` for ``"human"``."""
+    """``show(frame)``: an (H, W, 3) uint8 array for ``"rgb_array"``, a window updated at ``fps`` for ``"human"``.
+
+    :param render_mode: ``"rgb_array"`` or ``"human"`` (any mode but ``"rgb_array"`` opens a window)
+    :param fps: frames per second the window is held to (the game's ``render_fps``)
+    """
 
     def __init__(self, render_mode: str, fps: float):
         self.render_mode, self.fps = render_mode, fps
@@ -22,7 +26,11 @@ class FrameOutput:
 
     def show(self, frame) -> np.ndarray | None:
         """Turn a drawn frame into the render output: an array (``rgb_array``) or a window refresh at ``fps``
-        (``human``)."""
+        (``human``).
+
+        :param frame: the drawn ``pygame.Surface``; the window opens at its size on the first frame
+        :return: the (H, W, 3) uint8 array for ``rgb_array``, None for ``human``
+        """
         import pygame  # deferred: rendering is optional, and pygame greets on import
 
         if self.render_mode == "rgb_array":

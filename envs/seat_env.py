@@ -22,8 +22,15 @@ from envs.controllers import Controller
 class SeatEnv(gym.Env):
     """``seat`` of ``make_env(render_mode=...)``; ``controllers`` maps each other seat to its driver.
 
-    Episodes end for the seat when it terminates or truncates. ``deterministic``
-    is passed to the controllers' ``predict``.
+    Episodes end for the seat when it terminates or truncates.
+
+    :param make_env: ``make_env(render_mode=...)`` -> the game's ``ParallelEnv``, e.g. ``multilander_v0.parallel_env``
+        (Gymnasium's checker calls it again through the env's spec)
+    :param seat: the seat this env plays, one of the game's ``possible_agents``
+    :param controllers: seat -> driver for every other seat (SB3's ``predict``: a loaded model or a scripted player);
+        ValueError if one is missing
+    :param deterministic: passed to the controllers' ``predict``: greedy actions rather than sampled ones
+    :param render_mode: the game's render mode: None, ``"rgb_array"`` or ``"human"``
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 30}  # the instance's come from its game
@@ -61,7 +68,12 @@ class SeatEnv(gym.Env):
         self._obs: dict[str, Any] = {}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Gymnasium's ``reset``: a new episode of the game; the seat's first observation and info."""
+        """Gymnasium's ``reset``: a new episode of the game; the seat's first observation and info.
+
+        :param seed: seeds this env's generator and the game; None: the game's seed is drawn from this env's
+            generator, so episodes differ but a seeded sequence of them replays
+        :param options: passed to the game's ``reset`` (racing: ``{"grid": [slot per car]}``)
+        """
         super().reset(seed=seed)
         if seed is None:  # draw the game's seed from our own generator so episodes differ but replay
             seed = int(self.np_random.integers(2**31))
@@ -70,7 +82,10 @@ class SeatEnv(gym.Env):
 
     def step(self, action):
         """Gymnasium's ``step``: the seat's action, every other seat's from its controller; the seat's observation,
-        reward, termination, truncation and info."""
+        reward, termination, truncation and info.
+
+        :param action: the seat's action, in its action space
+        """
         actions = {
             agent: self.controllers[agent].predict(self._obs[agent], deterministic=self.deterministic)[0]
             for agent in self.game.agents

@@ -41,7 +41,12 @@ Forward = Callable[[Any, np.ndarray, list[Cell]], "np.ndarray | None"]
 
 
 def by_seat(per_stream: Sequence[dict[str, Any]], seats: Iterable[str]) -> dict[str, np.ndarray]:
-    """Per-stream dicts by seat (observations, actions), as one array per seat over the streams."""
+    """Per-stream dicts by seat (observations, actions), as one array per seat over the streams.
+
+    :param per_stream: one dict per stream, seat -> its value there (what ``Games.reset`` and ``Games.step`` give
+        per copy), in stream order
+    :param seats: the seats to gather; every dict must hold each of them
+    """
     return {seat: np.stack([x[seat] for x in per_stream]) for seat in seats}
 
 
@@ -91,7 +96,12 @@ class Actors:
     # --- what each seat sees -----------------------------------------------------------------
     def start(self, streams: Streams, obs: dict[str, np.ndarray]) -> None:
         """New episodes in ``streams`` from their first observations (by seat, one row per stream): histories and
-        windows start afresh, and so does every recurrent driver's state in these streams."""
+        windows start afresh, and so does every recurrent driver's state in these streams.
+
+        :param streams: indices of the streams whose episodes start; none: nothing happens
+        :param obs: seat -> the streams' first observations, one row per stream in ``streams``' order; a seat left
+            out keeps what it had
+        """
         streams = list(streams)
         if not streams:
             return
@@ -113,7 +123,14 @@ class Actors:
         rewards: dict[str, np.ndarray] | None = None,
     ) -> None:
         """The next observations of ``streams`` (by seat, one row per stream), after the seats took ``actions``
-        and got ``rewards`` (what a LOSI window records; needed only where one is kept)."""
+        and got ``rewards``.
+
+        :param streams: indices of the streams that stepped
+        :param obs: seat -> the streams' next observations, one row per stream in ``streams``' order
+        :param actions: seat -> the actions the seat took, one per stream (Discrete indices or Box vectors): what a
+            LOSI window records; None is allowed only where no seat keeps a window
+        :param rewards: seat -> the rewards those actions got, one per stream; None as for ``actions``
+        """
         streams = list(streams)
         if not streams:
             return
@@ -127,8 +144,15 @@ class Actors:
 
     def view(self, seat: str, frames: int, streams: Streams | None = None) -> np.ndarray:
         """``seat``'s observations in ``streams`` (default all) as a policy seeing ``frames`` past steps gets
-        them: stacked frames of a pixel seat, a LOSI window of a vector one (0, and 1 on a vector seat: the
-        observation itself)."""
+        them: stacked frames of a pixel seat, a LOSI window of a vector one.
+
+        :param seat: the seat (an agent of the game)
+        :param frames: past steps the policy sees (``PPOConfig.steps_seen``), at most the ``depth`` these Actors
+            keep; 0, and 1 on a vector seat, give the observation itself
+        :param streams: stream indices, in the order of the rows returned; None: every stream
+        :return: one row per stream: (B, frames * C, H, W) uint8 for a pixel seat, (B, D + frames * width) float32
+            for a LOSI window, else a copy of the observations as the seat's space gives them
+        """
         if frames and seat in self.histories:
             return self.histories[seat].view(frames, streams)
         if frames > 1 and seat in self.contexts:
@@ -137,7 +161,11 @@ class Actors:
         return rows.copy() if streams is None else rows[list(streams)]
 
     def is_raw(self, seat: str, frames: int) -> bool:
-        """Whether a policy seeing ``frames`` past steps of ``seat`` sees the observation itself."""
+        """Whether a policy seeing ``frames`` past steps of ``seat`` sees the observation itself.
+
+        :param seat: the seat (an agent of the game)
+        :param frames: past steps the policy sees, as for :meth:`view`
+        """
         return not (frames and seat in self.histories) and not (frames > 1 and seat in self.contexts)
 
     # --- who acts ----------------------------------------------------------------------------
@@ -145,7 +173,16 @@ class Actors:
         self, seat: str, driver: Any, frames: int, deterministic: bool = True, streams: Iterable[int] | None = None
     ) -> None:
         """``driver`` drives ``seat`` in ``streams`` (default all) from now on; a recurrent policy's state in
-        these cells starts from zeros."""
+        these cells starts from zeros.
+
+        :param seat: the seat (an agent of the game)
+        :param driver: anything with SB3's ``predict(obs, deterministic=...)``: an SB3 policy, a
+            ``RecurrentActorCriticPolicy`` (wrapped in one :class:`~selfplay.policies.RecurrentActor` per policy,
+            shared by all the cells it drives) or a scripted player (:meth:`scripted`)
+        :param frames: past steps it sees of the seat, as for :meth:`view` (0 for a scripted player)
+        :param deterministic: True picks greedily, False samples from the policy's distribution
+        :param streams: stream indices it drives the seat in; None: all ``n_streams``
+        """
         cells = [(k, seat) for k in (range(self.n_streams) if streams is None else streams)]
         if isinstance(driver, RecurrentActorCriticPolicy):
             known = self._recurrent.get(id(driver))
@@ -157,13 +194,28 @@ class Actors:
             self.bindings[cell] = Binding(driver, frames, deterministic)
 
     def scripted(self, factory: Callable[..., Any], seat: str, rng: np.random.Generator) -> Any:
-        """A scripted player of ``seat`` (a game's ``EnvEntry.scripted[kind]``) drawing from ``rng``."""
+        """A scripted player of ``seat`` drawing from ``rng``.
+
+        :param factory: a game's ``EnvEntry.scripted[kind]``, called as ``factory(seat, observation_space,
+            action_space, rng)`` with the seat's spaces
+        :param seat: the seat it plays
+        :param rng: the generator its random choices draw from (players given one generator draw from it in the order
+            they act)
+        """
         return factory(seat, self.observation_spaces[seat], self.action_spaces[seat], rng)
 
     def act(self, cells: Iterable[Cell], forward: Forward | None = None, fuse: bool = False) -> dict[Cell, Any]:
         """The actions of ``cells``: one forward pass per binding (driver, frames seen, way of picking) for all
-        the cells it drives, in the order the cells first name them; ``forward`` may compute a batch itself; ``fuse``
-        stacks the greedy MLP policies of one network shape into one pass."""
+        the cells it drives, in the order the cells first name them.
+
+        :param cells: ``(stream, seat)`` pairs, each bound by :meth:`bind`
+        :param forward: ``forward(driver, obs, cells)`` computing a batch's actions itself, or returning None to let
+            the driver ``predict`` (the report's evaluations read the policies' latents this way); never called for
+            a recurrent driver. None: every driver predicts
+        :param fuse: stack the greedy MLP policies of one network shape into one pass
+            (:class:`~selfplay.fused_ppo.FusedActor`); ignored when ``forward`` is given
+        :return: cell -> its action, as the driver's ``predict`` gives it
+        """
         groups: dict[tuple[int, int, bool], list[Cell]] = {}
         for cell in cells:
             driver, frames, deterministic = self.bindings[cell]

@@ -15,7 +15,11 @@ import numpy as np
 def write_atomic(path: str | os.PathLike, write: Callable[[str], object]) -> Path:
     """Call ``write(tmp_path)`` then rename ``tmp_path`` onto ``path`` (``os.replace`` is atomic).
 
-    The temp file keeps ``path``'s suffix so writers that pick a format from it work.
+    :param path: the file to write; missing parent folders are made
+    :param write: writes the whole file at the path (a ``str``) it is given: a temp file beside ``path`` that keeps
+        ``path``'s suffix, so writers that pick a format from it work. If it raises, the temp file is removed and
+        ``path`` stays as it was
+    :return: ``path``, as a :class:`~pathlib.Path`
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -38,8 +42,13 @@ def write_atomic(path: str | os.PathLike, write: Callable[[str], object]) -> Pat
 def write_folder_atomic(path: str | os.PathLike, fill: Callable[[Path], None], replace: bool = False) -> Path:
     """Call ``fill(tmp_folder)``, fsync what it wrote, then rename the folder onto ``path``.
 
-    The temp folder is ``.tmp-NAME-PID`` beside ``path`` (a dead writer's is recognisable by its PID). An
-    existing ``path`` is kept unless ``replace``; when replaced, the old folder goes only once the new one is in place.
+    :param path: the folder to make
+    :param fill: writes the folder's files into the temp folder (a :class:`~pathlib.Path`) it is given:
+        ``.tmp-NAME-PID`` beside ``path``, so a dead writer's is recognisable by its PID. If it raises, the temp
+        folder is removed
+    :param replace: replace an existing ``path``; the old folder goes only once the new one is in place. False keeps
+        an existing ``path`` as it is, without calling ``fill``
+    :return: ``path``, as a :class:`~pathlib.Path`
     """
     path = Path(path)
     if path.exists() and not replace:
@@ -65,13 +74,21 @@ def write_folder_atomic(path: str | os.PathLike, fill: Callable[[Path], None], r
 
 def write_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None:
     """``arrays`` as a compressed ``.npz`` at ``path``, atomically and without pickles (a checkpoint's rollouts
-    and imitation dataset; a pixel policy's rollout holds stacked frames, which compress many times over)."""
+    and imitation dataset; a pixel policy's rollout holds stacked frames, which compress many times over).
+
+    :param path: the file to write, its name as given (no ``.npz`` is added)
+    :param arrays: name -> array; names may hold ``/`` (``role/obs``); object arrays are refused (ValueError)
+    """
     buffer = io.BytesIO()
     np.savez_compressed(buffer, allow_pickle=False, **arrays)
     write_atomic(path, lambda tmp: Path(tmp).write_bytes(buffer.getvalue()))
 
 
 def read_arrays(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The arrays of an ``.npz`` :func:`write_arrays` wrote; raises if the file is damaged."""
+    """The arrays of an ``.npz`` :func:`write_arrays` wrote; raises if the file is damaged.
+
+    :param path: the ``.npz`` file
+    :return: name -> array, all read into memory
+    """
     with np.load(path, allow_pickle=False) as data:
         return {key: data[key] for key in data.files}

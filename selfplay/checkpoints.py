@@ -29,7 +29,13 @@ ALGOS_OF = {p: tuple(algo_key(PPOConfig(algo=a, policy=p)) for a in ("ppo", "ppo
 
 
 def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
-    """The policy stored at ``path``, built from its ``run.json`` ``record``; UsageError if anything is off."""
+    """The policy stored at ``path``, built from its ``run.json`` ``record``; UsageError if anything is off.
+
+    :param path: an SB3 checkpoint zip (a run's ``checkpoints/STEP/NAME.zip``); only its ``policy.pth`` is read
+    :param record: the policy's entry in the run's ``run.json``: its algorithm, policy class, spaces and network
+        sizes, which the weights must fit exactly
+    :return: the policy on the CPU, in evaluation mode (``set_training_mode(False)``)
+    """
     path = Path(path)
     if not path.exists():
         raise UsageError(f"checkpoint missing: {path}")

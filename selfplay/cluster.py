@@ -38,7 +38,11 @@ def require_ray():
 
 
 def check_backend(backend: str, address: str | None) -> None:
-    """UsageError in one line for an unknown backend, an address without Ray, or Ray not installed."""
+    """UsageError in one line for an unknown backend, an address without Ray, or Ray not installed.
+
+    :param backend: ``--backend``: ``local`` or ``ray``
+    :param address: ``--address``, the Ray cluster's address; None: not given
+    """
     if backend not in BACKENDS:
         raise UsageError(f"unknown --backend {backend!r}; valid: {', '.join(BACKENDS)}")
     if address is not None and backend != "ray":
@@ -49,8 +53,13 @@ def check_backend(backend: str, address: str | None) -> None:
 
 @contextlib.contextmanager
 def connected(address: str | None = None) -> Iterator[Any]:
-    """Ray, connected to the cluster at ``address`` (None: the one ``ray start`` runs on this machine, else a new
-    local one that ends with the block). A connection made before (``ray.init`` by the caller) is used as is."""
+    """Ray, connected to the cluster at ``address``. A connection made before (``ray.init`` by the caller) is
+    used as is.
+
+    :param address: the cluster's ``HOST:PORT`` (UsageError at once if nothing listens there within 5 s) or
+        another form Ray takes (``auto``, ``ray://...``); None: the cluster ``ray start`` runs on this machine, else
+        a new local one that ends with the block
+    """
     ray = require_ray()
     if address is not None:
         _check_reachable(address)
@@ -84,7 +93,11 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
 
 def task_result(future: Future) -> Any:
     """``future.result()``, with a task's own UsageError raised as itself (Ray wraps it in a RayTaskError that
-    carries the remote traceback)."""
+    carries the remote traceback).
+
+    :param future: a future of :meth:`RayExecutor.submit` or of a local process pool
+    :return: what the task returned
+    """
     try:
         return future.result()
     except Exception as e:
@@ -97,7 +110,11 @@ def task_result(future: Future) -> Any:
 class RayExecutor:
     """``submit(fn, *args)`` as a Ray task of 1 CPU (and 1 GPU when ``device`` is cuda), returning a
     :class:`concurrent.futures.Future`, so local process pools and Ray share one scheduling loop
-    (``concurrent.futures.wait``)."""
+    (``concurrent.futures.wait``).
+
+    :param ray: the ``ray`` module, connected (:func:`connected`)
+    :param device: the tasks' torch device: one starting with ``cuda`` (``cuda``, ``cuda:1``) asks 1 GPU per task
+    """
 
     def __init__(self, ray, device: str = "cpu"):
         self.ray = ray
@@ -107,7 +124,11 @@ class RayExecutor:
         self._refs: dict[Future, Any] = {}
 
     def submit(self, fn: Callable, *args: Any) -> Future:
-        """Run ``fn(*args)`` as a Ray task; its future."""
+        """Run ``fn(*args)`` as a Ray task; its future.
+
+        :param fn: a function Ray can pickle (defined at module level); it becomes a remote function once
+        :param args: its positional arguments, pickled to the task
+        """
         if fn not in self._remotes:
             self._remotes[fn] = self.ray.remote(fn).options(**self.options)
         ref = self._remotes[fn].remote(*args)

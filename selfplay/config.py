@@ -116,7 +116,11 @@ class PPOConfig:
     The default task shape's returns are LunarLander-sized (hundreds)."""
 
     def validate(self, who: str = "ppo") -> None:
-        """A one-line UsageError (naming ``who``: ppo, or the policy an override is for) for a setting out of range."""
+        """A one-line UsageError for a setting out of range.
+
+        :param who: what the message names: ``ppo`` for the run's settings, ``policies.NAME`` for a policy's with
+            its overrides
+        """
         positive = ("learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range", "max_grad_norm")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -157,7 +161,11 @@ class PPOConfig:
             )
 
     def check_rollout(self, n_envs: int, who: str = "ppo") -> None:
-        """UsageError unless a rollout of ``n_steps * n_envs`` samples is one SB3 can train on."""
+        """UsageError unless a rollout of ``n_steps * n_envs`` samples is one SB3 can train on.
+
+        :param n_envs: game copies stepped together (``--n-envs``)
+        :param who: what the message names, as for :meth:`validate`
+        """
         if self.n_steps * n_envs < 2:  # SB3's PPO asserts the same rule in its constructor
             raise UsageError(
                 f"{who}.n_steps * --n-envs must be at least 2 (SB3 normalises advantages over the rollout), "
@@ -180,7 +188,11 @@ class PPOConfig:
         return self.context_window if self.losi else self.frame_stack
 
     def check_fits(self, space: Any, who: str) -> None:
-        """UsageError unless this network can read observations of ``space`` (a seat's own space)."""
+        """UsageError unless this network can read observations of ``space``.
+
+        :param space: a seat's own observation space (a gymnasium space, before frame stacking or a LOSI window)
+        :param who: what the message names, e.g. ``policy NAME``
+        """
         from selfplay.observations import (  # deferred: the CLI reads configs without numpy
             NATURE_CNN_MIN_SIDE,
             is_pixels,
@@ -292,7 +304,11 @@ class TrainConfig:
     """torch threads (one is fastest for small MLPs on 2 cores)."""
 
     def ppo_for(self, policy: str) -> PPOConfig:
-        """The PPO settings of ``policy``: ``ppo`` with that policy's overrides applied (checked)."""
+        """The PPO settings of ``policy``: ``ppo`` with that policy's overrides applied (checked).
+
+        :param policy: a policy name of the paradigm; one without a ``policy_overrides`` entry gets ``ppo``'s
+            settings
+        """
         overrides = self.policy_overrides.get(policy, {})
         return _replace_checked(self.ppo, overrides, f"policies.{policy}")
 
@@ -376,7 +392,12 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        """The config :meth:`to_dict` wrote (lists back to tuples, PPO settings checked)."""
+        """The config :meth:`to_dict` wrote (lists back to tuples, PPO settings checked).
+
+        :param data: plain data as :meth:`to_dict`, run.json or a config file gives it, ``ppo`` a table; missing
+            keys take their defaults, an unknown key is a UsageError, and values (``--set``'s strings too) are read
+            as their fields' types
+        """
         data = dict(data)
         ppo = _replace_checked(PPOConfig(), data.pop("ppo", {}), "ppo")
         for key in (
@@ -471,14 +492,26 @@ adaptive-KL PPO; seed002_pixels that PPO on a CNN-LSTM over 64x64 pixels."""
 
 
 def apply_preset(data: dict[str, Any], name: str, flag: str = "--preset") -> dict[str, Any]:
-    """``data`` with the preset ``name`` under its own values (``ppo`` and ``env_options`` merged key by key)."""
+    """``data`` with the preset ``name`` under its own values (``ppo`` and ``env_options`` merged key by key).
+
+    :param data: a config's plain data (a config file's, an experiment arm's)
+    :param name: a key of :data:`PRESETS`: ``seed004``, ``seed002`` or ``seed002_pixels``
+    :param flag: what the UsageError for an unknown ``name`` calls it: ``--preset``, or an experiment's ``preset``
+    """
     if name not in PRESETS:
         raise UsageError(f"unknown {flag} {name!r}; valid: {', '.join(sorted(PRESETS))}")
     return merge_tables(PRESETS[name], data)
 
 
 def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``over`` on ``base``, tables (ppo, env_options, policies) merged key by key."""
+    """``over`` on ``base``, tables (ppo, env_options, policies) merged key by key.
+
+    :param base: the table whose values give way (a preset, an experiment's ``[train]``)
+    :param over: the table whose values win: a nested table merges into ``base``'s table of the same key, any other
+        value replaces ``base``'s
+    :return: a new dict; neither argument is changed, but a nested table of ``base`` that ``over`` does not name is
+        shared with the result, not copied
+    """
     out = dict(base)
     for k, v in over.items():
         out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
@@ -486,7 +519,11 @@ def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_toml(path: Path, what: str) -> dict[str, Any]:
-    """The TOML file ``path``; UsageError in one line (``what``: "config file", "experiment file") otherwise."""
+    """The TOML file ``path``; UsageError in one line otherwise.
+
+    :param path: the file to read (UTF-8 TOML)
+    :param what: how the message names the file: ``"config file"``, ``"experiment file"``
+    """
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
@@ -501,7 +538,12 @@ def read_toml(path: Path, what: str) -> dict[str, Any]:
 
 
 def load_toml(path: Path) -> dict[str, Any]:
-    """A TOML config: top-level TrainConfig keys, a [ppo] table and [policies.NAME] tables."""
+    """A TOML config: top-level TrainConfig keys, a [ppo] table and [policies.NAME] tables.
+
+    :param path: the ``--config`` file
+    :return: its plain data for :meth:`TrainConfig.from_dict`, the ``[policies.NAME]`` tables as
+        ``policy_overrides``
+    """
     data = read_toml(path, "config file")
     if "policies" in data:
         data["policy_overrides"] = data.pop("policies")
@@ -509,7 +551,16 @@ def load_toml(path: Path) -> dict[str, Any]:
 
 
 def apply_sets(data: dict[str, Any], sets: list[str]) -> dict[str, Any]:
-    """Apply ``--set key=value`` strings: ``ppo.n_steps=32``, ``timesteps=1000``, ``POLICY.learning_rate=1e-4``."""
+    """Apply ``--set key=value`` strings: ``ppo.n_steps=32``, ``timesteps=1000``, ``POLICY.learning_rate=1e-4``.
+
+    :param data: a config's plain data: top-level TrainConfig keys, ``ppo``, ``env_options`` and
+        ``policy_overrides`` tables
+    :param sets: ``key=value`` strings, in order (a later one wins): a TrainConfig key, ``ppo.KEY``,
+        ``env_options.KEY`` (the value read as an int, a float, true/false or else a string) or ``POLICY.KEY`` (a
+        PPO key of one policy); other values stay strings for :meth:`TrainConfig.from_dict` to read
+    :return: the data with the settings applied (an unknown TrainConfig key, or PPO key of ``POLICY.KEY``, is a
+        UsageError here; an unknown ``ppo.KEY`` only in :meth:`TrainConfig.from_dict`)
+    """
     data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
     ppo_keys = {f.name for f in dataclasses.fields(PPOConfig)}
     top_keys = {f.name for f in dataclasses.fields(TrainConfig)}
@@ -545,8 +596,10 @@ def _literal(value: str) -> Any:
 def field_docs(module: str, name: str) -> dict[str, str]:
     """The docstrings of dataclass ``name``'s fields (the string literal after each), by field name.
 
-    Read from ``module``'s source without importing it, so that ``--help`` can show the fields of
-    configs whose modules load torch or pandas. Paragraphs are kept, each on one line.
+    :param module: dotted name of the module that defines the dataclass; its source is read without importing it,
+        so that ``--help`` can show the fields of configs whose modules load torch or pandas
+    :param name: the dataclass, a top-level class of that module
+    :return: field name -> its docstring, paragraphs kept, each on one line (separated by a blank line)
     """
     spec = importlib.util.find_spec(module)
     if spec is None or spec.origin is None:

@@ -9,7 +9,11 @@ DEVICE_HELP = "torch device of the policies: auto (default: cuda when torch sees
 
 
 def resolve_device(name: str = "auto") -> str:
-    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is refused (exit 2)."""
+    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is refused (exit 2).
+
+    :param name: ``--device``: ``auto``, ``cpu`` or ``cuda``; anything else is refused too
+    :return: ``cpu`` or ``cuda``
+    """
     import torch  # deferred: the CLI imports this module before torch
 
     if name not in DEVICES:

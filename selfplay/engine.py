@@ -64,7 +64,13 @@ class PhaseTimes:
     update: float = 0.0
 
     def timed(self, phase: str, fn: Callable[..., Any], *args: Any) -> Any:
-        """``fn(*args)``, its wall time added to ``phase``."""
+        """``fn(*args)``, its wall time added to ``phase``.
+
+        :param phase: the field the time goes to: ``act``, ``env`` or ``update``
+        :param fn: the work to time; its time is added even when it raises
+        :param args: its positional arguments
+        :return: what ``fn`` returns
+        """
         start = time.perf_counter()
         try:
             return fn(*args)

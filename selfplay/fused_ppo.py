@@ -46,7 +46,11 @@ def _layers(seq: torch.nn.Module) -> list[torch.nn.Module] | None:
 
 def network_key(policy) -> tuple | None:
     """Policies with the same key act together in :func:`act_fused`; None: this one cannot (not a plain
-    MlpPolicy over a flat Box with a Discrete action space)."""
+    MlpPolicy over a flat Box with a Discrete action space).
+
+    :param policy: an SB3 policy
+    :return: its parameters' names and shapes, its layers' types and its device
+    """
     if type(policy) is not ActorCriticPolicy or not isinstance(policy.action_space, spaces.Discrete):
         return None
     if not isinstance(policy.features_extractor, FlattenExtractor):
@@ -62,7 +66,11 @@ def network_key(policy) -> tuple | None:
 
 
 def fusion_key(model) -> tuple | None:
-    """Models with the same key train together in :func:`train_fused`; None: this one cannot."""
+    """Models with the same key train together in :func:`train_fused`; None: this one cannot.
+
+    :param model: an SB3 algorithm whose rollout is complete: the key holds its network's, its settings' and its
+        rollout's sizes and its learning rate, clip range and Adam step count now; only SB3's own ``PPO`` gets one
+    """
     policy = model.policy
     network = network_key(policy)
     if type(model) is not PPO or network is None:
@@ -123,7 +131,11 @@ class FusedActor:
         self.shapes: dict[int, tuple[Any, tuple | None]] = {}
 
     def shape_of(self, driver) -> tuple | None:
-        """:func:`network_key` of a driver that is an SB3 policy (None for anything else), remembered."""
+        """:func:`network_key` of a driver that is an SB3 policy (None for anything else), remembered.
+
+        :param driver: anything that drives a seat (:meth:`selfplay.acting.Actors.bind`); its key is computed once
+            per object
+        """
         known = self.shapes.get(id(driver))
         if known is None or known[0] is not driver:  # ids of freed objects are reused
             shape = network_key(driver) if isinstance(driver, BasePolicy) else None
@@ -142,7 +154,13 @@ class FusedActor:
 
     def greedy(self, policies: list, obs: list[np.ndarray]) -> list[np.ndarray]:
         """What ``policy.predict(obs, deterministic=True)`` returns for each policy (the mode of its Categorical:
-        the argmax of its probabilities); the policies' batches may differ in size."""
+        the argmax of its probabilities).
+
+        :param policies: SB3 policies of one :func:`network_key`
+        :param obs: one batch of observations per policy, in ``policies``' order, (B_k, ...) each; the batches may
+            differ in size
+        :return: per policy, its B_k action indices
+        """
         rows = max(len(o) for o in obs)
         padded = np.zeros((len(obs), rows, *obs[0].shape[1:]), dtype=np.float32)
         for k, o in enumerate(obs):
@@ -181,7 +199,14 @@ def _forward(blocks: list, x: torch.Tensor) -> torch.Tensor:
 
 
 def train_fused(models: list, rng_states: list[dict]) -> list[dict]:
-    """``train()`` of every model in ``models`` (all of one :func:`fusion_key`); returns their NumPy streams after."""
+    """``train()`` of every model in ``models`` (all of one :func:`fusion_key`); returns their NumPy streams after.
+
+    :param models: SB3 ``PPO`` models of one :func:`fusion_key`, their rollouts complete and prepared (returns and
+        advantages computed)
+    :param rng_states: per model, in ``models``' order, the state of NumPy's global generator
+        (``np.random.get_state(legacy=False)``) its minibatches are shuffled with; the list is updated in place and
+        returned (the global generator itself is left as it was)
+    """
     first = models[0]
     policies = [m.policy for m in models]
     for m in models:  # SB3: set_training_mode, then _update_learning_rate (which logs train/learning_rate)

@@ -24,7 +24,13 @@ StepResult = tuple[list[dict], list[dict], list[bool], list[bool], list[dict]]
 
 
 def episode_seed(base_seed: int, copy: int, episode: int) -> int:
-    """The seed of episode ``episode`` of game copy ``copy``, drawn from ``base_seed``."""
+    """The seed of episode ``episode`` of game copy ``copy``, drawn from ``base_seed``.
+
+    :param base_seed: the games' seed (a run's, a tournament batch's)
+    :param copy: the game copy's index, from 0
+    :param episode: the episode's number in that copy, from 0
+    :return: a seed in [0, 2**32) for ``env.reset(seed=...)``
+    """
     return int(np.random.SeedSequence([base_seed, copy, episode]).generate_state(1)[0])
 
 
@@ -52,7 +58,12 @@ class _Copy:
 
 
 class Games:
-    """``n`` copies of ``make()`` in this process."""
+    """``n`` copies of ``make()`` in this process.
+
+    :param make: builds one game (a PettingZoo ``ParallelEnv``), e.g. a :class:`GameFactory`.
+    :param n: copies.
+    :param base_seed: every copy's episode seeds are drawn from it (:func:`episode_seed`).
+    """
 
     def __init__(self, make: Callable[[], ParallelEnv], n: int, base_seed: int):
         self.copies = [_Copy(make, base_seed, k) for k in range(n)]
@@ -71,7 +82,10 @@ class Games:
     def step(self, actions: list[dict]) -> StepResult:
         """Step every copy with its actions; (observations, rewards, ended, truncated, infos), one per copy. A copy
         whose episode ended starts the next one at once; its last observation is in
-        ``infos[k]["terminal_observation"]``."""
+        ``infos[k]["terminal_observation"]``.
+
+        :param actions: one dict per copy, in copy order: seat -> its action
+        """
         out = [c.step(a) for c, a in zip(self.copies, actions)]
         return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]  # five lists: mypy cannot count them
 
@@ -100,7 +114,13 @@ def _worker(remote, make: Callable[[], ParallelEnv], base_seed: int, index: int)
 
 
 class SubprocGames(Games):
-    """The same interface with one worker process per copy."""
+    """The same interface with one worker process per copy.
+
+    :param make: builds one game; picklable, since every worker gets it (``forkserver``), e.g. a
+        :class:`GameFactory`.
+    :param n: copies, and worker processes.
+    :param base_seed: every copy's episode seeds are drawn from it (:func:`episode_seed`).
+    """
 
     def __init__(self, make: Callable[[], ParallelEnv], n: int, base_seed: int):
         env = make()
@@ -124,7 +144,10 @@ class SubprocGames(Games):
         return [r.recv() for r in self.remotes]
 
     def step(self, actions: list[dict]) -> StepResult:
-        """As :meth:`Games.step`, each copy in its worker process."""
+        """As :meth:`Games.step`, each copy in its worker process.
+
+        :param actions: one dict per copy, in copy order: seat -> its action
+        """
         for r, a in zip(self.remotes, actions):
             r.send(("step", a))
         out = [r.recv() for r in self.remotes]
@@ -153,7 +176,11 @@ def make_games(make: Callable[[], ParallelEnv], n: int, base_seed: int, vec: str
 
 
 class GameFactory:
-    """Picklable ``make()`` for worker processes: a registry env name plus options."""
+    """Picklable ``make()`` for worker processes: a registry env name plus options.
+
+    :param env_name: registry name of the game (``envs.registry``): ``lander`` or ``racing``.
+    :param options: keyword arguments of the game's ``make`` (``TrainConfig.env_options``); copied.
+    """
 
     def __init__(self, env_name: str, options: dict[str, Any]):
         self.env_name, self.options = env_name, dict(options)

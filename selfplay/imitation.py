@@ -73,13 +73,24 @@ RETURNS_KEPT = 100  # episodes behind the progress bar's mean return per role
 
 
 def opponents_of(cfg, entry) -> tuple[str, ...]:
-    """The opponents drawn per episode: ``imitate_opponents``, or the clones and every scripted player."""
+    """The opponents drawn per episode: ``imitate_opponents``, or the clones and every scripted player.
+
+    :param cfg: the run's :class:`~selfplay.config.TrainConfig`
+    :param entry: the game's :class:`~envs.registry.EnvEntry`, whose ``scripted`` players are the default opponents
+    """
     return tuple(cfg.imitate_opponents) or (CLONE, *entry.scripted)
 
 
 def check_imitation(cfg, entry, env, policies: dict[str, Any]) -> None:
     """UsageError in one line unless every role has a teacher that can drive it, every opponent is the clone or a
-    scripted player of the game, and every policy is an MlpPolicy (``policies``: name -> its PPOConfig)."""
+    scripted player of the game, and every policy is an MlpPolicy.
+
+    :param cfg: the run's :class:`~selfplay.config.TrainConfig` (``imitate_teacher``, ``imitate_opponents``; it
+        may not set ``checkpoints`` or ``checkpoint_every``)
+    :param entry: the game's :class:`~envs.registry.EnvEntry`: its roles and scripted players
+    :param env: a probe of the game, built with the run's ``env_options``, whose seats the players are checked on
+    :param policies: policy name -> its :class:`~selfplay.config.PPOConfig` (``TrainConfig.ppo_for``)
+    """
     roles = {entry.role(s) for s in env.possible_agents}
     for item in cfg.imitate_teacher:
         role, sep, name = item.rpartition("=")
@@ -153,6 +164,17 @@ class Imitation:
     It offers what :func:`selfplay.commands.train.train` and the progress bar use of an
     :class:`~selfplay.engine.Engine`: ``models``, ``state``, ``paradigm``,
     ``learners`` (recent returns), ``on_step`` hooks and ``run()``.
+
+    :param plan: the run's checked :class:`~selfplay.commands.train.Plan`: its ``cfg``, game ``entry`` and
+        ``paradigm`` (one phase per round)
+    :param models: role -> its PPO model (MlpPolicy), fitted in place
+    :param state: the progress to start from: ``env_steps``, and ``phase``, the next round; past step 0, the
+        dataset is loaded from the checkpoint at ``state.env_steps``
+    :param run_dir: the run's folder, whose ``checkpoints/STEP/dataset.npz`` a resumed run reads
+    :param save_checkpoint: writes a checkpoint of the Imitation it is given (its ``models``,
+        :meth:`checkpoint_files` and :meth:`snapshot_state`): at step 0 and after every round
+    :param scalers: role -> the reward scaler statistics (``mean``, ``var``, ``count``) a resumed run's value heads
+        were fitted under; None: none yet
     """
 
     def __init__(

@@ -38,7 +38,13 @@ REWARD_CLIP = 10.0  # scaled rewards are clipped to +-this (VecNormalize's clip_
 
 
 class RewardScaler:
-    """Divides rewards by the running std of the discounted return, as SB3's VecNormalize does."""
+    """Divides rewards by the running std of the discounted return, as SB3's VecNormalize does.
+
+    :param n_envs: game copies; each keeps its own discounted return
+    :param gamma: discount factor of that return (the model's ``gamma``)
+    :param state: running statistics to resume from, as :meth:`state` returns them (``mean``, ``var``, ``count``);
+        None: fresh ones
+    """
 
     def __init__(self, n_envs: int, gamma: float, state: dict | None = None):
         self.gamma = gamma
@@ -61,8 +67,15 @@ class RewardScaler:
 class CloneAnchor:
     """The KL a learner pays towards the clone it started from, in its reward (RLHF's KL penalty, Ziegler et al.
     2019): each step's scaled reward less ``w (log pi(a|s) - log pi_clone(a|s))`` for the action taken, whose
-    expectation is ``w KL(pi || pi_clone)``. The weight moves linearly from ``start`` to ``end`` over the
-    learner's first ``steps`` samples per copy (the model's ``num_timesteps``, which a checkpoint keeps)."""
+    expectation is ``w KL(pi || pi_clone)``.
+
+    :param policy: the clone's policy, on the learner's device; only its action distribution is read
+    :param start: the weight ``w`` at the learner's first sample (``PPOConfig.clone_kl``), in scaled-reward units
+        per step
+    :param end: the weight from ``steps`` on (``clone_kl_end``)
+    :param steps: samples over which the weight moves linearly from ``start`` to ``end`` (``clone_kl_steps``),
+        counted as the model's ``num_timesteps``: summed over the copies, and kept by a checkpoint; 0 keeps ``start``
+    """
 
     def __init__(self, policy, start: float, end: float, steps: int):
         self.policy, self.start, self.end, self.steps = policy, start, end, steps
@@ -71,13 +84,23 @@ class CloneAnchor:
 
     def weight(self, samples: int) -> float:
         """The KL weight after ``samples`` env steps of the learner: from ``start`` to ``end`` linearly over ``steps``,
-        then ``end``."""
+        then ``end``.
+
+        :param samples: the learner's samples so far (its model's ``num_timesteps``)
+        """
         if self.steps <= 0 or samples >= self.steps:
             return self.end if self.steps > 0 else self.start
         return self.start + (self.end - self.start) * samples / self.steps
 
     def penalty(self, obs: np.ndarray, actions: np.ndarray, log_probs: torch.Tensor, samples: int) -> np.ndarray:
-        """Per copy: the weight times the log-ratio of the taken actions (the learner's own log-probs)."""
+        """Per copy: the weight times the log-ratio of the taken actions.
+
+        :param obs: the K copies' observations, as the learner's policy saw them, (K, ...)
+        :param actions: the actions the learner sampled, before any clipping to a Box's bounds
+        :param log_probs: the learner's own log-probabilities of those actions, a (K,) tensor
+        :param samples: the learner's samples so far, which set the weight (:meth:`weight`)
+        :return: (K,) float32, to subtract from the scaled rewards
+        """
         with torch.no_grad():
             x = obs_as_tensor(obs, self.policy.device)
             taken = torch.as_tensor(actions, device=self.policy.device)
@@ -87,7 +110,12 @@ class CloneAnchor:
         return (self.weight(samples) * ratio).astype(np.float32)
 
     def log(self, logger, samples: int) -> None:
-        """Record this rollout's mean KL to the clone and the weight in the model's logger."""
+        """Record this rollout's mean KL to the clone and the weight in the model's logger.
+
+        :param logger: the model's SB3 ``Logger``: ``clone/kl`` (where the rollout has steps) and
+            ``clone/kl_weight``; the rollout's log-ratios are cleared after
+        :param samples: the learner's samples so far, for the weight
+        """
         if self.kl:
             logger.record("clone/kl", float(np.mean(self.kl)))
         logger.record("clone/kl_weight", self.weight(samples))
@@ -99,6 +127,18 @@ class Learner:
 
     Each step: :meth:`act` on the current observations, then :meth:`record`
     with what the games returned; :meth:`begin` starts a rollout afresh.
+
+    :param name: the policy's name in the run (in messages)
+    :param model: its SB3 on-policy model (PPO, or a subclass), whose rollout buffer holds ``n_steps`` steps of
+        ``n_envs`` copies
+    :param n_envs: K, the game copies the seat is played in
+    :param total_timesteps: the run's budget in samples (env steps summed over the copies), which SB3's
+        learning-rate and clip-range schedules run over
+    :param scaler: divides the seat's rewards (VecNormalize's reward scaling); None: the game's rewards as they are
+    :param seed: seeds this learner's stream of NumPy's global generator, which ``train()`` shuffles with; None:
+        the global generator's current state
+    :param anchor: the KL it pays towards the clone it started from (runs whose ``--init`` is an imitation run);
+        None: none
     """
 
     def __init__(
@@ -133,12 +173,19 @@ class Learner:
         self.log_probs = torch.empty(0)
 
     def begin(self, obs: np.ndarray) -> None:
-        """Start a fresh rollout from ``obs`` (K, ...); a partial one is dropped."""
+        """Start a fresh rollout from ``obs`` (K, ...); a partial one is dropped.
+
+        :param obs: the K copies' current observations of the seat, as the policy sees them
+            (:meth:`~selfplay.acting.Actors.view`)
+        """
         self.buffer.reset()
         self.restart(obs)
 
     def restart(self, obs: np.ndarray) -> None:
-        """New episodes in every copy, starting from ``obs``; the rollout in progress goes on."""
+        """New episodes in every copy, starting from ``obs``; the rollout in progress goes on.
+
+        :param obs: the K copies' first observations of the seat, as the policy sees them, (K, ...)
+        """
         self.obs = obs
         self.episode_starts = np.ones(self.n_envs, dtype=bool)
         self.model.policy.set_training_mode(False)
@@ -157,7 +204,12 @@ class Learner:
         return arrays, {"pos": pos, "rollouts": self.rollouts, "iteration": self.iteration, "clone_kl": list(kl)}
 
     def restore_rollout(self, arrays: dict[str, np.ndarray], counters: dict[str, Any]) -> None:
-        """Continue the rollout :meth:`rollout_state` saved (then :meth:`restart` from the games' observations)."""
+        """Continue the rollout :meth:`rollout_state` saved (then :meth:`restart` from the games' observations).
+
+        :param arrays: the buffer's filled rows by field, as :meth:`rollout_state` gave them (a dict observation's
+            as ``FIELD/KEY``); ValueError where they do not fit this learner's buffer
+        :param counters: ``pos``, ``rollouts``, ``iteration`` and ``clone_kl``, as :meth:`rollout_state` gave them
+        """
         self.buffer.reset()
         pos = int(counters["pos"])
         for key, rows in arrays.items():
@@ -180,7 +232,15 @@ class Learner:
 
     def take(self, actions: torch.Tensor, values: torch.Tensor | None = None, log_probs: torch.Tensor | None = None):
         """Keep actions (and their values and log-probs) computed for this learner elsewhere, as :meth:`act` does
-        (:func:`selfplay.fused_ppo.act_fused`); returns them as the game takes them."""
+        (:func:`selfplay.fused_ppo.act_fused`); returns them as the game takes them.
+
+        :param actions: the actions sampled for the K copies, a tensor, (K,) or (K, action dims)
+        :param values: the critic's values of the current observations, kept for :meth:`record` with
+            ``log_probs``; None (or ``log_probs`` None) keeps the ones from before
+        :param log_probs: the actions' log-probabilities under the policy
+        :return: the actions as a NumPy array, clipped to a Box action space's bounds (the buffer keeps them
+            unclipped)
+        """
         if values is not None and log_probs is not None:
             self.values, self.log_probs = values, log_probs
         self.actions = actions.cpu().numpy()
@@ -190,7 +250,17 @@ class Learner:
 
     def record(self, obs, rewards, ended, truncated, terminal_obs) -> bool:
         """Store one step. Returns True when the rollout is complete: then :meth:`update` (or an
-        :class:`~selfplay.updates.UpdatePool`) must train on it before the next :meth:`act`."""
+        :class:`~selfplay.updates.UpdatePool`) must train on it before the next :meth:`act`.
+
+        :param obs: the K copies' next observations of the seat, as the policy sees them (a new episode's first
+            where one ended)
+        :param rewards: the seat's rewards of the step, one per copy, as the game gives them (scaled here)
+        :param ended: per copy, whether its episode ended at this step, by termination or truncation
+        :param truncated: per copy, whether it ended by a time limit: that copy's reward is bootstrapped with the
+            value of its ``terminal_obs``
+        :param terminal_obs: per copy, the seat's last observation of an ended episode, as the policy sees it
+            (None elsewhere); read only where ``truncated``
+        """
         rewards = np.asarray(rewards, dtype=np.float32)
         if self.scaler is not None:
             rewards = self.scaler(rewards, ended)
@@ -207,7 +277,11 @@ class Learner:
         return self.buffer.full
 
     def add_episode(self, reward: float, length: int) -> None:
-        """Count a finished episode of the seat in the model's statistics (rollout/ep_rew_mean, ep_len_mean)."""
+        """Count a finished episode of the seat in the model's statistics (rollout/ep_rew_mean, ep_len_mean).
+
+        :param reward: the seat's return in the episode: the game's rewards summed, unscaled
+        :param length: the episode's length in env steps of its copy
+        """
         assert self.model.ep_info_buffer is not None  # made by setup_learn
         self.model.ep_info_buffer.append({"r": reward, "l": length})
 
@@ -263,6 +337,14 @@ class RecurrentLearner(Learner):
     ``lstm_states`` are the actor's and critic's (h, c), each (layers, K, hidden),
     before the current step; the buffer stores them with every sample.
     ``next_states`` are the states after it, from the last :meth:`act`.
+
+    :param name: as for :class:`Learner`
+    :param model: an sb3-contrib ``RecurrentPPO`` model (its policy a ``RecurrentActorCriticPolicy``)
+    :param n_envs: K, the game copies; the LSTM states hold one row per copy
+    :param total_timesteps: as for :class:`Learner`
+    :param scaler: as for :class:`Learner`
+    :param seed: as for :class:`Learner`
+    :param anchor: as for :class:`Learner`
     """
 
     def __init__(
@@ -285,14 +367,20 @@ class RecurrentLearner(Learner):
         return cast(RecurrentActorCriticPolicy, self.model.policy)
 
     def begin(self, obs: np.ndarray) -> None:
-        """Start a fresh rollout from ``obs`` (K, ...), the LSTM states at zeros."""
+        """Start a fresh rollout from ``obs`` (K, ...), the LSTM states at zeros.
+
+        :param obs: the K copies' current observations of the seat, as the policy sees them
+        """
         super().begin(obs)
         # The states are zeros already, so an episode-start flag would change nothing but make sb3-contrib's
         # train() step the rollout's first sequence through the LSTM one sample at a time (GAE never reads it).
         self.episode_starts = np.zeros(self.n_envs, dtype=bool)
 
     def restart(self, obs: np.ndarray) -> None:
-        """New episodes in every copy from ``obs``, the LSTM states at zeros; the rollout in progress goes on."""
+        """New episodes in every copy from ``obs``, the LSTM states at zeros; the rollout in progress goes on.
+
+        :param obs: the K copies' first observations of the seat, as the policy sees them, (K, ...)
+        """
         super().restart(obs)  # mid-rollout the start flags stay: they split the rollout's sequences there
         self.lstm_states = self._zero_states()
 
@@ -345,7 +433,11 @@ def _global_state() -> dict:
 
 def train_with_rng(model: OnPolicyAlgorithm, rng_state: dict) -> dict:
     """``model.train()`` with NumPy's global generator at ``rng_state``; returns the generator's state after it
-    (the global state itself is left as it was)."""
+    (the global state itself is left as it was).
+
+    :param model: an SB3 on-policy model whose rollout is complete and prepared (:meth:`Learner.prepare_update`)
+    :param rng_state: a state of NumPy's global generator, as ``np.random.get_state(legacy=False)`` gives it
+    """
     outer = _global_state()
     np.random.set_state(rng_state)
     try:
@@ -364,6 +456,15 @@ def make_learner(
     seed: int | None = None,
     anchor: CloneAnchor | None = None,
 ) -> Learner:
-    """The learner for ``model``: a :class:`RecurrentLearner` for sb3-contrib's recurrent policies, else a plain one."""
+    """The learner for ``model``: a :class:`RecurrentLearner` for sb3-contrib's recurrent policies, else a plain one.
+
+    :param name: the policy's name in the run (in messages)
+    :param model: its SB3 or sb3-contrib on-policy model
+    :param n_envs: K, the game copies the seat is played in
+    :param total_timesteps: the run's budget in samples (env steps summed over the copies)
+    :param scaler: divides the seat's rewards; None: unscaled
+    :param seed: seeds the learner's NumPy stream for ``train()``; None: the global generator's current state
+    :param anchor: the KL it pays towards the clone it started from; None: none
+    """
     kind = RecurrentLearner if isinstance(model.policy, RecurrentActorCriticPolicy) else Learner
     return kind(name, model, n_envs, total_timesteps, scaler, seed, anchor)

@@ -15,7 +15,12 @@ ENV_STEPS_KEY = "time/env_steps"
 
 
 def truncate_progress(path: Path, env_steps: int) -> None:
-    """Drop rows logged after ``env_steps`` (work lost since the checkpoint a run resumes from)."""
+    """Drop rows logged after ``env_steps`` (work lost since the checkpoint a run resumes from).
+
+    :param path: a policy's ``progress.csv``, rewritten in place; a missing or empty file, or one without a
+        ``time/env_steps`` column, is left as it is
+    :param env_steps: the env steps of the checkpoint the run resumes from; rows at or before it are kept
+    """
     if not path.exists() or path.stat().st_size == 0:
         return
     df = pd.read_csv(path)
@@ -24,7 +29,11 @@ def truncate_progress(path: Path, env_steps: int) -> None:
 
 
 def policy_logger(folder: Path, tensorboard: bool = True) -> Logger:
-    """SB3's logger for one policy of a run: ``folder/progress.csv`` (continued on resume) and TensorBoard events."""
+    """SB3's logger for one policy of a run: ``folder/progress.csv`` (continued on resume) and TensorBoard events.
+
+    :param folder: the policy's log folder, made if missing
+    :param tensorboard: also write TensorBoard event files into ``folder``
+    """
     folder.mkdir(parents=True, exist_ok=True)
     formats: list[KVWriter] = [ResumableCSVOutputFormat(str(folder / PROGRESS_FILE))]
     if tensorboard:

@@ -52,6 +52,16 @@ class LosiExtractor(BaseFeaturesExtractor):
 
     The prototypes live here too (a buffer: saved with the weights, not trained by gradients), and
     :attr:`last_z` keeps the embedding of the last forward pass for the loss.
+
+    :param observation_space: the policy's flat ``[o_t | window]`` space, ``(obs_dim + window * step,)``
+        (:func:`~selfplay.observations.policy_observation_space`).
+    :param obs_dim: length of the flattened observation ``o_t``; the features are ``obs_dim + Z_DIM`` long.
+    :param window: transitions in the window (``PPOConfig.context_window``); what follows ``o_t`` must split into
+        this many equal steps, else ValueError.
+    :param prototypes: K, the prototypes of the InfoNCE loss (``PPOConfig.losi_prototypes``), drawn at random on
+        the unit sphere.
+    :param encoder: what reads the window (``PPOConfig.context_encoder``): ``gru``, or ``mlp`` (two tanh layers over
+        the flattened window); anything else is a ValueError.
     """
 
     prototypes: torch.Tensor
@@ -78,7 +88,11 @@ class LosiExtractor(BaseFeaturesExtractor):
         self.last_z: torch.Tensor | None = None
 
     def embed(self, observations: torch.Tensor) -> torch.Tensor:
-        """``z`` of a batch of flat observations."""
+        """``z`` of a batch of flat observations.
+
+        :param observations: (B, obs_dim + window * step) ``[o_t | window]`` rows; only the window is read.
+        :return: (B, ``Z_DIM``).
+        """
         context = observations[:, self.obs_dim :]
         if self.encoder == "mlp":
             return self.head(self.mlp(context))
@@ -86,14 +100,22 @@ class LosiExtractor(BaseFeaturesExtractor):
         return self.head(hidden[-1])
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        """``[o_t | window]`` -> ``[o_t, z]``, keeping ``z`` for the loss."""
+        """``[o_t | window]`` -> ``[o_t, z]``, keeping ``z`` for the loss.
+
+        :param observations: (B, obs_dim + window * step) flat policy observations.
+        """
         z = self.embed(observations)
         self.last_z = z
         return torch.cat([observations[:, : self.obs_dim], z], dim=1)
 
 
 def prototype_nce(z: torch.Tensor, prototypes: torch.Tensor, temperature: float = NCE_TEMPERATURE):
-    """Eq. 5 over a batch: (mean loss, each row's nearest prototype by squared distance, eq. 4)."""
+    """Eq. 5 over a batch: (mean loss, each row's nearest prototype by squared distance, eq. 4).
+
+    :param z: (B, ``Z_DIM``) embeddings; the loss's gradient flows into them, not into the choice of the nearest.
+    :param prototypes: (K, ``Z_DIM``) prototypes (the extractor's buffer).
+    :param temperature: tau of eq. 5, dividing the cosine similarities.
+    """
     nearest = torch.cdist(z.detach(), prototypes).argmin(dim=1)
     logits = torch.nn.functional.normalize(z, dim=1) @ torch.nn.functional.normalize(prototypes, dim=1).T
     return torch.nn.functional.cross_entropy(logits / temperature, nearest), nearest
@@ -102,13 +124,24 @@ def prototype_nce(z: torch.Tensor, prototypes: torch.Tensor, temperature: float 
 @torch.no_grad()
 def update_prototypes(prototypes: torch.Tensor, z: torch.Tensor, nearest: torch.Tensor, momentum: float) -> None:
     """Eq. 6 for a batch, in place: each prototype some rows chose moves to ``momentum * p + (1 - momentum) *``
-    the mean of those rows' ``z`` (one step per batch, where seed 000's Algorithm 1 loops over episodes)."""
+    the mean of those rows' ``z`` (one step per batch, where seed 000's Algorithm 1 loops over episodes).
+
+    :param prototypes: (K, ``Z_DIM``), changed in place.
+    :param z: (B, ``Z_DIM``) the batch's embeddings.
+    :param nearest: (B,) each row's prototype index, as :func:`prototype_nce` returns it.
+    :param momentum: alpha of eq. 6: the share of its old position a chosen prototype keeps.
+    """
     for k in nearest.unique():
         prototypes[k] = momentum * prototypes[k] + (1 - momentum) * z[nearest == k].mean(dim=0)
 
 
 def nce_weight(updates: int, lambda_max: float, beta: float) -> float:
-    """Eq. 10: ``lambda(t) = lambda_max (1 - exp(-beta t))`` after ``updates`` PPO updates."""
+    """Eq. 10: ``lambda(t) = lambda_max (1 - exp(-beta t))`` after ``updates`` PPO updates.
+
+    :param updates: t, the PPO updates so far (one per rollout, whatever its epochs).
+    :param lambda_max: the weight's limit (``PPOConfig.losi_lambda_max``); 0 turns the term off.
+    :param beta: its rate per update (``PPOConfig.losi_beta``).
+    """
     return lambda_max * (1.0 - math.exp(-beta * updates))
 
 
@@ -141,7 +174,12 @@ class LosiPPOKLPenalty(_ContrastiveLoss):
 
 class LosiPPO(_ContrastiveLoss):
     """SB3's clipped PPO loss with LOSI's contrastive term: the penalised train with the ratio clipped and the
-    penalty held at 0 (SB3's own ``PPO.train`` has no place for another loss term)."""
+    penalty held at 0 (SB3's own ``PPO.train`` has no place for another loss term).
+
+    :param args: SB3 ``PPO``'s positional arguments (policy, env, ...).
+    :param kwargs: its keyword arguments, and ``nce_lambda_max`` and ``nce_beta``; ``kl_beta`` and ``kl_clip`` are
+        fixed (0, True): giving either is a TypeError (``kl_target`` and ``kl_tolerance`` are taken, unused).
+    """
 
     ADAPTS_BETA = False
 

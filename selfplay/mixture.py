@@ -35,7 +35,13 @@ DRAW_STREAM = 0x4D49  # keeps the mixture's draws apart from the engine's other 
 
 def parse_members(names: tuple[str, ...], entry, env) -> tuple[Player, ...]:
     """The players ``names`` stand for (``default`` as a player of that id), each checked against the game
-    ``entry`` (``env`` a probe of it) for every seat, since a member may meet the learner on either side."""
+    ``entry`` for every seat, since a member may meet the learner on either side.
+
+    :param names: ``pool_mixture``'s members: ``default``, scripted players of the game or checkpoints
+        ``RUN[@STEP][:SIDE]``
+    :param entry: the game's :class:`~envs.registry.EnvEntry`
+    :param env: a probe of the game, built with the run's ``env_options``, whose seats the members are checked on
+    """
     members = []
     for name in names:
         if name == DEFAULT:
@@ -55,7 +61,12 @@ class MemberScore:
 
 
 class Mixture:
-    """Which member each of ``n_envs`` game copies plays now, and the learner's score against each member."""
+    """Which member each of ``n_envs`` game copies plays now, and the learner's score against each member.
+
+    :param members: the mixture's players (:func:`parse_members`); none is a UsageError
+    :param n_envs: game copies, each drawing its own member
+    :param seed: the run's seed, which with the env step and the copy seeds every draw
+    """
 
     def __init__(self, members: tuple[Player, ...], n_envs: int, seed: int):
         if not members:
@@ -69,17 +80,29 @@ class Mixture:
         self._recent: dict[str, list[float]] = {m.id: [] for m in members}
 
     def draw(self, copies, env_steps: int) -> None:
-        """New episodes in ``copies``: each draws its member, uniformly, from (seed, ``env_steps``, copy)."""
+        """New episodes in ``copies``: each draws its member, uniformly, from (seed, ``env_steps``, copy).
+
+        :param copies: indices of the copies whose episodes start
+        :param env_steps: the run's env steps now (``EngineState.env_steps``), so a resumed run draws as an
+            uninterrupted one does
+        """
         for k in copies:
             rng = np.random.default_rng([self.seed, env_steps, int(k), DRAW_STREAM])
             self.drawn[k] = int(rng.integers(len(self.members)))
 
     def member_of(self, copy: int) -> Player:
-        """The member copy ``copy`` plays in its current episode."""
+        """The member copy ``copy`` plays in its current episode.
+
+        :param copy: a game copy's index
+        """
         return self.members[int(self.drawn[copy])]
 
     def record(self, copy: int, score: float) -> None:
-        """The learner scored ``score`` (1 / 0.5 / 0) in the episode copy ``copy`` just finished."""
+        """The learner scored ``score`` in the episode copy ``copy`` just finished.
+
+        :param copy: the copy whose episode ended, before it draws its next member
+        :param score: the learner's score against the member: 1 win, 0.5 draw, 0 loss
+        """
         name = self.member_of(copy).id
         self.scores[name].wins += score
         self.scores[name].games += 1
@@ -97,7 +120,11 @@ class Mixture:
         return {name: {"wins": s.wins, "games": s.games} for name, s in self.scores.items()}
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Put back the scores :meth:`state` saved (members no longer in the mixture ignored)."""
+        """Put back the scores :meth:`state` saved (members no longer in the mixture ignored).
+
+        :param state: member id -> ``{"wins": ..., "games": ...}``, as :meth:`state` returned it (a checkpoint's
+            state.json)
+        """
         for name, s in state.items():
             if name in self.scores:
                 self.scores[name] = MemberScore(float(s["wins"]), int(s["games"]))

@@ -64,7 +64,13 @@ class ScriptedDriver:
 
 def check_scripted(entry, env, name: str) -> None:
     """UsageError unless the game has a scripted player ``name`` that can drive every seat of ``env`` (e.g. pixel
-    games)."""
+    games).
+
+    :param entry: the game's registry entry (:class:`envs.registry.EnvEntry`), whose ``scripted`` holds the players
+    :param env: a game made with the options it will play under; each seat's spaces are offered to the player
+    :param name: a key of ``entry.scripted`` (``noop``, ``random``, ``heuristic`` or one of the game's strategies)
+    :raises UsageError: ``name`` is not one of the game's scripted players, or it refuses a seat's spaces
+    """
     import numpy as np  # deferred: the CLI lists the paradigms without loading numpy
 
     if name not in entry.scripted:
@@ -78,7 +84,13 @@ def check_scripted(entry, env, name: str) -> None:
 
 def playable_scripted(entry, env, names) -> tuple[list[str], list[str]]:
     """Of the scripted players ``names``, those that can play ``env``'s seats (:func:`check_scripted`), in order,
-    and why each of the others cannot."""
+    and why each of the others cannot.
+
+    :param entry: the game's registry entry (:class:`envs.registry.EnvEntry`)
+    :param env: a game made with the options it will play under
+    :param names: scripted player names to try, e.g. ``entry.scripted`` itself
+    :return: (the playable names in ``names``' order, one UsageError message per refused name)
+    """
     playable, refusals = [], []
     for name in names:
         try:
@@ -94,7 +106,11 @@ NOOP = ScriptedDriver("noop")
 
 
 def parse_driver(text: str) -> Driver:
-    """The driver whose text (``str(driver)``, as run.json's schedule stores it) is ``text``."""
+    """The driver whose text (``str(driver)``, as run.json's schedule stores it) is ``text``.
+
+    :param text: ``policy:NAME``, ``snapshot:NAME`` or a scripted player's name (any text without a ``:``)
+    :raises ValueError: ``text`` is empty, names another kind before its ``:`` or no name after it
+    """
     kind, sep, name = text.partition(":")
     if not sep and text:
         return ScriptedDriver(text)
@@ -126,7 +142,10 @@ class Slot:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Slot:
-        """The slot :meth:`to_dict` wrote, drivers parsed back by :func:`parse_driver`."""
+        """The slot :meth:`to_dict` wrote, drivers parsed back by :func:`parse_driver`.
+
+        :param data: a slot of run.json's schedule (``drivers``, ``learners``, optionally ``pool_drivers``)
+        """
         drivers = {seat: parse_driver(text) for seat, text in data["drivers"].items()}
         return cls(drivers, tuple(data["learners"]), dict(data.get("pool_drivers", {})))
 
@@ -151,7 +170,10 @@ class Phase:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Phase:
-        """The phase :meth:`to_dict` wrote."""
+        """The phase :meth:`to_dict` wrote.
+
+        :param data: a phase of run.json's schedule: the :class:`Phase` fields, its slots as :meth:`Slot.to_dict`
+        """
         slots = tuple(Slot.from_dict(slot) for slot in data["slots"])
         return cls(**(data | {"slots": slots, "env_options": dict(data.get("env_options", {}))}))
 
@@ -177,7 +199,10 @@ class Paradigm:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Paradigm:
-        """The paradigm a run.json ``"schedule"`` (:meth:`to_dict`, through JSON) describes."""
+        """The paradigm a run.json ``"schedule"`` (:meth:`to_dict`, through JSON) describes.
+
+        :param data: run.json's ``schedule``; JSON lists are turned back into the tuples the fields hold
+        """
         return cls(
             name=data["name"],
             rotation=data["rotation"],
@@ -189,7 +214,15 @@ class Paradigm:
 
 
 def build_paradigm(cfg: TrainConfig, entry: EnvEntry, env) -> Paradigm:
-    """The schedule of ``cfg.paradigm`` for the game ``entry`` (its seats, sides and roles from ``env``)."""
+    """The schedule of ``cfg.paradigm`` for the game ``entry`` (its seats, sides and roles from ``env``).
+
+    :param cfg: the training config: ``paradigm``, ``timesteps`` and the options of that paradigm (``rotation``,
+        ``pool``, ``foundation_steps``, ``imitate_rounds``, ...)
+    :param entry: the game's registry entry: its sides, roles and the options it plays alone under
+    :param env: a game made with the run's options; its seats make up the sides (``entry.teams(env)``)
+    :raises UsageError: an unknown paradigm, one that does not fit the game (:func:`fitting_paradigms`), or a
+        paradigm of several players on a game of one side
+    """
     if cfg.paradigm not in ALL_PARADIGMS:
         raise UsageError(f"unknown paradigm {cfg.paradigm!r}; valid: {', '.join(ALL_PARADIGMS)}")
     sides = [list(seats) for seats in entry.teams(env).values()]
@@ -208,7 +241,12 @@ def build_paradigm(cfg: TrainConfig, entry: EnvEntry, env) -> Paradigm:
 
 def fitting_paradigms(entry: EnvEntry, env) -> tuple[str, ...]:
     """The paradigms a game supports: ``foundation`` needs teams (sides of several seats), ``alternating``
-    (seed 002's ego car) sides of one seat each."""
+    (seed 002's ego car) sides of one seat each.
+
+    :param entry: the game's registry entry, which groups the seats into sides (``entry.teams``)
+    :param env: a game made with the options it will play under; its seats make up the sides
+    :return: names of :data:`ALL_PARADIGMS`, in that order
+    """
     teams = any(len(seats) > 1 for seats in entry.teams(env).values())
     return tuple(
         p for p in ALL_PARADIGMS if not (p == "foundation" and not teams) and not (p == "alternating" and teams)
@@ -356,15 +394,26 @@ def _imitate(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Parad
 
 def teacher_of(cfg: TrainConfig, role: str) -> str:
     """The scripted player that teaches ``role``: its ``ROLE=NAME`` entry of ``imitate_teacher``, else the entry
-    without a role (default ``heuristic``)."""
+    without a role (default ``heuristic``).
+
+    :param cfg: the training config, whose ``imitate_teacher`` entries are ``NAME`` or ``ROLE=NAME``
+    :param role: a role of the game, e.g. ``descender``
+    """
     named = dict(item.split("=", 1) for item in cfg.imitate_teacher if "=" in item)
     plain = [item for item in cfg.imitate_teacher if "=" not in item]
     return named.get(role, plain[0] if plain else "heuristic")
 
 
 def seat_alone(seats: list[str], seat: str, policy: str, steps: int, env_options: dict[str, Any]) -> Paradigm:
-    """``policy`` learns ``seat`` for ``steps`` env steps while every other seat noops, under ``env_options``
-    (a game's ``alone_options``: the lander's own reward)."""
+    """``policy`` learns ``seat`` for ``steps`` env steps while every other seat noops, under ``env_options``.
+
+    :param seats: every seat of the game (``env.possible_agents``); all but ``seat`` are driven by ``noop``
+    :param seat: the seat the policy drives and learns from; its spaces size the policy
+    :param policy: name of the one learning policy (the schedule's only policy, and the phase is ``POLICY_alone``)
+    :param steps: env steps of the game in the one phase
+    :param env_options: game options of the phase, usually the game's ``alone_options`` (the lander's own reward)
+    :return: a one-phase ``single`` paradigm with no players for tournaments
+    """
     slot = Slot({s: (PolicyDriver(policy) if s == seat else NOOP) for s in seats}, (policy,))
     phase = Phase(f"{policy}_alone", steps, (slot,), env_options=dict(env_options))
     return Paradigm("single", "simultaneous", {policy: seat}, (), (phase,), {})

@@ -19,7 +19,10 @@ from selfplay.run import Player, PolicyRecord, RunRecord, checkpoint_player, spl
 
 
 def is_checkpoint(name: str) -> bool:
-    """Whether a player name is a checkpoint ``RUN[@STEP][:SIDE]`` rather than a scripted player's name."""
+    """Whether a player name is a checkpoint ``RUN[@STEP][:SIDE]`` rather than a scripted player's name.
+
+    :param name: a player name; a checkpoint has a ``/`` or ``@`` in it, or names an existing run folder
+    """
     return "/" in name or "@" in name or Path(split_side(name)[0]).is_dir()
 
 
@@ -27,7 +30,12 @@ def checkpoint_options(entry: EnvEntry, names: list[str]) -> dict[str, Any]:
     """The game options the checkpoints among ``names`` were trained with (e.g. pixel observations).
 
     Training-only options are dropped (:meth:`envs.registry.EnvEntry.rated_options`: the replay plays the
-    game itself); runs that disagree on an option are a UsageError.
+    game itself).
+
+    :param entry: the game's registry entry
+    :param names: player names; scripted players among them are skipped
+    :return: option -> value, {} when no checkpoint is named
+    :raises UsageError: two runs trained with different values of an option
     """
     options: dict[str, Any] = {}
     for name in names:

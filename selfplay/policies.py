@@ -56,7 +56,11 @@ POLICY_CLASSES = {
 
 def algo_key(ppo: PPOConfig) -> str:
     """The algorithm a policy trains with: ``ppo.algo``, prefixed recurrent_ for *LstmPolicy and losi_ for
-    LosiPolicy."""
+    LosiPolicy.
+
+    :param ppo: the policy's PPO settings (its ``algo`` and ``policy``)
+    :return: a key of :data:`ALGOS`, e.g. ``recurrent_ppo_klpen``
+    """
     return f"recurrent_{ppo.algo}" if ppo.recurrent else f"losi_{ppo.algo}" if ppo.losi else ppo.algo
 
 
@@ -67,9 +71,15 @@ def network_kwargs(
     lstm_hidden_size: int | None = None,
     losi: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it
-    (``lstm_hidden_size``: recurrent policies only; None leaves sb3-contrib's default; ``losi``: LosiPolicy's
-    encoder, :func:`losi_sizes`)."""
+    """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it.
+
+    :param policy: a ``PPOConfig.policy`` name (:data:`selfplay.config.POLICY_TYPES`)
+    :param net_arch: hidden layer sizes of the policy and value networks
+    :param activation: hidden activation, a key of :data:`ACTIVATIONS` (``tanh`` or ``relu``)
+    :param lstm_hidden_size: LSTM units, used by recurrent policies only; None leaves sb3-contrib's default (256)
+    :param losi: LosiPolicy's encoder arguments (:func:`losi_sizes`), used by LosiPolicy only; None adds no
+        LOSI extractor
+    """
     kwargs: dict[str, Any] = {"net_arch": list(net_arch), "activation_fn": ACTIVATIONS[activation]}
     if policy in RECURRENT_POLICIES and lstm_hidden_size is not None:
         kwargs["lstm_hidden_size"] = int(lstm_hidden_size)
@@ -79,14 +89,26 @@ def network_kwargs(
 
 
 def losi_sizes(obs_space: spaces.Space, window: int, prototypes: int, encoder: str) -> dict[str, Any]:
-    """LosiExtractor's arguments for a seat observing ``obs_space``."""
+    """LosiExtractor's arguments for a seat observing ``obs_space``.
+
+    :param obs_space: the seat's own observation space (a vector Box; its flattened size is ``obs_dim``)
+    :param window: transitions the encoder reads (``PPOConfig.context_window``)
+    :param prototypes: prototypes of the InfoNCE loss (``PPOConfig.losi_prototypes``)
+    :param encoder: what reads the window: ``gru`` or ``mlp`` (``PPOConfig.context_encoder``)
+    :return: ``features_extractor_kwargs`` for :class:`selfplay.losi.LosiExtractor` (and :func:`network_kwargs`)
+    """
     obs_dim = int(np.prod(obs_space.shape or ()))
     return {"obs_dim": obs_dim, "window": int(window), "prototypes": int(prototypes), "encoder": encoder}
 
 
 def model_observation_space(ppo: PPOConfig, obs_space: spaces.Space, act_space: spaces.Space) -> spaces.Space:
     """What the policy observes of a seat with spaces ``obs_space``, ``act_space``: stacked frames, a LOSI
-    window, or the observation itself."""
+    window, or the observation itself.
+
+    :param ppo: the policy's PPO settings (``frame_stack``; ``context_window`` for LosiPolicy)
+    :param obs_space: the seat's own observation space, as the game gives it (pixels channel-last)
+    :param act_space: the seat's action space (part of each transition of a LOSI window)
+    """
     context = (ppo.context_window, act_space) if ppo.losi else None
     return policy_observation_space(obs_space, ppo.frame_stack, context)
 
@@ -96,25 +118,42 @@ class SpacesEnv(gym.Env):
 
     SB3's algorithms need an env at construction; ours are driven by
     ``selfplay.engine`` instead, so stepping this one is an error.
+
+    :param observation_space: the space the model observes (:func:`model_observation_space`)
+    :param action_space: the seat's action space
     """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
         self.observation_space, self.action_space = observation_space, action_space
 
     def reset(self, *, seed=None, options=None):
-        """A zero observation: SB3 resets its env once when it builds a model."""
+        """A zero observation: SB3 resets its env once when it builds a model.
+
+        :param seed: seeds the env's ``np_random`` (Gymnasium's ``reset``); the observation is zeros regardless
+        :param options: ignored
+        :return: (zeros of the observation space's shape and dtype, an empty info dict)
+        """
         super().reset(seed=seed)
         space = self.observation_space
         assert space.shape is not None, "a seat's observations have a fixed shape"
         return np.zeros(space.shape, space.dtype), {}
 
     def step(self, action):
-        """Never called: selfplay's engine steps the real games."""
+        """Never called: selfplay's engine steps the real games.
+
+        :param action: ignored
+        :raises RuntimeError: always
+        """
         raise RuntimeError("SpacesEnv only carries spaces; selfplay's engine steps the real games")
 
 
 def placeholder_vec_env(obs_space: spaces.Space, act_space: spaces.Space, n_envs: int) -> DummyVecEnv:
-    """``n_envs`` :class:`SpacesEnv` of the seat's spaces in SB3's DummyVecEnv: what an SB3 model is built on."""
+    """``n_envs`` :class:`SpacesEnv` of the seat's spaces in SB3's DummyVecEnv: what an SB3 model is built on.
+
+    :param obs_space: the space the model observes (already :func:`model_observation_space`)
+    :param act_space: the seat's action space
+    :param n_envs: learning seats per engine step (game copies); sizes the model's rollout buffer
+    """
     return DummyVecEnv([lambda: SpacesEnv(obs_space, act_space)] * n_envs)
 
 
@@ -122,8 +161,14 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
     """A fresh PPO, PPOKLPenalty or RecurrentPPO for one policy, sized for ``n_envs`` learning seats per step,
     on torch ``device``.
 
-    ``obs_space`` is the seat's own space; pixel seats get the channel-first,
-    ``ppo.frame_stack``-deep space the engine feeds.
+    :param ppo: the policy's PPO settings: algorithm, network and hyperparameters
+    :param obs_space: the seat's own observation space; pixel seats get the channel-first,
+        ``ppo.frame_stack``-deep space the engine feeds (:func:`model_observation_space`)
+    :param act_space: the seat's action space
+    :param n_envs: learning seats per engine step (game copies); a rollout holds ``ppo.n_steps * n_envs`` samples
+    :param seed: SB3's seed: seeds Python's, NumPy's and torch's global generators (the initial weights) and the
+        action space
+    :param device: torch device of the model, e.g. ``cpu`` or ``cuda``
     """
     extra: dict[str, Any] = {}
     if ppo.algo == "ppo_klpen":
@@ -156,19 +201,35 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
 
 
 def save_model(model: BaseAlgorithm, path: Path) -> None:
-    """A plain SB3 zip (``PPO.load`` reads it), written atomically."""
+    """A plain SB3 zip (``PPO.load`` reads it), written atomically.
+
+    :param model: the policy's SB3 model (weights, optimizer state and counters are saved)
+    :param path: the zip to write; it appears only once complete
+    """
     write_atomic(path, lambda tmp: model.save(tmp))
 
 
 def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int, device: str = "cpu") -> OnPolicyAlgorithm:
-    """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``); ``obs_space`` is the seat's."""
+    """Resume a policy of our own run (trusted: SB3's loader unpickles its ``data``).
+
+    :param path: the policy's zip in a checkpoint (:func:`save_model`)
+    :param ppo: the policy's PPO settings, which pick the algorithm class and the observed space
+    :param obs_space: the seat's own observation space (as for :func:`make_model`)
+    :param act_space: the seat's action space
+    :param n_envs: learning seats per engine step (game copies) of the resumed run
+    :param device: torch device to load the model on, e.g. ``cpu`` or ``cuda``
+    """
     env = placeholder_vec_env(model_observation_space(ppo, obs_space, act_space), act_space, n_envs)
     return ALGOS[algo_key(ppo)].load(path, env=env, device=device)
 
 
 def raise_action_std(policy: BasePolicy, floor: float) -> None:
-    """Raise a Gaussian policy's action std to at least ``floor`` in every dimension, in place
-    (``PPOConfig.clone_std_floor``); a policy of discrete actions, or ``floor`` 0, is left as it is."""
+    """Raise a Gaussian policy's action std to at least ``floor`` in every dimension, in place; a policy of
+    discrete actions, or ``floor`` 0, is left as it is.
+
+    :param policy: an SB3 policy; only one with a diagonal Gaussian action distribution (Box actions) changes
+    :param floor: the least std, in action units (``PPOConfig.clone_std_floor``); 0 leaves it as it is
+    """
     log_std = getattr(policy, "log_std", None)
     if floor > 0 and isinstance(getattr(policy, "action_dist", None), DiagGaussianDistribution):
         assert isinstance(log_std, torch.nn.Parameter)
@@ -181,6 +242,9 @@ def snapshot(policy: BasePolicy) -> BasePolicy:
 
     Rebuilt from the constructor arguments and a copied state dict (``deepcopy``
     of a policy that has trained trips over non-leaf tensors it caches).
+
+    :param policy: an SB3 or sb3-contrib (recurrent) policy to copy
+    :return: a policy of the same class on the same device, in eval mode, with no parameter requiring grad
     """
     params = sb3_internals.constructor_parameters(policy)
     if isinstance(policy, RecurrentActorCriticPolicy):  # sb3-contrib leaves its LSTM arguments out of these
@@ -207,6 +271,8 @@ class RecurrentActor:
     A stream is one seat of one game (a game copy in training, a game in a
     tournament); its state is zeros at :meth:`start` and carried from one
     :meth:`predict` to the next. Streams are any hashable keys.
+
+    :param policy: the sb3-contrib recurrent policy that acts; it is not copied, so its updates reach the actor
     """
 
     def __init__(self, policy: RecurrentActorCriticPolicy):
@@ -216,12 +282,21 @@ class RecurrentActor:
         """stream -> (h, c) of shape (layers, hidden) after its last step; absent: a new episode."""
 
     def start(self, streams) -> None:
-        """New episodes in ``streams``: their next step starts from a zero LSTM state."""
+        """New episodes in ``streams``: their next step starts from a zero LSTM state.
+
+        :param streams: iterable of stream keys (hashable); keys never seen before are fine
+        """
         for s in streams:
             self.states.pop(s, None)
 
     def predict(self, observation: np.ndarray, deterministic: bool = False, streams=None) -> tuple[np.ndarray, None]:
-        """Actions for a batch (B, ...) of ``streams`` (default 0..B-1), advancing their states."""
+        """Actions for a batch (B, ...) of ``streams``, advancing their states.
+
+        :param observation: a batch (B, ...) of observations in the space the policy observes, one per stream
+        :param deterministic: pick the greedy action instead of sampling
+        :param streams: B stream keys, in the batch's order; None means 0..B-1
+        :return: (the actions, shape (B, ...), None), as SB3's ``predict`` without a state
+        """
         streams = list(range(len(observation))) if streams is None else list(streams)
         hidden = [self.states.get(s, (self.zeros, self.zeros)) for s in streams]
         h = np.stack([x[0] for x in hidden], axis=1)  # (layers, B, hidden)

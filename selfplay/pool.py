@@ -83,7 +83,11 @@ class OpponentPool:
     # --- snapshots ------------------------------------------------------------
     def maybe_save(self, env_step: int, policies: dict[str, torch.nn.Module]) -> bool:
         """Save the learners' weights as a new snapshot when ``save_steps`` have passed since the last; True if one was
-        saved."""
+        saved.
+
+        :param env_step: the run's env steps so far (all game copies); a ``latest`` pool never saves
+        :param policies: learning policy name -> its torch module (the SB3 policy), saved together as one snapshot
+        """
         if self.kind == "latest" or env_step - self.last_save < self.save_steps:
             return False
         sid = self.snapshots[-1].id + 1 if self.snapshots else 0
@@ -94,7 +98,11 @@ class OpponentPool:
         return True
 
     def weights(self, sid: int) -> dict[str, dict[str, torch.Tensor]]:
-        """The weights of snapshot ``sid``, by policy (loaded safely: tensors only)."""
+        """The weights of snapshot ``sid``, by policy (loaded safely: tensors only).
+
+        :param sid: a snapshot's id (:attr:`Snapshot.id`), the name of its ``RUN/pool/SID.pt``
+        :return: policy name -> its state dict, on the CPU
+        """
         return torch.load(self.folder / f"{sid}.pt", map_location="cpu", weights_only=True)
 
     def candidates(self) -> list[Snapshot]:
@@ -120,7 +128,12 @@ class OpponentPool:
         return ([None, *ids] if self.anchor else ids), weights / weights.sum()
 
     def maybe_swap(self, env_step: int, rng: np.random.Generator) -> int | None:
-        """Draw a new opponent if ``swap_steps`` have passed; returns the one to play."""
+        """Draw a new opponent if ``swap_steps`` have passed; returns the one to play.
+
+        :param env_step: the run's env steps so far (all game copies)
+        :param rng: the generator that draws, with the probabilities of :meth:`probabilities`
+        :return: the id of the snapshot to play, or None for the paradigm's default opponent
+        """
         if self.kind != "latest" and env_step - self.last_swap >= self.swap_steps:
             ids, p = self.probabilities()
             self.current = ids[int(rng.choice(len(ids), p=p))]
@@ -129,7 +142,11 @@ class OpponentPool:
 
     # --- results -------------------------------------------------------------------
     def record(self, score: float) -> None:
-        """The learner scored ``score`` (1 / 0.5 / 0) in a game against the current opponent."""
+        """The learner scored ``score`` (1 / 0.5 / 0) in a game against the current opponent.
+
+        :param score: the learner's result: 1 win, 0.5 draw, 0 loss; it updates the learner's Elo and the current
+            opponent's score and Elo (the frozen team's with ``anchor``)
+        """
         opponent = next((s for s in self.snapshots if s.id == self.current), None)
         if opponent is None and self.anchor:
             opponent = self.anchor_record
@@ -167,7 +184,11 @@ class OpponentPool:
         }
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Put back the state :meth:`state` saved."""
+        """Put back the state :meth:`state` saved.
+
+        :param state: the dict :meth:`state` returned, through a checkpoint's state.json (``anchor`` may be missing
+            in older checkpoints)
+        """
         self.snapshots = [Snapshot(**s) for s in state["snapshots"]]
         self.learner_elo = state["learner_elo"]
         self.last_save, self.last_swap, self.current = state["last_save"], state["last_swap"], state["current"]

@@ -33,7 +33,16 @@ BETA_BOUNDS = (1e-4, 1e4)  # keep beta finite when the measured KL sits far from
 
 
 def update_beta(beta: float, kl: float, kl_target: float, tolerance: float = 0.0) -> float:
-    """The next penalty weight: Algorithm 1's rule, or TF-Agents' with a ``tolerance`` > 0 (see the module)."""
+    """The next penalty weight: Algorithm 1's rule, or TF-Agents' with a ``tolerance`` > 0 (see the module).
+
+    :param beta: the penalty weight of the update just done
+    :param kl: the KL(pi_old || pi) measured over that update's last epoch
+    :param kl_target: the KL the penalty steers towards (d_targ)
+    :param tolerance: 0 for Algorithm 1's rule (halve below ``kl_target / 1.5``, double above ``kl_target * 1.5``);
+        above 0, the relative band of TF-Agents' rule (divide or multiply by 1.5 outside
+        ``kl_target * (1 +- tolerance)``)
+    :return: the new weight, kept within :data:`BETA_BOUNDS`
+    """
     if tolerance > 0:
         low, high, factor = kl_target * (1 - tolerance), kl_target * (1 + tolerance), 1.5
     else:

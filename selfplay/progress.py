@@ -24,7 +24,14 @@ def on_terminal() -> bool:
 
 
 class PlainLines:
-    """One line per tenth of ``total`` done, or per ``every_s`` seconds, and one at the end."""
+    """One line per tenth of ``total`` done, or per ``every_s`` seconds, and one at the end.
+
+    :param label: the line's first word, e.g. ``train``
+    :param total: the count at which the work is done (the last line); 0 or less is treated as 1 for percentages
+    :param unit: what is counted, printed after the counts, e.g. ``env steps``
+    :param completed: already done at the start (a resumed run): tenths count from there
+    :param every_s: seconds after which a line is printed even without a tenth more done
+    """
 
     def __init__(self, label: str, total: int, unit: str, completed: int = 0, every_s: float = PLAIN_EVERY_S):
         self.label, self.total, self.unit, self.every_s = label, total, unit, every_s
@@ -34,8 +41,12 @@ class PlainLines:
         return completed * 10 // max(self.total, 1)
 
     def update(self, completed: int, note: str = "") -> None:
-        """``completed`` of the total done (``note``: what to add to the line); a line when a tenth more is done or
-        ``every_s`` seconds have passed."""
+        """``completed`` of the total done; a line when a tenth more is done or ``every_s`` seconds have passed.
+
+        :param completed: how many are done so far (not an increment); reaching ``total`` prints the last line,
+            after which nothing more is printed
+        :param note: text added at the end of the line (the engine's phase and rewards), none if empty
+        """
         now, tenth = time.monotonic(), self._tenth(completed)
         if self.done or (completed < self.total and tenth <= self.tenth and now - self.time < self.every_s):
             return
@@ -45,7 +56,13 @@ class PlainLines:
 
 
 class Counter:
-    """Counts ``total`` things (games, episodes) as they finish: ``with Counter(...) as c: ... c.advance()``."""
+    """Counts ``total`` things (games, episodes) as they finish: ``with Counter(...) as c: ... c.advance()``.
+
+    :param label: the bar's description, or the plain line's first word
+    :param total: how many things there are; 0 shows nothing
+    :param unit: what is counted (plain lines only), e.g. ``evaluation games``
+    :param enabled: False shows nothing (counting goes on)
+    """
 
     def __init__(self, label: str, total: int, unit: str, enabled: bool = True):
         self.label, self.total, self.unit, self.enabled = label, total, unit, enabled and total > 0
@@ -65,7 +82,10 @@ class Counter:
         return self
 
     def advance(self, n: int = 1) -> None:
-        """``n`` more items done."""
+        """``n`` more items done.
+
+        :param n: items finished since the last call
+        """
         self.completed += n
         if self.bar is not None:
             self.bar.advance(self.task, n)
@@ -78,7 +98,13 @@ class Counter:
 
 
 class TrainingProgress:
-    """Env steps, steps per second and recent reward per policy, updated from the engine's ``on_step``."""
+    """Env steps, steps per second and recent reward per policy, updated from the engine's ``on_step``.
+
+    :param engine: the :class:`selfplay.engine.Engine` (or :class:`selfplay.imitation.Imitation`) that trains;
+        its env steps at ``__enter__`` are where the bar starts
+    :param total: the run's env step budget (``TrainConfig.timesteps``)
+    :param enabled: False shows nothing
+    """
 
     def __init__(self, engine, total: int, enabled: bool = True):
         self.engine, self.total, self.enabled = engine, total, enabled
@@ -114,7 +140,11 @@ class TrainingProgress:
         return self
 
     def update(self, engine) -> None:
-        """Show the engine's env steps and its learners' recent returns."""
+        """Show the engine's env steps and its learners' recent returns.
+
+        :param engine: the engine that called its ``on_step`` hook; redrawn every :data:`UPDATE_EVERY` calls
+            and at the end of the budget
+        """
         self.calls += 1
         if not self.enabled or (self.calls % UPDATE_EVERY and engine.state.env_steps < self.total):
             return
@@ -137,7 +167,11 @@ class TrainingProgress:
 
 class RunsProgress:
     """Env steps of several trainings at once (an experiment's ``--jobs``): one bar per run on a terminal,
-    else a plain line per tenth of all their steps and one per finished run."""
+    else a plain line per tenth of all their steps and one per finished run.
+
+    :param runs: (run name, its env step budget) of every run to show, in the order of the bars
+    :param enabled: False shows nothing
+    """
 
     def __init__(self, runs: list[tuple[str, int]], enabled: bool = True):
         self.totals = dict(runs)
@@ -167,7 +201,11 @@ class RunsProgress:
         return self
 
     def update(self, name: str, steps: int) -> None:
-        """Run ``name`` is at ``steps`` env steps."""
+        """Run ``name`` is at ``steps`` env steps.
+
+        :param name: one of the runs given at construction
+        :param steps: the run's env steps so far (not an increment), capped at its budget
+        """
         self.steps[name] = min(steps, self.totals[name])
         if self.bar is not None:
             self.bar.update(self.tasks[name], completed=self.steps[name])
@@ -175,7 +213,10 @@ class RunsProgress:
             self.lines.update(sum(self.steps.values()))
 
     def finish(self, name: str) -> None:
-        """Mark run ``name`` finished."""
+        """Mark run ``name`` finished.
+
+        :param name: one of the runs given at construction; its bar fills up to its budget
+        """
         self.update(name, self.totals[name])
         if self.lines is not None:
             print(f"finished {name}", flush=True)

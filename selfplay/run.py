@@ -43,7 +43,11 @@ def package_versions() -> dict[str, str]:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write ``data`` as indented JSON to ``path``, atomically."""
+    """Write ``data`` as indented JSON to ``path``, atomically.
+
+    :param path: the file to write; it is replaced only once the new text is complete
+    :param data: JSON-serialisable dict; other values (paths, ...) are written as their ``str``
+    """
     text = json.dumps(data, indent=2, sort_keys=False, default=str) + "\n"
     write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
@@ -80,7 +84,10 @@ class PolicyRecord:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PolicyRecord:
-        """The record of a run.json ``policies`` entry (unknown keys ignored)."""
+        """The record of a run.json ``policies`` entry (unknown keys ignored).
+
+        :param data: one value of run.json's ``policies`` (:meth:`to_dict`); fields it lacks take their defaults
+        """
         known = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
 
@@ -137,12 +144,19 @@ class RunRecord:
 
     @classmethod
     def new(cls, **values: Any) -> RunRecord:
-        """A new run's record, stamped with the time and :func:`package_versions`."""
+        """A new run's record, stamped with the time and :func:`package_versions`.
+
+        :param values: the record's other fields (``env``, ``env_id``, ``paradigm``, ``config``, ``schedule``,
+            ``policies``, ``players``, optionally ``init``, ...), but not ``created`` nor ``versions``
+        """
         return cls(**values, created=time.strftime("%Y-%m-%dT%H:%M:%S%z"), versions=package_versions())
 
     @classmethod
     def load(cls, run_dir: str | os.PathLike) -> RunRecord:
-        """``RUN/run.json``; a one-line UsageError if it is missing, unreadable or not a run of this format."""
+        """``RUN/run.json``; a one-line UsageError if it is missing, unreadable or not a run of this format.
+
+        :param run_dir: the run folder, e.g. ``runs/NAME``
+        """
         path = Path(run_dir) / RUN_FILE
         if not path.exists():
             raise UsageError(f"{run_dir} is not a selfplay run (no {RUN_FILE})")
@@ -161,7 +175,10 @@ class RunRecord:
             raise UsageError(f"{path} is not a selfplay run file of format {RUN_FORMAT}: {e}") from None
 
     def save(self, run_dir: str | os.PathLike) -> None:
-        """Write ``RUN/run.json``, atomically."""
+        """Write ``RUN/run.json``, atomically.
+
+        :param run_dir: the run folder (made if missing)
+        """
         data = asdict(self) | {"policies": {name: r.to_dict() for name, r in self.policies.items()}}
         write_json(Path(run_dir) / RUN_FILE, {"format": data.pop("format")} | data)
 
@@ -186,7 +203,10 @@ class RunRecord:
 
 
 def split_side(text: str) -> tuple[str, str]:
-    """``RUN[@STEP][:SIDE]`` -> (``RUN[@STEP]``, SIDE or ""); a ':' inside the path is not a side."""
+    """``RUN[@STEP][:SIDE]`` -> (``RUN[@STEP]``, SIDE or ""); a ':' inside the path is not a side.
+
+    :param text: a checkpoint player name; only the text after its last ``:`` can be a side, and not if it has a ``/``
+    """
     head, sep, side = text.rpartition(":")
     return (head, side) if sep and "/" not in side else (text, "")
 
@@ -212,7 +232,10 @@ class Player:
         return bool(self.scripted)
 
     def zip_for(self, role: str) -> Path:
-        """The checkpoint zip of the player's policy for ``role``."""
+        """The checkpoint zip of the player's policy for ``role``.
+
+        :param role: a role of the game the player's run has a policy for (a key of :attr:`policies`)
+        """
         return checkpoint_dir(Path(self.run), self.step) / f"{self.policies[role]}.zip"
 
     @classmethod
@@ -235,16 +258,23 @@ class Player:
 
 
 def scripted_player(name: str) -> Player:
-    """The scripted anchor ``name``: one of the game's ``EnvEntry.scripted`` (checked by
-    :func:`selfplay.paradigms.check_scripted`)."""
+    """The scripted anchor ``name``.
+
+    :param name: one of the game's ``EnvEntry.scripted``; not checked here (:func:`selfplay.paradigms.check_scripted`
+        does); it is also the player's id
+    """
     return Player(id=name, scripted=name)
 
 
 def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
     """Players named ``RUN[@STEP][:SIDE]`` (``steps`` = last or all when no @STEP is given).
 
-    SIDE is one of the run's players (lander: red or blue; racing: a car policy);
-    without it the run's first learning side (:meth:`RunRecord.learning_sides`) plays.
+    :param text: ``RUN[@STEP][:SIDE]``; SIDE is one of the run's players (lander: red or blue; racing: a car
+        policy); without it the run's first learning side (:meth:`RunRecord.learning_sides`) plays
+    :param steps: which checkpoints when ``text`` has no @STEP: ``last`` (the latest one) or ``all`` (every
+        complete one, in step order)
+    :raises UsageError: not a run, a STEP that is not a number, no checkpoints, no checkpoint at STEP, or no player
+        SIDE
     """
     head, side = split_side(text)
     ref = RunRef.parse(head)
@@ -257,7 +287,11 @@ def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
 
 
 def checkpoint_steps(run_dir: Path) -> list[int]:
-    """Steps of the complete checkpoints of a run (incomplete ones never get their final name)."""
+    """Steps of the complete checkpoints of a run (incomplete ones never get their final name).
+
+    :param run_dir: the run folder
+    :return: env steps in ascending order; [] when the run has no ``checkpoints`` folder
+    """
     folder = Path(run_dir) / "checkpoints"
     if not folder.is_dir():
         return []
@@ -265,17 +299,29 @@ def checkpoint_steps(run_dir: Path) -> list[int]:
 
 
 def checkpoint_dir(run_dir: Path, step: int) -> Path:
-    """``RUN/checkpoints/STEP/``: a checkpoint's folder."""
+    """``RUN/checkpoints/STEP/``: a checkpoint's folder.
+
+    :param run_dir: the run folder
+    :param step: the checkpoint's env step (it need not exist)
+    """
     return Path(run_dir) / "checkpoints" / str(step)
 
 
 def log_dir(run_dir: str | os.PathLike, policy: str) -> Path:
-    """``RUN/logs/POLICY/``: the policy's SB3 logger output, ``progress.csv`` and TensorBoard events."""
+    """``RUN/logs/POLICY/``: the policy's SB3 logger output, ``progress.csv`` and TensorBoard events.
+
+    :param run_dir: the run folder
+    :param policy: a policy name of the run (a key of run.json's ``policies``)
+    """
     return Path(run_dir) / "logs" / policy
 
 
 def progress_csv(run_dir: str | os.PathLike, policy: str) -> Path:
-    """``RUN/logs/POLICY/progress.csv``: one row per PPO update of the policy."""
+    """``RUN/logs/POLICY/progress.csv``: one row per PPO update of the policy.
+
+    :param run_dir: the run folder
+    :param policy: a policy name of the run; a frozen policy never updates and has no such file
+    """
     return log_dir(run_dir, policy) / PROGRESS_FILE
 
 
@@ -325,7 +371,10 @@ class CheckpointState:
     @classmethod
     def load(cls, folder: Path) -> CheckpointState:
         """``folder/state.json``; ValueError (or OSError) if it is unreadable or holds no engine state: the
-        checkpoint is damaged."""
+        checkpoint is damaged.
+
+        :param folder: a checkpoint's folder (:func:`checkpoint_dir`)
+        """
         saved = json.loads((Path(folder) / STATE_FILE).read_text())
         if not isinstance(saved, dict) or "env_steps" not in saved:
             raise ValueError(f"{STATE_FILE} holds no engine state")
@@ -341,6 +390,12 @@ def write_checkpoint(run_dir: Path, step: int, files: dict[str, Any], state: Che
 
     The folder appears under its final name only when every file is written,
     so a killed run leaves no half checkpoint behind.
+
+    :param run_dir: the run folder
+    :param step: the checkpoint's env step, its folder's name
+    :param files: file name -> a callable that writes that file at the path it is given (e.g. a policy's zip)
+    :param state: the checkpoint's state, written as ``state.json``
+    :return: the checkpoint's folder; one that already exists for ``step`` is kept as it is and nothing is written
     """
 
     def fill(tmp: Path) -> None:
@@ -362,7 +417,11 @@ def _alive(pid: int) -> bool:
 
 
 def remove_stale_temp(run_dir: Path) -> list[Path]:
-    """Delete the ``.tmp-STEP-PID`` checkpoint folders of writers that are no longer alive."""
+    """Delete the ``.tmp-STEP-PID`` checkpoint folders of writers that are no longer alive.
+
+    :param run_dir: the run folder; a live writer's temp folder (another process still writing) is kept
+    :return: the folders deleted
+    """
     folder = Path(run_dir) / "checkpoints"
     removed = []
     for tmp in sorted(folder.glob(".tmp-*-*")) if folder.is_dir() else []:
@@ -374,7 +433,12 @@ def remove_stale_temp(run_dir: Path) -> list[Path]:
 
 
 def set_aside_damaged(run_dir: Path, step: int) -> Path:
-    """Rename a damaged checkpoint out of the way (kept, never deleted) so the step can be written again."""
+    """Rename a damaged checkpoint out of the way (kept, never deleted) so the step can be written again.
+
+    :param run_dir: the run folder
+    :param step: the damaged checkpoint's env step; it must exist
+    :return: its new folder, ``checkpoints/.damaged-STEP`` (``.damaged-STEP-N`` when that is taken)
+    """
     folder = checkpoint_dir(run_dir, step)
     target = folder.parent / f".damaged-{step}"
     n = 1
@@ -394,7 +458,10 @@ class RunRef:
 
     @classmethod
     def parse(cls, text: str) -> RunRef:
-        """``RUN`` or ``RUN@STEP`` as a reference; a one-line UsageError for a step that is not a number."""
+        """``RUN`` or ``RUN@STEP`` as a reference; a one-line UsageError for a step that is not a number.
+
+        :param text: a run folder, optionally followed by ``@`` and a checkpoint's env step; the last ``@`` splits
+        """
         path, sep, step = text.rpartition("@") if "@" in text else (text, "", "")
         if sep and not step.isdigit():
             raise UsageError(f"bad checkpoint reference {text!r}: use RUN or RUN@STEP")

@@ -24,6 +24,10 @@ def setup_learn(model: BaseAlgorithm, total_timesteps: int) -> None:
 
     A fresh model (``num_timesteps == 0``) starts its counters and episode
     statistics; a resumed one keeps them and its budget counts from where it is.
+
+    :param model: the SB3 model of one learning policy
+    :param total_timesteps: samples the schedules run over from here: a resumed model's ``_total_timesteps`` is its
+        ``num_timesteps`` plus this (SB3's ``learn``)
     """
     # Private: _setup_learn is the part of learn() before its loop (episode-info buffer, start time, the
     # _total_timesteps the progress schedules read); there is no public way to do it without learn()'s env loop.
@@ -31,38 +35,59 @@ def setup_learn(model: BaseAlgorithm, total_timesteps: int) -> None:
 
 
 def update_progress_remaining(model: BaseAlgorithm) -> None:
-    """Move ``model``'s learning-rate and clip-range schedules on to its ``num_timesteps``, before ``train()``."""
+    """Move ``model``'s learning-rate and clip-range schedules on to its ``num_timesteps``, before ``train()``.
+
+    :param model: an SB3 model prepared by :func:`setup_learn`
+    """
     # Private: learn() calls _update_current_progress_remaining after every rollout; train() reads the result.
     model._update_current_progress_remaining(model.num_timesteps, model._total_timesteps)
 
 
 def progress_remaining(model: BaseAlgorithm) -> float:
-    """Where ``model``'s schedules are, from 1 (start) to 0 (end of the budget), as its ``train()`` reads it."""
+    """Where ``model``'s schedules are, from 1 (start) to 0 (end of the budget), as its ``train()`` reads it.
+
+    :param model: an SB3 model prepared by :func:`setup_learn`
+    """
     # Private: the attribute SB3's own PPO.train() passes to clip_range(); a train() of our own needs the same value.
     return model._current_progress_remaining
 
 
 def set_progress_remaining(model: BaseAlgorithm, progress: float) -> None:
-    """Put ``model``'s schedules where another copy's are (a worker's replica, before its ``train()``)."""
+    """Put ``model``'s schedules where another copy's are (a worker's replica, before its ``train()``).
+
+    :param model: the SB3 model to move (the replica)
+    :param progress: the other copy's :func:`progress_remaining`, from 1 (start) to 0 (end of the budget)
+    """
     # Private: the attribute SB3's train() reads its learning rate and clip range from.
     model._current_progress_remaining = progress
 
 
 def update_learning_rate(model: BaseAlgorithm, optimizer: torch.optim.Optimizer) -> None:
-    """Set ``optimizer``'s learning rate from ``model``'s schedule and log it, as SB3's ``train()`` does first."""
+    """Set ``optimizer``'s learning rate from ``model``'s schedule and log it, as SB3's ``train()`` does first.
+
+    :param model: the SB3 model whose learning-rate schedule and logger are used
+    :param optimizer: the optimizer to set, ``model.policy.optimizer``
+    """
     # Private: BaseAlgorithm._update_learning_rate, the step SB3's PPO.train() starts with.
     model._update_learning_rate(optimizer)
 
 
 def add_updates(model: BaseAlgorithm, n: int) -> int:
-    """Count ``n`` more gradient epochs in ``model`` (saved with it, logged as train/n_updates); returns the total."""
+    """Count ``n`` more gradient epochs in ``model`` (saved with it, logged as train/n_updates); returns the total.
+
+    :param model: the SB3 model that trained
+    :param n: epochs to add (``n_epochs`` per update; 0 reads the counter; negative takes back)
+    """
     # Private: _n_updates is the counter SB3's PPO.train() increments and saves with the model.
     model._n_updates += n
     return model._n_updates
 
 
 def updates(model: BaseAlgorithm) -> int:
-    """The gradient epochs ``model`` has trained so far (see :func:`add_updates`)."""
+    """The gradient epochs ``model`` has trained so far (see :func:`add_updates`).
+
+    :param model: an SB3 model
+    """
     # Private: the same counter as add_updates.
     return model._n_updates
 
@@ -73,6 +98,8 @@ class ResumableCSVOutputFormat(CSVOutputFormat):
     SB3 opens progress.csv with mode "w+", which would wipe a resumed run's
     history; this opens it "r+", picks up its header and writes on after its
     last row. Its ``write()`` is SB3's own (new columns still rewrite the header).
+
+    :param filename: path of the CSV file; a missing or empty one is created as SB3 does
     """
 
     def __init__(self, filename: str):
@@ -90,14 +117,24 @@ class ResumableCSVOutputFormat(CSVOutputFormat):
 
 
 def constructor_parameters(policy) -> dict:
-    """The arguments that rebuild ``policy`` (SB3 saves them in a checkpoint's ``data`` for the same purpose)."""
+    """The arguments that rebuild ``policy`` (SB3 saves them in a checkpoint's ``data`` for the same purpose).
+
+    :param policy: an SB3 (or sb3-contrib) policy
+    :return: keyword arguments of the policy's class, ``type(policy)(**params)``
+    """
     # Private: _get_constructor_parameters is how SB3 itself rebuilds a policy on load; a frozen snapshot needs
     # a fresh network of the same architecture without a save and load round trip.
     return policy._get_constructor_parameters()
 
 
 def action_distribution_from_latent(policy, latent: torch.Tensor):
-    """The action distribution the policy's head makes of its last hidden layer (the report reads both)."""
+    """The action distribution the policy's head makes of its last hidden layer (the report reads both).
+
+    :param policy: an SB3 actor-critic policy
+    :param latent: the actor's latent, shape (batch, last ``net_arch`` size): the output of its MLP extractor's
+        policy half
+    :return: an SB3 ``Distribution`` (its ``.distribution`` is the torch one)
+    """
     # Private: _get_action_dist_from_latent is the half of forward() after the MLP extractor; the report
     # needs the latent itself, so it runs the two halves separately.
     return policy._get_action_dist_from_latent(latent)

@@ -11,7 +11,12 @@ from selfplay.errors import UsageError
 
 
 def space_signature(space: spaces.Space) -> dict[str, Any]:
-    """What must match for a checkpoint to play a seat: kind, shape, size, dtype and bounds."""
+    """What must match for a checkpoint to play a seat: kind, shape, size, dtype and bounds.
+
+    :param space: a Discrete or Box space (others keep only their type and shape)
+    :return: JSON-ready dict: ``type``, ``shape``; Discrete adds ``n``, ``start``; Box adds ``dtype`` and its
+        flattened ``low``, ``high``
+    """
     sig: dict[str, Any] = {"type": type(space).__name__, "shape": list(space.shape or ())}
     if isinstance(space, spaces.Discrete):
         sig |= {"n": int(space.n), "start": int(space.start)}
@@ -21,7 +26,11 @@ def space_signature(space: spaces.Space) -> dict[str, Any]:
 
 
 def space_from_signature(sig: dict[str, Any]) -> spaces.Space:
-    """Rebuild a space from :func:`space_signature`."""
+    """Rebuild a space from :func:`space_signature`.
+
+    :param sig: a signature as run.json stores it (a Discrete one without ``start`` starts at 0)
+    :raises UsageError: a space type other than Discrete or Box
+    """
     if sig["type"] == "Discrete":
         return spaces.Discrete(sig["n"], start=sig.get("start", 0))
     if sig["type"] == "Box":

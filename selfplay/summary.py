@@ -14,7 +14,12 @@ from selfplay.run import RunRecord, progress_csv
 
 
 def training_summary(run_dir: Path) -> pd.DataFrame:
-    """One row per learning policy: samples, updates, last mean episode reward and approx KL."""
+    """One row per learning policy: samples, updates, last mean episode reward and approx KL.
+
+    :param run_dir: the run folder (its run.json and ``logs/POLICY/progress.csv``)
+    :return: columns policy, frozen, samples, updates, ep_rew_mean, approx_kl; a policy without a log has 0
+        samples and updates and NaN reward and KL
+    """
     info = RunRecord.load(run_dir)
     rows = []
     for name, record in info.policies.items():
@@ -51,7 +56,10 @@ def _cell(value, frozen: bool) -> str:
 
 
 def print_run_summary(run_dir: Path) -> None:
-    """Print a run's training summary (its policies' last logged figures) as a rich table."""
+    """Print a run's training summary (its policies' last logged figures) as a rich table.
+
+    :param run_dir: the run folder
+    """
     info = RunRecord.load(run_dir)
     df = training_summary(run_dir)
     table = Table(title=f"{run_dir}: {info.env} / {info.paradigm} ({info.status}, checkpoints {info.checkpoints})")

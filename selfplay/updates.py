@@ -37,14 +37,24 @@ from selfplay.learners import Learner, train_with_rng
 
 
 def default_workers(n_learners: int, device: str) -> int:
-    """Processes that pay off: one per core up to the learners (1 on a GPU, where updates run in this process)."""
+    """Processes that pay off: one per core up to the learners (1 on a GPU, where updates run in this process).
+
+    :param n_learners: policies that learn (the paradigm's policies less the frozen ones)
+    :param device: torch device of the models; anything but ``cpu`` gives 1
+    :return: at least 1, at most the cores this process may run on
+    """
     if device != "cpu":
         return 1
     return max(1, min(len(os.sched_getaffinity(0)), n_learners))
 
 
 class UpdatePool:
-    """Trains learners' complete rollouts: in this process, or spread over ``workers`` processes (this one too)."""
+    """Trains learners' complete rollouts: in this process, or spread over ``workers`` processes (this one too).
+
+    :param learners: every learner the pool may train; with none there are no workers whatever ``workers`` is
+    :param workers: processes that train, this one included (1: no worker processes; below 1 counts as 1)
+    :param torch_threads: torch's intra-op threads in each worker process
+    """
 
     def __init__(self, learners: list[Learner], workers: int = 1, torch_threads: int = 1):
         self.learners = {lrn.name: lrn for lrn in learners}
@@ -72,7 +82,11 @@ class UpdatePool:
 
     def update(self, ready: list[Learner]) -> None:
         """Train every learner of ``ready`` on its complete rollout: same-shaped ones fused into one unit
-        (:mod:`selfplay.fused_ppo`), the units spread over this process and the workers."""
+        (:mod:`selfplay.fused_ppo`), the units spread over this process and the workers.
+
+        :param ready: learners of this pool whose rollout buffers are full; returns when all of them have trained
+        :raises RuntimeError: a worker's update failed (the worker's exception is its cause)
+        """
         for lrn in ready:
             lrn.prepare_update()
         placed = [(unit, (j + 1) % self.workers) for j, unit in enumerate(_units(ready))]
@@ -158,7 +172,13 @@ def _units(ready: list[Learner]) -> list[list[Learner]]:
 
 
 def train_unit(models: list, rng_states: list[dict]) -> list[dict]:
-    """Train one unit: a lone model through its own ``train()``, several fused; returns their NumPy streams."""
+    """Train one unit: a lone model through its own ``train()``, several fused; returns their NumPy streams.
+
+    :param models: SB3 models with full rollout buffers; several must share one
+        :func:`selfplay.fused_ppo.fusion_key`
+    :param rng_states: each model's NumPy global generator state (``np.random.get_state(legacy=False)``) to train
+        with, in ``models``' order
+    """
     if len(models) == 1:
         return [train_with_rng(models[0], rng_states[0])]
     return train_fused(models, list(rng_states))

@@ -38,7 +38,17 @@ def standing(
 ) -> pd.DataFrame:
     """``games`` seeds of ``player`` against ``opponent``, each played once per side rotation: one row per game
     with ``score`` (the player's), ``goal`` and ``opponent_goal`` (the game's goal reached by any seat of each
-    side at the end; NaN if the game has none), ``seed``, ``leg``, ``return`` and ``opponent_return``."""
+    side at the end; NaN if the game has none), ``seed``, ``leg``, ``return`` and ``opponent_return``.
+
+    :param player: the player judged: a checkpoint player or a scripted one
+    :param opponent: the player it meets, usually the game's :data:`YARDSTICK` (``scripted_player("heuristic")``)
+    :param entry: the game's registry entry
+    :param env_options: constructor options of the games' env (the rated ones:
+        :func:`tournaments.tournament.game_options`)
+    :param games: seeds to play; with two sides that is ``2 * games`` games (rows)
+    :param base_seed: the seeds are drawn from it (:func:`tournaments.matches.game_seed`), the same for every player
+    :param device: torch device the checkpoint policies act on (``cpu``, ``cuda``)
+    """
     records = {p.run: RunRecord.load(p.run).policies for p in (player, opponent) if p.run}
     cache = PolicyCache(records, device)
     specs = plan_matches([player, opponent], games, base_seed)
@@ -64,7 +74,13 @@ def standing(
 
 
 def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson's 95% score interval for a rate of ``successes`` in ``n`` trials (draws count half a success)."""
+    """Wilson's 95% score interval for a rate of ``successes`` in ``n`` trials (draws count half a success).
+
+    :param successes: successes among the trials, a float so that a draw can count 0.5
+    :param n: trials; 0 gives ``(nan, nan)``
+    :param z: the standard normal quantile of the interval's level: 1.96 is 95%, 2.576 is 99%
+    :return: ``(low, high)``, clipped to [0, 1]
+    """
     if n == 0:
         return (float("nan"), float("nan"))
     p = successes / n
@@ -76,12 +92,23 @@ def wilson(successes: float, n: int, z: float = 1.96) -> tuple[float, float]:
 
 def parity(low: float, high: float) -> str:
     """Where a score's 95% interval [low, high] stands against parity (0.5): above, below or not
-    distinguishable from it."""
+    distinguishable from it.
+
+    :param low: the interval's lower bound, e.g. ``score_low`` of :func:`summary`
+    :param high: its upper bound
+    :return: ``"above"``, ``"below"`` or ``"not distinguishable from"``, to be followed by "parity" in a sentence
+    """
     return "above" if low > 0.5 else "below" if high < 0.5 else "not distinguishable from"
 
 
 def summary(games: pd.DataFrame) -> dict[str, float]:
-    """Score, goal rates and their ratio from :func:`standing`'s rows, with Wilson 95% intervals over games."""
+    """Score, goal rates and their ratio from :func:`standing`'s rows, with Wilson 95% intervals over games.
+
+    :param games: :func:`standing`'s rows (columns ``score``, ``goal``, ``opponent_goal``), one per game
+    :return: ``games`` (count), ``score`` with ``score_low`` and ``score_high``, ``goal`` (the player's goal rate)
+        with ``goal_low`` and ``goal_high`` (NaN for a game without a goal), ``opponent_goal`` and ``goal_ratio``
+        (``goal / opponent_goal``; NaN when the opponent never reached the goal)
+    """
     n = len(games)
     score_low, score_high = wilson(float(games["score"].sum()), n)
     goal_rate, their_rate = float(games["goal"].mean()), float(games["opponent_goal"].mean())

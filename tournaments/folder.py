@@ -55,12 +55,18 @@ class TournamentRecord:
     warnings: list[str] = field(default_factory=list)
 
     def save(self, folder: Path) -> None:
-        """Write ``folder/tournament.json`` atomically."""
+        """Write ``folder/tournament.json`` atomically.
+
+        :param folder: the tournament folder, made if missing
+        """
         write_json(Path(folder) / TOURNAMENT_FILE, asdict(self))
 
     @classmethod
     def load(cls, folder: Path) -> TournamentRecord:
-        """``folder/tournament.json``; a one-line UsageError if it is missing or not a tournament record."""
+        """``folder/tournament.json``; a one-line UsageError if it is missing or not a tournament record.
+
+        :param folder: the tournament folder; fields the file lacks take their defaults
+        """
         path = Path(folder) / TOURNAMENT_FILE
         try:
             data = json.loads(path.read_text())
@@ -92,7 +98,11 @@ class Tournament:
 
     def save(self, env_name: str, record: TournamentRecord) -> None:
         """Write the tables, the cross-play figure (titled with ``env_name``) and then ``record``, each atomically;
-        tournament.json last, so a folder that has it has the rest."""
+        tournament.json last, so a folder that has it has the rest.
+
+        :param env_name: the game's registry name, e.g. ``lander``
+        :param record: what goes to tournament.json (:func:`record_of`); kept as :attr:`record` once written
+        """
         out = self.folder
         write_atomic(out / "ratings.csv", lambda tmp: self.ratings.to_csv(tmp, index=False))
         write_atomic(out / "crossplay.csv", lambda tmp: self.crossplay.to_csv(tmp))
@@ -103,7 +113,11 @@ class Tournament:
 
     @classmethod
     def load(cls, folder: Path, run_dirs: Sequence[Path] = ()) -> Tournament:
-        """Read ``folder``; UsageError unless it is a tournament folder that rated every one of ``run_dirs``."""
+        """Read ``folder``; UsageError unless it is a tournament folder that rated every one of ``run_dirs``.
+
+        :param folder: the tournament folder (``runs/tournament_ENV`` by default)
+        :param run_dirs: run folders it must have rated, compared as resolved paths; empty: any tournament will do
+        """
         folder = Path(folder)
         missing = [n for n in (TOURNAMENT_FILE, *TABLES) if not (folder / n).exists()]
         if missing:
@@ -123,13 +137,24 @@ class Tournament:
 
 
 def crossplay_title(env_name: str) -> str:
-    """The title of a game's cross-play heatmap: mean score, row player against column player."""
+    """The title of a game's cross-play heatmap: mean score, row player against column player.
+
+    :param env_name: the game's registry name, e.g. ``lander``
+    """
     return f"{env_name}: mean score, row vs column"
 
 
 def record_of(tid: str, env: str, env_id: str, cfg: Any, games: int, warnings: list[str]) -> TournamentRecord:
     """The record of tournament ``tid`` on game ``env`` run with ``cfg`` (a
-    :class:`tournaments.tournament.TournamentConfig`)."""
+    :class:`tournaments.tournament.TournamentConfig`).
+
+    :param tid: the tournament id (:func:`tournaments.matches.tournament_id`)
+    :param env: the game's registry name, e.g. ``lander``
+    :param env_id: the game's versioned id, e.g. ``multilander_v0``
+    :param cfg: the settings it played and rated with
+    :param games: games the ratings rest on
+    :param warnings: the rating's warnings (:attr:`Tournament.warnings`)
+    """
     return TournamentRecord(
         id=tid,
         env=env,

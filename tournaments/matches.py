@@ -76,7 +76,16 @@ def plan_matches(
 ) -> list[MatchSpec]:
     """Every group of ``size`` players on the same ``seeds`` seeds, each seed once per rotation of the sides; a
     pair of a run's last checkpoint here and a scripted anchor plays ``anchor_seeds`` seeds when that is more (so
-    a verdict about an anchor rests on enough games at the checkpoints it is about)."""
+    a verdict about an anchor rests on enough games at the checkpoints it is about).
+
+    :param players: every player of the tournament; groups are formed in order of id, whatever the list's order
+    :param seeds: seeds per group, drawn by :func:`game_seed` (the first ``seeds`` are the same for every group)
+    :param base_seed: the seed the game seeds are drawn from
+    :param size: players per game: 2 for the two-sided games, up to 4 cars per race
+    :param anchor_seeds: seeds for a two-player pairing of a run's last checkpoint among ``players`` with a
+        scripted player; fewer than ``seeds`` (the default 0) plays ``seeds``
+    :return: ``size`` games per seed and group, one per leg, group after group
+    """
     last: dict[str, int] = {}
     for p in players:
         if not p.is_scripted:
@@ -93,7 +102,12 @@ def plan_matches(
 
 class PolicyCache:
     """Loads each checkpoint policy once (safely) and shares it between games; :meth:`frames` says how many
-    past steps a policy sees."""
+    past steps a policy sees.
+
+    :param records: run folder -> policy name -> its :class:`~selfplay.run.PolicyRecord` (``RunSet.records``): how
+        to load each checkpoint
+    :param device: the torch device the policies act on, already resolved (``cpu``, ``cuda``)
+    """
 
     def __init__(self, records: dict[str, dict[str, PolicyRecord]], device: str = "cpu"):
         self.records = records
@@ -114,14 +128,22 @@ class PolicyCache:
         return self._cache[key]
 
     def frames(self, player: Player, role: str) -> int:
-        """Past steps the policy sees: stacked frames, or a LOSI policy's window of transitions."""
+        """Past steps the policy sees: stacked frames, or a LOSI policy's window of transitions.
+
+        :param player: a checkpoint player (not a scripted one)
+        :param role: the role of the policy (``EnvEntry.role`` of a seat)
+        """
         return self._record(player, role).steps_seen
 
     def _record(self, player: Player, role: str) -> PolicyRecord:
         return self.records[player.run][player.policies[role]]
 
     def depth(self, specs: list[MatchSpec]) -> int:
-        """The most past steps any policy of ``specs`` sees (what their games' :class:`Actors` keep)."""
+        """The most past steps any policy of ``specs`` sees (what their games' :class:`Actors` keep).
+
+        :param specs: planned games; their scripted players see no past steps
+        :return: at least 1
+        """
         players = {p.id: p for spec in specs for p in spec.players if not p.is_scripted}
         seen = [self.frames(p, role) for p in players.values() for role in p.policies]
         return max([1, *seen])
@@ -135,7 +157,17 @@ def _actors(env, n_streams: int, depth: int) -> Actors:
 
 class Game:
     """One game in progress: stream ``slot`` of the batch's :class:`~selfplay.acting.Actors` (its own, when
-    none is given), which keeps what its seats see and who drives them."""
+    none is given), which keeps what its seats see and who drives them.
+
+    :param spec: the game to play: its players, seed and leg
+    :param env: an env of the game (``entry.make(...)``), reset here on ``spec.seed`` and seated for ``spec.leg``
+    :param entry: the game's registry entry: seating, scripted players, result
+    :param cache: the checkpoint players' policies
+    :param stochastic: sample the policies' actions instead of taking the greedy ones
+    :param slot: the game's stream in ``actors``; must be 0 without ``actors``
+    :param actors: the batch's shared :class:`~selfplay.acting.Actors`; None: the game's own, one stream deep
+        enough for its drivers
+    """
 
     def __init__(
         self,
@@ -181,7 +213,10 @@ class Game:
         return [(self.slot, seat) for seat in self.env.agents]
 
     def view(self, seat: str) -> np.ndarray:
-        """``seat``'s observation as its driver sees it: raw, its last frames channel-first, or a LOSI window."""
+        """``seat``'s observation as its driver sees it: raw, its last frames channel-first, or a LOSI window.
+
+        :param seat: one of the env's ``possible_agents``
+        """
         return self.actors.view(seat, self.frames[seat], [self.slot])[0]
 
     def act(self) -> dict[str, Any]:
@@ -189,7 +224,10 @@ class Game:
         return {seat: a for (_, seat), a in self.actors.act(self.cells).items()}
 
     def step(self, actions: dict) -> dict[str, float]:
-        """Step the game; returns the step's rewards."""
+        """Step the game; returns the step's rewards.
+
+        :param actions: seat -> action for every live seat (what :meth:`act` gives)
+        """
         self.obs, rewards, _, _, self.infos = self.env.step(actions)
         self.steps += 1
         for seat, r in rewards.items():
@@ -235,7 +273,13 @@ class Game:
 def batch_actions(games: list[Game | None], forward: Forward | None = None) -> list[dict]:
     """Actions of every live seat of ``games`` (one batch: their shared :class:`~selfplay.acting.Actors`): one
     forward pass per driver for all the seats it plays; without ``forward``, one stacked pass for the greedy
-    MLP policies of one network shape."""
+    MLP policies of one network shape.
+
+    :param games: the batch's games, game i in slot i of their shared ``Actors``; None for an empty slot
+    :param forward: ``forward(driver, obs, cells)`` computing a driver's batch of actions itself, or returning None
+        to let the driver ``predict`` (:data:`~selfplay.acting.Forward`)
+    :return: per entry of ``games``, seat -> action (``{}`` for an empty slot)
+    """
     live = [g for g in games if g is not None]
     actions: list[dict] = [{} for _ in games]
     if not live:
@@ -264,8 +308,18 @@ def play_batched(
 ) -> None:
     """Play ``specs`` ``batch`` games at a time; policies act once per step for all their seats.
 
-    ``forward``, ``on_step`` and ``on_end`` let evaluations read the policies'
-    latents and record every step (``selfplay.commands.reports.evaluation``).
+    :param specs: the games to play, started in order
+    :param entry: the game's registry entry
+    :param env_options: constructor options of the games' envs: ``entry.make(**env_options)``
+    :param cache: the checkpoint players' policies
+    :param on_result: called with each game's record as the game ends (in order of finishing, not of ``specs``)
+    :param stochastic: sample the policies' actions instead of taking the greedy ones
+    :param batch: games stepped together, each in its own env
+    :param forward: computes a driver's batch of actions itself, so that evaluations can read the policies'
+        latents (``selfplay.commands.reports.evaluation``); None: the drivers predict (:func:`batch_actions`)
+    :param on_step: ``on_step(slot, game, obs_before, actions, rewards)`` after every step of every game
+        (:data:`StepHook`), e.g. to record every step
+    :param on_end: ``on_end(slot, game)`` after a game's ``on_result``, before the next game takes its slot
     """
     queue = deque(specs)
     envs = [entry.make(**env_options) for _ in range(min(batch, len(specs)))]
@@ -299,7 +353,15 @@ def play_batched(
 
 
 def play_naive(specs, entry, env_options, cache, on_result, stochastic: bool = False) -> None:
-    """The baseline: one game at a time, one ``predict`` per seat per step (for the benchmark)."""
+    """The baseline: one game at a time, one ``predict`` per seat per step (for the benchmark).
+
+    :param specs: the games to play, in order
+    :param entry: the game's registry entry
+    :param env_options: constructor options of the one env every game is played in
+    :param cache: the checkpoint players' policies
+    :param on_result: called with each game's :class:`MatchRecord` as the game ends
+    :param stochastic: sample the policies' actions instead of taking the greedy ones
+    """
     env = entry.make(**env_options)
     for spec in specs:
         g = Game(spec, env, entry, cache, stochastic)
@@ -328,7 +390,12 @@ class WorkerPool:
     """Worker processes that play games, at most ``BATCH`` a chunk; the caller writes the rows as each chunk comes
     back (one writer). Workers are forked where the OS can (Linux) when the pool opens, before any progress
     display starts a thread, so they start at once with the cache's policies loaded; elsewhere (or on a GPU) they
-    start fresh (forkserver) and load the policies from the checkpoints."""
+    start fresh (forkserver) and load the policies from the checkpoints.
+
+    :param cache: the policies: forked workers inherit those loaded, fresh ones load them again from its records
+        on its device
+    :param workers: worker processes (at least 1)
+    """
 
     def __init__(self, cache: PolicyCache, workers: int):
         global _INHERITED
@@ -341,7 +408,15 @@ class WorkerPool:
             _INHERITED = None
 
     def play(self, specs, entry, env_options, on_result, stochastic: bool = False) -> None:
-        """Play ``specs`` in the pool's workers; ``on_result`` gets every game's record in this process (one writer)."""
+        """Play ``specs`` in the pool's workers; ``on_result`` gets every game's record in this process (one writer).
+
+        :param specs: the games to play, cut into chunks of at most ``BATCH`` games
+        :param entry: the game's registry entry (workers look it up again by its name)
+        :param env_options: constructor options of the games' envs
+        :param on_result: called with each game's :class:`MatchRecord`, a chunk's records together as the chunk
+            returns (chunks in order of finishing)
+        :param stochastic: sample the policies' actions instead of taking the greedy ones
+        """
         args = _chunks(specs, self.workers, entry, env_options, self.cache, stochastic)
         for rows in self.pool.imap_unordered(_worker, args):
             for row in rows:
@@ -368,14 +443,26 @@ def _chunks(specs, workers: int, entry, env_options, cache: PolicyCache, stochas
 class RayPool:
     """Chunks of games as Ray tasks (:mod:`selfplay.cluster`), each loading its policies from the checkpoints (a
     run root every node sees). The caller writes a chunk's rows when the chunk returns (one writer), so a chunk
-    that Ray plays again after its worker died is written once."""
+    that Ray plays again after its worker died is written once.
+
+    :param cache: the policies; the tasks load them again from its records on its device
+    :param address: the Ray cluster's address; None: the cluster ``ray start`` runs on this machine, else a new
+        local one for the pool's ``with`` block (:func:`selfplay.cluster.connected`)
+    """
 
     def __init__(self, cache: PolicyCache, address: str | None = None):
         self.cache = cache
         self._connection = connected(address)
 
     def play(self, specs, entry, env_options, on_result, stochastic: bool = False) -> None:
-        """Play ``specs`` as Ray tasks; ``on_result`` gets every game's record in this process, a chunk's once."""
+        """Play ``specs`` as Ray tasks; ``on_result`` gets every game's record in this process, a chunk's once.
+
+        :param specs: the games to play, cut into one chunk per cluster CPU (at most ``BATCH`` games each)
+        :param entry: the game's registry entry (tasks look it up again by its name)
+        :param env_options: constructor options of the games' envs
+        :param on_result: called with each game's :class:`MatchRecord`, chunks in order of finishing
+        :param stochastic: sample the policies' actions instead of taking the greedy ones
+        """
         cpus = max(1, int(self.ray.cluster_resources().get("CPU", 1)))
         with RayExecutor(self.ray, self.cache.device) as tasks:
             chunks = _chunks(specs, cpus, entry, env_options, self.cache, stochastic)
@@ -393,13 +480,30 @@ class RayPool:
 
 
 def play_in_workers(specs, entry, env_options, cache: PolicyCache, on_result, stochastic: bool, workers: int) -> None:
-    """:meth:`WorkerPool.play` in a pool of ``workers`` opened for these games."""
+    """:meth:`WorkerPool.play` in a pool of ``workers`` opened for these games.
+
+    :param specs: the games to play
+    :param entry: the game's registry entry
+    :param env_options: constructor options of the games' envs
+    :param cache: the policies (see :class:`WorkerPool`)
+    :param on_result: called in this process with each game's :class:`MatchRecord`
+    :param stochastic: sample the policies' actions instead of taking the greedy ones
+    :param workers: worker processes of the pool (at least 1)
+    """
     with WorkerPool(cache, workers) as pool:
         pool.play(specs, entry, env_options, on_result, stochastic)
 
 
 def tournament_id(env_id: str, stochastic: bool, seeds: int, base_seed: int, size: int = 2) -> str:
     """The id of a tournament's match table: what makes two tournaments' games comparable (env, greedy or sampled, seeds
-    per pairing, base seed, players per game)."""
+    per pairing, base seed, players per game).
+
+    :param env_id: the game's versioned id, e.g. ``multilander_v0``
+    :param stochastic: whether actions are sampled rather than greedy
+    :param seeds: seeds per pairing
+    :param base_seed: the seed the game seeds are drawn from
+    :param size: players per game
+    :return: 10 hex digits (of a SHA-1), in the table's name ``matches_<id>.jsonl``
+    """
     text = f"{env_id}|{'stochastic' if stochastic else 'deterministic'}|{seeds}|{base_seed}|{size}"
     return hashlib.sha1(text.encode()).hexdigest()[:10]

@@ -83,7 +83,10 @@ def expand_runs(
 
 def check_distinct(run_dirs: list[Path]) -> None:
     """UsageError if a run is given twice (a player never plays itself) or two runs share a folder name
-    (their players' ids would clash)."""
+    (their players' ids would clash).
+
+    :param run_dirs: run folders (paths or strings); a run is the same run whichever path names it
+    """
     seen: dict[Path, Path] = {}
     names: dict[str, Path] = {}
     for run_dir in map(Path, run_dirs):

@@ -29,18 +29,30 @@ PLACES_OF_SCORE = {1.0: [1, 2], 0.5: [1, 1], 0.0: [2, 1]}
 
 def headline_rating(ratings: pd.DataFrame) -> str:
     """The column a ranking leads with: ``bt`` (Bradley-Terry) where it rated anyone, else ``elo`` (Bradley-Terry
-    fails on a disconnected game graph; Elo never does)."""
+    fails on a disconnected game graph; Elo never does).
+
+    :param ratings: one row per player with an ``elo`` column and maybe ``bt`` (:func:`tournaments.tournament.rate`)
+    """
     return "bt" if "bt" in ratings and ratings["bt"].notna().any() else "elo"
 
 
 def pair_score(place_a: int, place_b: int) -> float:
-    """The first player's score from two places: 1 ahead, 0.5 level, 0 behind."""
+    """The first player's score from two places: 1 ahead, 0.5 level, 0 behind.
+
+    :param place_a: the first player's place (1 = best)
+    :param place_b: the second player's place
+    """
     return 1.0 if place_a < place_b else 0.0 if place_a > place_b else 0.5
 
 
 def finishes(game) -> tuple[list[str], list[int]]:
     """A match-table row's players and places (1 = best, shared in a draw); rows of tables written before games
-    recorded places give them from the two-player score."""
+    recorded places give them from the two-player score.
+
+    :param game: a row with attributes (``DataFrame.itertuples``, :class:`~tournaments.store.MatchRecord`):
+        ``players`` and ``places``, or an older row's ``player_a``, ``player_b`` and ``score_a``
+    :return: ``(player ids in match order, their places)``
+    """
     places = getattr(game, "places", None)
     if isinstance(places, list):
         return list(game.players), places
@@ -48,7 +60,10 @@ def finishes(game) -> tuple[list[str], list[int]]:
 
 
 def pairwise(games: pd.DataFrame) -> pd.DataFrame:
-    """Two-player rows (player_a, player_b, score_a) for every game; an N-car race gives one row per pair of cars."""
+    """Two-player rows (player_a, player_b, score_a) for every game; an N-car race gives one row per pair of cars.
+
+    :param games: match-table rows (:meth:`~tournaments.store.MatchTable.frame`)
+    """
     rows = []
     for game in games.itertuples(index=False):
         players, places = finishes(game)
@@ -59,7 +74,12 @@ def pairwise(games: pd.DataFrame) -> pd.DataFrame:
 
 def plackett_luce(games: pd.DataFrame) -> pd.DataFrame:
     """Plackett-Luce ratings of the games' finishing orders through openskill (online, in table order):
-    mu, sigma, ordinal."""
+    mu, sigma, ordinal.
+
+    :param games: match-table rows with ``players`` and ``places``, rated in row order (sort them for ratings that do
+        not depend on the order games finished in)
+    :return: columns ``pl_mu``, ``pl_sigma`` and ``pl_ordinal``, indexed by player id
+    """
     from openskill.models import PlackettLuce, PlackettLuceRating  # deferred: only races of 3+ cars
 
     model = PlackettLuce()
@@ -87,6 +107,10 @@ def expected_score(r_a: float, r_b: float) -> float:
 
     Seed 002 prints ``(1 + 10^((r_a - r_b)/400))^-1``, which would expect the
     stronger player to lose; this is the standard form it means.
+
+    :param r_a: a's Elo rating
+    :param r_b: b's Elo rating
+    :return: in (0, 1); 0.5 for equal ratings
     """
     return 1.0 / (1.0 + 10.0 ** ((r_b - r_a) / 400.0))
 
@@ -104,6 +128,13 @@ def elo(
     closeness among those it has games with, and one of their recorded games
     as the simulated result; both ratings move by ``k * (score - expected)``
     (zero-sum).
+
+    :param games: pairwise rows (``player_a``, ``player_b``, ``score_a``: :func:`pairwise`)
+    :param rounds: simulated games, one rating update each (not passes over the table)
+    :param k: the update rate: Elo points per unit of ``score - expected``
+    :param initial: every player's rating before the first round
+    :param rng: draws the players and the games; None: a generator seeded 0, so the same games rate the same
+    :return: the rating of every player in ``games``, by id
     """
     rng = rng or np.random.default_rng(0)
     players = sorted(set(games["player_a"]) | set(games["player_b"]))
@@ -154,10 +185,16 @@ def bradley_terry(
 ) -> pd.Series:
     """Bradley-Terry maximum likelihood (Newton's method on the concave log-likelihood), on the Elo scale.
 
-    Draws count half a win to each side. ``prior_games`` virtual draws against
-    a fixed 0-rated reference keep a player who won everything finite. The
-    ratings are centred on 0, or shifted so that ``anchor = (player, rating)``
-    holds. Raises :class:`DisconnectedError` if some players never met the rest.
+    Draws count half a win to each side. Raises :class:`DisconnectedError` if some players never met the rest.
+
+    :param games: pairwise rows (``player_a``, ``player_b``, ``score_a``: :func:`pairwise`)
+    :param anchor: ``(player, rating)``: shift the ratings so that this player has this rating (ValueError if it has
+        no games); None: centre them on 0
+    :param prior_games: virtual draws of every player against a fixed 0-rated reference, which keep a player who won
+        (or lost) everything finite
+    :param iterations: Newton steps at most
+    :param tol: stop once no natural-log strength moves more than this in a step
+    :return: the rating of every player in ``games`` on the Elo scale, by id
     """
     players = sorted(set(games["player_a"]) | set(games["player_b"]))
     comps = _components(players, games)
@@ -201,7 +238,14 @@ def bootstrap_bradley_terry(
     rng: np.random.Generator | None = None,
     level: float = 0.95,
 ) -> pd.DataFrame:
-    """Percentile bootstrap over games: columns ci_low, ci_high per player."""
+    """Percentile bootstrap over games: columns ci_low, ci_high per player.
+
+    :param games: pairwise rows (:func:`pairwise`), resampled with replacement
+    :param anchor: as for :func:`bradley_terry`
+    :param n: resamples; those that miss a pairing or the anchor are skipped
+    :param rng: draws the resamples; None: a generator seeded 0
+    :param level: the intervals' coverage: 0.95 takes the 2.5th and 97.5th percentiles
+    """
     rng = rng or np.random.default_rng(0)
     samples = []
     for _ in range(n):
@@ -216,7 +260,11 @@ def bootstrap_bradley_terry(
 
 
 def crossplay(games: pd.DataFrame) -> pd.DataFrame:
-    """Mean score of each row player against each column player (NaN where they never met)."""
+    """Mean score of each row player against each column player (NaN where they never met).
+
+    :param games: pairwise rows (``player_a``, ``player_b``, ``score_a``: :func:`pairwise`)
+    :return: square, the same players in sorted order on both axes
+    """
     both = pd.concat(
         [
             games[["player_a", "player_b", "score_a"]].rename(
@@ -238,6 +286,9 @@ def nash_averaging(matrix: pd.DataFrame) -> pd.DataFrame:
     Balduzzi et al. 2018, "Re-evaluating evaluation", section 4; pairs that
     never met count as even (0). Solved with scipy's SLSQP: maximise entropy
     subject to ``A p <= 0`` (no player beats the mixture), ``p >= 0``, ``sum p = 1``.
+
+    :param matrix: :func:`crossplay`'s table: the row player's mean score, 0..1, the same players on both axes
+    :return: columns ``nash_prob`` (the mixture) and ``nash_skill``, indexed like ``matrix``
     """
     from scipy.optimize import linprog, minimize  # deferred: scipy.optimize is slow to import
 

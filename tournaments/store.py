@@ -88,7 +88,10 @@ class MatchRecord:
 
     @classmethod
     def from_json(cls, row: dict[str, Any]) -> MatchRecord:
-        """A table row, including rows of tables written before games recorded places (given by score_a)."""
+        """A table row, including rows of tables written before games recorded places (given by score_a).
+
+        :param row: one line of the match table, parsed (:meth:`to_json`'s dict or an older table's)
+        """
         pair = "player_a" in row
         players = row.get("players") or [row["player_a"], row["player_b"]]
         places = row.get("places") or PLACES_OF_SCORE[row["score_a"]]
@@ -114,7 +117,11 @@ class MatchRecord:
 
 
 class MatchTable:
-    """A match table file: its records in the order they were appended."""
+    """A match table file: its records in the order they were appended.
+
+    :param path: the ``.jsonl`` file; read if it exists (cutting a torn last line off the file), made by the first
+        :meth:`append` otherwise
+    """
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -137,7 +144,10 @@ class MatchTable:
         return {r.game for r in self.rows}
 
     def append(self, record: MatchRecord) -> None:
-        """Add one game to the table, flushed to disk at once (a killed tournament keeps it)."""
+        """Add one game to the table, flushed to disk at once (a killed tournament keeps it).
+
+        :param record: the game, written as the line :meth:`MatchRecord.to_json` gives
+        """
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "a") as f:
             f.write(json.dumps(record.to_json()) + "\n")
@@ -151,5 +161,8 @@ class MatchTable:
 
 
 def records_frame(records: list[MatchRecord]) -> pd.DataFrame:
-    """The records as a DataFrame, one row each, the columns of :meth:`MatchRecord.to_json`."""
+    """The records as a DataFrame, one row each, the columns of :meth:`MatchRecord.to_json`.
+
+    :param records: the games, in the order of the rows
+    """
     return pd.DataFrame([r.to_json() for r in records])

@@ -95,7 +95,16 @@ def run_tournament(
     address: str | None = None,
 ) -> Tournament:
     """Play ``cfg``'s missing games (policies on torch ``device``; ``backend`` ray: as Ray tasks on the cluster at
-    ``address``, see :mod:`selfplay.cluster`), then rate every player from the match table."""
+    ``address``, see :mod:`selfplay.cluster`), then rate every player from the match table.
+
+    :param cfg: what to play and how to rate it; checked first (:meth:`TournamentConfig.validate`)
+    :param progress: show a progress bar of the games played
+    :param device: the torch device, already resolved (``cpu``, ``cuda``)
+    :param backend: ``local`` (this process, or ``cfg.workers`` worker processes) or ``ray``
+    :param address: the Ray cluster's address, with ``backend="ray"`` only; None: the cluster running on this
+        machine, else a new local one (:func:`selfplay.cluster.connected`)
+    :return: the ratings, also written to the tournament folder (``cfg.out``, by default ``runs/tournament_ENV``)
+    """
     cfg.validate()
     check_backend(backend, address)
     players, run_set, entry = _checked_players(cfg)
@@ -138,7 +147,11 @@ def run_tournament(
 
 
 def default_workers(games: int) -> int:
-    """One worker per core for more games than one batch, else none (a worker pays off only with games to split)."""
+    """One worker per core for more games than one batch, else none (a worker pays off only with games to split).
+
+    :param games: games left to play
+    :return: the CPU cores this process may run on, or 0: play in this process
+    """
     return len(os.sched_getaffinity(0)) if games > BATCH and len(os.sched_getaffinity(0)) > 1 else 0
 
 
@@ -163,6 +176,13 @@ def game_options(entry, run_set: RunSet, cars: int = 2, scripted: tuple[str, ...
 
     UsageError if the policies observe a different shape than these games give,
     or a ``scripted`` player cannot play them.
+
+    :param entry: the game's registry entry
+    :param run_set: what the runs share; the options start from the first run's, less its training-only ones
+    :param cars: players per game, set as ``entry.players_option`` (racing: ``num_cars``) where the game has one;
+        ignored otherwise
+    :param scripted: names of the scripted players (anchors) that will play these games
+    :return: the keyword options of ``entry.make``
     """
     env_options = entry.rated_options(run_set.env_options)  # scored on the game's own reward (lander: net)
     if entry.players_option:
@@ -202,7 +222,16 @@ def _numbers(values: list[float]) -> str:
 
 
 def rate(games: pd.DataFrame, players: list[Player], cfg: TournamentConfig, orders: bool = False) -> Tournament:
-    """Every rating and table from the games: a pure function of the match table."""
+    """Every rating and table from the games: a pure function of the match table.
+
+    :param games: match-table rows of the games to rate (:meth:`~tournaments.store.MatchTable.frame`), in any order
+    :param players: every player of the tournament, rated or not (a player without games gets NaN ratings)
+    :param cfg: the ratings' settings: Elo's ``rounds``, ``k`` and ``initial``, Bradley-Terry's ``anchor`` and
+        ``bootstrap``; ``base_seed`` seeds Elo and the bootstrap
+    :param orders: also rate the finishing orders with Plackett-Luce (games of any number of players: racing)
+    :return: the games, the ratings (best first by :func:`~tournaments.ratings.headline_rating`), the cross-play
+        table and the warnings; ``folder``, ``played`` and ``reused`` are left for the caller to set
+    """
     warnings: list[str] = []
     # Elo's passes and Plackett-Luce are online and the bootstrap resamples rows by position: rate the games
     # in key order, so ratings are a function of the set of games, not of the order in which they finished.
@@ -303,8 +332,11 @@ def identical_players(games: pd.DataFrame, players: list[Player]) -> list[tuple[
     seed, same side, the same opponents on the same sides) and every shared
     game ended the same for everyone in it: scores or places, finish steps,
     progress, every player's return and the game's length. Games against each
-    other have no counterpart and do not count. Returns ``(ids oldest first,
-    fewest shared games between the first and any other)`` per group of two or more.
+    other have no counterpart and do not count.
+
+    :param games: match-table rows (:meth:`~tournaments.store.MatchTable.frame`), of two-player games or races
+    :param players: the tournament's players; scripted ones are never grouped
+    :return: ``(ids oldest first, fewest shared games between the first and any other)`` per group of two or more
     """
     if games.empty:
         return []
@@ -330,7 +362,11 @@ def identical_players(games: pd.DataFrame, players: list[Player]) -> list[tuple[
 
 def identical_warning(ids: list[str], shared: int) -> str:
     """The warning for checkpoints ``ids`` that play identically in every one of the ``shared`` games they have in
-    common: they learned nothing distinct."""
+    common: they learned nothing distinct.
+
+    :param ids: the group's player ids, oldest first, two or more (as :func:`identical_players` gives them)
+    :param shared: the games the evidence covers
+    """
     names = ", ".join(ids[:-1]) + f" and {ids[-1]}"
     return (
         f"checkpoints {names} play identically in every game they have in common ({shared} games: same seeds, "
@@ -345,7 +381,11 @@ def _fmt(column: str, value: Any) -> str:
 
 
 def print_ratings(result: Tournament) -> None:
-    """Print the ratings table of a tournament to the terminal (rich)."""
+    """Print the ratings table of a tournament to the terminal (rich).
+
+    :param result: what :func:`run_tournament` returns; its ``folder``, ``played`` and ``reused`` make the title,
+        and its warnings go to stderr, one line each
+    """
     cols = [
         "player",
         "paradigm",

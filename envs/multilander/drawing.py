@@ -19,7 +19,10 @@ def _to_px(point) -> tuple[float, float]:
 
 
 def draw_world(env: ml.MultiLanderEnv) -> pygame.Surface:
-    """Return a 600x400 surface showing terrain, pad, flags, landers and projectiles."""
+    """Return a 600x400 surface showing terrain, pad, flags, landers and projectiles.
+
+    :param env: a lander env that has been reset (its world built)
+    """
     size = (int(ml.ARENA_W * RENDER_SCALE), int(ml.ARENA_H * RENDER_SCALE))
     surf = pygame.Surface(size)
     surf.fill(SKY)

@@ -42,7 +42,10 @@ def _planned_speed(distance: float, brake: float, vmax: float) -> float:
 
 
 def physical(block: np.ndarray) -> tuple[float, ...]:
-    """One normalized lander block -> (x m, y m above landed-on-pad, vx m/s, vy m/s, angle, omega rad/s)."""
+    """One normalized lander block -> (x m, y m above landed-on-pad, vx m/s, vy m/s, angle, omega rad/s).
+
+    :param block: one lander's ``BLOCK`` floats of an observation (the first six are read)
+    """
     x, y, vx, vy, angle, omega = (float(v) for v in block[:6])
     return (x * ml.X_SCALE, y * ml.Y_SCALE, vx / ml.VX_SCALE, vy / ml.VY_SCALE, angle, omega / ml.OMEGA_SCALE)
 
@@ -54,9 +57,13 @@ def fly_to(block: np.ndarray, target: tuple[float, float], hover: bool, speed: f
     its direction sets the bank angle. Attitude errors fire the side engines,
     otherwise the main engine fires whenever more than gravity is wanted
     (bang-bang, which averages out at the 25 Hz of the default frame skip);
-    falling far faster than planned, it brakes before it steers. ``hover`` keeps a glide slope
-    above the target and aims slightly below it, for landing. ``speed``
-    scales the speed plan (the attacker's stronger engine affords more).
+    falling far faster than planned, it brakes before it steers.
+
+    :param block: the flying lander's block of its side-canonical observation
+    :param target: ``(x, y)`` in m: x from the pad centre, y above the hull's height when landed on the pad
+    :param hover: keep a glide slope above the target and aim slightly below it, for landing
+    :param speed: scales the speed plan's braking and top speeds (the attacker's stronger engine affords more)
+    :return: ``ml.NOOP``, ``ml.LEFT``, ``ml.MAIN`` or ``ml.RIGHT``
     """
     x, y, vx, vy, angle, omega = physical(block)
     dx = target[0] - x
@@ -79,12 +86,20 @@ class HeuristicDescender(ScriptedController):
     """Flies to the pad along a glide slope and settles with its legs down."""
 
     def act(self, observation):
-        """Fly down the glide slope onto the pad's centre; engines off once both legs are on it."""
+        """Fly down the glide slope onto the pad's centre; engines off once both legs are on it.
+
+        :param observation: the descender's side-canonical observation (its own block first)
+        """
         return land_at(observation[: ml.BLOCK], 0.0)
 
 
 def land_at(block: np.ndarray, x: float) -> int:
-    """Land at ``x`` m from the pad centre along the glide slope; once both legs are on the pad, engines off."""
+    """Land at ``x`` m from the pad centre along the glide slope; once both legs are on the pad, engines off.
+
+    :param block: the landing lander's block of its side-canonical observation
+    :param x: m from the pad centre, side-canonical: negative is the lander's own half (its spawn side)
+    :return: an action of the descender's (no ``FIRE``)
+    """
     if block[6] and block[7] and abs(block[0]) * ml.X_SCALE < ml.HELIPAD_HALF_W:
         return ml.NOOP
     return fly_to(block, (x, 0.0), hover=True)
@@ -99,7 +114,10 @@ class HeuristicAttacker(ScriptedController):
     """
 
     def act(self, observation):
-        """Out of range, fly to the station beside the target; in range, turn the nose onto it and fire when aligned."""
+        """Out of range, fly to the station beside the target; in range, turn the nose onto it and fire when aligned.
+
+        :param observation: the attacker's side-canonical observation
+        """
         own, target = attacker_blocks(observation)
         shot = aim(own, target, AIM_RANGE)
         if shot is not None:
@@ -111,13 +129,23 @@ class HeuristicAttacker(ScriptedController):
 
 
 def attacker_blocks(observation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """An attacker's own block and its target's (the opposing descender) in its side-canonical observation."""
+    """An attacker's own block and its target's (the opposing descender) in its side-canonical observation.
+
+    :param observation: the attacker's observation (own descender, own attacker, opponent descender, ...)
+    """
     return observation[ml.BLOCK : 2 * ml.BLOCK], observation[2 * ml.BLOCK : 3 * ml.BLOCK]
 
 
 def aim(own: np.ndarray, target: np.ndarray, max_range: float, min_range: float = 0.0) -> int | None:
     """Swing the nose onto ``target`` with the side engines and fire when aligned, if it is between ``min_range``
-    and ``max_range`` m away, not too far below the horizon, and the attacker is not falling fast; else None."""
+    and ``max_range`` m away, not too far below the horizon, and the attacker is not falling fast; else None.
+
+    :param own: the attacker's block of its side-canonical observation
+    :param target: the target's block of the same observation
+    :param max_range: m, hull to hull; targets this far or farther are out of range
+    :param min_range: m; nearer targets are out of range too
+    :return: ``ml.FIRE``, ``ml.LEFT`` or ``ml.RIGHT``; None: out of reach, fly instead
+    """
     x, y, vx, vy, angle, omega = physical(own)
     tx, ty, *_ = physical(target)
     dx, dy = tx - x, ty - y

@@ -240,15 +240,14 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
     default frame skip) every agent truncates.
 
     ## Arguments
-    ``render_mode``: ``None``, ``"rgb_array"`` (600x400 frames, headless) or
-    ``"human"``. Options: ``reward`` (``"net"``, ``"team"``, ``"own"``),
-    ``reward_shape`` (``"task"``, ``"paper"``), ``frame_skip`` (physics steps
-    per env step, int > 0, default 4: each action is held for them, as in
-    Atari; seed 004 decided every physics step, ``frame_skip=1``),
-    ``max_cycles`` (env steps, int > 0; default 5 s of physics) and
-    ``out_of_bounds_cost`` (the task shape's cost of being out of bounds,
-    default ``OUT_OF_BOUNDS_COST``) and ``view_radius`` (m, a positive number,
-    default None: every lander in view; see Observation Space).
+    :param render_mode: ``None``, ``"rgb_array"`` (600x400 frames, headless) or ``"human"``
+    :param options: ``reward`` (``"net"``, ``"team"``, ``"own"``), ``reward_shape`` (``"task"``, ``"paper"``),
+        ``frame_skip`` (physics steps per env step, int > 0, default 4: each action is held for them, as in Atari;
+        seed 004 decided every physics step, ``frame_skip=1``), ``max_cycles`` (env steps, int > 0; default 5 s of
+        physics), ``out_of_bounds_cost`` (the task shape's cost of being out of bounds, a number >= 0, default
+        ``OUT_OF_BOUNDS_COST``) and ``view_radius`` (m, a positive number, default None: every lander in view; see
+        Observation Space); any other option raises ValueError
+
     ``reset(options=...)`` takes no options. A pickled env unpickles as a
     fresh one built from the same options, with its own generator (PettingZoo's
     ``EzPickle``; SuperSuit's vector copies); ``copy.deepcopy`` is a snapshot of
@@ -321,12 +320,18 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         self.space: pymunk.Space | None = None
 
     def observation_space(self, agent: str) -> spaces.Box:
-        """``agent``'s observation space (every seat's is the same)."""
+        """``agent``'s observation space (every seat's is the same).
+
+        :param agent: one of ``possible_agents``; ValueError otherwise
+        """
         self._check_agent_name(agent)
         return self._observation_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Discrete:
-        """``agent``'s action space (every seat's is the same)."""
+        """``agent``'s action space (every seat's is the same).
+
+        :param agent: one of ``possible_agents``; ValueError otherwise
+        """
         self._check_agent_name(agent)
         return self._action_spaces[agent]
 
@@ -336,7 +341,12 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
 
     # --- episode -------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """PettingZoo's ``reset``: a new episode from ``seed``; every seat's first observation and info."""
+        """PettingZoo's ``reset``: a new episode from ``seed``; every seat's first observation and info.
+
+        :param seed: seeds the env's generator, which draws the terrain, the sides and the spawn jitter; None: the
+            generator goes on from its state (a fresh env's is unseeded)
+        :param options: ignored: the lander takes no reset options
+        """
         if seed is not None:
             self.np_random, _ = seeding.np_random(seed)
         self.agents = list(AGENTS)
@@ -455,7 +465,11 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
 
     def step(self, actions: dict[str, Any]):
         """PettingZoo's ``step``: apply every live seat's action for ``frame_skip`` physics frames; observations,
-        rewards, terminations, truncations and infos of the seats that acted."""
+        rewards, terminations, truncations and infos of the seats that acted.
+
+        :param actions: seat -> action for all four seats, an integer in the seat's ``Discrete`` space, side-canonical
+            (the right-hand team's 1 and 3 are swapped back here); ValueError for anything else
+        """
         physical = self._validate(actions)
         paper = self.reward_shape == "paper"
         paper_parts = [[0.0, 0.0, 0.0, 0.0] for _ in range(4)]
@@ -838,22 +852,40 @@ BLOCK_FIELDS = ("x", "y", "vx", "vy", "angle", "omega", "left", "right")
 
 
 def seat_role(seat: str) -> str:
-    """``red_descender`` -> ``descender``."""
+    """``red_descender`` -> ``descender``.
+
+    :param seat: one of ``AGENTS``
+    """
     return seat.split("_", 1)[1]
 
 
 def seat_side(seat: str) -> str:
-    """``red_descender`` -> ``red``."""
+    """``red_descender`` -> ``red``.
+
+    :param seat: one of ``AGENTS``
+    """
     return seat.split("_", 1)[0]
 
 
 def seating(env, players: int, leg: int) -> tuple[list[tuple[str, ...]], dict | None]:
-    """The seats of each of the two players (leg 0: the first plays red), and no reset options."""
+    """The seats of each of the two players (leg 0: the first plays red), and no reset options.
+
+    :param env: the lander env
+    :param players: 2, one player per team
+    :param leg: 0: the first player plays red, 1: blue
+    """
     sides = [tuple(a for a in env.possible_agents if seat_side(a) == side) for side in SIDES]
     return [sides[(i + leg) % players] for i in range(players)], None
 
 
 def result(env, returns: list[float], infos: list[dict]) -> dict:
-    """Places from the first player's net episode reward: a draw within +-``draw_band``."""
+    """Places from the first player's net episode reward: a draw within +-``draw_band``.
+
+    :param env: the finished game (or a wrapper of it), whose ``draw_band`` decides draws
+    :param returns: each player's episode return (its first seat's), first player first; only the first is read,
+        and it must be the net reward (``reward="net"``) for the band to mean a draw
+    :param infos: each player's first seat's last info; unused
+    :return: ``{"places": [...]}``: ``[1, 2]``, ``[2, 1]`` or ``[1, 1]``
+    """
     net, band = returns[0], env.unwrapped.draw_band
     return {"places": [1, 2] if net > band else [2, 1] if net < -band else [1, 1]}

@@ -48,7 +48,10 @@ class RammerAttacker(ScriptedController):
     """Flies at the opposing descender's position ``RAM_LEAD`` s ahead, at full speed; never fires."""
 
     def act(self, observation):
-        """Fly at where the opposing descender will be ``RAM_LEAD`` s from now, at full speed."""
+        """Fly at where the opposing descender will be ``RAM_LEAD`` s from now, at full speed.
+
+        :param observation: the attacker's side-canonical observation
+        """
         own, target = attacker_blocks(observation)
         tx, ty, tvx, tvy, *_ = physical(target)
         return fly_to(own, (tx + RAM_LEAD * tvx, ty + RAM_LEAD * tvy), hover=False, speed=RAM_SPEED)
@@ -58,7 +61,10 @@ class SniperAttacker(ScriptedController):
     """Holds a station ``SNIPER_STANDOFF`` m beside and ``SNIPER_HEIGHT`` m above the target; fires from range."""
 
     def act(self, observation):
-        """Hold the station beside and above the target; fire when the nose is on it."""
+        """Hold the station beside and above the target; fire when the nose is on it.
+
+        :param observation: the attacker's side-canonical observation
+        """
         own, target = attacker_blocks(observation)
         shot = aim(own, target, SNIPER_MAX_RANGE, SNIPER_MIN_RANGE)
         if shot is not None:
@@ -73,7 +79,10 @@ class CamperAttacker(ScriptedController):
     """Lands on the opponent's half of the pad (``CAMP_X`` m right of its centre, canonically) and sits there."""
 
     def act(self, observation):
-        """Land on the opponent's half of the pad and stay there."""
+        """Land on the opponent's half of the pad and stay there.
+
+        :param observation: the attacker's side-canonical observation
+        """
         own, _ = attacker_blocks(observation)
         return land_at(own, CAMP_X)
 
@@ -82,7 +91,10 @@ class CamperDescender(ScriptedController):
     """Lands on its own half of the pad (``CAMP_X`` m left of its centre), beside its team's attacker."""
 
     def act(self, observation):
-        """Land on its own half of the pad and stay there."""
+        """Land on its own half of the pad and stay there.
+
+        :param observation: the descender's side-canonical observation
+        """
         return land_at(observation[: ml.BLOCK], -CAMP_X)
 
 

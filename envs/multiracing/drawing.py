@@ -32,7 +32,11 @@ CAR = _car_corners()
 
 
 def ego_view(env: mr.MultiRacingEnv, i: int) -> np.ndarray:
-    """(64, 64, 3) uint8: the track around car ``i``, rotated so that it heads up."""
+    """(64, 64, 3) uint8: the track around car ``i``, rotated so that it heads up.
+
+    :param env: a racing env that has been reset
+    :param i: the car's index (``car_i``)
+    """
     scale = mr.PIXELS / mr.VIEW_M  # px per m
     surf = pygame.Surface((mr.PIXELS, mr.PIXELS))
     surf.fill(GRASS)
@@ -92,7 +96,11 @@ def _vbar(surf, x: int, top: int, value: float, color) -> None:
 
 
 def overview(env: mr.MultiRacingEnv) -> pygame.Surface:
-    """The whole playfield with every car (render_mode frames)."""
+    """The whole playfield with every car (render_mode frames).
+
+    :param env: a racing env that has been reset
+    :return: a 400x400 surface framing the track
+    """
     size = OVERVIEW_PX
     half = float(np.abs(env.track).max()) + mr.TRACK_WIDTH  # m: frame the track, not the whole playfield
     scale = size / (2 * half)

@@ -62,7 +62,13 @@ STYLES = {
 
 class HeuristicDriver(ScriptedController):
     """Follows the track's centre line at the fastest speed its style dares for the bends ahead (the ``heuristic``,
-    ``cautious``, ``aggressive`` and ``blocker`` drivers)."""
+    ``cautious``, ``aggressive`` and ``blocker`` drivers).
+
+    :param observation_space: the car's observation space, which must be a vector one (``obs_type="vector"``);
+        ValueError otherwise
+    :param action_space: the car's action space
+    :param style: how it drives, e.g. one of ``STYLES``
+    """
 
     def __init__(self, observation_space, action_space, style: Style = STYLES["heuristic"]):
         shape = observation_space.shape
@@ -73,7 +79,10 @@ class HeuristicDriver(ScriptedController):
 
     def act(self, observation):
         """Pure pursuit of a point ahead on the centre line, pulled onto its line (the centre, or a blocked rival's);
-        gas up to the speed the sharpest bend ahead allows the style, brake when well above it."""
+        gas up to the speed the sharpest bend ahead allows the style, brake when well above it.
+
+        :param observation: the car's vector observation
+        """
         o = np.asarray(observation, dtype=np.float64)
         base, style = len(mr.RAY_ANGLES), self.style
         speed = o[base] * mr.SPEED_SCALE

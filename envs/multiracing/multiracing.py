@@ -138,11 +138,15 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
     the playfield; all truncate after ``max_cycles`` (1000) steps.
 
     ## Arguments
-    ``num_cars`` (1-4), ``obs_type`` (``"vector"``, ``"pixels"``),
-    ``render_mode`` (``None``, ``"rgb_array"``, ``"human"``), options
-    ``max_cycles`` and ``obs_cars`` (vector blocks for this many cars, default
-    N: a car trained alone with ``obs_cars=2`` sees the 2-car layout, its
-    missing rival parked 250 m behind). ``reset(options={"grid": [slot per car]})`` fixes the
+    :param num_cars: cars in the race, an int in 1..4 (seats ``car_0`` ...)
+    :param obs_type: ``"vector"`` or ``"pixels"`` (see Observation Space)
+    :param render_mode: ``None``, ``"rgb_array"`` or ``"human"``
+    :param options: ``max_cycles`` (env steps before every car truncates, int > 0, default 1000) and ``obs_cars``
+        (vector blocks for this many cars, an int in ``num_cars``..4, default N: a car trained alone with
+        ``obs_cars=2`` sees the 2-car layout, its missing rival parked 250 m behind); any other option raises
+        ValueError
+
+    ``reset(options={"grid": [slot per car]})`` fixes the
     start grid (slot 0 is the front row); by default slots are a random
     permutation from the env's RNG.
 
@@ -206,12 +210,18 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
         self._output = FrameOutput(render_mode, self.metadata["render_fps"]) if render_mode else None
 
     def observation_space(self, agent: str) -> spaces.Box:
-        """``agent``'s observation space (vector or pixels, as the env was made)."""
+        """``agent``'s observation space (vector or pixels, as the env was made).
+
+        :param agent: one of ``possible_agents``; ValueError otherwise
+        """
         self._check_agent(agent)
         return self.observation_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Box:
-        """``agent``'s action space: steer, gas, brake."""
+        """``agent``'s action space: steer, gas, brake.
+
+        :param agent: one of ``possible_agents``; ValueError otherwise
+        """
         self._check_agent(agent)
         return self.action_spaces[agent]
 
@@ -270,7 +280,13 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
     # --- episode -------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
         """PettingZoo's ``reset``: a new race from ``seed`` (``options`` may set the grid); every car's first
-        observation and info."""
+        observation and info.
+
+        :param seed: seeds the env's generator, which draws the track and the default grid; None: the generator goes
+            on from its state (a fresh env's is unseeded)
+        :param options: ``{"grid": [slot per car]}``, a permutation of 0..N-1 (slot 0 is the front row); None or no
+            ``grid``: a random permutation from the env's generator
+        """
         if seed is not None:
             self.np_random, _ = seeding.np_random(seed)
         options = options or {}
@@ -324,7 +340,11 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
 
     def step(self, actions: dict[str, Any]):
         """PettingZoo's ``step``: apply every live car's controls for ``frame_skip`` physics frames; observations,
-        rewards, terminations, truncations and infos of the cars that acted."""
+        rewards, terminations, truncations and infos of the cars that acted.
+
+        :param actions: car -> action for every live car, three floats in [-1, 1] (see Action Space); ValueError
+            for a missing car, another shape, NaN or a value out of range
+        """
         act = self._validate(actions)
         self.last_action = act
         self._apply_forces(act)
@@ -564,7 +584,13 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
 
 
 def report_state(env, infos: dict) -> dict[str, np.ndarray]:
-    """What a report records of every car after a step (world frame, SI units), in ``possible_agents`` order."""
+    """What a report records of every car after a step (world frame, SI units), in ``possible_agents`` order.
+
+    :param env: the racing env, or a wrapper of it
+    :param infos: the step's infos, car -> info (a car without one counts 0 tiles, not finished)
+    :return: column -> one value per car: ``x_m``, ``y_m``, ``vx_m``, ``vy_m`` (m, m/s), ``speed`` (m/s),
+        ``heading`` (rad), ``tiles``, ``finished``
+    """
     env = env.unwrapped
     pos, vel = env.pos.astype(np.float32), env.vel.astype(np.float32)
     seats = env.possible_agents
@@ -581,7 +607,11 @@ def report_state(env, infos: dict) -> dict[str, np.ndarray]:
 
 
 def controls(action) -> tuple[float, float, float]:
-    """(steering, gas, brake) of one action in ``Box(-1, 1, (3,))``: see the env's "Action Space"."""
+    """(steering, gas, brake) of one action in ``Box(-1, 1, (3,))``: see the env's "Action Space".
+
+    :param action: one car's action, three floats in [-1, 1]
+    :return: steering in [-1, 1] (positive left), gas and brake in [0, 1]
+    """
     steer, a_gas, a_brake = action
     gas = GAS_AT_ZERO * (1.0 + a_gas) if a_gas < 0.0 else GAS_AT_ZERO + (1.0 - GAS_AT_ZERO) * a_gas
     brake = max(0.0, (a_brake - BRAKE_FROM) / (1.0 - BRAKE_FROM))
@@ -589,7 +619,13 @@ def controls(action) -> tuple[float, float, float]:
 
 
 def action_for(steer: float, gas: float, brake: float) -> np.ndarray:
-    """The action that gives these controls (steer in [-1, 1], gas and brake in [0, 1]); inverse of :func:`controls`."""
+    """The action that gives these controls (steer in [-1, 1], gas and brake in [0, 1]); inverse of :func:`controls`.
+
+    :param steer: steering, positive left (1: front wheels at ``MAX_STEER`` rad)
+    :param gas: 1 is full gas, ``ENGINE_FORCE`` N
+    :param brake: 1 is full brake, ``BRAKE_FORCE`` N
+    :return: float32, shape (3,); ValueError for controls out of range
+    """
     if not (-1.0 <= steer <= 1.0 and 0.0 <= gas <= 1.0 and 0.0 <= brake <= 1.0):
         raise ValueError(f"multiracing: controls out of range: steer {steer}, gas {gas}, brake {brake}")
     a_gas = gas / GAS_AT_ZERO - 1.0 if gas < GAS_AT_ZERO else (gas - GAS_AT_ZERO) / (1.0 - GAS_AT_ZERO)
@@ -603,22 +639,42 @@ def _wrap(a):
 
 # --- the game's contract with selfplay (see envs.registry.EnvEntry) ------------
 def seat_role(seat: str) -> str:
-    """Every seat is a car."""
+    """Every seat is a car.
+
+    :param seat: a car, ``car_0`` to ``car_3``
+    :return: ``"car"``
+    """
     return "car"
 
 
 def seat_side(seat: str) -> str:
-    """Each car is its own player."""
+    """Each car is its own player.
+
+    :param seat: a car, ``car_0`` to ``car_3``
+    :return: ``seat`` itself
+    """
     return seat
 
 
 def seating(env, players: int, leg: int) -> tuple[list[tuple[str, ...]], dict]:
-    """Player i drives car i from grid slot (i + leg) mod n."""
+    """Player i drives car i from grid slot (i + leg) mod n.
+
+    :param env: the racing env, with one car per player
+    :param players: cars in the race (``num_cars``)
+    :param leg: which rotation of the grid slots
+    :return: each player's seat, and the reset options that put it on its slot (``{"grid": [...]}``)
+    """
     return [(car,) for car in env.possible_agents], {"grid": [(i + leg) % players for i in range(players)]}
 
 
 def result(env, returns: list[float], infos: list[dict]) -> dict:
-    """Finishers by finish step, then the rest by progress; equal keys share a place."""
+    """Finishers by finish step, then the rest by progress; equal keys share a place.
+
+    :param env: the finished race; unused
+    :param returns: each car's episode return; unused (places come from the race, not the rewards)
+    :param infos: each car's last info, in car order (``finish_step``, -1 if it did not finish, and ``progress``)
+    :return: ``places``, and the ``finish`` steps and ``progress`` (fraction of the tiles reached) it used
+    """
     finish = [i.get("finish_step", -1) for i in infos]
     progress = [i.get("progress", 0.0) for i in infos]
     keys = [(0, f, 0.0) if f >= 0 else (1, 0, -p) for f, p in zip(finish, progress)]

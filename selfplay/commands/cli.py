@@ -454,7 +454,13 @@ def _add_experiment(sub) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``selfplay`` with ``argv`` (default the command line); returns the exit status: 0, or 2 with a one-line error
-    for bad input."""
+    for bad input.
+
+    :param argv: the arguments after the program name, e.g. ``["train", "--paradigm", "sct"]``; None reads
+        ``sys.argv[1:]``
+    :return: 0 on success (and for ``--help`` / ``--version``), 2 for bad usage or a
+        :class:`~selfplay.errors.UsageError`, 130 when interrupted with Ctrl-C
+    """
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -84,7 +84,11 @@ class Study:
     """Allow reported seeds among the tuning seeds (the report then says the verdict is not clean)."""
 
     def overlap(self, seeds: tuple[int, ...]) -> list[int]:
-        """The reported ``seeds`` that are also tuning seeds (a study should report none)."""
+        """The reported ``seeds`` that are also tuning seeds (a study should report none).
+
+        :param seeds: the experiment's reported seeds (its ``seeds`` key)
+        :return: the shared seeds, sorted; empty for a clean study
+        """
         return sorted(set(self.tuning_seeds) & set(seeds))
 
 
@@ -169,7 +173,10 @@ def _dependency_order(arms: tuple[Arm, ...]) -> list[Arm]:
 
 
 def load_experiment(path: Path) -> ExperimentConfig:
-    """The experiment in ``path``, every key checked; UsageError naming the file and the key."""
+    """The experiment in ``path``, every key checked; UsageError naming the file and the key.
+
+    :param path: the experiment's TOML file; its stem names the default out folder ``runs/experiments/STEM``
+    """
     data = read_toml(path, "experiment file")
 
     def fail(key: str, why: str) -> UsageError:
@@ -327,8 +334,15 @@ def run_experiment(
 ) -> Path:
     """Train what is missing, rate every checkpoint, write the report; returns the report folder.
 
-    ``backend`` ray: every training and every chunk of tournament games is a Ray task on the cluster at
-    ``address`` (:mod:`selfplay.cluster`), ``jobs`` (default: no limit) trainings at once.
+    :param cfg: the experiment, from :func:`load_experiment`
+    :param jobs: trainings at once, at least 1; None: one per core with the local backend, no limit with Ray (the
+        cluster's room decides). 1 with the local backend trains the runs one by one in this process
+    :param progress: show progress bars (for the trainings, then the tournament)
+    :param device: torch device of the policies, ``cpu`` or ``cuda`` (already resolved, not ``auto``)
+    :param backend: ``local`` (worker processes on this machine) or ``ray``: every training and every chunk of
+        tournament games is then a Ray task (:mod:`selfplay.cluster`)
+    :param address: the Ray cluster's address, e.g. ``10.0.0.5:6379``, with ``backend="ray"`` only; None: the one
+        ``ray start`` runs on this machine, else a new local one
     """
 
     check_backend(backend, address)
@@ -423,6 +437,7 @@ def job_pool(jobs: int, initializer: Callable[..., None] | None = None, initargs
 
     :param jobs: worker processes.
     :param initializer: called in each worker after the watch starts, with ``initargs``.
+    :param initargs: positional arguments of ``initializer``
     """
     return ProcessPoolExecutor(
         jobs, mp_context=mp.get_context("spawn"), initializer=_watched, initargs=(initializer, initargs)

@@ -37,8 +37,14 @@ def play_episode(
 ) -> EpisodeResult:
     """Play one greedy episode from ``reset(seed=seed)``, ``players[i]`` on side i (lander red, blue; car i).
 
-    It is a tournament game (same seating, frame stacks and LSTM states);
-    ``frame_every > 0`` keeps every n-th rendered frame (``render_mode="rgb_array"``).
+    It is a tournament game (same seating, frame stacks and LSTM states).
+
+    :param env: the game, made with ``render_mode="rgb_array"`` when frames are kept; the game resets it
+    :param entry: the game's registry entry (seating and scoring)
+    :param players: one player per side, in side order
+    :param cache: loads the players' checkpoint policies
+    :param seed: the episode's reset seed
+    :param frame_every: keep the first frame and every n-th step's rendered frame after it; 0: render nothing
     """
     game = Game(MatchSpec(tuple(players), seed, leg=0), env, entry, cache, stochastic=False)
     frames = [env.render()] if frame_every else []
@@ -50,7 +56,11 @@ def play_episode(
 
 
 def frame_skip_for(env_fps: int) -> int:
-    """Keep every n-th physics frame so a replay plays at about real time at ``GIF_FPS``."""
+    """Keep every n-th physics frame so a replay plays at about real time at ``GIF_FPS``.
+
+    :param env_fps: the env's steps per second of game time (its ``metadata["render_fps"]``)
+    :return: n, at least 1
+    """
     return max(1, round(env_fps / GIF_FPS))
 
 
@@ -58,14 +68,26 @@ REPLAY_FORMATS = (".gif", ".mp4")
 
 
 def save_replay(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> Path:
-    """Write ``frames`` as a GIF or an H.264 MP4 (by ``path``'s suffix), atomically."""
+    """Write ``frames`` as a GIF or an H.264 MP4 (by ``path``'s suffix), atomically.
+
+    :param frames: (H, W, 3) uint8 images in play order
+    :param path: the file to write: ``.mp4`` (any case) writes an MP4, anything else a GIF
+    :param fps: frames per second of the replay
+    :return: the written file's path
+    """
     if Path(path).suffix.lower() == ".mp4":
         return save_mp4(frames, path, fps)
     return save_gif(frames, path, fps)
 
 
 def save_mp4(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> Path:
-    """Write ``frames`` (H, W, 3 uint8 each) as an MP4 through imageio's ffmpeg plugin, atomically."""
+    """Write ``frames`` (H, W, 3 uint8 each) as an MP4 through imageio's ffmpeg plugin, atomically.
+
+    :param frames: the images in play order; ValueError if empty
+    :param path: the MP4 file to write
+    :param fps: frames per second of the video
+    :return: the written file's path
+    """
     import imageio.v2 as imageio  # deferred: only for MP4 replays
 
     if not frames:
@@ -80,7 +102,13 @@ def save_mp4(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> 
 
 
 def save_gif(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> Path:
-    """Write ``frames`` (H, W, 3 uint8 each) as a looping GIF, atomically."""
+    """Write ``frames`` (H, W, 3 uint8 each) as a looping GIF, atomically.
+
+    :param frames: the images in play order, each reduced to 64 colours; ValueError if empty
+    :param path: the GIF file to write
+    :param fps: frames per second of the replay (each frame shows ``1000 // fps`` ms)
+    :return: the written file's path
+    """
     from PIL import Image  # deferred: only for GIF replays
 
     if not frames:

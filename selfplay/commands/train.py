@@ -48,12 +48,21 @@ from selfplay.updates import default_workers
 
 
 def default_out(cfg: TrainConfig) -> Path:
-    """``runs/ENV_PARADIGM_sSEED``: where a run goes when ``--out`` is not given."""
+    """``runs/ENV_PARADIGM_sSEED``: where a run goes when ``--out`` is not given.
+
+    :param cfg: the run's config (its env, paradigm and seed name the folder)
+    :return: the folder, relative to the working directory
+    """
     return Path("runs") / f"{cfg.env}_{cfg.paradigm}_s{cfg.seed}"
 
 
 class Plan:
-    """Everything a run needs, checked before anything is written."""
+    """Everything a run needs, checked before anything is written.
+
+    :param cfg: the run's config; UsageError in one line for anything it asks that cannot run (unknown env or
+        policy override, env options the game refuses, an ``--init`` run that does not fit, bad mixture members)
+    :param device: the torch device of the models, resolved: ``cpu`` or ``cuda``
+    """
 
     def __init__(self, cfg: TrainConfig, device: str = "cpu"):
         cfg.validate()
@@ -126,7 +135,13 @@ class Plan:
 
 def init_sources(theirs: dict[str, PolicyRecord], mine: dict[str, PolicyRecord], where: str) -> dict[str, str]:
     """Which of ``theirs`` starts each of ``mine``: the same name, else the same role (sct's red_descender ->
-    selfplay's descender); UsageError (starting with ``where``) unless spaces and network match."""
+    selfplay's descender); UsageError (starting with ``where``) unless spaces and network match.
+
+    :param theirs: the source run's policies, name -> record
+    :param mine: the new run's policies, name -> record
+    :param where: what the error messages name, e.g. ``--init runs/lander_foundation_s0``
+    :return: each of ``mine``'s names -> the name in ``theirs`` it starts from
+    """
     sources: dict[str, str] = {}
     for name, record in mine.items():
         source = name if name in theirs else next((p for p, r in theirs.items() if r.role == record.role), None)
@@ -169,8 +184,20 @@ def train(
 ) -> Path:
     """Train a new run into ``out``, or continue the run folder ``resume``. Returns the run folder.
 
-    ``device``: see :func:`~selfplay.devices.resolve_device`. ``workers``: processes that train the PPO
-    updates (None: :func:`~selfplay.updates.default_workers`); neither changes what a run learns.
+    Neither ``device`` nor ``workers`` changes what a run learns.
+
+    :param cfg: the new run's config; ignored with ``resume`` (the run folder's own config is used)
+    :param out: the new run's folder, missing or empty; None: :func:`default_out`. A folder that already holds
+        this very config is reused when finished and resumed when not
+    :param resume: a run folder to continue from its newest intact checkpoint; a finished run is returned as is
+    :param force: replace a run of another config (or retrain this one) in ``out``; never replaces a folder that
+        holds no run
+    :param progress: show a progress bar
+    :param hooks: engine hook list name -> callables appended to it, e.g. ``{"on_step": [fn]}``, each ``fn``
+        called with the engine after every env step
+    :param device: ``auto``, ``cpu`` or ``cuda`` (:func:`~selfplay.devices.resolve_device`)
+    :param workers: processes that train the PPO updates, at least 1 (None:
+        :func:`~selfplay.updates.default_workers`)
     """
     device = resolve_device(device)
     if workers is not None and workers < 1:
@@ -286,7 +313,11 @@ def _checkpoint_saver(start: _Start) -> Callable[[Any], None]:
 
 
 def clone_scalers(plan: Plan) -> dict[str, dict]:
-    """The reward scaler statistics the clones' value heads were fitted under, for the policies they start."""
+    """The reward scaler statistics the clones' value heads were fitted under, for the policies they start.
+
+    :param plan: a run that starts from an imitation run (``plan.init`` set)
+    :return: this run's policy name -> the scaler state of the clone policy it starts from (those that have one)
+    """
     assert plan.init is not None
     theirs = CheckpointState.load(checkpoint_dir(Path(plan.init["run"]), plan.init["step"])).reward_scalers
     return {name: theirs[source] for name, source in plan.init["policies"].items() if source in theirs}
@@ -294,7 +325,13 @@ def clone_scalers(plan: Plan) -> dict[str, dict]:
 
 def clone_anchors(plan: Plan, device: str) -> dict[str, Any]:
     """Each learner's clone (a frozen copy of the --init policy it starts from, loaded safely) with its KL weight
-    schedule (``ppo.clone_kl``), for runs that start from an imitation run."""
+    schedule (``ppo.clone_kl``), for runs that start from an imitation run.
+
+    :param plan: the run; empty unless it starts from a clone (:attr:`Plan.from_clone`), and learners without a
+        KL weight get none
+    :param device: the torch device the clones are loaded onto
+    :return: learner name -> its :class:`~selfplay.learners.CloneAnchor`
+    """
 
     if not plan.from_clone:
         return {}
@@ -439,7 +476,11 @@ def _load_checkpoint(plan: Plan, folder: Path) -> tuple[dict, CheckpointState, d
 
 
 def holds_config(run_dir: Path, cfg: TrainConfig) -> bool:
-    """Whether ``run_dir`` holds a run of exactly this config (finished or not)."""
+    """Whether ``run_dir`` holds a run of exactly this config (finished or not).
+
+    :param run_dir: a folder, possibly missing; an unreadable ``run.json`` counts as another config
+    :param cfg: the config to compare with the run's, field by field
+    """
     if not (run_dir / RUN_FILE).is_file():
         return False
     try:

@@ -19,7 +19,12 @@ BASELINES = ("noop", "random")
 def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
     """Per (contender, anchor) at the last checkpoint: games, wins, draws, losses, win rate with its 95% CI, the
     score (draws half) with Wilson's 95% CI, and (games with a goal) the share of those games in which the
-    contender and the anchor had done the task."""
+    contender and the anchor had done the task.
+
+    :param last: episodes (:func:`~selfplay.commands.reports.evaluation.episodes_table`) of the judged sides at
+        the last session; rows whose opponent is not a compared group (a scripted anchor) are counted
+    :return: one row per (contender, anchor), anchors in :data:`ANCHORS` order, then the others
+    """
     rows = []
     scripted = last[~last["opponent_group"].isin(set(last["group"]))]
     for (contender, anchor), d in scripted.groupby(["contender", "opponent"]):
@@ -74,14 +79,24 @@ def anchor_table(last: pd.DataFrame) -> pd.DataFrame:
 
 def strategy_kind(anchor: str, members: tuple[str, ...]) -> str:
     """What ``anchor`` was to a side trained against the mixture ``members``: seen, held-out, or reference
-    (noop and random, unless in the mixture: :data:`BASELINES`)."""
+    (noop and random, unless in the mixture: :data:`BASELINES`).
+
+    :param anchor: a scripted player's name
+    :param members: the scripted members of the side's training mixture
+    :return: ``seen``, ``reference`` or ``held-out``
+    """
     return "seen" if anchor in members else "reference" if anchor in BASELINES else "held-out"
 
 
 def mixture_table(anchors: pd.DataFrame, seen: dict[str, tuple[str, ...]]) -> pd.DataFrame:
     """Per contender trained against a mixture (``seen``: contender -> the scripted members it trained against):
     the win rate against each scripted anchor, marked by :func:`strategy_kind`, and pooled over the seen members
-    (the whole mixture: every member gets the same games) and over the held-out ones, with Wilson 95% intervals."""
+    (the whole mixture: every member gets the same games) and over the held-out ones, with Wilson 95% intervals.
+
+    :param anchors: from :func:`anchor_table`
+    :param seen: contender -> the scripted members of the mixture it trained against
+        (:func:`~selfplay.commands.reports.report.trained_mixtures`)
+    """
     rows = []
     for contender, members in seen.items():
         mine = anchors[anchors["contender"] == contender]
@@ -107,7 +122,11 @@ TREND_UNIT = 10_000  # env steps: trend slopes are per this many
 
 def trend_table(episodes: pd.DataFrame) -> pd.DataFrame:
     """Per contender: the least-squares slope of its episode returns over checkpoint steps (per TREND_UNIT env
-    steps) with its 95% CI, the first and last checkpoints' means, and a verdict from the interval's sign."""
+    steps) with its 95% CI, the first and last checkpoints' means, and a verdict from the interval's sign.
+
+    :param episodes: episodes (:func:`~selfplay.commands.reports.evaluation.episodes_table`) against one fixed
+        opponent, every session
+    """
     rows = []
     for contender, d in episodes.groupby("contender"):
         t = stats.trend(d["checkpoint_step"] / TREND_UNIT, d["net_return"])
@@ -155,7 +174,20 @@ def answers(
     task: str = "did the game's task",
 ) -> list[str]:
     """The summary's first lines: the questions a user asks of a comparison, each answered with its interval
-    (``task``: what the game's goal means, e.g. "landed on the pad")."""
+    (``task``: what the game's goal means, e.g. "landed on the pad").
+
+    :param anchors: from :func:`anchor_table`
+    :param trends: from :func:`trend_table`
+    :param heads: the judged sides' head-to-head episodes (opponent a compared group), every session
+    :param cands: the contenders (:class:`~selfplay.commands.reports.evaluation.Contender`)
+    :param sessions: checkpoints evaluated; the head-to-head answer reads the last one
+    :param opponent: the fixed scripted opponent of the trends
+    :param ranking: the tournament's per-paradigm ratings
+        (:func:`~selfplay.commands.reports.tournament.paradigm_ratings`); None: no tournament, no rating answer
+    :param reward: what a return is called in the text, the game's ``EnvEntry.return_name``
+    :param task: the game's goal in words, a verb phrase
+    :return: one sentence per answer
+    """
     lines = _anchor_answers(anchors, task) + _trend_answers(trends, opponent, reward)
     paradigms = sorted({c.paradigm for c in cands})
     if len(paradigms) == 1:
@@ -243,7 +275,16 @@ def _rating_answer(ranking: pd.DataFrame, paradigms: list[str]) -> str:
 
 
 def warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, cands, opponent: str) -> list[str]:
-    """Thin data and degenerate results: what a reader must know before trusting the figures."""
+    """Thin data and degenerate results: what a reader must know before trusting the figures.
+
+    :param mine: the judged sides' episodes (:func:`~selfplay.commands.reports.evaluation.episodes_table`)
+    :param records: the judged sides' records (:mod:`~selfplay.commands.reports.evaluation`)
+    :param entry: the game's registry entry: its action names, failure and goal flags
+    :param sessions: checkpoints evaluated (the fewest any run has)
+    :param cands: the contenders (:class:`~selfplay.commands.reports.evaluation.Contender`)
+    :param opponent: the fixed scripted opponent; identical checkpoints are looked for in games against it
+    :return: one sentence per warning; empty when nothing is wrong
+    """
     warns = []
     steps = ", ".join(f"{c.label} at step {c.players[sessions - 1].step}" for c in cands)
     counts = [len(c.players) for c in cands]
@@ -293,7 +334,15 @@ def warnings(mine: pd.DataFrame, records: pd.DataFrame, entry, sessions: int, ca
 
 
 def paired_returns(episodes: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
-    """Games between groups ``a`` and ``b``: one row per episode, the two sides' returns as columns a, b."""
+    """Games between groups ``a`` and ``b``: one row per episode, the two sides' returns as columns a, b.
+
+    :param episodes: episodes (:func:`~selfplay.commands.reports.evaluation.episodes_table`), e.g. the last
+        session's head-to-head games
+    :param a: the first group
+    :param b: the second group
+    :return: indexed by episode; episodes missing either side are dropped (a group with no games at all is
+        kept as a NaN column instead)
+    """
     both = episodes[episodes["group"].isin([a, b])]
     wide = both.pivot_table(index="episode", columns="group", values="net_return", aggfunc="first")
     return wide.dropna(subset=[c for c in (a, b) if c in wide]).reindex(columns=[a, b])

@@ -17,7 +17,11 @@ MAX_SHOWN_ROWS = 40  # longer tables are only linked as CSV
 
 
 def format_number(v) -> str:
-    """Readable fixed-point: thousands as whole numbers, small values to 4 significant digits."""
+    """Readable fixed-point: thousands as whole numbers, small values to 4 significant digits.
+
+    :param v: one table value; only floats are formatted (NaN as empty text, 1e9 and above in scientific
+        notation), anything else (ints, bools, strings, lists) is ``str(v)``
+    """
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (float, np.floating)):
         return str(v)
     if not np.isfinite(v):
@@ -31,7 +35,10 @@ def format_number(v) -> str:
 
 
 def formatted(frame: pd.DataFrame) -> pd.DataFrame:
-    """``frame`` with every value as display text (the CSVs keep full precision)."""
+    """``frame`` with every value as display text (the CSVs keep full precision).
+
+    :param frame: a report table; each value goes through :func:`format_number`
+    """
     return frame.apply(lambda col: col.map(format_number))
 
 
@@ -72,7 +79,10 @@ class Document:
     sections: list[Section] = field(default_factory=list)
 
     def write(self, folder: Path) -> None:
-        """Write tables/*.csv, report.md and report.html (images embedded) into ``folder``."""
+        """Write tables/*.csv, report.md and report.html (images embedded) into ``folder``.
+
+        :param folder: the report folder (created files replace existing ones); every figure path must lie inside it
+        """
         for section in self.sections:
             for t in section.tables:
                 write_atomic(folder / "tables" / f"{t.name}.csv", functools.partial(t.frame.to_csv, index=False))

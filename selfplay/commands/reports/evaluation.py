@@ -95,6 +95,18 @@ def plan_games(
     * every session: every pair of contenders from different groups (head-to-head), and every
       contender against ``opponent`` (the fixed yardstick of the trend over checkpoints);
     * the last session: every contender against each of ``anchors`` (other than ``opponent``).
+
+    :param contenders: the judged sides; pairs from different groups play each other head to head
+    :param sessions: checkpoint indices to play, 0 .. ``sessions - 1``; every contender needs at least that many
+        players (checkpoints)
+    :param episodes: games per pairing and session: game ``e`` plays seed ``e // 2`` with side order ``e % 2``, so
+        an even number plays every seed from both sides
+    :param base_seed: the seeds are drawn from it with :func:`~tournaments.matches.game_seed`, the same for every
+        pairing
+    :param opponent: the scripted yardstick every contender plays at every session; None: none (then at least two
+        contenders are needed, else ValueError)
+    :param anchors: scripted players every contender meets at the last session only
+    :return: the games in play order, their ``episode`` ids 0, 1, ...
     """
     if len(contenders) == 1 and opponent is None:
         raise ValueError("one contender needs an opponent")
@@ -160,6 +172,14 @@ def evaluate(
     The tournament's batched engine plays them (same seating, frame stacks and
     LSTM states); feed-forward policies act through :class:`PolicyNetwork`
     so their latents can be kept, recurrent ones through their own ``predict``.
+
+    :param games: from :func:`plan_games`
+    :param entry: the game's registry entry (its roles, sides, state columns and observation layout)
+    :param env_options: keyword arguments of the game's ``make``
+    :param cache: loads the checkpoint policies, once each, on its device
+    :param latents: whether to record a game's ``z_*`` columns (the actor's last hidden layer; feed-forward
+        policies only); default: no game
+    :param on_game: called with no arguments after each game ends, e.g. to advance a progress bar
     """
     networks: dict[int, tuple[Any, PolicyNetwork | None]] = {}  # id -> (driver, its network); ids can be reused
     by_spec = {id(g.spec): g for g in games}
@@ -265,6 +285,10 @@ def episodes_table(records: pd.DataFrame, goal: str | None = None) -> pd.DataFra
     (the game's first ``EnvEntry.goals`` column), ``goal`` says whether any of the contender's seats had done
     the task at the episode's last step (the lander: its descender resting on the pad), and ``opponent_goal``
     the same of the other side in that episode.
+
+    :param records: the records table of :func:`evaluate`
+    :param goal: a boolean state column of ``records``, the game's first ``EnvEntry.goals`` key; None (or a column
+        ``records`` lacks): no ``goal`` / ``opponent_goal`` columns
     """
     first_seat = records.groupby(["episode", "contender"])["seat"].transform("min")
     own = records[records["seat"] == first_seat]
@@ -304,10 +328,18 @@ def episodes_table(records: pd.DataFrame, goal: str | None = None) -> pd.DataFra
 
 
 def save_records(records: pd.DataFrame, path: str | Path) -> Path:
-    """Write the records table as parquet, atomically."""
+    """Write the records table as parquet, atomically.
+
+    :param records: the records table of :func:`evaluate`
+    :param path: the parquet file to write (replaced if it exists)
+    :return: the written file's path
+    """
     return write_atomic(path, lambda tmp: records.to_parquet(tmp, index=False))
 
 
 def load_records(path: str | Path) -> pd.DataFrame:
-    """The records table :func:`save_records` wrote."""
+    """The records table :func:`save_records` wrote.
+
+    :param path: the parquet file
+    """
     return pd.read_parquet(path)

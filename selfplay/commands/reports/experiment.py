@@ -31,7 +31,11 @@ METRIC_NAMES = {"bt": "Bradley-Terry rating (Elo scale)", "elo": "Elo rating"}
 
 
 def judged_runs(specs: list[RunSpec]) -> pd.DataFrame:
-    """One row per (arm, seed, run, side): every side of every run that learned, with the run's step offset."""
+    """One row per (arm, seed, run, side): every side of every run that learned, with the run's step offset.
+
+    :param specs: the experiment's runs (:meth:`~selfplay.commands.experiment.ExperimentConfig.runs`), each
+        trained: its ``run.json`` names the sides that learned
+    """
     rows = [
         {"arm": s.arm, "seed": s.seed, "run": str(s.out), "side": side, "offset": s.offset}
         for s in specs
@@ -52,9 +56,16 @@ def anchor_results(
     """Per arm and anchor: the final checkpoints' mean score against it, over seeds, with Student's t 95% interval
     over seeds and Wilson's over the games; ``beats_it`` when both lie above one half.
 
-    ``seen``: arm -> the members of the mixture it trained against; those arms' anchors are marked by
-    :func:`~selfplay.commands.reports.answers.strategy_kind`, and each gets two pooled rows, ``seen`` and
-    ``held-out``: the mean score over those anchors' games. Rows come arm by arm, in ``anchors`` order."""
+    Rows come arm by arm, in ``anchors`` order.
+
+    :param results: every game from each player's side (:func:`~selfplay.commands.reports.seeds.pair_results`)
+    :param players: the learning players (:func:`~selfplay.commands.reports.seeds.learning_players`); only each
+        run's last session counts
+    :param anchors: the scripted players' names (the tournament's ``anchors``)
+    :param seen: arm -> the members of the mixture it trained against; those arms' anchors are marked by
+        :func:`~selfplay.commands.reports.answers.strategy_kind`, and each gets two pooled rows, ``seen`` and
+        ``held-out``: the mean score over those anchors' games. None or empty: no ``strategies`` column
+    """
     last = players["session"] == players.groupby(["arm", "seed"])["session"].transform("max")
     who = players[last].set_index("player")[["arm", "seed"]]
     games = results[results["opponent"].isin(anchors)].join(who, on="player", how="inner")
@@ -114,7 +125,15 @@ def _against_difficulty(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def elo_table(final: pd.DataFrame, matches: pd.DataFrame, rounds: int, k: float) -> pd.DataFrame:
-    """Seed 002's Table 1 layout: the Elo parameters, then each arm's final Elo (mean over seeds)."""
+    """Seed 002's Table 1 layout: the Elo parameters, then each arm's final Elo (mean over seeds).
+
+    :param final: one row per run at its last session, with an ``elo`` column
+        (:func:`~selfplay.commands.reports.seeds.final_scores`)
+    :param matches: the tournament's match table; its median ``steps`` is the episode length shown
+    :param rounds: the tournament's Elo rounds (sampled rating updates; seed 002: 200), as shown
+    :param k: the tournament's Elo update rate, as shown
+    :return: two columns, metric and value
+    """
     rows = [
         {"metric": "Evaluation rounds", "value": rounds},
         {"metric": "Update rate (k)", "value": k},
@@ -146,7 +165,12 @@ def _anchors_section(anchors: pd.DataFrame, goal: str) -> Section:
 
 def build_experiment_report(cfg: ExperimentConfig, specs: list[RunSpec], result: Tournament) -> Path:
     """Write the experiment's report folder (ratings over seeds, head-to-head, anchors, curves) from its tournament;
-    returns the folder."""
+    returns the folder.
+
+    :param cfg: the experiment; the folder is ``cfg.out / "report"``, replaced as a whole
+    :param specs: its runs, all trained
+    :param result: the tournament that rated every checkpoint of those runs
+    """
     runs, sides = seeds.common_sides(judged_runs(specs))
     players = seeds.learning_players(result.ratings, runs)
     scores = seeds.run_scores(players)

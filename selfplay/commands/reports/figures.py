@@ -35,7 +35,13 @@ def _colours(names) -> dict[str, str]:
 
 
 def training_curves(curves: pd.DataFrame, boundaries: pd.DataFrame, path: Path) -> Path:
-    """Smoothed episode reward and approx KL over env steps, one line per (run, policy); phase starts dashed."""
+    """Smoothed episode reward and approx KL over env steps, one line per (run, policy); phase starts dashed.
+
+    :param curves: from :func:`~selfplay.commands.reports.training.training_curves`
+    :param boundaries: from :func:`~selfplay.commands.reports.training.phase_boundaries`: a dotted line at each
+        ``env_steps``
+    :param path: the PNG to write
+    """
     metrics = [m for m in ("episode_reward", "approx_kl") if m in set(curves["metric"])]
     fig, axes = plt.subplots(len(metrics), 1, figsize=(9, 3.2 * len(metrics)), squeeze=False)
     lines = sorted({(r, p) for r, p in zip(curves["run"], curves["policy"])})
@@ -65,7 +71,13 @@ def training_curves(curves: pd.DataFrame, boundaries: pd.DataFrame, path: Path) 
 
 
 def inference_rewards(summary: pd.DataFrame, fits: pd.DataFrame, path: Path) -> Path:
-    """Seed 004 Fig. 3: mean net reward per session and group with 95% CIs, and the trend fits."""
+    """Seed 004 Fig. 3: mean net reward per session and group with 95% CIs, and the trend fits.
+
+    :param summary: one row per (session, group): checkpoint_step, mean, ci_low, ci_high (clipped summaries)
+    :param fits: :func:`~selfplay.commands.reports.stats.fit_curves` rows with a ``group`` column; empty: no fits
+        drawn
+    :param path: the PNG to write
+    """
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 3.8))
     groups = sorted(summary["group"].unique())
     colours = _colours(groups)
@@ -108,7 +120,14 @@ def inference_rewards(summary: pd.DataFrame, fits: pd.DataFrame, path: Path) -> 
 
 
 def metric_by_session(table: pd.DataFrame, metrics: list[str], path: Path, log: tuple[str, ...] = ()) -> Path:
-    """One panel per metric: per-episode means per session and group, with 95% CI bars (seed 004 Fig. 6)."""
+    """One panel per metric: per-episode means per session and group, with 95% CI bars (seed 004 Fig. 6).
+
+    :param table: one row per episode, with ``session``, ``group`` and the ``metrics`` columns (means and CIs are
+        after clipping to the 5th-95th percentile)
+    :param metrics: the columns to draw, one panel each
+    :param path: the PNG to write
+    :param log: the metrics drawn on a log scale
+    """
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.3 * len(metrics), 3.2), squeeze=False)
     colours = _colours(table["group"])
     for ax, metric in zip(axes[0], metrics):
@@ -135,7 +154,12 @@ def metric_by_session(table: pd.DataFrame, metrics: list[str], path: Path, log: 
 
 
 def action_histograms(actions: pd.DataFrame, path: Path, names: Callable[[str], list[str]]) -> Path:
-    """Share of each action per role and group at the last session (seed 004 Fig. 5 C-D)."""
+    """Share of each action per role and group at the last session (seed 004 Fig. 5 C-D).
+
+    :param actions: from :func:`~selfplay.commands.reports.lander.behaviour.action_distribution`
+    :param path: the PNG to write
+    :param names: role -> the names of its discrete actions, by action index
+    """
     last = actions[actions["session"] == actions["session"].max()]
     roles = sorted(last["role"].unique())
     fig, axes = plt.subplots(1, len(roles), figsize=(4.5 * len(roles), 3.2), squeeze=False)
@@ -158,7 +182,11 @@ def action_histograms(actions: pd.DataFrame, path: Path, names: Callable[[str], 
 
 
 def position_heatmaps(positions: pd.DataFrame, path: Path) -> Path:
-    """Position densities per (session, group) row and role column (seed 004 Fig. 8)."""
+    """Position densities per (session, group) row and role column (seed 004 Fig. 8).
+
+    :param positions: from :func:`~selfplay.commands.reports.lander.behaviour.positions`
+    :param path: the PNG to write
+    """
     keys = sorted({(s, g) for s, g in zip(positions["session"], positions["group"])})
     roles = sorted(positions["role"].unique())
     fig, axes = plt.subplots(len(keys), len(roles), figsize=(3.6 * len(roles), 2.6 * len(keys)), squeeze=False)
@@ -188,7 +216,13 @@ def position_heatmaps(positions: pd.DataFrame, path: Path) -> Path:
 
 
 def tsne_maps(tsne: pd.DataFrame, labels: dict[str, str], path: Path) -> Path:
-    """t-SNE of latents per contender (rows) and tactical label (columns), label-true points highlighted."""
+    """t-SNE of latents per contender (rows) and tactical label (columns), label-true points highlighted.
+
+    :param tsne: from :func:`~selfplay.commands.reports.lander.representations.tsne_embedding`
+    :param labels: label column -> the role whose points it is read on
+        (:data:`~selfplay.commands.reports.lander.representations.LABELS`)
+    :param path: the PNG to write
+    """
     groups = sorted(tsne["contender"].unique())
     fig, axes = plt.subplots(len(groups), len(labels), figsize=(3.4 * len(labels), 3.0 * len(groups)), squeeze=False)
     for i, g in enumerate(groups):
@@ -218,7 +252,15 @@ def tsne_maps(tsne: pd.DataFrame, labels: dict[str, str], path: Path) -> Path:
 
 
 def neuron_densities(records: pd.DataFrame, neurons: pd.DataFrame, labels: pd.DataFrame, path: Path) -> Path:
-    """Activation histograms of each label's most selective neuron, label true vs false (seed 004 Fig. 9 C-D)."""
+    """Activation histograms of each label's most selective neuron, label true vs false (seed 004 Fig. 9 C-D).
+
+    :param records: the records with latents the neurons were chosen on
+    :param neurons: from :func:`~selfplay.commands.reports.lander.representations.selective_neurons`; rows
+        without a neuron (-1) get no panel
+    :param labels: :func:`~selfplay.commands.reports.lander.representations.tactical_labels` of ``records``, same
+        index
+    :param path: the PNG to write
+    """
     rows = neurons[neurons["neuron"] >= 0]
     n = max(len(rows), 1)
     cols = min(n, 3)
@@ -247,7 +289,17 @@ def grouped_bars(
     table: pd.DataFrame, x: str, hue: str, value: str, facet: str, path: Path, ylabel: str, reference: str | None = None
 ) -> Path:
     """Bars of ``value`` over ``x`` coloured by ``hue``, one panel per ``facet`` (probes, CPD); ``reference``
-    (e.g. a probe's base rate) is drawn as a black line across each bar."""
+    (e.g. a probe's base rate) is drawn as a black line across each bar.
+
+    :param table: long table with the ``x``, ``hue``, ``value`` and ``facet`` columns (and ``reference``)
+    :param x: column of the bar positions, in order of first appearance
+    :param hue: column of the bar colours, side by side at each ``x``
+    :param value: column of the bar heights
+    :param facet: column of the panels, one per value
+    :param path: the PNG to write
+    :param ylabel: the y axis label
+    :param reference: column of a reference value per bar; None: no lines
+    """
     facets = sorted(table[facet].unique())
     fig, axes = plt.subplots(1, len(facets), figsize=(4.2 * len(facets), 3.3), squeeze=False)
     colours = _colours(table[hue])
@@ -276,7 +328,11 @@ def grouped_bars(
 
 
 def ratings_intervals(ratings: pd.DataFrame, path: Path) -> Path:
-    """Bradley-Terry rating of every player with its bootstrap 95% interval (Elo if BT is missing)."""
+    """Bradley-Terry rating of every player with its bootstrap 95% interval (Elo if BT is missing).
+
+    :param ratings: the tournament's ratings, one row per player (player, paradigm, bt or elo, ci_low, ci_high)
+    :param path: the PNG to write
+    """
     key = headline_rating(ratings)
     r = ratings.sort_values(key)
     fig, ax = plt.subplots(figsize=(7, 0.35 * len(r) + 1.2))
@@ -295,7 +351,12 @@ def ratings_intervals(ratings: pd.DataFrame, path: Path) -> Path:
 
 
 def seed_curves(curves: pd.DataFrame, path: Path, ylabel: str) -> Path:
-    """Per arm, the median over seeds at each checkpoint with the interquartile range shaded."""
+    """Per arm, the median over seeds at each checkpoint with the interquartile range shaded.
+
+    :param curves: from :func:`~selfplay.commands.reports.seeds.curves`
+    :param path: the PNG to write
+    :param ylabel: the y axis label, the metric's name
+    """
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
     colours = _colours(curves["arm"])
     for arm, d in curves.groupby("arm"):
@@ -311,7 +372,14 @@ def seed_curves(curves: pd.DataFrame, path: Path, ylabel: str) -> Path:
 
 
 def arm_intervals(summary: pd.DataFrame, final: pd.DataFrame, metric: str, path: Path, xlabel: str) -> Path:
-    """Per arm, each seed's final score (dots) and the mean with its t 95% interval over seeds (bar)."""
+    """Per arm, each seed's final score (dots) and the mean with its t 95% interval over seeds (bar).
+
+    :param summary: from :func:`~selfplay.commands.reports.seeds.arm_summary`, best first (drawn at the top)
+    :param final: from :func:`~selfplay.commands.reports.seeds.final_scores`
+    :param metric: the score column of ``final``, ``bt`` or ``elo``
+    :param path: the PNG to write
+    :param xlabel: the x axis label, the metric's name
+    """
     s = summary.iloc[::-1].reset_index(drop=True)
     fig, ax = plt.subplots(figsize=(6.4, 0.55 * len(s) + 1.4))
     colours = _colours(s["arm"])
@@ -330,7 +398,12 @@ def arm_intervals(summary: pd.DataFrame, final: pd.DataFrame, metric: str, path:
 
 
 def win_matrix(h2h: pd.DataFrame, path: Path) -> Path:
-    """Head-to-head win rate of the row arm over the column arm (the mean over seed pairs)."""
+    """Head-to-head win rate of the row arm over the column arm (the mean over seed pairs).
+
+    :param h2h: from :func:`~selfplay.commands.reports.seeds.head_to_head`; the mirrored cell (B over A) is
+        1 - ``win_rate_a``
+    :param path: the PNG to write
+    """
     arms = list(dict.fromkeys([*h2h["arm_a"], *h2h["arm_b"]]))
     m = pd.DataFrame(np.nan, index=arms, columns=arms)
     for row in h2h.itertuples(index=False):

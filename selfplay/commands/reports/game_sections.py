@@ -48,7 +48,10 @@ class GameInputs:
 
 
 def game_sections(inputs: GameInputs) -> list[Section]:
-    """The sections of the game's report module (none when its entry names none)."""
+    """The sections of the game's report module (none when its entry names none).
+
+    :param inputs: what the report evaluated; ``inputs.entry.report`` names the module (an import path)
+    """
     if inputs.entry.report is None:
         return []
     return importlib.import_module(inputs.entry.report).sections(inputs)

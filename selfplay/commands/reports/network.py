@@ -19,12 +19,18 @@ from selfplay.losi import LosiExtractor
 
 
 class PolicyNetwork:
-    """A loaded :class:`ActorCriticPolicy` (feed-forward: MLP or CNN) seen through its actor."""
+    """A loaded :class:`ActorCriticPolicy` (feed-forward: MLP or CNN) seen through its actor.
+
+    :param policy: the loaded policy, on its device; UsageError unless :meth:`supports` it
+    """
 
     @staticmethod
     def supports(policy) -> bool:
         """Feed-forward SB3 actor-critics of the observation only: an LSTM policy's output also depends on its state,
-        a LOSI policy's on its window of past transitions, which the records' observations do not hold."""
+        a LOSI policy's on its window of past transitions, which the records' observations do not hold.
+
+        :param policy: a loaded policy of any kind (e.g. from :class:`~tournaments.matches.PolicyCache`)
+        """
         return (
             isinstance(policy, ActorCriticPolicy)
             and getattr(policy, "lstm_actor", None) is None
@@ -51,7 +57,13 @@ class PolicyNetwork:
         return self.policy.mlp_extractor.forward_actor(features)  # type: ignore[arg-type]
 
     def act(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """(actions, latents) for a batch ``obs`` (N, *obs_shape); latents are (N, latent_size) float32."""
+        """(actions, latents) for a batch ``obs`` (N, *obs_shape); latents are (N, latent_size) float32.
+
+        :param obs: a batch of observations in the policy's observation space (frame-stacked where it stacks frames);
+            SB3's preprocessing (e.g. image scaling) happens here
+        :param deterministic: the distribution's mode (greedy, as evaluations play) rather than a sample
+        :return: (actions, clipped to a Box action space's bounds; latents)
+        """
         with torch.no_grad():
             latent = self._latent(obs)
             dist = sb3_internals.action_distribution_from_latent(self.policy, latent)
@@ -61,13 +73,21 @@ class PolicyNetwork:
         return actions, latent.cpu().numpy().astype(np.float32)
 
     def distribution(self, obs: np.ndarray) -> torch.distributions.Distribution:
-        """The torch action distribution for a batch ``obs`` (Categorical or a diagonal Normal)."""
+        """The torch action distribution for a batch ``obs`` (Categorical or a diagonal Normal).
+
+        :param obs: a batch of observations, (N, *obs_shape)
+        """
         with torch.no_grad():
             return sb3_internals.action_distribution_from_latent(self.policy, self._latent(obs)).distribution
 
 
 def kl_divergence(p: torch.distributions.Distribution, q: torch.distributions.Distribution) -> np.ndarray:
-    """KL(p || q) per row, in nats; a diagonal Normal's KL is summed over action dimensions."""
+    """KL(p || q) per row, in nats; a diagonal Normal's KL is summed over action dimensions.
+
+    :param p: the reference distributions, a batch of N
+    :param q: distributions of the same family and batch shape
+    :return: (N,) KL values
+    """
     kl = torch.distributions.kl_divergence(p, q)
     if kl.dim() > 1:
         kl = kl.sum(dim=-1)

@@ -17,6 +17,8 @@ def overtakes(records: pd.DataFrame) -> pd.DataFrame:
 
     Car i is ahead of car j while it has reached more tiles; ties keep the
     previous order. An overtake is i going from behind j to ahead of it.
+
+    :param records: racing records table with the ``tiles`` state column; a car is named by its ``contender``
     """
     rows = []
     for episode, d in records.groupby("episode"):
@@ -35,7 +37,10 @@ def overtakes(records: pd.DataFrame) -> pd.DataFrame:
 def race_table(episodes: pd.DataFrame, records: pd.DataFrame, step_seconds: float) -> pd.DataFrame:
     """Per (session, group): races, lap completion rate, lap time (s, finishers), place shares, overtakes/race.
 
-    ``episodes`` is :func:`selfplay.commands.reports.evaluation.episodes_table` of racing records.
+    :param episodes: :func:`selfplay.commands.reports.evaluation.episodes_table` of racing records (with
+        ``finished`` and ``finish_t``)
+    :param records: the racing records those episodes come from (for the overtakes)
+    :param step_seconds: seconds of game time per env step, turning steps to finish into a lap time
     """
     table = episodes.merge(overtakes(records), on=["episode", "contender"], how="left")
     places = range(1, int(table["place"].max()) + 1) if len(table) else []
@@ -57,7 +62,10 @@ def race_table(episodes: pd.DataFrame, records: pd.DataFrame, step_seconds: floa
 
 def sections(report: GameInputs) -> list[Section]:
     """Laps, lap times, places and overtakes against the opponent (racing's registry entry names this module:
-    ``EnvEntry.report``)."""
+    ``EnvEntry.report``).
+
+    :param report: what the report evaluated (:class:`~selfplay.commands.reports.game_sections.GameInputs`)
+    """
     opponent, yardstick, fig = report.opponent, report.yardstick, report.figures
     table = race_table(
         report.episodes[report.episodes["opponent_group"] == opponent],

@@ -126,7 +126,12 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
 
 def contenders(judged: list[list[list[Player]]], run_dirs: list[Path]) -> list[evaluation.Contender]:
     """Every judged side of every run as a contender, labelled by its run (and side, where a run has several);
-    grouped by paradigm (seeds pooled) when the runs' paradigms differ, else by run."""
+    grouped by paradigm (seeds pooled) when the runs' paradigms differ, else by run.
+
+    :param judged: per run, its judged sides, each the side's player at every checkpoint, oldest first (what
+        :func:`judged_sides` returns)
+    :param run_dirs: the runs' folders, in the order of ``judged``; they name the labels (:func:`run_labels`)
+    """
     by_paradigm = len({sides[0][0].paradigm for sides in judged}) > 1
     cands = []
     for label, sides in zip(run_labels(run_dirs), judged):
@@ -141,14 +146,27 @@ def playable_anchors(
     entry, env_options: dict, opponent: str, extra: tuple[str, ...] = ()
 ) -> tuple[tuple[str, ...], list[str]]:
     """The scripted anchors (and ``extra`` scripted players) that can play these games (``opponent`` first), and
-    what the others said."""
+    what the others said.
+
+    :param entry: the game's registry entry (:class:`envs.registry.EnvEntry`)
+    :param env_options: keyword arguments of the game's ``make``, as the evaluation plays it
+    :param opponent: the scripted yardstick; it leads the anchors unchecked
+    :param extra: scripted players to try besides :data:`~selfplay.commands.reports.answers.ANCHORS`, e.g. the
+        game's every strategy for runs that trained against a mixture
+    :return: (the anchor names, one refusal message per scripted player that cannot play)
+    """
     others = dict.fromkeys(a for a in (*answers.ANCHORS, *extra) if a != opponent)
     anchors, unplayable = playable_scripted(entry, entry.make(**env_options), others)
     return (opponent, *anchors), unplayable
 
 
 def trained_mixtures(cands: list[evaluation.Contender], entry) -> dict[str, tuple[str, ...]]:
-    """Contender -> the scripted members of the mixture its run trained against (runs with a mixture only)."""
+    """Contender -> the scripted members of the mixture its run trained against (runs with a mixture only).
+
+    :param cands: the contenders; each one's run config is read from its run folder
+    :param entry: the game's registry entry: mixture members not in its ``scripted`` players (checkpoints) are left
+        out
+    """
     seen = {}
     for cand in cands:
         cfg = RunRecord.load(cand.players[0].run).train_config()
@@ -158,7 +176,11 @@ def trained_mixtures(cands: list[evaluation.Contender], entry) -> dict[str, tupl
 
 
 def judged_sides(ref: str) -> list[list[Player]]:
-    """``RUN:SIDE`` -> that side at every checkpoint; ``RUN`` -> every side that learned (sct: red and blue)."""
+    """``RUN:SIDE`` -> that side at every checkpoint; ``RUN`` -> every side that learned (sct: red and blue).
+
+    :param ref: a run folder, with ``:SIDE`` to judge only that side
+    :return: per judged side, its player at every checkpoint, oldest first
+    """
     head, side = split_side(ref)
     if side:
         return [checkpoint_player(ref, steps="all")]
@@ -169,7 +191,11 @@ def judged_sides(ref: str) -> list[list[Player]]:
 
 
 def run_labels(run_dirs: list[Path]) -> list[str]:
-    """Short unique names for runs: the folder name, with parent folders added until they differ."""
+    """Short unique names for runs: the folder name, with parent folders added until they differ.
+
+    :param run_dirs: the runs' folders (resolved, so relative and absolute paths of one folder give one label)
+    :return: one ``/``-joined label per run, in order; the full paths where no suffix is unique (a run given twice)
+    """
     parts = [Path(d).resolve().parts for d in run_dirs]
     for depth in range(1, max(len(p) for p in parts) + 1):
         labels = ["/".join(p[-depth:]) for p in parts]

@@ -25,6 +25,9 @@ def identical_checkpoints(records: pd.DataFrame) -> pd.DataFrame:
     Games are matched by (opponent, seed, leg), so this reads the games against the
     fixed opponent, which every session plays. Columns: contender, steps (the
     checkpoint steps of one identical group, 2 or more), games.
+
+    :param records: records table (:mod:`~selfplay.commands.reports.evaluation`), usually only the games against
+        the fixed opponent; actions are compared after rounding to 6 decimals
     """
     cols = _action_columns(records)
     rows = []
@@ -50,7 +53,14 @@ def identical_checkpoints(records: pd.DataFrame) -> pd.DataFrame:
 
 def dominant_actions(records: pd.DataFrame, threshold: float = ONE_ACTION_SHARE) -> pd.DataFrame:
     """Per (contender, checkpoint_step, role): the most frequent action and its share of steps, where that
-    share is at least ``threshold``. Continuous actions count as equal after rounding."""
+    share is at least ``threshold``. Continuous actions count as equal after rounding.
+
+    :param records: records table (:mod:`~selfplay.commands.reports.evaluation`), e.g. the last session's rows
+    :param threshold: share of a policy's steps, in (0, 1]; continuous actions are rounded to
+        :data:`ACTION_DECIMALS` decimals first
+    :return: columns contender, checkpoint_step, role, action (a scalar, or a list for multi-dimensional actions),
+        share
+    """
     cols = _action_columns(records)
     acts = records[["contender", "checkpoint_step", "role"]].copy()
     acts["a"] = [tuple(r) for r in np.round(records[cols].to_numpy(np.float64), ACTION_DECIMALS)]
@@ -74,7 +84,12 @@ def dominant_actions(records: pd.DataFrame, threshold: float = ONE_ACTION_SHARE)
 
 def flag_rates(records: pd.DataFrame, flags: list[str]) -> pd.DataFrame:
     """Share of each contender's games in which a boolean state column was true for any of its seats at
-    any step. Columns: contender, flag, games (with the flag), total."""
+    any step. Columns: contender, flag, games (with the flag), total.
+
+    :param records: records table (:mod:`~selfplay.commands.reports.evaluation`)
+    :param flags: boolean state columns, e.g. the keys of ``EnvEntry.failures`` or ``EnvEntry.goals``; those not
+        in ``records`` are skipped
+    """
     rows = []
     for flag in (f for f in flags if f in records):
         per_game = records.groupby(["contender", "episode"])[flag].any()

@@ -59,8 +59,11 @@ def learning_players(ratings: pd.DataFrame, runs: pd.DataFrame) -> pd.DataFrame:
     """The rated players that are ``runs``' learning sides: ratings rows with the run's arm and seed, and the
     checkpoint's ``session`` (0 for the run's first checkpoint, 1 for the next, ...).
 
-    ``runs``: one row per (arm, seed, run, side) judged, and optionally the run's ``offset``: env steps trained
-    before its step 0 (by the run it started from), added to ``step``, the checkpoint's place in training.
+    :param ratings: the tournament's ratings, one row per player (``player`` ``RUN@STEP:SIDE``, ``run``,
+        ``checkpoint_step``, the rating columns); scripted players (empty ``run``) are left out
+    :param runs: one row per (arm, seed, run, side) judged, and optionally the run's ``offset``: env steps trained
+        before its step 0 (by the run it started from), added to ``step``, the checkpoint's place in training.
+        Runs are matched by their resolved folder path
     """
     keys = runs.assign(run_key=runs["run"].map(_key))
     if "offset" not in keys:
@@ -79,7 +82,11 @@ def _key(path) -> str:
 
 
 def run_scores(players: pd.DataFrame) -> pd.DataFrame:
-    """One row per (arm, seed, session): its learning sides' mean ratings and win rate."""
+    """One row per (arm, seed, session): its learning sides' mean ratings and win rate.
+
+    :param players: from :func:`learning_players`; of ``bt``, ``elo`` and ``win_rate`` those present are averaged,
+        and ``step`` is the session's latest
+    """
     keep = [c for c in ("bt", "elo", "win_rate") if c in players]
     grouped = players.groupby(["arm", "seed", "session"], sort=True)
     out = grouped[keep].mean().join(grouped["step"].max())
@@ -87,13 +94,20 @@ def run_scores(players: pd.DataFrame) -> pd.DataFrame:
 
 
 def final_scores(scores: pd.DataFrame) -> pd.DataFrame:
-    """Each run's row at its last session."""
+    """Each run's row at its last session.
+
+    :param scores: from :func:`run_scores`
+    """
     last = scores.groupby(["arm", "seed"])["session"].transform("max")
     return scores[scores["session"] == last].reset_index(drop=True)
 
 
 def t_interval(values) -> tuple[float, float, float]:
-    """The mean of ``values`` (one per seed) and Student's t 95% interval; NaN bounds with fewer than 2."""
+    """The mean of ``values`` (one per seed) and Student's t 95% interval; NaN bounds with fewer than 2.
+
+    :param values: 1-D numbers, one per seed; non-finite ones are dropped (all NaN without any left)
+    :return: (mean, low, high)
+    """
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if len(v) == 0:
@@ -113,14 +127,22 @@ class CrossedMean(NamedTuple):
     df: int
 
     def interval(self, confidence: float = CONFIDENCE) -> tuple[float, float]:
-        """The mean's two-sided Student's t interval at ``confidence`` ((nan, nan) without a standard error)."""
+        """The mean's two-sided Student's t interval at ``confidence`` ((nan, nan) without a standard error).
+
+        :param confidence: coverage in (0, 1), default 0.95
+        :return: (low, high)
+        """
         if not np.isfinite(self.se):
             return np.nan, np.nan
         half = float(stats.t.ppf(0.5 + confidence / 2, self.df) * self.se)
         return self.mean - half, self.mean + half
 
     def p_value(self, null: float = 0.5) -> float:
-        """Two-sided p of the t test of the mean against ``null``."""
+        """Two-sided p of the t test of the mean against ``null``.
+
+        :param null: the mean under the null hypothesis; 0.5 for a win rate (neither arm better)
+        :return: the p value; NaN without a standard error, 1 or 0 with a zero one (mean at or off ``null``)
+        """
         if not np.isfinite(self.se):
             return np.nan
         if self.se == 0:
@@ -130,7 +152,11 @@ class CrossedMean(NamedTuple):
 
 def crossed_mean(matrix: np.ndarray) -> CrossedMean:
     """The mean of ``matrix`` (rows: seeds of A, columns: seeds of B; NaN where a pair has no games) with a
-    standard error over both arms' seeds; NaN error with fewer than 2 seeds on either side."""
+    standard error over both arms' seeds; NaN error with fewer than 2 seeds on either side.
+
+    :param matrix: 2-D, one row per seed of A and one column per seed of B, e.g. A's mean score against that seed
+        of B; a row or column of NaN only does not count as a seed
+    """
     m = np.asarray(matrix, dtype=float)
     rows, columns = np.nanmean(m, axis=1), np.nanmean(m, axis=0)
     rows, columns = rows[np.isfinite(rows)], columns[np.isfinite(columns)]
@@ -142,7 +168,11 @@ def crossed_mean(matrix: np.ndarray) -> CrossedMean:
 
 
 def holm(p_values) -> np.ndarray:
-    """Holm's step-down adjusted p values (NaN stays NaN and does not count as a test)."""
+    """Holm's step-down adjusted p values (NaN stays NaN and does not count as a test).
+
+    :param p_values: 1-D raw p values of one family of tests
+    :return: the adjusted p values in the same order, each at most 1
+    """
     p = np.asarray(p_values, dtype=float)
     out = np.full(len(p), np.nan)
     tested = np.flatnonzero(np.isfinite(p))
@@ -156,14 +186,25 @@ def holm(p_values) -> np.ndarray:
 
 def detectable(se: float, df: int, tests: int = 1) -> float:
     """The smallest distance of a true mean from the null that a two-sided t test at ``ALPHA / tests`` (Holm's
-    strictest step) finds with probability ``POWER``, for this standard error."""
+    strictest step) finds with probability ``POWER``, for this standard error.
+
+    :param se: standard error of the mean, e.g. :attr:`CrossedMean.se`
+    :param df: its degrees of freedom; below 1 (or a NaN ``se``) gives NaN
+    :param tests: tests in the Holm family (the pairs of one report)
+    :return: the distance, in the mean's units (for a win rate: from 0.5)
+    """
     if not np.isfinite(se) or df < 1:
         return np.nan
     return float((stats.t.ppf(1 - ALPHA / tests / 2, df) + stats.t.ppf(POWER, df)) * se)
 
 
 def arm_summary(final: pd.DataFrame, metric: str) -> pd.DataFrame:
-    """Per arm, over its seeds' final ``metric``: the mean with its t 95% interval, the median and the range."""
+    """Per arm, over its seeds' final ``metric``: the mean with its t 95% interval, the median and the range.
+
+    :param final: one row per run, from :func:`final_scores`
+    :param metric: the score column, ``bt`` or ``elo``
+    :return: one row per arm, best mean first
+    """
     rows = []
     for arm, part in final.groupby("arm", sort=False):
         v = part[metric].to_numpy(float)
@@ -178,7 +219,11 @@ def arm_summary(final: pd.DataFrame, metric: str) -> pd.DataFrame:
 def common_sides(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     """``runs`` (one row per arm, seed, run and judged side) kept to the sides every arm judges, so that arms are
     scored like for like (sct trains red and blue, fot red only: both are scored on red); and those sides, or no
-    sides when the arms share none or judge the same ones already (then ``runs`` is returned whole)."""
+    sides when the arms share none or judge the same ones already (then ``runs`` is returned whole).
+
+    :param runs: one row per (arm, seed, run, side), with columns ``arm`` and ``side``
+        (:func:`~selfplay.commands.reports.experiment.judged_runs`)
+    """
     by_arm = [set(part["side"]) for _, part in runs.groupby("arm", sort=False)]
     common = set.intersection(*by_arm) if by_arm else set()
     if not common or all(sides == common for sides in by_arm):
@@ -197,7 +242,11 @@ def _first_sessions(scores: pd.DataFrame) -> pd.DataFrame:
 def arm_changes(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
     """Per arm rated at several sessions, over its seeds: the score at the first session (where training
     started), and each seed's change from there to its final session, both as means with Student's t 95%
-    intervals."""
+    intervals.
+
+    :param scores: from :func:`run_scores`
+    :param metric: the score column, ``bt`` or ``elo``
+    """
     first = _first_sessions(scores)
     final = final_scores(scores).set_index(["arm", "seed"])[metric].rename("final")
     paired = first.set_index(["arm", "seed"])[metric].rename("start").to_frame().join(final)
@@ -214,7 +263,13 @@ def arm_changes(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
 
 
 def unequal_starts(scores: pd.DataFrame, metric: str) -> list[tuple[str, str, float]]:
-    """Pairs of arms whose first-session scores differ (Welch's t test, p < ``ALPHA``), with the p value."""
+    """Pairs of arms whose first-session scores differ (Welch's t test, p < ``ALPHA``), with the p value.
+
+    :param scores: from :func:`run_scores`; only arms rated at several sessions count
+    :param metric: the score column, ``bt`` or ``elo``
+    :return: (arm, other arm, p) per differing pair; p is 0 where every seed of each arm scores the same and the
+        two arms differ (which includes one seed per arm)
+    """
     first = _first_sessions(scores)
     groups = {arm: part[metric].to_numpy(float) for arm, part in first.groupby("arm", sort=False)}
     found = []
@@ -232,7 +287,12 @@ def unequal_starts(scores: pd.DataFrame, metric: str) -> list[tuple[str, str, fl
 
 
 def curves(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
-    """Per arm and session: the median and interquartile range over seeds of ``metric`` (seed 003's protocol)."""
+    """Per arm and session: the median and interquartile range over seeds of ``metric`` (seed 003's protocol).
+
+    :param scores: from :func:`run_scores`
+    :param metric: the score column, ``bt`` or ``elo``
+    :return: columns arm, session, step (the median over seeds), seeds, median, q25, q75
+    """
     g = scores.groupby(["arm", "session"])
     out = pd.DataFrame(
         {
@@ -249,7 +309,11 @@ def curves(scores: pd.DataFrame, metric: str) -> pd.DataFrame:
 def pair_results(matches: pd.DataFrame) -> pd.DataFrame:
     """Every game from each player's side against each other player: game, player, opponent, score (1 / 0.5 /
     0), the player's return, and whether the player and the opponent reached the game's goal at the end
-    (``EnvEntry.goals``; NaN without one). A race of N cars gives N * (N - 1) rows."""
+    (``EnvEntry.goals``; NaN without one). A race of N cars gives N * (N - 1) rows.
+
+    :param matches: the tournament's match table, one row per game (``game``, the players and their places or
+        ``score_a``, and optionally ``returns`` / ``return_a``, ``return_b`` and ``goals``)
+    """
     rows = []
     for game in matches.itertuples(index=False):
         players, places = finishes(game)
@@ -286,7 +350,13 @@ def head_to_head(results: pd.DataFrame, players: pd.DataFrame) -> pd.DataFrame:
     score against that seed of B, draws counting half) with its 95% interval over both arms' seeds
     (:func:`crossed_mean`), the t test's p value against one half and its Holm correction over every pair, the
     smallest difference from one half the pair could show (:func:`detectable`), A's mean return in those
-    games, the probability of improvement of A's final rating over B's, and the verdict."""
+    games, the probability of improvement of A's final rating over B's, and the verdict.
+
+    :param results: from :func:`pair_results`
+    :param players: from :func:`learning_players` (needs the ``bt`` column); arms are paired in sorted order, A
+        before B
+    :return: one row per pair of arms that played each other
+    """
     last = players["session"] == players.groupby(["arm", "seed"])["session"].transform("max")
     games = _between(results, players[last])
     ratings = players[last].groupby(["arm", "seed"])["bt"].mean()
@@ -324,7 +394,13 @@ def _improvement(x: np.ndarray, y: np.ndarray) -> float:
 
 def verdict(a: str, b: str, win_rate: float, p_holm: float) -> str:
     """ "A beats B" when the Holm-corrected test of A's win rate against one half rejects at ``ALPHA`` and the
-    rate is above one half, the reverse below; else no detectable difference."""
+    rate is above one half, the reverse below; else no detectable difference.
+
+    :param a: the first arm's name
+    :param b: the second arm's name
+    :param win_rate: A's win rate over B, in [0, 1]
+    :param p_holm: the Holm-corrected p value of that win rate against one half; NaN: no test (no difference)
+    """
     if not np.isfinite(p_holm) or p_holm >= ALPHA:
         return NO_DIFFERENCE
     return f"{a} beats {b}" if win_rate > 0.5 else f"{b} beats {a}"
@@ -333,7 +409,14 @@ def verdict(a: str, b: str, win_rate: float, p_holm: float) -> str:
 def sessions_table(results: pd.DataFrame, players: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     """Seed 004's Table 2 layout at seed level: at each session (checkpoint k of both arms), A's return in its games
     against B, outliers clipped to the 5th-95th percentile of the session's games as seed 004 does; the mean over
-    seed pairs with its 95% interval over both arms' seeds (:func:`crossed_mean`), and the games' spread."""
+    seed pairs with its 95% interval over both arms' seeds (:func:`crossed_mean`), and the games' spread.
+
+    :param results: from :func:`pair_results`
+    :param players: from :func:`learning_players`
+    :param a: the arm whose returns are read
+    :param b: the arm it plays; only games with both at the same session count
+    :return: one row per session, numbered from 1
+    """
     games = _between(results, players)
     same = games[(games["arm"] == a) & (games["opp_arm"] == b) & (games["session"] == games["opp_session"])]
     rows = []

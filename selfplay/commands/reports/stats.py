@@ -15,14 +15,23 @@ CONFIDENCE = 0.95
 
 
 def clip_outliers(values: np.ndarray, percentiles: tuple[float, float] = CLIP_PERCENTILES) -> np.ndarray:
-    """``values`` winsorised to their percentiles: outliers are set to the bounds, none dropped."""
+    """``values`` winsorised to their percentiles: outliers are set to the bounds, none dropped.
+
+    :param values: 1-D numbers, finite (a NaN makes every bound, so every value, NaN)
+    :param percentiles: (low, high) bounds in percent, 0-100; default the 5th and 95th (seed 004)
+    """
     values = np.asarray(values, dtype=float)
     low, high = np.percentile(values, percentiles)
     return np.clip(values, low, high)
 
 
 def clipped_summary(values: np.ndarray, percentiles: tuple[float, float] = CLIP_PERCENTILES) -> dict[str, float]:
-    """n, mean, std, min, max, range and the t-based 95% CI of the mean, after :func:`clip_outliers`."""
+    """n, mean, std, min, max, range and the t-based 95% CI of the mean, after :func:`clip_outliers`.
+
+    :param values: 1-D numbers; non-finite ones are dropped before clipping
+    :param percentiles: (low, high) clipping bounds in percent, 0-100
+    :return: the statistics by name; NaN where undefined (n 0; std and the CI for n 1)
+    """
     values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
     n = len(values)
@@ -44,7 +53,12 @@ def clipped_summary(values: np.ndarray, percentiles: tuple[float, float] = CLIP_
 
 
 def win_rate(wins: int, n: int) -> dict[str, float]:
-    """Share of ``n`` games won with its Wilson score 95% interval (scipy's ``binomtest``)."""
+    """Share of ``n`` games won with its Wilson score 95% interval (scipy's ``binomtest``).
+
+    :param wins: games won, 0 to ``n`` (a draw is not a win)
+    :param n: games played; 0 gives NaN everywhere
+    :return: ``rate``, ``ci_low``, ``ci_high``, shares in [0, 1]
+    """
     if n == 0:
         return {"rate": np.nan, "ci_low": np.nan, "ci_high": np.nan}
     ci = stats.binomtest(int(wins), int(n)).proportion_ci(CONFIDENCE, method="wilson")
@@ -52,7 +66,12 @@ def win_rate(wins: int, n: int) -> dict[str, float]:
 
 
 def trend(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
-    """Least-squares slope of ``y`` over ``x`` with its t-based 95% interval (NaN with fewer than 3 distinct x)."""
+    """Least-squares slope of ``y`` over ``x`` with its t-based 95% interval (NaN with fewer than 3 distinct x).
+
+    :param x: 1-D predictor, e.g. checkpoint steps (the slope is per unit of ``x``)
+    :param y: 1-D response of the same length, e.g. episode returns
+    :return: ``slope``, ``ci_low``, ``ci_high`` and the ``p_value`` of a zero slope
+    """
     x, y = np.asarray(x, float), np.asarray(y, float)
     if len(np.unique(x)) < 3:
         return {"slope": np.nan, "ci_low": np.nan, "ci_high": np.nan, "p_value": np.nan}
@@ -67,7 +86,12 @@ def trend(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
 
 
 def cohens_d(a: np.ndarray, b: np.ndarray) -> float:
-    """Standardised mean difference (mean(a) - mean(b)) / pooled std (ddof 1)."""
+    """Standardised mean difference (mean(a) - mean(b)) / pooled std (ddof 1).
+
+    :param a: 1-D sample of the first group; non-finite values are dropped
+    :param b: 1-D sample of the second group; non-finite values are dropped
+    :return: the effect size; NaN when a group has fewer than 2 values or both have no spread
+    """
     a, b = np.asarray(a, float), np.asarray(b, float)
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
     na, nb = len(a), len(b)
@@ -82,6 +106,11 @@ def compare_groups(table: pd.DataFrame, metrics: list[str], by: str = "session",
 
     ``table`` has one row per observation (e.g. per episode); the result is long:
     ``[by, metric, group_a, group_b, mean_a, mean_b, n_a, n_b, cohens_d, welch_t, p_value]``.
+
+    :param table: one row per observation, with the ``by``, ``group`` and ``metrics`` columns
+    :param metrics: numeric columns of ``table`` to compare (NaN values are dropped)
+    :param by: the column the comparison is repeated per value of, e.g. the checkpoint index
+    :param group: the column naming each row's group; every pair of its values is compared, in sorted order
     """
     rows = []
     names = sorted(table[group].unique())
@@ -134,6 +163,11 @@ def fit_curves(x: np.ndarray, y: np.ndarray) -> pd.DataFrame:
     ``n ln(RSS/n) + 2k``, NaN unless n > k), rss, n, k. A model with as
     many parameters as points interpolates (r2 = 1); one that does not
     converge, or data without variance, gets NaN r2.
+
+    :param x: 1-D predictor, e.g. checkpoint steps; non-finite pairs are dropped
+    :param y: 1-D response of the same length, e.g. mean returns
+    :return: the fits of :data:`FIT_MODELS`, plus column ``x_scale`` (the divisor of ``x``, for
+        :func:`predict_curve`)
     """
     x, y = np.asarray(x, float), np.asarray(y, float)
     ok = np.isfinite(x) & np.isfinite(y)
@@ -174,6 +208,12 @@ def fit_curves(x: np.ndarray, y: np.ndarray) -> pd.DataFrame:
 
 
 def predict_curve(model: str, params: list[float], x: np.ndarray, x_scale: float) -> np.ndarray:
-    """Values of a fitted :func:`fit_curves` model at ``x`` (original units)."""
+    """Values of a fitted :func:`fit_curves` model at ``x`` (original units).
+
+    :param model: a name of :data:`FIT_MODELS`, a row's ``model``
+    :param params: that row's ``params`` (fitted on the rescaled ``x``)
+    :param x: where to evaluate, in the original units of ``x``
+    :param x_scale: that row's ``x_scale``
+    """
     f = _models()[model][0]
     return f(np.asarray(x, float) / x_scale, *params)

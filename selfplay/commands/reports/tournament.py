@@ -12,7 +12,13 @@ from tournaments.ratings import headline_rating
 
 
 def contender_players(ratings: pd.DataFrame, contenders) -> list[str]:
-    """Rated ids of each contender's side at the last checkpoint the tournament rated for it."""
+    """Rated ids of each contender's side at the last checkpoint the tournament rated for it.
+
+    :param ratings: the tournament's ratings, one row per player (``player``, ``run``, ``checkpoint_step``)
+    :param contenders: the report's contenders (:class:`~selfplay.commands.reports.evaluation.Contender`), matched
+        to rated players by resolved run folder and side
+    :return: one ``RUN@STEP:SIDE`` id per contender the tournament rated (unrated ones are skipped)
+    """
     ids = []
     for c in contenders:
         run, side = Path(c.players[0].run).resolve(), c.players[0].side
@@ -28,6 +34,11 @@ def paradigm_ratings(ratings: pd.DataFrame, players: list[str] | None = None) ->
 
     Columns: paradigm, players, elo (mean), bt (mean), ci_low / ci_high (the
     widest bounds of its players), win_rate; sorted best first.
+
+    :param ratings: the tournament's ratings, one row per player; each scripted anchor becomes a row of its own,
+        named by the player
+    :param players: rated ids to average (e.g. :func:`contender_players`); None: every player at its run's last
+        rated checkpoint, every side of the run
     """
     r = ratings.copy()
     if players is None:
@@ -49,7 +60,12 @@ def paradigm_ratings(ratings: pd.DataFrame, players: list[str] | None = None) ->
 
 
 def elo_table(data: Tournament, ranking: pd.DataFrame | None = None) -> pd.DataFrame:
-    """Seed 002's Table 1: the Elo parameters, then one Elo rating per paradigm (Metric, Value)."""
+    """Seed 002's Table 1: the Elo parameters, then one Elo rating per paradigm (Metric, Value).
+
+    :param data: the tournament; its record gives the rounds and k (None without one), its matches the mean
+        episode length
+    :param ranking: from :func:`paradigm_ratings`; None computes it with the default players
+    """
     ranking = paradigm_ratings(data.ratings) if ranking is None else ranking
     rows = [
         ("Evaluation Rounds", data.record.rounds if data.record else None),

@@ -15,7 +15,11 @@ SMOOTHING = 0.6  # TensorBoard's exponential smoothing weight
 
 
 def smooth(values: np.ndarray, weight: float = SMOOTHING) -> np.ndarray:
-    """TensorBoard's debiased exponential moving average; NaNs are skipped (and stay NaN)."""
+    """TensorBoard's debiased exponential moving average; NaNs are skipped (and stay NaN).
+
+    :param values: 1-D series in logged order
+    :param weight: smoothing weight in [0, 1): 0 returns ``values`` unchanged, closer to 1 is smoother
+    """
     out = np.full(len(values), np.nan)
     last, norm = 0.0, 0.0
     for i, v in enumerate(np.asarray(values, dtype=float)):
@@ -31,6 +35,11 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: lis
     ``run`` is the folder name unless ``labels`` names the runs. Columns: run, paradigm, policy, env_steps, phase,
     phase_name, metric (episode_reward, approx_kl), value and smoothed. Policies that never
     updated (frozen) have no rows.
+
+    :param run_dirs: run folders
+    :param weight: smoothing weight of the ``smoothed`` column (:func:`smooth`)
+    :param labels: one name per run, in the order of ``run_dirs`` (e.g. from
+        :func:`~selfplay.commands.reports.report.run_labels`); None: the folder names
     """
     frames = []
     for run_dir, label in zip(run_dirs, labels or [Path(d).name for d in run_dirs]):
@@ -66,7 +75,11 @@ def training_curves(run_dirs: list[Path], weight: float = SMOOTHING, labels: lis
 
 
 def phase_boundaries(run_dirs: list[Path], labels: list[str] | None = None) -> pd.DataFrame:
-    """Where each run's phases start, from its schedule: run, phase, phase_name, env_steps (> 0 only)."""
+    """Where each run's phases start, from its schedule: run, phase, phase_name, env_steps (> 0 only).
+
+    :param run_dirs: run folders
+    :param labels: one name per run, in the order of ``run_dirs``; None: the folder names
+    """
     rows = []
     for run_dir, label in zip(run_dirs, labels or [Path(d).name for d in run_dirs]):
         start = 0

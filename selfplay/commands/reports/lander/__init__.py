@@ -20,7 +20,11 @@ from selfplay.commands.reports.network import PolicyNetwork
 
 def sections(report: GameInputs) -> list[Section]:
     """Seed 004's analyses of the judged sides against the opponent: behaviour, representations, CPD (for
-    games whose observations carry the landers' blocks and were recorded: vector observations)."""
+    games whose observations carry the landers' blocks and were recorded: vector observations).
+
+    :param report: what the report evaluated (:class:`~selfplay.commands.reports.game_sections.GameInputs`)
+    :return: the behaviour, representations and counterfactual policy divergence sections; none for other games
+    """
     records, entry, fig = report.records, report.entry, report.figures
     if not behaviour.supports(entry.obs_layout) or "obs_0" not in records:
         return []

@@ -23,26 +23,40 @@ METRICS = ("accuracy", "aggression", "recovery_steps", "pad_distance", "speed")
 
 
 def supports(layout: ObsLayout | None) -> bool:
-    """Whether a game's observations carry the blocks these analyses read (x, y, angle of each lander)."""
+    """Whether a game's observations carry the blocks these analyses read (x, y, angle of each lander).
+
+    :param layout: the game's ``EnvEntry.obs_layout``; None (no named blocks, e.g. pixels or racing) gives False
+    """
     return layout is not None and set(BLOCKS) <= set(layout.blocks) and {"x", "y", "angle"} <= set(layout.fields)
 
 
 def block(records: pd.DataFrame, layout: ObsLayout, name: str) -> np.ndarray:
-    """Block ``name`` of each row's observation: (N, fields) = x, y, vx, vy, angle, omega, legs for the lander."""
+    """Block ``name`` of each row's observation: (N, fields) = x, y, vx, vy, angle, omega, legs for the lander.
+
+    :param records: rows with the observation columns ``obs_0..``
+    :param layout: the game's observation layout
+    :param name: one of ``layout.blocks``, e.g. ``opponent_descender``
+    """
     cols = [f"obs_{layout.offset(name) + k}" for k in range(len(layout.fields))]
     return records[cols].to_numpy(dtype=np.float64)
 
 
 def heading(angle: np.ndarray) -> np.ndarray:
-    """Unit vector of a lander's nose (hull up axis) for ``angle`` in rad, counter-clockwise: (N, 2)."""
+    """Unit vector of a lander's nose (hull up axis) for ``angle`` in rad, counter-clockwise: (N, 2).
+
+    :param angle: (N,) hull angles in radians, 0 upright
+    """
     return np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
 
 
 def attacker_accuracy(attacker: np.ndarray, target: np.ndarray, metres: tuple[float, float]) -> np.ndarray:
     """Cosine between the attacker's nose and the direction to ``target`` (1 = pointing straight at it).
 
-    ``attacker`` and ``target`` are (N, >=5) blocks in normalised units (``metres`` per unit of x and y);
-    0 where they coincide.
+    :param attacker: (N, >=5) blocks of the attacker (x, y, vx, vy, angle, ...) in normalised units; column 4 is
+        its angle in radians
+    :param target: (N, >=2) blocks of the target (x, y first), in the same units
+    :param metres: metres per unit of x and of y (``ObsLayout.metres``), so the direction is taken in metres
+    :return: (N,) cosines in [-1, 1]; 0 where the two positions coincide
     """
     delta = np.stack(
         [(target[:, 0] - attacker[:, 0]) * metres[0], (target[:, 1] - attacker[:, 1]) * metres[1]], axis=-1
@@ -53,7 +67,11 @@ def attacker_accuracy(attacker: np.ndarray, target: np.ndarray, metres: tuple[fl
 
 
 def distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Euclidean distance of the (x, y) of two (N, >=2) blocks, normalised units."""
+    """Euclidean distance of the (x, y) of two (N, >=2) blocks, normalised units.
+
+    :param a: (N, >=2) blocks, x and y first
+    :param b: (N, >=2) blocks, x and y first
+    """
     return np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1])
 
 
@@ -65,6 +83,10 @@ def recovery_times(angle: np.ndarray, y: np.ndarray) -> list[int]:
     TILT_ANGLE`` (still above ``TILT_MIN_Y``), and its recovery time is the
     difference. One that never recovers (the episode ends, or the lander
     comes down below ``TILT_MIN_Y``) is left out: its duration is unknown.
+
+    :param angle: (T,) the descender's hull angle per step, radians
+    :param y: (T,) its normalised height above the pad per step
+    :return: one recovery time (env steps) per recovered destabilisation, in order
     """
     times: list[int] = []
     start = None
@@ -85,6 +107,10 @@ def behaviour_table(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
     accuracy and aggression are the attacker's (towards the opponent
     descender); recovery_steps (NaN if it never tilted), pad_distance and
     speed are the descender's.
+
+    :param records: records table with observation and own-block columns
+        (:mod:`~selfplay.commands.reports.evaluation`), rows of roles ``attacker`` and ``descender``
+    :param layout: the game's observation layout (:func:`supports` it)
     """
     keys = ["episode", "contender", "session", "checkpoint_step", "paradigm", "group"]
     att = records[records["role"] == "attacker"]
@@ -116,7 +142,11 @@ def behaviour_table(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
 
 
 def action_distribution(records: pd.DataFrame) -> pd.DataFrame:
-    """Share of each discrete action per (session, group, role): rows sum to 1 (seed 004, Fig. 5 C-D)."""
+    """Share of each discrete action per (session, group, role): rows sum to 1 (seed 004, Fig. 5 C-D).
+
+    :param records: records table with a discrete ``action`` column
+    :return: columns session, group, role, action, count, share
+    """
     counts = records.groupby(["session", "group", "role", "action"]).size().rename("count").reset_index()
     counts["share"] = counts["count"] / counts.groupby(["session", "group", "role"])["count"].transform("sum")
     return counts
@@ -127,6 +157,10 @@ def positions(records: pd.DataFrame, bins: int = 40) -> pd.DataFrame:
 
     Long format: x and y bin centres (normalised units, x in [-1, 1], y in
     [-0.5, 1.7]) and ``density`` (each histogram sums to 1).
+
+    :param records: records table with the own-block columns ``x`` and ``y``; positions outside the ranges above
+        are not counted
+    :param bins: cells per axis
     """
     x_edges, y_edges = np.linspace(-1.0, 1.0, bins + 1), np.linspace(-0.5, 1.7, bins + 1)
     out = []

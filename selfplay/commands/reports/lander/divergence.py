@@ -42,7 +42,10 @@ class HasDistribution(Protocol):
     (:class:`~selfplay.commands.reports.network.PolicyNetwork`)."""
 
     def distribution(self, obs: np.ndarray) -> torch.distributions.Distribution:
-        """The action distribution for ``obs`` (B, D)."""
+        """The action distribution for ``obs`` (B, D).
+
+        :param obs: a batch of B flat observations of D floats
+        """
         ...
 
 
@@ -50,7 +53,15 @@ def counterfactual_divergence(
     network: HasDistribution, obs: np.ndarray, position: int, rng: np.random.Generator
 ) -> float:
     """Mean KL between the action distributions on ``obs`` (N, D) and on ``obs`` with the agent's (x, y), the
-    columns ``position`` and ``position + 1``, swapped for those of randomly drawn rows of ``obs``."""
+    columns ``position`` and ``position + 1``, swapped for those of randomly drawn rows of ``obs``.
+
+    :param network: the policy, e.g. a :class:`~selfplay.commands.reports.network.PolicyNetwork`
+    :param obs: (N, D) observations the policy saw; the replacement positions are drawn from them, with
+        replacement
+    :param position: index of the agent's x in the observation (its y follows), e.g. ``layout.offset(block, "x")``
+    :param rng: draws the rows the positions come from
+    :return: the mean KL in nats (0: the policy ignores that agent's position)
+    """
     obs = np.asarray(obs, dtype=np.float32)
     moved = obs.copy()
     cols = slice(position, position + 2)
@@ -69,6 +80,13 @@ def cpd_table(
 
     Columns: contender, group, role, agent (teammate / opponent_descender /
     opponent_attacker), cpd (nats), n.
+
+    :param records: records table with observation columns; each network's states are the rows of its contender
+        and role
+    :param networks: (contender label, role) -> that network; networks without rows are skipped
+    :param layout: the game's observation layout: where each agent's block lies
+    :param seed: seed of the state sample and of the resampled positions
+    :param points: states per network, sampled without replacement (all when fewer)
     """
     rng = np.random.default_rng(seed)
     cols = obs_columns(records)

@@ -36,17 +36,28 @@ LABELS = {
 
 
 def latent_columns(records: pd.DataFrame) -> list[str]:
-    """The records' latent columns ``z_0..``, in unit order."""
+    """The records' latent columns ``z_0..``, in unit order.
+
+    :param records: records table (or any frame with its columns)
+    """
     return sorted((c for c in records.columns if c.startswith("z_")), key=lambda c: int(c[2:]))
 
 
 def obs_columns(records: pd.DataFrame) -> list[str]:
-    """The records' observation columns ``obs_0..``, in order."""
+    """The records' observation columns ``obs_0..``, in order.
+
+    :param records: records table (or any frame with its columns)
+    """
     return sorted((c for c in records.columns if c.startswith("obs_")), key=lambda c: int(c[4:]))
 
 
 def tactical_labels(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
-    """The three labels (bool columns) for every row; a label is False for rows of the other role."""
+    """The three labels (bool columns) for every row; a label is False for rows of the other role.
+
+    :param records: rows with the observation columns and ``role``
+    :param layout: the game's observation layout (the four lander blocks)
+    :return: one column per key of :data:`LABELS`, indexed like ``records``
+    """
     own_d, own_a = block(records, layout, "own_descender"), block(records, layout, "own_attacker")
     opp_d, opp_a = block(records, layout, "opponent_descender"), block(records, layout, "opponent_attacker")
     is_desc = (records["role"] == "descender").to_numpy()
@@ -61,13 +72,19 @@ def tactical_labels(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
 
 
 def with_latents(records: pd.DataFrame) -> pd.DataFrame:
-    """Rows that carry latents (networks of different widths leave the others' extra columns NaN)."""
+    """Rows that carry latents (networks of different widths leave the others' extra columns NaN).
+
+    :param records: records table; without ``z_*`` columns the result is empty
+    """
     cols = latent_columns(records)
     return records[records[cols].notna().any(axis=1)] if cols else records.iloc[0:0]
 
 
 def latents_of(part: pd.DataFrame) -> list[str]:
-    """The latent columns every row of ``part`` (one network's rows) fills."""
+    """The latent columns every row of ``part`` (one network's rows) fills.
+
+    :param part: the rows of one network (one contender and role)
+    """
     return [c for c in latent_columns(part) if part[c].notna().all()]
 
 
@@ -82,6 +99,12 @@ def tsne_embedding(
     TSNE_POINTS) rows each.
 
     Columns: contender, group, role, episode, tsne_x, tsne_y and the three label columns.
+
+    :param records: records table with latents; networks with fewer than 5 rows are skipped
+    :param layout: the game's observation layout, for the labels
+    :param seed: seed of the row sample and of t-SNE
+    :param points: rows embedded per network, sampled without replacement; None: :data:`TSNE_POINTS`
+    :param perplexity: t-SNE's perplexity, capped at (rows - 1) / 3 for small networks
     """
     from sklearn.manifold import TSNE  # deferred: scikit-learn is slow to import
 
@@ -129,6 +152,11 @@ def selective_neurons(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
     Units are ranked by ``selectivity`` = |AUC - 0.5| (0: chance, 0.5: perfect);
     ``auc`` is the chosen unit's raw ROC AUC (below 0.5: it fires less when the
     label holds). NaN when the label never or always holds.
+
+    :param records: records table with latents (the rows of :func:`with_latents`)
+    :param layout: the game's observation layout, for the labels
+    :return: one row per (contender, label): contender, group, label, role, n, positives, neuron (-1 when none is
+        chosen), auc, selectivity
     """
     from sklearn.metrics import roc_auc_score  # deferred: scikit-learn is slow to import
 
@@ -158,6 +186,12 @@ def probe_accuracies(records: pd.DataFrame, layout: ObsLayout, seed: int = 0) ->
     ``lr_latent`` (on the latents) and ``mlp_latent`` (an MLP, 64 hidden units,
     on the latents). ``base_rate`` is the majority-class accuracy of the test
     split: a probe is informative only above it. NaN when either split lacks a class.
+
+    :param records: records table with latents and observation columns
+    :param layout: the game's observation layout, for the labels
+    :param seed: seed of the episode split and of the MLP
+    :return: one row per (contender, label, probe): contender, group, label, n, positives, probe, accuracy,
+        base_rate
     """
     from sklearn.exceptions import ConvergenceWarning  # deferred: scikit-learn is slow to import
     from sklearn.linear_model import LogisticRegression
