@@ -5,6 +5,8 @@ Each field's docstring is its documentation (and the CLI's ``--help`` text).
 
 from __future__ import annotations
 
+import copy
+
 import ast
 import dataclasses
 import importlib.util
@@ -509,11 +511,11 @@ def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     :param base: the table whose values give way (a preset, an experiment's ``[train]``)
     :param over: the table whose values win: a nested table merges into ``base``'s table of the same key, any other
         value replaces ``base``'s
-    :return: a new dict; neither argument is changed, but a nested table of ``base`` that ``over`` does not name is
-        shared with the result, not copied
+    :return: a new dict sharing no table with either argument, so that changing it changes neither (a preset stays
+        as the module defines it)
     """
-    out = dict(base)
-    for k, v in over.items():
+    out = copy.deepcopy(base)
+    for k, v in copy.deepcopy(over).items():
         out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
@@ -561,7 +563,7 @@ def apply_sets(data: dict[str, Any], sets: list[str]) -> dict[str, Any]:
     :return: the data with the settings applied (an unknown TrainConfig key, or PPO key of ``POLICY.KEY``, is a
         UsageError here; an unknown ``ppo.KEY`` only in :meth:`TrainConfig.from_dict`)
     """
-    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    data = copy.deepcopy(data)  # the caller's tables (a preset's, policy_overrides' per-policy ones) stay as they are
     ppo_keys = {f.name for f in dataclasses.fields(PPOConfig)}
     top_keys = {f.name for f in dataclasses.fields(TrainConfig)}
     for item in sets:

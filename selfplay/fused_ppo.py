@@ -45,7 +45,7 @@ def _layers(seq: torch.nn.Module) -> list[torch.nn.Module] | None:
 
 
 def network_key(policy) -> tuple | None:
-    """Policies with the same key act together in :func:`act_fused`; None: this one cannot (not a plain
+    """Policies with the same key act together in :class:`FusedActor`; None: this one cannot (not a plain
     MlpPolicy over a flat Box with a Discrete action space).
 
     :param policy: an SB3 policy

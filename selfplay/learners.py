@@ -232,7 +232,7 @@ class Learner:
 
     def take(self, actions: torch.Tensor, values: torch.Tensor | None = None, log_probs: torch.Tensor | None = None):
         """Keep actions (and their values and log-probs) computed for this learner elsewhere, as :meth:`act` does
-        (:func:`selfplay.fused_ppo.act_fused`); returns them as the game takes them.
+        (:class:`selfplay.fused_ppo.FusedActor`); returns them as the game takes them.
 
         :param actions: the actions sampled for the K copies, a tensor, (K,) or (K, action dims)
         :param values: the critic's values of the current observations, kept for :meth:`record` with

@@ -328,7 +328,7 @@ class MultiLanderEnv(ParallelEnv, CopyableGame):
         return self._observation_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Discrete:
-        """``agent``'s action space (every seat's is the same).
+        """``agent``'s action space: ``Discrete(4)`` for a descender, ``Discrete(5)`` for an attacker (its 5th: fire).
 
         :param agent: one of ``possible_agents``; ValueError otherwise
         """

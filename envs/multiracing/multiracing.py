@@ -339,7 +339,7 @@ class MultiRacingEnv(ParallelEnv, CopyableGame):
         return body
 
     def step(self, actions: dict[str, Any]):
-        """PettingZoo's ``step``: apply every live car's controls for ``frame_skip`` physics frames; observations,
+        """PettingZoo's ``step``: apply every live car's controls for one physics step (``1 / FPS`` s); observations,
         rewards, terminations, truncations and infos of the cars that acted.
 
         :param actions: car -> action for every live car, three floats in [-1, 1] (see Action Space); ValueError

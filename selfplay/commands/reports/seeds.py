@@ -267,8 +267,8 @@ def unequal_starts(scores: pd.DataFrame, metric: str) -> list[tuple[str, str, fl
 
     :param scores: from :func:`run_scores`; only arms rated at several sessions count
     :param metric: the score column, ``bt`` or ``elo``
-    :return: (arm, other arm, p) per differing pair; p is 0 where every seed of each arm scores the same and the
-        two arms differ (which includes one seed per arm)
+    :return: (arm, other arm, p) per differing pair; p is 0 where every seed of each arm (at least 2 each) scores
+        the same and the two arms differ. An arm of one seed is compared with none: one value has no spread to test
     """
     first = _first_sessions(scores)
     groups = {arm: part[metric].to_numpy(float) for arm, part in first.groupby("arm", sort=False)}
@@ -276,7 +276,7 @@ def unequal_starts(scores: pd.DataFrame, metric: str) -> list[tuple[str, str, fl
     for a, b in itertools.combinations(groups, 2):
         x, y = groups[a], groups[b]
         if len(x) < 2 or len(y) < 2 or (x.std() == 0 and y.std() == 0):
-            differ = len(x) and len(y) and x.std() == y.std() == 0 and x.mean() != y.mean()
+            differ = len(x) >= 2 and len(y) >= 2 and x.std() == y.std() == 0 and x.mean() != y.mean()
             if differ:
                 found.append((a, b, 0.0))
             continue

@@ -520,6 +520,19 @@ def test_preset_sits_under_set_and_unknown_presets_are_refused(tmp_path, tiny, c
     assert "unknown --preset 'zoo'; valid: seed002, seed002_pixels, seed004" in err and not (tmp_path / "x").exists()
 
 
+def test_building_a_config_changes_neither_the_presets_nor_the_callers_tables():
+    import copy
+
+    from selfplay.config import PRESETS, apply_preset, apply_sets
+
+    presets = copy.deepcopy(PRESETS)
+    data = apply_preset({}, "seed004")
+    data["ppo"]["algo"] = "ppo_klpen"  # what --algo does to a config without a [ppo] table
+    given = {"policy_overrides": {"red_descender": {"learning_rate": 1e-4}}}
+    apply_sets(given, ["red_descender.gamma=0.9"])
+    assert PRESETS == presets and given == {"policy_overrides": {"red_descender": {"learning_rate": 1e-4}}}
+
+
 def test_seed002_pixels_preset_trains_a_kl_penalised_cnn_lstm(tmp_path):
     """Seed 002's network and PPO together: RecurrentPPO's rollouts, the KL-penalised update, a plain zip."""
     from selfplay.ppo_klpen import RecurrentPPOKLPenalty

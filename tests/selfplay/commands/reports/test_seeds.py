@@ -197,6 +197,8 @@ def test_each_arm_reports_where_it_started_and_how_far_it_moved_and_unequal_star
     assert changes.loc["a", ["start", "change"]].tolist() == [1.0, 20.0]
     assert changes.loc["b", "change"] == 8.0 and changes.loc["b", "change_low"] == 8.0  # every seed alike
     assert [(a, b) for a, b, _ in seeds.unequal_starts(scores, "bt")] == [("a", "c"), ("b", "c")]
+    one_seed = scores[scores["seed"] == 0]  # one value an arm: no spread, so nothing to test (not p = 0)
+    assert seeds.unequal_starts(one_seed, "bt") == []
 
 
 def test_a_tournament_of_last_checkpoints_says_nothing_about_starts():
