@@ -74,6 +74,13 @@ def field_docs_read_once():
         yield
 
 
+def pytest_collection_modifyitems(items) -> None:
+    """The tests marked ``slow`` first, the rest in file order: pytest-xdist's ``--dist=load`` hands tests out in
+    this order to whichever process is idle, so the long ones start early and the short ones fill the gaps, and
+    the processes finish together instead of one waiting for the other's last long test."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 class SharedJobs:
     """Slow, self-contained parts of some tests (a seeded computation, or commands writing into their own folder),
     each computed once per test process, when a test first asks for it, and kept for the others. A test module

@@ -13,6 +13,8 @@ import shlex
 from collections.abc import Callable
 from pathlib import Path
 
+import pytest
+
 from selfplay.commands.cli import main
 from tests.conftest import TINY, selected
 
@@ -142,6 +144,7 @@ def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     return [("readme commands", run_the_readme, (tmp_path_factory.mktemp("readme"),))] if selected(items, test) else []
 
 
+@pytest.mark.slow
 def test_readme_commands_run_in_order_and_the_main_job_reruns(shared):
     folder, ran = shared.result("readme commands")
     for stage, argv, code, _, err in ran:

@@ -124,6 +124,7 @@ def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     )
 
 
+@pytest.mark.slow
 def test_neither_colour_is_favoured_in_mirror_games(shared):
     """The side is (Chipmunk's contacts are not mirror-exact), the colour must not be: sides are drawn per game.
 

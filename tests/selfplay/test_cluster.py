@@ -95,6 +95,7 @@ def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     return [("tiny_ray.toml locally", local_experiments, (tmp_path_factory.mktemp("tiny_ray"),))]
 
 
+@pytest.mark.slow
 def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys, shared):
     """At the presets' network size (64x64), whose initialisation (MKL's QR) depends on torch's thread count: the
     local runs start with the threads a fresh process has on 2 cores, Ray's workers with one (OMP_NUM_THREADS)."""
@@ -129,6 +130,7 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
     assert "games played" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp_path, ray_cluster, lander_runs):
     # a training: killed after its first checkpoint past 0, resumed from it by Ray's retry
     path = tiny_experiment(tmp_path, ("timesteps = 96", "timesteps = 480"))

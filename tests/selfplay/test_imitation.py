@@ -48,6 +48,7 @@ def _heuristic_states(seat: str, seed: int, episodes: int) -> tuple[np.ndarray, 
     return np.stack(states), np.array(labels)
 
 
+@pytest.mark.slow
 def test_a_clone_matches_its_teacher_on_held_out_states(clone):
     for seat, role in (("red_descender", "descender"), ("blue_attacker", "attacker")):
         states, labels = _heuristic_states(seat, seed=90_000, episodes=4)

@@ -89,6 +89,7 @@ def test_tournament_between_pixel_runs_end_to_end(pixel_runs, tmp_path, capsys):
     assert len(pd.read_csv(out / "ratings.csv")) == 4
 
 
+@pytest.mark.slow
 def test_batched_games_play_exactly_like_one_at_a_time(pixel_runs, monkeypatch):
     """Per-game frame stacks and LSTM states: batching games must not mix them up."""
     players, run_set = expand_runs(pixel_runs)

@@ -74,6 +74,7 @@ def test_rerun_plays_nothing_and_new_run_plays_only_new_pairings(runs, tmp_path)
     assert len({r["game"] for r in rows}) == len(rows)
 
 
+@pytest.mark.slow
 def test_killed_tournament_resumes_without_losing_or_duplicating(runs, tmp_path):
     out = tmp_path / "t"
     cmd = [

@@ -64,6 +64,7 @@ def checkpoint_times(exp: Path) -> dict[str, float]:
     return {str(p.relative_to(exp)): p.stat().st_mtime_ns for p in exp.glob("*_s*/checkpoints/*/*.zip")}
 
 
+@pytest.mark.slow
 def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys, shared):
     path = experiment_file(tmp_path, TWO_ARMS)
     assert main(["experiment", str(path), "--jobs", "1", "--no-progress"]) == 0
@@ -137,6 +138,7 @@ def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
     return jobs
 
 
+@pytest.mark.slow
 def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, shared):
     path = experiment_file(tmp_path, KILLED)
     exp = tmp_path / "exp"
@@ -260,6 +262,7 @@ def test_every_experiment_file_in_the_repo_loads():
         assert load_experiment(path).runs()
 
 
+@pytest.mark.slow
 def test_racing_pixels_experiment_runs_a_tiny_copy_on_the_cpu(tmp_path, capsys):
     """The GPU study's file, its budget cut to seconds: seed 002's CNN-LSTM and KL-penalty PPO end to end."""
     text = (ROOT / "experiments" / "racing_pixels.toml").read_text()
@@ -316,6 +319,7 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.slow
 def test_a_job_pool_worker_ends_when_its_parent_dies(tmp_path):
     """A benchmark or experiment killed mid-run must not leave workers training on (two writers on one run)."""
     script, pid_file = tmp_path / "parent.py", tmp_path / "worker.pid"

@@ -144,6 +144,7 @@ def test_updates_in_worker_processes_give_the_same_parameters(tmp_path, tiny, al
         assert betas[0] == betas[1] != 1.0
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
     out = tmp_path / "run"
     cmd = [

@@ -159,6 +159,7 @@ def test_bad_inputs_are_one_line_errors_and_write_nothing(compared, tmp_path, ca
     assert not list(tmp_path.glob(".tmp-bad-*"))
 
 
+@pytest.mark.slow
 def test_racing_report_has_race_statistics(tmp_path):
     for paradigm in ("sct", "single"):
         assert (
@@ -202,6 +203,7 @@ def test_racing_report_has_race_statistics(tmp_path):
     assert (out / "figures" / "races.png").exists()
 
 
+@pytest.mark.slow
 def test_report_over_a_pixel_run_without_observation_columns(tmp_path, monkeypatch):
     monkeypatch.setattr(representations, "TSNE_POINTS", 80)
     run = tmp_path / "cnn"
@@ -246,6 +248,7 @@ def test_run_labels_are_unique_even_for_same_named_folders(tmp_path):
     assert run_labels([a, c]) == ["seed0", "seed1"]
 
 
+@pytest.mark.slow
 def test_one_sct_run_is_judged_on_both_sides_and_never_ranked_first(compared, tmp_path, monkeypatch):
     monkeypatch.setattr(representations, "TSNE_POINTS", 80)
     out = tmp_path / "sct"
