@@ -5,9 +5,8 @@ Each field's docstring is its documentation (and the CLI's ``--help`` text).
 
 from __future__ import annotations
 
-import copy
-
 import ast
+import copy
 import dataclasses
 import importlib.util
 import tomllib

@@ -91,7 +91,7 @@ def check_imitation(cfg, entry, env, policies: dict[str, Any]) -> None:
     :param env: a probe of the game, built with the run's ``env_options``, whose seats the players are checked on
     :param policies: policy name -> its :class:`~selfplay.config.PPOConfig` (``TrainConfig.ppo_for``)
     """
-    roles = {entry.role(s) for s in env.possible_agents}
+    roles = list(dict.fromkeys(entry.role(s) for s in env.possible_agents))  # in seat order: the message is stable
     for item in cfg.imitate_teacher:
         role, sep, name = item.rpartition("=")
         if sep and role not in roles:

@@ -103,6 +103,8 @@ class FrameHistory:
         :param n_frames: frames to view, oldest first along the channel axis: 1 to ``depth``
         :param streams: stream indices, in the order of the rows returned; None: every stream
         """
+        if not 0 < n_frames <= self.depth:
+            raise ValueError(f"{n_frames} frames asked of a history of {self.depth}")
         frames = self.frames if streams is None else self.frames[list(streams)]
         recent = frames[:, self.depth - n_frames :]
         return recent.reshape(len(frames), -1, *frames.shape[-2:])
@@ -201,6 +203,8 @@ class TransitionHistory:
         :param n_steps: transitions to view, oldest first: 0 to ``depth``
         :param streams: stream indices, in the order of the rows returned; None: every stream
         """
+        if not 0 <= n_steps <= self.depth:
+            raise ValueError(f"{n_steps} transitions asked of a window of {self.depth}")
         index = slice(None) if streams is None else list(streams)
         recent = self.steps[index, self.depth - n_steps :]
         return np.concatenate([self.current[index], recent.reshape(len(recent), -1)], axis=1)

@@ -78,7 +78,8 @@ class OpponentPool:
     last_save: int = -(10**12)
     last_swap: int = -(10**12)
     current: int | None = None
-    """Snapshot id the learner plays now (None: the latest weights)."""
+    """Snapshot id the learner plays now (None: the default opponent, the latest weights; with ``anchor``, the frozen
+    team)."""
 
     # --- snapshots ------------------------------------------------------------
     def maybe_save(self, env_step: int, policies: dict[str, torch.nn.Module]) -> bool:

@@ -65,7 +65,7 @@ class PolicyRecord:
     role: str
     frozen: bool
     algo: str
-    """ppo, ppo_klpen, recurrent_ppo or recurrent_ppo_klpen."""
+    """ppo, ppo_klpen, recurrent_ppo, recurrent_ppo_klpen, losi_ppo or losi_ppo_klpen (``policies.algo_key``)."""
     observation_space: dict[str, Any]
     """The seat's observation space as a :func:`selfplay.space_signatures.space_signature`."""
     action_space: dict[str, Any]

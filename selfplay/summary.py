@@ -14,7 +14,8 @@ from selfplay.run import RunRecord, progress_csv
 
 
 def training_summary(run_dir: Path) -> pd.DataFrame:
-    """One row per learning policy: samples, updates, last mean episode reward and approx KL.
+    """One row per policy of the run (frozen ones too, flagged): samples, updates, last mean episode reward and
+    approx KL.
 
     :param run_dir: the run folder (its run.json and ``logs/POLICY/progress.csv``)
     :return: columns policy, frozen, samples, updates, ep_rew_mean, approx_kl; a policy without a log has 0

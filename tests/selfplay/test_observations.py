@@ -2,10 +2,11 @@
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecTransposeImage
 
-from selfplay.observations import FrameHistory, is_pixels, policy_observation_space
+from selfplay.observations import FrameHistory, TransitionHistory, is_pixels, policy_observation_space
 
 FRAME = spaces.Box(0, 255, (40, 36, 3), dtype=np.uint8)
 
@@ -53,3 +54,15 @@ def test_pixel_spaces():
     assert policy_observation_space(FRAME, 4).shape == (12, 40, 36)
     vector = spaces.Box(-1, 1, (32,), np.float32)
     assert policy_observation_space(vector, 1) is vector
+
+
+def test_a_view_longer_than_what_is_kept_is_refused_not_cut_short():
+    frames = FrameHistory(2, 4, FRAME)
+    assert frames.view(4).shape == (2, 12, 40, 36)
+    for n in (0, 5):
+        with pytest.raises(ValueError, match=f"{n} frames asked of a history of 4"):
+            frames.view(n)
+    window = TransitionHistory(2, 3, spaces.Box(-1, 1, (5,), np.float32), spaces.Discrete(4))
+    assert window.view(0).shape == (2, 5) and window.view(3).shape[1] == 5 + 3 * window.steps.shape[-1]
+    with pytest.raises(ValueError, match="4 transitions asked of a window of 3"):
+        window.view(4)

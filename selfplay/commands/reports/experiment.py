@@ -137,7 +137,7 @@ def elo_table(final: pd.DataFrame, matches: pd.DataFrame, rounds: int, k: float)
     rows = [
         {"metric": "Evaluation rounds", "value": rounds},
         {"metric": "Update rate (k)", "value": k},
-        {"metric": "Episode length (steps)", "value": float(matches["steps"].median())},
+        {"metric": "Episode length (steps, median)", "value": float(matches["steps"].median())},
     ]
     for arm, part in final.groupby("arm", sort=False):
         elo = part["elo"].to_numpy(float)

@@ -70,7 +70,7 @@ def elo_table(data: Tournament, ranking: pd.DataFrame | None = None) -> pd.DataF
     rows = [
         ("Evaluation Rounds", data.record.rounds if data.record else None),
         ("Update Rate (k)", data.record.k if data.record else None),
-        ("Episode Length (steps)", round(float(data.matches["steps"].mean()), 1)),
+        ("Episode Length (steps, mean)", round(float(data.matches["steps"].mean()), 1)),
     ]
     for _, r in ranking.iterrows():
         rows.append((f"{r['paradigm']} Elo Rating", round(float(r["elo"]))))

@@ -531,7 +531,7 @@ def test_building_a_config_changes_neither_the_presets_nor_the_callers_tables():
     data["ppo"]["algo"] = "ppo_klpen"  # what --algo does to a config without a [ppo] table
     given = {"policy_overrides": {"red_descender": {"learning_rate": 1e-4}}}
     apply_sets(given, ["red_descender.gamma=0.9"])
-    assert PRESETS == presets and given == {"policy_overrides": {"red_descender": {"learning_rate": 1e-4}}}
+    assert presets == PRESETS and given == {"policy_overrides": {"red_descender": {"learning_rate": 1e-4}}}
 
 
 def test_seed002_pixels_preset_trains_a_kl_penalised_cnn_lstm(tmp_path):

@@ -378,7 +378,7 @@ def test_report_tables_are_csv_and_records_reload(report):
     nets = records[records["role"] == "descender"].groupby(["episode", "contender"])["reward"].sum()
     assert nets.groupby("episode").sum().abs().max() < 1e-2 * nets.abs().max() + 1e-6
     elo = pd.read_csv(report / "tables" / "elo_table.csv")
-    assert elo["Metric"].tolist()[:3] == ["Evaluation Rounds", "Update Rate (k)", "Episode Length (steps)"]
+    assert elo["Metric"].tolist()[:3] == ["Evaluation Rounds", "Update Rate (k)", "Episode Length (steps, mean)"]
 
 
 def test_report_is_reproducible(report, warned_report):
