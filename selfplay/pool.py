@@ -146,20 +146,21 @@ class OpponentPool:
         """The learner scored ``score`` (1 / 0.5 / 0) in a game against the current opponent.
 
         :param score: the learner's result: 1 win, 0.5 draw, 0 loss; it updates the learner's Elo and the current
-            opponent's score and Elo (the frozen team's with ``anchor``)
+            opponent's score and Elo (the frozen team's with ``anchor``); against the latest weights (itself) only the
+            win rate
         """
+        self._recent.append(score)
         opponent = next((s for s in self.snapshots if s.id == self.current), None)
         if opponent is None and self.anchor:
             opponent = self.anchor_record
-        their = opponent.elo if opponent else self.learner_elo
-        expected = 1.0 / (1.0 + 10.0 ** ((their - self.learner_elo) / 400.0))
+        if opponent is None:  # the latest weights: a game against itself says nothing of its rating
+            return
+        expected = 1.0 / (1.0 + 10.0 ** ((opponent.elo - self.learner_elo) / 400.0))
         delta = ELO_K * (score - expected)
         self.learner_elo += delta
-        if opponent is not None:
-            opponent.elo -= delta
-            opponent.wins += score
-            opponent.games += 1
-        self._recent.append(score)
+        opponent.elo -= delta
+        opponent.wins += score
+        opponent.games += 1
 
     def win_rate(self) -> float | None:
         """Mean score over the games recorded since the last call (then cleared)."""

@@ -883,9 +883,12 @@ def result(env, returns: list[float], infos: list[dict]) -> dict:
 
     :param env: the finished game (or a wrapper of it), whose ``draw_band`` decides draws
     :param returns: each player's episode return (its first seat's), first player first; only the first is read,
-        and it must be the net reward (``reward="net"``) for the band to mean a draw
+        and it must be the net reward: a game with another ``reward`` is a ValueError
     :param infos: each player's first seat's last info; unused
     :return: ``{"places": [...]}``: ``[1, 2]``, ``[2, 1]`` or ``[1, 1]``
     """
-    net, band = returns[0], env.unwrapped.draw_band
+    game = env.unwrapped
+    if game.reward_mode != "net":
+        raise ValueError(f"multilander: places come from the net reward; this game's reward is {game.reward_mode!r}")
+    net, band = returns[0], game.draw_band
     return {"places": [1, 2] if net > band else [2, 1] if net < -band else [1, 1]}

@@ -496,3 +496,11 @@ def test_envs_are_garbage_collected():
     del env
     gc.collect()
     assert sum(r() is not None for r in refs) == 0
+
+
+def test_places_come_from_the_net_reward_only():
+    net = multilander_v0.parallel_env()
+    band = net.unwrapped.draw_band
+    assert [ml.result(net, [r, -r], [{}, {}])["places"] for r in (band + 1, 0.0, -band - 1)] == [[1, 2], [1, 1], [2, 1]]
+    with pytest.raises(ValueError, match="places come from the net reward; this game's reward is 'own'"):
+        ml.result(multilander_v0.parallel_env(reward="own"), [100.0, -100.0], [{}, {}])

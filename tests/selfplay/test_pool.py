@@ -86,6 +86,10 @@ def test_elo_and_results_move_with_recorded_games(tmp_path):
     assert pool.learner_elo > 0 > pool.snapshots[1].elo
     assert pool.snapshots[1].games == 5 and pool.snapshots[1].wins == 5.0
     assert pool.win_rate() == 1.0 and pool.win_rate() is None
+    elo, theirs = pool.learner_elo, [snap.elo for snap in pool.snapshots]
+    pool.current = None  # the latest weights: the learner against itself
+    pool.record(1.0)
+    assert pool.learner_elo == elo and [snap.elo for snap in pool.snapshots] == theirs and pool.win_rate() == 1.0
 
 
 def test_pool_and_elo_survive_resume(tmp_path):
