@@ -35,7 +35,7 @@ def test_episode_scores_follow_the_tournament_draw_rule():
     from envs.registry import get_env
 
     band = 3.0
-    env = SimpleNamespace(unwrapped=SimpleNamespace(draw_band=band))
+    env = SimpleNamespace(unwrapped=SimpleNamespace(draw_band=band, reward_mode="net"))
     rows = []
     for episode, net in enumerate([5.0, -5.0, band / 2]):
         places = get_env("lander").result(env, [net, -net], [{}, {}])["places"]  # the tournament's rule
