@@ -103,7 +103,8 @@ def main() -> None:
     torch.set_num_threads(1)
     sb3 = sb3_samples_per_second(args.timesteps, args.n_envs)
     print(f"SB3 PPO on LunarLander-v3: {sb3:,.0f} samples/s ({1e6 / sb3:.0f} us per sample)")
-    speeds, losi = {}, {}
+    speeds: dict[str, float] = {}
+    losi: dict[str, float] = {}
     for label, workers, policy in (
         ("in_process", 1, "MlpPolicy"),
         ("default", None, "MlpPolicy"),
