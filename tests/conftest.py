@@ -1,10 +1,13 @@
 import functools
 import multiprocessing
 import os
+import pickle
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import filelock
 import pytest
 import torch
 
@@ -83,22 +86,54 @@ def pytest_collection_modifyitems(items) -> None:
 
 class SharedJobs:
     """Slow, self-contained parts of some tests (a seeded computation, or commands writing into their own folder),
-    each computed once per test process, when a test first asks for it, and kept for the others. A test module
-    lists its parts in a ``shared_jobs(items, tmp_path_factory)`` function: ``(key, function, args)`` for its
-    tests among the selected ``items``. The tests run in parallel processes (pytest-xdist, ``-n auto`` in
-    pyproject.toml), so these parts share the cores like any test."""
+    each computed once per session: by the first test process that asks for it, while any other that asks waits for
+    it (a file lock) and reads its result (pickled into the session's shared folder); each process keeps what it
+    read for its later tests. A test module lists its parts in a ``shared_jobs(items, folders)`` function:
+    ``(key, function, args)`` for its tests among the selected ``items``, any folder a part writes into taken from
+    ``folders`` (:class:`SharedFolders`), so that every process plans the same arguments. The tests run in parallel
+    processes (pytest-xdist, ``-n auto`` in pyproject.toml), so these parts share the cores like any test.
 
-    def __init__(self, jobs: list[tuple[str, Callable, tuple]]):
+    :param jobs: ``(key, function, args)`` of every part the session's tests may ask for.
+    :param root: the folder all test processes of the session share, for the results and their locks.
+    """
+
+    def __init__(self, jobs: list[tuple[str, Callable, tuple]], root: Path):
         keys = [key for key, _, _ in jobs]
         assert len(set(keys)) == len(keys), keys
         self._jobs = {key: (fn, args) for key, fn, args in jobs}
         self._results: dict[str, Any] = {}
+        self.root = root
 
     def result(self, key: str):
         if key not in self._results:
-            fn, args = self._jobs[key]
-            self._results[key] = fn(*args)
+            done = self.root / (re.sub(r"[^\w-]+", "_", key) + ".pickle")
+            with filelock.FileLock(f"{done}.lock"):
+                if not done.exists():
+                    fn, args = self._jobs[key]
+                    part = done.with_name(f"{done.name}.part")
+                    part.write_bytes(pickle.dumps(fn(*args)))
+                    part.replace(done)
+                self._results[key] = pickle.loads(done.read_bytes())
         return self._results[key]
+
+
+class SharedFolders:
+    """The folders a ``shared_jobs`` plan gives its parts: ``mktemp(name)`` is the same folder in every test process
+    of the session (one of them runs the part, the others read what it wrote).
+
+    :param root: the folder all test processes of the session share.
+    """
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.given: set[str] = set()
+
+    def mktemp(self, name: str) -> Path:
+        assert name not in self.given, f"a second shared folder named {name!r}"
+        self.given.add(name)
+        path = self.root / name
+        path.mkdir(exist_ok=True)
+        return path
 
 
 def selected(items, test) -> list:
@@ -109,12 +144,16 @@ def selected(items, test) -> list:
 @pytest.fixture(scope="session")
 def shared(request, tmp_path_factory):
     """The session's :class:`SharedJobs`, with every selected module's jobs."""
+    base = tmp_path_factory.getbasetemp()  # under pytest-xdist, each process's own folder in the session's
+    root = (base.parent if "PYTEST_XDIST_WORKER" in os.environ else base) / "shared"
+    root.mkdir(exist_ok=True)
+    folders = SharedFolders(root)
     jobs = []
     for module in dict.fromkeys(getattr(item, "module", None) for item in request.session.items):
         plan = getattr(module, "shared_jobs", None)
         if callable(plan):
-            jobs += plan(request.session.items, tmp_path_factory)
-    return SharedJobs(jobs)
+            jobs += plan(request.session.items, folders)
+    return SharedJobs(jobs, root)
 
 
 @pytest.fixture(scope="session")

@@ -139,9 +139,9 @@ def run_the_readme(folder: Path) -> tuple[Path, list[tuple[str, list[str], int, 
     return folder, ran
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     test = test_readme_commands_run_in_order_and_the_main_job_reruns
-    return [("readme commands", run_the_readme, (tmp_path_factory.mktemp("readme"),))] if selected(items, test) else []
+    return [("readme commands", run_the_readme, (folders.mktemp("readme"),))] if selected(items, test) else []
 
 
 @pytest.mark.slow

@@ -115,7 +115,7 @@ def mirror_game_wins() -> tuple[int, int]:
     return red, blue
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The mirror games, computed once for the tests that share them (tests/conftest.py): seconds of play."""
     return (
         [("lander mirror games", mirror_game_wins, ())]

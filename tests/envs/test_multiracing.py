@@ -347,7 +347,7 @@ def progress_of_the_scripted_drivers() -> tuple[float, float, float]:
     return tuple(scripted_progress(n, range(6)) for n in ("noop", "random", "heuristic"))
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The laps driven alone, computed once for the tests that share them (tests/conftest.py): seconds of driving."""
     jobs = [
         ("racing laps alone", laps_alone, test_heuristic_completes_laps_random_does_not),

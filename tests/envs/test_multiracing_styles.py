@@ -45,7 +45,7 @@ def drive_every_style() -> dict[str, list[dict[str, float]]]:
     return {style: [race(style, seed) for seed in SEEDS] for style in STYLES}
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The styles' races, computed once for the tests that share them (tests/conftest.py): seconds of driving."""
     tests = (test_every_style_is_recognised_from_how_it_drives, test_each_style_has_its_signature)
     return [("racing styles", drive_every_style, ())] if any(selected(items, t) for t in tests) else []

@@ -89,10 +89,10 @@ def local_experiments(folder: Path) -> Path:
     return folder
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     if not selected(items, test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does):
         return []
-    return [("tiny_ray.toml locally", local_experiments, (tmp_path_factory.mktemp("tiny_ray"),))]
+    return [("tiny_ray.toml locally", local_experiments, (folders.mktemp("tiny_ray"),))]
 
 
 @pytest.mark.slow

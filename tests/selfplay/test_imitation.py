@@ -1,6 +1,9 @@
 """The imitation paradigm: behaviour cloning + DAgger of scripted players into PPO's own MlpPolicy."""
 
 import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -21,12 +24,23 @@ def _imitate(out, *extra: str, timesteps: int = 2000) -> None:
     assert main(args) == 0
 
 
-@pytest.fixture(scope="module")
-def clone(tmp_path_factory):
-    """A lander clone of the heuristic team: 4 rounds of 2000 env steps over 4 copies, 10 epochs each."""
-    out = tmp_path_factory.mktemp("imitate") / "clone"
+def make_clone(folder: Path) -> Path:
+    """A lander clone of the heuristic team in ``folder``/clone: 4 rounds of 2000 env steps over 4 copies, 10 epochs
+    each (most of half a minute)."""
+    out = folder / "clone"
     _imitate(out, "--n-envs", "4", "--set", "imitate_rounds=4", "--set", "imitate_epochs=10", timesteps=8000)
     return out
+
+
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
+    """The clone, made once for the tests that share it (tests/conftest.py)."""
+    mine = [item for item in items if item.module is sys.modules[__name__] and "clone" in item.fixturenames]
+    return [("imitation: clone", make_clone, (folders.mktemp("imitate"),))] if mine else []
+
+
+@pytest.fixture(scope="module")
+def clone(shared) -> Path:
+    return shared.result("imitation: clone")
 
 
 def _heuristic_states(seat: str, seed: int, episodes: int) -> tuple[np.ndarray, np.ndarray]:

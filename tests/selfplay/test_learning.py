@@ -59,7 +59,7 @@ def share_leaving_after_training(case: str) -> float:
     return share_of_episodes_leaving(trained_descender(steps, options, seed), options)
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The selected cases' trainings, computed once for the tests that share them (tests/conftest.py)."""
     cases = [
         item.callspec.params["case"]

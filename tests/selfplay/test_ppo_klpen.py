@@ -51,10 +51,10 @@ def learn_cartpole(path: Path) -> tuple[float, float, float, float, Path]:
     return before, after, model.kl_beta, model.kl_target, path
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     if not selected(items, test_learns_cartpole_and_saves_beta):
         return []
-    return [("ppo_klpen cartpole", learn_cartpole, (tmp_path_factory.mktemp("cartpole") / "m.zip",))]
+    return [("ppo_klpen cartpole", learn_cartpole, (folders.mktemp("cartpole") / "m.zip",))]
 
 
 def test_learns_cartpole_and_saves_beta(shared):

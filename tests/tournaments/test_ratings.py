@@ -79,7 +79,7 @@ def intervals_covering_the_truth() -> tuple[int, int]:
     return covered, total
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The simulated tournaments, computed once for the tests that share them (tests/conftest.py): seconds of fits."""
     test = test_bt_intervals_cover_truth_about_95_percent
     return [("bt interval coverage", intervals_covering_the_truth, ())] if selected(items, test) else []

@@ -127,14 +127,12 @@ def run_experiment(folder: Path, body: str) -> Path:
     return folder / "exp"
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     jobs = []
     if selected(items, test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing):
-        jobs.append(
-            ("experiment, two trainings at a time", run_experiment, (tmp_path_factory.mktemp("twin"), TWO_ARMS))
-        )
+        jobs.append(("experiment, two trainings at a time", run_experiment, (folders.mktemp("twin"), TWO_ARMS)))
     if selected(items, test_killed_experiment_resumes_and_trains_every_run_exactly_once):
-        jobs.append(("experiment never killed", run_experiment, (tmp_path_factory.mktemp("never_killed"), KILLED)))
+        jobs.append(("experiment never killed", run_experiment, (folders.mktemp("never_killed"), KILLED)))
     return jobs
 
 

@@ -80,17 +80,17 @@ def report_on_a_warned_tournament(compared: Path, root: Path) -> tuple[list, Pat
     return before, report_on(compared, tournament, root / "report")
 
 
-def shared_jobs(items, tmp_path_factory) -> list[tuple[str, Callable, tuple]]:
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The module's shared runs and reports, computed once for the tests that share them (tests/conftest.py)."""
     needed = {name for item in items if item.module is sys.modules[__name__] for name in item.fixturenames}
     if "compared" not in needed:  # report and warned_report need it too
         return []
-    compared = tmp_path_factory.mktemp("compared")
+    compared = folders.mktemp("compared")
     jobs = [("report: compared runs", train_and_rate, (compared,))]
     if "report" in needed:
         jobs.append(("report: report", report_on, (compared, compared / "tournament", compared / "report")))
     if "warned_report" in needed:
-        jobs.append(("report: warned", report_on_a_warned_tournament, (compared, tmp_path_factory.mktemp("warned"))))
+        jobs.append(("report: warned", report_on_a_warned_tournament, (compared, folders.mktemp("warned"))))
     return jobs
 
 
