@@ -101,12 +101,13 @@ class SharedJobs:
         keys = [key for key, _, _ in jobs]
         assert len(set(keys)) == len(keys), keys
         self._jobs = {key: (fn, args) for key, fn, args in jobs}
+        self._files = {key: root / (re.sub(r"[^\w-]+", "_", key) + ".pickle") for key in keys}
+        assert len(set(self._files.values())) == len(keys), self._files
         self._results: dict[str, Any] = {}
-        self.root = root
 
     def result(self, key: str):
         if key not in self._results:
-            done = self.root / (re.sub(r"[^\w-]+", "_", key) + ".pickle")
+            done = self._files[key]
             with filelock.FileLock(f"{done}.lock"):
                 if not done.exists():
                     fn, args = self._jobs[key]
