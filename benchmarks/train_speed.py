@@ -104,15 +104,14 @@ def main() -> None:
     sb3 = sb3_samples_per_second(args.timesteps, args.n_envs)
     print(f"SB3 PPO on LunarLander-v3: {sb3:,.0f} samples/s ({1e6 / sb3:.0f} us per sample)")
     speeds: dict[str, float] = {}
-    losi: dict[str, float] = {}
+    splits: dict[str, dict[str, float]] = {}
     for label, workers, policy in (
         ("in_process", 1, "MlpPolicy"),
         ("default", None, "MlpPolicy"),
         ("losi", None, "LosiPolicy"),
     ):
-        speeds[label], phases = sct_samples_per_second(args.timesteps, args.n_envs, workers, policy)
-        losi = phases if policy == "LosiPolicy" else losi
-        split = "  ".join(f"{k} {v * 1e6:.0f}" for k, v in phases.items())
+        speeds[label], splits[label] = sct_samples_per_second(args.timesteps, args.n_envs, workers, policy)
+        split = "  ".join(f"{k} {v * 1e6:.0f}" for k, v in splits[label].items())
         print(
             f"lander SCT, 4 {policy} learners, {label} updates: {speeds[label]:,.0f} agent-samples/s; "
             f"us per agent-sample: {split}",
@@ -121,7 +120,7 @@ def main() -> None:
     print(f"RATIO sct_in_process_vs_sb3_ppo={speeds['in_process'] / sb3:.2f}")
     print(f"RATIO sct_vs_sb3_ppo={speeds['default'] / sb3:.2f}")
     print(f"RATIO losi_vs_ppo_env_steps={speeds['losi'] / speeds['default']:.2f}")
-    mlp = 1 / speeds["default"]  # seconds per agent-sample
+    mlp, losi = 1 / speeds["default"], splits["losi"]  # seconds per agent-sample
     print(f"RATIO losi_ceiling_vs_ppo_env_steps={mlp / (mlp + losi['(GRU act'] + losi['(GRU update']):.2f}")
 
 

@@ -34,8 +34,8 @@ def make_clone(folder: Path) -> Path:
 
 def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The clone, made once for the tests that share it (tests/conftest.py)."""
-    mine = [item for item in items if item.module is sys.modules[__name__] and "clone" in item.fixturenames]
-    return [("imitation: clone", make_clone, (folders.mktemp("imitate"),))] if mine else []
+    wanted = any(item.module is sys.modules[__name__] and "clone" in item.fixturenames for item in items)
+    return [("imitation: clone", make_clone, (folders.mktemp("imitate"),))] if wanted else []
 
 
 @pytest.fixture(scope="module")
