@@ -163,7 +163,7 @@ def interval(values: list[float]) -> str:
 
 # --- the runs of one seed (trained, then judged; --jobs seeds at a time) -------------------
 def per_seed(args, fn, *extra) -> list[Path]:
-    """``fn(args, seed, *extra)`` for every seed, ``--jobs`` at a time in spawned processes
+    """``fn(args, seed, *extra)`` for every seed, ``--jobs`` at a time in worker processes
     (:func:`selfplay.commands.experiment.job_pool`); the results in the seeds' order (whatever finished first, the
     judgements are cached per checkpoint and the same)."""
     if args.jobs == 1 or len(args.seeds) == 1:

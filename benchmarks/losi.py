@@ -310,7 +310,7 @@ def one_run(arm: str, seed: int, args) -> tuple[pd.DataFrame, list[dict], pd.Dat
 
 
 def train_and_play(args) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Every (arm, seed) run of :func:`one_run`, ``--jobs`` at a time in spawned processes (the window arms,
+    """Every (arm, seed) run of :func:`one_run`, ``--jobs`` at a time in worker processes (the window arms,
     three times slower, first); the results are gathered in the arms' order, not the order they finished."""
     runs = [(arm, seed) for arm in ARMS for seed in args.seeds]
     slow_first = sorted(runs, key=lambda run: run[0] not in WINDOW_ARMS)

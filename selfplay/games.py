@@ -10,7 +10,6 @@ base seed, whatever runs them.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 from collections.abc import Callable
 from typing import Any
 
@@ -18,6 +17,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from envs.registry import get_env
+from selfplay.processes import worker_context
 
 StepResult = tuple[list[dict], list[dict], list[bool], list[bool], list[dict]]
 """Per copy: observations, rewards, episode ended, ended by truncation, infos (per seat)."""
@@ -116,7 +116,7 @@ def _worker(remote, make: Callable[[], ParallelEnv], base_seed: int, index: int)
 class SubprocGames(Games):
     """The same interface with one worker process per copy.
 
-    :param make: builds one game; picklable, since every worker gets it (``forkserver``), e.g. a
+    :param make: builds one game; picklable, since every worker gets it (:mod:`selfplay.processes`), e.g. a
         :class:`GameFactory`.
     :param n: copies, and worker processes.
     :param base_seed: every copy's episode seeds are drawn from it (:func:`episode_seed`).
@@ -127,7 +127,7 @@ class SubprocGames(Games):
         self._describe(env)
         env.close()
         self.n = n
-        ctx = mp.get_context("forkserver")
+        ctx = worker_context()
         self.remotes, self.processes = [], []
         for k in range(n):
             parent, child = ctx.Pipe()

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-import multiprocessing as mp
 import os
 import time
 from typing import Any
@@ -34,6 +33,7 @@ from stable_baselines3.common.logger import Logger
 from selfplay import sb3_internals
 from selfplay.fused_ppo import fusion_key, train_fused
 from selfplay.learners import Learner, train_with_rng
+from selfplay.processes import worker_context
 
 
 def default_workers(n_learners: int, device: str) -> int:
@@ -71,7 +71,7 @@ class UpdatePool:
             self._start(torch_threads)
 
     def _start(self, torch_threads: int) -> None:
-        ctx = mp.get_context("forkserver")  # as SB3's SubprocVecEnv: never fork a process that holds threads
+        ctx = worker_context()
         for k in range(1, self.workers):
             mine, theirs = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(theirs, torch_threads), daemon=True, name=f"selfplay-update-{k}")

@@ -28,6 +28,7 @@ from selfplay.acting import Actors, Cell, Forward
 from selfplay.checkpoints import load_policy
 from selfplay.cluster import RayExecutor, connected, task_result
 from selfplay.learners import unchecked_distributions
+from selfplay.processes import worker_context
 from selfplay.run import Player, PolicyRecord
 from tournaments.store import MatchRecord
 
@@ -390,7 +391,7 @@ class WorkerPool:
     """Worker processes that play games, at most ``BATCH`` a chunk; the caller writes the rows as each chunk comes
     back (one writer). Workers are forked where the OS can (Linux) when the pool opens, before any progress
     display starts a thread, so they start at once with the cache's policies loaded; elsewhere (or on a GPU) they
-    start fresh (forkserver) and load the policies from the checkpoints.
+    start from :mod:`selfplay.processes` and load the policies from the checkpoints.
 
     :param cache: the policies: forked workers inherit those loaded, fresh ones load them again from its records
         on its device
@@ -403,7 +404,7 @@ class WorkerPool:
         forking = "fork" in mp.get_all_start_methods() and cache.device == "cpu"  # never fork a CUDA context
         _INHERITED = cache if forking else None
         try:
-            self.pool = mp.get_context("fork" if forking else "forkserver").Pool(workers)
+            self.pool = (mp.get_context("fork") if forking else worker_context()).Pool(workers)
         finally:
             _INHERITED = None
 

@@ -54,6 +54,7 @@ from selfplay.commands.train import Plan, holds_config, init_sources, train
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
 from selfplay.paradigms import check_scripted, playable_scripted
+from selfplay.processes import worker_context
 from selfplay.progress import UPDATE_EVERY, RunsProgress
 from selfplay.run import RUN_FILE, RunRecord, scripted_player
 from tournaments.tournament import TournamentConfig, run_tournament
@@ -67,7 +68,6 @@ TOURNAMENT_DEFAULTS: dict[str, Any] = {"checkpoints": "all", "seeds": 2, "learni
 report's anchor verdicts need: :data:`selfplay.commands.reports.experiment.ANCHOR_GAMES`)."""
 LOG_FILE = "experiment.jsonl"
 """One line per run started, resumed, finished or found finished: the experiment's own history."""
-WATCH_PARENT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -415,7 +415,7 @@ def _train_all(
 
 @contextlib.contextmanager
 def _executor(backend: str, jobs: int, device: str):
-    """``(pool, progress queue, whether jobs get the queue as an argument)``: ``jobs`` spawned processes that
+    """``(pool, progress queue, whether jobs get the queue as an argument)``: ``jobs`` worker processes that
     watch this one, or Ray tasks of one CPU (and one GPU on cuda) each."""
     if backend == "ray":
         from ray.util.queue import Queue  # deferred: Ray is an optional extra
@@ -424,23 +424,23 @@ def _executor(backend: str, jobs: int, device: str):
             yield tasks, Queue(actor_options={"num_cpus": 0}), True
         return
 
-    progress = mp.get_context("spawn").Queue()
+    progress = worker_context().Queue()
     with job_pool(jobs, _job_started, (progress,)) as pool:
         yield pool, progress, False
 
 
 def job_pool(jobs: int, initializer: Callable[..., None] | None = None, initargs: tuple = ()) -> ProcessPoolExecutor:
-    """``jobs`` spawned worker processes for trainings, each ending itself when this process dies.
+    """``jobs`` worker processes for trainings (:mod:`selfplay.processes`), each ending itself when this process dies.
 
     A worker orphaned by a killed parent would go on training a run that the next invocation resumes too: two
-    writers on one folder. So every worker watches its parent (:func:`watch_parent`) before ``initializer``.
+    writers on one folder. So every worker watches this process (:func:`watch_parent`) before ``initializer``.
 
     :param jobs: worker processes.
     :param initializer: called in each worker after the watch starts, with ``initargs``.
     :param initargs: positional arguments of ``initializer``
     """
     return ProcessPoolExecutor(
-        jobs, mp_context=mp.get_context("spawn"), initializer=_watched, initargs=(initializer, initargs)
+        jobs, mp_context=worker_context(__name__), initializer=_watched, initargs=(initializer, initargs)
     )
 
 
@@ -495,12 +495,16 @@ def _job_started(queue) -> None:
 
 
 def watch_parent() -> None:
-    """End this process (exit status 1) within :data:`WATCH_PARENT_S` of its parent's death."""
-    parent = os.getppid()
+    """End this worker process (exit status 1) as soon as the process that started it dies.
+
+    The worker's OS parent is the forkserver, which outlives a killed caller while any of its workers lives; the
+    caller itself is ``multiprocessing.parent_process()``, whose sentinel closes when it dies.
+    """
+    parent = mp.parent_process()
+    assert parent is not None, "watch_parent runs in a worker process"
 
     def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(WATCH_PARENT_S)
+        parent.join()
         os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()

@@ -163,8 +163,8 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, s
     finished_before = {
         run.name: checkpoint_times(exp)
         for run in exp.glob("*_s*")
-        if json.loads((run / "run.json").read_text())["status"] == "finished"
-    }
+        if (run / "run.json").exists() and json.loads((run / "run.json").read_text())["status"] == "finished"
+    }  # a run killed as it started may hold no run.json yet
     assert 0 < len(finished_before) < 6
 
     assert main(["experiment", str(path), "--jobs", "2", "--no-progress"]) == 0
