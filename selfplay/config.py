@@ -9,6 +9,7 @@ import ast
 import copy
 import dataclasses
 import importlib.util
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,8 @@ POLICY_TYPES = ("MlpPolicy", "CnnPolicy", "MlpLstmPolicy", "CnnLstmPolicy", "Los
 LOSI's contrastive term (selfplay.losi)."""
 IMAGE_POLICIES = ("CnnPolicy", "CnnLstmPolicy")
 RECURRENT_POLICIES = ("MlpLstmPolicy", "CnnLstmPolicy")
+ENTROPY_SOFTMAX = ("plain", "beta", "annealed")
+"""``PPOConfig.entropy_softmax`` values: seed 003's three entropy-regularisation variants (selfplay.exploration)."""
 CONTEXT_ENCODERS = ("gru", "mlp")
 """``PPOConfig.context_encoder`` values: what reads a LosiPolicy's window (selfplay.losi)."""
 
@@ -85,7 +88,33 @@ class PPOConfig:
     clip_range: float = 0.2
     """PPO clipping parameter."""
     ent_coef: float = 0.0
-    """Entropy bonus coefficient."""
+    """Entropy bonus coefficient (beta); with exploration_steps, where its schedule starts."""
+    ent_coef_end: float = 0.0
+    """The entropy coefficient after exploration_steps (linear from ent_coef; seed 003 anneals beta from 1.0
+    to 0.05 over its first 50k steps and then holds it). Ignored while exploration_steps is 0."""
+    entropy_softmax: str = "plain"
+    """Which distribution's entropy the bonus rewards (seed 003's three variants; discrete seats): plain (the
+    policy's own, -beta H(pi)), beta (of softmax(logits / beta): the softmax temperature tied to the current
+    coefficient) or annealed (of softmax(logits * beta / sigma), sigma decaying from 1000 to 1 over
+    exploration_steps). The policy still acts from its own softmax: only the regulariser is tempered."""
+    epsilon: float = 0.0
+    """Epsilon mixture: the policy acts from (1 - eps) pi + eps uniform (uniform over the action Box for
+    continuous seats), and PPO stores and optimises that mixture's log-probability; 0 is off. With
+    exploration_steps, where its schedule starts (seed 003: 1.0 to 0.05 over 50k steps)."""
+    epsilon_end: float = 0.0
+    """The epsilon after exploration_steps (linear from epsilon). Ignored while exploration_steps is 0."""
+    temperature: float = 1.0
+    """Boltzmann exploration (discrete seats): the policy acts from softmax(logits / temperature); 1 is off.
+    With exploration_steps, where its schedule starts (seed 003: 1000 to 0.05 over 50k steps)."""
+    temperature_end: float = 1.0
+    """The temperature after exploration_steps (linear from temperature). Ignored while exploration_steps is 0."""
+    ucb_c: float = 0.0
+    """UCB1-style count bonus (discrete seats): c sqrt(2 ln t / N_t(a)) added to each action's logit, t the
+    policy's actions so far and N_t(a) how often it took a; sampled, not argmax, so PPO keeps a log-probability.
+    0 is off."""
+    exploration_steps: int = 0
+    """Env steps of the policy (summed over the copies) over which ent_coef, epsilon and temperature move
+    linearly to their _end values, then hold; 0 keeps the start values throughout."""
     vf_coef: float = 0.5
     """Value loss coefficient."""
     max_grad_norm: float = 0.5
@@ -154,12 +183,68 @@ class PPOConfig:
             raise UsageError(f"{who}.net_arch must be a list of positive layer sizes, got {list(self.net_arch)}")
         if self.clone_kl < 0 or self.clone_kl_end < 0 or self.clone_kl_steps < 0:
             raise UsageError(f"{who}: clone_kl, clone_kl_end and clone_kl_steps must be >= 0")
+        self._validate_exploration(who)
         if not self.clone_std_floor >= 0:
             raise UsageError(f"{who}.clone_std_floor must be >= 0, got {self.clone_std_floor}")
         if self.batch_size < 2:  # SB3 asserts it: a minibatch of 1 has no advantage spread to normalise by
             raise UsageError(
                 f"{who}.batch_size must be at least 2 (SB3 normalises advantages per minibatch), got {self.batch_size}"
             )
+
+    def _validate_exploration(self, who: str) -> None:
+        """A one-line UsageError for an exploration setting out of range (:mod:`selfplay.exploration`)."""
+        if self.entropy_softmax not in ENTROPY_SOFTMAX:
+            raise UsageError(
+                f"{who}.entropy_softmax must be one of {', '.join(ENTROPY_SOFTMAX)}, got {self.entropy_softmax!r}"
+            )
+        if not (0 <= self.epsilon <= 1 and 0 <= self.epsilon_end <= 1):
+            raise UsageError(
+                f"{who}: epsilon and epsilon_end must be in [0, 1], got {self.epsilon}, {self.epsilon_end}"
+            )
+        if not (self.temperature > 0 and self.temperature_end > 0):
+            raise UsageError(
+                f"{who}: temperature and temperature_end must be positive, got {self.temperature}, "
+                f"{self.temperature_end}"
+            )
+        if self.ent_coef < 0 or self.ent_coef_end < 0 or self.ucb_c < 0 or self.exploration_steps < 0:
+            raise UsageError(f"{who}: ent_coef, ent_coef_end, ucb_c and exploration_steps must be >= 0")
+        if self.exploration_steps > 0:
+            for name in ("ent_coef", "epsilon", "temperature"):
+                start, end = getattr(self, name), getattr(self, f"{name}_end")
+                if end > start:
+                    raise UsageError(f"{who}: {name}_end {end} above {name} {start}: its schedule must decay")
+        if self.entropy_softmax != "plain" and min(self.ent_coef, self.ent_coef_end) <= 0:
+            raise UsageError(f"{who}.entropy_softmax {self.entropy_softmax} needs ent_coef and ent_coef_end > 0")
+
+    @property
+    def explores(self) -> bool:
+        """Whether the policy acts or regularises otherwise than plain PPO: an epsilon mixture, a temperature, a
+        count bonus or a tempered entropy (its model then has a :class:`selfplay.exploration.ExploringPolicy`)."""
+        temperatures = {self.temperature, self.temperature_end if self.exploration_steps else self.temperature}
+        epsilons = {self.epsilon, self.epsilon_end if self.exploration_steps else self.epsilon}
+        return temperatures != {1.0} or epsilons != {0.0} or self.ucb_c > 0 or self.entropy_softmax != "plain"
+
+    def check_actions(self, space: Any, who: str) -> None:
+        """UsageError unless this policy's exploration fits a seat acting in ``space``.
+
+        :param space: the seat's action space (a gymnasium space)
+        :param who: what the message names, e.g. ``policy NAME``
+        """
+        discrete = type(space).__name__ == "Discrete"
+        discrete_only = {
+            "temperature": self.temperature != 1 or (self.exploration_steps and self.temperature_end != 1),
+            "ucb_c": self.ucb_c > 0,
+            "entropy_softmax": self.entropy_softmax != "plain",
+        }
+        for name, used in discrete_only.items():
+            if used and not discrete:
+                raise UsageError(f"{who}: {name} needs a Discrete action space, the seat acts in {space}")
+        bounds = [] if discrete else [*space.low.flatten().tolist(), *space.high.flatten().tolist()]
+        bounded = all(math.isfinite(x) for x in bounds)
+        if self.explores and not (discrete or type(space).__name__ == "Box" and bounded):
+            raise UsageError(f"{who}: epsilon needs a Discrete or a bounded Box action space, the seat acts in {space}")
+        if self.explores and (self.recurrent or self.losi):
+            raise UsageError(f"{who}: exploration settings need MlpPolicy or CnnPolicy, not {self.policy}")
 
     def check_rollout(self, n_envs: int, who: str = "ppo") -> None:
         """UsageError unless a rollout of ``n_steps * n_envs`` samples is one SB3 can train on.

@@ -37,6 +37,7 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from envs.registry import get_env
 from selfplay.acting import Actors, by_seat
 from selfplay.atomic import write_arrays
+from selfplay.exploration import Explorer
 from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
 from selfplay.learners import Learner, RecurrentLearner, RewardScaler, make_learner, unchecked_distributions
@@ -117,6 +118,9 @@ class Engine:
     window of transitions on a vector one); missing = 1."""
     anchors: dict[str, Any] = field(default_factory=dict)
     """Per learning policy: the :class:`~selfplay.learners.CloneAnchor` whose KL it pays (runs from a clone)."""
+    explorers: dict[str, Explorer] = field(default_factory=dict)
+    """Per learning policy: its exploration schedules and counts (:mod:`selfplay.exploration`); missing = plain
+    PPO."""
     checkpoint_steps: list[int] = field(default_factory=list)
     save_checkpoint: Callable[[Engine], None] | None = None
     on_step: list[StepHook] = field(default_factory=list)
@@ -170,7 +174,14 @@ class Engine:
             if self.normalize_reward.get(name):
                 scaler = RewardScaler(self.n_envs, model.gamma, self.scaler_states.get(name))
             learners[name] = make_learner(
-                name, model, self.n_envs, total, scaler, seed=self._learner_seed(name), anchor=self.anchors.get(name)
+                name,
+                model,
+                self.n_envs,
+                total,
+                scaler,
+                seed=self._learner_seed(name),
+                anchor=self.anchors.get(name),
+                explorer=self.explorers.get(name),
             )
             if name in self.rollouts:
                 learners[name].restore_rollout(*self.rollouts[name])

@@ -33,6 +33,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs
 from stable_baselines3.common.utils import obs_as_tensor
 
 from selfplay import sb3_internals
+from selfplay.exploration import Explorer
 
 REWARD_CLIP = 10.0  # scaled rewards are clipped to +-this (VecNormalize's clip_reward)
 
@@ -139,6 +140,7 @@ class Learner:
         the global generator's current state
     :param anchor: the KL it pays towards the clone it started from (runs whose ``--init`` is an imitation run);
         None: none
+    :param explorer: its exploration schedules and counts (:mod:`selfplay.exploration`); None: plain PPO
     """
 
     def __init__(
@@ -150,10 +152,12 @@ class Learner:
         scaler: RewardScaler | None = None,
         seed: int | None = None,
         anchor: CloneAnchor | None = None,
+        explorer: Explorer | None = None,
     ):
         self.name, self.model, self.n_envs = name, model, n_envs
         self.scaler = scaler
         self.anchor = anchor
+        self.explorer = explorer
         self.rng_state = np.random.RandomState(seed).get_state(legacy=False) if seed is not None else _global_state()
         """This learner's stream of NumPy's global generator, which SB3's ``train()`` shuffles with (``seed``
         None: the global generator's current state, where SB3's own ``learn`` would continue from)."""
@@ -180,6 +184,8 @@ class Learner:
         """
         self.buffer.reset()
         self.restart(obs)
+        if self.explorer is not None:
+            self.explorer.start_rollout(self.model)
 
     def restart(self, obs: np.ndarray) -> None:
         """New episodes in every copy, starting from ``obs``; the rollout in progress goes on.
@@ -201,14 +207,18 @@ class Learner:
             elif isinstance(value, dict):  # a dict observation space's buffer
                 arrays |= {f"{key}/{k}": v[:pos] for k, v in value.items() if isinstance(v, np.ndarray)}
         kl = self.anchor.kl if self.anchor is not None else []
-        return arrays, {"pos": pos, "rollouts": self.rollouts, "iteration": self.iteration, "clone_kl": list(kl)}
+        counters = {"pos": pos, "rollouts": self.rollouts, "iteration": self.iteration, "clone_kl": list(kl)}
+        if self.explorer is not None:
+            counters["exploration"] = self.explorer.state()
+        return arrays, counters
 
     def restore_rollout(self, arrays: dict[str, np.ndarray], counters: dict[str, Any]) -> None:
         """Continue the rollout :meth:`rollout_state` saved (then :meth:`restart` from the games' observations).
 
         :param arrays: the buffer's filled rows by field, as :meth:`rollout_state` gave them (a dict observation's
             as ``FIELD/KEY``); ValueError where they do not fit this learner's buffer
-        :param counters: ``pos``, ``rollouts``, ``iteration`` and ``clone_kl``, as :meth:`rollout_state` gave them
+        :param counters: ``pos``, ``rollouts``, ``iteration``, ``clone_kl`` (and ``exploration`` for a learner that
+            explores), as :meth:`rollout_state` gave them
         """
         self.buffer.reset()
         pos = int(counters["pos"])
@@ -223,6 +233,11 @@ class Learner:
         self.rollouts, self.iteration = int(counters["rollouts"]), int(counters["iteration"])
         if self.anchor is not None:
             self.anchor.kl = [float(x) for x in counters["clone_kl"]]
+        if self.explorer is not None:
+            if "exploration" in counters:
+                self.explorer.restore(counters["exploration"], self.model)
+            else:  # saved before the run explored: the rollout starts its schedules here
+                self.explorer.start_rollout(self.model)
 
     def act(self) -> np.ndarray:
         """The policy's actions for the current observations, clipped to a Box action space."""
@@ -244,6 +259,8 @@ class Learner:
         if values is not None and log_probs is not None:
             self.values, self.log_probs = values, log_probs
         self.actions = actions.cpu().numpy()
+        if self.explorer is not None:
+            self.explorer.observe(self.actions)
         if self.low is not None:
             return np.clip(self.actions, self.low, self.high)
         return self.actions
@@ -304,6 +321,8 @@ class Learner:
         sb3_internals.update_progress_remaining(self.model)
         if self.anchor is not None:
             self.anchor.log(self.model.logger, self.model.num_timesteps)
+        if self.explorer is not None:
+            self.explorer.log(self.model.logger)
 
     def train(self) -> None:
         """The model's own ``train()`` on the prepared buffer, shuffling with this learner's stream."""
@@ -315,6 +334,8 @@ class Learner:
         self.iteration += 1
         self.buffer.reset()
         self.model.policy.set_training_mode(False)
+        if self.explorer is not None:
+            self.explorer.start_rollout(self.model)
 
     def _forward(self, obs: PyTorchObs) -> torch.Tensor:
         """The policy's actions for ``obs``; keeps the values and log-probs the buffer stores with them."""
@@ -345,6 +366,7 @@ class RecurrentLearner(Learner):
     :param scaler: as for :class:`Learner`
     :param seed: as for :class:`Learner`
     :param anchor: as for :class:`Learner`
+    :param explorer: as for :class:`Learner`
     """
 
     def __init__(
@@ -356,8 +378,9 @@ class RecurrentLearner(Learner):
         scaler: RewardScaler | None = None,
         seed: int | None = None,
         anchor: CloneAnchor | None = None,
+        explorer: Explorer | None = None,
     ):
-        super().__init__(name, model, n_envs, total_timesteps, scaler, seed, anchor)
+        super().__init__(name, model, n_envs, total_timesteps, scaler, seed, anchor, explorer)
         self.lstm_states = self._zero_states()
         self.next_states = self.lstm_states
 
@@ -455,6 +478,7 @@ def make_learner(
     scaler: RewardScaler | None = None,
     seed: int | None = None,
     anchor: CloneAnchor | None = None,
+    explorer: Explorer | None = None,
 ) -> Learner:
     """The learner for ``model``: a :class:`RecurrentLearner` for sb3-contrib's recurrent policies, else a plain one.
 
@@ -465,6 +489,7 @@ def make_learner(
     :param scaler: divides the seat's rewards; None: unscaled
     :param seed: seeds the learner's NumPy stream for ``train()``; None: the global generator's current state
     :param anchor: the KL it pays towards the clone it started from; None: none
+    :param explorer: its exploration schedules and counts; None: plain PPO
     """
     kind = RecurrentLearner if isinstance(model.policy, RecurrentActorCriticPolicy) else Learner
-    return kind(name, model, n_envs, total_timesteps, scaler, seed, anchor)
+    return kind(name, model, n_envs, total_timesteps, scaler, seed, anchor, explorer)

@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from selfplay import sb3_internals
 from selfplay.atomic import write_atomic
 from selfplay.config import RECURRENT_POLICIES, PPOConfig
+from selfplay.exploration import EXPLORING_POLICIES
 from selfplay.losi import LOSI_ALGOS, LosiExtractor
 from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty, RecurrentPPOKLPenalty
@@ -178,8 +179,11 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
     if ppo.losi:
         extra |= {"nce_lambda_max": ppo.losi_lambda_max, "nce_beta": ppo.losi_beta}
         losi = losi_sizes(obs_space, ppo.context_window, ppo.losi_prototypes, ppo.context_encoder)
+    policy: Any = "MlpPolicy" if ppo.losi else ppo.policy
+    if ppo.explores:
+        policy = EXPLORING_POLICIES[ppo.policy]  # checked by PPOConfig.check_actions: MlpPolicy or CnnPolicy
     return ALGOS[algo_key(ppo)](
-        "MlpPolicy" if ppo.losi else ppo.policy,
+        policy,
         placeholder_vec_env(model_observation_space(ppo, obs_space, act_space), act_space, n_envs),
         learning_rate=ppo.learning_rate,
         n_steps=ppo.n_steps,

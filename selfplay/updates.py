@@ -31,6 +31,7 @@ import torch
 from stable_baselines3.common.logger import Logger
 
 from selfplay import sb3_internals
+from selfplay.exploration import ExploringPolicy
 from selfplay.fused_ppo import fusion_key, train_fused
 from selfplay.learners import Learner, train_with_rng
 from selfplay.processes import worker_context
@@ -150,14 +151,20 @@ def _saved(model) -> bytes:
 
 
 def _train_state(model) -> dict[str, Any]:
-    """What ``train()`` changes besides the weights: SB3's update counter and an algorithm's ``TRAIN_STATE``."""
+    """What ``train()`` reads or changes besides the weights: SB3's update counter, an algorithm's
+    ``TRAIN_STATE``, the entropy coefficient and the policy's exploration (both scheduled per rollout:
+    :mod:`selfplay.exploration`)."""
     extra = {k: getattr(model, k) for k in getattr(model, "TRAIN_STATE", ())}
-    return {"n_updates": sb3_internals.add_updates(model, 0)} | extra
+    if isinstance(model.policy, ExploringPolicy):
+        extra["exploration"] = model.policy.exploration
+    return {"n_updates": sb3_internals.add_updates(model, 0), "ent_coef": model.ent_coef} | extra
 
 
 def _set_train_state(model, state: dict[str, Any]) -> None:
     state = dict(state)
     sb3_internals.add_updates(model, state.pop("n_updates") - sb3_internals.add_updates(model, 0))
+    if "exploration" in state:
+        model.policy.exploration = state.pop("exploration")
     for key, value in state.items():
         setattr(model, key, value)
 

@@ -19,6 +19,7 @@ from selfplay.config import TrainConfig
 from selfplay.devices import resolve_device
 from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine
 from selfplay.errors import UsageError
+from selfplay.exploration import Explorer
 from selfplay.imitation import Imitation, check_imitation
 from selfplay.learners import CloneAnchor
 from selfplay.logs import policy_logger, truncate_progress
@@ -90,6 +91,7 @@ class Plan:
             )
         for name in self.spaces:
             cfg.ppo_for(name).check_fits(self.spaces[name][0], f"policy {name}")
+            cfg.ppo_for(name).check_actions(self.spaces[name][1], f"policy {name}")
         self.policy_records = {name: self._record(name, seat) for name, seat in self.paradigm.policies.items()}
         if self.paradigm.name == "imitate":
             check_imitation(cfg, self.entry, probe, {name: cfg.ppo_for(name) for name in self.spaces})
@@ -351,6 +353,21 @@ def clone_anchors(plan: Plan, device: str) -> dict[str, Any]:
     return anchors
 
 
+def explorers(plan: Plan) -> dict[str, Explorer]:
+    """Each learner's exploration schedules and counts, for policies whose settings explore or schedule the entropy
+    coefficient (:mod:`selfplay.exploration`).
+
+    :param plan: the run; frozen policies and plain PPO ones get none
+    :return: learner name -> its :class:`~selfplay.exploration.Explorer`
+    """
+    found = {}
+    for name, (_, action_space) in plan.spaces.items():
+        ppo = plan.cfg.ppo_for(name)
+        if name not in plan.paradigm.frozen and (ppo.explores or ppo.exploration_steps > 0):
+            found[name] = Explorer(ppo, action_space)
+    return found
+
+
 def _opponent_pool(start: _Start) -> OpponentPool | None:
     """The pool of past opponents, for paradigms that play snapshots or keep an anchor (none for ``latest``)."""
     cfg, slots = start.plan.cfg, [sl for ph in start.plan.paradigm.phases for sl in ph.slots]
@@ -418,6 +435,7 @@ def _engine(
         mixture_policies=_mixture_policies(start.plan, device=start.plan.device) if mixture is not None else {},
         frame_stacks={name: cfg.ppo_for(name).steps_seen for name in models},
         anchors=clone_anchors(start.plan, start.plan.device),
+        explorers=explorers(start.plan),
         checkpoint_steps=[s for s in cfg.checkpoint_steps() if s > state.env_steps or state.env_steps == 0],
         save_checkpoint=save,
     )

@@ -622,6 +622,20 @@ def test_pixel_policies_train_under_sct_and_save_checkpoints(policy, extra, rota
         (["--set", "ppo.policy=TransformerPolicy"], "ppo.policy must be one of"),
         (["--set", "ppo.kl_tolerance=1.5"], "ppo.kl_tolerance must be in [0, 1)"),
         (["--set", "pool=history"], "pool history is for paradigms selfplay and fot, not sct"),
+        (["--set", "ppo.epsilon=1.5"], "ppo: epsilon and epsilon_end must be in [0, 1], got 1.5, 0.0"),
+        (["--set", "ppo.temperature=0"], "ppo: temperature and temperature_end must be positive"),
+        (
+            ["--set", "ppo.epsilon=0.1", "--set", "ppo.epsilon_end=0.5", "--set", "ppo.exploration_steps=100"],
+            "ppo: epsilon_end 0.5 above epsilon 0.1: its schedule must decay",
+        ),
+        (["--set", "ppo.entropy_softmax=huge"], "ppo.entropy_softmax must be one of plain, beta, annealed"),
+        (["--set", "ppo.entropy_softmax=beta"], "ppo.entropy_softmax beta needs ent_coef and ent_coef_end > 0"),
+        (["--env", "racing", "--set", "ppo.temperature=2"], "policy car_0: temperature needs a Discrete action space"),
+        (["--env", "racing", "--set", "ppo.ucb_c=1"], "policy car_0: ucb_c needs a Discrete action space"),
+        (
+            ["--set", "ppo.policy=MlpLstmPolicy", "--set", "ppo.epsilon=0.1"],
+            "exploration settings need MlpPolicy or CnnPolicy, not MlpLstmPolicy",
+        ),
     ],
 )
 def test_policy_type_that_does_not_fit_one_line_exit_2(argv, message, tmp_path, capsys):
@@ -677,6 +691,12 @@ RESUME_CASES = {
     "a mixture of strategies": ("fot", 96, ["--set", "pool=mixture", "--set", "pool_mixture=heuristic,random,default"]),
     "racing, alternating turns": ("alternating", 288, ["--env", "racing"]),
     "recurrent policies": ("sct", 192, ["--set", "ppo.policy=MlpLstmPolicy", "--set", "ppo.lstm_hidden_size=8"]),
+    "exploring policies, mid-schedule": (
+        "sct",
+        192,
+        [f"--set=ppo.{s}" for s in ("exploration_steps=400", "epsilon=0.6", "epsilon_end=0.1", "ucb_c=0.5")]
+        + [f"--set=ppo.{s}" for s in ("temperature=3", "ent_coef=0.2", "ent_coef_end=0.01", "entropy_softmax=beta")],
+    ),
 }
 """Paradigm, the checkpoint the kill comes after, extra flags (INIT: a finished run to start from)."""
 
