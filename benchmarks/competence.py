@@ -104,10 +104,11 @@ class _Timed:
             raise _Pause
 
 
-def trained(out: Path, settings: dict[str, Any], until: int | None = None, progress: bool = True) -> Path:
-    """The run folder ``out`` trained (or resumed) on ``settings``, up to ``until`` env steps this time; a finished
-    run of the same config is reused, and one of another config refused (:func:`selfplay.commands.train.train`)."""
-    cfg = TrainConfig.from_dict(settings)
+def trained(out: Path, settings: dict[str, Any] | TrainConfig, until: int | None = None, progress: bool = True) -> Path:
+    """The run folder ``out`` trained (or resumed) on ``settings`` (a TrainConfig or its fields), up to ``until``
+    env steps this time; a finished run of the same config is reused, and one of another config refused
+    (:func:`selfplay.commands.train.train`)."""
+    cfg = settings if isinstance(settings, TrainConfig) else TrainConfig.from_dict(settings)
     timed = _Timed(out, until)
     try:
         train(cfg, out=out, progress=progress, hooks={"on_step": [timed]})

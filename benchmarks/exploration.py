@@ -1,0 +1,183 @@
+"""Seed 003's exploration strategies on PPO seats, compared over seeds: ``experiments/lander_exploration.toml``.
+
+    python benchmarks/exploration.py train --until 150000  # the clones, then every arm to 150k (resumable)
+    python benchmarks/exploration.py table                 # per-seed AUC table and the RATIO lines
+    python benchmarks/exploration.py report                # once every run is finished: the experiment's
+                                                           # tournament and report, and its head-to-head table
+    python benchmarks/exploration.py carry                 # keep the judgements and restart points in the repository
+
+The runs are the experiment file's own (``OUT/ARM_sSEED``, its config exactly), so ``selfplay experiment
+experiments/lander_exploration.toml`` finds them finished and goes on to its tournament and report. This
+benchmark trains them ``--jobs`` seeds at a time (each seed's clone, then its arms one by one), each arm up to
+``--until`` env steps per call (the budget spread over sessions; ``carry`` commits what the next session needs,
+:mod:`carry`), and judges every checkpoint of every arm, each colour, against the heuristic team on 20 held-out
+seeds x 2 colours (the competence benchmark's judgement, cached as JSON).
+
+Metrics (fixed in the experiment file before it ran): per run, the area under its score-against-the-heuristic
+curve over the checkpoints (trapezoid over the fraction of the budget, so 0 to 1; the mean of the red and the
+blue team's), and per seed the ratio of two arms' areas. ``RATIO entropy_vs_eps_auc`` is AUC(entropy) /
+AUC(epsilon), ``RATIO entropy_vs_baseline_auc`` AUC(entropy) / AUC(baseline): the mean of the per-seed ratios
+with its t 95% interval over the seeds (3 seeds: 4.3 standard errors each side).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import carry
+import numpy as np
+import pandas as pd
+from competence import interval, judged, judged_steps, trained
+
+from selfplay.commands.experiment import ExperimentConfig, RunSpec, default_jobs, job_pool, load_experiment
+from selfplay.commands.reports.seeds import t_interval
+from selfplay.errors import UsageError
+from selfplay.run import RunRecord
+from tournaments.competence import YARDSTICK
+
+STUDY = Path(__file__).parent.parent / "experiments" / "lander_exploration.toml"
+GAMES = 20  # held-out game seeds per judgement, each played with the colours swapped
+SIDES = ("red", "blue")
+BASE_ARMS = ("clone",)  # trained whole, never judged: the start of every arm
+RATIOS = {"entropy_vs_eps_auc": ("entropy", "epsilon"), "entropy_vs_baseline_auc": ("entropy", "baseline")}
+
+
+def seed_runs(study: ExperimentConfig, seed: int) -> list[RunSpec]:
+    """The seed's runs in training order (its clone first)."""
+    return [spec for spec in study.runs() if spec.seed == seed]
+
+
+def train_seed(study_file: Path, seed: int, until: int | None) -> int:
+    """Train the seed's runs (each arm up to ``until`` env steps this time) and judge every arm checkpoint."""
+    study = load_experiment(study_file)
+    for spec in seed_runs(study, seed):
+        base = spec.arm in BASE_ARMS
+        trained(spec.out, spec.cfg, None if base else until, progress=False)
+        if not base:
+            for step in judged_steps(spec.out, SIDES[0], GAMES):
+                for side in SIDES:
+                    judged(spec.out, step, side, YARDSTICK, GAMES)
+    return seed
+
+
+def curves(study: ExperimentConfig) -> pd.DataFrame:
+    """One row per arm run, side and judged checkpoint: ``arm``, ``seed``, ``side``, ``step``, ``fraction`` (of
+    the arm's budget), ``score`` against the heuristic team."""
+    rows = []
+    for spec in study.runs():
+        if spec.arm in BASE_ARMS or not spec.out.exists():
+            continue
+        for step in judged_steps(spec.out, SIDES[0], GAMES):
+            for side in SIDES:
+                score = judged(spec.out, step, side, YARDSTICK, GAMES)["score"]
+                rows.append(
+                    {"arm": spec.arm, "seed": spec.seed, "side": side, "step": step}
+                    | {"fraction": step / spec.cfg.timesteps, "score": score}
+                )
+    return pd.DataFrame(rows)
+
+
+def areas(scores: pd.DataFrame, upto: float) -> pd.DataFrame:
+    """Per arm and seed: the area under the team-mean score curve from 0 to ``upto`` of the budget, over
+    ``upto`` (so a constant score s has area s). Runs that have not reached ``upto`` are left out.
+
+    :param scores: as :func:`curves` gives them
+    :param upto: the fraction of the budget every compared run reached
+    """
+    team = scores[scores["fraction"] <= upto + 1e-9].groupby(["arm", "seed", "fraction"])["score"].mean()
+    rows = []
+    for (arm, seed), curve in team.groupby(level=["arm", "seed"]):
+        x = curve.index.get_level_values("fraction").to_numpy()
+        if x.max() < upto - 1e-9:
+            continue
+        rows.append({"arm": arm, "seed": seed, "auc": float(np.trapezoid(curve.to_numpy(), x) / upto)})
+    return pd.DataFrame(rows)
+
+
+def case_train(args) -> None:
+    study = load_experiment(args.study)
+    for line in carry.restore(args.carried, study.out):
+        print(line, flush=True)
+    if args.jobs == 1:
+        for seed in study.seeds:
+            train_seed(args.study, seed, args.until)
+    else:
+        n = len(study.seeds)
+        with job_pool(min(args.jobs, n)) as pool:  # its workers end with this process, never train on as orphans
+            for seed in pool.map(train_seed, [args.study] * n, study.seeds, [args.until] * n):
+                print(f"seed {seed}: trained and judged", flush=True)
+    case_table(args)
+
+
+def case_table(args) -> None:
+    study = load_experiment(args.study)
+    for line in carry.restore(args.carried, study.out):
+        print(line, flush=True)
+    scores = curves(study)
+    if scores.empty:
+        print("nothing judged yet: run `train` first")
+        return
+    upto = float(scores.groupby(["arm", "seed"])["fraction"].max().min())  # the fraction every run reached
+    team = scores.groupby(["arm", "seed", "step"])["score"].mean().unstack("step")
+    print(f"score against the heuristic team (mean of red and blue, {GAMES} seeds x 2 colours each), by checkpoint:")
+    print(team.round(2).to_string())
+    auc = areas(scores, upto).pivot(index="arm", columns="seed", values="auc")
+    auc["mean [95% t interval]"] = [interval(list(row.dropna())) for _, row in auc.iterrows()]
+    print(f"\narea under the curve, 0 to {upto:.0%} of the budget:")
+    print(auc.round(3).to_string())
+    for name, (a, b) in RATIOS.items():
+        if a in auc.index and b in auc.index:
+            ratios = (auc.loc[a, list(study.seeds)] / auc.loc[b, list(study.seeds)]).to_numpy(dtype=float)
+            mean, low, high = t_interval(ratios)
+            per_seed = ", ".join(f"{r:.2f}" for r in ratios)
+            print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; to {upto:.0%} of the budget)")
+
+
+def case_report(args) -> None:
+    from selfplay.commands.experiment import run_experiment  # deferred: the tournament's imports, this case only
+
+    study = load_experiment(args.study)
+    unfinished = [s.name for s in study.runs() if RunRecord.load(s.out).status != "finished"]
+    if unfinished:
+        raise SystemExit(f"unfinished runs: {', '.join(unfinished)}; run `train` to the budget first")
+    folder = run_experiment(study, jobs=args.jobs, progress=False)
+    for table in ("head_to_head", "verdicts"):
+        path = folder / "tables" / f"{table}.csv"
+        if path.exists():
+            print(f"\n{table}:\n{pd.read_csv(path).to_string(index=False)}")
+    print(f"report: {folder / 'report.html'}")
+
+
+def case_carry(args) -> None:
+    study = load_experiment(args.study)
+    for line in carry.save(study.out, args.carried):
+        print(f"carried {line}")
+    print(f"wrote {args.carried}: commit it to go on from here on a fresh clone")
+
+
+CASES = {"train": case_train, "table": case_table, "report": case_report, "carry": case_carry}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("case", choices=sorted(CASES))
+    parser.add_argument("--study", type=Path, default=STUDY, help="the experiment file (default: the study's)")
+    parser.add_argument("--until", type=int, default=None, help="stop each arm run at this many env steps, this time")
+    parser.add_argument("--jobs", type=int, default=default_jobs(), help="seeds trained at once (default: one a core)")
+    parser.add_argument("--carried", type=Path, default=carry.CARRIED / "exploration", help="what `carry` saved")
+    args = parser.parse_args()
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
+    try:
+        study = load_experiment(args.study)
+    except UsageError as e:
+        parser.error(str(e))
+    steps = {step for s in study.runs() if s.arm not in BASE_ARMS for step in s.cfg.checkpoint_steps()}
+    if args.until is not None and args.until not in steps:
+        parser.error(f"--until must be a checkpoint step of the arms: one of {', '.join(map(str, sorted(steps)))}")
+    CASES[args.case](args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,43 @@
+"""benchmarks/exploration.py: the area under a score curve, and the study file it reads."""
+
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+import exploration  # noqa: E402
+
+from selfplay.commands.experiment import load_experiment  # noqa: E402
+
+
+def scores(arm: str, seed: int, curve: dict[float, float]) -> list[dict]:
+    return [
+        {"arm": arm, "seed": seed, "side": side, "step": int(f * 100), "fraction": f, "score": s + d}
+        for f, s in curve.items()
+        for side, d in (("red", 0.1), ("blue", -0.1))  # the team mean is the curve
+    ]
+
+
+def test_the_area_is_the_mean_height_of_the_team_curve_up_to_where_every_run_reached():
+    frame = pd.DataFrame(
+        scores("flat", 0, {0.0: 0.4, 0.5: 0.4, 1.0: 0.4})
+        + scores("rising", 0, {0.0: 0.2, 0.5: 0.4, 1.0: 0.6})
+        + scores("short", 0, {0.0: 0.3})  # has not reached half the budget: left out
+    )
+    areas = exploration.areas(frame, upto=0.5).set_index("arm")["auc"]
+    assert areas.to_dict() == pytest.approx({"flat": 0.4, "rising": 0.3})
+    assert exploration.areas(frame, upto=1.0).set_index("arm")["auc"].to_dict() == pytest.approx(
+        {"flat": 0.4, "rising": 0.4}
+    )
+
+
+def test_the_study_file_compares_the_ratio_arms_at_one_budget_from_the_clone():
+    study = load_experiment(exploration.STUDY)
+    arms = {spec.arm: spec for spec in study.runs() if spec.seed == 0}
+    assert {a for pair in exploration.RATIOS.values() for a in pair} <= set(arms)
+    compared = [spec for spec in arms.values() if spec.arm not in exploration.BASE_ARMS]
+    assert {spec.cfg.timesteps for spec in compared} == {300_000}
+    assert all(spec.after == arms["clone"].out for spec in compared)
+    assert len(compared[0].cfg.checkpoint_steps()) == 11  # every 10% of the budget
