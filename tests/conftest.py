@@ -78,10 +78,18 @@ def field_docs_read_once():
 
 
 def pytest_collection_modifyitems(items) -> None:
-    """The tests marked ``slow`` first, the rest in file order: pytest-xdist's ``--dist=load`` hands tests out in
-    this order to whichever process is idle, so the long ones start early and the short ones fill the gaps, and
-    the processes finish together instead of one waiting for the other's last long test."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    """The tests marked ``slow`` first, the longest first (``slow(SECONDS)``: about how long it takes on an idle
+    core; unmarked with a number, 10), the rest in file order. pytest-xdist's ``--dist=load`` with
+    ``--maxschedchunk=1`` (pyproject.toml) hands tests out in this order, one at a time, to whichever process is
+    idle, so the long ones start early on every process and the short ones fill the gaps, and the processes finish
+    together instead of one waiting for the other's last long test. (Without the chunk limit, xdist hands each
+    process a block of consecutive tests first: one process got every slow test.)"""
+
+    def order(item) -> tuple[bool, float]:
+        slow = item.get_closest_marker("slow")
+        return slow is None, -(slow.args[0] if slow is not None and slow.args else 10)
+
+    items.sort(key=order)
 
 
 class SharedJobs:

@@ -69,7 +69,7 @@ def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
 
 
 @pytest.mark.parametrize("case", list(CASES))
-@pytest.mark.slow
+@pytest.mark.slow(30)
 def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, shared):
     """Default game, seed 1, after 40,960 steps (20 updates): (almost) never out. Measured: seed 1 out in 0% of
     these games at every update from 40,960 to 61,440 steps; seed 0 in 5-35% from 24,576 to 47,104 steps and 0-5%
