@@ -4,6 +4,7 @@ log-probabilities, greedy acting unchanged, neutral settings bit-identical to pl
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from gymnasium import spaces
@@ -197,3 +198,16 @@ def test_neutral_settings_train_plain_ppo_bit_for_bit_and_exploring_ones_whateve
     if workers == "2":  # the worker process's update is this process's, bit for bit
         here = params_after(tmp_path, "exploring_here", tiny, *EXPLORING_SETS, workers="1")
         assert all(torch.equal(here[k], exploring[k]) for k in here)
+
+
+def test_an_entropy_schedule_alone_moves_the_coefficient_of_every_update_path(tmp_path, tiny):
+    """Plain policies with an entropy schedule keep SB3's MlpPolicy, so SCT's same-shaped pairs act and train
+    fused (selfplay/fused_ppo.py): the coefficient each update uses is the schedule's, here and in a worker."""
+    sets = ("ppo.ent_coef=0.5", "ppo.ent_coef_end=0.01", "ppo.exploration_steps=96")
+    here = params_after(tmp_path, "here", tiny, *sets, workers="1")
+    there = params_after(tmp_path, "there", tiny, *sets, workers="2")
+    assert all(torch.equal(here[k], there[k]) for k in here)
+    constant = params_after(tmp_path, "constant", tiny, "ppo.ent_coef=0.5", workers="1")
+    assert not all(torch.equal(here[k], constant[k]) for k in here)  # the schedule moved the coefficient
+    logged = pd.read_csv(tmp_path / "here" / "logs" / "red_descender" / "progress.csv")["explore/ent_coef"]
+    assert logged.tolist() == pytest.approx([0.5, 0.5 - 0.49 / 3, 0.5 - 0.98 / 3, 0.01])  # rollouts start 32 apart
