@@ -39,6 +39,17 @@ def seat_env():
     return SeatEnv(lambda render_mode=None: multilander_v0.parallel_env(reward="own", max_cycles=100), SEAT, ctrl)
 
 
+def seat_model(ppo: PPOConfig):
+    """A fresh seeded model of the red descender's seat and the seeded one-copy vec env it plays (others noop)."""
+    vec = DummyVecEnv([seat_env])
+    vec.seed(1)
+    probe = multilander_v0.parallel_env()
+    model = make_model(ppo, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
+    model.set_logger(configure(None, []))
+    set_random_seed(5)
+    return vec, model
+
+
 def train_params(
     use_learner: bool, steps: int = 256, ppo: PPOConfig = PPO_TINY, workers: int = 1
 ) -> dict[str, torch.Tensor]:
@@ -46,12 +57,7 @@ def train_params(
     ``workers`` > 1) or of the SB3 model's own ``learn``."""
     from selfplay.engine import make_learner
 
-    vec = DummyVecEnv([seat_env])
-    vec.seed(1)
-    probe = multilander_v0.parallel_env()
-    model = make_model(ppo, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
-    model.set_logger(configure(None, []))
-    set_random_seed(5)
+    vec, model = seat_model(ppo)
     if use_learner:
         learner = make_learner("d", model, 1, steps)
         obs = vec.reset()

@@ -9,12 +9,8 @@ import pytest
 import torch
 from gymnasium import spaces
 from stable_baselines3 import PPO
-from stable_baselines3.common.logger import configure
-from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import DummyVecEnv
 from torch.distributions import Categorical
 
-from envs import multilander_v0
 from selfplay.commands.cli import main
 from selfplay.config import PPOConfig
 from selfplay.exploration import (
@@ -26,8 +22,7 @@ from selfplay.exploration import (
     linear,
 )
 from selfplay.learners import make_learner
-from selfplay.policies import make_model
-from tests.selfplay.test_engine import SEAT, seat_env
+from tests.selfplay.test_engine import seat_model
 
 SEED003 = PPOConfig(  # the thesis's schedules over its first 50k steps
     ent_coef=1.0,
@@ -123,13 +118,8 @@ EXPLORING = PPOConfig(
 
 def collected_rollout(ppo: PPOConfig):
     """A model and its learner after one full rollout of the lander's red descender (others noop)."""
-    vec = DummyVecEnv([seat_env])
-    vec.seed(1)
-    probe = multilander_v0.parallel_env()
-    model = make_model(ppo, probe.observation_space(SEAT), probe.action_space(SEAT), 1, seed=1)
-    model.set_logger(configure(None, []))
-    set_random_seed(5)
-    learner = make_learner("d", model, 1, 1_000, explorer=Explorer(ppo, probe.action_space(SEAT)))
+    vec, model = seat_model(ppo)
+    learner = make_learner("d", model, 1, 1_000, explorer=Explorer(ppo, model.action_space))
     learner.begin(vec.reset())
     learner.explorer.observe(np.array([0, 0, 0, 1]))  # counts from before: the bonus is not flat
     learner.explorer.start_rollout(model)
