@@ -1,6 +1,6 @@
 """What PPO learns through the engine on the lander: a fresh descender does not learn to leave the arena.
 
-Slow-ish (trainings of 41k and 18k env steps, most of a minute of one core each): each is computed once
+Slow-ish (trainings of 41k and 10k env steps, two minutes and half a minute of one core): each is computed once
 (tests/conftest.py, ``SharedJobs``) in whichever test process runs it, beside the other tests. The learning
 benchmarks (benchmarks/learning.py) hold the longer proof over seeds.
 """
@@ -21,7 +21,7 @@ from tests.conftest import selected
 SEAT = "red_descender"
 CASES = {
     "default game": (40_960, {}, 1),
-    "paper reward at 100 Hz": (18_432, {"reward_shape": "paper", "frame_skip": 1}, 0),
+    "paper reward at 100 Hz": (10_240, {"reward_shape": "paper", "frame_skip": 1}, 0),
 }
 """Each case's budget in env steps, its game options and its training seed, the longest training first."""
 
@@ -74,9 +74,12 @@ def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, shared):
     """Default game, seed 1, after 40,960 steps (20 updates): (almost) never out. Measured: seed 1 out in 0% of
     these games at every update from 40,960 to 61,440 steps; seed 0 in 5-35% from 24,576 to 47,104 steps and 0-5%
     from 49,152 to 57,344; seed 2 in 0-30% from 24,576 to 61,440. Seed 1 is the test's because its trajectory is
-    settled soonest (the cheapest tripwire); none of the three comes near the literal reward's 95-100%.
-    Seed 004's literal reward at 100 Hz, seed 0: by 18,432 steps (9 updates) it has learned to fly out (the
-    cause); measured: out in 95-100% of games at every update from 12,288 to 18,432 steps."""
+    settled soonest (the cheapest tripwire), but not before: out in 20-55% of games at every update from 6,144 to
+    18,432 steps, then 0-40% to 38,912 with one 80% at 34,816 (2026-12-22). None of the three comes near the
+    literal reward's share for long.
+    Seed 004's literal reward at 100 Hz, seed 0: by 10,240 steps (5 updates) it has learned to fly out (the
+    cause); measured: out in 20% of games at 6,144 steps, 90% at 8,192, 100% at 10,240 and 12,288, and 95-100% at
+    every update to 18,432."""
     share = shared.result(f"learning: {case}")
     if case == "paper reward at 100 Hz":
         assert share >= 0.9, share

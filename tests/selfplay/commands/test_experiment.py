@@ -44,7 +44,7 @@ env = "lander"
 seeds = [0, 1]
 timesteps = 96
 """
-    + TINY_TRAIN
+    + TINY_TRAIN.replace("[0, 0.5, 1]", "[0, 1]")  # two checkpoints a run: 16 players, not 24 (a third the games)
     + """
 [arms.alone]
 paradigm = "single"
@@ -82,11 +82,7 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
     ratings = pd.read_csv(report / "tables" / "arm_ratings.csv")
     assert set(ratings["arm"]) == {"alone", "sct"} and (ratings["seeds"] == 2).all()
     curves = pd.read_csv(report / "tables" / "curves.csv")
-    assert sorted(curves[curves["arm"] == "sct"]["step"]) == [
-        96,
-        144,
-        192,
-    ]  # sct's step 0 is alone's 96 steps of training
+    assert sorted(curves[curves["arm"] == "sct"]["step"]) == [96, 192]  # sct's step 0 is alone's 96 steps of training
     assert set(pd.read_csv(report / "tables" / "anchors.csv")["anchor"]) == {"random"}
     for figure in ("arm_ratings", "curves", "head_to_head"):
         assert (report / "figures" / f"{figure}.png").stat().st_size > 0
@@ -112,6 +108,7 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
 
 KILLED = (
     TWO_ARMS.replace("timesteps = 96", "timesteps = 192")
+    .replace("checkpoint_fractions = [0, 1]", "checkpoint_fractions = [0, 0.5, 1]")  # a checkpoint to resume from
     .replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
     # the tournament's games are the end to end test's: here the last checkpoints play (90 games, not 756), and
     # every checkpoint of every run is loaded below as that tournament would load it
