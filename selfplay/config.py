@@ -340,6 +340,9 @@ class TrainConfig:
     pool_mixture: tuple[str, ...] = ()
     """pool = "mixture": its members: default (the paradigm's own opponent), scripted players of the game
     (e.g. rammer, sniper, camper; cautious, aggressive, blocker) or checkpoints RUN[@STEP][:SIDE]."""
+    greedy_opponents: bool = False
+    """fot only: the frozen side (or the mixture member in its seats) picks its greedy action, as tournaments,
+    reports and exploit judge a player; off, it samples from its policy (selfplay's opponents are always greedy)."""
     pool_save_steps: int = 10_000
     """Env steps between two snapshots of the learning side."""
     pool_swap_steps: int = 5_000
@@ -443,6 +446,8 @@ class TrainConfig:
             raise UsageError("pool mixture needs its members in pool_mixture, and pool_mixture needs pool mixture")
         if len(set(self.pool_mixture)) != len(self.pool_mixture):
             raise UsageError(f"pool_mixture names a member twice: {list(self.pool_mixture)}")
+        if self.greedy_opponents and self.paradigm != "fot":
+            raise UsageError(f"greedy_opponents is for the fot paradigm, not {self.paradigm}")
         if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
             raise UsageError("pool_save_steps and pool_swap_steps must be positive and pool_window >= 0")
         if not 0.0 <= self.pool_latest_ratio <= 1.0:

@@ -315,7 +315,9 @@ def _fot(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
     by_role = {entry.role(s): s for s in first}
     pooled = {s: by_role[entry.role(s)] for s in others} if cfg.pool in SNAPSHOT_POOLS else {}
     every: dict[str, Driver] = {s: PolicyDriver(s) for s in seats}
-    phase = Phase("fot", cfg.timesteps, (Slot(every, tuple(first), pooled),))
+    phase = Phase(
+        "fot", cfg.timesteps, (Slot(every, tuple(first), pooled),), deterministic_opponents=cfg.greedy_opponents
+    )
     return Paradigm("fot", "simultaneous", {s: s for s in seats}, tuple(others), (phase,), _players(entry, sides))
 
 

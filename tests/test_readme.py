@@ -85,6 +85,11 @@ def tiny_budget(argv: list[str], tiny_ppo: list[str]) -> list[str]:
     elif command == "report":
         _put(argv, "--episodes", "2")
         argv.append("--no-progress")
+    elif command == "exploit":
+        _put(argv, "--timesteps", str(TIMESTEPS))
+        _put(argv, "--seeds", "1")
+        _put(argv, "--games", "1")
+        argv += [a for k, a in enumerate(tiny_ppo) if a == "--set" or tiny_ppo[k - 1] == "--set"] + ["--no-progress"]
     elif command == "experiment":
         argv = [argv[0], tiny_experiment(argv[1], Path("tiny")), *argv[2:], "--no-progress"]
     return argv
@@ -101,6 +106,7 @@ def test_readme_commands_are_found():
         "report",
         "play",
         "play",
+        "exploit",
     ]
 
 
@@ -167,5 +173,6 @@ def test_readme_commands_run_in_order_and_the_main_job_reruns(shared):
         "runs/report_sct_fot/report.html",
         "runs/play/race.gif",
         "runs/play/match.mp4",
+        "runs/exploit_sct/exploit.json",
     ):
         assert (folder / path).is_file(), path

@@ -41,8 +41,10 @@ TOURNAMENT_DEFAULTS = {
     "bootstrap": 200,
 }
 REPORT_DEFAULTS = {"episodes": 20, "seed": 0, "opponent": "heuristic"}
-"""Defaults of ``TournamentConfig`` and ``ReportConfig`` fields, repeated so that help imports neither module
-(they load pandas and torch); only help shows them, and a test checks them against the fields."""
+EXPLOIT_DEFAULTS = {"timesteps": 20_000, "seeds": 3, "games": 20}
+"""Defaults of ``TournamentConfig``, ``ReportConfig`` and ``ExploitConfig`` fields, repeated so that help imports
+none of their modules (they load pandas and torch); only help shows them, and a test checks them against the
+fields."""
 NO_PROGRESS = "no progress bar (without a terminal: no plain progress lines)"
 
 
@@ -190,6 +192,25 @@ def _report_config(args: argparse.Namespace):
     return ReportConfig(**_given(args, ReportConfig) | {"runs": tuple(_expand_runs(args.runs, "report"))})
 
 
+def _exploit(args: argparse.Namespace) -> int:
+    from selfplay.commands.exploit import plan_exploit, run_exploit, summary_lines  # deferred: torch and pandas
+
+    cfg = _exploit_config(args)
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
+    plan = plan_exploit(cfg)  # every check before anything is written
+    record = run_exploit(plan, args.out, progress=not args.no_progress, jobs=args.jobs or 1)
+    print("\n".join(summary_lines(record)))
+    print(f"wrote {args.out}/exploit.json, curves.csv, exploitability.png")
+    return 0
+
+
+def _exploit_config(args: argparse.Namespace):
+    from selfplay.commands.exploit import ExploitConfig  # deferred: importing the CLI imports nothing heavy
+
+    return ExploitConfig(**_given(args, ExploitConfig) | {"sets": tuple(args.set)})
+
+
 def _given(args: argparse.Namespace, config: type) -> dict[str, Any]:
     """The flags given on the command line for fields of ``config``: the others are None and keep its defaults."""
     names = {f.name for f in dataclasses.fields(config)}
@@ -279,7 +300,7 @@ class _Fields:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``selfplay`` argument parser and its commands (play, train, tournament, report, experiment)."""
+    """The ``selfplay`` argument parser and its commands (play, train, tournament, report, experiment, exploit)."""
     parser = argparse.ArgumentParser(
         prog="selfplay",
         description="Competitive multi-agent RL on Stable-Baselines3: PettingZoo games, "
@@ -293,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_tournament(sub)
     _add_report(sub)
     _add_experiment(sub)
+    _add_exploit(sub)
     return parser
 
 
@@ -450,6 +472,39 @@ def _add_experiment(sub) -> None:
     _add_backend(ex, "every training (1 CPU, and 1 GPU with --device cuda) and chunk of tournament games")
     ex.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
     ex.set_defaults(func=_experiment)
+
+
+def _add_exploit(sub) -> None:
+    ex = sub.add_parser(
+        "exploit",
+        help="train fresh best responses against a frozen player and estimate how far it can be exploited",
+        description="Train --seeds fresh PPO learners against the frozen TARGET (each for --timesteps env steps), "
+        "judge every checkpoint against it, and estimate its exploitability: the best learner's score against it "
+        "on fresh games minus 0.5, with its interval. Run again with the same settings, it trains and plays "
+        "nothing. See selfplay/commands/exploit.py.",
+        epilog=PAPERS,
+    )
+    exploit = _Fields(ex, "selfplay.commands.exploit", "ExploitConfig", EXPLOIT_DEFAULTS)
+    ex.add_argument(
+        "target",
+        metavar="TARGET",
+        help="the frozen player: a checkpoint RUN[@STEP][:SIDE] or a scripted player of --env (heuristic, ...)",
+    )
+    exploit.add("--env", note=f" E.g. {DEFAULT_ENV}.")
+    exploit.add("--timesteps", type=int)
+    exploit.add("--seeds", type=int)
+    exploit.add("--games", type=int)
+    ex.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a learner's training setting, as selfplay train --set takes it: ppo.n_steps=512, ppo.learning_rate=1e-3",
+    )
+    ex.add_argument("--out", type=Path, required=True, help="the exploit's folder (the same settings again reuse it)")
+    ex.add_argument("--jobs", type=int, metavar="N", help="learners trained at once, in worker processes (default 1)")
+    ex.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)
+    ex.set_defaults(func=_exploit)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -129,6 +129,7 @@ def test_bad_mixtures_are_refused_with_nothing_written(tmp_path, capsys):
         ("sct", ["pool=mixture", "pool_mixture=rammer"], "is for paradigms selfplay and fot"),
         ("fot", ["pool=mixture", f"pool_mixture={racing}"], "is a racing checkpoint; this game is lander"),
         ("fot", ["pool=mixture", f"pool_mixture={tmp_path}/nothing@5"], "not a selfplay run"),
+        ("sct", ["greedy_opponents=true"], "greedy_opponents is for the fot paradigm, not sct"),
     ):
         args = ["train", "--paradigm", paradigm, "--out", str(tmp_path / "x"), "--no-progress"]
         for s in sets:

@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 import scipy.stats
 
+from selfplay.run import scripted_player
 from tests.conftest import selected
 from tournaments import ratings as R
 
@@ -130,3 +131,36 @@ def test_nash_entropy_is_maximal_among_equilibria():
     assert nash.loc["a", "nash_prob"] == pytest.approx(0.5, abs=1e-3)
     assert nash.loc["c", "nash_prob"] == pytest.approx(0.0, abs=1e-3)
     assert scipy.stats.entropy(nash["nash_prob"]) == pytest.approx(np.log(2), abs=1e-3)
+
+
+def test_nash_of_scripted_strategies_played_matches_a_linear_program():
+    """Rock-paper-scissors-well played by its pure strategies (tests/matrix_game.py): the Nash distribution from the
+    payoff table of those games is a maximin solution found independently by a linear program, uniform over paper,
+    scissors and well (rock is dominated)."""
+    from scipy.optimize import linprog
+
+    from tests import matrix_game
+    from tournaments.matches import PolicyCache, plan_matches, play_batched
+    from tournaments.store import records_frame
+
+    entry = matrix_game.entry()
+    players = [scripted_player(name) for name in matrix_game.MOVES]
+    records: list = []
+    play_batched(plan_matches(players, seeds=2), entry, {"well": True}, PolicyCache({}), records.append)
+    matrix = R.crossplay(R.pairwise(records_frame(records)))
+    nash = R.nash_averaging(matrix)["nash_prob"]
+    # maximin by a linear program: maximise v subject to (P^T p)_j >= v for every column j, sum p = 1, p >= 0
+    payoff = matrix.fillna(0.5).to_numpy() - 0.5
+    n = len(payoff)
+    lp = linprog(
+        np.r_[np.zeros(n), -1.0],
+        A_ub=np.c_[-payoff.T, np.ones(n)],
+        b_ub=np.zeros(n),
+        A_eq=np.r_[np.ones(n), 0.0][None, :],
+        b_eq=[1.0],
+        bounds=[(0, 1)] * n + [(None, None)],
+    )
+    assert lp.success and lp.x[-1] == pytest.approx(0.0, abs=1e-9)  # a symmetric game's value
+    np.testing.assert_allclose(nash.to_numpy(), lp.x[:n], atol=1e-3)
+    expected = {"rock": 0.0, "paper": 1 / 3, "scissors": 1 / 3, "well": 1 / 3}
+    np.testing.assert_allclose(nash.to_numpy(), [expected[p] for p in nash.index], atol=1e-3)

@@ -371,6 +371,31 @@ def seed_curves(curves: pd.DataFrame, path: Path, ylabel: str) -> Path:
     return _save(fig, path)
 
 
+def exploitability_curves(curves: pd.DataFrame, target: str, path: Path) -> Path:
+    """Each best-response learner's score against the frozen ``target`` over its training, with Wilson's 95%
+    interval shaded; parity (0.5: the target not exploited) dashed.
+
+    :param curves: :mod:`selfplay.commands.exploit`'s curve rows: ``seed``, ``step``, ``score``, ``score_low``,
+        ``score_high``, ``games``
+    :param target: the exploited player's id, for the title
+    :param path: the PNG to write
+    """
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    colours = _colours(curves["seed"])
+    for seed, d in curves.groupby("seed"):
+        d = d.sort_values("step")
+        ax.plot(d["step"], d["score"], marker="o", color=colours[seed], label=f"learner, seed {seed}")
+        ax.fill_between(d["step"], d["score_low"], d["score_high"], color=colours[seed], alpha=0.15)
+    ax.axhline(0.5, color="black", ls="--", lw=1, label="parity (not exploited)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("env steps of the learner's training")
+    ax.set_ylabel(f"score against the target ({int(curves['games'].max())} games)")
+    ax.set_title(f"best responses to {target}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def arm_intervals(summary: pd.DataFrame, final: pd.DataFrame, metric: str, path: Path, xlabel: str) -> Path:
     """Per arm, each seed's final score (dots) and the mean with its t 95% interval over seeds (bar).
 

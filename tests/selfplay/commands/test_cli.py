@@ -149,7 +149,7 @@ def _helps() -> dict[str, str]:
     return {"": parser.format_help()} | {name: p.format_help() for name, p in _subcommands(parser).items()}
 
 
-@pytest.mark.parametrize("command", ["", "play", "train", "tournament", "report"])
+@pytest.mark.parametrize("command", ["", "play", "train", "tournament", "report", "experiment", "exploit"])
 def test_every_help_exits_0(command, capsys):
     assert main([command, "--help"] if command else ["--help"]) == 0
     assert capsys.readouterr().out.startswith("usage: selfplay")
@@ -184,12 +184,18 @@ def test_flags_of_config_fields_show_the_fields_docstring_and_default():
     import dataclasses
 
     from selfplay.commands.cli import build_parser
+    from selfplay.commands.exploit import ExploitConfig
     from selfplay.commands.reports.report import ReportConfig
     from selfplay.config import PPOConfig, TrainConfig, field_docs
     from tournaments.tournament import TournamentConfig
 
     subcommands = _subcommands(build_parser())
-    configs = {"train": (TrainConfig, PPOConfig), "tournament": (TournamentConfig,), "report": (ReportConfig,)}
+    configs = {
+        "train": (TrainConfig, PPOConfig),
+        "tournament": (TournamentConfig,),
+        "report": (ReportConfig,),
+        "exploit": (ExploitConfig,),
+    }
     checked = set()
     for command, classes in configs.items():
         fields = {f.name: (cls, f) for cls in classes for f in dataclasses.fields(cls)}
@@ -207,14 +213,15 @@ def test_flags_of_config_fields_show_the_fields_docstring_and_default():
             expected = shown not in (None, "", ()) and not isinstance(shown, bool)
             assert (f"Default: {shown}." in text) == expected, (command, action.dest, text)
             checked.add(f"{command} {action.option_strings[0]}")
-    assert {"train --timesteps", "train --algo", "tournament --seed", "report --episodes"} <= checked
-    assert len(checked) == 12 + 15 + 5
+    assert {"train --timesteps", "train --algo", "tournament --seed", "report --episodes", "exploit --games"} <= checked
+    assert len(checked) == 12 + 15 + 5 + 4
 
 
 def test_omitted_flags_keep_the_configs_defaults_and_given_ones_reach_it(tmp_path):
     from pathlib import Path
 
-    from selfplay.commands.cli import _report_config, _tournament_config, _train_config, build_parser
+    from selfplay.commands.cli import _exploit_config, _report_config, _tournament_config, _train_config, build_parser
+    from selfplay.commands.exploit import ExploitConfig
     from selfplay.commands.reports.report import ReportConfig
     from selfplay.config import TrainConfig
     from tournaments.tournament import TournamentConfig
@@ -252,6 +259,9 @@ def test_omitted_flags_keep_the_configs_defaults_and_given_ones_reach_it(tmp_pat
         ("random", 0.0),
     )
     assert _report_config(parse(["report", run, "--episodes", "3", "--seed", "1"])).episodes == 3
+    assert _exploit_config(parse(["exploit", "heuristic", "--out", run])) == ExploitConfig(target="heuristic")
+    cfg = _exploit_config(parse(["exploit", run, "--out", run, "--games", "5", "--set", "ppo.n_steps=64"]))
+    assert (cfg.target, cfg.games, cfg.seeds, cfg.sets) == (run, 5, 3, ("ppo.n_steps=64",))
 
 
 def test_the_same_train_command_again_reuses_a_finished_run(tmp_path, tiny, capsys):
@@ -376,7 +386,9 @@ UNREADABLE = {
 
 
 @pytest.mark.parametrize("kind", UNREADABLE)
-@pytest.mark.parametrize("command", ["experiment FILE", "train --config FILE", "train --resume RUN", "report RUN"])
+@pytest.mark.parametrize(
+    "command", ["experiment FILE", "train --config FILE", "train --resume RUN", "report RUN", "exploit RUN"]
+)
 def test_unreadable_files_are_refused_in_one_line_and_nothing_is_written(kind, command, tmp_path, capsys):
     run = tmp_path / "run"
     run.mkdir()
