@@ -54,8 +54,9 @@ def scripted(env_name: str, kind: str, env, agent: str, rng: np.random.Generator
     return get_env(env_name).scripted[kind](agent, env.observation_space(agent), env.action_space(agent), rng)
 
 
-def play(env, drivers: dict, seed: int) -> tuple[dict[str, float], dict]:
-    """One deterministic game; returns every agent's summed reward and the last infos."""
+def play(env, drivers: dict, seed: int, after_step=None) -> tuple[dict[str, float], dict]:
+    """One deterministic game; returns every agent's summed reward and the last infos (``after_step(env)`` is
+    called after every step)."""
     obs, infos = env.reset(seed=seed)
     totals = dict.fromkeys(env.possible_agents, 0.0)
     while env.agents:
@@ -64,6 +65,8 @@ def play(env, drivers: dict, seed: int) -> tuple[dict[str, float], dict]:
         obs, rewards, _, _, infos = env.step(actions)
         for a, r in rewards.items():
             totals[a] += r
+        if after_step is not None:
+            after_step(env)
     return totals, infos
 
 
@@ -72,11 +75,18 @@ def descender_alone(env_name: str, seat: str, controller, episodes: int) -> dict
     """The descender on ``seat`` flies with ``controller``, every other lander noops, on its own reward."""
     env = get_env(env_name).make(reward="own")
     rng = np.random.default_rng(0)
-    returns, landed, distance = [], [], []
+    index = env.possible_agents.index(seat)
+    returns, landed, distance, out = [], [], [], []
     for k in range(episodes):
         drivers = {a: scripted(env_name, "noop", env, a, rng) for a in env.possible_agents} | {seat: controller}
-        totals, _ = play(env, drivers, EVAL_SEED + k)
-        x, y, *_, left, right = env.unwrapped.lander_states[env.possible_agents.index(seat)]
+        left_arena = [False]
+
+        def watch(game, left_arena=left_arena) -> None:
+            left_arena[0] |= bool(game.unwrapped.out_of_bounds()[index])
+
+        totals, _ = play(env, drivers, EVAL_SEED + k, watch)
+        out.append(left_arena[0])
+        x, y, *_, left, right = env.unwrapped.lander_states[index]
         returns.append(totals[seat])
         landed.append(bool(left and right and abs(x) * ml.X_SCALE < ml.HELIPAD_HALF_W))
         distance.append(float(np.hypot(x * ml.X_SCALE, y * ml.Y_SCALE)))
@@ -84,6 +94,7 @@ def descender_alone(env_name: str, seat: str, controller, episodes: int) -> dict
         "return": float(np.mean(returns)),
         "landed": float(np.mean(landed)),
         "pad_distance": float(np.mean(distance)),
+        "left_arena": float(np.mean(out)),
     }
 
 
@@ -135,7 +146,8 @@ def bench_lander(args, base: dict) -> None:
                     result,
                     heuristic,
                     noop,
-                    f"landed {result['landed']:.2f}  pad distance {result['pad_distance']:5.2f} m",
+                    f"landed {result['landed']:.2f}  pad distance {result['pad_distance']:5.2f} m  "
+                    f"left the arena {result.get('left_arena', float('nan')):.2f}",
                 )
             )
     print(f"RATIO descender_ppo_vs_heuristic={np.median(rows):.2f}")

@@ -65,6 +65,19 @@ def no_disk_sync():
 
 
 @pytest.fixture(scope="session", autouse=True)
+def quick_tsne():
+    """The lander report's t-SNE on 80 sampled steps per network and its 250 early-exaggeration iterations only
+    (the defaults, 1000 and 1000, take seconds a network): every report the tests build still draws its map, from
+    the same code; only the embedding's polish is skipped."""
+    from selfplay.commands.reports.lander import representations
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(representations, "TSNE_POINTS", 80)
+        mp.setattr(representations, "TSNE_ITERATIONS", 250)
+        yield
+
+
+@pytest.fixture(scope="session", autouse=True)
 def field_docs_read_once():
     """``selfplay.commands.cli.main`` builds its parser on every call, and the parser reads the configs' field
     docstrings from their modules' source (``ast``), tens of milliseconds for each of the suite's hundreds of

@@ -122,11 +122,8 @@ def run_the_readme(folder: Path) -> tuple[Path, list[tuple[str, list[str], int, 
     """The README's commands run in order in ``folder``, as its shell would: the quickstart's main job twice
     ("first", "again"), then "## Commands" ("commands"); (stage, argv, exit code, stdout, stderr) for each, up to
     the first that fails. Computed once for the tests that share it (tests/conftest.py): half a minute of commands."""
-    from selfplay.commands.reports.lander import representations
-
-    here, points = Path.cwd(), representations.TSNE_POINTS
+    here = Path.cwd()
     os.chdir(folder)
-    representations.TSNE_POINTS = 80  # the report's t-SNE on a tiny budget too
     ran = []
     try:
         for stage, commands in (("first", quickstart_commands()), ("again", quickstart_commands())):
@@ -141,7 +138,6 @@ def run_the_readme(folder: Path) -> tuple[Path, list[tuple[str, list[str], int, 
                 return folder, ran[: k + 1]
     finally:
         os.chdir(here)
-        representations.TSNE_POINTS = points
     return folder, ran
 
 

@@ -24,6 +24,7 @@ from selfplay.commands.reports.lander.behaviour import block, distance
 NEAR = 0.4  # normalised distance below which a label is true (seed 004)
 TSNE_PERPLEXITY = 30.0
 TSNE_POINTS = 1000  # rows embedded per (contender, role): about 10 s each on one core
+TSNE_ITERATIONS = 1000  # scikit-learn's default; its first 250 are the early exaggeration
 PROBE_TEST_SHARE = 0.3  # held out, grouped by episode (seed 004: 70/30)
 PROBE_ITERATIONS = 200  # seed 004: 200 iterations
 PROBE_HIDDEN = 64  # seed 004: an MLP with 64 hidden units
@@ -118,7 +119,11 @@ def tsne_embedding(
             continue
         d = d.iloc[np.sort(rng.choice(len(d), size=min(points, len(d)), replace=False))]
         emb = TSNE(
-            n_components=2, perplexity=min(perplexity, (len(d) - 1) / 3), random_state=seed, init="pca"
+            n_components=2,
+            perplexity=min(perplexity, (len(d) - 1) / 3),
+            random_state=seed,
+            init="pca",
+            max_iter=TSNE_ITERATIONS,
         ).fit_transform(d[cols].to_numpy(np.float64))
         labels = tactical_labels(d, layout)
         out.append(

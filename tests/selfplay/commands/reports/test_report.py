@@ -10,7 +10,6 @@ import pytest
 from envs.multilander import multilander as ml
 from selfplay.commands.cli import main
 from selfplay.commands.reports.evaluation import load_records
-from selfplay.commands.reports.lander import representations
 from tests.conftest import TINY
 from tournaments.folder import TournamentRecord
 
@@ -46,25 +45,20 @@ def train_and_rate(root: Path) -> Path:
 
 def report_on(compared: Path, tournament: Path, out: Path) -> Path:
     """The report over the compared runs and ``tournament``, into ``out``."""
-    points = representations.TSNE_POINTS
-    representations.TSNE_POINTS = 80  # keep t-SNE quick
-    try:
-        code = main(
-            [
-                "report",
-                str(compared / "sct"),
-                str(compared / "fot"),
-                "--tournament",
-                str(tournament),
-                "--episodes",
-                "2",
-                "--out",
-                str(out),
-                "--no-progress",
-            ]
-        )
-    finally:
-        representations.TSNE_POINTS = points
+    code = main(
+        [
+            "report",
+            str(compared / "sct"),
+            str(compared / "fot"),
+            "--tournament",
+            str(tournament),
+            "--episodes",
+            "2",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     return out
 
@@ -112,8 +106,7 @@ def warned_report(compared, shared) -> Path:
     return out
 
 
-def test_one_run_is_evaluated_against_a_scripted_opponent(compared, tmp_path, monkeypatch):
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+def test_one_run_is_evaluated_against_a_scripted_opponent(compared, tmp_path):
     out = tmp_path / "solo"
     assert main(["report", f"{compared / 'fot'}:red", "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
     assert "against heuristic" in (out / "report.md").read_text()
@@ -204,8 +197,7 @@ def test_racing_report_has_race_statistics(tmp_path):
 
 
 @pytest.mark.slow
-def test_report_over_a_pixel_run_without_observation_columns(tmp_path, monkeypatch):
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+def test_report_over_a_pixel_run_without_observation_columns(tmp_path):
     run = tmp_path / "cnn"
     assert (
         main(
@@ -249,8 +241,7 @@ def test_run_labels_are_unique_even_for_same_named_folders(tmp_path):
 
 
 @pytest.mark.slow
-def test_one_sct_run_is_judged_on_both_sides_and_never_ranked_first(compared, tmp_path, monkeypatch):
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+def test_one_sct_run_is_judged_on_both_sides_and_never_ranked_first(compared, tmp_path):
     out = tmp_path / "sct"
     assert main(["report", str(compared / "sct"), "--episodes", "2", "--out", str(out), "--no-progress"]) == 0
     md = (out / "report.md").read_text()
@@ -260,8 +251,7 @@ def test_one_sct_run_is_judged_on_both_sides_and_never_ranked_first(compared, tm
     assert set(load_records(out / "records.parquet")["contender"]) >= {"sct:red", "sct:blue"}
 
 
-def test_checkpoints_that_play_identically_are_flagged(compared, tmp_path, monkeypatch):
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+def test_checkpoints_that_play_identically_are_flagged(compared, tmp_path):
     run = tmp_path / "still"
     shutil.copytree(compared / "fot", run)
     for zip_ in (run / "checkpoints" / "0").glob("*.zip"):  # the last checkpoint is the first one again
@@ -272,8 +262,7 @@ def test_checkpoints_that_play_identically_are_flagged(compared, tmp_path, monke
     assert "checkpoints at steps 0, 128 play identically in all 2 games against heuristic" in warnings
 
 
-def test_a_mixture_run_is_judged_on_seen_and_held_out_strategies(tmp_path, monkeypatch):
-    monkeypatch.setattr(representations, "TSNE_POINTS", 80)
+def test_a_mixture_run_is_judged_on_seen_and_held_out_strategies(tmp_path):
     run = tmp_path / "mixed"
     sets = ["--set", "pool=mixture", "--set", "pool_mixture=rammer,camper,default"]
     assert main(["train", "--paradigm", "fot", "--timesteps", "64", "--out", str(run), *sets, *TINY]) == 0
