@@ -1,8 +1,14 @@
-"""What PPO learns through the engine on the lander: a fresh descender does not learn to leave the arena.
+"""What PPO learns through the engine on the lander: seed 004's literal reward teaches a fresh descender to leave
+the arena, fast.
 
-Slow-ish (trainings of 41k and 10k env steps, two minutes and half a minute of one core): each is computed once
-(tests/conftest.py, ``SharedJobs``) in whichever test process runs it, beside the other tests. The learning
-benchmarks (benchmarks/learning.py) hold the longer proof over seeds.
+Slow-ish (a training of 10k env steps, half a minute of one core): computed once (tests/conftest.py,
+``SharedJobs``) in whichever test process runs it, beside the other tests. The default reward's side of the
+contrast, that a descender trained on it does not learn to leave, is a claim over seeds, so it lives in the
+learning benchmark (``benchmarks/learning.py --game lander``, its ``left the arena`` column): at the 40,960 env
+steps this test once trained on (2026-12-22, seeds 1-3, both seats, 20 held-out games each) the trained
+descenders left in 0%, 0%, 0%, 5%, 45% and 50% of games (seed 1's red one in 20-55% at every update from 6,144
+to 18,432 steps): none learned to leave as the literal reward's does. Seed 1's red share alone, which this test
+asserted, went from 80% at 34,816 steps to 0% at 40,960: a tripwire no harmless change could be trusted to keep.
 """
 
 from collections.abc import Callable
@@ -20,10 +26,9 @@ from tests.conftest import selected
 
 SEAT = "red_descender"
 CASES = {
-    "default game": (40_960, {}, 1),
     "paper reward at 100 Hz": (10_240, {"reward_shape": "paper", "frame_skip": 1}, 0),
 }
-"""Each case's budget in env steps, its game options and its training seed, the longest training first."""
+"""Each case's budget in env steps, its game options and its training seed."""
 
 
 def trained_descender(steps: int, options: dict, seed: int):
@@ -63,25 +68,15 @@ def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
     """The selected cases' trainings, computed once for the tests that share them (tests/conftest.py)."""
     cases = [
         item.callspec.params["case"]
-        for item in selected(items, test_a_fresh_descender_does_not_learn_to_leave_the_arena)
+        for item in selected(items, test_a_fresh_descender_learns_to_leave_the_arena_under_the_literal_reward)
     ]
     return [(f"learning: {case}", share_leaving_after_training, (case,)) for case in cases]
 
 
 @pytest.mark.parametrize("case", list(CASES))
 @pytest.mark.slow(30)
-def test_a_fresh_descender_does_not_learn_to_leave_the_arena(case, shared):
-    """Default game, seed 1, after 40,960 steps (20 updates): (almost) never out. Measured: seed 1 out in 0% of
-    these games at every update from 40,960 to 61,440 steps; seed 0 in 5-35% from 24,576 to 47,104 steps and 0-5%
-    from 49,152 to 57,344; seed 2 in 0-30% from 24,576 to 61,440. Seed 1 is the test's because its trajectory is
-    settled soonest (the cheapest tripwire), but not before: out in 20-55% of games at every update from 6,144 to
-    18,432 steps, then 0-40% to 38,912 with one 80% at 34,816 (2026-12-22). None of the three comes near the
-    literal reward's share for long.
-    Seed 004's literal reward at 100 Hz, seed 0: by 10,240 steps (5 updates) it has learned to fly out (the
-    cause); measured: out in 20% of games at 6,144 steps, 90% at 8,192, 100% at 10,240 and 12,288, and 95-100% at
-    every update to 18,432."""
-    share = shared.result(f"learning: {case}")
-    if case == "paper reward at 100 Hz":
-        assert share >= 0.9, share
-    else:
-        assert share <= 0.1, share
+def test_a_fresh_descender_learns_to_leave_the_arena_under_the_literal_reward(case, shared):
+    """Seed 004's literal reward at 100 Hz, seed 0: by 10,240 steps (5 updates) it has learned to fly out (the
+    cause of the task shape, see MultiLanderEnv's Rewards); measured: out in 20% of games at 6,144 steps, 90% at
+    8,192, 100% at 10,240 and 12,288, and 95-100% at every update to 18,432."""
+    assert shared.result(f"learning: {case}") >= 0.9
