@@ -2,6 +2,7 @@
 
     python benchmarks/exploration.py train --until 150000  # the clones, then every arm to 150k (resumable)
     python benchmarks/exploration.py table                 # per-seed AUC table and the RATIO lines
+    python benchmarks/exploration.py figure                # every arm's curve: docs/figures/exploration_curves.png
     python benchmarks/exploration.py report                # once every run is finished: the experiment's
                                                            # tournament and report, and its head-to-head table
     python benchmarks/exploration.py carry                 # keep the judgements and restart points in the repository
@@ -37,6 +38,7 @@ from selfplay.run import RunRecord
 from tournaments.competence import YARDSTICK
 
 STUDY = Path(__file__).parent.parent / "experiments" / "lander_exploration.toml"
+FIGURE = Path(__file__).parent.parent / "docs" / "figures" / "exploration_curves.png"
 GAMES = 20  # held-out game seeds per judgement, each played with the colours swapped
 SIDES = ("red", "blue")
 BASE_ARMS = ("clone",)  # trained whole, never judged: the start of every arm
@@ -149,6 +151,50 @@ def case_report(args) -> None:
     print(f"report: {folder / 'report.html'}")
 
 
+def draw_curves(scores: pd.DataFrame, arms: list[str], budget: int, path: Path) -> Path:
+    """Each arm's score against the heuristic team over its budget: every seed's team-mean curve thin, their
+    mean over seeds thick (:func:`curves`' rows); the PNG ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    team = scores.groupby(["arm", "seed", "fraction"], as_index=False)["score"].mean()
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, arm in enumerate(a for a in arms if a in set(team["arm"])):
+        mine, colour = team[team["arm"] == arm], colours[k % len(colours)]
+        for _, seed_curve in mine.groupby("seed"):
+            ax.plot(seed_curve["fraction"], seed_curve["score"], color=colour, lw=0.7, alpha=0.35)
+        mean = mine.groupby("fraction")["score"].mean()
+        label = f"{arm} (mean of {mine['seed'].nunique()} seeds)"
+        ax.plot(mean.index, mean.to_numpy(), "o-", color=colour, lw=2, label=label)
+    ax.axhline(0.5, color="black", lw=0.8, ls="--")
+    ax.set_xlabel(f"fraction of each arm's budget ({budget:,} env steps of SCT from the clone)")
+    ax.set_ylabel("score against the heuristic team")
+    ax.set_ylim(0, 1)
+    ax.set_title(f"Exploration strategies (seed 003), lander SCT: {GAMES} seeds x 2 colours x 2 teams a point")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def case_figure(args) -> None:
+    study = load_experiment(args.study)
+    for line in carry.restore(args.carried, study.out):
+        print(line, flush=True)
+    scores = curves(study)
+    if scores.empty:
+        print("nothing judged yet: run `train` first")
+        return
+    arms = [a.name for a in study.arms if a.name not in BASE_ARMS]
+    budget = max(s.cfg.timesteps for s in study.runs() if s.arm not in BASE_ARMS)
+    print(f"wrote {draw_curves(scores, arms, budget, args.figure)}")
+
+
 def case_carry(args) -> None:
     study = load_experiment(args.study)
     for line in carry.save(study.out, args.carried):
@@ -156,7 +202,7 @@ def case_carry(args) -> None:
     print(f"wrote {args.carried}: commit it to go on from here on a fresh clone")
 
 
-CASES = {"train": case_train, "table": case_table, "report": case_report, "carry": case_carry}
+CASES = {"train": case_train, "table": case_table, "figure": case_figure, "report": case_report, "carry": case_carry}
 
 
 def main() -> None:
@@ -166,6 +212,7 @@ def main() -> None:
     parser.add_argument("--until", type=int, default=None, help="stop each arm run at this many env steps, this time")
     parser.add_argument("--jobs", type=int, default=default_jobs(), help="seeds trained at once (default: one a core)")
     parser.add_argument("--carried", type=Path, default=carry.CARRIED / "exploration", help="what `carry` saved")
+    parser.add_argument("--figure", type=Path, default=FIGURE, help="the curves' PNG (default: docs/figures/)")
     args = parser.parse_args()
     if args.jobs < 1:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")

@@ -41,3 +41,13 @@ def test_the_study_file_compares_the_ratio_arms_at_one_budget_from_the_clone():
     assert {spec.cfg.timesteps for spec in compared} == {300_000}
     assert all(spec.after == arms["clone"].out for spec in compared)
     assert len(compared[0].cfg.checkpoint_steps()) == 11  # every 10% of the budget
+
+
+def test_the_figure_draws_every_arm_it_is_given_scores_for(tmp_path):
+    frame = pd.DataFrame(
+        scores("baseline", 0, {0.0: 0.4, 0.5: 0.5})
+        + scores("baseline", 1, {0.0: 0.3, 0.5: 0.6})
+        + scores("entropy", 0, {0.0: 0.4, 0.5: 0.2})
+    )
+    path = exploration.draw_curves(frame, ["baseline", "entropy", "ucb"], 300_000, tmp_path / "curves.png")
+    assert path.stat().st_size > 0
