@@ -436,24 +436,7 @@ class TrainConfig:
                     f"foundation_steps {list(self.foundation_steps)} add up to {sum(self.foundation_steps)}, "
                     f"not the budget --timesteps {self.timesteps}"
                 )
-        from selfplay.pool import POOL_KINDS, POOL_PARADIGMS  # deferred: the CLI reads configs without torch
-
-        if self.pool not in POOL_KINDS:
-            raise UsageError(f"pool must be one of {', '.join(POOL_KINDS)}, got {self.pool!r}")
-        if self.pool != "latest" and self.paradigm not in POOL_PARADIGMS:
-            raise UsageError(f"pool {self.pool} is for paradigms {' and '.join(POOL_PARADIGMS)}, not {self.paradigm}")
-        if (self.pool == "mixture") != bool(self.pool_mixture):
-            raise UsageError("pool mixture needs its members in pool_mixture, and pool_mixture needs pool mixture")
-        if len(set(self.pool_mixture)) != len(self.pool_mixture):
-            raise UsageError(f"pool_mixture names a member twice: {list(self.pool_mixture)}")
-        if self.greedy_opponents and self.paradigm != "fot":
-            raise UsageError(f"greedy_opponents is for the fot paradigm, not {self.paradigm}")
-        if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
-            raise UsageError("pool_save_steps and pool_swap_steps must be positive and pool_window >= 0")
-        if not 0.0 <= self.pool_latest_ratio <= 1.0:
-            raise UsageError(f"pool_latest_ratio must be in [0, 1], got {self.pool_latest_ratio}")
-        if not 0.0 < self.pool_recent_fraction <= 1.0:
-            raise UsageError(f"pool_recent_fraction must be in (0, 1], got {self.pool_recent_fraction}")
+        self._validate_opponents()
         if any(s < 0 for s in self.checkpoints) or self.checkpoint_every < 0:
             raise UsageError("checkpoint steps must be non-negative")
         if not all(0 <= f <= 1 for f in self.checkpoint_fractions):
@@ -476,6 +459,27 @@ class TrainConfig:
         for policy in self.policy_overrides:
             self.ppo_for(policy).validate(f"policies.{policy}")
             self.ppo_for(policy).check_rollout(self.n_envs, f"policies.{policy}")
+
+    def _validate_opponents(self) -> None:
+        """The opponent settings' part of :meth:`validate`: the pool and its mixture, fot's greedy opponents."""
+        from selfplay.pool import POOL_KINDS, POOL_PARADIGMS  # deferred: the CLI reads configs without torch
+
+        if self.pool not in POOL_KINDS:
+            raise UsageError(f"pool must be one of {', '.join(POOL_KINDS)}, got {self.pool!r}")
+        if self.pool != "latest" and self.paradigm not in POOL_PARADIGMS:
+            raise UsageError(f"pool {self.pool} is for paradigms {' and '.join(POOL_PARADIGMS)}, not {self.paradigm}")
+        if (self.pool == "mixture") != bool(self.pool_mixture):
+            raise UsageError("pool mixture needs its members in pool_mixture, and pool_mixture needs pool mixture")
+        if len(set(self.pool_mixture)) != len(self.pool_mixture):
+            raise UsageError(f"pool_mixture names a member twice: {list(self.pool_mixture)}")
+        if self.greedy_opponents and self.paradigm != "fot":
+            raise UsageError(f"greedy_opponents is for the fot paradigm, not {self.paradigm}")
+        if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
+            raise UsageError("pool_save_steps and pool_swap_steps must be positive and pool_window >= 0")
+        if not 0.0 <= self.pool_latest_ratio <= 1.0:
+            raise UsageError(f"pool_latest_ratio must be in [0, 1], got {self.pool_latest_ratio}")
+        if not 0.0 < self.pool_recent_fraction <= 1.0:
+            raise UsageError(f"pool_recent_fraction must be in (0, 1], got {self.pool_recent_fraction}")
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain data (what run.json records)."""
