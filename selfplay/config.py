@@ -11,7 +11,7 @@ import dataclasses
 import importlib.util
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -309,7 +309,8 @@ class TrainConfig:
     env: str = DEFAULT_ENV
     """Game: lander or racing."""
     paradigm: str = "sct"
-    """Training schedule: single, sct, fot, selfplay, alternating (racing) or foundation (lander)."""
+    """Training schedule: single, sct, fot, selfplay, alternating (racing), foundation (lander), imitate or
+    league."""
     timesteps: int = 50_000
     """Budget in env steps of the game, summed over the n_envs copies (not agent samples)."""
     seed: int = 0
@@ -353,6 +354,25 @@ class TrainConfig:
     """history: probability of playing the latest weights instead of a past snapshot."""
     pool_recent_fraction: float = 0.5
     """recent_fraction: share of the history (newest first) to draw from."""
+    league_main_agents: int = 1
+    """league only: main agents (they play self-play and PFSP against the whole league; see selfplay.league)."""
+    league_main_exploiters: int = 1
+    """league only: main exploiters (they play the current main agents, and go back to their starting weights
+    whenever they are frozen)."""
+    league_exploiters: int = 1
+    """league only: league exploiters (PFSP against every frozen member; back to their starting weights with
+    league_reset_probability when frozen)."""
+    league_threshold: float = 0.7
+    """league only: a player is frozen into the league once its win rate against every frozen member (a main
+    exploiter's: against every main agent) passes this, after league_min_steps."""
+    league_min_steps: int = 20_000
+    """league only: env steps a player plays on its turns before it may be frozen."""
+    league_max_steps: int = 60_000
+    """league only: env steps after which a player is frozen whatever its win rates."""
+    league_reset_probability: float = 0.25
+    """league only: chance that a frozen league exploiter goes back to its starting weights."""
+    league_decay: float = 0.99
+    """league only: each game between two players multiplies their past games in the payoff table by this."""
     checkpoints: tuple[int, ...] = ()
     """Env steps at which to save every policy; empty = checkpoint_fractions of the budget."""
     checkpoint_fractions: tuple[float, ...] = DEFAULT_CHECKPOINT_FRACTIONS
@@ -437,6 +457,7 @@ class TrainConfig:
                     f"not the budget --timesteps {self.timesteps}"
                 )
         self._validate_opponents()
+        self._validate_league()
         if any(s < 0 for s in self.checkpoints) or self.checkpoint_every < 0:
             raise UsageError("checkpoint steps must be non-negative")
         if not all(0 <= f <= 1 for f in self.checkpoint_fractions):
@@ -480,6 +501,28 @@ class TrainConfig:
             raise UsageError(f"pool_latest_ratio must be in [0, 1], got {self.pool_latest_ratio}")
         if not 0.0 < self.pool_recent_fraction <= 1.0:
             raise UsageError(f"pool_recent_fraction must be in (0, 1], got {self.pool_recent_fraction}")
+
+    def _validate_league(self) -> None:
+        """The league settings' part of :meth:`validate`: positive player counts, rates in [0, 1], step limits."""
+        settings = {f.name: getattr(self, f.name) for f in fields(self) if f.name.startswith("league_")}
+        if self.paradigm != "league":
+            changed = [name for name, value in settings.items() if value != getattr(TrainConfig, name)]
+            if changed:
+                raise UsageError(f"{', '.join(changed)} {'is' if len(changed) == 1 else 'are'} for the league paradigm")
+            return
+        for name in ("league_main_agents", "league_main_exploiters", "league_exploiters"):
+            if not isinstance(settings[name], int) or settings[name] < 1:
+                raise UsageError(f"{name} must be a positive integer, got {settings[name]!r}")
+        for name in ("league_threshold", "league_reset_probability"):
+            if not 0.0 <= settings[name] <= 1.0:
+                raise UsageError(f"{name} must be in [0, 1], got {settings[name]}")
+        if not 0.0 < self.league_decay <= 1.0:
+            raise UsageError(f"league_decay must be in (0, 1], got {self.league_decay}")
+        if not 0 <= self.league_min_steps <= self.league_max_steps or self.league_max_steps <= 0:
+            raise UsageError(
+                f"league_min_steps {self.league_min_steps} and league_max_steps {self.league_max_steps} need "
+                "0 <= min <= max and max > 0"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain data (what run.json records)."""

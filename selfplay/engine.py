@@ -40,6 +40,7 @@ from selfplay.atomic import write_arrays
 from selfplay.exploration import Explorer
 from selfplay.fused_ppo import FusedActor, network_key
 from selfplay.games import GameFactory, Games, make_games
+from selfplay.league import League
 from selfplay.learners import Learner, RecurrentLearner, RewardScaler, make_learner, unchecked_distributions
 from selfplay.mixture import DEFAULT, Mixture
 from selfplay.paradigms import NOOP, Paradigm, Phase, PolicyDriver, ScriptedDriver, Slot, SnapshotDriver
@@ -51,6 +52,8 @@ ROLLOUT_SUFFIX = ".rollout.npz"
 """A checkpoint's file of a learner's rollout in progress: ``NAME.rollout.npz``."""
 TORCH_STREAM = 0x70726368
 """Mixed into the seed of torch's generator at a restart point (the learners' action samples)."""
+LEAGUE_STREAM = 0x4C47
+"""Mixed into the seeds of the league's draws (a turn's opponent, a league exploiter's reset)."""
 
 
 StepHook = Callable[["Engine"], None]
@@ -109,6 +112,9 @@ class Engine:
     pool: Any = None
     """An :class:`~selfplay.pool.OpponentPool` drawing the snapshot drivers' weights and the slots'
     ``pool_drivers`` (None: latest weights, plain FOT)."""
+    league: League | None = None
+    """The league of a ``league`` run: who each turn's player meets (loaded into the opposing sides' snapshot
+    drivers), the payoff table the turns' games fill, and when a player is frozen into it."""
     mixture: Mixture | None = None
     """Opponent strategies drawn per episode for the seats the learners do not drive (fot, selfplay)."""
     mixture_policies: dict[tuple[str, str], Acting] = field(default_factory=dict)
@@ -143,6 +149,10 @@ class Engine:
         self.episode_returns: list[dict[str, float]] = []
         """Each copy's return so far in its current episode, by seat."""
         self.episode_lengths: list[int] = []
+        self.episode_starts: list[int] = []
+        """The run's env steps when each copy's current episode began."""
+        self.turn_start = 0
+        """The run's env steps when the active slot became active (or the games last restarted)."""
         # The active slot (set by _activate):
         self.slot: Slot | None = None
         self.active: list[Learner] = []
@@ -194,6 +204,7 @@ class Engine:
             reward_scalers={n: lrn.scaler.state() for n, lrn in self.learners.items() if lrn.scaler is not None},
             pool=self.pool.state() if self.pool is not None else None,
             mixture=self.mixture.state() if self.mixture is not None else None,
+            league=self.league.state() if self.league is not None else None,
             learners={n: lrn.rollout_state()[1] for n, lrn in self.learners.items()},
         )
 
@@ -287,6 +298,8 @@ class Engine:
         self.actors.start(range(self.n_envs), self._by_seat(self.obs))
         self.episode_returns = [{} for _ in range(self.n_envs)]
         self.episode_lengths = [0] * self.n_envs
+        self.episode_starts = [self.state.env_steps] * self.n_envs
+        self.turn_start = self.state.env_steps
         if self.mixture is not None:
             self.mixture.draw(range(self.n_envs), self.state.env_steps)
 
@@ -337,6 +350,9 @@ class Engine:
     def _activate(self, phase: Phase, slot_index: int) -> None:
         """Make ``slot_index`` the active slot: bind drivers, refresh snapshots, start rollouts."""
         self.state.slot = slot_index
+        self.turn_start = self.state.env_steps
+        if self.league is not None:  # a new turn: whom the league's player meets
+            self.league.choose(self._league_player(phase.slots[slot_index]), self._league_rng())
         self._bind_slot(phase)
         self.state.slot_start_rollouts = {lrn.name: lrn.rollouts for lrn in self.active}
         for lrn in self.active:
@@ -371,6 +387,9 @@ class Engine:
         """(Re)bind the drivers of ``seats``; snapshots and pool draws are fresh frozen copies."""
         opponent = self.pool.current if self.pool is not None else None
         weights = self.pool.weights(opponent) if self.pool is not None and opponent is not None else {}
+        if self.league is not None:
+            live = {name: model.policy for name, model in self.models.items()}
+            weights = self.league.opponent_weights(self._league_player(slot), live)
         snapshots: dict[str, Any] = {}
 
         def frozen(name: str) -> Acting:
@@ -451,6 +470,8 @@ class Engine:
         updated = self._learn(rewards, ended_mask, truncated, infos, terminal_views)
         if self.pool is not None and self.opponent_seats:
             self._feed_pool(updated)
+        if self.league is not None:
+            self._feed_league(updated)
         for hook in self.on_step:
             hook(self)
         if self._slot_done(phase):
@@ -502,7 +523,8 @@ class Engine:
         returns = self.episode_returns[k]
         for lrn in self.active:
             lrn.add_episode(returns.get(self.learner_seat[lrn.name], 0.0), self.episode_lengths[k])
-        if (self.pool is not None or self.mixture is not None) and self.opponent_seats and self.active:
+        scored = self.pool is not None or self.mixture is not None or self.league is not None
+        if scored and self.opponent_seats and self.active:
             mine = returns.get(self.learner_seat[self.active[0].name], 0.0)
             theirs = returns.get(self.opponent_seats[0], 0.0)
             score = 1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5
@@ -510,10 +532,14 @@ class Engine:
                 self.pool.record(score)
             if self.mixture is not None:
                 self.mixture.record(k, score)
+            if self.league is not None and self.episode_starts[k] >= self.turn_start:  # a game of this turn only
+                assert self.slot is not None
+                self.league.record(self._league_player(self.slot), score)
         if self.mixture is not None:
             self.mixture.draw([k], self.state.env_steps)
             self._bind_copies(list(self.mixed), [k])
         self.episode_returns[k], self.episode_lengths[k] = {}, 0
+        self.episode_starts[k] = self.state.env_steps
 
     def _learn(
         self,
@@ -555,6 +581,29 @@ class Engine:
             if (self.pool.last_swap, self.pool.current) != before:
                 self._bind(self.slot, list(self.slot.pool_drivers), rng)
                 self._bind_copies(list(self.slot.pool_drivers), range(self.n_envs))
+
+    def _league_player(self, slot: Slot) -> str:
+        assert self.league is not None
+        return self.league.player_of(slot.learners[0])
+
+    def _league_rng(self) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self.state.env_steps, LEAGUE_STREAM])
+
+    def _feed_league(self, updated: bool) -> None:
+        """Count the turn's steps for its player; after its update, freeze it into the league when due (and
+        put an exploiter back to its starting weights and optimizer state when the league says so)."""
+        assert self.league is not None and self.slot is not None
+        player = self._league_player(self.slot)
+        self.league.player(player).steps += self.n_envs
+        if not updated or not self.league.ready_to_freeze(player):
+            return
+        live = {name: model.policy for name, model in self.models.items()}
+        if self.league.freeze(player, self.state.env_steps, live, self._league_rng()):
+            for role, start in self.league.starting_weights(player).items():
+                name = self.league.policies(player)[role]
+                self.models[name].policy.load_state_dict(start["policy"])
+                self.models[name].policy.optimizer.load_state_dict(start["optimizer"])
+                self.updates.reloaded(name)
 
     def _slot_done(self, phase: Phase) -> bool:
         """Whether the active slot's learners have each finished the phase's ``rotation_rollouts`` (several slots)."""

@@ -394,6 +394,30 @@ def _imitate(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Parad
     return Paradigm("imitate", "simultaneous", policies, (), phases, _shared_player(entry, sides[0]))
 
 
+def _league(cfg: TrainConfig, entry: EnvEntry, sides: list[list[str]]) -> Paradigm:
+    """AlphaStar's league (:mod:`selfplay.league`): every league player has a policy per role; the players take
+    turns of one rollout, on each side in turn, against the opponent the league draws for the turn (the
+    opposing sides' snapshot drivers, which the engine loads with that opponent's weights)."""
+    from selfplay.league import league_players, league_policy  # deferred: the CLI lists the paradigms without torch
+
+    players = [p.name for p in league_players(cfg)]
+    slots = []
+    for player in players:
+        for ego in sides:
+            drivers: dict[str, Driver] = {
+                s: PolicyDriver(league_policy(player, entry.role(s)))
+                if s in ego
+                else SnapshotDriver(league_policy(player, entry.role(s)))
+                for side in sides
+                for s in side
+            }
+            slots.append(Slot(drivers, tuple(league_policy(player, entry.role(s)) for s in ego)))
+    phase = Phase("league", cfg.timesteps, tuple(slots), deterministic_opponents=True)
+    policies = {league_policy(p, entry.role(s)): s for p in players for s in sides[0]}
+    teams = {p: {entry.role(s): league_policy(p, entry.role(s)) for s in sides[0]} for p in players}
+    return Paradigm("league", "round_robin", policies, (), (phase,), teams)
+
+
 def teacher_of(cfg: TrainConfig, role: str) -> str:
     """The scripted player that teaches ``role``: its ``ROLE=NAME`` entry of ``imitate_teacher``, else the entry
     without a role (default ``heuristic``).
@@ -421,7 +445,7 @@ def seat_alone(seats: list[str], seat: str, policy: str, steps: int, env_options
     return Paradigm("single", "simultaneous", {policy: seat}, (), (phase,), {})
 
 
-ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation", "imitate")
+ALL_PARADIGMS = ("single", "sct", "fot", "selfplay", "alternating", "foundation", "imitate", "league")
 _BUILDERS = {
     "single": _single,
     "sct": _sct,
@@ -430,6 +454,7 @@ _BUILDERS = {
     "alternating": _alternating,
     "foundation": _foundation,
     "imitate": _imitate,
+    "league": _league,
 }
 
 

@@ -359,12 +359,14 @@ class CheckpointState:
     """:meth:`selfplay.pool.OpponentPool.state`, for runs with an opponent pool."""
     mixture: dict[str, Any] | None = None
     """:meth:`selfplay.mixture.Mixture.state`, for runs against a mixture."""
+    league: dict[str, Any] | None = None
+    """:meth:`selfplay.league.League.state`, for league runs."""
     learners: dict[str, dict] | None = None
     """policy -> its rollout's counters (:meth:`selfplay.learners.Learner.rollout_state`); None for imitation."""
 
     def to_json(self) -> dict[str, Any]:
         """The state as ``state.json`` stores it (:meth:`from_json` reads it back)."""
-        optional = {"pool": self.pool, "mixture": self.mixture, "learners": self.learners}
+        optional = {"pool": self.pool, "mixture": self.mixture, "league": self.league, "learners": self.learners}
         extra = {k: v for k, v in optional.items() if v is not None}
         return self.progress.to_dict() | {"reward_scalers": self.reward_scalers} | extra
 
@@ -378,7 +380,11 @@ class CheckpointState:
         saved = json.loads((Path(folder) / STATE_FILE).read_text())
         if not isinstance(saved, dict) or "env_steps" not in saved:
             raise ValueError(f"{STATE_FILE} holds no engine state")
-        others = {name: saved.pop(name) for name in ("reward_scalers", "pool", "mixture", "learners") if name in saved}
+        others = {
+            name: saved.pop(name)
+            for name in ("reward_scalers", "pool", "mixture", "league", "learners")
+            if name in saved
+        }
         try:
             return cls(EngineState(**saved), **others)
         except TypeError as e:

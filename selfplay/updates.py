@@ -116,6 +116,14 @@ class UpdatePool:
         for lrn in ready:
             lrn.finish_update()
 
+    def reloaded(self, name: str) -> None:
+        """The learner ``name``'s weights were replaced here (a league exploiter put back to its start): the
+        workers' replicas of it are behind and get its weights with the next rollout they train for it.
+
+        :param name: a learner of this pool
+        """
+        self.current[name] = {0}
+
     def _send_replicas(self, where: int, unit: list[Learner]) -> None:
         """Give worker ``where`` a replica of each learner of ``unit`` it has none of (its SB3 zip)."""
         for lrn in unit:

@@ -21,6 +21,7 @@ from selfplay.engine import ROLLOUT_SUFFIX, Acting, Engine
 from selfplay.errors import UsageError
 from selfplay.exploration import Explorer
 from selfplay.imitation import Imitation, check_imitation
+from selfplay.league import League, PayoffTable, league_players
 from selfplay.learners import CloneAnchor
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.mixture import Mixture, parse_members
@@ -390,6 +391,29 @@ def _opponent_pool(start: _Start) -> OpponentPool | None:
     return pool
 
 
+def _league(start: _Start) -> League | None:
+    """A league run's league: new (every player's starting weights kept, the main agents its first members) or as
+    the checkpoint resumed left it."""
+    cfg, paradigm = start.plan.cfg, start.plan.paradigm
+    if paradigm.name != "league":
+        return None
+    league = League(
+        start.run_dir / "league",
+        tuple(next(iter(paradigm.players.values()))),
+        league_players(cfg),
+        threshold=cfg.league_threshold,
+        min_steps=cfg.league_min_steps,
+        max_steps=cfg.league_max_steps,
+        reset_probability=cfg.league_reset_probability,
+        payoff=PayoffTable(cfg.league_decay),
+    )
+    if "league" in start.opponents:
+        league.restore(start.opponents["league"])
+    else:
+        league.start(start.models)
+    return league
+
+
 def _mixture(start: _Start) -> Mixture | None:
     """The mixture of opponent strategies (``pool = "mixture"``), with its scores from the checkpoint resumed."""
     if not start.plan.mixture:
@@ -431,6 +455,7 @@ def _engine(
         scaler_states=start.scalers,
         rollouts=start.rollouts,
         pool=pool,
+        league=_league(start),
         mixture=mixture,
         mixture_policies=_mixture_policies(start.plan, device=start.plan.device) if mixture is not None else {},
         frame_stacks={name: cfg.ppo_for(name).steps_seen for name in models},
@@ -467,7 +492,9 @@ def _models_and_state(plan: Plan, run_dir: Path, resuming: bool):
         if damaged:
             print(f"resuming {run_dir} from checkpoint {step}, the newest intact one", file=sys.stderr)
         opponents = {
-            key: value for key, value in (("pool", saved.pool), ("mixture", saved.mixture)) if value is not None
+            key: value
+            for key, value in (("pool", saved.pool), ("mixture", saved.mixture), ("league", saved.league))
+            if value is not None
         }
         counters = saved.learners or {}
         rollouts = {name: (arrays[name], counters[name]) for name in arrays if name in counters}

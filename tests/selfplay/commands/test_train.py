@@ -191,7 +191,7 @@ def test_resume_after_sigkill_finishes_the_budget(tmp_path, tiny):
     "argv, message",
     [
         (["--env", "pong"], "unknown env 'pong'"),
-        (["--paradigm", "league"], "unknown paradigm 'league'"),
+        (["--paradigm", "arena"], "unknown paradigm 'arena'"),
         (["--paradigm", "alternating"], "does not fit env lander"),
         (["--timesteps", "0"], "--timesteps must be positive"),
         (["--timesteps", "-10"], "--timesteps must be positive"),

@@ -1,0 +1,277 @@
+"""The league (selfplay.league): AlphaStar's matchmaking weights and branches, the payoff table, the freezing and
+reset rules, and a league run that trains, resets its exploiters and never touches a frozen member."""
+
+import hashlib
+import json
+import shutil
+
+import numpy as np
+import pytest
+import scipy.stats
+import torch
+
+from selfplay.commands.cli import main
+from selfplay.config import TrainConfig
+from selfplay.league import League, Member, PayoffTable, before_monotonic_tail, league_players, pfsp
+from tests.conftest import killed_after, run_files, run_json
+
+TURN = 512
+"""Env steps of a turn in the watched league run (2 copies x 256 steps); every turn ends with a freeze."""
+KILLED_AFTER = 1152
+"""A checkpoint of the watched run in the middle of its third turn."""
+
+
+def make_league(tmp_path, mains=1, main_exploiters=1, exploiters=1, **kw) -> League:
+    cfg = TrainConfig(
+        paradigm="league",
+        league_main_agents=mains,
+        league_main_exploiters=main_exploiters,
+        league_exploiters=exploiters,
+    )
+    return League(tmp_path, ("descender", "attacker"), league_players(cfg), **kw)
+
+
+def with_members(league: League, ids: list[str]) -> League:
+    league.members = [Member(m, m.split("@")[0], int(m.split("@")[1])) for m in ids]
+    return league
+
+
+def assert_drawn_as(drawn: list[str], probabilities: dict[str, float]) -> None:
+    ids = list(probabilities)
+    assert set(drawn) <= set(ids), set(drawn) - set(ids)
+    counts = np.array([drawn.count(i) for i in ids])
+    expected = np.array([probabilities[i] for i in ids]) * len(drawn)
+    assert scipy.stats.chisquare(counts, expected).pvalue > 0.001, (counts, expected)
+
+
+def draws(league: League, player: str, n: int = 4000) -> list[str]:
+    rng = np.random.default_rng(0)
+    return [league.choose(player, rng) for _ in range(n)]
+
+
+def test_pfsp_weightings_are_alphastars():
+    x = np.array([0.0, 0.25, 0.5, 1.0])
+    hard = (1 - x) ** 2
+    assert pfsp(x, "hard") == pytest.approx(hard / hard.sum())
+    variance = x * (1 - x)
+    assert pfsp(x, "variance") == pytest.approx(variance / variance.sum())
+    capped = np.array([0.5, 0.5, 0.5, 0.0])
+    assert pfsp(x, "linear_capped") == pytest.approx(capped / capped.sum())
+    assert pfsp([0.0, 1.0], "variance") == pytest.approx([0.5, 0.5])  # nothing to prefer: uniform
+
+
+def test_only_snapshots_before_a_falling_tail_count_as_forgotten():
+    assert before_monotonic_tail([0.9, 0.5, 0.8, 0.6, 0.2]) == 3  # up to the last rise
+    assert before_monotonic_tail([0.9, 0.7, 0.2]) == 0  # newer snapshots are just stronger
+    assert before_monotonic_tail([]) == 0
+
+
+def test_the_payoff_table_keeps_both_sides_counts_draws_as_half_and_decays_old_games():
+    table = PayoffTable(decay=0.5)
+    assert table.win_rate("a", "b") == 0.5  # before any game
+    table.record("a", "b", 1.0)
+    table.record("a", "b", 0.5)
+    # wins 1 * 0.5 + 0.5 = 1.0 over games 1 * 0.5 + 1 = 1.5
+    assert table.win_rate("a", "b") == pytest.approx(1.0 / 1.5)
+    assert table.win_rate("b", "a") == pytest.approx(0.5 / 1.5)
+    table.record("b", "a", 0.0)
+    assert table.win_rate("a", "b") == pytest.approx((1.0 * 0.5 + 1.0) / (1.5 * 0.5 + 1.0))
+
+
+def test_a_league_exploiter_draws_every_member_by_the_capped_weighting(tmp_path):
+    league = with_members(make_league(tmp_path), ["main_agent_0@0", "main_agent_0@100", "main_exploiter_0@50"])
+    rates = {"main_agent_0@0": 0.9, "main_agent_0@100": 0.2, "main_exploiter_0@50": 0.6}
+    for member, rate in rates.items():
+        league.payoff.record("league_exploiter_0", member, rate)
+    expected = pfsp(list(rates.values()), "linear_capped")
+    assert_drawn_as(draws(league, "league_exploiter_0"), dict(zip(rates, expected)))
+
+
+def test_a_main_exploiter_plays_the_main_agent_until_it_cannot_win_then_its_snapshots(tmp_path):
+    league = with_members(make_league(tmp_path), ["main_agent_0@0", "main_agent_0@100", "league_exploiter_0@50"])
+    league.payoff.record("main_exploiter_0", "main_agent_0", 0.5)  # wins some: the live main agent
+    assert set(draws(league, "main_exploiter_0", 200)) == {"main_agent_0"}
+    league.payoff.record("main_exploiter_0", "main_agent_0", 0.0)
+    league.payoff.record("main_exploiter_0", "main_agent_0", 0.0)
+    league.payoff.wins["main_exploiter_0"]["main_agent_0"] = 0.0  # wins nothing: a curriculum of its snapshots
+    league.payoff.record("main_exploiter_0", "main_agent_0@0", 1.0)  # variance 0: never drawn
+    league.payoff.record("main_exploiter_0", "main_agent_0@100", 0.5)
+    assert set(draws(league, "main_exploiter_0", 200)) == {"main_agent_0@100"}
+
+
+def test_a_main_agent_splits_its_turns_between_pfsp_verification_and_self_play(tmp_path):
+    members = ["main_agent_0@0", "main_agent_0@100", "main_exploiter_0@50"]
+    league = with_members(make_league(tmp_path), members)
+    for member in members:
+        league.payoff.record("main_agent_0", member, 0.5)
+    league.payoff.record("main_agent_0", "main_exploiter_0@50", 0.0)  # an exploiter it loses to: 0.25 < 0.3
+    rates = [league.payoff.win_rate("main_agent_0", m) for m in members]
+    hard = dict(zip(members, 0.5 * pfsp(rates, "hard")))  # half the turns: PFSP over every member
+    hard["main_exploiter_0@50"] += 0.15  # verification: the only exploiter snapshot, which beats it
+    hard["main_agent_0"] = 0.35  # the rest: self-play (no games against itself: 0.5 > 0.3)
+    assert_drawn_as(draws(league, "main_agent_0"), hard)
+
+
+def test_freezing_waits_for_min_steps_then_a_win_rate_over_the_threshold_or_max_steps(tmp_path):
+    league = with_members(
+        make_league(tmp_path, threshold=0.7, min_steps=100, max_steps=1000), ["main_agent_0@0", "main_agent_0@9"]
+    )
+    player = league.player("league_exploiter_0")
+    for member in ("main_agent_0@0", "main_agent_0@9"):
+        league.payoff.record(player.name, member, 1.0)
+    player.steps = 99
+    assert not league.ready_to_freeze(player.name)  # beats everyone, too soon
+    player.steps = 100
+    assert league.ready_to_freeze(player.name)
+    league.payoff.record(player.name, "main_agent_0@9", 0.0)  # 0.5 against one member
+    assert not league.ready_to_freeze(player.name)
+    player.steps = 1000
+    assert league.ready_to_freeze(player.name)
+    exploiter = league.player("main_exploiter_0")  # judged against the live main agents only
+    exploiter.steps = 100
+    league.payoff.record(exploiter.name, "main_agent_0", 1.0)
+    assert league.ready_to_freeze(exploiter.name)
+
+
+def test_freezing_keeps_the_weights_and_says_who_goes_back_to_the_start(tmp_path):
+    league = make_league(tmp_path, reset_probability=0.25)
+    live = {name: torch.nn.Linear(2, 1) for p in league.players for name in league.policies(p.name).values()}
+    rng = np.random.default_rng(0)
+    assert league.freeze("main_agent_0", 10, live, rng) is False
+    assert league.freeze("main_exploiter_0", 20, live, rng) is True
+    resets = [league.freeze("league_exploiter_0", 30 + i, live, rng) for i in range(400)]
+    assert 0.17 < np.mean(resets) < 0.33  # 0.25 give or take 3.5 standard errors
+    saved = torch.load(tmp_path / "main_exploiter_0@20.pt", weights_only=True)
+    assert set(saved) == {"descender", "attacker"}
+    assert torch.equal(saved["attacker"]["weight"], live["main_exploiter_0_attacker"].weight)
+    assert league.player("main_exploiter_0").steps == 0
+
+
+def clone(module) -> dict:
+    return {k: v.clone() for k, v in module.state_dict().items()}
+
+
+class Watch:
+    """An on_step hook over a league run: every member file's digest when first seen, every turn's opponent
+    weights checked against who the league drew, and each main exploiter's weights right after its freezes."""
+
+    def __init__(self, folder):
+        self.folder, self.digests, self.after_freeze, self.checked = folder, {}, {}, 0
+        self.turn, self.live = None, {}
+
+    def __call__(self, engine) -> None:
+        for path in sorted((self.folder / "league").glob("*.pt")):
+            if path.name not in self.digests:
+                self.digests[path.name] = hashlib.sha256(path.read_bytes()).hexdigest()
+        league = engine.league
+        if f"main_exploiter_0@{engine.state.env_steps}.pt" in self.digests:
+            policy = engine.models["main_exploiter_0_descender"].policy
+            self.after_freeze.setdefault(engine.state.env_steps, clone(policy))
+        player = league.player_of(engine.slot.learners[0])
+        turn = (engine.state.slot, tuple(sorted(engine.state.slot_start_rollouts.items())))
+        if turn != self.turn:  # a turn's first step: nobody has learned since its opponent was bound
+            self.turn, self.live = turn, {n: clone(m.policy) for n, m in engine.models.items()}
+            if league.opponent not in [p.name for p in league.players]:
+                self.live |= torch.load(self.folder / "league" / f"{league.opponent}.pt", weights_only=True)
+        for seat in engine.opponent_seats:
+            role = engine.slot.drivers[seat].policy.removeprefix(player + "_")
+            if league.opponent in [p.name for p in league.players]:  # a player's weights as the turn began
+                expected = self.live[league.policies(league.opponent)[role]]
+            else:  # a member's
+                expected = self.live[role]
+            acting = engine.drivers[seat].predictor.state_dict()
+            assert all(torch.equal(acting[k], expected[k]) for k in expected), (engine.state.env_steps, seat)
+            self.checked += 1
+
+
+@pytest.fixture(scope="module")
+def watched_league(tmp_path_factory):
+    from selfplay.commands.train import train
+
+    out = tmp_path_factory.mktemp("league") / "run"
+    cfg = TrainConfig(
+        paradigm="league",
+        timesteps=TURN * 6,
+        n_envs=2,
+        league_min_steps=32,
+        league_max_steps=96,
+        checkpoint_every=KILLED_AFTER,
+    )
+    ppo = {"n_steps": TURN // 2, "batch_size": 64, "n_epochs": 1, "net_arch": [16]}
+    cfg = TrainConfig.from_dict(cfg.to_dict() | {"ppo": ppo})
+    watch = Watch(out)
+    train(cfg, out, progress=False, workers=1, hooks={"on_step": [watch]})
+    return out, watch
+
+
+def test_a_league_run_plays_each_turn_against_the_weights_the_league_drew(watched_league):
+    out, watch = watched_league
+    league = json.loads((out / "checkpoints" / str(TURN * 6) / "state.json").read_text())["league"]
+    kinds = {m["player"] for m in league["members"]}
+    assert league["members"][0]["id"] == "main_agent_0@0"
+    assert kinds == {"main_agent_0", "main_exploiter_0", "league_exploiter_0"}  # everyone was frozen
+    assert watch.checked == TURN * 6 // 2 * 2  # every step's two opposing seats
+    games = league["payoff"]["games"]
+    # every player's turns (2 copies x 256 steps: an episode of 125 steps that begins in the turn ends in it)
+    assert {"main_agent_0", "main_exploiter_0", "league_exploiter_0"} <= set(games)
+    assert sum(games["main_exploiter_0"].values()) > 1.5  # two games or more, decayed
+    assert set(run_json(out)["players"]) == {"main_agent_0", "main_exploiter_0", "league_exploiter_0"}
+
+
+def test_a_league_run_never_touches_a_member_once_written(watched_league):
+    out, watch = watched_league
+    members = sorted(path.name for path in (out / "league").glob("*.pt"))
+    assert members == sorted(watch.digests)
+    for name in members:
+        assert hashlib.sha256((out / "league" / name).read_bytes()).hexdigest() == watch.digests[name], name
+
+
+def test_a_frozen_main_exploiter_goes_back_to_its_starting_weights(watched_league):
+    out, watch = watched_league
+    start = torch.load(out / "league" / "start" / "main_exploiter_0.pt", weights_only=True)["descender"]["policy"]
+    assert len(watch.after_freeze) >= 2
+    for step, weights in watch.after_freeze.items():
+        member = torch.load(out / "league" / f"main_exploiter_0@{step}.pt", weights_only=True)["descender"]
+        assert any(not torch.equal(member[k], start[k]) for k in start), step  # it had learned something...
+        assert all(torch.equal(weights[k], start[k]) for k in start), step  # ...and starts over
+
+
+@pytest.mark.parametrize(
+    "sets, message",
+    [
+        (["league_main_exploiters=0"], "league_main_exploiters must be a positive integer"),
+        (["league_threshold=1.5"], "league_threshold must be in [0, 1]"),
+        (["league_reset_probability=-0.1"], "league_reset_probability must be in [0, 1]"),
+        (["league_min_steps=500", "league_max_steps=100"], "need 0 <= min <= max"),
+    ],
+)
+def test_bad_league_settings_are_one_line_and_write_nothing(sets, message, tmp_path, tiny, capsys):
+    out = tmp_path / "run"
+    argv = ["train", "--paradigm", "league", "--timesteps", "256", "--out", str(out)]
+    assert main([*argv, *[a for s in sets for a in ("--set", s)], *tiny]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_league_settings_belong_to_the_league(tmp_path, tiny, capsys):
+    argv = ["train", "--paradigm", "sct", "--timesteps", "64", "--out", str(tmp_path / "r")]
+    assert main([*argv, "--set", "league_exploiters=2", *tiny]) == 2
+    assert "league_exploiters is for the league paradigm" in capsys.readouterr().err
+
+
+def test_a_killed_league_resumes_to_the_same_payoff_table_members_and_weights(watched_league, tmp_path):
+    whole, _ = watched_league
+    killed = tmp_path / "killed"
+    shutil.copytree(whole, killed)
+    killed_after(killed, KILLED_AFTER)
+    for path in (killed / "league").glob("*.pt"):  # members frozen after the kill's checkpoint are lost too
+        if int(path.stem.split("@")[1]) > KILLED_AFTER:
+            path.unlink()
+    assert main(["train", "--resume", str(killed), "--no-progress", "--workers", "1"]) == 0
+    mine, theirs = run_files(whole), run_files(killed)
+    assert mine.keys() == theirs.keys()
+    assert [name for name in mine if mine[name] != theirs[name]] == []
+    assert any(name.startswith("league/") for name in mine)
+    state = json.loads((killed / "checkpoints" / str(TURN * 6) / "state.json").read_text())
+    assert state["league"]["payoff"]["games"]  # compared above, and not empty
