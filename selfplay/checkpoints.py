@@ -28,6 +28,28 @@ ALGOS_OF = {p: tuple(algo_key(PPOConfig(algo=a, policy=p)) for a in ("ppo", "ppo
 """policy_class -> the algorithms (run.json ``algo``) whose checkpoints hold it."""
 
 
+def zip_weights(path: Path) -> dict[str, torch.Tensor]:
+    """The policy weights of the SB3 zip ``path`` (its ``policy.pth``, read as tensors only); UsageError if the zip
+    is damaged or holds anything else.
+
+    :param path: an SB3 checkpoint zip
+    """
+    try:
+        with zipfile.ZipFile(path) as z:
+            if "policy.pth" not in z.namelist():
+                raise UsageError(f"{path} is corrupt or truncated, or not an SB3 checkpoint: no policy.pth")
+            raw = z.read("policy.pth")
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise UsageError(f"{path} is corrupt or truncated: {e}") from None
+    try:
+        state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - the unpickler refuses anything but tensors; any failure means reject
+        raise UsageError(f"{path}: refusing policy.pth that is not plain weights ({type(e).__name__})") from None
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise UsageError(f"{path}: policy.pth does not hold a state dict of tensors")
+    return state
+
+
 def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
     """The policy stored at ``path``, built from its ``run.json`` ``record``; UsageError if anything is off.
 
@@ -47,19 +69,7 @@ def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
     frame_stack = record.frame_stack
     if not isinstance(frame_stack, int) or frame_stack < 1:
         raise UsageError(f"{path}: bad frame_stack {frame_stack!r} in run.json")
-    try:
-        with zipfile.ZipFile(path) as z:
-            if "policy.pth" not in z.namelist():
-                raise UsageError(f"{path} is corrupt or truncated, or not an SB3 checkpoint: no policy.pth")
-            raw = z.read("policy.pth")
-    except (zipfile.BadZipFile, OSError, EOFError) as e:
-        raise UsageError(f"{path} is corrupt or truncated: {e}") from None
-    try:
-        state = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - the unpickler refuses anything but tensors; any failure means reject
-        raise UsageError(f"{path}: refusing policy.pth that is not plain weights ({type(e).__name__})") from None
-    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
-        raise UsageError(f"{path}: policy.pth does not hold a state dict of tensors")
+    state = zip_weights(path)
     seat_space, action_space = space_from_signature(record.observation_space), space_from_signature(record.action_space)
     losi = None
     if policy_class == "LosiPolicy":

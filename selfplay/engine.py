@@ -597,8 +597,7 @@ class Engine:
         self.league.player(player).steps += self.n_envs
         if not updated or not self.league.ready_to_freeze(player):
             return
-        live = {name: model.policy for name, model in self.models.items()}
-        if self.league.freeze(player, self.state.env_steps, live, self._league_rng()):
+        if self.league.freeze(player, self.state.env_steps, self.models, self._league_rng()):
             for role, start in self.league.starting_weights(player).items():
                 name = self.league.policies(player)[role]
                 self.models[name].policy.load_state_dict(start["policy"])

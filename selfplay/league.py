@@ -19,8 +19,9 @@ at each turn, who the player meets, and keeps the league between turns:
   back to its starting weights, a league exploiter with probability ``reset_probability``.
 
 Every main agent's starting weights are a frozen member from the start, as in AlphaStar, so no draw is ever
-empty. Frozen members are weight files under ``RUN/league/`` (``ID.pt``, by role; the id is
-``PLAYER@ENV_STEP``), written once; the starting weights (and optimizer states) of every player are
+empty. Frozen members are folders of plain SB3 zips, ``RUN/league/PLAYER@ENV_STEP/POLICY.zip``, written once:
+players of their own (``selfplay play``, ``exploit``, a mixture member: ``RUN/league/PLAYER@ENV_STEP``,
+:func:`selfplay.run.member_player`); the starting weights (and optimizer states) of every player are
 ``RUN/league/start/PLAYER.pt``. The rest of the league travels in every checkpoint's ``state.json``
 (``"league"``), so a killed run resumes with the same payoff table, members and turns.
 """
@@ -28,6 +29,8 @@ empty. Frozen members are weight files under ``RUN/league/`` (``ID.pt``, by role
 from __future__ import annotations
 
 import functools
+import os
+import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,9 +38,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
 
 from selfplay.atomic import write_atomic
+from selfplay.checkpoints import zip_weights
 from selfplay.config import TrainConfig
+from selfplay.policies import save_model
 
 KINDS = ("main_agent", "main_exploiter", "league_exploiter")
 """The league's roles (AlphaStar's), in the order the league's players are listed."""
@@ -128,7 +134,7 @@ class PayoffTable:
 
 @dataclass
 class Member:
-    """A frozen copy of a league player: its weights by role in ``RUN/league/ID.pt``."""
+    """A frozen copy of a league player: its policies' SB3 zips in ``RUN/league/ID/``."""
 
     id: str
     """``PLAYER@ENV_STEP``."""
@@ -215,7 +221,7 @@ class League:
         return {role: league_policy(player, role) for role in self.roles}
 
     # --- the start ------------------------------------------------------------------------------------------
-    def start(self, models: dict[str, Any]) -> None:
+    def start(self, models: Mapping[str, BaseAlgorithm]) -> None:
         """A new league: keep every player's starting weights and optimizer states (exploiters go back to them)
         and freeze every main agent's as the league's first members.
 
@@ -231,7 +237,7 @@ class League:
             }
             write_atomic(self.folder / "start" / f"{p.name}.pt", functools.partial(_save, saved))
             if p.kind == "main_agent":
-                self._add_member(p.name, 0, {role: s["policy"] for role, s in saved.items()})
+                self._add_member(p.name, 0, models)
 
     def starting_weights(self, player: str) -> dict[str, dict[str, Any]]:
         """``player``'s starting weights and optimizer state by role (``{"policy": ..., "optimizer": ...}``).
@@ -306,7 +312,11 @@ class League:
         if self.opponent in self._names():
             by_role = {role: live[name].state_dict() for role, name in self.policies(self.opponent).items()}
         else:
-            by_role = torch.load(self.folder / f"{self.opponent}.pt", map_location="cpu", weights_only=True)
+            member = self.member(self.opponent)
+            by_role = {
+                role: zip_weights(self.folder / member.id / f"{name}.zip")
+                for role, name in self.policies(member.player).items()
+            }
         return {league_policy(player, role): weights for role, weights in by_role.items()}
 
     # --- games and freezing ----------------------------------------------------------------------------------
@@ -331,29 +341,41 @@ class League:
         rates = self.payoff.win_rates(player, targets)
         return p.steps >= self.max_steps or (bool(rates) and min(rates) > self.threshold)
 
-    def freeze(self, player: str, env_step: int, live: Mapping[str, torch.nn.Module], rng: np.random.Generator) -> bool:
+    def freeze(self, player: str, env_step: int, models: Mapping[str, BaseAlgorithm], rng: np.random.Generator) -> bool:
         """Freeze ``player``'s current weights as a new member and start counting its steps again.
 
         :param player: a league player's name
         :param env_step: the run's env steps now (the member's id is ``PLAYER@ENV_STEP``)
-        :param live: policy name -> the live torch module of every league policy
+        :param models: policy name -> the SB3 model of every league policy (the member is a copy of ``player``'s)
         :param rng: draws whether a league exploiter goes back to its starting weights
         :return: whether ``player`` should go back to its starting weights now (the caller loads them)
         """
         p = self.player(player)
-        self._add_member(
-            player, env_step, {role: live[name].state_dict() for role, name in self.policies(player).items()}
-        )
+        self._add_member(player, env_step, models)
         p.steps = 0
         if p.kind == "main_exploiter":
             return True
         return p.kind == "league_exploiter" and bool(rng.random() < self.reset_probability)
 
-    def _add_member(self, player: str, env_step: int, weights: dict[str, dict[str, Any]]) -> None:
+    def _add_member(self, player: str, env_step: int, models: Mapping[str, BaseAlgorithm]) -> None:
+        """Freeze ``player``'s policies as the member ``PLAYER@ENV_STEP``: a folder of plain SB3 zips, complete
+        before it gets its name (a resumed run writes the same member again, the same weights)."""
         member = Member(f"{player}@{env_step}", player, env_step)
-        state = {role: {k: v.detach().clone() for k, v in sd.items()} for role, sd in weights.items()}
-        write_atomic(self.folder / f"{member.id}.pt", functools.partial(_save, state))
+        tmp = self.folder / f".tmp-{member.id}"
+        shutil.rmtree(tmp, ignore_errors=True)
+        for name in self.policies(player).values():
+            save_model(models[name], tmp / f"{name}.zip")
+        shutil.rmtree(self.folder / member.id, ignore_errors=True)
+        os.replace(tmp, self.folder / member.id)
         self.members.append(member)
+
+    def member(self, member_id: str) -> Member:
+        """The frozen member ``member_id``.
+
+        :param member_id: ``PLAYER@ENV_STEP``
+        :raises StopIteration: no such member
+        """
+        return next(m for m in self.members if m.id == member_id)
 
     # --- persistence -----------------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:

@@ -225,6 +225,9 @@ class Player:
     policies: dict[str, str] = field(default_factory=dict)
     """role -> policy name in the run (lander: descender, attacker; racing: car)."""
     scripted: str = ""
+    member: str = ""
+    """A frozen member of a league run (``PLAYER@STEP``, :mod:`selfplay.league`): its zips are in
+    ``RUN/league/MEMBER/`` instead of a checkpoint's folder."""
 
     @property
     def is_scripted(self) -> bool:
@@ -236,7 +239,8 @@ class Player:
 
         :param role: a role of the game the player's run has a policy for (a key of :attr:`policies`)
         """
-        return checkpoint_dir(Path(self.run), self.step) / f"{self.policies[role]}.zip"
+        folder = league_dir(self.run) / self.member if self.member else checkpoint_dir(Path(self.run), self.step)
+        return folder / f"{self.policies[role]}.zip"
 
     @classmethod
     def of_checkpoint(cls, run_dir: str | os.PathLike, info: RunRecord, step: int, side: str) -> Player:
@@ -257,6 +261,35 @@ class Player:
         )
 
 
+def member_player(text: str) -> Player | None:
+    """The league member ``RUN/league/PLAYER@STEP`` names (id ``RUN_NAME/league/PLAYER@STEP``), or None when
+    ``text`` is not a member's path.
+
+    :param text: a player name
+    :raises UsageError: the league has no such member
+    """
+    path = Path(text)
+    if path.parent.name != league_dir("").name or not (path.parent.parent / RUN_FILE).is_file():
+        return None
+    run_dir, member = path.parent.parent, path.name
+    player, at, step = member.rpartition("@")
+    if not at or not step.isdigit() or not path.is_dir():
+        found = [p.name.rpartition("@") for p in path.parent.iterdir() if p.is_dir() and p.name[0] != "."]
+        by_step = sorted((who, int(at)) for who, sep, at in found if who and sep and at.isdigit())
+        members = [f"{who}@{at}" for who, at in by_step]
+        raise UsageError(f"{run_dir} has no league member {member!r}; it has {', '.join(members) or 'none'}")
+    info = RunRecord.load(run_dir)
+    return Player(
+        id=f"{run_dir.name}/{path.parent.name}/{member}",
+        run=str(run_dir),
+        paradigm=info.paradigm,
+        step=int(step),
+        side=player,
+        policies=dict(info.players[player]),
+        member=member,
+    )
+
+
 def scripted_player(name: str) -> Player:
     """The scripted anchor ``name``.
 
@@ -267,7 +300,8 @@ def scripted_player(name: str) -> Player:
 
 
 def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
-    """Players named ``RUN[@STEP][:SIDE]`` (``steps`` = last or all when no @STEP is given).
+    """Players named ``RUN[@STEP][:SIDE]`` (``steps`` = last or all when no @STEP is given), or the league member
+    ``RUN/league/PLAYER@STEP`` (:func:`member_player`).
 
     :param text: ``RUN[@STEP][:SIDE]``; SIDE is one of the run's players (lander: red or blue; racing: a car
         policy); without it the run's first learning side (:meth:`RunRecord.learning_sides`) plays
@@ -276,6 +310,9 @@ def checkpoint_player(text: str, steps: str = "last") -> list[Player]:
     :raises UsageError: not a run, a STEP that is not a number, no checkpoints, no checkpoint at STEP, or no player
         SIDE
     """
+    member = member_player(text)
+    if member is not None:
+        return [member]
     head, side = split_side(text)
     ref = RunRef.parse(head)
     info, last = ref.resolve()
@@ -296,6 +333,14 @@ def checkpoint_steps(run_dir: Path) -> list[int]:
     if not folder.is_dir():
         return []
     return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+def league_dir(run_dir: str | os.PathLike) -> Path:
+    """``RUN/league/``: a league run's frozen members (``PLAYER@STEP/``, plain SB3 zips) and starting weights.
+
+    :param run_dir: the run folder
+    """
+    return Path(run_dir) / "league"
 
 
 def checkpoint_dir(run_dir: Path, step: int) -> Path:

@@ -190,22 +190,20 @@ def lander_runs(tmp_path_factory) -> Path:
 
 
 def run_files(run: Path) -> dict[str, bytes]:
-    """What a run wrote that must not depend on a kill: every checkpoint file, a league's weight files, the logs
-    without wall times."""
+    """What a run wrote that must not depend on a kill: every checkpoint file, a league's members and starting
+    weights, the logs without wall times."""
     import zipfile
 
     import pandas as pd
 
     found = {}
-    for path in sorted(run.glob("checkpoints/*/*")):
+    for path in sorted([*run.glob("checkpoints/*/*"), *run.glob("league/*/*")]):  # a league's members and start
         name = str(path.relative_to(run))
         if path.suffix == ".zip":
             with zipfile.ZipFile(path) as z:  # the weights and optimiser state (the zip's data holds a timestamp)
                 found |= {f"{name}:{part}": z.read(part) for part in ("policy.pth", "policy.optimizer.pth")}
         else:
             found[name] = path.read_bytes()
-    for path in sorted(run.glob("league/**/*.pt")):  # a league's members and starting weights
-        found[str(path.relative_to(run))] = path.read_bytes()
     for path in sorted(run.glob("logs/*/progress.csv")):
         df = pd.read_csv(path).drop(columns=["time/fps", "time/time_elapsed"])
         found[str(path.relative_to(run))] = df[sorted(df)].to_csv().encode()  # SB3 orders new columns as a set

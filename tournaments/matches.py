@@ -114,7 +114,7 @@ class PolicyCache:
         self.records = records
         self.device = device
         """The torch device the policies act on (resolved: cpu or cuda)."""
-        self._cache: dict[tuple[str, int, str], Any] = {}
+        self._cache: dict[tuple[str, int, str, str], Any] = {}
 
     def get(self, player: Player, role: str):
         """The policy of ``player``'s ``role``, loaded from its checkpoint on first use (safely:
@@ -123,7 +123,7 @@ class PolicyCache:
         :param player: a checkpoint player.
         :param role: the role whose policy is wanted (``EnvEntry.role`` of a seat).
         """
-        key = (player.run, player.step, player.policies[role])
+        key = (player.run, player.step, player.member, player.policies[role])
         if key not in self._cache:
             self._cache[key] = load_policy(player.zip_for(role), self._record(player, role)).to(self.device)
         return self._cache[key]

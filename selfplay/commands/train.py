@@ -39,6 +39,7 @@ from selfplay.run import (
     RunRef,
     checkpoint_dir,
     checkpoint_steps,
+    league_dir,
     log_dir,
     progress_csv,
     remove_stale_temp,
@@ -398,7 +399,7 @@ def _league(start: _Start) -> League | None:
     if paradigm.name != "league":
         return None
     league = League(
-        start.run_dir / "league",
+        league_dir(start.run_dir),
         tuple(next(iter(paradigm.players.values()))),
         league_players(cfg),
         threshold=cfg.league_threshold,

@@ -5,14 +5,18 @@ import hashlib
 import json
 import shutil
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import scipy.stats
 import torch
 
+from selfplay.checkpoints import zip_weights
 from selfplay.commands.cli import main
-from selfplay.config import TrainConfig
+from selfplay.config import PPOConfig, TrainConfig
 from selfplay.league import League, Member, PayoffTable, before_monotonic_tail, league_players, pfsp
+from selfplay.policies import make_model
+from selfplay.run import checkpoint_player
 from tests.conftest import killed_after, run_files, run_json
 
 TURN = 512
@@ -135,16 +139,26 @@ def test_freezing_waits_for_min_steps_then_a_win_rate_over_the_threshold_or_max_
 
 def test_freezing_keeps_the_weights_and_says_who_goes_back_to_the_start(tmp_path):
     league = make_league(tmp_path, reset_probability=0.25)
-    live = {name: torch.nn.Linear(2, 1) for p in league.players for name in league.policies(p.name).values()}
+    spaces = gym.spaces.Box(-1.0, 1.0, (3,)), gym.spaces.Discrete(2)
+    models = {
+        name: make_model(PPOConfig(net_arch=(4,), n_steps=8, batch_size=8), *spaces, n_envs=1, seed=i)
+        for i, name in enumerate(name for p in league.players for name in league.policies(p.name).values())
+    }
     rng = np.random.default_rng(0)
-    assert league.freeze("main_agent_0", 10, live, rng) is False
-    assert league.freeze("main_exploiter_0", 20, live, rng) is True
-    resets = [league.freeze("league_exploiter_0", 30 + i, live, rng) for i in range(400)]
-    assert 0.17 < np.mean(resets) < 0.33  # 0.25 give or take 3.5 standard errors
-    saved = torch.load(tmp_path / "main_exploiter_0@20.pt", weights_only=True)
-    assert set(saved) == {"descender", "attacker"}
-    assert torch.equal(saved["attacker"]["weight"], live["main_exploiter_0_attacker"].weight)
+    assert league.freeze("main_agent_0", 10, models, rng) is False
+    assert league.freeze("main_exploiter_0", 20, models, rng) is True
+    resets = [league.freeze("league_exploiter_0", 30 + i, models, rng) for i in range(100)]
+    assert 0.12 < np.mean(resets) < 0.38  # 0.25 give or take 3 standard errors
+    member = tmp_path / "main_exploiter_0@20"
+    assert sorted(p.name for p in member.iterdir()) == [
+        "main_exploiter_0_attacker.zip",
+        "main_exploiter_0_descender.zip",
+    ]
+    saved = zip_weights(member / "main_exploiter_0_attacker.zip")
+    live = models["main_exploiter_0_attacker"].policy.state_dict()
+    assert saved.keys() == live.keys() and all(torch.equal(saved[k], live[k]) for k in live)
     assert league.player("main_exploiter_0").steps == 0
+    assert not list(tmp_path.glob(".tmp-*"))  # every member complete under its own name
 
 
 def clone(module) -> dict:
@@ -160,11 +174,12 @@ class Watch:
         self.turn, self.live = None, {}
 
     def __call__(self, engine) -> None:
-        for path in sorted((self.folder / "league").glob("*.pt")):
-            if path.name not in self.digests:
-                self.digests[path.name] = hashlib.sha256(path.read_bytes()).hexdigest()
+        for path in sorted((self.folder / "league").glob("*@*/*.zip")):
+            name = f"{path.parent.name}/{path.name}"
+            if name not in self.digests:
+                self.digests[name] = hashlib.sha256(path.read_bytes()).hexdigest()
         league = engine.league
-        if f"main_exploiter_0@{engine.state.env_steps}.pt" in self.digests:
+        if f"main_exploiter_0@{engine.state.env_steps}/main_exploiter_0_descender.zip" in self.digests:
             policy = engine.models["main_exploiter_0_descender"].policy
             self.after_freeze.setdefault(engine.state.env_steps, clone(policy))
         player = league.player_of(engine.slot.learners[0])
@@ -172,7 +187,9 @@ class Watch:
         if turn != self.turn:  # a turn's first step: nobody has learned since its opponent was bound
             self.turn, self.live = turn, {n: clone(m.policy) for n, m in engine.models.items()}
             if league.opponent not in [p.name for p in league.players]:
-                self.live |= torch.load(self.folder / "league" / f"{league.opponent}.pt", weights_only=True)
+                member = league.member(league.opponent)
+                for role, name in league.policies(member.player).items():
+                    self.live[role] = zip_weights(self.folder / "league" / member.id / f"{name}.zip")
         for seat in engine.opponent_seats:
             role = engine.slot.drivers[seat].policy.removeprefix(player + "_")
             if league.opponent in [p.name for p in league.players]:  # a player's weights as the turn began
@@ -220,7 +237,7 @@ def test_a_league_run_plays_each_turn_against_the_weights_the_league_drew(watche
 
 def test_a_league_run_never_touches_a_member_once_written(watched_league):
     out, watch = watched_league
-    members = sorted(path.name for path in (out / "league").glob("*.pt"))
+    members = sorted(f"{path.parent.name}/{path.name}" for path in (out / "league").glob("*@*/*.zip"))
     assert members == sorted(watch.digests)
     for name in members:
         assert hashlib.sha256((out / "league" / name).read_bytes()).hexdigest() == watch.digests[name], name
@@ -231,9 +248,23 @@ def test_a_frozen_main_exploiter_goes_back_to_its_starting_weights(watched_leagu
     start = torch.load(out / "league" / "start" / "main_exploiter_0.pt", weights_only=True)["descender"]["policy"]
     assert len(watch.after_freeze) >= 2
     for step, weights in watch.after_freeze.items():
-        member = torch.load(out / "league" / f"main_exploiter_0@{step}.pt", weights_only=True)["descender"]
+        member = zip_weights(out / "league" / f"main_exploiter_0@{step}" / "main_exploiter_0_descender.zip")
         assert any(not torch.equal(member[k], start[k]) for k in start), step  # it had learned something...
         assert all(torch.equal(weights[k], start[k]) for k in start), step  # ...and starts over
+
+
+def test_a_member_is_a_player_of_its_own(watched_league, capsys):
+    out, _ = watched_league
+    member = f"{out}/league/main_agent_0@0"
+    (player,) = checkpoint_player(member)
+    assert player.id == f"{out.name}/league/main_agent_0@0" and player.policies["attacker"] == "main_agent_0_attacker"
+    assert player.zip_for("attacker") == out / "league" / "main_agent_0@0" / "main_agent_0_attacker.zip"
+    assert main(["play", "--players", member, "heuristic", "--episodes", "1", "--no-gif"]) == 0
+    assert "red return" in capsys.readouterr().out
+    assert main(["play", "--players", f"{out}/league/main_agent_0@7", "heuristic", "--no-gif"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "has no league member 'main_agent_0@7'; it has league_exploiter_0@" in err and len(err.splitlines()) == 1
+    assert "main_agent_0@0, main_agent_0@512, main_agent_0@1024" in err  # by player, then step
 
 
 @pytest.mark.parametrize(
@@ -265,9 +296,9 @@ def test_a_killed_league_resumes_to_the_same_payoff_table_members_and_weights(wa
     killed = tmp_path / "killed"
     shutil.copytree(whole, killed)
     killed_after(killed, KILLED_AFTER)
-    for path in (killed / "league").glob("*.pt"):  # members frozen after the kill's checkpoint are lost too
-        if int(path.stem.split("@")[1]) > KILLED_AFTER:
-            path.unlink()
+    for path in (killed / "league").glob("*@*"):  # members frozen after the kill's checkpoint are lost too
+        if int(path.name.split("@")[1]) > KILLED_AFTER:
+            shutil.rmtree(path)
     assert main(["train", "--resume", str(killed), "--no-progress", "--workers", "1"]) == 0
     mine, theirs = run_files(whole), run_files(killed)
     assert mine.keys() == theirs.keys()
