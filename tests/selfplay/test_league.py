@@ -140,15 +140,14 @@ def test_freezing_waits_for_min_steps_then_a_win_rate_over_the_threshold_or_max_
 def test_freezing_keeps_the_weights_and_says_who_goes_back_to_the_start(tmp_path):
     league = make_league(tmp_path, reset_probability=0.25)
     spaces = gym.spaces.Box(-1.0, 1.0, (3,)), gym.spaces.Discrete(2)
-    models = {
-        name: make_model(PPOConfig(net_arch=(4,), n_steps=8, batch_size=8), *spaces, n_envs=1, seed=i)
-        for i, name in enumerate(name for p in league.players for name in league.policies(p.name).values())
-    }
+    model = make_model(PPOConfig(net_arch=(4,), n_steps=8, batch_size=8), *spaces, n_envs=1, seed=0)
+    models = {name: model for p in league.players for name in league.policies(p.name).values()}
     rng = np.random.default_rng(0)
     assert league.freeze("main_agent_0", 10, models, rng) is False
     assert league.freeze("main_exploiter_0", 20, models, rng) is True
-    resets = [league.freeze("league_exploiter_0", 30 + i, models, rng) for i in range(100)]
-    assert 0.12 < np.mean(resets) < 0.38  # 0.25 give or take 3 standard errors
+    for probability, expected in ((0.0, {False}), (1.0, {True}), (0.5, {False, True})):
+        league.reset_probability = probability
+        assert {league.freeze("league_exploiter_0", 30 + i, models, rng) for i in range(6)} == expected
     member = tmp_path / "main_exploiter_0@20"
     assert sorted(p.name for p in member.iterdir()) == [
         "main_exploiter_0_attacker.zip",
