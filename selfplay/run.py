@@ -261,6 +261,17 @@ class Player:
         )
 
 
+def member_names(run_dir: str | os.PathLike) -> list[str]:
+    """The frozen members of a league run, ``PLAYER@STEP``, by player and then step ([] for any other run).
+
+    :param run_dir: a run folder
+    """
+    folder = league_dir(run_dir)
+    names = [p.name.rpartition("@") for p in folder.iterdir() if p.is_dir()] if folder.is_dir() else []
+    ordered = sorted((who, int(at)) for who, sep, at in names if who and sep and at.isdigit() and who[0] != ".")
+    return [f"{who}@{at}" for who, at in ordered]
+
+
 def member_player(text: str) -> Player | None:
     """The league member ``RUN/league/PLAYER@STEP`` names (id ``RUN_NAME/league/PLAYER@STEP``), or None when
     ``text`` is not a member's path.
@@ -274,9 +285,7 @@ def member_player(text: str) -> Player | None:
     run_dir, member = path.parent.parent, path.name
     player, at, step = member.rpartition("@")
     if not at or not step.isdigit() or not path.is_dir():
-        found = [p.name.rpartition("@") for p in path.parent.iterdir() if p.is_dir() and p.name[0] != "."]
-        by_step = sorted((who, int(at)) for who, sep, at in found if who and sep and at.isdigit())
-        members = [f"{who}@{at}" for who, at in by_step]
+        members = member_names(run_dir)
         raise UsageError(f"{run_dir} has no league member {member!r}; it has {', '.join(members) or 'none'}")
     info = RunRecord.load(run_dir)
     return Player(

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from selfplay.errors import UsageError
-from selfplay.run import Player, PolicyRecord, RunRecord, checkpoint_steps
+from selfplay.run import Player, PolicyRecord, RunRecord, checkpoint_steps, league_dir, member_names, member_player
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,8 @@ def expand_runs(
     """Players of every run and what the runs share.
 
     :param run_dirs: run folders; they must share env id and, role by role, observation and action spaces.
-    :param checkpoints: last, all or STEP,STEP,...
+    :param checkpoints: last, all or STEP,STEP,...; ``members``: the last checkpoint and, of a league run, every
+        frozen member (:func:`league_members`)
     :param learning_only: only the sides that learned, not a frozen opponent (FOT's frozen team).
     :return: the players (checkpoint by checkpoint, side by side) and the :class:`RunSet`.
     """
@@ -57,7 +58,7 @@ def expand_runs(
         steps = checkpoint_steps(run_dir)
         if not steps:
             raise UsageError(f"{run_dir} has no checkpoints")
-        if checkpoints == "last":
+        if checkpoints in ("last", "members"):
             chosen = [steps[-1]]
         elif checkpoints == "all":
             chosen = steps
@@ -65,7 +66,9 @@ def expand_runs(
             try:
                 chosen = sorted({int(s) for s in checkpoints.split(",") if s.strip()})
             except ValueError:
-                raise UsageError(f"--checkpoints must be last, all or STEP,STEP,...; got {checkpoints!r}") from None
+                raise UsageError(
+                    f"--checkpoints must be last, all, members or STEP,STEP,...; got {checkpoints!r}"
+                ) from None
             missing = [s for s in chosen if s not in steps]
             if missing:
                 raise UsageError(f"{run_dir} has no checkpoint at {missing}; it has {steps}")
@@ -77,8 +80,19 @@ def expand_runs(
         records |= facts.records
         sides = info.learning_sides() if learning_only else list(info.players)
         players += [Player.of_checkpoint(run_dir, info, step, side) for step in chosen for side in sides]
+        if checkpoints == "members":
+            players += league_members(run_dir)
     assert reference is not None
     return players, dataclasses.replace(reference, records=records)
+
+
+def league_members(run_dir: Path) -> list[Player]:
+    """Every frozen member of a league run (``RUN/league/PLAYER@STEP``), by player and step; none for another run.
+
+    :param run_dir: a run folder
+    """
+    found = (member_player(str(league_dir(run_dir) / name)) for name in member_names(run_dir))
+    return [player for player in found if player is not None]
 
 
 def check_distinct(run_dirs: list[Path]) -> None:

@@ -40,7 +40,8 @@ class TournamentConfig:
 
     runs: tuple[Path, ...]
     checkpoints: str = "last"
-    """last, all, or STEP,STEP,..."""
+    """last, all, STEP,STEP,..., or members: the last checkpoint and every frozen member of a league run
+    (``RUN/league/PLAYER@STEP``), whose Nash averaging then weighs the league's members."""
     anchors: tuple[str, ...] = ()
     """Scripted players that join as fixed anchors: heuristic, random, noop."""
     learning_only: bool = False

@@ -266,6 +266,19 @@ def test_a_member_is_a_player_of_its_own(watched_league, capsys):
     assert "main_agent_0@0, main_agent_0@512, main_agent_0@1024" in err  # by player, then step
 
 
+def test_a_tournament_over_members_takes_every_frozen_member_and_the_last_checkpoint(watched_league):
+    from tournaments.players import expand_runs
+
+    out, _ = watched_league
+    players, _ = expand_runs([out], "members")
+    ids = [p.id for p in players]
+    last = f"{out.name}@{TURN * 6}"
+    assert ids[:3] == [f"{last}:main_agent_0", f"{last}:main_exploiter_0", f"{last}:league_exploiter_0"]
+    members = sorted(p.name for p in (out / "league").glob("*@*"))
+    assert sorted(ids[3:]) == sorted(f"{out.name}/league/{m}" for m in members)
+    assert [p.id for p in expand_runs([out], "last")[0]] == ids[:3]
+
+
 @pytest.mark.parametrize(
     "sets, message",
     [
