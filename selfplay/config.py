@@ -341,6 +341,9 @@ class TrainConfig:
     pool_mixture: tuple[str, ...] = ()
     """pool = "mixture": its members: default (the paradigm's own opponent), scripted players of the game
     (e.g. rammer, sniper, camper; cautious, aggressive, blocker) or checkpoints RUN[@STEP][:SIDE]."""
+    pool_mixture_weights: tuple[float, ...] = ()
+    """pool = "mixture": each member's chance of being drawn, in pool_mixture's order (scaled to sum to 1;
+    empty: uniform), e.g. the nash_prob of the members in ``selfplay tournament``'s ratings.csv."""
     greedy_opponents: bool = False
     """fot only: the frozen side (or the mixture member in its seats) picks its greedy action, as tournaments,
     reports and exploit judge a player; off, it samples from its policy (selfplay's opponents are always greedy)."""
@@ -493,6 +496,12 @@ class TrainConfig:
             raise UsageError("pool mixture needs its members in pool_mixture, and pool_mixture needs pool mixture")
         if len(set(self.pool_mixture)) != len(self.pool_mixture):
             raise UsageError(f"pool_mixture names a member twice: {list(self.pool_mixture)}")
+        weights = self.pool_mixture_weights
+        if weights and (len(weights) != len(self.pool_mixture) or min(weights) < 0 or sum(weights) <= 0):
+            raise UsageError(
+                f"pool_mixture_weights needs one weight >= 0 per member of pool_mixture ({len(self.pool_mixture)}), "
+                f"not all 0; got {list(weights)}"
+            )
         if self.greedy_opponents and self.paradigm != "fot":
             raise UsageError(f"greedy_opponents is for the fot paradigm, not {self.paradigm}")
         if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
@@ -543,6 +552,7 @@ class TrainConfig:
             "checkpoint_fractions",
             "foundation_steps",
             "pool_mixture",
+            "pool_mixture_weights",
             "imitate_teacher",
             "imitate_opponents",
         ):
@@ -560,8 +570,9 @@ def _replace_checked(obj, changes: dict[str, Any], where: str):
     coerced = {}
     for name, value in changes.items():
         default = getattr(obj, name)
-        text_items = str(fields[name].type).startswith("tuple[str")  # an empty default says nothing of its items
-        coerced[name] = _coerce(value, default, f"{where}.{name}", str if text_items else None)
+        annotation = str(fields[name].type)  # an empty default says nothing of its items
+        item = next((kind for kind in (str, float) if annotation.startswith(f"tuple[{kind.__name__}")), None)
+        coerced[name] = _coerce(value, default, f"{where}.{name}", item)
     return dataclasses.replace(obj, **coerced)
 
 

@@ -66,12 +66,15 @@ class Mixture:
     :param members: the mixture's players (:func:`parse_members`); none is a UsageError
     :param n_envs: game copies, each drawing its own member
     :param seed: the run's seed, which with the env step and the copy seeds every draw
+    :param weights: each member's weight, in ``members``' order, scaled to sum to 1 (empty: uniform draws)
     """
 
-    def __init__(self, members: tuple[Player, ...], n_envs: int, seed: int):
+    def __init__(self, members: tuple[Player, ...], n_envs: int, seed: int, weights: tuple[float, ...] = ()):
         if not members:
             raise UsageError("a mixture needs at least one member")
         self.members = members
+        self.probabilities = np.asarray(weights, dtype=float) / sum(weights) if weights else None
+        """Each member's chance of being drawn (None: uniform)."""
         self.seed = seed
         self.drawn = np.zeros(n_envs, dtype=np.int64)
         """copy -> index of the member it plays in its current episode."""
@@ -80,7 +83,8 @@ class Mixture:
         self._recent: dict[str, list[float]] = {m.id: [] for m in members}
 
     def draw(self, copies, env_steps: int) -> None:
-        """New episodes in ``copies``: each draws its member, uniformly, from (seed, ``env_steps``, copy).
+        """New episodes in ``copies``: each draws its member (uniformly, or by :attr:`probabilities`) from (seed,
+        ``env_steps``, copy).
 
         :param copies: indices of the copies whose episodes start
         :param env_steps: the run's env steps now (``EngineState.env_steps``), so a resumed run draws as an
@@ -88,7 +92,10 @@ class Mixture:
         """
         for k in copies:
             rng = np.random.default_rng([self.seed, env_steps, int(k), DRAW_STREAM])
-            self.drawn[k] = int(rng.integers(len(self.members)))
+            if self.probabilities is None:
+                self.drawn[k] = int(rng.integers(len(self.members)))
+            else:
+                self.drawn[k] = int(rng.choice(len(self.members), p=self.probabilities))
 
     def member_of(self, copy: int) -> Player:
         """The member copy ``copy`` plays in its current episode.

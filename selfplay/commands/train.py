@@ -420,7 +420,8 @@ def _mixture(start: _Start) -> Mixture | None:
     if not start.plan.mixture:
         return None
 
-    mixture = Mixture(start.plan.mixture, start.plan.cfg.n_envs, start.plan.cfg.seed)
+    cfg = start.plan.cfg
+    mixture = Mixture(start.plan.mixture, cfg.n_envs, cfg.seed, cfg.pool_mixture_weights)
     mixture.restore(start.opponents.get("mixture", {}))
     return mixture
 

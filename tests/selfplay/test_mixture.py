@@ -42,6 +42,25 @@ def test_draws_are_uniform_per_copy_and_reproducible():
     assert len({tuple(row) for row in draws[0]}) > 10  # copies draw independently of each other
 
 
+def test_weighted_draws_follow_the_weights_and_a_zero_weight_is_never_drawn():
+    members = tuple(scripted_player(n) for n in ("a", "b", "c"))
+    mixture = Mixture(members, 4, 0, weights=(3.0, 1.0, 0.0))
+    seen = []
+    for step in range(0, 4000, 4):
+        mixture.draw(range(4), step)
+        seen.extend(mixture.drawn.tolist())
+    counts = np.bincount(seen, minlength=3)
+    assert counts[2] == 0
+    assert scipy.stats.chisquare(counts[:2], np.array([0.75, 0.25]) * len(seen)).pvalue > 0.001, counts
+
+
+def test_a_run_draws_its_members_by_their_weights(tmp_path):
+    out = mixture_run(tmp_path, "weighted", "fot", ["heuristic", "noop"], extra=["--set", "pool_mixture_weights=1,0"])
+    scores = final_state(out)["mixture"]
+    assert scores["heuristic"]["games"] > 0 and scores["noop"]["games"] == 0
+    assert run_json(out)["config"]["pool_mixture_weights"] == [1.0, 0.0]
+
+
 @pytest.mark.parametrize("paradigm", ["fot", "selfplay"])
 def test_training_faces_every_member_and_scores_each(tmp_path, paradigm):
     out = mixture_run(tmp_path, paradigm, paradigm, ["default", "rammer", "camper", "noop"])
@@ -130,6 +149,9 @@ def test_bad_mixtures_are_refused_with_nothing_written(tmp_path, capsys):
         ("fot", ["pool=mixture", f"pool_mixture={racing}"], "is a racing checkpoint; this game is lander"),
         ("fot", ["pool=mixture", f"pool_mixture={tmp_path}/nothing@5"], "not a selfplay run"),
         ("sct", ["greedy_opponents=true"], "greedy_opponents is for the fot paradigm, not sct"),
+        ("fot", ["pool=mixture", "pool_mixture=rammer,noop", "pool_mixture_weights=1"], "one weight >= 0 per member"),
+        ("fot", ["pool=mixture", "pool_mixture=rammer,noop", "pool_mixture_weights=0,0"], "not all 0"),
+        ("fot", ["pool=mixture", "pool_mixture=rammer,noop", "pool_mixture_weights=1,-1"], "one weight >= 0"),
     ):
         args = ["train", "--paradigm", paradigm, "--out", str(tmp_path / "x"), "--no-progress"]
         for s in sets:
