@@ -23,18 +23,15 @@ with its t 95% interval over the seeds (3 seeds: 4.3 standard errors each side).
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-import carry
 import numpy as np
 import pandas as pd
+import studies
 from competence import interval, judged, judged_steps, trained
 
-from selfplay.commands.experiment import ExperimentConfig, RunSpec, default_jobs, job_pool, load_experiment
+from selfplay.commands.experiment import ExperimentConfig, RunSpec, load_experiment
 from selfplay.commands.reports.seeds import t_interval
-from selfplay.errors import UsageError
-from selfplay.run import RunRecord
 from tournaments.competence import YARDSTICK
 
 STUDY = Path(__file__).parent.parent / "experiments" / "lander_exploration.toml"
@@ -98,25 +95,13 @@ def areas(scores: pd.DataFrame, upto: float) -> pd.DataFrame:
 
 
 def case_train(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.restore(args.carried, study.out):
-        print(line, flush=True)
-    if args.jobs == 1:
-        for seed in study.seeds:
-            train_seed(args.study, seed, args.until)
-    else:
-        n = len(study.seeds)
-        with job_pool(min(args.jobs, n)) as pool:  # its workers end with this process, never train on as orphans
-            for seed in pool.map(train_seed, [args.study] * n, study.seeds, [args.until] * n):
-                print(f"seed {seed}: trained and judged", flush=True)
+    studies.train_seeds(args, train_seed)
     case_table(args)
 
 
 def case_table(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.restore(args.carried, study.out):
-        print(line, flush=True)
-    scores = curves(study)
+    experiment = studies.restored(args)
+    scores = curves(experiment)
     if scores.empty:
         print("nothing judged yet: run `train` first")
         return
@@ -124,31 +109,28 @@ def case_table(args) -> None:
     team = scores.groupby(["arm", "seed", "step"])["score"].mean().unstack("step")
     print(f"score against the heuristic team (mean of red and blue, {GAMES} seeds x 2 colours each), by checkpoint:")
     print(team.round(2).to_string())
+    if upto <= 0:
+        print("\nno area yet: some arm has no checkpoint judged past its start")
+        return
     auc = areas(scores, upto).pivot(index="arm", columns="seed", values="auc")
     auc["mean [95% t interval]"] = [interval(list(row.dropna())) for _, row in auc.iterrows()]
     print(f"\narea under the curve, 0 to {upto:.0%} of the budget:")
     print(auc.round(3).to_string())
     for name, (a, b) in RATIOS.items():
         if a in auc.index and b in auc.index:
-            ratios = (auc.loc[a, list(study.seeds)] / auc.loc[b, list(study.seeds)]).to_numpy(dtype=float)
+            seeds = list(experiment.seeds)
+            ratios = (auc.loc[a, seeds] / auc.loc[b, seeds]).to_numpy(dtype=float)
             mean, low, high = t_interval(ratios)
             per_seed = ", ".join(f"{r:.2f}" for r in ratios)
             print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; to {upto:.0%} of the budget)")
 
 
 def case_report(args) -> None:
-    from selfplay.commands.experiment import run_experiment  # deferred: the tournament's imports, this case only
-
-    study = load_experiment(args.study)
-    unfinished = [s.name for s in study.runs() if RunRecord.load(s.out).status != "finished"]
-    if unfinished:
-        raise SystemExit(f"unfinished runs: {', '.join(unfinished)}; run `train` to the budget first")
-    folder = run_experiment(study, jobs=args.jobs, progress=False)
+    folder = studies.report(args)
     for table in ("head_to_head", "verdicts"):
         path = folder / "tables" / f"{table}.csv"
         if path.exists():
             print(f"\n{table}:\n{pd.read_csv(path).to_string(index=False)}")
-    print(f"report: {folder / 'report.html'}")
 
 
 def draw_curves(scores: pd.DataFrame, arms: list[str], budget: int, path: Path) -> Path:
@@ -183,47 +165,30 @@ def draw_curves(scores: pd.DataFrame, arms: list[str], budget: int, path: Path) 
 
 
 def case_figure(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.restore(args.carried, study.out):
-        print(line, flush=True)
-    scores = curves(study)
+    experiment = studies.restored(args)
+    scores = curves(experiment)
     if scores.empty:
         print("nothing judged yet: run `train` first")
         return
-    arms = [a.name for a in study.arms if a.name not in BASE_ARMS]
-    budget = max(s.cfg.timesteps for s in study.runs() if s.arm not in BASE_ARMS)
+    arms = [a.name for a in experiment.arms if a.name not in BASE_ARMS]
+    budget = max(s.cfg.timesteps for s in experiment.runs() if s.arm not in BASE_ARMS)
     print(f"wrote {draw_curves(scores, arms, budget, args.figure)}")
 
 
-def case_carry(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.save(study.out, args.carried):
-        print(f"carried {line}")
-    print(f"wrote {args.carried}: commit it to go on from here on a fresh clone")
-
-
-CASES = {"train": case_train, "table": case_table, "figure": case_figure, "report": case_report, "carry": case_carry}
+CASES = {
+    "train": case_train,
+    "table": case_table,
+    "figure": case_figure,
+    "report": case_report,
+    "carry": studies.case_carry,
+}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("case", choices=sorted(CASES))
-    parser.add_argument("--study", type=Path, default=STUDY, help="the experiment file (default: the study's)")
-    parser.add_argument("--until", type=int, default=None, help="stop each arm run at this many env steps, this time")
-    parser.add_argument("--jobs", type=int, default=default_jobs(), help="seeds trained at once (default: one a core)")
-    parser.add_argument("--carried", type=Path, default=carry.CARRIED / "exploration", help="what `carry` saved")
-    parser.add_argument("--figure", type=Path, default=FIGURE, help="the curves' PNG (default: docs/figures/)")
-    args = parser.parse_args()
-    if args.jobs < 1:
-        parser.error(f"--jobs must be at least 1, got {args.jobs}")
-    try:
-        study = load_experiment(args.study)
-    except UsageError as e:
-        parser.error(str(e))
-    steps = {step for s in study.runs() if s.arm not in BASE_ARMS for step in s.cfg.checkpoint_steps()}
-    if args.until is not None and args.until not in steps:
-        parser.error(f"--until must be a checkpoint step of the arms: one of {', '.join(map(str, sorted(steps)))}")
-    CASES[args.case](args)
+    def figure_option(parser) -> None:
+        parser.add_argument("--figure", type=Path, default=FIGURE, help="the curves' PNG (default: docs/figures/)")
+
+    studies.main(__doc__, CASES, STUDY, "exploration", BASE_ARMS, figure_option)
 
 
 if __name__ == "__main__":

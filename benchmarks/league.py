@@ -1,6 +1,6 @@
 """League training against SCT and self-play, by exploitability: ``experiments/lander_league.toml``.
 
-    python benchmarks/league.py train --until 100000   # the clones, then every arm to 100k (resumable)
+    python benchmarks/league.py train --until 90000    # the clones, then every arm to 90k (resumable)
     python benchmarks/league.py exploit                # selfplay exploit on every finished arm's final agent
     python benchmarks/league.py table                  # per-seed table and the RATIO lines
     python benchmarks/league.py report                 # the experiment's tournament and report (runs reused)
@@ -21,20 +21,18 @@ interval over the seeds (3 seeds: 4.3 standard errors each side).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 from pathlib import Path
 
-import carry
 import pandas as pd
+import studies
 from competence import interval, judged, trained
 
-from selfplay.commands.experiment import ExperimentConfig, RunSpec, default_jobs, job_pool, load_experiment
+from selfplay.commands.experiment import ExperimentConfig, RunSpec, job_pool, load_experiment
 from selfplay.commands.exploit import ExploitConfig, plan_exploit, run_exploit
 from selfplay.commands.reports.seeds import t_interval
 from selfplay.config import PPOConfig
-from selfplay.errors import UsageError
 from selfplay.run import RunRecord, checkpoint_steps, write_json
 from tournaments.competence import YARDSTICK
 
@@ -98,23 +96,11 @@ def exploit_arm(study_file: Path, name: str) -> str:
 
 
 def case_train(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.restore(args.carried, study.out):
-        print(line, flush=True)
-    n = len(study.seeds)
-    if args.jobs == 1:
-        for seed in study.seeds:
-            train_seed(args.study, seed, args.until)
-    else:
-        with job_pool(min(args.jobs, n)) as pool:  # its workers end with this process, never train on as orphans
-            for seed in pool.map(train_seed, [args.study] * n, study.seeds, [args.until] * n):
-                print(f"seed {seed}: trained", flush=True)
+    studies.train_seeds(args, train_seed)
 
 
 def case_exploit(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.restore(args.carried, study.out):
-        print(line, flush=True)
+    study = studies.restored(args)
     arms = [s for s in study.runs() if s.arm not in BASE_ARMS]
     ready = [s.name for s in arms if s.out.exists() and RunRecord.load(s.out).status == "finished"]
     if len(ready) < len(arms):
@@ -165,10 +151,7 @@ def ratio_lines(table: pd.DataFrame) -> dict[str, list[float]]:
 
 
 def case_table(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.restore(args.carried, study.out):
-        print(line, flush=True)
-    table = results(study)
+    table = results(studies.restored(args))
     if table.empty:
         print("nothing exploited yet: run `train` to the budget, then `exploit`")
         return
@@ -185,47 +168,17 @@ def case_table(args) -> None:
         print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; {len(ratios)} seeds)")
 
 
-def case_report(args) -> None:
-    from selfplay.commands.experiment import run_experiment  # deferred: the tournament's imports, this case only
-
-    study = load_experiment(args.study)
-    unfinished = [s.name for s in study.runs() if RunRecord.load(s.out).status != "finished"]
-    if unfinished:
-        raise SystemExit(f"unfinished runs: {', '.join(unfinished)}; run `train` to the budget first")
-    folder = run_experiment(study, jobs=args.jobs, progress=False)
-    print(f"report: {folder / 'report.html'}")
-
-
-def case_carry(args) -> None:
-    study = load_experiment(args.study)
-    for line in carry.save(study.out, args.carried):
-        print(f"carried {line}")
-    print(f"wrote {args.carried}: commit it to go on from here on a fresh clone")
-
-
-CASES = {"train": case_train, "exploit": case_exploit, "table": case_table, "report": case_report, "carry": case_carry}
+CASES = {
+    "train": case_train,
+    "exploit": case_exploit,
+    "table": case_table,
+    "report": studies.report,
+    "carry": studies.case_carry,
+}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("case", choices=sorted(CASES))
-    parser.add_argument("--study", type=Path, default=STUDY, help="the experiment file (default: the study's)")
-    parser.add_argument("--until", type=int, default=None, help="stop each arm run at this many env steps, this time")
-    parser.add_argument(
-        "--jobs", type=int, default=default_jobs(), help="seeds (or exploits) at once (default: one a core)"
-    )
-    parser.add_argument("--carried", type=Path, default=carry.CARRIED / "league", help="what `carry` saved")
-    args = parser.parse_args()
-    if args.jobs < 1:
-        parser.error(f"--jobs must be at least 1, got {args.jobs}")
-    try:
-        study = load_experiment(args.study)
-    except UsageError as e:
-        parser.error(str(e))
-    steps = {step for s in study.runs() if s.arm not in BASE_ARMS for step in s.cfg.checkpoint_steps()}
-    if args.until is not None and args.until not in steps:
-        parser.error(f"--until must be a checkpoint step of the arms: one of {', '.join(map(str, sorted(steps)))}")
-    CASES[args.case](args)
+    studies.main(__doc__, CASES, STUDY, "league", BASE_ARMS)
 
 
 if __name__ == "__main__":
