@@ -208,7 +208,13 @@ def _exploit(args: argparse.Namespace) -> int:
 def _exploit_config(args: argparse.Namespace):
     from selfplay.commands.exploit import ExploitConfig  # deferred: importing the CLI imports nothing heavy
 
-    return ExploitConfig(**_given(args, ExploitConfig) | {"sets": tuple(args.set)})
+    given = _given(args, ExploitConfig) | {"sets": tuple(args.set)}
+    if "weights" in given:
+        try:
+            given["weights"] = tuple(float(w) for w in given["weights"].split(","))
+        except ValueError:
+            raise UsageError(f"--weights must be comma-separated numbers, got {given['weights']!r}") from None
+    return ExploitConfig(**given)
 
 
 def _given(args: argparse.Namespace, config: type) -> dict[str, Any]:
@@ -488,12 +494,14 @@ def _add_exploit(sub) -> None:
     ex.add_argument(
         "target",
         metavar="TARGET",
-        help="the frozen player: a checkpoint RUN[@STEP][:SIDE] or a scripted player of --env (heuristic, ...)",
+        help="the frozen player: a checkpoint RUN[@STEP][:SIDE], a league member RUN/league/PLAYER@STEP or a "
+        "scripted player of --env (heuristic, ...); several, comma-separated, are a mixture (see --weights)",
     )
     exploit.add("--env", note=f" E.g. {DEFAULT_ENV}.")
     exploit.add("--timesteps", type=int)
     exploit.add("--seeds", type=int)
     exploit.add("--games", type=int)
+    exploit.add("--weights", metavar="W,W,...")
     ex.add_argument(
         "--set",
         action="append",
