@@ -164,6 +164,20 @@ def clone(module) -> dict:
     return {k: v.clone() for k, v in module.state_dict().items()}
 
 
+WATCHED = TrainConfig.from_dict(
+    TrainConfig(
+        paradigm="league",
+        timesteps=TURN * 6,
+        n_envs=2,
+        league_min_steps=32,
+        league_max_steps=96,
+        checkpoint_every=KILLED_AFTER,
+    ).to_dict()
+    | {"ppo": {"n_steps": TURN // 2, "batch_size": 64, "n_epochs": 1, "net_arch": [16]}}
+)
+"""The watched league run: every player frozen after each of its turns, its exploiters put back to the start."""
+
+
 class Watch:
     """An on_step hook over a league run: every member file's digest when first seen, every turn's opponent
     weights checked against who the league drew, and each main exploiter's weights right after its freezes."""
@@ -205,18 +219,8 @@ def watched_league(tmp_path_factory):
     from selfplay.commands.train import train
 
     out = tmp_path_factory.mktemp("league") / "run"
-    cfg = TrainConfig(
-        paradigm="league",
-        timesteps=TURN * 6,
-        n_envs=2,
-        league_min_steps=32,
-        league_max_steps=96,
-        checkpoint_every=KILLED_AFTER,
-    )
-    ppo = {"n_steps": TURN // 2, "batch_size": 64, "n_epochs": 1, "net_arch": [16]}
-    cfg = TrainConfig.from_dict(cfg.to_dict() | {"ppo": ppo})
     watch = Watch(out)
-    train(cfg, out, progress=False, workers=1, hooks={"on_step": [watch]})
+    train(WATCHED, out, progress=False, workers=1, hooks={"on_step": [watch]})
     return out, watch
 
 
@@ -318,3 +322,15 @@ def test_a_killed_league_resumes_to_the_same_payoff_table_members_and_weights(wa
     assert any(name.startswith("league/") for name in mine)
     state = json.loads((killed / "checkpoints" / str(TURN * 6) / "state.json").read_text())
     assert state["league"]["payoff"]["games"]  # compared above, and not empty
+
+
+def test_update_workers_change_nothing_a_reset_exploiter_included(watched_league, tmp_path):
+    """Two processes train the updates (the worker's replicas of a reset exploiter must get its starting weights):
+    every checkpoint and member is the one-process run's, bit for bit."""
+    from selfplay.commands.train import train
+
+    whole, _ = watched_league
+    train(WATCHED, tmp_path / "two", progress=False, workers=2)
+    mine, theirs = run_files(whole), run_files(tmp_path / "two")
+    assert mine.keys() == theirs.keys()
+    assert [name for name in mine if mine[name] != theirs[name]] == []
