@@ -25,6 +25,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import studies
 from competence import interval, judged, trained
@@ -105,7 +106,7 @@ def case_exploit(args) -> None:
     ready = [s.name for s in arms if s.out.exists() and RunRecord.load(s.out).status == "finished"]
     if len(ready) < len(arms):
         print(f"not finished yet, not exploited: {', '.join(s.name for s in arms if s.name not in ready)}")
-    if args.jobs == 1:
+    if args.jobs == 1 or len(ready) <= 1:
         for name in ready:
             print(f"{exploit_arm(args.study, name)}: exploited", flush=True)
     else:
@@ -145,6 +146,7 @@ def ratio_lines(table: pd.DataFrame) -> dict[str, list[float]]:
     for name, arm in RATIOS.items():
         if arm in scores.index and "league" in scores.index:
             ratios = (scores.loc[arm] / scores.loc["league"]).dropna()
+            ratios = ratios[np.isfinite(ratios)]  # a league agent no responder scored against: no ratio
             if len(ratios):
                 lines[name] = [float(r) for r in ratios]
     return lines

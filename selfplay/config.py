@@ -497,7 +497,8 @@ class TrainConfig:
         if len(set(self.pool_mixture)) != len(self.pool_mixture):
             raise UsageError(f"pool_mixture names a member twice: {list(self.pool_mixture)}")
         weights = self.pool_mixture_weights
-        if weights and (len(weights) != len(self.pool_mixture) or min(weights) < 0 or sum(weights) <= 0):
+        finite = all(math.isfinite(w) for w in weights)
+        if weights and (len(weights) != len(self.pool_mixture) or not finite or min(weights) < 0 or sum(weights) <= 0):
             raise UsageError(
                 f"pool_mixture_weights needs one weight >= 0 per member of pool_mixture ({len(self.pool_mixture)}), "
                 f"not all 0; got {list(weights)}"
@@ -527,6 +528,8 @@ class TrainConfig:
                 raise UsageError(f"{name} must be in [0, 1], got {settings[name]}")
         if not 0.0 < self.league_decay <= 1.0:
             raise UsageError(f"league_decay must be in (0, 1], got {self.league_decay}")
+        if any("n_steps" in overrides for overrides in self.policy_overrides.values()):
+            raise UsageError("a league turn is one rollout of each of a player's policies: drop policies.NAME.n_steps")
         if not 0 <= self.league_min_steps <= self.league_max_steps or self.league_max_steps <= 0:
             raise UsageError(
                 f"league_min_steps {self.league_min_steps} and league_max_steps {self.league_max_steps} need "

@@ -54,6 +54,8 @@ TORCH_STREAM = 0x70726368
 """Mixed into the seed of torch's generator at a restart point (the learners' action samples)."""
 LEAGUE_STREAM = 0x4C47
 """Mixed into the seeds of the league's draws (a turn's opponent, a league exploiter's reset)."""
+LEAGUE_DRAW, LEAGUE_RESET = 0, 1
+"""The league's two uses of its stream: a turn's opponent, and whether a frozen league exploiter resets."""
 
 
 StepHook = Callable[["Engine"], None]
@@ -352,7 +354,7 @@ class Engine:
         self.state.slot = slot_index
         self.turn_start = self.state.env_steps
         if self.league is not None:  # a new turn: whom the league's player meets
-            self.league.choose(self._league_player(phase.slots[slot_index]), self._league_rng())
+            self.league.choose(self._league_player(phase.slots[slot_index]), self._league_rng(LEAGUE_DRAW))
         self._bind_slot(phase)
         self.state.slot_start_rollouts = {lrn.name: lrn.rollouts for lrn in self.active}
         for lrn in self.active:
@@ -586,8 +588,10 @@ class Engine:
         assert self.league is not None
         return self.league.player_of(slot.learners[0])
 
-    def _league_rng(self) -> np.random.Generator:
-        return np.random.default_rng([self.seed, self.state.env_steps, LEAGUE_STREAM])
+    def _league_rng(self, use: int) -> np.random.Generator:
+        """The league's generator for ``use`` (:data:`LEAGUE_DRAW` or :data:`LEAGUE_RESET`) at this env step: a
+        freeze and the next turn's draw fall on the same step, and must not share their numbers."""
+        return np.random.default_rng([self.seed, self.state.env_steps, LEAGUE_STREAM, use])
 
     def _feed_league(self, updated: bool) -> None:
         """Count the turn's steps for its player; after its update, freeze it into the league when due (and
@@ -597,7 +601,7 @@ class Engine:
         self.league.player(player).steps += self.n_envs
         if not updated or not self.league.ready_to_freeze(player):
             return
-        if self.league.freeze(player, self.state.env_steps, self.models, self._league_rng()):
+        if self.league.freeze(player, self.state.env_steps, self.models, self._league_rng(LEAGUE_RESET)):
             for role, start in self.league.starting_weights(player).items():
                 name = self.league.policies(player)[role]
                 self.models[name].policy.load_state_dict(start["policy"])

@@ -5,12 +5,12 @@ The ``league`` paradigm (:func:`selfplay.paradigms.build_paradigm`) gives every 
 at each turn, who the player meets, and keeps the league between turns:
 
 - **matchmaking** (:meth:`League.choose`), AlphaStar's published rules: a main agent plays prioritised fictitious
-  self-play (PFSP) against every frozen member half of the time, checks its exploiters' and its own past
-  snapshots it may have forgotten 15% of the time, and otherwise plays self-play (against a main agent, or a
-  snapshot of it when that one wins too often); a main exploiter plays the current main agents (their
-  snapshots while it cannot win); a league exploiter plays PFSP against every frozen member. PFSP weights a
-  candidate by the player's win rate ``x`` against it: ``(1-x)^2`` "hard", ``x(1-x)`` "variance",
-  ``min(0.5, 1-x)`` for league exploiters (:func:`pfsp`);
+  self-play (PFSP) against every frozen member half of the time, 15% of the time checks the exploiters'
+  snapshots and the past snapshots of a main agent (itself, with one) it may have forgotten, and otherwise plays
+  self-play (against a main agent, or its snapshots when that one wins too often); a main exploiter plays the
+  current main agents (their snapshots while it cannot win); a league exploiter plays PFSP against every frozen
+  member. PFSP weights a candidate by the player's win rate ``x`` against it: ``(1-x)^2`` "hard", ``x(1-x)``
+  "variance", ``min(0.5, 1-x)`` for league exploiters (:func:`pfsp`);
 - **the payoff table** (:class:`PayoffTable`): the league's own games, each scored 1 / 0.5 / 0 from the player's
   side, old games decaying;
 - **freezing** (:meth:`League.ready_to_freeze`, :meth:`League.freeze`): after ``min_steps`` of its own env steps

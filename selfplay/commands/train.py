@@ -171,7 +171,8 @@ class _Start:
     state: EngineState
     scalers: dict
     opponents: dict[str, Any]
-    """The opponent pool's and the mixture's saved state (``state.json``'s "pool", "mixture")."""
+    """The opponent pool's, the mixture's and the league's saved state (``state.json``'s "pool", "mixture",
+    "league")."""
     rollouts: dict[str, Any]
     """Each learner's rollout in progress at the checkpoint resumed (``Engine.rollouts``)."""
 

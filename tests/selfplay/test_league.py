@@ -290,6 +290,7 @@ def test_a_tournament_over_members_takes_every_frozen_member_and_the_last_checkp
         (["league_threshold=1.5"], "league_threshold must be in [0, 1]"),
         (["league_reset_probability=-0.1"], "league_reset_probability must be in [0, 1]"),
         (["league_min_steps=500", "league_max_steps=100"], "need 0 <= min <= max"),
+        (["main_agent_0_descender.n_steps=64"], "drop policies.NAME.n_steps"),
     ],
 )
 def test_bad_league_settings_are_one_line_and_write_nothing(sets, message, tmp_path, tiny, capsys):

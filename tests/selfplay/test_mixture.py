@@ -152,6 +152,7 @@ def test_bad_mixtures_are_refused_with_nothing_written(tmp_path, capsys):
         ("fot", ["pool=mixture", "pool_mixture=rammer,noop", "pool_mixture_weights=1"], "one weight >= 0 per member"),
         ("fot", ["pool=mixture", "pool_mixture=rammer,noop", "pool_mixture_weights=0,0"], "not all 0"),
         ("fot", ["pool=mixture", "pool_mixture=rammer,noop", "pool_mixture_weights=1,-1"], "one weight >= 0"),
+        ("fot", ["pool=mixture", "pool_mixture=rammer,noop", "pool_mixture_weights=nan,1"], "one weight >= 0"),
     ):
         args = ["train", "--paradigm", paradigm, "--out", str(tmp_path / "x"), "--no-progress"]
         for s in sets:
