@@ -189,7 +189,8 @@ def _report(args: argparse.Namespace) -> int:
 def _report_config(args: argparse.Namespace):
     from selfplay.commands.reports.report import ReportConfig  # deferred: importing the CLI imports nothing heavy
 
-    return ReportConfig(**_given(args, ReportConfig) | {"runs": tuple(_expand_runs(args.runs, "report"))})
+    given = _given(args, ReportConfig) | {"runs": tuple(_expand_runs(args.runs, "report"))}
+    return ReportConfig(**given | ({"exploits": tuple(given["exploits"])} if "exploits" in given else {}))
 
 
 def _exploit(args: argparse.Namespace) -> int:
@@ -450,6 +451,7 @@ def _add_report(sub) -> None:
     report.add("--episodes", type=int)
     report.add("--opponent")
     report.add("--seed", type=int)
+    report.add("--exploit", field="exploits", type=Path, nargs="+", metavar="DIR")
     report.add("--out", type=Path, default=Path("runs") / "report")  # the config has no default folder
     rp.add_argument("--device", default="auto", help=DEVICE_HELP)
     rp.add_argument("--no-progress", action="store_true", help=NO_PROGRESS)

@@ -21,6 +21,7 @@ import torch
 
 from envs.registry import get_env
 from selfplay.atomic import write_folder_atomic
+from selfplay.commands.exploit import CURVES_FILE, ExploitRecord, target_label
 from selfplay.commands.reports import (
     answers,
     evaluation,
@@ -59,6 +60,9 @@ class ReportConfig:
     """Seed of the evaluation games and the analyses."""
     opponent: str = "heuristic"
     """Scripted opponent when only one run is given."""
+    exploits: tuple[Path, ...] = ()
+    """Folders of finished ``selfplay exploit`` runs (its --out) whose estimates and learning curves join the report,
+    e.g. of the compared runs' final checkpoints."""
 
     def validate(self) -> None:
         """A one-line UsageError for no runs or a bad number of games."""
@@ -77,6 +81,7 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
     :param device: the torch device the policies act on.
     """
     cfg.validate()
+    exploits = [finished_exploit(folder) for folder in cfg.exploits]  # before any game: a bad folder writes nothing
     torch.set_num_threads(1)  # small batched forward passes: one thread is fastest (FACTS), and no OpenMP fights
     judged = [judged_sides(ref) for ref in cfg.runs]
     run_dirs = [Path(sides[0][0].run) for sides in judged]
@@ -118,6 +123,8 @@ def build_report(cfg: ReportConfig, progress: bool = True, device: str = "cpu") 
             cfg, cands, sessions, records, entry, entry.step_seconds(probe), run_dirs, tourney, cache, staging, seen
         )
         doc.warnings += [f"Not an anchor here: {why}." for why in unplayable]
+        if exploits:
+            doc.sections.append(_exploit_section(exploits, staging / "figures"))
         evaluation.save_records(records, staging / "records.parquet")
         doc.write(staging)
 
@@ -306,6 +313,46 @@ def _mixture_section(table: pd.DataFrame) -> Section:
         ],
         [Table("mixture_win_rates", table, "Win rate against seen and held-out strategies, Wilson 95% intervals")],
     )
+
+
+def finished_exploit(folder: Path) -> tuple[ExploitRecord, pd.DataFrame]:
+    """The record and learning curves of the finished exploit in ``folder``; a one-line UsageError otherwise.
+
+    :param folder: a ``selfplay exploit`` folder (its ``--out``)
+    """
+    try:
+        record = ExploitRecord.load(folder)
+        curves = pd.read_csv(folder / CURVES_FILE)
+    except (OSError, ValueError, TypeError) as e:
+        raise UsageError(f"--exploit {folder}: not a finished selfplay exploit folder ({type(e).__name__})") from None
+    if not record.learners:
+        raise UsageError(f"--exploit {folder}: its exploit has not finished (run selfplay exploit again)")
+    return record, curves
+
+
+def _exploit_section(exploits: list[tuple[ExploitRecord, pd.DataFrame]], fig: Path) -> Section:
+    """Each exploit's estimate (the best learner's fresh-game score minus 0.5, Wilson 95%) and learning curves."""
+    rows = [
+        {"target": target_label(r.config["target"]), "timesteps": r.config["timesteps"], "learners": len(r.learners)}
+        | {"exploitability": r.exploitability, "low": r.exploitability_low, "high": r.exploitability_high}
+        | {"best": r.best["run"], "best_step": r.best["step"], "fresh_games": r.best["games"]}
+        for r, _ in exploits
+    ]
+    section = Section(
+        "Exploitability",
+        [
+            "How far fresh PPO learners got against each frozen target (selfplay exploit: Timbers et al. 2020's "
+            "approximate exploitability, a lower bound): the best learner's score on fresh games minus 0.5, with "
+            "Wilson's 95% interval over those games; 0 is not beaten, 0.5 loses every game."
+        ],
+        [Table("exploitability", pd.DataFrame(rows), "Exploitability estimates")],
+    )
+    for k, (record, curves) in enumerate(exploits):
+        label = target_label(record.config["target"])
+        section.figures.append(
+            (f"Learners against {label}", figures.exploitability_curves(curves, label, fig / f"exploitability_{k}.png"))
+        )
+    return section
 
 
 def _training_section(run_dirs: list[Path], fig: Path) -> Section:

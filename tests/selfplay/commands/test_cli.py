@@ -214,7 +214,7 @@ def test_flags_of_config_fields_show_the_fields_docstring_and_default():
             assert (f"Default: {shown}." in text) == expected, (command, action.dest, text)
             checked.add(f"{command} {action.option_strings[0]}")
     assert {"train --timesteps", "train --algo", "tournament --seed", "report --episodes", "exploit --games"} <= checked
-    assert len(checked) == 12 + 15 + 5 + 5
+    assert len(checked) == 12 + 15 + 6 + 5
 
 
 def test_omitted_flags_keep_the_configs_defaults_and_given_ones_reach_it(tmp_path):
