@@ -496,13 +496,7 @@ class TrainConfig:
             raise UsageError("pool mixture needs its members in pool_mixture, and pool_mixture needs pool mixture")
         if len(set(self.pool_mixture)) != len(self.pool_mixture):
             raise UsageError(f"pool_mixture names a member twice: {list(self.pool_mixture)}")
-        weights = self.pool_mixture_weights
-        finite = all(math.isfinite(w) for w in weights)
-        if weights and (len(weights) != len(self.pool_mixture) or not finite or min(weights) < 0 or sum(weights) <= 0):
-            raise UsageError(
-                f"pool_mixture_weights needs one weight >= 0 per member of pool_mixture ({len(self.pool_mixture)}), "
-                f"not all 0; got {list(weights)}"
-            )
+        check_mixture_weights(self.pool_mixture_weights, len(self.pool_mixture), "pool_mixture_weights", "member")
         if self.greedy_opponents and self.paradigm != "fot":
             raise UsageError(f"greedy_opponents is for the fot paradigm, not {self.paradigm}")
         if self.pool_save_steps <= 0 or self.pool_swap_steps <= 0 or self.pool_window < 0:
@@ -562,6 +556,22 @@ class TrainConfig:
             if key in data and not isinstance(data[key], str):
                 data[key] = tuple(data[key])
         return _replace_checked(cls(), data | {"ppo": ppo}, "config")
+
+
+def check_mixture_weights(weights: tuple[float, ...], members: int, name: str, member: str) -> None:
+    """A one-line UsageError unless ``weights`` is empty (uniform) or one finite weight >= 0 per member of a
+    mixture, not all 0 (``pool_mixture_weights``, exploit's ``--weights``).
+
+    :param weights: the weights given, in the members' order
+    :param members: how many members the mixture has
+    :param name: the setting, as the message names it
+    :param member: what a member is called there (``member``, ``player of the target``)
+    """
+    fits = len(weights) == members and all(math.isfinite(w) and w >= 0 for w in weights) and sum(weights) > 0
+    if weights and not fits:
+        raise UsageError(
+            f"{name} needs one weight >= 0 per {member} ({members}), all finite, not all 0; got {list(weights)}"
+        )
 
 
 def _replace_checked(obj, changes: dict[str, Any], where: str):
