@@ -99,11 +99,18 @@ def case_train(args) -> None:
     case_table(args)
 
 
-def case_table(args) -> None:
+def judged_curves(args) -> tuple[ExperimentConfig, pd.DataFrame]:
+    """The study (its carried runs restored) and its :func:`curves`; says so when nothing is judged yet."""
     experiment = studies.restored(args)
     scores = curves(experiment)
     if scores.empty:
         print("nothing judged yet: run `train` first")
+    return experiment, scores
+
+
+def case_table(args) -> None:
+    experiment, scores = judged_curves(args)
+    if scores.empty:
         return
     upto = float(scores.groupby(["arm", "seed"])["fraction"].max().min())  # the fraction every run reached
     team = scores.groupby(["arm", "seed", "step"])["score"].mean().unstack("step")
@@ -165,10 +172,8 @@ def draw_curves(scores: pd.DataFrame, arms: list[str], budget: int, path: Path) 
 
 
 def case_figure(args) -> None:
-    experiment = studies.restored(args)
-    scores = curves(experiment)
+    experiment, scores = judged_curves(args)
     if scores.empty:
-        print("nothing judged yet: run `train` first")
         return
     arms = [a.name for a in experiment.arms if a.name not in BASE_ARMS]
     budget = max(s.cfg.timesteps for s in experiment.runs() if s.arm not in BASE_ARMS)
