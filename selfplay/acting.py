@@ -10,7 +10,8 @@ keeps
   ``VecTransposeImage`` give); or a LOSI window of past transitions on a vector seat
   (:class:`~selfplay.observations.TransitionHistory`);
 - who drives it (:meth:`Actors.bind`): an SB3 policy, a recurrent one (one LSTM state per cell, carried from
-  step to step: :class:`~selfplay.policies.RecurrentActor`), or a scripted player, acting greedily or not;
+  step to step: :class:`~selfplay.policies.RecurrentActor`), a skill policy (one skill in force per cell, chosen
+  every k steps: :class:`~selfplay.skills.SkillActor`), or a scripted player, acting greedily or not;
 
 and :meth:`Actors.act` picks the actions of any set of cells with one forward pass per driver for all the
 cells it drives (and, on request, one stacked pass for the greedy MLP policies of one network shape:
@@ -30,6 +31,7 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from selfplay.fused_ppo import FusedActor
 from selfplay.observations import FrameHistory, TransitionHistory, is_pixels
 from selfplay.policies import RecurrentActor
+from selfplay.skills import SkillActor, SkillPolicy
 
 Streams = Sequence[int] | np.ndarray
 """Stream indices: a list, a range or an integer array."""
@@ -89,8 +91,8 @@ class Actors:
             if depth > 1 and s not in self.histories
         }
         self.bindings: dict[Cell, Binding] = {}
-        self._recurrent: dict[int, tuple[Any, RecurrentActor]] = {}
-        """id(policy) -> (the policy, its actor): one LSTM state per cell, whatever the cells' streams."""
+        self._stateful: dict[int, tuple[Any, RecurrentActor | SkillActor]] = {}
+        """id(policy) -> (the policy, its actor): one LSTM state or skill per cell, whatever the cells' streams."""
         self.stacked = FusedActor()
 
     # --- what each seat sees -----------------------------------------------------------------
@@ -112,7 +114,7 @@ class Actors:
             if seat in self.contexts:
                 self.contexts[seat].start(streams, rows)
         cells = [(k, seat) for k in streams for seat in obs]
-        for _, actor in self._recurrent.values():
+        for _, actor in self._stateful.values():
             actor.start(cells)
 
     def push(
@@ -177,17 +179,19 @@ class Actors:
 
         :param seat: the seat (an agent of the game)
         :param driver: anything with SB3's ``predict(obs, deterministic=...)``: an SB3 policy, a
-            ``RecurrentActorCriticPolicy`` (wrapped in one :class:`~selfplay.policies.RecurrentActor` per policy,
-            shared by all the cells it drives) or a scripted player (:meth:`scripted`)
+            ``RecurrentActorCriticPolicy`` or a :class:`~selfplay.skills.SkillPolicy` (wrapped in one
+            :class:`~selfplay.policies.RecurrentActor` or :class:`~selfplay.skills.SkillActor` per policy, shared
+            by all the cells it drives) or a scripted player (:meth:`scripted`)
         :param frames: past steps it sees of the seat, as for :meth:`view` (0 for a scripted player)
         :param deterministic: True picks greedily, False samples from the policy's distribution
         :param streams: stream indices it drives the seat in; None: all ``n_streams``
         """
         cells = [(k, seat) for k in (range(self.n_streams) if streams is None else streams)]
-        if isinstance(driver, RecurrentActorCriticPolicy):
-            known = self._recurrent.get(id(driver))
+        if isinstance(driver, RecurrentActorCriticPolicy | SkillPolicy):
+            known = self._stateful.get(id(driver))
             if known is None or known[0] is not driver:  # ids of freed objects are reused
-                known = self._recurrent[id(driver)] = (driver, RecurrentActor(driver))
+                actor = RecurrentActor(driver) if isinstance(driver, RecurrentActorCriticPolicy) else SkillActor(driver)
+                known = self._stateful[id(driver)] = (driver, actor)
             driver = known[1]
             driver.start(cells)
         for cell in cells:
@@ -211,7 +215,7 @@ class Actors:
         :param cells: ``(stream, seat)`` pairs, each bound by :meth:`bind`
         :param forward: ``forward(driver, obs, cells)`` computing a batch's actions itself, or returning None to let
             the driver ``predict`` (the report's evaluations read the policies' latents this way); never called for
-            a recurrent driver. None: every driver predicts
+            a recurrent or a skill driver. None: every driver predicts
         :param fuse: stack the greedy MLP policies of one network shape into one pass
             (:class:`~selfplay.fused_ppo.FusedActor`); ignored when ``forward`` is given
         :return: cell -> its action, as the driver's ``predict`` gives it
@@ -226,7 +230,7 @@ class Actors:
         for key, members in groups.items():
             driver, _, deterministic = self.bindings[members[0]]
             batch = chosen.get(key)
-            if isinstance(driver, RecurrentActor):
+            if isinstance(driver, RecurrentActor | SkillActor):
                 batch, _ = driver.predict(views[key], deterministic=deterministic, streams=members)
             elif batch is None and forward is not None:
                 batch = forward(driver, views[key], members)

@@ -4,7 +4,8 @@ SB3's ``PPO.load`` unpickles (cloudpickle) the ``:serialized:`` entries of the
 zip's ``data`` file, so a downloaded checkpoint could run code. Here the
 weights come from ``policy.pth`` through ``torch.load(weights_only=True)``
 and the architecture from the run's ``run.json`` (plain JSON) and our own
-code; ``data`` is never read. MlpPolicy, CnnPolicy and LosiPolicy (PPO, PPOKLPenalty, their LOSI variants)
+code; ``data`` is never read. MlpPolicy, CnnPolicy, LosiPolicy and SkillPolicy (PPO, PPOKLPenalty, their LOSI
+and HSL variants)
 and sb3-contrib's MlpLstmPolicy and CnnLstmPolicy (RecurrentPPO) load this way.
 """
 
@@ -20,8 +21,9 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from selfplay.config import CONTEXT_ENCODERS, POLICY_TYPES, PPOConfig
 from selfplay.errors import UsageError
 from selfplay.observations import policy_observation_space
-from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, algo_key, losi_sizes, network_kwargs
+from selfplay.policies import ACTIVATIONS, POLICY_CLASSES, algo_key, losi_sizes, network_kwargs, skill_settings
 from selfplay.run import PolicyRecord
+from selfplay.skills import skill_observation_space
 from selfplay.space_signatures import space_from_signature
 
 ALGOS_OF = {p: tuple(algo_key(PPOConfig(algo=a, policy=p)) for a in ("ppo", "ppo_klpen")) for p in POLICY_TYPES}
@@ -80,7 +82,13 @@ def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
             raise UsageError(f"{path}: bad LOSI context encoder {record.encoder!r} in run.json")
         losi = losi_sizes(seat_space, window, prototypes, record.encoder)
     obs_space = policy_observation_space(seat_space, frame_stack, (losi["window"], action_space) if losi else None)
-    kwargs = network_kwargs(policy_class, list(record.net_arch), record.activation, record.lstm_hidden_size, losi)
+    skills = None
+    if policy_class == "SkillPolicy":
+        skills = _skill_settings(path, record)
+        obs_space = skill_observation_space(seat_space, skills["skills"])
+    kwargs = network_kwargs(
+        policy_class, list(record.net_arch), record.activation, record.lstm_hidden_size, losi, skills
+    )
     policy = POLICY_CLASSES[policy_class](obs_space, action_space, lambda _: 0.0, **kwargs)
     try:
         policy.load_state_dict(state, strict=True)
@@ -89,3 +97,13 @@ def load_policy(path: Path, record: PolicyRecord) -> ActorCriticPolicy:
         raise UsageError(f"{path}: weights do not fit the network in run.json ({first})") from None
     policy.set_training_mode(False)
     return policy
+
+
+def _skill_settings(path: Path, record: PolicyRecord) -> dict:
+    """SkillPolicy's constructor arguments from run.json; UsageError where they are missing or out of range."""
+    skills, period, random_skill = record.skills, record.skill_period, record.random_skill
+    if not isinstance(skills, int) or skills < 1 or not isinstance(period, int) or period < 1:
+        raise UsageError(f"{path}: bad skill sizes {skills!r}, {period!r} in run.json")
+    if not isinstance(random_skill, bool):
+        raise UsageError(f"{path}: bad random_skill {random_skill!r} in run.json")
+    return skill_settings(skills, period, random_skill)

@@ -20,9 +20,9 @@ from selfplay.errors import UsageError
 
 # Seed 004's 0/4/9/15/21 M checkpoints of a 21 M budget, as fractions.
 DEFAULT_CHECKPOINT_FRACTIONS = (0.0, 0.2, 0.45, 0.7, 1.0)
-POLICY_TYPES = ("MlpPolicy", "CnnPolicy", "MlpLstmPolicy", "CnnLstmPolicy", "LosiPolicy")
+POLICY_TYPES = ("MlpPolicy", "CnnPolicy", "MlpLstmPolicy", "CnnLstmPolicy", "LosiPolicy", "SkillPolicy")
 """``PPOConfig.policy`` values; the *Lstm* ones train with sb3-contrib's RecurrentPPO, LosiPolicy with
-LOSI's contrastive term (selfplay.losi)."""
+LOSI's contrastive term (selfplay.losi), SkillPolicy with HSL's skills (selfplay.skills)."""
 IMAGE_POLICIES = ("CnnPolicy", "CnnLstmPolicy")
 RECURRENT_POLICIES = ("MlpLstmPolicy", "CnnLstmPolicy")
 ENTROPY_SOFTMAX = ("plain", "beta", "annealed")
@@ -43,9 +43,10 @@ class PPOConfig:
     policy: str = "MlpPolicy"
     """Network: MlpPolicy (any observation), CnnPolicy (NatureCNN + MLP, pixel observations),
     CnnLstmPolicy (NatureCNN + LSTM + MLP, seed 002's pixel network, trained by sb3-contrib's
-    RecurrentPPO), MlpLstmPolicy (LSTM + MLP) or LosiPolicy (seed 000's opponent-strategy encoder:
+    RecurrentPPO), MlpLstmPolicy (LSTM + MLP), LosiPolicy (seed 000's opponent-strategy encoder:
     a GRU over the last context_window transitions, its embedding beside the observation; vector
-    observations)."""
+    observations) or SkillPolicy (seed 001's HSL: skills, a selector choosing one every skill_period steps,
+    a discriminator's intrinsic reward; vector observations)."""
     frame_stack: int = 1
     """Pixel observations: the policy sees its seat's last this many frames, stacked on the channel
     axis (the cheap alternative to an LSTM; seed 002 section 4.2). Must be 1 for vector observations."""
@@ -63,6 +64,17 @@ class PPOConfig:
     losi_beta: float = 0.2
     """LosiPolicy: beta of lambda(t), per PPO update (t counts updates): lambda reaches 63% of its
     maximum after 5 updates, 91% after 12 (100k env steps of 4 copies with the default n_steps)."""
+    skills: int = 4
+    """SkillPolicy: M, the skills (each a learned embedding the actor and critic read)."""
+    skill_period: int = 8
+    """SkillPolicy: k, env steps a chosen skill runs before the selector chooses again."""
+    skill_beta_m: float = 0.05
+    """SkillPolicy: beta_m, weight of the discriminator's intrinsic reward
+    r_m = log q(z|o,a) - log pi(a|o,z) + log M per step, in scaled-reward units."""
+    skill_beta_s: float = 0.01
+    """SkillPolicy: beta_s, weight of the selector's entropy reward -log pi_sel(z|o) at its decision steps."""
+    random_skill: bool = False
+    """SkillPolicy: the ablation: a uniform draw every skill_period steps in place of the selector."""
     kl_target: float = 0.01
     """ppo_klpen: the KL per update the penalty steers towards."""
     kl_beta: float = 1.0
@@ -177,6 +189,10 @@ class PPOConfig:
             )
         if self.losi_lambda_max < 0 or not self.losi_beta > 0:
             raise UsageError(f"{who}: losi_lambda_max must be >= 0 and losi_beta positive")
+        if self.skills < 2 or self.skill_period < 1:
+            raise UsageError(f"{who}: skills must be at least 2 and skill_period at least 1")
+        if self.skill_beta_m < 0 or self.skill_beta_s < 0:
+            raise UsageError(f"{who}: skill_beta_m and skill_beta_s must be >= 0")
         if self.activation not in ("tanh", "relu"):
             raise UsageError(f"{who}.activation must be tanh or relu, got {self.activation!r}")
         if not self.net_arch or any(int(h) <= 0 for h in self.net_arch):
@@ -243,7 +259,7 @@ class PPOConfig:
         bounded = all(math.isfinite(x) for x in bounds)
         if self.explores and not (discrete or type(space).__name__ == "Box" and bounded):
             raise UsageError(f"{who}: epsilon needs a Discrete or a bounded Box action space, the seat acts in {space}")
-        if self.explores and (self.recurrent or self.losi):
+        if self.explores and (self.recurrent or self.losi or self.skilled):
             raise UsageError(f"{who}: exploration settings need MlpPolicy or CnnPolicy, not {self.policy}")
 
     def check_rollout(self, n_envs: int, who: str = "ppo") -> None:
@@ -267,6 +283,11 @@ class PPOConfig:
     def losi(self) -> bool:
         """Whether the policy is a LOSI one (:mod:`selfplay.losi`)."""
         return self.policy == "LosiPolicy"
+
+    @property
+    def skilled(self) -> bool:
+        """Whether the policy is an HSL one (:mod:`selfplay.skills`)."""
+        return self.policy == "SkillPolicy"
 
     @property
     def steps_seen(self) -> int:
@@ -296,8 +317,8 @@ class PPOConfig:
                 f"{who}: {self.policy}'s NatureCNN needs frames of at least {NATURE_CNN_MIN_SIDE}x"
                 f"{NATURE_CNN_MIN_SIDE} pixels, the seat observes {seen}"
             )
-        if self.losi and pixels:
-            raise UsageError(f"{who}: LosiPolicy reads vector observations, the seat observes {seen}")
+        if (self.losi or self.skilled) and pixels:
+            raise UsageError(f"{who}: {self.policy} reads vector observations, the seat observes {seen}")
         if self.frame_stack > 1 and not pixels:
             raise UsageError(f"{who}.frame_stack {self.frame_stack} needs pixel observations, the seat observes {seen}")
 

@@ -7,7 +7,8 @@ timeout bootstrapping, GAE, then the model's own ``train()`` (here or in a
 worker process: :mod:`selfplay.updates`). Given the same data it leaves the
 same parameters as the model's own ``learn`` (test_engine checks it).
 :class:`RecurrentLearner` does sb3-contrib's recurrent version, carrying the
-LSTM states; :class:`RewardScaler` is VecNormalize's reward scaling for one seat.
+LSTM states, and :class:`SkillLearner` HSL's, choosing skills; :class:`RewardScaler`
+is VecNormalize's reward scaling for one seat.
 
 SB3's ``train()`` shuffles its minibatches with NumPy's global generator. Each
 learner keeps its own stream of it (``rng_state``), swapped in around its
@@ -34,6 +35,7 @@ from stable_baselines3.common.utils import obs_as_tensor
 
 from selfplay import sb3_internals
 from selfplay.exploration import Explorer
+from selfplay.skills import SkillPolicy, SkillTrack
 
 REWARD_CLIP = 10.0  # scaled rewards are clipped to +-this (VecNormalize's clip_reward)
 
@@ -282,7 +284,9 @@ class Learner:
         if self.scaler is not None:
             rewards = self.scaler(rewards, ended)
         if self.anchor is not None:
-            rewards = rewards - self.anchor.penalty(self.obs, self.actions, self.log_probs, self.model.num_timesteps)
+            seen = self._anchor_obs()
+            rewards = rewards - self.anchor.penalty(seen, self.actions, self.log_probs, self.model.num_timesteps)
+        rewards = rewards + self._intrinsic_rewards()
         for k in np.flatnonzero(truncated).tolist():  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
             t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
             with torch.no_grad():
@@ -341,6 +345,14 @@ class Learner:
         """The policy's actions for ``obs``; keeps the values and log-probs the buffer stores with them."""
         actions, self.values, self.log_probs = self.model.policy(obs)
         return actions
+
+    def _anchor_obs(self) -> np.ndarray:
+        """The current observations as the clone of :class:`CloneAnchor` sees them."""
+        return self.obs
+
+    def _intrinsic_rewards(self) -> np.ndarray | float:
+        """Rewards of the step's own making, added to the scaled ones before GAE (none for plain PPO)."""
+        return 0.0
 
     def _terminal_value(self, k: int, t_obs: PyTorchObs) -> torch.Tensor:
         return self.model.policy.predict_values(t_obs)[0, 0]
@@ -438,6 +450,111 @@ class RecurrentLearner(Learner):
         return self.policy.predict_values(obs, self.lstm_states.vf, self._starts())  # type: ignore[arg-type]
 
 
+class SkillLearner(Learner):
+    """A :class:`~selfplay.skills.SkillPolicy` learning from one seat in K copies: the selector chooses each
+    copy's skill every k steps of its episodes, the buffer stores the views ``[o_t | one-hot z | d]``, and each
+    step's reward gets HSL's intrinsic terms (:mod:`selfplay.skills`) after the reward scaling.
+
+    The observations the engine gives (:meth:`begin`, :meth:`restart`, :meth:`record`) are the seat's own; the
+    learner makes the views. Every restart is a new episode in every copy, so the skills need no saving.
+
+    :param args: as for :class:`Learner` (its model's policy a SkillPolicy, its algorithm
+        :class:`~selfplay.skills.SkillPPO` or :class:`~selfplay.skills.SkillPPOKLPenalty`)
+    :param kwargs: as for :class:`Learner`
+    """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.track = SkillTrack(self.policy.period)
+        self.copies = list(range(self.n_envs))
+        self.stats: dict[str, list[float]] = {"r_m": [], "r_s": []}
+        """This rollout's mean intrinsic rewards per step (logged as skills/... at the update)."""
+
+    @property
+    def policy(self) -> SkillPolicy:
+        """The model's policy as the type it is."""
+        return cast(SkillPolicy, self.model.policy)
+
+    def restart(self, obs: np.ndarray) -> None:
+        """New episodes in every copy from the seat's observations ``obs``: skills are chosen on the next step.
+
+        :param obs: the K copies' first observations of the seat, (K, ...)
+        """
+        super().restart(obs)
+        self.track.start(self.copies)
+
+    def act(self) -> np.ndarray:
+        """The skills due, then the policy's actions for the views, clipped to a Box action space."""
+        self.obs = self.track.choose(self.policy, self.obs, self.copies, deterministic=False)
+        return super().act()
+
+    def record(self, obs, rewards, ended, truncated, terminal_obs) -> bool:
+        """As :meth:`Learner.record`, from the seat's own observations; an ended copy's skill ends with it.
+
+        :param obs: the K copies' next observations of the seat
+        :param rewards: the seat's rewards of the step, as the game gives them
+        :param ended: per copy, whether its episode ended at this step
+        :param truncated: per copy, whether it ended by a time limit (its terminal value is bootstrapped)
+        :param terminal_obs: per copy, the seat's last observation of an ended episode (None elsewhere)
+        """
+        terminal = [self._next_view(t[None], [k])[0] if t is not None else None for k, t in enumerate(terminal_obs)]
+        full = super().record(obs, rewards, ended, truncated, terminal)
+        self.track.start(np.flatnonzero(ended).tolist())
+        return full
+
+    def _next_view(self, obs: np.ndarray, copies: list[int]) -> np.ndarray:
+        """The views of ``obs`` as the next step would start: the skills in force, ``d`` where a choice is due
+        (where the critic does not see the skill, so it needs no guess of the next one)."""
+        return self.track.view(obs, copies, self.track.due(copies), self.policy.skills)
+
+    def _values(self, obs: PyTorchObs) -> torch.Tensor:
+        assert isinstance(obs, torch.Tensor)
+        view = self._next_view(obs.cpu().numpy(), self.copies)
+        return self.policy.predict_values(obs_as_tensor(view, self.model.device))
+
+    def _anchor_obs(self) -> np.ndarray:
+        return self.obs[:, : self.policy.features_extractor.obs_dim]
+
+    def _intrinsic_rewards(self) -> np.ndarray:
+        with torch.no_grad():
+            view = torch.as_tensor(self.obs, device=self.model.device)
+            r_m, r_s = self.policy.intrinsic_rewards(view, torch.as_tensor(self.actions, device=self.model.device))
+        model = cast(Any, self.model)
+        self.stats["r_m"].append(float(r_m.mean()))
+        self.stats["r_s"].append(float(r_s.mean()))
+        return (model.skill_beta_m * r_m + model.skill_beta_s * r_s).cpu().numpy().astype(np.float32)
+
+    def rollout_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """As :meth:`Learner.rollout_state`, with the rollout's intrinsic rewards so far (``skill_stats``)."""
+        arrays, counters = super().rollout_state()
+        return arrays, counters | {"skill_stats": {k: list(v) for k, v in self.stats.items()}}
+
+    def restore_rollout(self, arrays: dict[str, np.ndarray], counters: dict[str, Any]) -> None:
+        """As :meth:`Learner.restore_rollout`, with the intrinsic rewards so far.
+
+        :param arrays: the buffer's filled rows by field
+        :param counters: as :meth:`rollout_state` gave them
+        """
+        super().restore_rollout(arrays, counters)
+        saved = counters.get("skill_stats", {})
+        self.stats = {k: [float(x) for x in saved.get(k, [])] for k in self.stats}
+
+    def prepare_update(self) -> None:
+        """As :meth:`Learner.prepare_update`, logging the rollout's intrinsic rewards and each skill's share of its
+        steps (``skills/r_m``, ``skills/r_s``, ``skills/share_Z``)."""
+        super().prepare_update()
+        logger, n = self.model.logger, self.policy.skills
+        for key, values in self.stats.items():
+            if values:
+                logger.record(f"skills/{key}", float(np.mean(values)))
+            values.clear()
+        extractor = self.policy.features_extractor
+        filled = self.buffer.observations[: self.buffer.pos].reshape(-1, self.buffer.obs_shape[0])
+        skills = filled[:, extractor.obs_dim : extractor.obs_dim + n].argmax(axis=1)
+        for z, count in enumerate(np.bincount(skills, minlength=n).tolist()):
+            logger.record(f"skills/share_{z}", count / max(len(skills), 1))
+
+
 @contextlib.contextmanager
 def unchecked_distributions() -> Iterator[None]:
     """Skip torch.distributions' argument checks (support and sample validation) inside: the same numbers, about
@@ -491,5 +608,9 @@ def make_learner(
     :param anchor: the KL it pays towards the clone it started from; None: none
     :param explorer: its exploration schedules and counts; None: plain PPO
     """
-    kind = RecurrentLearner if isinstance(model.policy, RecurrentActorCriticPolicy) else Learner
+    kind: type[Learner] = Learner
+    if isinstance(model.policy, RecurrentActorCriticPolicy):
+        kind = RecurrentLearner
+    elif isinstance(model.policy, SkillPolicy):
+        kind = SkillLearner
     return kind(name, model, n_envs, total_timesteps, scaler, seed, anchor, explorer)

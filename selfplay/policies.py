@@ -32,6 +32,7 @@ from selfplay.exploration import EXPLORING_POLICIES
 from selfplay.losi import LOSI_ALGOS, LosiExtractor
 from selfplay.observations import policy_observation_space
 from selfplay.ppo_klpen import PPOKLPenalty, RecurrentPPOKLPenalty
+from selfplay.skills import SKILL_ALGOS, SkillPolicy, skill_observation_space
 
 ACTIVATIONS = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
 FUSED_ADAM = {"fused": True}
@@ -43,6 +44,7 @@ ALGOS: dict[str, type[PPO] | type[RecurrentPPO]] = {
     "recurrent_ppo": RecurrentPPO,
     "recurrent_ppo_klpen": RecurrentPPOKLPenalty,
     **{f"losi_{algo}": cls for algo, cls in LOSI_ALGOS.items()},
+    **{f"skill_{algo}": cls for algo, cls in SKILL_ALGOS.items()},
 }
 """Algorithm key -> the class; run.json records the key (:func:`algo_key`)."""
 POLICY_CLASSES = {
@@ -51,18 +53,20 @@ POLICY_CLASSES = {
     "MlpLstmPolicy": RecurrentActorCriticPolicy,
     "CnnLstmPolicy": RecurrentActorCriticCnnPolicy,
     "LosiPolicy": ActorCriticPolicy,  # with LosiExtractor as its features extractor (network_kwargs)
+    "SkillPolicy": SkillPolicy,
 }
 """``PPOConfig.policy`` -> the policy class (what ``PPO("MlpPolicy", ...)`` and friends resolve to)."""
 
 
 def algo_key(ppo: PPOConfig) -> str:
-    """The algorithm a policy trains with: ``ppo.algo``, prefixed recurrent_ for *LstmPolicy and losi_ for
-    LosiPolicy.
+    """The algorithm a policy trains with: ``ppo.algo``, prefixed recurrent_ for *LstmPolicy, losi_ for
+    LosiPolicy and skill_ for SkillPolicy.
 
     :param ppo: the policy's PPO settings (its ``algo`` and ``policy``)
     :return: a key of :data:`ALGOS`, e.g. ``recurrent_ppo_klpen``
     """
-    return f"recurrent_{ppo.algo}" if ppo.recurrent else f"losi_{ppo.algo}" if ppo.losi else ppo.algo
+    prefix = "recurrent_" if ppo.recurrent else "losi_" if ppo.losi else "skill_" if ppo.skilled else ""
+    return prefix + ppo.algo
 
 
 def network_kwargs(
@@ -71,6 +75,7 @@ def network_kwargs(
     activation: str,
     lstm_hidden_size: int | None = None,
     losi: dict[str, Any] | None = None,
+    skills: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``policy_kwargs`` of a network; run.json records these fields so a tournament rebuilds it.
 
@@ -80,13 +85,40 @@ def network_kwargs(
     :param lstm_hidden_size: LSTM units, used by recurrent policies only; None leaves sb3-contrib's default (256)
     :param losi: LosiPolicy's encoder arguments (:func:`losi_sizes`), used by LosiPolicy only; None adds no
         LOSI extractor
+    :param skills: SkillPolicy's arguments (:func:`skill_settings`), used by SkillPolicy only
     """
     kwargs: dict[str, Any] = {"net_arch": list(net_arch), "activation_fn": ACTIVATIONS[activation]}
     if policy in RECURRENT_POLICIES and lstm_hidden_size is not None:
         kwargs["lstm_hidden_size"] = int(lstm_hidden_size)
     if policy == "LosiPolicy" and losi is not None:
         kwargs |= {"features_extractor_class": LosiExtractor, "features_extractor_kwargs": dict(losi)}
+    if policy == "SkillPolicy" and skills is not None:
+        kwargs |= dict(skills)
     return kwargs
+
+
+def skill_settings(skills: int, period: int, random_skill: bool) -> dict[str, Any]:
+    """SkillPolicy's constructor arguments (for :func:`network_kwargs`).
+
+    :param skills: M (``PPOConfig.skills``)
+    :param period: k (``PPOConfig.skill_period``)
+    :param random_skill: the ablation (``PPOConfig.random_skill``)
+    """
+    return {"skills": int(skills), "period": int(period), "random_skill": bool(random_skill)}
+
+
+def skill_record(ppo: PPOConfig) -> dict[str, Any]:
+    """What run.json records of a SkillPolicy's settings (``PolicyRecord``'s skill fields).
+
+    :param ppo: the policy's PPO settings
+    """
+    return {
+        "skills": ppo.skills,
+        "skill_period": ppo.skill_period,
+        "random_skill": ppo.random_skill,
+        "skill_beta_m": ppo.skill_beta_m,
+        "skill_beta_s": ppo.skill_beta_s,
+    }
 
 
 def losi_sizes(obs_space: spaces.Space, window: int, prototypes: int, encoder: str) -> dict[str, Any]:
@@ -104,12 +136,15 @@ def losi_sizes(obs_space: spaces.Space, window: int, prototypes: int, encoder: s
 
 def model_observation_space(ppo: PPOConfig, obs_space: spaces.Space, act_space: spaces.Space) -> spaces.Space:
     """What the policy observes of a seat with spaces ``obs_space``, ``act_space``: stacked frames, a LOSI
-    window, or the observation itself.
+    window, a skill view, or the observation itself.
 
-    :param ppo: the policy's PPO settings (``frame_stack``; ``context_window`` for LosiPolicy)
+    :param ppo: the policy's PPO settings (``frame_stack``; ``context_window`` for LosiPolicy, ``skills`` for
+        SkillPolicy)
     :param obs_space: the seat's own observation space, as the game gives it (pixels channel-last)
     :param act_space: the seat's action space (part of each transition of a LOSI window)
     """
+    if ppo.skilled:
+        return skill_observation_space(obs_space, ppo.skills)
     context = (ppo.context_window, act_space) if ppo.losi else None
     return policy_observation_space(obs_space, ppo.frame_stack, context)
 
@@ -179,7 +214,11 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
     if ppo.losi:
         extra |= {"nce_lambda_max": ppo.losi_lambda_max, "nce_beta": ppo.losi_beta}
         losi = losi_sizes(obs_space, ppo.context_window, ppo.losi_prototypes, ppo.context_encoder)
-    policy: Any = "MlpPolicy" if ppo.losi else ppo.policy
+    skills = None
+    if ppo.skilled:
+        extra |= {"skill_beta_m": ppo.skill_beta_m, "skill_beta_s": ppo.skill_beta_s}
+        skills = skill_settings(ppo.skills, ppo.skill_period, ppo.random_skill)
+    policy: Any = "MlpPolicy" if ppo.losi else SkillPolicy if ppo.skilled else ppo.policy
     if ppo.explores:
         policy = EXPLORING_POLICIES[ppo.policy]  # checked by PPOConfig.check_actions: MlpPolicy or CnnPolicy
     return ALGOS[algo_key(ppo)](
@@ -195,7 +234,7 @@ def make_model(ppo: PPOConfig, obs_space, act_space, n_envs: int, seed: int, dev
         ent_coef=ppo.ent_coef,
         vf_coef=ppo.vf_coef,
         max_grad_norm=ppo.max_grad_norm,
-        policy_kwargs=network_kwargs(ppo.policy, list(ppo.net_arch), ppo.activation, ppo.lstm_hidden_size, losi)
+        policy_kwargs=network_kwargs(ppo.policy, list(ppo.net_arch), ppo.activation, ppo.lstm_hidden_size, losi, skills)
         | {"optimizer_kwargs": FUSED_ADAM},
         seed=seed,
         device=device,

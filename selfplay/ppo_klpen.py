@@ -110,6 +110,10 @@ class _KLPenaltyTrain(_Algorithm):
         parts = {"policy_gradient_loss": policy_loss, "value_loss": value_loss, "entropy_loss": entropy_loss}
         return loss, parts, kl
 
+    def _clip_gradients(self) -> None:
+        """Clip the minibatch's gradients to ``max_grad_norm``, over all the policy's parameters as SB3 does."""
+        torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+
     def train(self) -> None:
         """One PPO update over the rollout: ``n_epochs`` passes of minibatches of the penalised surrogate, then the
         penalty's weight adapts to the last epoch's KL (seed 002)."""
@@ -125,7 +129,7 @@ class _KLPenaltyTrain(_Algorithm):
                 loss, parts, kl = self._loss(batch, clip_range)
                 self.policy.optimizer.zero_grad()
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self._clip_gradients()
                 self.policy.optimizer.step()
                 for key, value in parts.items():
                     logs.setdefault(key, []).append(value.item())

@@ -52,7 +52,17 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     write_atomic(path, lambda tmp: Path(tmp).write_text(text))
 
 
-OPTIONAL_RECORD_FIELDS = ("lstm_hidden_size", "context_window", "losi_prototypes", "context_encoder")
+OPTIONAL_RECORD_FIELDS = (
+    "lstm_hidden_size",
+    "context_window",
+    "losi_prototypes",
+    "context_encoder",
+    "skills",
+    "skill_period",
+    "random_skill",
+    "skill_beta_m",
+    "skill_beta_s",
+)
 """PolicyRecord fields written to run.json only when set (one kind of network each)."""
 
 
@@ -65,7 +75,7 @@ class PolicyRecord:
     role: str
     frozen: bool
     algo: str
-    """ppo, ppo_klpen, recurrent_ppo, recurrent_ppo_klpen, losi_ppo or losi_ppo_klpen (``policies.algo_key``)."""
+    """ppo, ppo_klpen, or either prefixed recurrent_, losi_ or skill_ (``policies.algo_key``)."""
     observation_space: dict[str, Any]
     """The seat's observation space as a :func:`selfplay.space_signatures.space_signature`."""
     action_space: dict[str, Any]
@@ -81,6 +91,16 @@ class PolicyRecord:
     """LosiPolicy only: prototypes of its InfoNCE loss (a buffer of its weights)."""
     context_encoder: str | None = None
     """LosiPolicy only: gru or mlp (runs written before the mlp control have none: gru)."""
+    skills: int | None = None
+    """SkillPolicy only: M, its skills."""
+    skill_period: int | None = None
+    """SkillPolicy only: k, the env steps a chosen skill runs."""
+    random_skill: bool | None = None
+    """SkillPolicy only: whether a uniform draw replaces the selector (the ablation)."""
+    skill_beta_m: float | None = None
+    """SkillPolicy only: the weight of the discriminator's intrinsic reward it trained with."""
+    skill_beta_s: float | None = None
+    """SkillPolicy only: the weight of the selector's entropy reward it trained with."""
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PolicyRecord:
@@ -106,6 +126,7 @@ class PolicyRecord:
             self.context_window,
             self.losi_prototypes,
             self.encoder,
+            self.skills,
         )
 
     @property

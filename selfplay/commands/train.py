@@ -26,7 +26,7 @@ from selfplay.learners import CloneAnchor
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.mixture import Mixture, parse_members
 from selfplay.paradigms import Paradigm, build_paradigm
-from selfplay.policies import algo_key, load_model, make_model, raise_action_std, save_model
+from selfplay.policies import algo_key, load_model, make_model, raise_action_std, save_model, skill_record
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
 from selfplay.progress import TrainingProgress
 from selfplay.run import (
@@ -120,6 +120,7 @@ class Plan:
             context_window=ppo.context_window if ppo.losi else None,
             losi_prototypes=ppo.losi_prototypes if ppo.losi else None,
             context_encoder=ppo.context_encoder if ppo.losi else None,
+            **(skill_record(ppo) if ppo.skilled else {}),
         )
 
     def _check_init(self, text: str) -> dict[str, Any]:

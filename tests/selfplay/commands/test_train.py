@@ -691,6 +691,7 @@ RESUME_CASES = {
     "a mixture of strategies": ("fot", 96, ["--set", "pool=mixture", "--set", "pool_mixture=heuristic,random,default"]),
     "racing, alternating turns": ("alternating", 288, ["--env", "racing"]),
     "recurrent policies": ("sct", 192, ["--set", "ppo.policy=MlpLstmPolicy", "--set", "ppo.lstm_hidden_size=8"]),
+    "skill policies": ("sct", 192, [f"--set=ppo.{s}" for s in ("policy=SkillPolicy", "skills=3", "skill_period=5")]),
     "exploring policies, mid-schedule": (
         "sct",
         192,
