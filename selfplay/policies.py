@@ -23,6 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from stable_baselines3.common.policies import ActorCriticCnnPolicy, ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from selfplay import sb3_internals
@@ -264,6 +265,47 @@ def load_model(path: Path, ppo: PPOConfig, obs_space, act_space, n_envs: int, de
     """
     env = placeholder_vec_env(model_observation_space(ppo, obs_space, act_space), act_space, n_envs)
     return ALGOS[algo_key(ppo)].load(path, env=env, device=device)
+
+
+def start_skills_from(model: OnPolicyAlgorithm, path: Path, device: str = "cpu") -> None:
+    """Start a SkillPolicy model from an MlpPolicy checkpoint of the same seat and hidden layers (an imitation
+    foundation): the actor's and the critic's first layers get the checkpoint's weights for ``o_t`` and zeros for
+    the skill's embedding and the decision flag, so the policy acts as the checkpoint did whatever its skill; every
+    other layer is copied as it is, and so is the checkpoint's Adam state, widened the same way (the skills'
+    embedding, the selector and the discriminator start fresh). A plain SCT arm from the same checkpoint then
+    starts from the same weights and optimizer.
+
+    :param model: the fresh model of a SkillPolicy (:func:`make_model`)
+    :param path: the MlpPolicy's SB3 zip; only its ``policy.pth`` and ``policy.optimizer.pth`` are read
+    :param device: torch device to load onto
+    """
+    _, params, _ = load_from_zip_file(path, load_data=False, device=device)
+    theirs: dict[str, torch.Tensor] = dict(params["policy"])
+    their_adam: dict[str, Any] = dict(params["policy.optimizer"])
+    policy = model.policy
+    assert isinstance(policy, SkillPolicy)
+    mine = policy.state_dict()
+    widened = {name: _widen(mine[name], value) for name, value in theirs.items()}
+    policy.load_state_dict(mine | widened, strict=True)
+    names = [name for name, _ in policy.named_parameters()]
+    adam = policy.optimizer.state_dict()
+    for k, name in enumerate(list(theirs)):  # an MlpPolicy has no buffers: its state dict is its parameters
+        state = their_adam["state"].get(k)
+        if state is not None:
+            moments = {key: _widen(mine[name], v) if key.startswith("exp_avg") else v for key, v in state.items()}
+            adam["state"][names.index(name)] = moments
+    policy.optimizer.load_state_dict(adam)
+
+
+def _widen(target: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+    """``value`` in ``target``'s shape: itself, or a first layer's columns followed by zeros for the new inputs."""
+    if target.shape == value.shape:
+        return value.clone()
+    if target.dim() != 2 or target.shape[0] != value.shape[0] or value.shape[1] > target.shape[1]:
+        raise ValueError(f"weights of shape {tuple(value.shape)} do not widen into {tuple(target.shape)}")
+    out = torch.zeros_like(target)
+    out[:, : value.shape[1]] = value
+    return out
 
 
 def raise_action_std(policy: BasePolicy, floor: float) -> None:

@@ -26,7 +26,15 @@ from selfplay.learners import CloneAnchor
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.mixture import Mixture, parse_members
 from selfplay.paradigms import Paradigm, build_paradigm
-from selfplay.policies import algo_key, load_model, make_model, raise_action_std, save_model, skill_record
+from selfplay.policies import (
+    algo_key,
+    load_model,
+    make_model,
+    raise_action_std,
+    save_model,
+    skill_record,
+    start_skills_from,
+)
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
 from selfplay.progress import TrainingProgress
 from selfplay.run import (
@@ -155,10 +163,17 @@ def init_sources(theirs: dict[str, PolicyRecord], mine: dict[str, PolicyRecord],
         for key in ("observation_space", "action_space"):
             if getattr(theirs[source], key) != getattr(record, key):
                 raise UsageError(f"{where}: policy {source} has another {key.replace('_', ' ')} than {name}")
-        if theirs[source].network() != record.network():
+        if theirs[source].network() != record.network() and not _widens(theirs[source], record):
             raise UsageError(f"{where}: policy {source} has another network than {name}")
         sources[name] = source
     return sources
+
+
+def _widens(theirs: PolicyRecord, mine: PolicyRecord) -> bool:
+    """Whether ``mine``, a SkillPolicy, starts from ``theirs``, an MlpPolicy of the same hidden layers
+    (:func:`~selfplay.policies.start_skills_from`)."""
+    same = (list(theirs.net_arch), theirs.activation) == (list(mine.net_arch), mine.activation)
+    return same and theirs.policy_class == "MlpPolicy" and mine.policy_class == "SkillPolicy"
 
 
 @dataclass
@@ -561,10 +576,14 @@ def _fresh_models(plan: Plan) -> dict:
     if plan.init:
         src = Path(plan.init["run"])
         folder = checkpoint_dir(src, plan.init["step"])
+        records = RunRecord.load(src).policies
         for name, source in plan.init["policies"].items():
             path = folder / f"{source}.zip"
             try:
-                models[name].set_parameters(str(path), exact_match=True, device=plan.device)
+                if _widens(records[source], plan.policy_records[name]):
+                    start_skills_from(models[name], path, plan.device)
+                else:
+                    models[name].set_parameters(str(path), exact_match=True, device=plan.device)
             except Exception as e:  # noqa: BLE001 - any load failure is the checkpoint's fault
                 raise UsageError(f"--init: cannot load {path}: {type(e).__name__}: {e}") from None
             if plan.from_clone:

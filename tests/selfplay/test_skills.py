@@ -230,3 +230,39 @@ def test_bad_skill_settings_are_refused_in_one_line(tmp_path, capsys, sets, mess
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_skill_policy_starts_from_an_mlp_clone_acting_as_it_whatever_the_skill(tmp_path, tiny):
+    clone, out = tmp_path / "clone", tmp_path / "hsl"
+    settings = ["--set", "imitate_rounds=2", "--set", "ppo.net_arch=16", "--no-progress", "--workers", "1"]
+    assert main(["train", "--paradigm", "imitate", "--timesteps", "600", "--out", str(clone), *settings]) == 0
+    argv = ["train", "--paradigm", "sct", "--timesteps", "64", "--init", str(clone), "--out", str(out)]
+    assert main([*argv, *SKILL, *tiny]) == 0  # paying its KL to the clone, which sees the observations alone
+    theirs = PPO.load(clone / "checkpoints" / "600" / "attacker.zip", device="cpu").policy
+    mine = SkillPPO.load(out / "checkpoints" / "0" / "red_attacker.zip", device="cpu").policy
+    obs = np.random.default_rng(6).uniform(-1, 1, (8, mine.features_extractor.obs_dim)).astype(np.float32)
+    expected = theirs.get_distribution(torch.as_tensor(obs)).distribution.probs
+    for z in range(3):
+        for deciding in (0, 1):
+            view = torch.as_tensor(skill_view(obs, np.full(8, z), np.full(8, deciding), 3))
+            assert torch.allclose(mine.get_distribution(view).distribution.probs, expected, atol=1e-6)
+
+
+def test_a_skill_policy_started_from_an_mlp_run_keeps_its_adam_moments(tmp_path, tiny):
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    source, out = tmp_path / "mlp", tmp_path / "hsl"
+    assert main(["train", "--paradigm", "sct", "--timesteps", "64", "--out", str(source), *tiny]) == 0
+    argv = ["train", "--paradigm", "sct", "--timesteps", "64", "--init", str(source), "--out", str(out)]
+    assert main([*argv, *SKILL, *tiny]) == 0
+    _, mine, _ = load_from_zip_file(out / "checkpoints" / "0" / "red_attacker.zip", load_data=False)
+    _, theirs, _ = load_from_zip_file(source / "checkpoints" / "64" / "red_attacker.zip", load_data=False)
+    policy = SkillPPO.load(out / "checkpoints" / "0" / "red_attacker.zip", device="cpu").policy
+    names = [n for n, _ in policy.named_parameters()]
+    for layer in ("mlp_extractor.policy_net.0.weight", "action_net.weight"):
+        moments = mine["policy.optimizer"]["state"][names.index(layer)]
+        their_moments = theirs["policy.optimizer"]["state"][list(theirs["policy"]).index(layer)]
+        width = their_moments["exp_avg_sq"].shape[1]
+        assert torch.equal(moments["exp_avg_sq"][:, :width], their_moments["exp_avg_sq"])
+        assert not moments["exp_avg_sq"][:, width:].any() and float(moments["step"]) == float(their_moments["step"])
+    assert names.index("selector.0.weight") not in mine["policy.optimizer"]["state"]  # the new parts start fresh
