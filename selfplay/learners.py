@@ -284,8 +284,8 @@ class Learner:
         if self.scaler is not None:
             rewards = self.scaler(rewards, ended)
         if self.anchor is not None:
-            seen = self._anchor_obs()
-            rewards = rewards - self.anchor.penalty(seen, self.actions, self.log_probs, self.model.num_timesteps)
+            seen, log_probs = self._anchor_inputs()
+            rewards = rewards - self.anchor.penalty(seen, self.actions, log_probs, self.model.num_timesteps)
         rewards = rewards + self._intrinsic_rewards()
         for k in np.flatnonzero(truncated).tolist():  # a time limit is not a terminal state: bootstrap (SB3 issue 633)
             t_obs = self.model.policy.obs_to_tensor(terminal_obs[k])[0]
@@ -346,9 +346,10 @@ class Learner:
         actions, self.values, self.log_probs = self.model.policy(obs)
         return actions
 
-    def _anchor_obs(self) -> np.ndarray:
-        """The current observations as the clone of :class:`CloneAnchor` sees them."""
-        return self.obs
+    def _anchor_inputs(self) -> tuple[np.ndarray, torch.Tensor]:
+        """The current observations as the clone of :class:`CloneAnchor` sees them, and the log-probabilities of
+        the actions taken that its KL compares with the clone's."""
+        return self.obs, self.log_probs
 
     def _intrinsic_rewards(self) -> np.ndarray | float:
         """Rewards of the step's own making, added to the scaled ones before GAE (none for plain PPO)."""
@@ -512,8 +513,12 @@ class SkillLearner(Learner):
         view = self._next_view(obs.cpu().numpy(), self.copies)
         return self.policy.predict_values(obs_as_tensor(view, self.model.device))
 
-    def _anchor_obs(self) -> np.ndarray:
-        return self.obs[:, : self.policy.features_extractor.obs_dim]
+    def _anchor_inputs(self) -> tuple[np.ndarray, torch.Tensor]:
+        """The seat's own observations and the actor's log-probabilities (the joint ones less the selector's):
+        the clone chose no skills."""
+        with torch.no_grad():
+            selection = self.policy.selection_log_prob(torch.as_tensor(self.obs, device=self.model.device))
+        return self.obs[:, : self.policy.features_extractor.obs_dim], self.log_probs - selection
 
     def _intrinsic_rewards(self) -> np.ndarray:
         with torch.no_grad():

@@ -246,6 +246,8 @@ def test_a_skill_policy_starts_from_an_mlp_clone_acting_as_it_whatever_the_skill
         for deciding in (0, 1):
             view = torch.as_tensor(skill_view(obs, np.full(8, z), np.full(8, deciding), 3))
             assert torch.allclose(mine.get_distribution(view).distribution.probs, expected, atol=1e-6)
+    first = pd.read_csv(out / "logs" / "red_attacker" / "progress.csv")["clone/kl"].iloc[0]
+    assert abs(first) < 1e-5  # the first rollout acts as the clone: no KL, whatever the selector's choices
 
 
 def test_a_skill_policy_started_from_an_mlp_run_keeps_its_adam_moments(tmp_path, tiny):

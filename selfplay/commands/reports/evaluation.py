@@ -26,6 +26,8 @@ action / action_0..       the action taken (racing: in the env's symmetric
 reward                    the agent's reward for this step (lander: net)
 obs_0..obs_{D-1}          the agent's observation (vector observations only)
 z_0..z_{H-1}              the actor's last hidden layer (``latents=True``)
+skill                     the skill in force (games with a SkillPolicy
+                          seat only; -1 for the other seats)
 lander: x, y, vx, vy,     the agent's own block of its side-canonical
 angle, omega, left, right observation (normalised like LunarLander)
 state columns             the game's ``EnvEntry.state`` after the step
@@ -52,6 +54,7 @@ from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.commands.reports.network import PolicyNetwork
 from selfplay.run import Player
+from selfplay.skills import SkillActor
 from tournaments.matches import Game, MatchSpec, PolicyCache, game_seed, play_batched
 
 DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
@@ -142,6 +145,7 @@ class _Recorder:
         self.actions: list[np.ndarray] = []
         self.rewards: list[np.ndarray] = []
         self.latents: dict[str, list[np.ndarray]] = {s: [] for s in seats}
+        self.skills: list[np.ndarray] = []
         self.extras: list[dict[str, np.ndarray]] = []
 
     @classmethod
@@ -151,8 +155,11 @@ class _Recorder:
         keep = space.dtype != np.uint8 and int(np.prod(space.shape)) <= MAX_OBS_COLUMNS
         return cls(game, list(env.possible_agents), keep)
 
-    def step(self, before: dict, actions: dict, rewards: dict) -> None:
-        """Every seat's observation (if kept), action and reward of one step."""
+    def step(self, before: dict, actions: dict, rewards: dict, skills: np.ndarray | None = None) -> None:
+        """Every seat's observation (if kept), action and reward of one step, and the skills in force (games with a
+        skill policy)."""
+        if skills is not None:
+            self.skills.append(skills)
         if self.keep_obs:
             self.obs.append(np.stack([before[s] for s in self.seats]))
         self.actions.append(np.stack([np.atleast_1d(np.asarray(actions[s], dtype=np.float32)) for s in self.seats]))
@@ -202,7 +209,7 @@ def evaluate(
         rec = recorders.get(slot)
         if rec is None:
             rec = recorders[slot] = _Recorder.start(by_spec[id(play.spec)], play.env)
-        rec.step(before, actions, rewards)
+        rec.step(before, actions, rewards, skills_in_force(play, rec.seats))
         for seat in rec.seats:
             z = pending.pop((slot, seat), None)
             if z is not None and latents(rec.game):
@@ -225,6 +232,21 @@ def evaluate(
         on_end=on_end,
     )
     return pd.concat(chunks, ignore_index=True) if chunks else pd.DataFrame()
+
+
+def skills_in_force(play: Game, seats: list[str]) -> np.ndarray | None:
+    """The skill each seat's driver acted with on the step just played (-1 for a seat without skills); None where
+    no seat of the game is driven by a :class:`~selfplay.skills.SkillPolicy`.
+
+    :param play: a game in progress of the batched engine
+    :param seats: its seats, in the order of the result
+    """
+    drivers = [play.actors.bindings[play.slot, seat].driver for seat in seats]
+    if not any(isinstance(d, SkillActor) for d in drivers):
+        return None
+    return np.array(
+        [d.skills_of([(play.slot, s)])[0] if isinstance(d, SkillActor) else -1 for d, s in zip(drivers, seats)]
+    )
 
 
 def _rows(rec: _Recorder, play: Game, entry: EnvEntry, places: list[int]) -> pd.DataFrame:
@@ -268,6 +290,8 @@ def _rows(rec: _Recorder, play: Game, entry: EnvEntry, places: list[int]) -> pd.
         if obs is not None and layout is not None and own in layout.blocks:  # the agent's own block, e.g. x, y, angle
             cols |= {name: o[:, layout.offset(own, name)].astype(np.float32) for name in layout.fields}
         cols |= {k: np.array([e[k][s] for e in rec.extras]) for k in rec.extras[0]}
+        if rec.skills:
+            cols["skill"] = np.stack(rec.skills)[:, s]
         if latents := rec.latents[seat]:
             z = np.stack(latents)
             cols |= {f"z_{k}": z[:, k] for k in range(z.shape[1])}

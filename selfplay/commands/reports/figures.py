@@ -13,11 +13,13 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from selfplay.atomic import write_atomic  # noqa: E402
+from selfplay.commands.reports import skills  # noqa: E402
 from selfplay.commands.reports.stats import FIT_MODELS, clipped_summary, predict_curve  # noqa: E402
 from tournaments.ratings import headline_rating  # noqa: E402
 from tournaments.score_matrix import plot_score_matrix  # noqa: E402
 
 DPI = 110
+TIMELINE_GAMES = 4  # games drawn per contender in the skill timelines
 FIT_STYLES = ("-", "--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)), (0, (8, 2)))  # one line style per trend model
 
 
@@ -434,3 +436,37 @@ def win_matrix(h2h: pd.DataFrame, path: Path) -> Path:
     for row in h2h.itertuples(index=False):
         m.loc[row.arm_a, row.arm_b], m.loc[row.arm_b, row.arm_a] = row.win_rate_a, 1 - row.win_rate_a
     return plot_score_matrix(m, path, "win rate of the row arm, final checkpoints", xlabel="opponent arm")
+
+
+def skill_timelines(records: pd.DataFrame, path: Path, step_seconds: float, games: int = TIMELINE_GAMES) -> Path:
+    """Seed 001's Fig. 6 middle panel: for the first ``games`` games of each contender, one bar per skill-driven
+    seat coloured by the skill in force at each step; the PNG ``path``.
+
+    :param records: records table with skills (:func:`~selfplay.commands.reports.skills.skill_rows` not empty)
+    :param path: the PNG to write
+    :param step_seconds: seconds of game time per env step (the x axis)
+    :param games: games drawn per contender
+    """
+    mine = skills.skill_rows(records)
+    n_skills = int(mine["skill"].max()) + 1
+    colours = plt.get_cmap("tab10")
+    bars = []
+    for contender, part in mine.groupby("contender"):
+        for episode in sorted(part["episode"].unique())[:games]:
+            for seat, steps in part[part["episode"] == episode].groupby("seat"):
+                bars.append((f"{contender} game {episode}: {seat}", steps.sort_values("t")))
+    fig, ax = plt.subplots(figsize=(9, 0.32 * len(bars) + 1.4))
+    for row, (_, steps) in enumerate(bars):
+        t, skill = steps["t"].to_numpy(), steps["skill"].to_numpy()
+        cuts = np.flatnonzero(np.diff(skill)) + 1
+        for start, end in zip([0, *cuts], [*cuts, len(t)]):
+            span = (t[start] * step_seconds, (t[end - 1] + 1 - t[start]) * step_seconds)
+            ax.broken_barh([span], (row - 0.4, 0.8), color=colours(skill[start] % 10))
+    ax.set_yticks(range(len(bars)), [label for label, _ in bars], fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("game time (s)")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colours(z % 10)) for z in range(n_skills)]
+    labels = [f"skill {z}" for z in range(n_skills)]
+    ax.legend(handles, labels, ncol=n_skills, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1))
+    ax.set_title("Skill in force per seat and step (seed 001, Fig. 6)")
+    return _save(fig, path)

@@ -16,6 +16,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from selfplay import sb3_internals
 from selfplay.errors import UsageError
 from selfplay.losi import LosiExtractor
+from selfplay.skills import SkillPolicy
 
 
 class PolicyNetwork:
@@ -27,7 +28,8 @@ class PolicyNetwork:
     @staticmethod
     def supports(policy) -> bool:
         """Feed-forward SB3 actor-critics of the observation only: an LSTM policy's output also depends on its state,
-        a LOSI policy's on its window of past transitions, which the records' observations do not hold.
+        a LOSI policy's on its window of past transitions, a skill policy's on its skill in force, which the records'
+        observations do not hold.
 
         :param policy: a loaded policy of any kind (e.g. from :class:`~tournaments.matches.PolicyCache`)
         """
@@ -35,6 +37,7 @@ class PolicyNetwork:
             isinstance(policy, ActorCriticPolicy)
             and getattr(policy, "lstm_actor", None) is None
             and not isinstance(policy.features_extractor, LosiExtractor)
+            and not isinstance(policy, SkillPolicy)
         )
 
     def __init__(self, policy: ActorCriticPolicy):

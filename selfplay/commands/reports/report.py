@@ -26,6 +26,7 @@ from selfplay.commands.reports import (
     answers,
     evaluation,
     figures,
+    skills,
     stats,
     training,
 )
@@ -229,6 +230,9 @@ def _document(
     doc.sections.append(_inference_section(cfg, sessions, reward, anchors, trends, yardstick, heads, fig))
     if seen:
         doc.sections.append(_mixture_section(answers.mixture_table(anchors, seen)))
+    judged = records[records["group"].isin(groups) & (records["opponent_group"] == cfg.opponent)]
+    if not skills.skill_rows(judged).empty:
+        doc.sections.append(_skills_section(judged[judged["session"] == judged["session"].max()], step_seconds, fig))
     doc.sections += game_sections(
         GameInputs(entry, cfg.opponent, cfg.seed, cands, records, episodes, yardstick, groups, cache, fig, step_seconds)
     )
@@ -297,6 +301,26 @@ def _inference_section(cfg, sessions: int, reward: str, anchors, trends, yardsti
             )
         )
     return inf
+
+
+def _skills_section(final: pd.DataFrame, step_seconds: float, fig: Path) -> Section:
+    """Which skills the skill policies use, how often they switch, and a timeline per game (seed 001)."""
+    shares, switching = skills.skill_shares(final), skills.switches(final)
+    section = Section(
+        "Skills",
+        [
+            "Skill policies (seed 001's HSL) at the last checkpoint against the yardstick: each skill's share of a "
+            "role's steps, how often the skill in force changes (the selector chooses every k steps; it may choose "
+            "the same skill again), and the skills over a few games."
+        ],
+    )
+    section.tables += [
+        Table("skill_shares", shares, "Share of steps per skill, contender and role"),
+        Table("skill_switches", switching, "Skill changes per 100 steps, distinct skills per game"),
+    ]
+    timeline = figures.skill_timelines(final, fig / "skill_timelines.png", step_seconds)
+    section.figures.append(("Skill in force per seat over the first games", timeline))
+    return section
 
 
 def _mixture_section(table: pd.DataFrame) -> Section:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from selfplay.commands.reports import figures, stats
+from selfplay.commands.reports import figures, skills, stats
 from selfplay.commands.reports.document import Section, Table
 from selfplay.commands.reports.game_sections import GameInputs
 from selfplay.commands.reports.lander import behaviour, divergence, representations
@@ -31,11 +31,39 @@ def sections(report: GameInputs) -> list[Section]:
     own = records[(records["opponent_group"] == report.opponent) & records["group"].isin(report.groups)]
     last = own["session"].max()
     final = own[own["session"] == last]
-    return [
+    found = [
         _behaviour_section(own, entry, fig),
         _representations_section(final, entry.obs_layout, report.seed, fig),
         _cpd_section(final, report.cands, report.cache, last, entry.obs_layout, report.seed, fig),
     ]
+    if not skills.skill_rows(final).empty:
+        found.insert(1, _skills_section(final, entry))
+    return found
+
+
+def _skills_section(final: pd.DataFrame, entry) -> Section:
+    """What each skill of a skill policy does in the lander, and how much it tells of the tactical labels."""
+    layout = entry.obs_layout
+    fire = entry.action_names["attacker"].index("fire")
+    steps = behaviour.skill_steps(skills.skill_rows(final), layout, fire)
+    metrics = ["pad_distance", "attacker_range", "fire_share"]
+    labels = representations.tactical_labels(final, layout)
+    nmi = skills.skill_label_nmi(final, labels)
+    nmi = nmi[nmi["label"].map(representations.LABELS) == nmi["role"]]  # each label of the role it describes
+    section = Section(
+        "Skills in the lander",
+        [
+            "Per skill at the last checkpoint: the descender's distance to the pad, the attacker's distance to the "
+            "opposing descender (its range) and its share of steps firing (normalised distances). NMI is the "
+            "normalised mutual information between the skill in force and each tactical label of the "
+            "representations section (0: the skill says nothing of it; 1: the skill is the label).",
+        ],
+    )
+    section.tables += [
+        Table("skill_behaviour", skills.by_skill(steps, metrics), "Behaviour per skill, contender and role"),
+        Table("skill_label_nmi", nmi, "NMI between skill and tactical label"),
+    ]
+    return section
 
 
 def _behaviour_section(own: pd.DataFrame, entry, fig: Path) -> Section:

@@ -141,6 +141,24 @@ def behaviour_table(records: pd.DataFrame, layout: ObsLayout) -> pd.DataFrame:
     return table.reset_index()[keys + list(METRICS)]
 
 
+def skill_steps(records: pd.DataFrame, layout: ObsLayout, fire: int) -> pd.DataFrame:
+    """Per step of skill-driven seats: ``contender``, ``group``, ``role``, ``skill`` and the metrics a skill is
+    judged by: ``pad_distance`` (descenders), ``attacker_range`` (the attacker's distance to the opposing
+    descender) and ``fire_share`` (1 where the attacker fired); NaN for the other role.
+
+    :param records: records rows with a ``skill`` column (:func:`selfplay.commands.reports.skills.skill_rows`)
+    :param layout: the game's observation layout (:func:`supports` it)
+    :param fire: the attacker's fire action
+    """
+    is_att = (records["role"] == "attacker").to_numpy()
+    attacker_range = distance(block(records, layout, "own_attacker"), block(records, layout, "opponent_descender"))
+    return records[["contender", "group", "role", "skill"]].assign(
+        pad_distance=np.where(is_att, np.nan, np.hypot(records["x"], records["y"])),
+        attacker_range=np.where(is_att, attacker_range, np.nan),
+        fire_share=np.where(is_att, (records["action"] == fire).astype(float), np.nan),
+    )
+
+
 def action_distribution(records: pd.DataFrame) -> pd.DataFrame:
     """Share of each discrete action per (session, group, role): rows sum to 1 (seed 004, Fig. 5 C-D).
 

@@ -1,0 +1,88 @@
+"""What skill policies (seed 001's HSL, :mod:`selfplay.skills`) do with their skills: pure functions over the
+records table's ``skill`` column (:mod:`selfplay.commands.reports.evaluation`).
+
+Seed 001 shows its learned skills by name and colour over a game (its Fig. 6); here a report gets each skill's
+share of a role's steps, how often they switch, metrics grouped by skill (the game's report module
+says which), and how much a skill tells of a tactical label (normalised mutual information; 0: nothing, 1: the
+skill is the label).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from sklearn.metrics import normalized_mutual_info_score
+
+KEYS = ["contender", "group", "role"]
+
+
+def skill_rows(records: pd.DataFrame) -> pd.DataFrame:
+    """The rows of seats driven by a skill policy (``skill`` >= 0), ``skill`` as integers.
+
+    :param records: records table; without a ``skill`` column the result is empty
+    """
+    if "skill" not in records:
+        return records.iloc[:0]
+    mine = records[records["skill"].fillna(-1) >= 0]
+    return mine.assign(skill=mine["skill"].astype(int))
+
+
+def skill_shares(records: pd.DataFrame) -> pd.DataFrame:
+    """Each skill's share of a role's steps, per contender: ``contender``, ``group``, ``role``, ``skill``,
+    ``steps``, ``share`` (summing to 1 per contender and role).
+
+    :param records: records table (rows without skills are ignored)
+    """
+    mine = skill_rows(records)
+    counts = mine.groupby([*KEYS, "skill"]).size().rename("steps").reset_index()
+    counts["share"] = counts["steps"] / counts.groupby(KEYS)["steps"].transform("sum")
+    return counts
+
+
+def switches(records: pd.DataFrame) -> pd.DataFrame:
+    """How often a role's skill changes: ``contender``, ``group``, ``role``, ``switches_per_100_steps``,
+    ``distinct_per_game`` (the skills a seat uses in one game, averaged over games).
+
+    :param records: records table (rows without skills are ignored)
+    """
+    rows = []
+    for key, part in skill_rows(records).groupby(KEYS):
+        per_game = part.sort_values("t").groupby(["episode", "seat"])["skill"]
+        changes = per_game.apply(lambda s: int((s.to_numpy()[1:] != s.to_numpy()[:-1]).sum())).sum()
+        rows.append(
+            dict(zip(KEYS, key))
+            | {"switches_per_100_steps": 100 * changes / len(part), "distinct_per_game": per_game.nunique().mean()}
+        )
+    return pd.DataFrame(rows, columns=[*KEYS, "switches_per_100_steps", "distinct_per_game"])
+
+
+def by_skill(table: pd.DataFrame, metrics: list[str]) -> pd.DataFrame:
+    """Means of per-step ``metrics`` per contender, role and skill, with the steps behind each.
+
+    :param table: one row per step with ``contender``, ``group``, ``role``, ``skill`` and the metric columns
+        (NaN where a metric does not apply to the row's role)
+    :param metrics: the metric columns to average
+    """
+    grouped = table.groupby([*KEYS, "skill"])
+    return grouped[metrics].mean().join(grouped.size().rename("steps")).reset_index()
+
+
+def skill_label_nmi(records: pd.DataFrame, labels: pd.DataFrame) -> pd.DataFrame:
+    """Normalised mutual information between the skill in force and each tactical label, per contender and role:
+    ``contender``, ``group``, ``role``, ``label``, ``nmi``, ``steps``, ``positives``.
+
+    :param records: records table (rows without skills are ignored)
+    :param labels: bool columns indexed like ``records`` (e.g. the lander's tactical labels)
+    """
+    mine = skill_rows(records)
+    rows = []
+    for key, part in mine.groupby(KEYS):
+        for label in labels.columns:
+            truth = labels.loc[part.index, label].to_numpy(dtype=bool)
+            if truth.all() == truth.any() and len(truth):  # one class only: no information either way
+                nmi = np.nan
+            else:
+                nmi = float(normalized_mutual_info_score(truth, part["skill"].to_numpy()))
+            rows.append(dict(zip(KEYS, key)) | {"label": label, "nmi": nmi, "steps": len(part)})
+            rows[-1]["positives"] = int(truth.sum())
+    return pd.DataFrame(rows, columns=[*KEYS, "label", "nmi", "steps", "positives"])
