@@ -22,13 +22,14 @@ interval over the seeds (3 seeds: 4.3 standard errors each side).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import studies
-from competence import interval, judged, trained
+from competence import interval, judged
 
 from selfplay.commands.experiment import ExperimentConfig, RunSpec, job_pool, load_experiment
 from selfplay.commands.exploit import ExploitConfig, plan_exploit, run_exploit
@@ -38,8 +39,7 @@ from selfplay.run import RunRecord, checkpoint_steps, write_json
 from tournaments.competence import YARDSTICK
 
 STUDY = Path(__file__).parent.parent / "experiments" / "lander_league.toml"
-GAMES = 20  # held-out game seeds of the judgement against the heuristic, each played with the colours swapped
-BASE_ARMS = ("clone",)  # the start of every arm, never exploited
+GAMES, BASE_ARMS = studies.GAMES, studies.BASE_ARMS  # the judgement against the heuristic; arms never exploited
 EXPLOIT = {"timesteps": 40_000, "seeds": 3, "games": 20}
 """``selfplay exploit``'s budget, fixed in the experiment file before any run."""
 RATIOS = {"league_vs_selfplay_exploitability": "selfplay", "league_vs_sct_exploitability": "sct"}
@@ -61,14 +61,6 @@ def ppo_sets(ppo: PPOConfig) -> list[str]:
     with the arms' PPO (and so the clone's network)."""
     changed = {f.name: getattr(ppo, f.name) for f in dataclasses.fields(ppo) if getattr(ppo, f.name) != f.default}
     return [f"ppo.{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}" for k, v in changed.items()]
-
-
-def train_seed(study_file: Path, seed: int, until: int | None) -> int:
-    """Train the seed's runs (its clone first, then each arm up to ``until`` env steps this time)."""
-    study = load_experiment(study_file)
-    for spec in (s for s in study.runs() if s.seed == seed):
-        trained(spec.out, spec.cfg, None if spec.arm in BASE_ARMS else until, progress=False)
-    return seed
 
 
 def _exploit_path(study: ExperimentConfig, spec: RunSpec) -> Path:
@@ -97,7 +89,7 @@ def exploit_arm(study_file: Path, name: str) -> str:
 
 
 def case_train(args) -> None:
-    studies.train_seeds(args, train_seed)
+    studies.train_seeds(args, functools.partial(studies.train_and_judge, judge=False))
 
 
 def case_exploit(args) -> None:

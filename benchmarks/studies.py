@@ -1,6 +1,7 @@
-"""What the pre-registered study benchmarks share (``exploration.py``, ``league.py``): an experiment file's runs
-trained seed by seed over several sessions, carried between machines (:mod:`carry`), its report, and the command
-line every one of them takes (``CASE --study FILE --until STEP --jobs N --carried DIR``)."""
+"""What the pre-registered study benchmarks share (``exploration.py``, ``league.py``, ``skills.py``): an experiment
+file's runs trained seed by seed over several sessions, every arm checkpoint judged against the heuristic team,
+the curves and their areas, carried between machines (:mod:`carry`), its report, and the command line every one
+of them takes (``CASE --study FILE --until STEP --jobs N --carried DIR``)."""
 
 from __future__ import annotations
 
@@ -9,12 +10,125 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import carry
+import numpy as np
+import pandas as pd
+from competence import judged, judged_steps, trained
 
-from selfplay.commands.experiment import ExperimentConfig, default_jobs, job_pool, load_experiment
+from selfplay.commands.experiment import ExperimentConfig, RunSpec, default_jobs, job_pool, load_experiment
 from selfplay.errors import UsageError
 from selfplay.run import RunRecord
+from tournaments.competence import YARDSTICK
 
 Case = Callable[[argparse.Namespace], object]
+GAMES = 20  # held-out game seeds per judgement, each played with the colours swapped
+SIDES = ("red", "blue")
+BASE_ARMS = ("clone",)  # trained whole, never judged: the start of every arm
+
+
+def seed_runs(study: ExperimentConfig, seed: int) -> list[RunSpec]:
+    """The seed's runs in training order (its clone first).
+
+    :param study: the experiment
+    :param seed: one of its seeds
+    """
+    return [spec for spec in study.runs() if spec.seed == seed]
+
+
+def train_and_judge(study_file: Path, seed: int, until: int | None, judge: bool = True) -> int:
+    """Train the seed's runs (its clone whole, each arm up to ``until`` env steps this time) and, with ``judge``,
+    every arm checkpoint of each colour against the heuristic team (:data:`GAMES` seeds x 2 colours, cached).
+
+    :param study_file: the experiment file
+    :param seed: the seed whose runs train
+    :param until: env steps each arm run stops at this time (a checkpoint step); None: its budget
+    :param judge: judge the checkpoints too
+    :return: ``seed``
+    """
+    study = load_experiment(study_file)
+    for spec in seed_runs(study, seed):
+        base = spec.arm in BASE_ARMS
+        trained(spec.out, spec.cfg, None if base else until, progress=False)
+        if judge and not base:
+            for step in judged_steps(spec.out, SIDES[0], GAMES):
+                for side in SIDES:
+                    judged(spec.out, step, side, YARDSTICK, GAMES)
+    return seed
+
+
+def curves(study: ExperimentConfig, base_arms: tuple[str, ...] = BASE_ARMS) -> pd.DataFrame:
+    """One row per arm run, side and judged checkpoint: ``arm``, ``seed``, ``side``, ``step``, ``fraction`` (of
+    the arm's budget), ``score`` against the heuristic team.
+
+    :param study: the experiment (its runs' folders and cached judgements are read)
+    :param base_arms: arms never judged
+    """
+    rows = []
+    for spec in study.runs():
+        if spec.arm in base_arms or not spec.out.exists():
+            continue
+        for step in judged_steps(spec.out, SIDES[0], GAMES):
+            for side in SIDES:
+                score = judged(spec.out, step, side, YARDSTICK, GAMES)["score"]
+                rows.append(
+                    {"arm": spec.arm, "seed": spec.seed, "side": side, "step": step}
+                    | {"fraction": step / spec.cfg.timesteps, "score": score}
+                )
+    return pd.DataFrame(rows)
+
+
+def areas(scores: pd.DataFrame, upto: float) -> pd.DataFrame:
+    """Per arm and seed: the area under the team-mean score curve from 0 to ``upto`` of the budget, over
+    ``upto`` (so a constant score s has area s). Runs that have not reached ``upto`` are left out.
+
+    :param scores: as :func:`curves` gives them
+    :param upto: the fraction of the budget every compared run reached
+    """
+    team = scores[scores["fraction"] <= upto + 1e-9].groupby(["arm", "seed", "fraction"])["score"].mean()
+    rows = []
+    for (arm, seed), curve in team.groupby(level=["arm", "seed"]):
+        x = curve.index.get_level_values("fraction").to_numpy()
+        if x.max() < upto - 1e-9:
+            continue
+        rows.append({"arm": arm, "seed": seed, "auc": float(np.trapezoid(curve.to_numpy(), x) / upto)})
+    return pd.DataFrame(rows)
+
+
+def draw_curves(scores: pd.DataFrame, arms: list[str], budget: int, path: Path, title: str) -> Path:
+    """Each arm's score against the heuristic team over its budget: every seed's team-mean curve thin, their
+    mean over seeds thick; the PNG ``path``.
+
+    :param scores: as :func:`curves` gives them
+    :param arms: the arms to draw, in legend order
+    :param budget: each arm's env steps (the x axis is its fraction)
+    :param path: the PNG to write
+    :param title: the figure's title
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    team = scores.groupby(["arm", "seed", "fraction"], as_index=False)["score"].mean()
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, arm in enumerate(a for a in arms if a in set(team["arm"])):
+        mine, colour = team[team["arm"] == arm], colours[k % len(colours)]
+        for _, seed_curve in mine.groupby("seed"):
+            ax.plot(seed_curve["fraction"], seed_curve["score"], color=colour, lw=0.7, alpha=0.35)
+        mean = mine.groupby("fraction")["score"].mean()
+        label = f"{arm} (mean of {mine['seed'].nunique()} seeds)"
+        ax.plot(mean.index, mean.to_numpy(), "o-", color=colour, lw=2, label=label)
+    ax.axhline(0.5, color="black", lw=0.8, ls="--")
+    ax.set_xlabel(f"fraction of each arm's budget ({budget:,} env steps of SCT from the clone)")
+    ax.set_ylabel("score against the heuristic team")
+    ax.set_ylim(0, 1)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def restored(args: argparse.Namespace) -> ExperimentConfig:

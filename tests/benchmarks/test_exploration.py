@@ -1,36 +1,12 @@
-"""benchmarks/exploration.py: the area under a score curve, and the study file it reads."""
+"""benchmarks/exploration.py: the study file it reads."""
 
 import sys
 from pathlib import Path
-
-import pandas as pd
-import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
 import exploration  # noqa: E402
 
 from selfplay.commands.experiment import load_experiment  # noqa: E402
-
-
-def scores(arm: str, seed: int, curve: dict[float, float]) -> list[dict]:
-    return [
-        {"arm": arm, "seed": seed, "side": side, "step": int(f * 100), "fraction": f, "score": s + d}
-        for f, s in curve.items()
-        for side, d in (("red", 0.1), ("blue", -0.1))  # the team mean is the curve
-    ]
-
-
-def test_the_area_is_the_mean_height_of_the_team_curve_up_to_where_every_run_reached():
-    frame = pd.DataFrame(
-        scores("flat", 0, {0.0: 0.4, 0.5: 0.4, 1.0: 0.4})
-        + scores("rising", 0, {0.0: 0.2, 0.5: 0.4, 1.0: 0.6})
-        + scores("short", 0, {0.0: 0.3})  # has not reached half the budget: left out
-    )
-    areas = exploration.areas(frame, upto=0.5).set_index("arm")["auc"]
-    assert areas.to_dict() == pytest.approx({"flat": 0.4, "rising": 0.3})
-    assert exploration.areas(frame, upto=1.0).set_index("arm")["auc"].to_dict() == pytest.approx(
-        {"flat": 0.4, "rising": 0.4}
-    )
 
 
 def test_the_study_file_compares_the_ratio_arms_at_one_budget_from_the_clone():
@@ -41,13 +17,3 @@ def test_the_study_file_compares_the_ratio_arms_at_one_budget_from_the_clone():
     assert {spec.cfg.timesteps for spec in compared} == {300_000}
     assert all(spec.after == arms["clone"].out for spec in compared)
     assert len(compared[0].cfg.checkpoint_steps()) == 11  # every 10% of the budget
-
-
-def test_the_figure_draws_every_arm_it_is_given_scores_for(tmp_path):
-    frame = pd.DataFrame(
-        scores("baseline", 0, {0.0: 0.4, 0.5: 0.5})
-        + scores("baseline", 1, {0.0: 0.3, 0.5: 0.6})
-        + scores("entropy", 0, {0.0: 0.4, 0.5: 0.2})
-    )
-    path = exploration.draw_curves(frame, ["baseline", "entropy", "ucb"], 300_000, tmp_path / "curves.png")
-    assert path.stat().st_size > 0

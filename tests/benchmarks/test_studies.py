@@ -1,0 +1,41 @@
+"""benchmarks/studies.py: the area under a score curve and the curves' figure."""
+
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+import studies  # noqa: E402
+
+
+def scores(arm: str, seed: int, curve: dict[float, float]) -> list[dict]:
+    return [
+        {"arm": arm, "seed": seed, "side": side, "step": int(f * 100), "fraction": f, "score": s + d}
+        for f, s in curve.items()
+        for side, d in (("red", 0.1), ("blue", -0.1))  # the team mean is the curve
+    ]
+
+
+def test_the_area_is_the_mean_height_of_the_team_curve_up_to_where_every_run_reached():
+    frame = pd.DataFrame(
+        scores("flat", 0, {0.0: 0.4, 0.5: 0.4, 1.0: 0.4})
+        + scores("rising", 0, {0.0: 0.2, 0.5: 0.4, 1.0: 0.6})
+        + scores("short", 0, {0.0: 0.3})  # has not reached half the budget: left out
+    )
+    areas = studies.areas(frame, upto=0.5).set_index("arm")["auc"]
+    assert areas.to_dict() == pytest.approx({"flat": 0.4, "rising": 0.3})
+    assert studies.areas(frame, upto=1.0).set_index("arm")["auc"].to_dict() == pytest.approx(
+        {"flat": 0.4, "rising": 0.4}
+    )
+
+
+def test_the_figure_draws_every_arm_it_is_given_scores_for(tmp_path):
+    frame = pd.DataFrame(
+        scores("baseline", 0, {0.0: 0.4, 0.5: 0.5})
+        + scores("baseline", 1, {0.0: 0.3, 0.5: 0.6})
+        + scores("entropy", 0, {0.0: 0.4, 0.5: 0.2})
+    )
+    path = studies.draw_curves(frame, ["baseline", "entropy", "ucb"], 300_000, tmp_path / "curves.png", "a study")
+    assert path.stat().st_size > 0
