@@ -264,7 +264,8 @@ class SkillPolicy(ActorCriticPolicy):
     def discriminator_logits(self, view: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``q(. | o, a)``'s logits over the M skills, (B, M).
 
-        :param view: (B, D + M + 1) policy observations (only ``o_t`` is read)
+        :param view: (B, D + M + 1) policy observations, or (B, D) observations ``o_t`` (only the first D
+            columns are read)
         :param actions: the B actions taken, as the rollout buffer holds them
         """
         obs = view[:, : self.features_extractor.obs_dim]

@@ -37,6 +37,7 @@ from selfplay.errors import UsageError
 from selfplay.paradigms import playable_scripted
 from selfplay.progress import Counter
 from selfplay.run import Player, RunRecord, RunRef, checkpoint_player, scripted_player, split_side
+from selfplay.skills import SkillPolicy
 from tournaments.folder import Tournament, crossplay_title
 from tournaments.matches import PolicyCache
 from tournaments.players import expand_runs
@@ -232,7 +233,9 @@ def _document(
         doc.sections.append(_mixture_section(answers.mixture_table(anchors, seen)))
     judged = records[records["group"].isin(groups) & (records["opponent_group"] == cfg.opponent)]
     if not skills.skill_rows(judged).empty:
-        doc.sections.append(_skills_section(judged[judged["session"] == judged["session"].max()], step_seconds, fig))
+        last = int(judged["session"].max())
+        policies = skill_policies(cands, cache, last)
+        doc.sections.append(_skills_section(judged[judged["session"] == last], policies, step_seconds, fig))
     doc.sections += game_sections(
         GameInputs(entry, cfg.opponent, cfg.seed, cands, records, episodes, yardstick, groups, cache, fig, step_seconds)
     )
@@ -303,20 +306,41 @@ def _inference_section(cfg, sessions: int, reward: str, anchors, trends, yardsti
     return inf
 
 
-def _skills_section(final: pd.DataFrame, step_seconds: float, fig: Path) -> Section:
-    """Which skills the skill policies use, how often they switch, and a timeline per game (seed 001)."""
+def skill_policies(cands, cache: PolicyCache, session: int) -> dict[tuple[str, str], SkillPolicy]:
+    """(contender, role) -> its skill policy at checkpoint index ``session``, for the contenders that have one.
+
+    :param cands: the judged sides (:class:`~selfplay.commands.reports.evaluation.Contender`)
+    :param cache: loads their checkpoints' policies
+    :param session: the checkpoint index
+    """
+    found = {}
+    for c in cands:
+        player = c.players[min(session, len(c.players) - 1)]
+        for role in player.policies:
+            policy = cache.get(player, role)
+            if isinstance(policy, SkillPolicy):
+                found[(c.label, role)] = policy
+    return found
+
+
+def _skills_section(final: pd.DataFrame, policies, step_seconds: float, fig: Path) -> Section:
+    """Which skills the skill policies use, how often they switch, how well their discriminators name them, and a
+    timeline per game (seed 001)."""
     shares, switching = skills.skill_shares(final), skills.switches(final)
     section = Section(
         "Skills",
         [
             "Skill policies (seed 001's HSL) at the last checkpoint against the yardstick: each skill's share of a "
             "role's steps, how often the skill in force changes (the selector chooses every k steps; it may choose "
-            "the same skill again), and the skills over a few games."
+            "the same skill again), the discriminator's accuracy at naming the skill in force from the step's "
+            "observation and action (chance: 1/M; these greedy games are ones it never trained on), and the skills "
+            "over a few games."
         ],
     )
     section.tables += [
         Table("skill_shares", shares, "Share of steps per skill, contender and role"),
         Table("skill_switches", switching, "Skill changes per 100 steps, distinct skills per game"),
+        Table("skill_identifiability", skills.identifiability(final, policies), "Discriminator accuracy per policy"),
     ]
     timeline = figures.skill_timelines(final, fig / "skill_timelines.png", step_seconds)
     section.figures.append(("Skill in force per seat over the first games", timeline))

@@ -9,9 +9,14 @@ skill is the label).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pandas as pd
+import torch
 from sklearn.metrics import normalized_mutual_info_score
+
+from selfplay.skills import SkillPolicy
 
 KEYS = ["contender", "group", "role"]
 
@@ -86,3 +91,32 @@ def skill_label_nmi(records: pd.DataFrame, labels: pd.DataFrame) -> pd.DataFrame
             rows.append(dict(zip(KEYS, key)) | {"label": label, "nmi": nmi, "steps": len(part)})
             rows[-1]["positives"] = int(truth.sum())
     return pd.DataFrame(rows, columns=[*KEYS, "label", "nmi", "steps", "positives"])
+
+
+def identifiability(records: pd.DataFrame, policies: Mapping[tuple[str, str], SkillPolicy]) -> pd.DataFrame:
+    """How well each skill policy's discriminator ``q(z | o, a)`` names the skill in force from a step's observation
+    and action: ``contender``, ``group``, ``role``, ``accuracy``, ``chance`` (1/M), ``over_chance`` (their ratio),
+    ``steps``. Box actions are read as recorded (clipped to the Box), where the discriminator trained on the
+    unclipped samples.
+
+    :param records: records table with observation columns ``obs_*`` and the actions (``action`` or
+        ``action_0..``); rows without skills are ignored
+    :param policies: (contender, role) -> its skill policy
+    """
+    mine = skill_rows(records)
+    obs_cols = sorted((c for c in mine.columns if c.startswith("obs_")), key=lambda c: int(c[4:]))
+    act_cols = ["action"] if "action" in mine else sorted(c for c in mine.columns if c.startswith("action_"))
+    rows = []
+    for (contender, role), policy in policies.items():
+        part = mine[(mine["contender"] == contender) & (mine["role"] == role)]
+        if part.empty or not obs_cols:
+            continue
+        obs = torch.as_tensor(part[obs_cols].to_numpy(np.float32, copy=True)[:, : policy.features_extractor.obs_dim])
+        with torch.no_grad():
+            logits = policy.discriminator_logits(obs, torch.as_tensor(part[act_cols].to_numpy(copy=True)))
+        accuracy = float((logits.argmax(dim=1).numpy() == part["skill"].to_numpy()).mean())
+        rows.append(
+            {"contender": contender, "group": part["group"].iloc[0], "role": role, "accuracy": accuracy}
+            | {"chance": 1 / policy.skills, "over_chance": accuracy * policy.skills, "steps": len(part)}
+        )
+    return pd.DataFrame(rows, columns=[*KEYS, "accuracy", "chance", "over_chance", "steps"])

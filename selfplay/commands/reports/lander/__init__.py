@@ -189,7 +189,8 @@ def _add_representation_figures(rep: Section, latents, tsne, neurons, probes, la
 
 
 def _cpd_section(final: pd.DataFrame, cands, cache, session: int, layout, seed: int, fig: Path) -> Section:
-    """How much each policy's actions depend on each other agent's position (recurrent policies skipped)."""
+    """How much each policy's actions depend on each other agent's position (policies of more than the observation
+    skipped)."""
     networks, skipped = {}, []
     for c in cands:
         player = c.players[session]
@@ -208,7 +209,10 @@ def _cpd_section(final: pd.DataFrame, cands, cache, session: int, layout, seed: 
             "0 = the policy ignores that agent.",
         ]
         + (
-            [f"Not measured for recurrent policies (their action depends on the LSTM state too): {', '.join(skipped)}."]
+            [
+                "Not measured for policies whose action depends on more than the observation (an LSTM state, a LOSI "
+                f"window, a skill): {', '.join(skipped)}."
+            ]
             if skipped
             else []
         ),
