@@ -1,4 +1,5 @@
-"""Play whole episodes between players and optionally record them to a GIF."""
+"""Play whole episodes between players and optionally record them to a GIF; a skill policy's seats are captioned
+with the skill in force, in the colour the report's skill timelines give it."""
 
 from __future__ import annotations
 
@@ -7,13 +8,29 @@ from pathlib import Path
 
 import numpy as np
 from pettingzoo import ParallelEnv
+from PIL import Image, ImageDraw
 
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.run import Player
+from selfplay.skills import SkillActor
 from tournaments.matches import Game, MatchSpec, PolicyCache
 
 GIF_FPS = 25  # frames per second of recorded replays
+CAPTION_PX = 16  # height of the band that names each skill seat's skill under a frame
+SKILL_COLOURS = (
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+)
+"""RGB of skill z (mod 10): matplotlib's tab10, the colours of the report's skill timelines."""
 
 
 @dataclass
@@ -47,12 +64,45 @@ def play_episode(
     :param frame_every: keep the first frame and every n-th step's rendered frame after it; 0: render nothing
     """
     game = Game(MatchSpec(tuple(players), seed, leg=0), env, entry, cache, stochastic=False)
-    frames = [env.render()] if frame_every else []
+    frames = [captioned(env.render(), skills_in_force(game))] if frame_every else []
     while env.agents:
         game.step(game.act())
         if frame_every and game.steps % frame_every == 0:
-            frames.append(env.render())
+            frames.append(captioned(env.render(), skills_in_force(game)))
     return EpisodeResult(seed=seed, steps=game.steps, returns=dict(game.returns), frames=frames)
+
+
+def skills_in_force(game: Game) -> dict[str, int]:
+    """seat -> the skill its skill policy acted with on the last step (seats of other drivers left out).
+
+    :param game: a game in progress
+    """
+    found = {}
+    for seat, driver in game.drivers.items():
+        if isinstance(driver, SkillActor):
+            (skill,) = driver.skills_of([(game.slot, seat)])
+            found[seat] = skill
+    return found
+
+
+def captioned(frame: np.ndarray, skills: dict[str, int]) -> np.ndarray:
+    """``frame`` with a band below naming each seat's skill in the skill's colour (``frame`` itself: no skills).
+
+    :param frame: an (H, W, 3) uint8 render
+    :param skills: seat -> its skill in force (:func:`skills_in_force`)
+    """
+    if not skills:
+        return frame
+    image = Image.new("RGB", (frame.shape[1], frame.shape[0] + CAPTION_PX), (255, 255, 255))
+    image.paste(Image.fromarray(frame), (0, 0))
+    draw, x = ImageDraw.Draw(image), 4
+    for seat, skill in skills.items():
+        text = f"{seat}: skill {skill}"
+        colour = SKILL_COLOURS[skill % len(SKILL_COLOURS)] if skill >= 0 else (0, 0, 0)
+        draw.rectangle((x, frame.shape[0] + 3, x + 9, frame.shape[0] + 12), fill=colour)
+        draw.text((x + 13, frame.shape[0] + 2), text, fill=colour)
+        x += 22 + int(draw.textlength(text))
+    return np.asarray(image)
 
 
 def frame_skip_for(env_fps: int) -> int:
@@ -109,8 +159,6 @@ def save_gif(frames: list[np.ndarray], path: str | Path, fps: int = GIF_FPS) -> 
     :param fps: frames per second of the replay (each frame shows ``1000 // fps`` ms)
     :return: the written file's path
     """
-    from PIL import Image  # deferred: only for GIF replays
-
     if not frames:
         raise ValueError("no frames to save")
     images = [Image.fromarray(f).quantize(colors=64, method=Image.Quantize.MEDIANCUT) for f in frames]

@@ -1,5 +1,6 @@
 import re
 
+import numpy as np
 import pytest
 
 from selfplay.commands.cli import main
@@ -99,3 +100,15 @@ def test_scripted_player_that_cannot_read_pixels_is_a_one_line_error(pixel_run, 
     assert main(["play", "--env", "racing", "--players", f"{pixel_run}:car_0", "heuristic", "--no-gif"]) == 2
     err = capsys.readouterr().err.strip()
     assert "cannot play this game" in err and "\n" not in err
+
+
+def test_a_skill_seat_is_captioned_with_its_skill_in_the_timelines_colour():
+    from selfplay.commands.play import CAPTION_PX, SKILL_COLOURS, captioned
+
+    frame = np.zeros((40, 300, 3), dtype=np.uint8)
+    assert captioned(frame, {}) is frame
+    shown = captioned(frame, {"red_descender": 2, "red_attacker": 0})
+    assert shown.shape == (40 + CAPTION_PX, 300, 3) and not shown[:40].any()  # the render itself untouched
+    assert tuple(shown[40 + 7, 8]) == SKILL_COLOURS[2]  # the first seat's swatch
+    band = {tuple(px) for px in shown[40:].reshape(-1, 3)}
+    assert SKILL_COLOURS[0] in band
