@@ -96,6 +96,17 @@ def test_the_selector_chooses_only_every_k_steps_and_afresh_at_each_episode(monk
             assert len({skills[t][stream] for t in range(a, b)}) == 1  # a skill holds until the next choice
 
 
+def test_a_learner_chooses_every_k_steps_of_each_episode_and_stores_the_skill_with_every_sample():
+    learner = make_learner("x", skill_model(3, spaces.Discrete(3)), 2, 1000, seed=1)
+    fill_rollout(learner, np.random.default_rng(7))  # copy 0's episode ends after its tenth step
+    views = learner.model.rollout_buffer.observations  # (16 steps, 2 copies, 6 + 3 + 1)
+    assert np.flatnonzero(views[:, 0, -1]).tolist() == [0, 4, 8, 10, 14]
+    assert np.flatnonzero(views[:, 1, -1]).tolist() == [0, 4, 8, 12]
+    skills = views[:, 1, 6:9].argmax(axis=1)
+    assert all(len(set(skills[a : a + 4])) == 1 for a in (0, 4, 8, 12))
+    assert (views[:, :, 6:9].sum(axis=2) == 1).all()  # one skill in force on every sample
+
+
 def test_the_joint_log_probability_is_the_selectors_and_the_actors_at_decision_steps():
     policy = skill_model(3, spaces.Discrete(3)).policy
     rng = np.random.default_rng(2)
