@@ -23,18 +23,18 @@ with its t 95% interval over the seeds (3 seeds: 4.3 standard errors each side).
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
-import pandas as pd
 import studies
 from competence import interval
 
-from selfplay.commands.experiment import ExperimentConfig
 from selfplay.commands.reports.seeds import t_interval
 
 STUDY = Path(__file__).parent.parent / "experiments" / "lander_exploration.toml"
 FIGURE = Path(__file__).parent.parent / "docs" / "figures" / "exploration_curves.png"
 GAMES, BASE_ARMS = studies.GAMES, studies.BASE_ARMS
+TITLE = f"Exploration strategies (seed 003), lander SCT: {GAMES} seeds x 2 colours x 2 teams a point"
 RATIOS = {"entropy_vs_eps_auc": ("entropy", "epsilon"), "entropy_vs_baseline_auc": ("entropy", "baseline")}
 
 
@@ -43,17 +43,8 @@ def case_train(args) -> None:
     case_table(args)
 
 
-def judged_curves(args) -> tuple[ExperimentConfig, pd.DataFrame]:
-    """The study (its carried runs restored) and its :func:`curves`; says so when nothing is judged yet."""
-    experiment = studies.restored(args)
-    scores = studies.curves(experiment, BASE_ARMS)
-    if scores.empty:
-        print("nothing judged yet: run `train` first")
-    return experiment, scores
-
-
 def case_table(args) -> None:
-    experiment, scores = judged_curves(args)
+    experiment, scores = studies.judged_curves(args)
     if scores.empty:
         return
     upto = float(scores.groupby(["arm", "seed"])["fraction"].max().min())  # the fraction every run reached
@@ -76,38 +67,17 @@ def case_table(args) -> None:
             print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; to {upto:.0%} of the budget)")
 
 
-def case_report(args) -> None:
-    folder = studies.report(args)
-    for table in ("head_to_head", "verdicts"):
-        path = folder / "tables" / f"{table}.csv"
-        if path.exists():
-            print(f"\n{table}:\n{pd.read_csv(path).to_string(index=False)}")
-
-
-def case_figure(args) -> None:
-    experiment, scores = judged_curves(args)
-    if scores.empty:
-        return
-    arms = [a.name for a in experiment.arms if a.name not in BASE_ARMS]
-    budget = max(s.cfg.timesteps for s in experiment.runs() if s.arm not in BASE_ARMS)
-    title = f"Exploration strategies (seed 003), lander SCT: {GAMES} seeds x 2 colours x 2 teams a point"
-    print(f"wrote {studies.draw_curves(scores, arms, budget, args.figure, title)}")
-
-
-CASES = {
+CASES: dict[str, studies.Case] = {
     "train": case_train,
     "table": case_table,
-    "figure": case_figure,
-    "report": case_report,
+    "figure": functools.partial(studies.case_figure, title=TITLE),
+    "report": studies.case_report,
     "carry": studies.case_carry,
 }
 
 
 def main() -> None:
-    def figure_option(parser) -> None:
-        parser.add_argument("--figure", type=Path, default=FIGURE, help="the curves' PNG (default: docs/figures/)")
-
-    studies.main(__doc__, CASES, STUDY, "exploration", BASE_ARMS, figure_option)
+    studies.main(__doc__, CASES, STUDY, "exploration", BASE_ARMS, FIGURE)
 
 
 if __name__ == "__main__":

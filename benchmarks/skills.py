@@ -25,6 +25,7 @@ discriminators' accuracy over chance (1/M; the mean of the four policies): each 
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 from pathlib import Path
@@ -51,6 +52,8 @@ FIGURE = Path(__file__).parent.parent / "docs" / "figures" / "skills_curves.png"
 GAMES, SIDES, BASE_ARMS = studies.GAMES, studies.SIDES, studies.BASE_ARMS
 HELD_OUT = ("rammer", "sniper", "camper")  # the lander's strategies the teams never met in training
 IDENTIFY_GAMES = 10  # greedy games per colour for the discriminators' accuracy
+TITLE = f"Heterogeneous skills (seed 001), lander SCT: {GAMES} seeds x 2 colours x 2 teams a point"
+REPORT_TABLES = ("head_to_head", "verdicts", "skill_shares", "skill_identifiability")
 RATIOS = {"hsl_vs_ppo": ("hsl", "ppo"), "hsl_vs_random_skill": ("hsl", "hsl_random_skill")}
 
 
@@ -212,40 +215,17 @@ def case_table(args) -> None:
             print(f"RATIO skill_identifiability={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; chance is 1)")
 
 
-def case_figure(args) -> None:
-    experiment = studies.restored(args)
-    scores = studies.curves(experiment)
-    if scores.empty:
-        print("nothing judged yet: run `train` first")
-        return
-    arms = [a.name for a in experiment.arms if a.name not in BASE_ARMS]
-    budget = max(s.cfg.timesteps for s in experiment.runs() if s.arm not in BASE_ARMS)
-    title = f"Heterogeneous skills (seed 001), lander SCT: {GAMES} seeds x 2 colours x 2 teams a point"
-    print(f"wrote {studies.draw_curves(scores, arms, budget, args.figure, title)}")
-
-
-def case_report(args) -> None:
-    folder = studies.report(args)
-    for table in ("head_to_head", "verdicts", "skill_shares", "skill_identifiability"):
-        path = folder / "tables" / f"{table}.csv"
-        if path.exists():
-            print(f"\n{table}:\n{pd.read_csv(path).to_string(index=False)}")
-
-
-CASES = {
+CASES: dict[str, studies.Case] = {
     "train": case_train,
     "table": case_table,
-    "figure": case_figure,
-    "report": case_report,
+    "figure": functools.partial(studies.case_figure, title=TITLE),
+    "report": functools.partial(studies.case_report, tables=REPORT_TABLES),
     "carry": studies.case_carry,
 }
 
 
 def main() -> None:
-    def figure_option(parser) -> None:
-        parser.add_argument("--figure", type=Path, default=FIGURE, help="the curves' PNG (default: docs/figures/)")
-
-    studies.main(__doc__, CASES, STUDY, "skills", BASE_ARMS, figure_option)
+    studies.main(__doc__, CASES, STUDY, "skills", BASE_ARMS, FIGURE)
 
 
 if __name__ == "__main__":

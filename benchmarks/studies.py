@@ -166,6 +166,45 @@ def report(args: argparse.Namespace) -> Path:
     return folder
 
 
+def judged_curves(args: argparse.Namespace) -> tuple[ExperimentConfig, pd.DataFrame]:
+    """The study (its carried runs restored) and its :func:`curves`; says so when nothing is judged yet.
+
+    :param args: the parsed command line (``--study``, ``--carried``)
+    """
+    experiment = restored(args)
+    scores = curves(experiment)
+    if scores.empty:
+        print("nothing judged yet: run `train` first")
+    return experiment, scores
+
+
+def case_figure(args: argparse.Namespace, title: str) -> None:
+    """Every arm's curve against the heuristic team into ``args.figure`` (a benchmark's ``figure`` case).
+
+    :param args: the parsed command line (``--study``, ``--carried``, ``--figure``)
+    :param title: the figure's title
+    """
+    experiment, scores = judged_curves(args)
+    if scores.empty:
+        return
+    arms = [a.name for a in experiment.arms if a.name not in BASE_ARMS]
+    budget = max(s.cfg.timesteps for s in experiment.runs() if s.arm not in BASE_ARMS)
+    print(f"wrote {draw_curves(scores, arms, budget, args.figure, title)}")
+
+
+def case_report(args: argparse.Namespace, tables: tuple[str, ...] = ("head_to_head", "verdicts")) -> None:
+    """The experiment's tournament and report (:func:`report`), then its ``tables`` printed.
+
+    :param args: the parsed command line
+    :param tables: report tables (``tables/NAME.csv``) to print, where the report has them
+    """
+    folder = report(args)
+    for table in tables:
+        path = folder / "tables" / f"{table}.csv"
+        if path.exists():
+            print(f"\n{table}:\n{pd.read_csv(path).to_string(index=False)}")
+
+
 def case_carry(args: argparse.Namespace) -> None:
     """Save what the next session needs into ``args.carried`` (commit it)."""
     study = load_experiment(args.study)
@@ -180,15 +219,16 @@ def main(
     study: Path,
     carried: str,
     base_arms: tuple[str, ...],
-    more: Callable[[argparse.ArgumentParser], None] | None = None,
+    figure: Path | None = None,
 ) -> None:
-    """Parse the command line (``more`` adds a benchmark's own options) and run the case it names.
+    """Parse the command line and run the case it names.
 
     :param doc: the benchmark's module docstring; its first paragraph is the description
     :param cases: case name -> what it runs with the parsed arguments
     :param study: the default experiment file
     :param carried: the benchmark's folder under ``benchmarks/carried/``
     :param base_arms: arms trained whole (the clone), whose checkpoints ``--until`` does not name
+    :param figure: the default of ``--figure``, the curves' PNG (benchmarks with a ``figure`` case); None: no option
     """
     parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     parser.add_argument("case", choices=sorted(cases))
@@ -196,8 +236,8 @@ def main(
     parser.add_argument("--until", type=int, default=None, help="stop each arm run at this many env steps, this time")
     parser.add_argument("--jobs", type=int, default=default_jobs(), help="runs at once (default: one a core)")
     parser.add_argument("--carried", type=Path, default=carry.CARRIED / carried, help="what `carry` saved")
-    if more is not None:
-        more(parser)
+    if figure is not None:
+        parser.add_argument("--figure", type=Path, default=figure, help="the curves' PNG (default: docs/figures/)")
     args = parser.parse_args()
     if args.jobs < 1:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
