@@ -12,8 +12,9 @@ study's (``experiments/lander_exploration.toml``) where that study holds a finis
 copied rather than trained again (training is deterministic: the same config gives the same clone). Every arm
 checkpoint is judged against the heuristic team (the curves, :mod:`studies`); each finished arm's final
 checkpoint also against the held-out strategies (:data:`HELD_OUT`), and each finished skill arm's policies for
-their discriminator's accuracy (:data:`IDENTIFY_GAMES` greedy games against the heuristic team on held-out seeds,
-each colour: the skill in force against ``argmax q(z | o, a)``), all cached under ``OUT/judged``.
+their discriminator's accuracy (:data:`IDENTIFY_GAMES` held-out seeds of greedy games against the heuristic team,
+each in both colours: the skill in force against ``argmax q(z | o, a)``, balanced over the skills in force), all
+cached under ``OUT/judged``.
 
 Metrics (fixed in the experiment file before it ran): per run, the final checkpoint's score against each
 strategy (the mean of the red and the blue team's; 20 held-out seeds x 2 colours each), its overall score the mean
@@ -40,6 +41,7 @@ from competence import EVAL_SEED, interval, judged
 from envs.registry import get_env
 from selfplay.commands.experiment import ExperimentConfig, RunSpec, load_experiment
 from selfplay.commands.reports.seeds import t_interval
+from selfplay.commands.reports.skills import balanced_accuracy
 from selfplay.commands.train import holds_config
 from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
 from selfplay.skills import SkillActor, skill_view
@@ -51,7 +53,7 @@ EXPLORATION = Path(__file__).parent.parent / "experiments" / "lander_exploration
 FIGURE = Path(__file__).parent.parent / "docs" / "figures" / "skills_curves.png"
 GAMES, SIDES, BASE_ARMS = studies.GAMES, studies.SIDES, studies.BASE_ARMS
 HELD_OUT = ("rammer", "sniper", "camper")  # the lander's strategies the teams never met in training
-IDENTIFY_GAMES = 10  # greedy games per colour for the discriminators' accuracy
+IDENTIFY_GAMES = 10  # held-out seeds of greedy games, each played in both colours, for the discriminators' accuracy
 TITLE = f"Heterogeneous skills (seed 001), lander SCT: {GAMES} seeds x 2 colours x 2 teams a point"
 REPORT_TABLES = ("head_to_head", "verdicts", "skill_shares", "skill_identifiability")
 RATIOS = {"hsl_vs_ppo": ("hsl", "ppo"), "hsl_vs_random_skill": ("hsl", "hsl_random_skill")}
@@ -103,8 +105,9 @@ def identified(run: Path, step: int) -> dict[str, dict[str, float]]:
     for side in info.learning_sides():
         (player,) = checkpoint_player(f"{run}@{step}:{side}")
         for k in range(IDENTIFY_GAMES):
-            spec = MatchSpec((player, scripted_player(YARDSTICK)), seed=EVAL_SEED + k, leg=k % 2)
-            _record_skills(Game(spec, entry.make(**info.env_options), entry, cache, False), side, seen)
+            for leg in (0, 1):
+                spec = MatchSpec((player, scripted_player(YARDSTICK)), seed=EVAL_SEED + k, leg=leg)
+                _record_skills(Game(spec, entry.make(**info.env_options), entry, cache, False), side, seen)
     result = {}
     for seat, steps in seen.items():
         policy = steps[0][0]
@@ -114,7 +117,8 @@ def identified(run: Path, step: int) -> dict[str, dict[str, float]]:
         with torch.no_grad():
             view = torch.as_tensor(skill_view(obs, skills, np.zeros(len(skills)), policy.skills))
             named = policy.discriminator_logits(view, actions).argmax(dim=1).numpy()
-        result[seat] = {"accuracy": float((named == skills).mean()), "chance": 1 / policy.skills, "steps": len(skills)}
+        accuracy, chance = balanced_accuracy(named, skills)
+        result[seat] = {"accuracy": accuracy, "chance": chance, "steps": len(skills)}
     write_json(path, result)
     return result
 
@@ -152,8 +156,8 @@ def final_scores(study: ExperimentConfig) -> pd.DataFrame:
 
 
 def identifiability(study: ExperimentConfig) -> pd.DataFrame:
-    """One row per finished skill arm run: ``arm``, ``seed``, ``accuracy`` and ``over_chance`` (the means over
-    its skill policies)."""
+    """One row per finished skill arm run: ``arm``, ``seed``, ``accuracy`` (balanced) and ``over_chance`` (the
+    means over its skill policies)."""
     rows = []
     for spec in study.runs():
         if not spec.cfg.ppo.skilled or not spec.out.exists() or RunRecord.load(spec.out).status != "finished":
@@ -176,7 +180,8 @@ def ratio_lines(finals: pd.DataFrame, seeds: list[int]) -> dict[str, list[float]
     for name, (a, b) in RATIOS.items():
         known = {a, b} <= set(overall.index) and set(seeds) <= set(overall.columns)
         if known and overall.loc[[a, b], seeds].notna().all(axis=None):
-            lines[name] = (overall.loc[a, seeds] / overall.loc[b, seeds]).astype(float).tolist()
+            num, den = overall.loc[a, seeds].to_numpy(float), overall.loc[b, seeds].to_numpy(float)
+            lines[name] = np.divide(num, den, out=np.full(len(seeds), np.nan), where=den > 0).tolist()
     return lines
 
 
@@ -207,7 +212,8 @@ def case_table(args) -> None:
         print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({', '.join(f'{r:.2f}' for r in ratios)})")
     identity = identifiability(experiment)
     if not identity.empty:
-        print(f"\ndiscriminator accuracy ({IDENTIFY_GAMES} greedy games a colour):\n{identity.round(3).to_string()}")
+        games = f"{IDENTIFY_GAMES} seeds x 2 colours of greedy games, balanced over the skills in force"
+        print(f"\ndiscriminator accuracy ({games}):\n{identity.round(3).to_string()}")
         hsl = identity[identity["arm"] == "hsl"].sort_values("seed")
         if len(hsl) == len(seeds):
             mean, low, high = t_interval(hsl["over_chance"].to_numpy(dtype=float))

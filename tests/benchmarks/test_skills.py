@@ -51,6 +51,7 @@ def test_the_discriminators_accuracy_is_measured_per_policy_and_cached(tmp_path,
     assert main(["train", "--paradigm", "sct", "--timesteps", "64", "--out", str(out), *sets, *TINY]) == 0
     found = skills.identified(out, 64)
     assert set(found) == {"red_descender", "red_attacker", "blue_descender", "blue_attacker"}
-    assert all(0 <= f["accuracy"] <= 1 and f["chance"] == 0.25 and f["steps"] == 30 for f in found.values())
+    assert all(f["steps"] == 60 for f in found.values())  # one held-out seed in both colours, 30 steps a game
+    assert all(f["chance"] in (1, 1 / 2, 1 / 3, 1 / 4) for f in found.values())  # 1/K, K the skills in force
     assert skills.identified(out, 64) == found  # read back from OUT/judged
     assert (tmp_path / "judged" / "identified-hsl@64.json").is_file()

@@ -107,6 +107,24 @@ def test_a_learner_chooses_every_k_steps_of_each_episode_and_stores_the_skill_wi
     assert (views[:, :, 6:9].sum(axis=2) == 1).all()  # one skill in force on every sample
 
 
+@pytest.mark.parametrize("action_space", [spaces.Discrete(3), spaces.Box(-1, 1, (2,), np.float32)])
+def test_the_rollout_stores_the_log_probabilities_and_values_the_update_recomputes(action_space):
+    """On-policy with M > 1: every stored sample's joint log-probability and value are what evaluate_actions
+    gives for it, decision steps (the selector's part) and a finished episode included."""
+    learner = make_learner("x", skill_model(3, action_space), 2, 1000, seed=1)
+    fill_rollout(learner, np.random.default_rng(8))
+    buffer = learner.model.rollout_buffer
+    views = torch.as_tensor(buffer.observations.reshape(32, -1))
+    actions = torch.as_tensor(buffer.actions.reshape(32, -1))
+    if isinstance(action_space, spaces.Discrete):
+        actions = actions[:, 0].long()
+    with torch.no_grad():
+        values, log_prob, _ = learner.model.policy.evaluate_actions(views, actions)
+    assert torch.allclose(log_prob, torch.as_tensor(buffer.log_probs.reshape(-1)), atol=1e-5)
+    assert torch.allclose(values.flatten(), torch.as_tensor(buffer.values.reshape(-1)), atol=1e-5)
+    assert views[:, -1].sum() >= 8  # decision steps are among them
+
+
 def test_the_joint_log_probability_is_the_selectors_and_the_actors_at_decision_steps():
     policy = skill_model(3, spaces.Discrete(3)).policy
     rng = np.random.default_rng(2)
@@ -208,7 +226,7 @@ def test_skill_checkpoints_record_their_settings_load_without_unpickling_and_pla
     assert all(torch.equal(mine[k], theirs[k]) for k in mine)
     actor = SkillActor(safe)
     obs = np.random.default_rng(5).uniform(-1, 1, (4, safe.features_extractor.obs_dim)).astype(np.float32)
-    assert actor.predict(obs, deterministic=True)[0].shape == (4,) and actor.skills_of(range(4)) != [-1] * 4
+    assert actor.predict(obs, deterministic=True)[0].shape == (4,) and set(actor.skills_of(range(4))) <= {0, 1, 2}
     assert main(["play", "--players", str(out), "heuristic", "--no-gif", "--out", str(tmp_path / "p.gif")]) == 0
 
 
@@ -272,7 +290,7 @@ def test_a_skill_policy_started_from_an_mlp_run_keeps_its_adam_moments(tmp_path,
     _, theirs, _ = load_from_zip_file(source / "checkpoints" / "64" / "red_attacker.zip", load_data=False)
     policy = SkillPPO.load(out / "checkpoints" / "0" / "red_attacker.zip", device="cpu").policy
     names = [n for n, _ in policy.named_parameters()]
-    for layer in ("mlp_extractor.policy_net.0.weight", "action_net.weight"):
+    for layer in ("mlp_extractor.policy_net.0.weight", "mlp_extractor.value_net.0.weight", "action_net.weight"):
         moments = mine["policy.optimizer"]["state"][names.index(layer)]
         their_moments = theirs["policy.optimizer"]["state"][list(theirs["policy"]).index(layer)]
         width = their_moments["exp_avg_sq"].shape[1]

@@ -93,11 +93,26 @@ def skill_label_nmi(records: pd.DataFrame, labels: pd.DataFrame) -> pd.DataFrame
     return pd.DataFrame(rows, columns=[*KEYS, "label", "nmi", "steps", "positives"])
 
 
+def balanced_accuracy(named: np.ndarray, skills: np.ndarray) -> tuple[float, float]:
+    """(the mean over the skills in force of the share of their steps ``named`` right, chance): the accuracy of
+    naming the skill that a constant or a random guess cannot inflate where some skills are used far more than
+    others (greedy selection), its chance level 1/K for the K skills in force at least once.
+
+    :param named: the skill named at each step
+    :param skills: the skill in force at each step
+    """
+    present = np.unique(skills)
+    recalls = [float((named[skills == z] == z).mean()) for z in present]
+    return float(np.mean(recalls)), 1 / len(present)
+
+
 def identifiability(records: pd.DataFrame, policies: Mapping[tuple[str, str], SkillPolicy]) -> pd.DataFrame:
     """How well each skill policy's discriminator ``q(z | o, a)`` names the skill in force from a step's observation
-    and action: ``contender``, ``group``, ``role``, ``accuracy``, ``chance`` (1/M), ``over_chance`` (their ratio),
-    ``steps``. Box actions are read as recorded (clipped to the Box), where the discriminator trained on the
-    unclipped samples.
+    and action: ``contender``, ``group``, ``role``, ``accuracy`` (balanced over the skills in force:
+    :func:`balanced_accuracy`), ``chance`` (1/K, K the skills in force), ``over_chance`` (their ratio), ``skills``
+    (K), ``steps``. Box actions are read as recorded (clipped to the Box), where the discriminator trained on the
+    unclipped samples. Where the selector chooses by the observation, ``o`` alone tells some of the skill (seed
+    001's I(o; z) term): the measure does not part what ``o`` tells from what the action does.
 
     :param records: records table with observation columns ``obs_*`` and the actions (``action`` or
         ``action_0..``); rows without skills are ignored
@@ -114,9 +129,9 @@ def identifiability(records: pd.DataFrame, policies: Mapping[tuple[str, str], Sk
         obs = torch.as_tensor(part[obs_cols].to_numpy(np.float32, copy=True)[:, : policy.features_extractor.obs_dim])
         with torch.no_grad():
             logits = policy.discriminator_logits(obs, torch.as_tensor(part[act_cols].to_numpy(copy=True)))
-        accuracy = float((logits.argmax(dim=1).numpy() == part["skill"].to_numpy()).mean())
+        accuracy, chance = balanced_accuracy(logits.argmax(dim=1).numpy(), part["skill"].to_numpy())
         rows.append(
             {"contender": contender, "group": part["group"].iloc[0], "role": role, "accuracy": accuracy}
-            | {"chance": 1 / policy.skills, "over_chance": accuracy * policy.skills, "steps": len(part)}
+            | {"chance": chance, "over_chance": accuracy / chance, "skills": round(1 / chance), "steps": len(part)}
         )
-    return pd.DataFrame(rows, columns=[*KEYS, "accuracy", "chance", "over_chance", "steps"])
+    return pd.DataFrame(rows, columns=[*KEYS, "accuracy", "chance", "over_chance", "skills", "steps"])

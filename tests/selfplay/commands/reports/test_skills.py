@@ -82,7 +82,7 @@ def test_evaluation_records_the_skill_each_seat_acted_with(tmp_path):
         assert len(set(found[0:3, k])) == 1 and len(set(found[3:6, k])) == 1
 
 
-def test_identifiability_is_the_share_of_steps_whose_skill_the_discriminator_names():
+def test_identifiability_is_balanced_over_the_skills_in_force_so_a_constant_guess_scores_chance():
     import torch
     from gymnasium import spaces
 
@@ -93,10 +93,12 @@ def test_identifiability_is_the_share_of_steps_whose_skill_the_discriminator_nam
     env = placeholder_vec_env(skill_observation_space(seat, 4), spaces.Discrete(2), 1)
     policy = SkillPPO(SkillPolicy, env, n_steps=8, batch_size=4, policy_kwargs={"skills": 4}).policy
     head = policy.discriminator[-1]
-    with torch.no_grad():  # it always names skill 1
+    with torch.no_grad():  # it always names skill 1, the skill of 5 steps in 8
         head.weight.zero_()
         head.bias.copy_(torch.tensor([0.0, 5.0, 0.0, 0.0]))
     records = records_of({"red_descender": [1, 1, 1, 0, 2, 1, 3, 1]})
     records = records.assign(obs_0=0.1, obs_1=0.2, obs_2=0.3, action=0)
     found = skills.identifiability(records, {("hsl:red", "descender"): policy}).iloc[0]
-    assert (found["accuracy"], found["chance"], found["over_chance"], found["steps"]) == (0.625, 0.25, 2.5, 8)
+    assert (found["accuracy"], found["chance"], found["over_chance"], found["steps"]) == (0.25, 0.25, 1.0, 8)
+    named, skill = np.array([0, 0, 1, 1, 1, 2]), np.array([0, 1, 1, 1, 1, 2])
+    assert skills.balanced_accuracy(named, skill) == pytest.approx(((1 + 0.75 + 1) / 3, 1 / 3))
