@@ -103,7 +103,7 @@ def test_a_recurrent_policy_carries_one_state_per_cell_and_starts_afresh():
             alone, state = policy.predict(sign * obs[cell[0] : cell[0] + 1], state, start, deterministic=True)
             start = np.zeros(1)
             assert chosen[t][cell] == alone[0]
-    states = acting._recurrent[id(policy)][1].states
+    states = acting._stateful[id(policy)][1].states
     assert set(states) == {(0, "a"), (1, "a"), (0, "b"), (1, "b")}
     acting.start([1], {s: v[[1]] for s, v in first_obs(2).items()})  # a new episode in game 1
     assert set(states) == {(0, "a"), (0, "b")}
