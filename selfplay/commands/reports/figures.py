@@ -439,8 +439,8 @@ def win_matrix(h2h: pd.DataFrame, path: Path) -> Path:
 
 
 def skill_timelines(records: pd.DataFrame, path: Path, step_seconds: float, games: int = TIMELINE_GAMES) -> Path:
-    """Seed 001's Fig. 6 middle panel: for the first ``games`` games of each contender, one bar per skill-driven
-    seat coloured by the skill in force at each step; the PNG ``path``.
+    """Seed 001's Fig. 6 middle panel: for the first ``games`` games of each contender, one bar per role it plays
+    with a skill policy, coloured by the skill in force at each step; the PNG ``path``.
 
     :param records: records table with skills (:func:`~selfplay.commands.reports.skills.skill_rows` not empty)
     :param path: the PNG to write
@@ -453,8 +453,8 @@ def skill_timelines(records: pd.DataFrame, path: Path, step_seconds: float, game
     bars = []
     for contender, part in mine.groupby("contender"):
         for episode in sorted(part["episode"].unique())[:games]:
-            for seat, steps in part[part["episode"] == episode].groupby("seat"):
-                bars.append((f"{contender} game {episode}: {seat}", steps.sort_values("t")))
+            for role, steps in part[part["episode"] == episode].groupby("role"):  # the side plays both colours
+                bars.append((f"{contender}, game {episode}: {role}", steps.sort_values("t")))
     fig, ax = plt.subplots(figsize=(9, 0.32 * len(bars) + 1.4))
     for row, (_, steps) in enumerate(bars):
         t, skill = steps["t"].to_numpy(), steps["skill"].to_numpy()
@@ -468,5 +468,5 @@ def skill_timelines(records: pd.DataFrame, path: Path, step_seconds: float, game
     handles = [plt.Rectangle((0, 0), 1, 1, color=colours(z % 10)) for z in range(n_skills)]
     labels = [f"skill {z}" for z in range(n_skills)]
     ax.legend(handles, labels, ncol=n_skills, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1))
-    ax.set_title("Skill in force per seat and step (seed 001, Fig. 6)")
+    ax.set_title("Skill in force per role and step (seed 001, Fig. 6)")
     return _save(fig, path)

@@ -343,7 +343,7 @@ def _skills_section(final: pd.DataFrame, policies, step_seconds: float, fig: Pat
         Table("skill_identifiability", skills.identifiability(final, policies), "Discriminator accuracy per policy"),
     ]
     timeline = figures.skill_timelines(final, fig / "skill_timelines.png", step_seconds)
-    section.figures.append(("Skill in force per seat over the first games", timeline))
+    section.figures.append(("Skill in force per role over the first games", timeline))
     return section
 
 
