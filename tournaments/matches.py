@@ -30,6 +30,7 @@ from selfplay.cluster import RayExecutor, connected, task_result
 from selfplay.learners import unchecked_distributions
 from selfplay.processes import worker_context
 from selfplay.run import Player, PolicyRecord
+from selfplay.skills import SkillActor
 from tournaments.store import MatchRecord
 
 BATCH = 32  # games stepped together by one process
@@ -207,6 +208,16 @@ class Game:
     def drivers(self) -> dict[str, Any]:
         """seat -> what drives it (a recurrent policy as its :class:`~selfplay.policies.RecurrentActor`)."""
         return {seat: self.actors.bindings[self.slot, seat].driver for seat in self.frames}
+
+    @property
+    def skills(self) -> dict[str, int]:
+        """seat -> the skill its skill policy acted with on the last step (-1 before the first), for the seats a
+        :class:`~selfplay.skills.SkillPolicy` drives."""
+        return {
+            seat: driver.skills_of([(self.slot, seat)])[0]
+            for seat, driver in self.drivers.items()
+            if isinstance(driver, SkillActor)
+        }
 
     @property
     def cells(self) -> list[Cell]:

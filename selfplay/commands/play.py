@@ -13,7 +13,6 @@ from PIL import Image, ImageDraw
 from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.run import Player
-from selfplay.skills import SkillActor
 from tournaments.matches import Game, MatchSpec, PolicyCache
 
 GIF_FPS = 25  # frames per second of recorded replays
@@ -64,32 +63,19 @@ def play_episode(
     :param frame_every: keep the first frame and every n-th step's rendered frame after it; 0: render nothing
     """
     game = Game(MatchSpec(tuple(players), seed, leg=0), env, entry, cache, stochastic=False)
-    frames = [captioned(env.render(), skills_in_force(game))] if frame_every else []
+    frames = [captioned(env.render(), game.skills)] if frame_every else []
     while env.agents:
         game.step(game.act())
         if frame_every and game.steps % frame_every == 0:
-            frames.append(captioned(env.render(), skills_in_force(game)))
+            frames.append(captioned(env.render(), game.skills))
     return EpisodeResult(seed=seed, steps=game.steps, returns=dict(game.returns), frames=frames)
-
-
-def skills_in_force(game: Game) -> dict[str, int]:
-    """seat -> the skill its skill policy acted with on the last step (seats of other drivers left out).
-
-    :param game: a game in progress
-    """
-    found = {}
-    for seat, driver in game.drivers.items():
-        if isinstance(driver, SkillActor):
-            (skill,) = driver.skills_of([(game.slot, seat)])
-            found[seat] = skill
-    return found
 
 
 def captioned(frame: np.ndarray, skills: dict[str, int]) -> np.ndarray:
     """``frame`` with a band below naming each seat's skill in the skill's colour (``frame`` itself: no skills).
 
     :param frame: an (H, W, 3) uint8 render
-    :param skills: seat -> its skill in force (:func:`skills_in_force`)
+    :param skills: seat -> its skill in force (:attr:`tournaments.matches.Game.skills`)
     """
     if not skills:
         return frame

@@ -54,7 +54,6 @@ from envs.registry import EnvEntry
 from selfplay.atomic import write_atomic
 from selfplay.commands.reports.network import PolicyNetwork
 from selfplay.run import Player
-from selfplay.skills import SkillActor
 from tournaments.matches import Game, MatchSpec, PolicyCache, game_seed, play_batched
 
 DEFAULT_EPISODES = 20  # per pairing and checkpoint: ~1 min on 2 cores for two lander runs (seed 004: 2,000)
@@ -241,12 +240,8 @@ def skills_in_force(play: Game, seats: list[str]) -> np.ndarray | None:
     :param play: a game in progress of the batched engine
     :param seats: its seats, in the order of the result
     """
-    drivers = [play.actors.bindings[play.slot, seat].driver for seat in seats]
-    if not any(isinstance(d, SkillActor) for d in drivers):
-        return None
-    return np.array(
-        [d.skills_of([(play.slot, s)])[0] if isinstance(d, SkillActor) else -1 for d, s in zip(drivers, seats)]
-    )
+    found = play.skills
+    return np.array([found.get(seat, -1) for seat in seats]) if found else None
 
 
 def _rows(rec: _Recorder, play: Game, entry: EnvEntry, places: list[int]) -> pd.DataFrame:
