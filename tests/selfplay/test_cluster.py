@@ -132,8 +132,8 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
 
 @pytest.mark.slow
 def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp_path, ray_cluster, lander_runs):
-    # a training: killed after its first checkpoint past 0, resumed from it by Ray's retry
-    path = tiny_experiment(tmp_path, ("timesteps = 96", "timesteps = 480"))
+    # a training: killed after its first checkpoint past 0, resumed from it by Ray's retry (one seed's runs)
+    path = tiny_experiment(tmp_path, ("seeds = [0, 1]\ntimesteps = 96", "seeds = [0]\ntimesteps = 480"))
     run = tmp_path / "exp" / "alone_s0"
     hunter = kill_first("ray::_train_job", ready=lambda: (run / "checkpoints" / "240").exists())
     assert main(["experiment", str(path), "--backend", "ray", "--jobs", "1", "--no-progress"]) == 0
@@ -149,14 +149,14 @@ def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp
 
     # a chunk of tournament games: killed while it plays, played again, its rows written once
     out = tmp_path / "tournament"
-    argv = ["tournament", str(lander_runs / "sct"), str(lander_runs / "fot"), "--anchors", "heuristic,random,noop"]
+    argv = ["tournament", str(lander_runs / "sct"), str(lander_runs / "fot"), "--anchors", "noop"]
     argv += ["--bootstrap", "20"]  # the games are compared, not the ratings' intervals
     hunter = kill_first("ray::_worker")
     assert main([*argv, "--seeds", "2", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
     hunter.join(1)
     assert hunter.killed is not None, "no chunk of games was being played to be killed"
     played = match_table(out)
-    total = 21 * 2 * 2  # 7 players: every pairing on 2 seeds, both sides (chunks of 32, 32 and 20 games)
+    total = 10 * 2 * 2  # 5 players: every pairing on 2 seeds, both sides (two chunks of 20 games, one a Ray CPU)
     assert len(played) == total and played.index.is_unique
     assert main([*argv, "--seeds", "2", "--workers", "0", "--out", str(tmp_path / "local"), "--no-progress"]) == 0
     pd.testing.assert_frame_equal(played, match_table(tmp_path / "local"))

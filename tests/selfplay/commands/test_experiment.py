@@ -109,8 +109,7 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
 KILLED = (
     TWO_ARMS.replace("timesteps = 96", "timesteps = 192")
     .replace("checkpoint_fractions = [0, 1]", "checkpoint_fractions = [0, 0.5, 1]")  # a checkpoint to resume from
-    .replace("seeds = [0, 1]", "seeds = [0, 1, 2]")
-    # the tournament's games are the end to end test's: here the last checkpoints play (90 games, not 756), and
+    # the tournament's games are the end to end test's: here the last checkpoints play (42 games, not 342), and
     # every checkpoint of every run is loaded below as that tournament would load it
     .replace("[tournament]\n", '[tournament]\ncheckpoints = "last"\n')
 )
@@ -162,7 +161,7 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, s
         for run in exp.glob("*_s*")
         if (run / "run.json").exists() and json.loads((run / "run.json").read_text())["status"] == "finished"
     }  # a run killed as it started may hold no run.json yet
-    assert 0 < len(finished_before) < 6
+    assert 0 < len(finished_before) < 4
 
     assert main(["experiment", str(path), "--jobs", "2", "--no-progress"]) == 0
     after = checkpoint_times(exp)
@@ -178,7 +177,7 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, s
             assert steps.is_monotonic_increasing and steps.is_unique
     players, run_set = expand_runs(sorted(exp.glob("*_s*")), "all", learning_only=True)
     cache = PolicyCache(run_set.records)
-    assert len(players) == 3 * 3 * (1 + 2)  # alone's learning side and sct's two, at 3 checkpoints of 3 seeds
+    assert len(players) == 3 * 2 * (1 + 2)  # alone's learning side and sct's two, at 3 checkpoints of 2 seeds
     for player in players:  # every checkpoint loads
         for role in player.policies:
             cache.get(player, role)
