@@ -4,7 +4,8 @@
     python benchmarks/skills.py table                # per-seed table and the RATIO lines
     python benchmarks/skills.py figure               # every arm's curve: docs/figures/skills_curves.png
     python benchmarks/skills.py report               # once every run is finished: the experiment's tournament
-                                                     # and report (its Skills sections), and its head-to-head
+                                                     # and report, and its head-to-head
+    selfplay report runs/experiments/lander_skills/hsl_s0  # one run's report: its Skills section
     python benchmarks/skills.py carry                # keep the judgements and restart points in the repository
 
 The runs are the experiment file's own (``OUT/ARM_sSEED``, its config exactly). A seed's clone is the exploration
@@ -55,7 +56,6 @@ GAMES, SIDES, BASE_ARMS = studies.GAMES, studies.SIDES, studies.BASE_ARMS
 HELD_OUT = ("rammer", "sniper", "camper")  # the lander's strategies the teams never met in training
 IDENTIFY_GAMES = 10  # held-out seeds of greedy games, each played in both colours, for the discriminators' accuracy
 TITLE = f"Heterogeneous skills (seed 001), lander SCT: {GAMES} seeds x 2 colours x 2 teams a point"
-REPORT_TABLES = ("head_to_head", "verdicts", "skill_shares", "skill_identifiability")
 RATIOS = {"hsl_vs_ppo": ("hsl", "ppo"), "hsl_vs_random_skill": ("hsl", "hsl_random_skill")}
 
 
@@ -225,7 +225,7 @@ CASES: dict[str, studies.Case] = {
     "train": case_train,
     "table": case_table,
     "figure": functools.partial(studies.case_figure, title=TITLE),
-    "report": functools.partial(studies.case_report, tables=REPORT_TABLES),
+    "report": studies.case_report,
     "carry": studies.case_carry,
 }
 

@@ -192,17 +192,14 @@ def case_figure(args: argparse.Namespace, title: str) -> None:
     print(f"wrote {draw_curves(scores, arms, budget, args.figure, title)}")
 
 
-def case_report(args: argparse.Namespace, tables: tuple[str, ...] = ("head_to_head", "verdicts")) -> None:
-    """The experiment's tournament and report (:func:`report`), then its ``tables`` printed.
+def case_report(args: argparse.Namespace) -> None:
+    """The experiment's tournament and report (:func:`report`), then its head-to-head table (with the verdicts).
 
     :param args: the parsed command line
-    :param tables: report tables (``tables/NAME.csv``) to print, where the report has them
     """
-    folder = report(args)
-    for table in tables:
-        path = folder / "tables" / f"{table}.csv"
-        if path.exists():
-            print(f"\n{table}:\n{pd.read_csv(path).to_string(index=False)}")
+    table = report(args) / "tables" / "head_to_head.csv"
+    if table.exists():  # a study of one arm has no pairs
+        print(f"\nhead_to_head:\n{pd.read_csv(table).to_string(index=False)}")
 
 
 def case_carry(args: argparse.Namespace) -> None:
