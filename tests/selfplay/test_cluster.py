@@ -77,13 +77,13 @@ def kill_first(title: str, ready=lambda: True, timeout: float = 240) -> threadin
 
 
 def local_experiments(folder: Path) -> Path:
-    """tiny_ray.toml run locally into ``folder``/local (``--jobs 1``) and ``folder``/jobs2 (``--jobs 2``), from
-    a process at 2 torch threads, as `selfplay experiment` starts on this machine (the tests run with one).
-    Computed once for the tests that share it (tests/conftest.py)."""
+    """tiny_ray.toml run locally into ``folder``/local (``--jobs 1``: in this process), from a process at 2 torch
+    threads, as `selfplay experiment` starts on this machine (the tests run with one). Computed once for the tests
+    that share it (tests/conftest.py). That ``--jobs 2`` trains what ``--jobs 1`` does is the tiny experiment's
+    test (tests/selfplay/commands/test_experiment.py)."""
     torch.set_num_threads(2)
     try:
-        for name, jobs in (("local", "1"), ("jobs2", "2")):
-            assert main(["experiment", str(tiny_experiment(folder / name)), "--jobs", jobs, "--no-progress"]) == 0
+        assert main(["experiment", str(tiny_experiment(folder / "local")), "--jobs", "1", "--no-progress"]) == 0
     finally:
         torch.set_num_threads(1)
     return folder
@@ -106,8 +106,7 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
     for run in runs:
         mine = weights(local / "local" / "exp" / run)
         assert len(mine) >= 3, run
-        for other in (tmp_path / "ray", local / "jobs2"):
-            assert weights(other / "exp" / run) == mine, (other, run)
+        assert weights(tmp_path / "ray" / "exp" / run) == mine, run
     tournaments = [match_table(where / "exp" / "tournament") for where in (local / "local", tmp_path / "ray")]
     pd.testing.assert_frame_equal(*tournaments)
     for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
