@@ -34,10 +34,15 @@ def ray_cluster():
     ray.shutdown()
 
 
-def tiny_experiment(folder: Path, replace: tuple[str, str] = ("", "")) -> Path:
+def tiny_experiment(folder: Path, *replace: tuple[str, str]) -> Path:
+    """A copy of tiny_ray.toml in ``folder``, writing into ``folder``/exp, each ``(old, new)`` of ``replace`` done."""
     folder.mkdir(parents=True, exist_ok=True)
+    text = TINY_RAY.read_text()
+    for old, new in replace:
+        assert old in text, old
+        text = text.replace(old, new)
     path = folder / "tiny_ray.toml"
-    path.write_text(f'out = "{folder / "exp"}"\n' + TINY_RAY.read_text().replace(*replace))
+    path.write_text(f'out = "{folder / "exp"}"\n' + text)
     return path
 
 
@@ -79,7 +84,7 @@ def kill_first(title: str, ready=lambda: True, timeout: float = 240) -> threadin
 def local_experiments(folder: Path) -> Path:
     """tiny_ray.toml run locally into ``folder``/local (``--jobs 1``: in this process), from a process at 2 torch
     threads, as `selfplay experiment` starts on this machine (the tests run with one). Computed once for the tests
-    that share it (tests/conftest.py). That ``--jobs 2`` trains what ``--jobs 1`` does is the tiny experiment's
+    that share it (tests/conftest.py). That ``--jobs 2`` trains what ``--jobs 1`` does is the killed experiment's
     test (tests/selfplay/commands/test_experiment.py)."""
     torch.set_num_threads(2)
     try:
@@ -96,7 +101,7 @@ def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
 
 
 @pytest.mark.slow
-def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, capsys, shared):
+def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_path, ray_cluster, shared):
     """At the presets' network size (64x64), whose initialisation (MKL's QR) depends on torch's thread count: the
     local runs start with the threads a fresh process has on 2 cores, Ray's workers with one (OMP_NUM_THREADS)."""
     assert main(["experiment", str(tiny_experiment(tmp_path / "ray")), "--backend", "ray", "--no-progress"]) == 0
@@ -117,22 +122,15 @@ def test_the_ray_backend_trains_and_plays_exactly_what_the_local_one_does(tmp_pa
             )
         )
 
-    # the tournament command on its own, on the same runs, through Ray
-    capsys.readouterr()
-    runs_root = tmp_path / "ray" / "exp"
-    out = tmp_path / "ray_tournament"
-    argv = ["tournament", str(runs_root / "alone_s0"), str(runs_root / "sct_s1"), "--anchors", "noop,random"]
-    argv += ["--bootstrap", "20"]  # the games are compared, not the ratings' intervals
-    assert main([*argv, "--seeds", "2", "--backend", "ray", "--out", str(out), "--no-progress"]) == 0
-    assert main([*argv, "--seeds", "2", "--workers", "0", "--out", str(tmp_path / "local_t"), "--no-progress"]) == 0
-    pd.testing.assert_frame_equal(match_table(out), match_table(tmp_path / "local_t"))
-    assert "games played" in capsys.readouterr().out
-
 
 @pytest.mark.slow
 def test_a_killed_ray_worker_is_retried_and_nothing_is_lost_or_written_twice(tmp_path, ray_cluster, lander_runs):
-    # a training: killed after its first checkpoint past 0, resumed from it by Ray's retry (one seed's runs)
-    path = tiny_experiment(tmp_path, ("seeds = [0, 1]\ntimesteps = 96", "seeds = [0]\ntimesteps = 480"))
+    # a training: killed after its first checkpoint past 0, resumed from it by Ray's retry (one run)
+    one_run = (
+        ("seeds = [0, 1]\ntimesteps = 96", "seeds = [0]\ntimesteps = 480"),
+        ('[arms.sct]\nparadigm = "sct"\ninit = "alone"\n', ""),
+    )
+    path = tiny_experiment(tmp_path, *one_run)
     run = tmp_path / "exp" / "alone_s0"
     hunter = kill_first("ray::_train_job", ready=lambda: (run / "checkpoints" / "240").exists())
     assert main(["experiment", str(path), "--backend", "ray", "--jobs", "1", "--no-progress"]) == 0

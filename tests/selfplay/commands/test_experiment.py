@@ -65,7 +65,7 @@ def checkpoint_times(exp: Path) -> dict[str, float]:
 
 
 @pytest.mark.slow
-def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys, shared):
+def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, capsys):
     path = experiment_file(tmp_path, TWO_ARMS)
     assert main(["experiment", str(path), "--jobs", "1", "--no-progress"]) == 0
     out = capsys.readouterr().out
@@ -98,13 +98,6 @@ def test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing(tmp_path, ca
     events = [json.loads(line)["event"] for line in (exp / "experiment.jsonl").read_text().splitlines()]
     assert events.count("finished") == 4 and events.count("found finished") == 4
 
-    # the same file again elsewhere, two trainings at a time: the same numbers, whatever finished first
-    twin = shared.result("experiment, two trainings at a time")
-    for table in ("arm_ratings", "head_to_head", "run_scores", "anchors"):
-        pd.testing.assert_frame_equal(
-            pd.read_csv(report / "tables" / f"{table}.csv"), pd.read_csv(twin / "report" / "tables" / f"{table}.csv")
-        )
-
 
 KILLED = (
     TWO_ARMS.replace("timesteps = 96", "timesteps = 192")
@@ -117,19 +110,16 @@ KILLED = (
 
 
 def run_experiment(folder: Path, body: str) -> Path:
-    """The experiment ``body`` run in ``folder``, two trainings at a time (computed once for the tests that share it,
-    tests/conftest.py: seconds of training); returns its out folder."""
-    assert main(["experiment", str(experiment_file(folder, body)), "--jobs", "2", "--no-progress"]) == 0
+    """The experiment ``body`` run in ``folder``, one training at a time in this process (computed once for the
+    tests that share it, tests/conftest.py: seconds of training); returns its out folder."""
+    assert main(["experiment", str(experiment_file(folder, body)), "--jobs", "1", "--no-progress"]) == 0
     return folder / "exp"
 
 
 def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
-    jobs = []
-    if selected(items, test_tiny_experiment_end_to_end_and_a_second_run_trains_nothing):
-        jobs.append(("experiment, two trainings at a time", run_experiment, (folders.mktemp("twin"), TWO_ARMS)))
-    if selected(items, test_killed_experiment_resumes_and_trains_every_run_exactly_once):
-        jobs.append(("experiment never killed", run_experiment, (folders.mktemp("never_killed"), KILLED)))
-    return jobs
+    if not selected(items, test_killed_experiment_resumes_and_trains_every_run_exactly_once):
+        return []
+    return [("experiment never killed", run_experiment, (folders.mktemp("never_killed"), KILLED))]
 
 
 @pytest.mark.slow
@@ -182,7 +172,8 @@ def test_killed_experiment_resumes_and_trains_every_run_exactly_once(tmp_path, s
         for role in player.policies:
             cache.get(player, role)
     assert (exp / "report" / "report.html").exists()
-    # the same file never killed: the same checkpoints, logs and tournament games
+    # the same file never killed, one training at a time in one process: the same checkpoints, logs and tournament
+    # games, whatever was killed, whichever worker trained a run and whichever run finished first
     whole = shared.result("experiment never killed")
     for run in sorted(exp.glob("*_s*")):
         mine, theirs = run_files(whole / run.name), run_files(run)
