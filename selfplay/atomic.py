@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import torch
 
 
 def write_atomic(path: str | os.PathLike, write: Callable[[str], object]) -> Path:
@@ -81,6 +82,19 @@ def write_arrays(path: str | os.PathLike, arrays: dict[str, np.ndarray]) -> None
     """
     buffer = io.BytesIO()
     np.savez_compressed(buffer, allow_pickle=False, **arrays)
+    write_atomic(path, lambda tmp: Path(tmp).write_bytes(buffer.getvalue()))
+
+
+def write_tensors(path: str | os.PathLike, obj: object) -> None:
+    """``torch.save(obj)`` at ``path``, atomically; the bytes depend only on ``obj`` (a pool snapshot, a league
+    player's starting weights). ``torch.save`` to a file name records the name's stem in the archive, which would
+    be the temp file's random one.
+
+    :param path: the file to write
+    :param obj: tensors, or dicts of them
+    """
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
     write_atomic(path, lambda tmp: Path(tmp).write_bytes(buffer.getvalue()))
 
 

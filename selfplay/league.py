@@ -28,7 +28,6 @@ players of their own (``selfplay play``, ``exploit``, a mixture member: ``RUN/le
 
 from __future__ import annotations
 
-import functools
 import os
 import shutil
 from collections.abc import Mapping, Sequence
@@ -40,7 +39,7 @@ import numpy as np
 import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from selfplay.atomic import write_atomic
+from selfplay.atomic import write_tensors
 from selfplay.checkpoints import zip_weights
 from selfplay.config import TrainConfig
 from selfplay.policies import save_model
@@ -58,12 +57,6 @@ VERIFY_SHARE = 0.15  # main agents: the share of turns that look for exploiters 
 SELFPLAY_FLOOR = 0.3  # main agents play a main agent itself while they win above this, else its snapshots
 FORGOTTEN = 0.7  # ...and revisit an own past snapshot they win below this against
 EXPLOITER_FLOOR = 0.1  # main exploiters play the main agent itself while they win above this
-
-
-def _save(obj: Any, path: str) -> None:
-    """``torch.save`` through a file object, so the bytes do not depend on the (temp) file's name."""
-    with open(path, "wb") as f:
-        torch.save(obj, f)
 
 
 def pfsp(win_rates: Sequence[float], weighting: str) -> np.ndarray:
@@ -235,7 +228,7 @@ class League:
                 }
                 for role, name in self.policies(p.name).items()
             }
-            write_atomic(self.folder / "start" / f"{p.name}.pt", functools.partial(_save, saved))
+            write_tensors(self.folder / "start" / f"{p.name}.pt", saved)
             if p.kind == "main_agent":
                 self._add_member(p.name, 0, models)
 

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from selfplay.atomic import write_atomic
+from selfplay.atomic import write_tensors
 
 SNAPSHOT_POOLS = ("history", "recent_fraction", "pfsp")
 """The kinds that keep snapshots of the learners."""
@@ -93,7 +93,7 @@ class OpponentPool:
             return False
         sid = self.snapshots[-1].id + 1 if self.snapshots else 0
         state = {name: {k: v.detach().clone() for k, v in p.state_dict().items()} for name, p in policies.items()}
-        write_atomic(self.folder / f"{sid}.pt", lambda tmp: torch.save(state, tmp))
+        write_tensors(self.folder / f"{sid}.pt", state)
         self.snapshots.append(Snapshot(sid, env_step, elo=self.learner_elo))
         self.last_save = env_step
         return True

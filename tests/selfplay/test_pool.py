@@ -78,6 +78,18 @@ def test_snapshots_are_immutable_copies(tmp_path):
     assert all(torch.equal(loaded[k], saved[k]) for k in saved)
 
 
+def test_a_snapshot_file_depends_only_on_the_weights(tmp_path):
+    """Same seed, same files: the snapshot's bytes do not carry the name of the temp file it was written as."""
+    torch.manual_seed(0)
+    net = torch.nn.Linear(3, 2)
+    files = []
+    for name in ("a", "b"):
+        pool = OpponentPool("history", tmp_path / name, 10, 10, 0, 0.5, 0.5)
+        assert pool.maybe_save(0, {"p": net})
+        files.append((tmp_path / name / "0.pt").read_bytes())
+    assert files[0] == files[1]
+
+
 def test_elo_and_results_move_with_recorded_games(tmp_path):
     pool = make_pool("pfsp", tmp_path, n=2)
     pool.current = 1
