@@ -531,7 +531,7 @@ class Engine:
             theirs = returns.get(self.opponent_seats[0], 0.0)
             score = 1.0 if mine > theirs + 1e-6 else 0.0 if mine < theirs - 1e-6 else 0.5
             if self.pool is not None:
-                self.pool.record(score)
+                self.pool.record(score, self.episode_starts[k])
             if self.mixture is not None:
                 self.mixture.record(k, score)
             if self.league is not None and self.episode_starts[k] >= self.turn_start:  # a game of this turn only

@@ -80,6 +80,8 @@ class OpponentPool:
     current: int | None = None
     """Snapshot id the learner plays now (None: the default opponent, the latest weights; with ``anchor``, the frozen
     team)."""
+    current_since: int = -(10**12)
+    """Env step at which ``current`` was drawn in place of another: games started before it met two opponents."""
 
     # --- snapshots ------------------------------------------------------------
     def maybe_save(self, env_step: int, policies: dict[str, torch.nn.Module]) -> bool:
@@ -137,19 +139,25 @@ class OpponentPool:
         """
         if self.kind != "latest" and env_step - self.last_swap >= self.swap_steps:
             ids, p = self.probabilities()
-            self.current = ids[int(rng.choice(len(ids), p=p))]
+            drawn = ids[int(rng.choice(len(ids), p=p))]
+            if drawn != self.current:
+                self.current, self.current_since = drawn, env_step
             self.last_swap = env_step
         return self.current
 
     # --- results -------------------------------------------------------------------
-    def record(self, score: float) -> None:
-        """The learner scored ``score`` (1 / 0.5 / 0) in a game against the current opponent.
+    def record(self, score: float, started: int) -> None:
+        """The learner scored ``score`` (1 / 0.5 / 0) in a game that ended against the current opponent.
 
-        :param score: the learner's result: 1 win, 0.5 draw, 0 loss; it updates the learner's Elo and the current
-            opponent's score and Elo (the frozen team's with ``anchor``); against the latest weights (itself) only the
-            win rate
+        :param score: the learner's result: 1 win, 0.5 draw, 0 loss; it counts in the learner's win rate, and
+            updates the learner's Elo and the current opponent's score and Elo (the frozen team's with ``anchor``)
+            if the whole game was against it; against the latest weights (itself) only the win rate
+        :param started: the env step the game started at: before ``current_since``, part of it was played against
+            the opponent drawn before, so it is credited to neither
         """
         self._recent.append(score)
+        if started < self.current_since:
+            return
         opponent = next((s for s in self.snapshots if s.id == self.current), None)
         if opponent is None and self.anchor:
             opponent = self.anchor_record
@@ -182,17 +190,19 @@ class OpponentPool:
             "last_save": self.last_save,
             "last_swap": self.last_swap,
             "current": self.current,
+            "current_since": self.current_since,
             "anchor": asdict(self.anchor_record),
         }
 
     def restore(self, state: dict[str, Any]) -> None:
         """Put back the state :meth:`state` saved.
 
-        :param state: the dict :meth:`state` returned, through a checkpoint's state.json (``anchor`` may be missing
-            in older checkpoints)
+        :param state: the dict :meth:`state` returned, through a checkpoint's state.json (``anchor`` and
+            ``current_since`` may be missing in older checkpoints)
         """
         self.snapshots = [Snapshot(**s) for s in state["snapshots"]]
         self.learner_elo = state["learner_elo"]
         self.last_save, self.last_swap, self.current = state["last_save"], state["last_swap"], state["current"]
+        self.current_since = state.get("current_since", self.current_since)
         if "anchor" in state:
             self.anchor_record = Snapshot(**state["anchor"])

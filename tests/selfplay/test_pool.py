@@ -94,14 +94,35 @@ def test_elo_and_results_move_with_recorded_games(tmp_path):
     pool = make_pool("pfsp", tmp_path, n=2)
     pool.current = 1
     for _ in range(5):
-        pool.record(1.0)
+        pool.record(1.0, started=0)
     assert pool.learner_elo > 0 > pool.snapshots[1].elo
     assert pool.snapshots[1].games == 5 and pool.snapshots[1].wins == 5.0
     assert pool.win_rate() == 1.0 and pool.win_rate() is None
     elo, theirs = pool.learner_elo, [snap.elo for snap in pool.snapshots]
     pool.current = None  # the latest weights: the learner against itself
-    pool.record(1.0)
+    pool.record(1.0, started=0)
     assert pool.learner_elo == elo and [snap.elo for snap in pool.snapshots] == theirs and pool.win_rate() == 1.0
+
+
+def test_a_game_that_met_two_opponents_is_credited_to_neither(tmp_path):
+    pool = make_pool("history", tmp_path, n=2, latest_ratio=0.0)  # every draw a snapshot, each half the time
+    rng = np.random.default_rng(0)
+    pool.maybe_swap(0, rng)
+    first, step = pool.current, 100
+    while pool.maybe_swap(step, rng) == first:  # the first draw of the other snapshot
+        step += 100
+    other = next(s for s in pool.snapshots if s.id != first)
+    assert pool.current == other.id and pool.current_since == step
+    pool.record(1.0, started=step - 50)  # started against the first snapshot, ended against the other
+    assert other.games == 0 and pool.learner_elo == 0.0 and pool.win_rate() == 1.0  # still the learner's own game
+    pool.record(1.0, started=step)
+    assert other.games == 1 and pool.learner_elo > 0.0
+    last = pool.current_since
+    pool.maybe_swap(step + 100 * pool.swap_steps, np.random.default_rng(1))  # a draw of the same one changes nothing
+    assert pool.current != other.id or pool.current_since == last
+    restored = make_pool("history", tmp_path, n=0)
+    restored.restore(pool.state())
+    assert restored.current_since == pool.current_since
 
 
 def test_pool_and_elo_survive_resume(tmp_path):
@@ -170,7 +191,7 @@ def test_fot_anchor_stays_a_candidate_of_every_kind(tmp_path):
     ids, p = pfsp.probabilities()
     assert ids == [None, 0, 1] and p[0] > 0.9
     pfsp.current = None
-    pfsp.record(1.0)  # a win against the frozen team is the anchor's record, not the learner's own
+    pfsp.record(1.0, started=0)  # a win against the frozen team is the anchor's record, not the learner's own
     assert pfsp.anchor_record.games == 11 and pfsp.anchor_record.elo < 0 < pfsp.learner_elo
     restored = make_pool("pfsp", tmp_path, n=0)
     restored.restore(pfsp.state())
