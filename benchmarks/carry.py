@@ -5,9 +5,11 @@ its runs from their restart points, but only where ``runs/`` survives. On a fres
 :func:`save` copies what the benchmark needs to go on into a folder that is committed
 (``benchmarks/carried/NAME/``, a few MB): every judgement and wall-time JSON, and per run its ``run.json`` and
 its newest checkpoint (an unfinished run's rollouts in progress included; a finished run's without its
-``.npz`` files, which only a resume reads). :func:`restore` puts back what ``--out`` lacks, never over a run
-already there. A restored run has its newest checkpoint only: its earlier ones live on as the cached
-judgements, which is all the benchmark's tables and figures read.
+``.npz`` files, which only a resume reads). Runs may sit in subfolders (``selfplay exploit``'s learners, in
+``exploit/ARM_sSEED/``): every folder that holds runs is carried the same way, its JSON files and ``judged/``
+with it. :func:`restore` puts back what ``--out`` lacks, never over a run already there. A restored run has its
+newest checkpoint only: its earlier ones live on as the cached judgements, which is all the benchmark's tables
+and figures read.
 """
 
 from __future__ import annotations
@@ -21,7 +23,19 @@ CARRIED = Path(__file__).parent / "carried"  # committed: one folder per benchma
 
 
 def _runs(out: Path) -> list[Path]:
-    return sorted(p for p in out.iterdir() if (p / RUN_FILE).is_file())
+    """Every run folder under ``out``, at any depth (none inside another run)."""
+    found: list[Path] = []
+    for path in sorted(out.rglob(RUN_FILE), key=lambda p: len(p.parts)):  # outer folders first
+        if not any(path.is_relative_to(run) for run in found):
+            found.append(path.parent)
+    return sorted(found)
+
+
+def _records(out: Path, runs: list[Path]) -> list[Path]:
+    """The files carried besides the runs: the JSON files of ``out`` and of every folder holding runs, and their
+    ``judged/`` folders' (the cached judgements)."""
+    holders = sorted({out, *(run.parent for run in runs)})
+    return [path for folder in holders for path in [*folder.glob("*.json"), *folder.glob("judged/*.json")]]
 
 
 def save(out: Path, carried: Path) -> list[str]:
@@ -30,22 +44,23 @@ def save(out: Path, carried: Path) -> list[str]:
     tmp = carried.with_name(carried.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for path in out.glob("*.json"):
-        shutil.copy2(path, tmp / path.name)
-    if (out / "judged").is_dir():
-        shutil.copytree(out / "judged", tmp / "judged")
+    runs = _runs(out)
+    for path in _records(out, runs):
+        (tmp / path.relative_to(out)).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, tmp / path.relative_to(out))
     lines = []
-    for run in _runs(out):
+    for run in runs:
+        name = run.relative_to(out)
         steps, info = checkpoint_steps(run), RunRecord.load(run)
         info.checkpoints = steps[-1:]  # what the carried folder holds
-        (tmp / run.name).mkdir()
-        info.save(tmp / run.name)
+        (tmp / name).mkdir(parents=True)
+        info.save(tmp / name)
         if not steps:
             continue
         finished = info.status == "finished"
         skip = shutil.ignore_patterns("*.npz") if finished else None
-        shutil.copytree(checkpoint_dir(run, steps[-1]), checkpoint_dir(tmp / run.name, steps[-1]), ignore=skip)
-        lines.append(f"{run.name}: checkpoint {steps[-1]}{' (finished)' if finished else ''}")
+        shutil.copytree(checkpoint_dir(run, steps[-1]), checkpoint_dir(tmp / name, steps[-1]), ignore=skip)
+        lines.append(f"{name}: checkpoint {steps[-1]}{' (finished)' if finished else ''}")
     old = carried.with_name(carried.name + ".old")
     if carried.exists():
         carried.rename(old)
@@ -59,14 +74,16 @@ def restore(carried: Path, out: Path) -> list[str]:
     if not carried.is_dir():
         return []
     out.mkdir(parents=True, exist_ok=True)
-    for path in [*carried.glob("*.json"), *carried.glob("judged/*.json")]:
+    runs = _runs(carried)
+    for path in _records(carried, runs):
         target = out / path.relative_to(carried)
         if not target.exists():
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, target)
     lines = []
-    for run in _runs(carried):
-        if not (out / run.name).exists():
-            shutil.copytree(run, out / run.name)
-            lines.append(f"{out / run.name}: restored from {run} (checkpoints {checkpoint_steps(run)})")
+    for run in runs:
+        target = out / run.relative_to(carried)
+        if not target.exists():
+            shutil.copytree(run, target)
+            lines.append(f"{target}: restored from {run} (checkpoints {checkpoint_steps(run)})")
     return lines

@@ -59,3 +59,29 @@ def _one_worker(monkeypatch):
     """The updates in the test's own process (worker processes have tests of their own)."""
     real = competence.train
     monkeypatch.setattr(competence, "train", lambda *a, **k: real(*a, **k | {"workers": 1, "progress": False}))
+
+
+def test_runs_in_subfolders_travel_with_their_judgements(tmp_path):
+    """A study's ``selfplay exploit`` folders (``exploit/ARM_sSEED/``: learner runs, judgements, the record) are
+    carried like its own runs: on a fresh clone the exploit is found finished, with the same record and curves."""
+    from selfplay.commands.cli import main
+    from tests import matrix_game
+    from tests.selfplay.commands.test_exploit import LEARN
+
+    out, carried = tmp_path / "out", tmp_path / "carried"
+    folder = out / "exploit" / "league_s0"
+    argv = ["exploit", "rock", "--env", "rps", "--timesteps", "512", "--seeds", "2", "--games", "20", *LEARN]
+    argv += ["--out", str(folder), "--no-progress"]
+    for _ in matrix_game.registered():
+        assert main(argv) == 0
+        record, curves = (folder / "exploit.json").read_text(), (folder / "curves.csv").read_text()
+        assert len(checkpoint_steps(folder / "learner_s0")) > 1
+        assert carry.save(out, carried) == [
+            f"exploit/league_s0/learner_s{k}: checkpoint 512 (finished)" for k in range(2)
+        ]
+        shutil.rmtree(out)  # a fresh clone
+        assert len(carry.restore(carried, out)) == 2
+        assert checkpoint_steps(folder / "learner_s0") == [512] and (folder / "judged").is_dir()
+        assert main(argv) == 0
+        assert (folder / "exploit.json").read_text() == record
+        assert (folder / "curves.csv").read_text() == curves  # the lost checkpoints' points from their judgements
