@@ -11,7 +11,8 @@ first learning side at its last checkpoint (the league's ``main_agent_0``, SCT's
 ``exploit`` runs :mod:`selfplay.commands.exploit` on each one at the budget fixed in the experiment file before
 it ran (:data:`EXPLOIT`: 3 fresh learners from the same seed's clone, 40k env steps each, 20 game seeds), in
 ``OUT/exploit/ARM_sSEED/``, and keeps its record as ``OUT/judged/exploit-ARM_sSEED.json`` (both carried: an
-exploit stopped between sessions resumes its learners); each final agent is also judged against the heuristic team (20 seeds x 2 colours, the competence benchmark's judgement).
+exploit stopped between sessions resumes its learners); each final agent is also judged against the heuristic
+team (20 seeds x 2 colours, the competence benchmark's judgement).
 
 ``RATIO league_vs_selfplay_exploitability`` is, per seed, the best responder's score against self-play's agent
 over its score against the league's (1 win, 0.5 draw, 0 loss; > 1: the league's agent is harder to exploit);
