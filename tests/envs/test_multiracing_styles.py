@@ -56,6 +56,7 @@ def driven(shared) -> dict[str, list[dict[str, float]]]:
     return shared.result("racing styles")
 
 
+@pytest.mark.slow(6)  # the first to ask drives the races, early, so the other finds them
 def test_every_style_is_recognised_from_how_it_drives(driven):
     features = {style: np.array([list(r.values()) for r in races]) for style, races in driven.items()}
     accuracy, per_style = leave_one_out_accuracy(features)

@@ -4,6 +4,9 @@ reset rules, and a league run that trains, resets its exploiters and never touch
 import hashlib
 import json
 import shutil
+import sys
+from collections.abc import Callable
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -214,16 +217,28 @@ class Watch:
             self.checked += 1
 
 
-@pytest.fixture(scope="module")
-def watched_league(tmp_path_factory):
+def watch_a_league(folder: Path) -> tuple[Path, Watch]:
+    """The watched league run, trained in ``folder`` (computed once for the tests that share it, tests/conftest.py:
+    seconds of training)."""
     from selfplay.commands.train import train
 
-    out = tmp_path_factory.mktemp("league") / "run"
+    out = folder / "run"
     watch = Watch(out)
     train(WATCHED, out, progress=False, workers=1, hooks={"on_step": [watch]})
     return out, watch
 
 
+def shared_jobs(items, folders) -> list[tuple[str, Callable, tuple]]:
+    wanted = any(item.module is sys.modules[__name__] and "watched_league" in item.fixturenames for item in items)
+    return [("watched league", watch_a_league, (folders.mktemp("league"),))] if wanted else []
+
+
+@pytest.fixture(scope="module")
+def watched_league(shared) -> tuple[Path, Watch]:
+    return shared.result("watched league")
+
+
+@pytest.mark.slow(8)  # the first to ask trains the watched run, early, so the others find it trained
 def test_a_league_run_plays_each_turn_against_the_weights_the_league_drew(watched_league):
     out, watch = watched_league
     league = json.loads((out / "checkpoints" / str(TURN * 6) / "state.json").read_text())["league"]

@@ -370,6 +370,7 @@ def test_report_tables_are_csv_and_records_reload(report):
     assert elo["Metric"].tolist()[:3] == ["Evaluation Rounds", "Update Rate (k)", "Episode Length (steps, mean)"]
 
 
+@pytest.mark.slow(25)  # the first to ask builds the runs and both reports, early, so the others find them
 def test_report_is_reproducible(report, warned_report):
     """A second build over the same runs evaluates the same games: the same records (the tournament, only
     read for its ratings and warnings, is not an input of the games)."""
