@@ -49,7 +49,6 @@ from typing import Any
 from envs.defaults import DEFAULT_ENV
 from envs.registry import get_env
 from selfplay.cluster import RayExecutor, check_backend, connected, require_ray, task_result
-from selfplay.commands.reports.experiment import build_experiment_report
 from selfplay.commands.train import Plan, holds_config, init_sources, train
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
@@ -528,6 +527,9 @@ def _train_job(cfg_data: dict[str, Any], out: str, device: str, queue=None) -> s
 
 
 def _rate_and_report(cfg: ExperimentConfig, specs: list[RunSpec], progress: bool, device: str, backend: str) -> Path:
+    # The report's stack (matplotlib, scipy, scikit-learn) would cost every training worker seconds at its start:
+    # a Ray task or a job pool process imports this module for _train_job, and needs none of it.
+    from selfplay.commands.reports.experiment import build_experiment_report  # deferred: see above
 
     tcfg = TournamentConfig(runs=tuple(s.out for s in specs), out=cfg.out / "tournament", **cfg.tournament)
     result = run_tournament(tcfg, progress=progress, device=device, backend=backend)  # on the connection made above
