@@ -155,11 +155,12 @@ def yardstick(env: str, env_options: dict, opponent: str, games: int, folder: Pa
 
 
 def interval(values: list[float]) -> str:
-    """Mean over seeds with its t 95% interval (:func:`selfplay.commands.reports.seeds.t_interval`)."""
+    """Mean over seeds of a score or an area in [0, 1], with its t 95% interval
+    (:func:`selfplay.commands.reports.seeds.t_interval`) clipped to [0, 1], where the value lies."""
     mean, low, high = t_interval(values)
     if np.isnan(low):
         return f"{mean:.2f} (one seed)"
-    return f"{mean:.2f} [{low:.2f}, {high:.2f}] over {len(values)} seeds"
+    return f"{mean:.2f} [{max(low, 0.0):.2f}, {min(high, 1.0):.2f}] over {len(values)} seeds"
 
 
 # --- the runs of one seed (trained, then judged; --jobs seeds at a time) -------------------

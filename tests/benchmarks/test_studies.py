@@ -1,4 +1,4 @@
-"""benchmarks/studies.py: the area under a score curve and the curves' figure."""
+"""benchmarks/studies.py: the area under a score curve and the curves' figure; a score's interval over seeds."""
 
 import sys
 from pathlib import Path
@@ -8,6 +8,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
 import studies  # noqa: E402
+from competence import interval  # noqa: E402
 
 
 def scores(arm: str, seed: int, curve: dict[float, float]) -> list[dict]:
@@ -39,3 +40,8 @@ def test_the_figure_draws_every_arm_it_is_given_scores_for(tmp_path):
     )
     path = studies.draw_curves(frame, ["baseline", "entropy", "ucb"], 300_000, tmp_path / "curves.png", "a study")
     assert path.stat().st_size > 0
+
+
+def test_a_scores_interval_stays_inside_zero_to_one():
+    assert interval([0.13, 0.27, 0.15]) == "0.18 [0.00, 0.37] over 3 seeds"  # t's lower bound is -0.01
+    assert interval([0.5, 0.6]).endswith("over 2 seeds") and interval([0.4]) == "0.40 (one seed)"

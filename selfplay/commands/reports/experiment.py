@@ -28,6 +28,8 @@ if TYPE_CHECKING:
 POOLED = " (pooled)"
 """The anchor name of a mixture arm's pooled rows ends so: ``seen (pooled)``, ``held-out (pooled)``."""
 METRIC_NAMES = {"bt": "Bradley-Terry rating (Elo scale)", "elo": "Elo rating"}
+PAIR_LINES = 6
+"""Undetected pairs the summary lists one by one; more are said in one line (every pair is in Head to head)."""
 
 
 def judged_runs(specs: list[RunSpec]) -> pd.DataFrame:
@@ -228,8 +230,17 @@ def _summary(summary: pd.DataFrame, h2h: pd.DataFrame, anchors: pd.DataFrame, me
         f"Ranked by the mean over seeds of the final {METRIC_NAMES[metric]}: {', '.join(ranked)} "
         "(Student's t 95% interval over seeds)."
     ]
+    undetected = h2h[h2h["verdict"] == seeds.NO_DIFFERENCE]
     for r in h2h.itertuples(index=False):
-        lines.append(f"{r.arm_a} vs {r.arm_b}: {r.verdict} ({_pair_evidence(r, len(h2h))}).")
+        if r.verdict != seeds.NO_DIFFERENCE or len(undetected) <= PAIR_LINES:
+            lines.append(f"{r.arm_a} vs {r.arm_b}: {r.verdict} ({_pair_evidence(r, len(h2h))}).")
+    if len(undetected) > PAIR_LINES:
+        closest = undetected.sort_values(["p_holm", "p_value"]).iloc[0]
+        share = "All" if len(undetected) == len(h2h) else f"{len(undetected)} of the"
+        lines.append(
+            f"{share} {len(h2h)} pairs of arms: {seeds.NO_DIFFERENCE}, each listed in Head to head; "
+            f"the closest, {closest.arm_a} vs {closest.arm_b} ({_pair_evidence(closest, len(h2h))})."
+        )
     pooled = anchors["anchor"].str.endswith(POOLED)
     for arm, part in anchors[pooled].groupby("arm", sort=False):
         by_kind = {r.strategies: r for r in part.itertuples(index=False)}
@@ -396,7 +407,8 @@ def _ratings_section(summary, final, curves, metric: str, fig: Path) -> Section:
         "Per arm: the mean over seeds with Student's t 95% interval, the median and the range."
     ]
     section = Section("Ratings over seeds", text, [Table("arm_ratings", summary, f"final {name} per arm")])
-    section.tables.append(Table("run_scores", final, "each run's final score", show=len(final) <= 24))
+    caption = "each run's final score (step: env steps trained to that checkpoint, its init run's included)"
+    section.tables.append(Table("run_scores", final, caption, show=len(final) <= 24))
     section.tables.append(Table("curves", curves, "median and IQR over seeds at each checkpoint", show=False))
     section.figures.append(
         ("final score per arm", figures.arm_intervals(summary, final, metric, fig / "arm_ratings.png", name))

@@ -1,7 +1,8 @@
 import pandas as pd
 import pytest
 
-from selfplay.commands.reports.experiment import ANCHOR_GAMES, _anchor_line, anchor_results
+from selfplay.commands.reports import seeds
+from selfplay.commands.reports.experiment import ANCHOR_GAMES, PAIR_LINES, _anchor_line, _summary, anchor_results
 
 
 def test_mixture_arms_are_scored_on_seen_and_held_out_strategies():
@@ -86,3 +87,34 @@ def test_brittleness_is_read_against_how_hard_each_strategy_is_for_every_arm():
     assert table.at[("a", "seen (pooled)"), "win_rate"] < table.at[("a", "held-out (pooled)"), "win_rate"]
     assert table.at[("a", "seen (pooled)"), "above_mean"] == pytest.approx(0.2)  # 0.4 against the mean 0.2
     assert table.at[("a", "held-out (pooled)"), "above_mean"] == pytest.approx(0.1)  # 0.8 against 0.7
+
+
+def _pairs(arms: list[str], beaten: set[tuple[str, str]]) -> pd.DataFrame:
+    """A head-to-head table over every pair of ``arms``: the pairs in ``beaten`` detected, the rest not."""
+    pairs = [(a, b) for k, a in enumerate(arms) for b in arms[k + 1 :]]
+    return pd.DataFrame(
+        {"arm_a": a, "arm_b": b, "games": 72, "seed_pairs": 9, "win_rate_a": 0.9 if (a, b) in beaten else 0.5}
+        | {"ci_low": 0.8 if (a, b) in beaten else 0.2, "ci_high": 1.0 if (a, b) in beaten else 0.8}
+        | {"p_value": 0.001 if (a, b) in beaten else 0.1 + k / 100, "p_holm": 0.01 if (a, b) in beaten else 1.0}
+        | {"detectable": 0.3, "df": 2, "p_improvement": 0.9}
+        | {"verdict": f"{a} beats {b}" if (a, b) in beaten else seeds.NO_DIFFERENCE}
+        for k, (a, b) in enumerate(pairs)
+    )
+
+
+@pytest.mark.parametrize("n_arms", [3, 8])
+def test_the_summary_names_every_detected_pair_and_collapses_many_undetected_ones(n_arms):
+    arms = [f"arm{k}" for k in range(n_arms)]
+    h2h = _pairs(arms, beaten={("arm0", "arm2")})
+    summary = pd.DataFrame({"arm": arms, "mean": 0.0, "ci_low": -1.0, "ci_high": 1.0})
+    anchors = pd.DataFrame(columns=["arm", "anchor", "strategies"])
+    lines = _summary(summary, h2h, anchors, "bt", "landed")
+    pair_lines = [line for line in lines if " vs " in line.split(":")[0]]
+    undetected = len(h2h) - 1
+    assert any(line.startswith("arm0 vs arm2: arm0 beats arm2") for line in pair_lines)
+    if undetected <= PAIR_LINES:  # 3 arms: each of the 3 pairs on its own line
+        assert len(pair_lines) == len(h2h)
+    else:  # 8 arms, 28 pairs: the detected one, then one line for the 27 others naming the closest
+        assert len(pair_lines) == 1
+        (rest,) = [line for line in lines if line.startswith(f"{undetected} of the {len(h2h)} pairs")]
+        assert "the closest, arm0 vs arm1 (" in rest  # the lowest p among the undetected
