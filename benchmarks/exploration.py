@@ -29,8 +29,6 @@ from pathlib import Path
 import studies
 from competence import interval
 
-from selfplay.commands.reports.seeds import t_interval
-
 STUDY = Path(__file__).parent.parent / "experiments" / "lander_exploration.toml"
 FIGURE = Path(__file__).parent.parent / "docs" / "figures" / "exploration_curves.png"
 GAMES, BASE_ARMS = studies.GAMES, studies.BASE_ARMS
@@ -62,9 +60,7 @@ def case_table(args) -> None:
         if a in auc.index and b in auc.index:
             seeds = list(experiment.seeds)
             ratios = (auc.loc[a, seeds] / auc.loc[b, seeds]).to_numpy(dtype=float)
-            mean, low, high = t_interval(ratios)
-            per_seed = ", ".join(f"{r:.2f}" for r in ratios)
-            print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; to {upto:.0%} of the budget)")
+            print(studies.ratio_line(name, ratios, f"; to {upto:.0%} of the budget"))
 
 
 CASES: dict[str, studies.Case] = {

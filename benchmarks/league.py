@@ -34,7 +34,6 @@ from competence import interval, judged
 
 from selfplay.commands.experiment import ExperimentConfig, RunSpec, job_pool, load_experiment
 from selfplay.commands.exploit import ExploitConfig, plan_exploit, run_exploit
-from selfplay.commands.reports.seeds import t_interval
 from selfplay.config import PPOConfig
 from selfplay.run import RunRecord, checkpoint_steps, write_json
 from tournaments.competence import YARDSTICK
@@ -158,9 +157,7 @@ def case_table(args) -> None:
     scores = table.pivot(index="arm", columns="seed", values="responder")
     print("\nmean over seeds: " + "; ".join(f"{arm} {interval(list(row.dropna()))}" for arm, row in scores.iterrows()))
     for name, ratios in ratio_lines(table).items():
-        mean, low, high = t_interval(ratios)
-        per_seed = ", ".join(f"{r:.2f}" for r in ratios)
-        print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; {len(ratios)} seeds)")
+        print(studies.ratio_line(name, ratios, f"; {len(ratios)} seeds"))
 
 
 CASES = {

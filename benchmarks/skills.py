@@ -41,7 +41,6 @@ from competence import EVAL_SEED, interval, judged
 
 from envs.registry import get_env
 from selfplay.commands.experiment import ExperimentConfig, RunSpec, load_experiment
-from selfplay.commands.reports.seeds import t_interval
 from selfplay.commands.reports.skills import balanced_accuracy
 from selfplay.commands.train import holds_config
 from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
@@ -208,17 +207,14 @@ def case_table(args) -> None:
     print(f"\noverall score (mean over {YARDSTICK} and {', '.join(HELD_OUT)}):\n{overall.round(3).to_string()}")
     seeds = list(experiment.seeds)
     for name, ratios in ratio_lines(finals, seeds).items():
-        mean, low, high = t_interval(np.array(ratios))
-        print(f"RATIO {name}={mean:.2f} [{low:.2f}, {high:.2f}] ({', '.join(f'{r:.2f}' for r in ratios)})")
+        print(studies.ratio_line(name, ratios))
     identity = identifiability(experiment)
     if not identity.empty:
         games = f"{IDENTIFY_GAMES} seeds x 2 colours of greedy games, balanced over the skills in force"
         print(f"\ndiscriminator accuracy ({games}):\n{identity.round(3).to_string()}")
         hsl = identity[identity["arm"] == "hsl"].sort_values("seed")
         if len(hsl) == len(seeds):
-            mean, low, high = t_interval(hsl["over_chance"].to_numpy(dtype=float))
-            per_seed = ", ".join(f"{r:.2f}" for r in hsl["over_chance"])
-            print(f"RATIO skill_identifiability={mean:.2f} [{low:.2f}, {high:.2f}] ({per_seed}; chance is 1)")
+            print(studies.ratio_line("skill_identifiability", hsl["over_chance"].tolist(), "; chance is 1"))
 
 
 CASES: dict[str, studies.Case] = {

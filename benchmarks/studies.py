@@ -15,6 +15,7 @@ import pandas as pd
 from competence import judged, judged_steps, trained
 
 from selfplay.commands.experiment import ExperimentConfig, RunSpec, default_jobs, job_pool, load_experiment
+from selfplay.commands.reports.seeds import t_interval
 from selfplay.errors import UsageError
 from selfplay.run import RunRecord
 from tournaments.competence import YARDSTICK
@@ -164,6 +165,20 @@ def report(args: argparse.Namespace) -> Path:
     folder = run_experiment(study, jobs=args.jobs, progress=False)
     print(f"report: {folder / 'report.html'}")
     return folder
+
+
+def ratio_line(name: str, ratios, note: str = "") -> str:
+    """A benchmark's ``RATIO`` line: the mean of the per-seed ratios with its Student's t 95% interval over the
+    seeds (:func:`~selfplay.commands.reports.seeds.t_interval`), its lower bound clipped at 0 (a ratio of scores is
+    never negative), then each seed's ratio and ``note``.
+
+    :param name: the line's name
+    :param ratios: one ratio per seed, in the seeds' order
+    :param note: appended after the per-seed ratios (``"; 3 seeds"``)
+    """
+    mean, low, high = t_interval(ratios)
+    per_seed = ", ".join(f"{r:.2f}" for r in ratios)
+    return f"RATIO {name}={mean:.2f} [{max(low, 0.0):.2f}, {high:.2f}] ({per_seed}{note})"
 
 
 def judged_curves(args: argparse.Namespace) -> tuple[ExperimentConfig, pd.DataFrame]:

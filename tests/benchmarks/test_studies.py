@@ -45,3 +45,9 @@ def test_the_figure_draws_every_arm_it_is_given_scores_for(tmp_path):
 def test_a_scores_interval_stays_inside_zero_to_one():
     assert interval([0.13, 0.27, 0.15]) == "0.18 [0.00, 0.37] over 3 seeds"  # t's lower bound is -0.01
     assert interval([0.5, 0.6]).endswith("over 2 seeds") and interval([0.4]) == "0.40 (one seed)"
+
+
+def test_a_ratio_line_gives_each_seed_and_never_a_negative_bound():
+    line = studies.ratio_line("league_vs_selfplay_exploitability", [0.63, 1.32, 0.75], "; 3 seeds")
+    assert line == "RATIO league_vs_selfplay_exploitability=0.90 [0.00, 1.82] (0.63, 1.32, 0.75; 3 seeds)"
+    assert studies.ratio_line("x", [1.0, 1.2, 1.1]) == "RATIO x=1.10 [0.85, 1.35] (1.00, 1.20, 1.10)"
