@@ -10,6 +10,7 @@ base seed, whatever runs them.
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -95,66 +96,83 @@ class Games:
             c.env.close()
 
 
-def _worker(remote, make: Callable[[], ParallelEnv], base_seed: int, index: int) -> None:
-    copy = _Copy(make, base_seed, index)
+def _worker(remote, make: Callable[[], ParallelEnv], base_seed: int, indices: list[int]) -> None:
+    """Step a block of copies (``indices``) for the parent: ``step`` with their actions, ``reset``, ``close``."""
+    copies = [_Copy(make, base_seed, k) for k in indices]
     try:
         while True:
             cmd, payload = remote.recv()
             if cmd == "step":
-                remote.send(copy.step(payload))
+                remote.send([c.step(a) for c, a in zip(copies, payload)])
             elif cmd == "reset":
-                remote.send(copy.reset())
+                remote.send([c.reset() for c in copies])
             else:
                 break
     except (EOFError, KeyboardInterrupt):
         pass
     finally:
-        copy.env.close()
+        for c in copies:
+            c.env.close()
         remote.close()
 
 
+def default_processes(n: int) -> int:
+    """Processes that step ``n`` copies: one per core this process may run on, at most one per copy.
+
+    :param n: game copies to step
+    """
+    return max(1, min(n, len(os.sched_getaffinity(0))))
+
+
 class SubprocGames(Games):
-    """The same interface with one worker process per copy.
+    """The same interface with the copies in contiguous blocks, one block per process: this process steps the
+    first block while a worker process steps each other one, so the copies step on every core at once. Each
+    copy is the same game with the same seeds wherever it runs: the results are :class:`Games`' to the bit.
 
     :param make: builds one game; picklable, since every worker gets it (:mod:`selfplay.processes`), e.g. a
         :class:`GameFactory`.
-    :param n: copies, and worker processes.
+    :param n: copies.
     :param base_seed: every copy's episode seeds are drawn from it (:func:`episode_seed`).
+    :param processes: processes the copies are split over, this one included (None: :func:`default_processes`);
+        at most ``n``; 1 starts no worker.
     """
 
-    def __init__(self, make: Callable[[], ParallelEnv], n: int, base_seed: int):
-        env = make()
-        self._describe(env)
-        env.close()
+    def __init__(self, make: Callable[[], ParallelEnv], n: int, base_seed: int, processes: int | None = None):
+        blocks = [b.tolist() for b in np.array_split(np.arange(n), min(n, processes or default_processes(n)))]
+        self.blocks = blocks
+        self.copies = [_Copy(make, base_seed, k) for k in blocks[0]]
         self.n = n
+        self._describe(self.copies[0].env)
         ctx = worker_context()
         self.remotes, self.processes = [], []
-        for k in range(n):
+        for block in blocks[1:]:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker, args=(child, make, base_seed, k), daemon=True)
+            proc = ctx.Process(target=_worker, args=(child, make, base_seed, block), daemon=True)
             proc.start()
             child.close()
             self.remotes.append(parent)
             self.processes.append(proc)
 
     def reset(self) -> list[dict]:
-        """As :meth:`Games.reset`, each copy in its worker process."""
+        """As :meth:`Games.reset`, each block in its process."""
         for r in self.remotes:
             r.send(("reset", None))
-        return [r.recv() for r in self.remotes]
+        return [*super().reset(), *(obs for r in self.remotes for obs in r.recv())]
 
     def step(self, actions: list[dict]) -> StepResult:
-        """As :meth:`Games.step`, each copy in its worker process.
+        """As :meth:`Games.step`, each block in its process (this one's while the workers step theirs).
 
         :param actions: one dict per copy, in copy order: seat -> its action
         """
-        for r, a in zip(self.remotes, actions):
-            r.send(("step", a))
-        out = [r.recv() for r in self.remotes]
+        for r, block in zip(self.remotes, self.blocks[1:]):
+            r.send(("step", actions[block[0] : block[-1] + 1]))
+        out = [c.step(a) for c, a in zip(self.copies, actions)]
+        out += [result for r in self.remotes for result in r.recv()]
         return tuple(list(x) for x in zip(*out))  # type: ignore[return-value]  # five lists: mypy cannot count them
 
     def close(self) -> None:
-        """Close the copies and end their worker processes."""
+        """Close the copies and end the worker processes."""
+        super().close()
         for r in self.remotes:
             with contextlib.suppress(BrokenPipeError, OSError):
                 r.send(("close", None))
@@ -165,7 +183,7 @@ class SubprocGames(Games):
 
 
 def make_games(make: Callable[[], ParallelEnv], n: int, base_seed: int, vec: str = "dummy") -> Games:
-    """``n`` copies of ``make()``, in this process (``vec="dummy"``) or one worker process each (``"subproc"``).
+    """``n`` copies of ``make()``, in this process (``vec="dummy"``) or in blocks over every core (``"subproc"``).
 
     :param make: builds one game.
     :param n: copies.

@@ -12,6 +12,7 @@ may hold threads (progress displays, torch's pools): the reason SB3's ``SubprocV
 from __future__ import annotations
 
 import multiprocessing as mp
+from multiprocessing import forkserver
 from multiprocessing.context import ForkServerContext
 
 PRELOAD = ["__main__", "torch", "torch._dynamo", "stable_baselines3", "selfplay.updates", "selfplay.games"]
@@ -29,3 +30,31 @@ def worker_context(*modules: str) -> ForkServerContext:
     context = mp.get_context("forkserver")
     context.set_forkserver_preload([*PRELOAD, *modules])
     return context
+
+
+def start_worker_server() -> None:
+    """Start the worker server now, so its imports run beside this process's own (on another core) instead of
+    before the first worker; a no-op once it runs. A training calls it before it imports torch."""
+    worker_context()
+    forkserver.ensure_running()
+
+
+def optimizers_without_dynamo() -> None:
+    """Let torch's optimizers be built, saved and loaded without importing ``torch._dynamo`` (about 2 s here).
+
+    torch wraps ``Optimizer.__init__``, ``state_dict``, ``load_state_dict``, ``zero_grad`` and
+    ``add_param_group`` in ``torch._disable_dynamo``, whose wrapper imports ``torch._dynamo`` on its first call
+    only to keep ``torch.compile`` out of them, and caches what it made in the wrapped function's
+    ``__dynamo_disable``. Nothing here compiles, so this process caches the plain function there instead: a
+    process that builds models but never steps an optimizer (a training before its first update, a tournament)
+    never imports ``torch._dynamo``; ``Optimizer.step`` still imports it when an update first runs. Hand-written:
+    torch has no switch for it. Call it before any optimizer is built; calling it again changes nothing.
+    """
+    import torch  # deferred: the CLI imports this module before it decides to import torch
+
+    probe = torch._disable_dynamo(lambda: None)  # the wrapper torch puts around each of them
+    for name in ("__init__", "state_dict", "load_state_dict", "zero_grad", "add_param_group"):
+        wrapper = getattr(torch.optim.Optimizer, name)
+        plain = getattr(wrapper, "__wrapped__", None)
+        if plain is not None and wrapper.__code__ is probe.__code__ and not hasattr(plain, "__dynamo_disable"):
+            plain.__dynamo_disable = plain

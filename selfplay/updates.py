@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import threading
 import time
 from typing import Any
 
@@ -68,8 +69,18 @@ class UpdatePool:
         """Seconds this process spent training its own share (the rest of an update waits for the workers)."""
         self.pipes: list[Any] = []
         self.processes: list[Any] = []
-        if self.workers > 1:
-            self._start(torch_threads)
+        self._starting: threading.Thread | None = None
+        if self.workers > 1:  # started beside the first rollout: a worker is needed only at the first update
+            self._starting = threading.Thread(target=self._start, args=(torch_threads,), name="selfplay-update-start")
+            self._starting.start()
+
+    def _started(self) -> None:
+        """Wait until the worker processes have started (they start in a thread, beside the first rollout)."""
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+            if len(self.pipes) < self.workers - 1:
+                raise RuntimeError("the update worker processes did not start")
 
     def _start(self, torch_threads: int) -> None:
         ctx = worker_context()
@@ -88,6 +99,7 @@ class UpdatePool:
         :param ready: learners of this pool whose rollout buffers are full; returns when all of them have trained
         :raises RuntimeError: a worker's update failed (the worker's exception is its cause)
         """
+        self._started()
         for lrn in ready:
             lrn.prepare_update()
         placed = [(unit, (j + 1) % self.workers) for j, unit in enumerate(_units(ready))]
@@ -134,6 +146,8 @@ class UpdatePool:
 
     def close(self) -> None:
         """End the worker processes."""
+        with contextlib.suppress(RuntimeError):  # none started: nothing to end
+            self._started()
         for pipe in self.pipes:
             with contextlib.suppress(BrokenPipeError, OSError):  # a worker that died has nothing to close
                 pipe.send(("close",))

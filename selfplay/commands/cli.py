@@ -105,6 +105,9 @@ def _play(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     cfg = None if args.resume is not None else _train_config(args)
+    from selfplay.processes import start_worker_server  # deferred: only a training starts workers
+
+    start_worker_server()  # its imports run on another core while this process imports torch
     from selfplay.commands.train import train  # deferred: importing the CLI imports nothing heavy
     from selfplay.summary import print_run_summary  # torch and pandas: after the config's cheap checks
 

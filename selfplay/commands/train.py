@@ -36,6 +36,7 @@ from selfplay.policies import (
     start_skills_from,
 )
 from selfplay.pool import SNAPSHOT_POOLS, OpponentPool
+from selfplay.processes import optimizers_without_dynamo
 from selfplay.progress import TrainingProgress
 from selfplay.run import (
     RUN_FILE,
@@ -223,6 +224,7 @@ def train(
     device = resolve_device(device)
     if workers is not None and workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
+    optimizers_without_dynamo()  # the models' optimizers are built here; only an update needs torch._dynamo
     if resume is not None:
         start = _resumed(Path(resume), device)
         if start is None:  # nothing left to train
@@ -563,8 +565,12 @@ def _check_out(run_dir: Path, force: bool) -> None:
                 f"{run_dir} already holds a run of another config; use --resume {run_dir} to continue it "
                 "or --force to replace it"
             )
-    elif run_dir.exists() and any(run_dir.iterdir()):
-        raise UsageError(f"{run_dir} is not empty and holds no selfplay run; choose another --out")
+    elif run_dir.exists():
+        unfinished = set(run_dir.glob(f".{RUN_FILE}.*"))  # the temp run.json of a run killed as it started
+        if any(p not in unfinished for p in run_dir.iterdir()):
+            raise UsageError(f"{run_dir} is not empty and holds no selfplay run; choose another --out")
+        for leftover in unfinished:
+            leftover.unlink(missing_ok=True)
 
 
 def _fresh_models(plan: Plan) -> dict:

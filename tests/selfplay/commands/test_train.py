@@ -246,6 +246,15 @@ def test_force_replaces_only_a_run_folder(tmp_path, tiny, capsys):
     assert (out / "holiday.jpg").read_text() == "precious"
 
 
+def test_a_folder_left_by_a_run_killed_as_it_wrote_run_json_takes_the_run(tmp_path, tiny):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".run.json.x1y2z3.json").write_text('{"format": ')  # a SIGKILL before run.json's rename
+    assert main(["train", "--timesteps", "32", "--out", str(out), "--no-progress", *tiny]) == 0
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
+    assert run_json(out)["status"] == "finished"
+
+
 def test_resume_falls_back_past_a_truncated_checkpoint(tmp_path, tiny, capsys):
     out = tmp_path / "run"
     assert main(["train", "--timesteps", "128", "--checkpoint-every", "32", "--out", str(out), *tiny]) == 0
