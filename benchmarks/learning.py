@@ -5,7 +5,7 @@
     python benchmarks/learning.py --game racing        # a single racing car, 3 seeds
 
 Seeds 1, 2 and 3 by default: the defaults were tuned on seed 0, which the
-benchmark refuses unless told (``--tuning-seeds-overlap``); the README's
+benchmark refuses unless told (``--tuning-seeds-overlap``); docs/learning.md's
 figures came from seeds 0-2, before that rule (issue 27).
 
 Every run trains through selfplay's engine with the default settings (``--set
@@ -47,7 +47,7 @@ from selfplay.policies import load_model, make_model
 from selfplay.run import RUN_FILE, RunRecord, checkpoint_dir, checkpoint_steps, write_json
 
 EVAL_SEED = 10_000  # held-out game seeds start here (training draws its own from the run seed)
-TUNING_SEEDS = (0,)  # gamma 0.995 and the lander's reward terms were tuned on seed 0 (README, "Learning")
+TUNING_SEEDS = (0,)  # gamma 0.995 and the lander's reward terms were tuned on seed 0 (docs/learning.md)
 
 
 def scripted(env_name: str, kind: str, env, agent: str, rng: np.random.Generator):

@@ -1,6 +1,6 @@
 """selfplay: competitive multi-agent RL on Stable-Baselines3.
 
-The code names the papers it follows by number, "seed NNN" (README.md, References, says what each contributes):
+The code names the papers it follows by number, "seed NNN" (docs/references.md says what each contributes):
 
 - seed 000: "LOSI: Improving Multi-Agent Reinforcement Learning via Latent Opponent Strategy Identification",
   anonymous submission to ICLR 2026 (OpenReview, 2025, https://openreview.net/forum?id=S0KGzCEhJp).

@@ -35,8 +35,8 @@ CONTEXT_ENCODERS = ("gru", "mlp")
 class PPOConfig:
     """PPO hyperparameters; defaults are seed 004's Table 1 (= SB3's defaults) but ``gamma`` 0.995.
 
-    0.995 learned the lander's task where 0.99 did not (benchmarks/learning.py; README,
-    "Learning"); ``--preset seed004`` restores Table 1 exactly."""
+    0.995 learned the lander's task where 0.99 did not (benchmarks/learning.py;
+    docs/learning.md); ``--preset seed004`` restores Table 1 exactly."""
 
     algo: str = "ppo"
     """ppo (SB3's clipped PPO) or ppo_klpen (adaptive KL penalty, seed 002's Algorithm 1)."""
@@ -361,7 +361,7 @@ class TrainConfig:
     selfplay.mixture). Other paradigms refuse a pool."""
     pool_mixture: tuple[str, ...] = ()
     """pool = "mixture": its members: default (the paradigm's own opponent), scripted players of the game
-    (e.g. rammer, sniper, camper; cautious, aggressive, blocker) or checkpoints RUN[@STEP][:SIDE]."""
+    (e.g. rammer, sniper, camper; cautious, aggressive, blocker) or checkpoints ``RUN[@STEP][:SIDE]``."""
     pool_mixture_weights: tuple[float, ...] = ()
     """pool = "mixture": each member's chance of being drawn, in pool_mixture's order (scaled to sum to 1;
     empty: uniform), e.g. the nash_prob of the members in ``selfplay tournament``'s ratings.csv."""

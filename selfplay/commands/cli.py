@@ -25,7 +25,7 @@ SEED_004 = 'seed 004 ("From Static to Adaptive", SCT vs FOT)'
 PAPERS = (
     'Papers: seed 002 is "Emergent Autonomous Racing via Multi-Agent Proximal Policy Optimization" '
     '(Elo ratings); seed 004 is "From Static to Adaptive: A Performance and Representational Analysis of '
-    'Competitive MARL Training Paradigms" (SCT vs FOT). See README.md, References.'
+    'Competitive MARL Training Paradigms" (SCT vs FOT). See docs/references.md.'
 )
 TOURNAMENT_DEFAULTS = {
     "checkpoints": "last",
