@@ -64,7 +64,8 @@ def _name(requirement: str) -> str:
 
 def test_constraints_pin_every_direct_dependency():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    direct = {_name(r) for r in project["dependencies"] + project["optional-dependencies"]["test"]}
+    extras = project["optional-dependencies"]
+    direct = {_name(r) for r in project["dependencies"] + extras["test"] + extras["docs"]}  # what the README installs
     lines = [line.split("#")[0].strip() for line in (ROOT / "constraints.txt").read_text().splitlines()]
     pins = {_name(line): line.split("==")[1] for line in lines if line}
     assert all("==" in line for line in lines if line), "constraints.txt holds exact pins only"
