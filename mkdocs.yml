@@ -18,6 +18,7 @@ nav:
       - Reports: guides/report.md
       - Exploitability: guides/exploit.md
       - Ray: guides/ray.md
+      - Add a game: guides/add-a-game.md
   - The games: games.md
   - How well the defaults learn: learning.md
   - Results: results.md

@@ -29,6 +29,17 @@ ENTROPY_SOFTMAX = ("plain", "beta", "annealed")
 """``PPOConfig.entropy_softmax`` values: seed 003's three entropy-regularisation variants (selfplay.exploration)."""
 CONTEXT_ENCODERS = ("gru", "mlp")
 """``PPOConfig.context_encoder`` values: what reads a LosiPolicy's window (selfplay.losi)."""
+DEFAULT_SETS: dict[str, dict[str, Any]] = {
+    "2026-12": {},
+}
+"""The named sets of training defaults, oldest first: each maps to the settings in which it differs from the
+dataclasses' own defaults below (the newest set's, so its entry is empty), as a config file's tables hold them
+(``n_envs``, ``ppo``). A config names the set its unset settings come from (``TrainConfig.defaults``), so a
+pre-registered study keeps the defaults it ran with when newer ones land, and a run records its set."""
+LATEST_DEFAULTS = "2026-12"
+"""The set a config gets when it names none: the newest."""
+FIRST_DEFAULTS = "2026-12"
+"""The set of every run whose run.json names none: the defaults before there were sets."""
 
 
 @dataclass(frozen=True)
@@ -435,6 +446,9 @@ class TrainConfig:
     """Per-policy PPO overrides, e.g. {"red_attacker": {"learning_rate": 1e-4}}."""
     torch_threads: int = 1
     """torch threads (one is fastest for small MLPs on 2 cores)."""
+    defaults: str = LATEST_DEFAULTS
+    """The set of defaults every setting not given comes from (``selfplay.config.DEFAULT_SETS``; default the
+    newest): a pre-registered study names the set it ran with, so newer defaults do not change it."""
 
     def ppo_for(self, policy: str) -> PPOConfig:
         """The PPO settings of ``policy``: ``ppo`` with that policy's overrides applied (checked).
@@ -563,7 +577,10 @@ class TrainConfig:
             keys take their defaults, an unknown key is a UsageError, and values (``--set``'s strings too) are read
             as their fields' types
         """
-        data = dict(data)
+        name = data.get("defaults", LATEST_DEFAULTS)
+        if name not in DEFAULT_SETS:
+            raise UsageError(f"defaults: unknown set {name!r}; valid: {', '.join(DEFAULT_SETS)}")
+        data = merge_tables(DEFAULT_SETS[name], dict(data))  # the set's values under everything given
         ppo = _replace_checked(PPOConfig(), data.pop("ppo", {}), "ppo")
         for key in (
             "checkpoints",

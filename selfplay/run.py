@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from selfplay.atomic import write_atomic, write_folder_atomic
-from selfplay.config import PPOConfig, TrainConfig
+from selfplay.config import FIRST_DEFAULTS, PPOConfig, TrainConfig
 from selfplay.errors import UsageError
 
 RUN_FORMAT = 1
@@ -204,8 +204,8 @@ class RunRecord:
         write_json(Path(run_dir) / RUN_FILE, {"format": data.pop("format")} | data)
 
     def train_config(self) -> TrainConfig:
-        """The run's training config."""
-        return TrainConfig.from_dict(self.config)
+        """The run's training config (a run.json that names no set of defaults was trained on the first one)."""
+        return TrainConfig.from_dict({"defaults": FIRST_DEFAULTS} | self.config)
 
     @property
     def env_options(self) -> dict[str, Any]:

@@ -74,7 +74,8 @@ def tiny_budget(argv: list[str], tiny_ppo: list[str]) -> list[str]:
     command = argv[0] if argv else ""
     if command == "train" and "--resume" not in argv:
         _put(argv, "--timesteps", str(TIMESTEPS))
-        _put(argv, "--checkpoints", str(TIMESTEPS))
+        if "imitate" not in argv:  # an imitation run checkpoints after each of its rounds, none other
+            _put(argv, "--checkpoints", str(TIMESTEPS))
         argv += tiny_ppo
     elif command == "train":
         argv.append("--no-progress")

@@ -200,6 +200,7 @@ def load_experiment(path: Path) -> ExperimentConfig:
         raise fail("arms", "needs at least one [arms.NAME] table with a paradigm")
     out = Path(data.get("out", Path("runs") / "experiments" / path.stem))
     arms = tuple(_arm(path, name, table, data, env) for name, table in arms_data.items())
+    _check_defaults(path, arms)
     _check_inits(path, arms)
     return ExperimentConfig(
         file=path,
@@ -236,6 +237,17 @@ def _arm(path: Path, name: str, table: Any, data: dict[str, Any], env: str) -> A
     except UsageError as e:
         raise UsageError(f"{path}: {key}: {e}") from None
     return Arm(name, cfg, str(table.get("init", "")))
+
+
+def _check_defaults(path: Path, arms: tuple[Arm, ...]) -> None:
+    """Every arm takes its unset settings from one set of defaults: runs of two sets are not one comparison."""
+    first = arms[0]
+    for arm in arms[1:]:
+        if arm.train.defaults != first.train.defaults:
+            raise UsageError(
+                f"{path}: arms.{arm.name}.defaults: {arm.train.defaults!r}, where arms.{first.name} takes "
+                f"{first.train.defaults!r}; one comparison takes one set of defaults (set [train] defaults once)"
+            )
 
 
 def _check_inits(path: Path, arms: tuple[Arm, ...]) -> None:
