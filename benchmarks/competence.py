@@ -119,7 +119,7 @@ def trained(out: Path, settings: dict[str, Any] | TrainConfig, until: int | None
 
 
 def _judged_path(run: Path, step: int | str, side: str, opponent: str, games: int) -> Path:
-    return run.parent / "judged" / f"{run.name}@{step}:{side}-vs-{opponent}-{games}.json"
+    return run.parent / "judged" / f"{run.name}@{step}+{side}-vs-{opponent}-{games}.json"  # no ":": Windows
 
 
 def judged(run: Path, step: int, side: str, opponent: str, games: int) -> dict[str, float]:
@@ -139,7 +139,7 @@ def judged_steps(run: Path, side: str, games: int) -> list[int]:
     """The run's checkpoints on disk and those judged against the heuristic before (a carried run keeps its
     newest checkpoint only: :mod:`carry`)."""
     cached = _judged_path(run, "*", side, YARDSTICK, games)
-    steps = {int(p.name[len(run.name) + 1 :].split(":")[0]) for p in cached.parent.glob(cached.name)}
+    steps = {int(p.name[len(run.name) + 1 :].split("+")[0]) for p in cached.parent.glob(cached.name)}
     return sorted(steps | set(checkpoint_steps(run)))
 
 

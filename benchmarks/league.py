@@ -35,7 +35,7 @@ from competence import interval, judged
 from selfplay.commands.experiment import ExperimentConfig, RunSpec, job_pool, load_experiment
 from selfplay.commands.exploit import ExploitConfig, plan_exploit, run_exploit
 from selfplay.config import PPOConfig
-from selfplay.run import RunRecord, checkpoint_steps, write_json
+from selfplay.run import RunRecord, write_json
 from tournaments.competence import YARDSTICK
 
 STUDY = Path(__file__).parent.parent / "experiments" / "lander_league.toml"
@@ -73,7 +73,7 @@ def exploit_arm(study_file: Path, name: str) -> str:
     study = load_experiment(study_file)
     spec = next(s for s in study.runs() if s.name == name)
     side = final_side(spec.out)
-    judged(spec.out, checkpoint_steps(spec.out)[-1], side, YARDSTICK, GAMES)
+    judged(spec.out, spec.cfg.timesteps, side, YARDSTICK, GAMES)  # its final checkpoint (carried as a judgement)
     path = _exploit_path(study, spec)
     if not path.exists():
         cfg = ExploitConfig(
@@ -117,8 +117,7 @@ def results(study: ExperimentConfig) -> pd.DataFrame:
         if spec.arm in BASE_ARMS or not path.exists():
             continue
         record = json.loads(path.read_text())
-        steps = checkpoint_steps(spec.out)
-        mine = judged(spec.out, steps[-1], final_side(spec.out), YARDSTICK, GAMES) if steps else {"score": None}
+        mine = judged(spec.out, spec.cfg.timesteps, final_side(spec.out), YARDSTICK, GAMES)  # exploited: finished
         best = record["best"]
         rows.append(
             {"arm": spec.arm, "seed": spec.seed, "responder": best["score"]}

@@ -43,7 +43,7 @@ from envs.registry import get_env
 from selfplay.commands.experiment import ExperimentConfig, RunSpec, load_experiment
 from selfplay.commands.reports.skills import balanced_accuracy
 from selfplay.commands.train import holds_config
-from selfplay.run import RunRecord, checkpoint_player, checkpoint_steps, scripted_player, write_json
+from selfplay.run import RunRecord, checkpoint_player, scripted_player, write_json
 from selfplay.skills import SkillActor, skill_view
 from tournaments.competence import YARDSTICK
 from tournaments.matches import Game, MatchSpec, PolicyCache
@@ -81,7 +81,7 @@ def train_seed(study_file: Path, seed: int, until: int | None) -> int:
     studies.train_and_judge(study_file, seed, until)
     for spec in studies.seed_runs(study, seed):
         if spec.arm not in BASE_ARMS and RunRecord.load(spec.out).status == "finished":
-            final = checkpoint_steps(spec.out)[-1]
+            final = spec.cfg.timesteps  # a finished run's last checkpoint
             for opponent in HELD_OUT:
                 for side in SIDES:
                     judged(spec.out, final, side, opponent, GAMES)
@@ -143,7 +143,7 @@ def final_scores(study: ExperimentConfig) -> pd.DataFrame:
     for spec in study.runs():
         if spec.arm in BASE_ARMS or not spec.out.exists() or RunRecord.load(spec.out).status != "finished":
             continue
-        final = checkpoint_steps(spec.out)[-1]
+        final = spec.cfg.timesteps  # a finished run's last checkpoint (carried as its judgements)
         score = {
             opponent: float(np.mean([judged(spec.out, final, side, opponent, GAMES)["score"] for side in SIDES]))
             for opponent in (YARDSTICK, *HELD_OUT)
@@ -161,7 +161,7 @@ def identifiability(study: ExperimentConfig) -> pd.DataFrame:
     for spec in study.runs():
         if not spec.cfg.ppo.skilled or not spec.out.exists() or RunRecord.load(spec.out).status != "finished":
             continue
-        found = identified(spec.out, checkpoint_steps(spec.out)[-1]).values()
+        found = identified(spec.out, spec.cfg.timesteps).values()
         accuracy = float(np.mean([f["accuracy"] for f in found]))
         over = float(np.mean([f["accuracy"] / f["chance"] for f in found]))
         rows.append({"arm": spec.arm, "seed": spec.seed, "accuracy": accuracy, "over_chance": over})
