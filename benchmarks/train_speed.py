@@ -172,8 +172,10 @@ def part_game(args) -> None:
         alone = game_alone_steps_per_second(env, options)
         speed, phases = training_steps_per_second(env, options, ["paradigm=sct", *args.set], args.timesteps)
         split = "  ".join(f"{k} {v * 1e6:.0f}" for k, v in phases.items())
+        settings = f" with {' '.join(args.set)}" if args.set else ""
         print(
-            f"{env} alone: {alone:,.0f} env steps/s; SCT on the defaults: {speed:,.0f} env steps/s; "
+            f"{env} alone: {alone:,.0f} env steps/s; SCT on the defaults{settings}: "
+            f"{speed:,.0f} env steps/s; "
             f"us per env step: {split}",
             flush=True,
         )

@@ -42,6 +42,14 @@ trials is said here, dated):
   run's time. A trial's objective is the mean of its two runs'. Maximised.
 - **Choice.** The trial with the highest objective gives the new defaults.
 
+Deviations (2026-12-25, after the reference and trials 0 and 1, before any
+choice): parts of those three ran while a second process (a benchmark's
+judging, at nice 19) used the other core, against "nothing else running". Their
+JSON files are kept as ``NAME.deviated.json`` and count for nothing: the
+reference runs again, and each deviated trial's settings are enqueued again as
+a new trial, which counts in its place (:func:`rerun_deviated`). Optuna's
+sampler has seen their objectives; that steers later draws only.
+
 Carried between sessions in ``benchmarks/carried/tuning/``: Optuna's journal
 (``study.log``), one JSON per finished trial and the reference (settings, env
 steps, seconds, each checkpoint's wall time and scores) and seed 100's clone
@@ -213,12 +221,13 @@ def case_run(args) -> None:
     for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         storage.set_trial_state_values(stale._trial_id, optuna.trial.TrialState.FAIL)  # killed with its session
         study.enqueue_trial(stale.params)  # trained again from its start, same settings
+    rerun_deviated(study)
     clone_run = clone(args.out)
     if not (CARRIED / "reference.json").exists():
         _finished(run_trial(OLD_DEFAULTS, -1, args.out, clone_run), "reference")
     for _ in range(args.trials):
         done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-        if len(done) >= TRIALS:
+        if len(done) - len(_deviated()) >= TRIALS:
             print(f"the study's {TRIALS} trials are done")
             break
         trial = study.ask()
@@ -230,6 +239,22 @@ def case_run(args) -> None:
         study.tell(trial, result["objective"])
 
 
+def _deviated() -> list[Path]:
+    """The trials (and the reference) that broke the protocol: their JSON, kept as ``NAME.deviated.json``."""
+    return sorted(CARRIED.glob("trial*.deviated.json"))
+
+
+def rerun_deviated(study) -> None:
+    """Enqueue once more the settings of every deviated trial not enqueued again yet (``rerun_of`` in the new
+    trial's user attributes says which one it stands for)."""
+    again = {t.user_attrs.get("rerun_of") for t in study.trials}
+    for path in _deviated():
+        name = path.name.split(".")[0]
+        if name not in again:
+            result = json.loads(path.read_text())
+            study.enqueue_trial(result["settings"], user_attrs={"rerun_of": name})
+
+
 def _finished(result: dict[str, Any], name: str) -> dict[str, Any]:
     result["objective"] = objective(result)
     write_json(CARRIED / f"{name}.json", result)
@@ -238,7 +263,7 @@ def _finished(result: dict[str, Any], name: str) -> dict[str, Any]:
 
 
 def case_table(args) -> None:
-    results = [json.loads(p.read_text()) for p in sorted(CARRIED.glob("*.json"))]
+    results = [json.loads(p.read_text()) for p in sorted(CARRIED.glob("*.json")) if ".deviated" not in p.name]
     for r in sorted(results, key=lambda r: -r["objective"]):
         speeds = {k: run["env_steps"] / run["seconds"] for k, run in r["runs"].items()}
         finals = {k: (run["scores"]["red"][-1] + run["scores"]["blue"][-1]) / 2 for k, run in r["runs"].items()}

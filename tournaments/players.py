@@ -82,6 +82,11 @@ def expand_runs(
         players += [Player.of_checkpoint(run_dir, info, step, side) for step in chosen for side in sides]
         if checkpoints == "members":
             players += league_members(run_dir)
+    if checkpoints == "members" and not any(member_names(run_dir) for run_dir in run_dirs):
+        names = ", ".join(f"{r} ({RunRecord.load(r).paradigm})" for r in run_dirs)
+        raise UsageError(
+            f"--checkpoints members rates a league's frozen members, and no run given is a league: {names}"
+        )
     assert reference is not None
     return players, dataclasses.replace(reference, records=records)
 

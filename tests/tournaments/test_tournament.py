@@ -198,11 +198,13 @@ def test_bad_input(runs, tmp_path, capsys):
         ([str(runs / "sct"), "--checkpoints", "999"], "no checkpoint at [999]"),
         ([str(runs / "sct"), "--anchors", "genius"], "unknown scripted player"),
         ([str(runs / "sct"), "--seeds", "0"], "--seeds must be positive"),
+        ([str(runs / "sct"), "--checkpoints", "members"], "no run given is a league"),
     ]
     for argv, message in cases:
         assert main(["tournament", *argv, "--out", str(tmp_path / "t"), "--no-progress"]) == 2, argv
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1, (argv, err)
+        assert not (tmp_path / "t").exists(), argv
     empty = runs / "empty"
     shutil.copytree(runs / "sct", empty)
     shutil.rmtree(empty / "checkpoints")
