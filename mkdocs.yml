@@ -16,7 +16,7 @@ nav:
       - Compare paradigms: guides/experiment.md
       - Tournaments and ratings: guides/tournament.md
       - Reports: guides/report.md
-      - Exploitability: guides/exploit.md
+      - Imitation, leagues, exploitability: guides/imitate-league-exploit.md
       - Ray: guides/ray.md
       - Add a game: guides/add-a-game.md
   - The games: games.md

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import fcntl
 import json
 import multiprocessing as mp
 import os
@@ -52,6 +51,7 @@ from selfplay.cluster import RayExecutor, check_backend, connected, require_ray,
 from selfplay.commands.train import Plan, holds_config, init_sources, train
 from selfplay.config import TrainConfig, apply_preset, merge_tables, read_toml
 from selfplay.errors import UsageError
+from selfplay.locks import sole_writer
 from selfplay.paradigms import check_scripted, playable_scripted
 from selfplay.processes import worker_context
 from selfplay.progress import UPDATE_EVERY, RunsProgress
@@ -366,7 +366,7 @@ def run_experiment(
                 f"{spec.out} holds a run of another config than {cfg.file} arms.{spec.arm}; "
                 "move it away, or give the experiment another out"
             )
-    with connected(address) if backend == "ray" else contextlib.nullcontext(), _exclusive(cfg.out):
+    with connected(address) if backend == "ray" else contextlib.nullcontext(), sole_writer(cfg.out, "experiment"):
         done = {s.out for s in specs if _finished(s)}
         todo = [s for s in specs if s.out not in done]
         print(f"experiment {cfg.file}: {len(specs)} runs in {cfg.out}, {len(done)} finished, {len(todo)} to train")
@@ -381,19 +381,6 @@ def run_experiment(
 def _finished(spec: RunSpec) -> bool:
 
     return (spec.out / RUN_FILE).exists() and RunRecord.load(spec.out).status == "finished"
-
-
-@contextlib.contextmanager
-def _exclusive(out: Path):
-    """Hold ``OUT/.lock`` while the experiment runs: a second one at the same time is refused."""
-
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / ".lock", "w") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise UsageError(f"another selfplay experiment is running in {out}") from None
-        yield
 
 
 def _log(out: Path, spec: RunSpec, event: str) -> None:

@@ -23,6 +23,7 @@ from selfplay.exploration import Explorer
 from selfplay.imitation import Imitation, check_imitation
 from selfplay.league import League, PayoffTable, league_players
 from selfplay.learners import CloneAnchor
+from selfplay.locks import LOCK_FILES, sole_writer
 from selfplay.logs import policy_logger, truncate_progress
 from selfplay.mixture import Mixture, parse_members
 from selfplay.paradigms import Paradigm, build_paradigm
@@ -226,23 +227,37 @@ def train(
         raise UsageError(f"--workers must be at least 1, got {workers}")
     optimizers_without_dynamo()  # the models' optimizers are built here; only an update needs torch._dynamo
     if resume is not None:
-        start = _resumed(Path(resume), device)
-        if start is None:  # nothing left to train
-            return Path(resume)
+        run_dir = Path(resume)
+        RunRecord.load(run_dir)  # not a run: refused before anything is written, a lock file included
     else:
         assert cfg is not None
         plan = Plan(cfg, device)
         run_dir = Path(out) if out is not None else default_out(cfg)
-        if not force and holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
-            if RunRecord.load(run_dir).status == "finished":
-                print(
-                    f"{run_dir} already holds this run, finished at {cfg.timesteps} env steps; reusing it "
-                    "(--force retrains it)"
-                )
+        if run_dir.exists() and not run_dir.is_dir():
+            raise UsageError(f"--out {run_dir} is a file; give a folder for the run")
+    with sole_writer(run_dir, "run"):  # a second process on this run folder is refused, naming this one
+        if resume is not None:
+            start = _resumed(run_dir, device)
+            if start is None:  # nothing left to train
                 return run_dir
-            print(f"{run_dir} holds this run, unfinished; resuming it", file=sys.stderr)
-            return train(resume=run_dir, progress=progress, hooks=hooks, device=device, workers=workers)
-        start = _fresh(plan, run_dir, force)
+        else:
+            assert cfg is not None
+            if not force and holds_config(run_dir, cfg):  # the same command again: reuse or continue its run
+                if RunRecord.load(run_dir).status == "finished":
+                    print(
+                        f"{run_dir} already holds this run, finished at {cfg.timesteps} env steps; reusing it "
+                        "(--force retrains it)"
+                    )
+                    return run_dir
+                print(f"{run_dir} holds this run, unfinished; resuming it", file=sys.stderr)
+                return train(resume=run_dir, progress=progress, hooks=hooks, device=device, workers=workers)
+            start = _fresh(plan, run_dir, force)
+        _run(start, progress, hooks, device, workers)
+    return start.run_dir
+
+
+def _run(start: _Start, progress: bool, hooks: dict[str, list] | None, device: str, workers: int | None) -> None:
+    """Train the run ``start`` holds from where it is to its end."""
     cfg, plan, models = start.plan.cfg, start.plan, start.models
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
@@ -263,7 +278,6 @@ def train(
     for name, model in models.items():
         if name not in plan.paradigm.frozen:
             model.logger.close()
-    return start.run_dir
 
 
 def _resumed(run_dir: Path, device: str) -> _Start | None:
@@ -297,7 +311,9 @@ def _fresh(plan: Plan, run_dir: Path, force: bool) -> _Start:
     if plan.from_clone:
         scalers = clone_scalers(plan)
     if force and (run_dir / RUN_FILE).exists():
-        shutil.rmtree(run_dir)
+        for path in run_dir.iterdir():  # everything but this process's lock
+            if path.name not in LOCK_FILES:
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -567,7 +583,7 @@ def _check_out(run_dir: Path, force: bool) -> None:
             )
     elif run_dir.exists():
         unfinished = set(run_dir.glob(f".{RUN_FILE}.*"))  # the temp run.json of a run killed as it started
-        if any(p not in unfinished for p in run_dir.iterdir()):
+        if any(p not in unfinished and p.name not in LOCK_FILES for p in run_dir.iterdir()):
             raise UsageError(f"{run_dir} is not empty and holds no selfplay run; choose another --out")
         for leftover in unfinished:
             leftover.unlink(missing_ok=True)

@@ -251,7 +251,7 @@ def test_a_folder_left_by_a_run_killed_as_it_wrote_run_json_takes_the_run(tmp_pa
     out.mkdir()
     (out / ".run.json.x1y2z3.json").write_text('{"format": ')  # a SIGKILL before run.json's rename
     assert main(["train", "--timesteps", "32", "--out", str(out), "--no-progress", *tiny]) == 0
-    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == [".lock"]  # the temp file is gone
     assert run_json(out)["status"] == "finished"
 
 
