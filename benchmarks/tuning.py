@@ -20,7 +20,7 @@ trials is said here, dated):
   512, 1024, 2048, 4096}, at most the rollout; ``n_epochs`` in {2, 3, ...,
   10}; ``learning_rate`` log-uniform in [1e-4, 1e-3]. A draw outside the
   rollout bounds is pruned before it trains.
-- **Budget.** :data:`TRIALS` trials of Optuna's TPE sampler (seed 0; its
+- **Budget.** :data:`TRIALS` trials of Optuna's TPE sampler (seeded; its
   first :data:`STARTUP_TRIALS` draws at random), as RL Zoo tunes, pruned
   draws not counted; before them, the old defaults (1 copy, 2,048 steps,
   minibatch 64, 10 epochs, 3e-4) run once the same way as the reference
@@ -48,7 +48,11 @@ judging, at nice 19) used the other core, against "nothing else running". Their
 JSON files are kept as ``NAME.deviated.json`` and count for nothing: the
 reference runs again, and each deviated trial's settings are enqueued again as
 a new trial, which counts in its place (:func:`rerun_deviated`). Optuna's
-sampler has seen their objectives; that steers later draws only.
+sampler has seen their objectives; that steers later draws only. Found the
+same day: the sampler, seeded 0 at every start of ``run``, drew trial 0's
+settings again after a restart (trial 7, stopped and marked failed before it
+finished); it is now seeded with the number of trials so far, so each
+session's draws go on from where the last stopped.
 
 Carried between sessions in ``benchmarks/carried/tuning/``: Optuna's journal
 (``study.log``), one JSON per finished trial and the reference (settings, env
@@ -214,10 +218,9 @@ def case_run(args) -> None:
 
     CARRIED.mkdir(parents=True, exist_ok=True)
     storage = optuna.storages.JournalStorage(JournalFileBackend(str(CARRIED / "study.log")))
-    sampler = optuna.samplers.TPESampler(seed=0, n_startup_trials=STARTUP_TRIALS)
-    study = optuna.create_study(
-        study_name="defaults", storage=storage, sampler=sampler, direction="maximize", load_if_exists=True
-    )
+    study = optuna.create_study(study_name="defaults", storage=storage, direction="maximize", load_if_exists=True)
+    # Seeded by the trials so far: a sampler seeded alike at every restart would draw the same settings again.
+    study.sampler = optuna.samplers.TPESampler(seed=len(study.trials), n_startup_trials=STARTUP_TRIALS)
     for stale in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
         storage.set_trial_state_values(stale._trial_id, optuna.trial.TrialState.FAIL)  # killed with its session
         study.enqueue_trial(stale.params)  # trained again from its start, same settings
