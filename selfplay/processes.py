@@ -46,8 +46,8 @@ def optimizers_without_dynamo() -> None:
     ``add_param_group`` in ``torch._disable_dynamo``, whose wrapper imports ``torch._dynamo`` on its first call
     only to keep ``torch.compile`` out of them, and caches what it made in the wrapped function's
     ``__dynamo_disable``. Nothing here compiles, so this process caches the plain function there instead: a
-    process that builds models but never steps an optimizer (a training before its first update, a tournament)
-    never imports ``torch._dynamo``; ``Optimizer.step`` still imports it when an update first runs. Hand-written:
+    training that calls it imports ``torch._dynamo`` only when its first update steps an optimizer, not while it
+    builds, saves and loads its models; ``Optimizer.step`` still imports it when an update first runs. Hand-written:
     torch has no switch for it. Call it before any optimizer is built; calling it again changes nothing.
     """
     import torch  # deferred: the CLI imports this module before it decides to import torch
